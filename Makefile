@@ -25,7 +25,7 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	@touch $(VENV)/COLCON_IGNORE
 	@echo "[setup] installing the environment into $(VENV) (ROS 2 Jazzy wheels, numpy, scipy, ...)"
 	@$(VPY) -m pip install -q -r requirements.txt 2>&1 | grep -v "^WARNING: Location" || true
-	@$(VPY) -m pip install -q --no-deps --no-build-isolation -e . 2>&1 | grep -v "^WARNING: Location" || true
+	@$(VPY) -m pip install -q --no-deps --no-build-isolation --use-pep517 -e . 2>&1 | grep -v "^WARNING: Location" || true
 	@$(VPY) -c "import rclpy, rosbags, ppigrf, numba, rocket_ads" || (echo "[setup] environment check failed" >&2; exit 1)
 	@touch $@
 
