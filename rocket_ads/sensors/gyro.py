@@ -1,0 +1,161 @@
+"""Rate-gyro (IRU) model of MODEL.md section 2.1 (P-8..13).
+
+The gyros define the body frame.  The true body rate follows from the measured rate ``w~``
+(gyro axes) as
+
+    w_b = (I3 + Mg) w~ - beta - eta_v = w~ + Gamma_g(w~) m_g - beta - eta_v
+
+    Mg  = [[lgx, ez,  ey ],
+           [ 0,  lgy, ex ],
+           [ 0,  0,   lgz]]          m_g = [ex, ey, ez, lgx, lgy, lgz]
+
+    Gamma_g(w~) = [[0,   w~z, w~y, w~x, 0,   0  ],
+                   [w~z, 0,   0,   0,   w~y, 0  ],
+                   [0,   0,   0,   0,   0,   w~z]]     so that  Mg w~ = Gamma_g(w~) m_g.
+
+The truth model inverts it: ``w~ = (I3 + Mg)^-1 (w_b + beta + eta_v)``.
+
+Vectorised functions take ``(..., 3)`` rates and ``(..., 6)`` / ``(..., 3)`` calibration
+arrays (broadcast together); the ``*_1`` functions are per-sample ``numba.njit`` kernels for
+the filter loop.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+Array = NDArray[np.float64]
+
+__all__ = [
+    "gamma_g",
+    "mg_matrix",
+    "corrected_rate",
+    "raw_rate",
+    "gamma_g_1",
+    "corrected_rate_1",
+]
+
+
+def _f(a: ArrayLike) -> Array:
+    return np.asarray(a, dtype=np.float64)
+
+
+def gamma_g(w_meas: ArrayLike) -> Array:
+    """Sensitivity ``Gamma_g(w~)`` of the rate to ``m_g``, with ``Mg w~ = Gamma_g(w~) m_g``.
+
+    Args:
+        w_meas: measured rates ``w~`` [rad/s], shape ``(..., 3)``.
+
+    Returns:
+        ``Gamma_g``, shape ``(..., 3, 6)`` (columns ordered as ``m_g = [ex, ey, ez, lgx, lgy,
+        lgz]``).
+    """
+    w = _f(w_meas)
+    out = np.zeros(w.shape[:-1] + (3, 6))
+    wx, wy, wz = w[..., 0], w[..., 1], w[..., 2]
+    out[..., 0, 1] = wz
+    out[..., 0, 2] = wy
+    out[..., 0, 3] = wx
+    out[..., 1, 0] = wz
+    out[..., 1, 4] = wy
+    out[..., 2, 5] = wz
+    return out
+
+
+def mg_matrix(m_g: ArrayLike) -> Array:
+    """Scale/non-orthogonality matrix ``Mg`` (upper triangular).
+
+    Args:
+        m_g: ``[ex, ey, ez, lgx, lgy, lgz]``, shape ``(..., 6)``.
+
+    Returns:
+        ``Mg = [[lgx, ez, ey], [0, lgy, ex], [0, 0, lgz]]``, shape ``(..., 3, 3)``.
+    """
+    m = _f(m_g)
+    out = np.zeros(m.shape[:-1] + (3, 3))
+    out[..., 0, 0] = m[..., 3]
+    out[..., 0, 1] = m[..., 2]
+    out[..., 0, 2] = m[..., 1]
+    out[..., 1, 1] = m[..., 4]
+    out[..., 1, 2] = m[..., 0]
+    out[..., 2, 2] = m[..., 5]
+    return out
+
+
+def corrected_rate(w_meas: ArrayLike, m_g: ArrayLike, beta: ArrayLike) -> Array:
+    """Calibrated body rate ``w_hat = w~ + Gamma_g(w~) m_g - beta`` (= ``(I3 + Mg) w~ - beta``).
+
+    Args:
+        w_meas: measured rates ``w~`` [rad/s], shape ``(..., 3)``.
+        m_g: gyro scale/non-orthogonality, shape ``(..., 6)``.
+        beta: gyro bias [rad/s], shape ``(..., 3)``.
+
+    Returns:
+        Body rates [rad/s], shape ``(..., 3)`` (broadcast of the inputs' leading shapes).
+    """
+    w = _f(w_meas)
+    m = _f(m_g)
+    beta = _f(beta)
+    mw = np.empty(np.broadcast_shapes(w.shape, m.shape[:-1] + (3,)))
+    mw[..., 0] = m[..., 3] * w[..., 0] + m[..., 2] * w[..., 1] + m[..., 1] * w[..., 2]
+    mw[..., 1] = m[..., 4] * w[..., 1] + m[..., 0] * w[..., 2]
+    mw[..., 2] = m[..., 5] * w[..., 2]
+    return w + mw - beta
+
+
+def raw_rate(
+    w_body: ArrayLike, m_g: ArrayLike, beta: ArrayLike, eta: ArrayLike | None = None
+) -> Array:
+    """Truth-model gyro output ``w~ = (I3 + Mg)^-1 (w_b + beta + eta)``.
+
+    ``I3 + Mg`` is upper triangular, so the inverse is a back-substitution.
+
+    Args:
+        w_body: true body rates [rad/s], shape ``(..., 3)``.
+        m_g: gyro scale/non-orthogonality, shape ``(..., 6)``.
+        beta: gyro bias [rad/s], shape ``(..., 3)``.
+        eta: per-sample rate noise [rad/s] (already scaled to the sample), ``(..., 3)`` or
+            ``None`` for none.
+
+    Returns:
+        Measured rates ``w~`` [rad/s], shape ``(..., 3)``.
+    """
+    r = _f(w_body) + _f(beta)
+    if eta is not None:
+        r = r + _f(eta)
+    m = _f(m_g)
+    shape = np.broadcast_shapes(r.shape, m.shape[:-1] + (3,))
+    r = np.broadcast_to(r, shape)
+    out = np.empty(shape)
+    out[..., 2] = r[..., 2] / (1.0 + m[..., 5])
+    out[..., 1] = (r[..., 1] - m[..., 0] * out[..., 2]) / (1.0 + m[..., 4])
+    out[..., 0] = (r[..., 0] - m[..., 2] * out[..., 1] - m[..., 1] * out[..., 2]) / (
+        1.0 + m[..., 3]
+    )
+    return out
+
+
+@numba.njit(cache=True)
+def gamma_g_1(w: Array, out: Array) -> None:  # pragma: no cover - numba
+    """Per-sample ``Gamma_g(w~)``: fill ``out`` (3, 6) in place (every element written)."""
+    for i in range(3):
+        for j in range(6):
+            out[i, j] = 0.0
+    out[0, 1] = w[2]
+    out[0, 2] = w[1]
+    out[0, 3] = w[0]
+    out[1, 0] = w[2]
+    out[1, 4] = w[1]
+    out[2, 5] = w[2]
+
+
+@numba.njit(cache=True)
+def corrected_rate_1(w: Array, m_g: Array, beta: Array) -> Array:  # pragma: no cover - numba
+    """Per-sample ``w~ + Gamma_g(w~) m_g - beta``: ``w`` (3,), ``m_g`` (6,), ``beta`` (3,)."""
+    out = np.empty(3)
+    out[0] = w[0] + m_g[3] * w[0] + m_g[2] * w[1] + m_g[1] * w[2] - beta[0]
+    out[1] = w[1] + m_g[4] * w[1] + m_g[0] * w[2] - beta[1]
+    out[2] = w[2] + m_g[5] * w[2] - beta[2]
+    return out

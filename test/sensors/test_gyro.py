@@ -1,0 +1,84 @@
+"""Rate-gyro model (MODEL.md §2.1): Gamma_g, Mg, corrected rate and its inverse."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rocket_ads.estimation.state import paper_truth_calibration, split_calibration
+from rocket_ads.sensors.gyro import (
+    corrected_rate,
+    corrected_rate_1,
+    gamma_g,
+    gamma_g_1,
+    mg_matrix,
+    raw_rate,
+)
+
+RNG = np.random.default_rng(20240611)
+
+
+def _mg_by_name(ex, ey, ez, lgx, lgy, lgz):
+    """MODEL.md §2.1 Mg written out from the named parameters."""
+    return np.array([[lgx, ez, ey], [0.0, lgy, ex], [0.0, 0.0, lgz]])
+
+
+def test_mg_matrix_layout_matches_spec():
+    m = RNG.normal(size=6)
+    np.testing.assert_array_equal(mg_matrix(m), _mg_by_name(*m))
+
+
+def test_gamma_g_times_mg_equals_mg_times_w():
+    w = RNG.normal(size=(7, 3))
+    m = RNG.normal(size=(7, 6))
+    lhs = np.einsum("kij,kj->ki", gamma_g(w), m)
+    rhs = np.array([_mg_by_name(*mk) @ wk for mk, wk in zip(m, w)])
+    np.testing.assert_allclose(lhs, rhs, rtol=1e-13, atol=1e-13)
+    assert gamma_g(np.zeros((2, 4, 3))).shape == (2, 4, 3, 6)
+
+
+def test_corrected_rate_equals_matrix_form():
+    w = RNG.normal(size=(5, 3))
+    m = RNG.normal(scale=0.05, size=6)
+    beta = RNG.normal(scale=0.01, size=3)
+    expect = (np.eye(3) + _mg_by_name(*m)) @ w.T - beta[:, None]
+    np.testing.assert_allclose(corrected_rate(w, m, beta), expect.T, rtol=1e-13, atol=1e-14)
+    # Gamma_g form of the same
+    via_gamma = w + np.einsum("kij,j->ki", gamma_g(w), m) - beta
+    np.testing.assert_allclose(corrected_rate(w, m, beta), via_gamma, rtol=1e-13, atol=1e-14)
+
+
+@pytest.mark.parametrize("with_noise", [False, True])
+def test_raw_rate_round_trip(with_noise):
+    cal = split_calibration(paper_truth_calibration())
+    w_b = RNG.normal(scale=[36.0, 0.3, 0.3], size=(50, 3))
+    eta = RNG.normal(scale=1e-3, size=(50, 3)) if with_noise else None
+    w_raw = raw_rate(w_b, cal["m_g"], cal["beta"], eta)
+    # independent inverse: solve (I + Mg) w~ = w_b + beta + eta
+    rhs = w_b + cal["beta"] + (0.0 if eta is None else eta)
+    solved = np.linalg.solve(np.eye(3) + mg_matrix(cal["m_g"]), rhs.T).T
+    np.testing.assert_allclose(w_raw, solved, rtol=1e-12, atol=1e-13)
+    back = corrected_rate(w_raw, cal["m_g"], cal["beta"])
+    np.testing.assert_allclose(back, rhs - cal["beta"], rtol=1e-12, atol=1e-12)
+
+
+def test_broadcasting_per_sample_calibration():
+    w = RNG.normal(size=(3, 4, 3))
+    m = RNG.normal(scale=0.02, size=(4, 6))
+    beta = RNG.normal(size=3)
+    out = corrected_rate(w, m, beta)
+    assert out.shape == (3, 4, 3)
+    np.testing.assert_allclose(out[1, 2], corrected_rate(w[1, 2], m[2], beta))
+    np.testing.assert_allclose(raw_rate(out, m, beta), w, rtol=1e-12, atol=1e-12)
+
+
+def test_njit_kernels_equal_vectorised():
+    for _ in range(10):
+        w = RNG.normal(size=3)
+        m = RNG.normal(scale=0.05, size=6)
+        beta = RNG.normal(scale=0.01, size=3)
+        out = np.full((3, 6), np.nan)
+        gamma_g_1(w, out)
+        np.testing.assert_array_equal(out, gamma_g(w))
+        np.testing.assert_allclose(corrected_rate_1(w, m, beta), corrected_rate(w, m, beta),
+                                   rtol=1e-15, atol=1e-15)
