@@ -1,0 +1,157 @@
+"""Reference models in the ``eci`` frame (J2000/EME2000): frames, sun, IGRF field, occultation.
+
+* :mod:`~rocket_ads.reference.time`: UTC/TT, Julian dates, valid range 1900-01-01 .. 2030-12-31.
+* :mod:`~rocket_ads.reference.frames`: IAU-82 GMST, IAU-76 precession, ECEF -> ``eci``, WGS-84.
+* :mod:`~rocket_ads.reference.sun`: Almanac sun rotated to J2000, Earth occultation.
+* :mod:`~rocket_ads.reference.field`: IGRF-14 via ppigrf, in ENU, ECEF and ``eci``.
+
+:class:`ReferenceModel` turns a flight's position samples (``gps/fix``) into the reference
+vectors the estimator needs at arbitrary stamps.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.interpolate import CubicSpline
+
+from rocket_ads.reference.field import igrf_ecef, resolve_epoch
+from rocket_ads.reference.frames import ecef_to_eci_matrix, geodetic_to_ecef
+from rocket_ads.reference.sun import sun_eci as sun_eci_direct
+from rocket_ads.reference.sun import sun_visible as sun_visible_direct
+from rocket_ads.reference.time import as_stamps, check_range
+
+Array = NDArray[np.float64]
+
+__all__ = ["ReferenceModel", "EXTRAPOLATION_TOLERANCE_NS"]
+
+#: How far outside the span of the position samples the model may be evaluated [ns] (1 s).
+EXTRAPOLATION_TOLERANCE_NS = 1_000_000_000
+
+
+class ReferenceModel:
+    """Sun and geomagnetic reference vectors along a flight, in ``eci`` (J2000).
+
+    IGRF-14 is evaluated once, at the position samples, in ECEF components (one coefficient
+    epoch, default the first position stamp).  At a query stamp ``t`` the ECEF field and the
+    ECEF position are interpolated with a not-a-knot cubic spline in time (both are smooth in
+    the Earth-fixed frame; on a 300 km-apogee ballistic track the field interpolation error is
+    2e-10 nT at 10 Hz and 1e-4 nT at 0.2 Hz, the position error a few nm) and then rotated
+    to ``eci`` with the exact ``M(t) = P^T R3(-GMST)`` of the stamp.  Queries may extend
+    :data:`EXTRAPOLATION_TOLERANCE_NS` (1 s) beyond the first and last position stamp (spline
+    extrapolation); further out they raise ``ValueError``.
+
+    Args:
+        pos_t_ns: stamps of the position samples [ns UTC], shape ``(N,)``, ``N >= 2``; they
+            are sorted, and samples with a repeated stamp are dropped (the first is kept).
+        lat_deg: WGS-84 geodetic latitude [deg], shape ``(N,)``.
+        lon_deg: longitude [deg], shape ``(N,)`` (may cross +-180 deg: interpolation is done
+            on ECEF vectors).
+        alt_m: ellipsoidal height [m], shape ``(N,)``.
+        epoch: IGRF coefficient epoch (naive ``datetime`` = UTC); default the first stamp.
+
+    Raises:
+        ValueError: fewer than two distinct stamps, mismatched shapes, non-finite positions,
+            or stamps outside 1900-01-01 .. 2030-12-31.
+    """
+
+    def __init__(
+        self,
+        pos_t_ns: ArrayLike,
+        lat_deg: ArrayLike,
+        lon_deg: ArrayLike,
+        alt_m: ArrayLike,
+        epoch: datetime | None = None,
+    ) -> None:
+        t = check_range(np.ravel(as_stamps(pos_t_ns)))
+        lat = np.ravel(np.asarray(lat_deg, dtype=np.float64))
+        lon = np.ravel(np.asarray(lon_deg, dtype=np.float64))
+        alt = np.ravel(np.asarray(alt_m, dtype=np.float64))
+        if not (t.shape == lat.shape == lon.shape == alt.shape):
+            raise ValueError(
+                f"position arrays differ in length: t {t.shape}, lat {lat.shape}, "
+                f"lon {lon.shape}, alt {alt.shape}"
+            )
+        if not (np.all(np.isfinite(lat)) and np.all(np.isfinite(lon)) and np.all(np.isfinite(alt))):
+            raise ValueError("position samples must be finite")
+        order = np.argsort(t, kind="stable")
+        t, lat, lon, alt = t[order], lat[order], lon[order], alt[order]
+        keep = np.concatenate([[True], np.diff(t) > 0]) if t.size else np.zeros(0, bool)
+        t, lat, lon, alt = t[keep], lat[keep], lon[keep], alt[keep]
+        if t.size < 2:
+            raise ValueError("ReferenceModel needs at least two position samples")
+        self.epoch: datetime = resolve_epoch(t, epoch)
+        self.t_ns: NDArray[np.int64] = t
+        self.t0_ns: int = int(t[0])
+        self.t1_ns: int = int(t[-1])
+        self.lat_deg, self.lon_deg, self.alt_m = lat, lon, alt
+        self.r_ecef: Array = geodetic_to_ecef(lat, lon, alt)
+        self.b_ecef: Array = igrf_ecef(t, lat, lon, alt, self.epoch)
+        x = self._sec(t)
+        self._r_spline = CubicSpline(x, self.r_ecef, axis=0)
+        self._b_spline = CubicSpline(x, self.b_ecef, axis=0)
+
+    def _sec(self, t: NDArray[np.int64]) -> Array:
+        return np.asarray((t - self.t0_ns) * 1e-9, dtype=np.float64)
+
+    def _check(self, t_ns: ArrayLike) -> NDArray[np.int64]:
+        t = check_range(t_ns)
+        lo, hi = self.t0_ns - EXTRAPOLATION_TOLERANCE_NS, self.t1_ns + EXTRAPOLATION_TOLERANCE_NS
+        if t.size and (t.min() < lo or t.max() > hi):
+            raise ValueError(
+                f"stamps {int(t.min())}..{int(t.max())} ns reach outside the position span "
+                f"{self.t0_ns}..{self.t1_ns} ns by more than the 1 s tolerance"
+            )
+        return t
+
+    def position_ecef(self, t_ns: ArrayLike) -> Array:
+        """Interpolated ECEF position [m], shape ``(..., 3)`` for stamps of shape ``(...)``."""
+        t = self._check(t_ns)
+        return np.asarray(self._r_spline(self._sec(t)))
+
+    def field_ecef(self, t_ns: ArrayLike) -> Array:
+        """Interpolated IGRF field in ECEF components [nT], shape ``(..., 3)``."""
+        t = self._check(t_ns)
+        return np.asarray(self._b_spline(self._sec(t)))
+
+    def position_eci(self, t_ns: ArrayLike) -> Array:
+        """Position in ``eci`` [m], ``r_eci = M(t) r_ecef(t)``, shape ``(..., 3)``.
+
+        Raises:
+            ValueError: stamps more than 1 s outside the position span.
+        """
+        t = self._check(t_ns)
+        return np.einsum("...ij,...j->...i", ecef_to_eci_matrix(t), self._r_spline(self._sec(t)))
+
+    def field_eci(self, t_ns: ArrayLike) -> Array:
+        """IGRF field in ``eci`` [nT], ``B_eci = M(t) B_ecef(t)``, shape ``(..., 3)``.
+
+        Raises:
+            ValueError: stamps more than 1 s outside the position span.
+        """
+        t = self._check(t_ns)
+        return np.einsum("...ij,...j->...i", ecef_to_eci_matrix(t), self._b_spline(self._sec(t)))
+
+    def sun_eci(self, t_ns: ArrayLike) -> Array:
+        """Unit sun vector in ``eci``, shape ``(..., 3)`` (see :func:`..sun.sun_eci`).
+
+        Raises:
+            ValueError: stamps more than 1 s outside the position span.
+        """
+        return sun_eci_direct(self._check(t_ns))
+
+    def sun_visible(self, t_ns: ArrayLike) -> NDArray[np.bool_]:
+        """Whether the sun is not occulted by the WGS-84 Earth, shape ``(...)``.
+
+        Uses the interpolated position and the Earth's mean pole of date in ``eci``
+        (``M(t)[:, 2]``) as the ellipsoid axis.
+
+        Raises:
+            ValueError: stamps more than 1 s outside the position span.
+        """
+        t = self._check(t_ns)
+        m = ecef_to_eci_matrix(t)
+        r = np.einsum("...ij,...j->...i", m, self._r_spline(self._sec(t)))
+        return sun_visible_direct(r, sun_eci_direct(t), m[..., :, 2])
