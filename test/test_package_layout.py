@@ -93,7 +93,8 @@ def test_colcon_install_layout(tmp_path: Path) -> None:
     assert Path(lines[0]) == prefix
     share = Path(lines[1])
     assert (share / "package.xml").is_file()
-    assert (share / "config" / "scenarios").is_dir()
+    for name in ("rich", "imef", "caper"):
+        assert (share / "config" / "scenarios" / f"{name}.yaml").is_file()
 
     # The installed command runs from the install space (not the source tree).
     site = next((prefix / "lib").glob("python3*/site-packages"))
@@ -109,15 +110,15 @@ def test_colcon_install_layout(tmp_path: Path) -> None:
 def test_pip_install_puts_command_on_path(tmp_path: Path) -> None:
     src = tmp_path / "src"
     _tracked_sources(src)
-    prefix = tmp_path / "prefix"
+    # --target installs beside (not over) the environment's own copy of the package.
+    prefix = tmp_path / "target"
     proc = subprocess.run(
         [sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation",
-         "--use-pep517", "--prefix", str(prefix), "-q", str(src)],
+         "--use-pep517", "--target", str(prefix), "-q", str(src)],
         env=_env(), capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-4000:]
     exe = prefix / "bin" / "rocket-ads"
     assert exe.is_file(), sorted(p.name for p in (prefix / "bin").iterdir())
-    assert not (prefix / "lib" / "rocket_ads").exists() or not any(
-        (prefix / "lib" / "rocket_ads").iterdir()
-    ), "pip install must not hide the command in lib/rocket_ads"
+    assert not (prefix / "lib" / "rocket_ads").exists(), "pip must not hide it in lib/rocket_ads"
+    assert (prefix / "share" / "rocket_ads" / "config" / "scenarios" / "imef.yaml").is_file()
