@@ -36,6 +36,6 @@ setup(
     description="Attitude reconstruction and in-flight calibration for spinning sounding rockets",
     license="Apache-2.0",
     tests_require=["pytest"],
-    python_requires=">=3.10",
+    python_requires=">=3.11",
     entry_points={"console_scripts": CONSOLE_SCRIPTS},
 )

@@ -1,0 +1,567 @@
+"""The postflight products of INTERFACES.md, written atomically into one folder.
+
+``write_products(solution, DIR)`` produces::
+
+    DIR/attitude.csv        t,qx,qy,qz,qw,sigma_x,sigma_y,sigma_z,wx,wy,wz (one row per gyro sample)
+    DIR/calibration.csv     name,estimate,sigma,unit,source[,truth]
+    DIR/summary.json        run facts, NIS figures, error statistics against the truth
+    DIR/solution/           rosbag2 (MCAP): ads/filtered/odometry, ads/smoothed/odometry,
+                            ads/calibration (rocket_ads/msg/Calibration, definition embedded)
+    DIR/attitude_error.png, calibration.png, innovations.png
+
+Everything is built in a hidden sibling folder ``.DIR.tmp-XXXX`` and renamed into place only
+when every product has been written; an existing ``DIR`` is replaced only then (moved aside,
+the new folder renamed in, the old one deleted).  On any error the temporary folder is removed
+and an existing ``DIR`` is left as it was.
+
+Odometry layout (both topics): ``header.frame_id = "eci"``, ``child_frame_id = "body"``,
+``pose.pose.orientation`` = attitude ``(x, y, z, w) = (q1, q2, q3, q4)``, ``pose.pose.position``
+= ECI position [m] (zeros when unknown).  ``pose.covariance`` is 6x6 row-major over
+``(x, y, z, rot_x, rot_y, rot_z)``: the position block is ``diag(pos_sigma^2)``, or
+``covariance[0] = -1`` when the position or its variance is unknown; the rotational block is
+the attitude-error covariance **in ECI axes**, ``A(q)^T P_att A(q)`` (``P_att`` in body axes,
+``A(q)`` ECI -> body, since ``da_eci = A^T da_body``).  ``twist.twist.angular`` = calibrated
+body rate [rad/s] (body axes, the child frame), ``twist.twist.linear`` = 0 with
+``twist.covariance[0] = -1`` (not estimated); the twist rotational block is
+``diag(sigma_w^2)``, or ``twist.covariance[21] = -1`` when the rate's sigma is unknown.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import time
+import uuid
+from collections.abc import Callable
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rocket_ads.attitude import attitude_matrix
+from rocket_ads.postflight.solution import PostflightSolution
+
+__all__ = [
+    "ATTITUDE_COLUMNS",
+    "CALIBRATION_COLUMNS",
+    "CALIBRATION_MSGTYPE",
+    "TOPIC_FILTERED",
+    "TOPIC_SMOOTHED",
+    "TOPIC_CALIBRATION",
+    "write_products",
+    "write_attitude_csv",
+    "write_calibration_csv",
+    "write_summary",
+    "build_summary",
+    "write_solution_bag",
+    "solution_typestore",
+    "odometry_covariances",
+    "format_stamp",
+]
+
+ATTITUDE_COLUMNS = ("t", "qx", "qy", "qz", "qw", "sigma_x", "sigma_y", "sigma_z", "wx", "wy", "wz")
+CALIBRATION_COLUMNS = ("name", "estimate", "sigma", "unit", "source")
+CALIBRATION_MSGTYPE = "rocket_ads/msg/Calibration"
+ODOMETRY_MSGTYPE = "nav_msgs/msg/Odometry"
+TOPIC_FILTERED = "ads/filtered/odometry"
+TOPIC_SMOOTHED = "ads/smoothed/odometry"
+TOPIC_CALIBRATION = "ads/calibration"
+
+Progress = Callable[[float], None]
+F64 = NDArray[np.float64]
+_NS = 1_000_000_000
+_INT32_MAX = 2**31 - 1
+
+
+# ---------------------------------------------------------------------------- helpers
+def format_stamp(t_ns: int) -> str:
+    """UTC epoch seconds with full ns precision from an int64 stamp: ``"sec.nnnnnnnnn"``.
+
+    Integer arithmetic only (a float64 cannot hold 1.7e18 ns exactly); negative stamps get a
+    leading ``-`` on the magnitude.
+    """
+    t = int(t_ns)
+    sign = "-" if t < 0 else ""
+    s, ns = divmod(abs(t), _NS)
+    return f"{sign}{s}.{ns:09d}"
+
+
+def _iso(t_ns: int) -> str:
+    s, ns = divmod(int(t_ns), _NS)
+    d = datetime.fromtimestamp(s, tz=UTC)
+    return d.strftime("%Y-%m-%dT%H:%M:%S") + f".{ns:09d}Z"
+
+
+def _g(x: float) -> str:
+    return "%.17g" % x  # noqa: UP031 - printf-style is the documented format
+
+
+def _jsonable(x: Any) -> Any:
+    """Plain-JSON version of ``x``: numpy -> Python, non-finite floats -> ``None``."""
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (np.bool_, bool)):
+        return bool(x)
+    if isinstance(x, (np.integer, int)):
+        return int(x)
+    if isinstance(x, (np.floating, float)):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    if isinstance(x, (str, type(None))):
+        return x
+    if isinstance(x, Path):
+        return str(x)
+    return str(x)
+
+
+class _Stages:
+    """Maps the progress of consecutive stages (with weights) onto one ``[0, 1]`` callback."""
+
+    def __init__(self, progress: Progress | None, weights: dict[str, float]) -> None:
+        self.progress = progress
+        total = sum(weights.values())
+        self.start: dict[str, float] = {}
+        self.width: dict[str, float] = {}
+        acc = 0.0
+        for k, w in weights.items():
+            self.start[k] = acc / total
+            self.width[k] = w / total
+            acc += w
+
+    def sub(self, stage: str) -> Progress:
+        def cb(frac: float) -> None:
+            if self.progress is not None:
+                f = min(max(float(frac), 0.0), 1.0)
+                self.progress(self.start[stage] + self.width[stage] * f)
+
+        return cb
+
+
+# ---------------------------------------------------------------------------- CSV
+def write_attitude_csv(solution: PostflightSolution, path: Path) -> None:
+    """``attitude.csv``: one row per gyro sample of the **smoothed** solution.
+
+    Columns ``t,qx,qy,qz,qw,sigma_x,sigma_y,sigma_z,wx,wy,wz``: ``t`` UTC epoch seconds printed
+    exactly from the int64 stamp (``sec.nnnnnnnnn``), the attitude (paper ``q1..q4`` = ROS
+    ``x,y,z,w``), the 1-sigma attitude error about the body axes [rad] and the calibrated body
+    rate [rad/s], each ``%.17g`` (round-trips float64 exactly).
+    """
+    vals = np.concatenate([solution.q_smooth, solution.sigma_smooth, solution.w_smooth], axis=1)
+    row_fmt = ",".join(["%.17g"] * vals.shape[1])
+    with open(path, "w", encoding="utf-8", newline="\n") as fh:
+        fh.write(",".join(ATTITUDE_COLUMNS) + "\n")
+        lines = [
+            format_stamp(t) + "," + (row_fmt % tuple(r)) + "\n"
+            for t, r in zip(solution.t_ns.tolist(), vals.tolist())
+        ]
+        fh.writelines(lines)
+
+
+def write_calibration_csv(solution: PostflightSolution, path: Path) -> None:
+    """``calibration.csv``: ``name,estimate,sigma,unit,source[,truth]``.
+
+    26 rows with ``source=filter`` (the last entry of the filter history, when there is one),
+    then 26 with ``source=smoother``; values in internal units (the ``unit`` column), ``truth``
+    appended when the true calibration is known.
+    """
+    cols = list(CALIBRATION_COLUMNS)
+    truth = solution.truth_cal
+    if truth is not None:
+        cols.append("truth")
+    rows: list[list[str]] = []
+    blocks: list[tuple[str, F64, F64]] = []
+    if solution.cal_filt.shape[0]:
+        blocks.append(("filter", solution.cal_filt[-1], solution.cal_filt_sigma[-1]))
+    blocks.append(("smoother", solution.cal_smooth, solution.cal_smooth_sigma))
+    for source, est, sig in blocks:
+        for i, name in enumerate(solution.cal_names):
+            r = [name, _g(est[i]), _g(sig[i]), solution.cal_units[i], source]
+            if truth is not None:
+                r.append(_g(truth[i]))
+            rows.append(r)
+    with open(path, "w", encoding="utf-8", newline="\n") as fh:
+        fh.write(",".join(cols) + "\n")
+        fh.writelines(",".join(r) + "\n" for r in rows)
+
+
+# ---------------------------------------------------------------------------- summary
+def build_summary(solution: PostflightSolution) -> dict[str, Any]:
+    """The content of ``summary.json`` (plain JSON types, non-finite numbers as ``null``).
+
+    Keys: ``run`` (``solution.meta``), ``samples`` (counts, first/last stamps, duration),
+    ``nis`` (:meth:`PostflightSolution.nis_stats`), ``error_statistics`` (from
+    ``meta["first_sun_t_ns"] + 5 s`` when given, else the whole flight; ``null`` without
+    truth), ``error_statistics_all`` (whole flight), ``calibration`` (names, units, filter end
+    and smoother values with sigmas, constancy, truth) and ``calibration_errors``.
+    """
+    s = solution
+    first_sun = s.meta.get("first_sun_t_ns")
+    from_t = None if first_sun is None else int(first_sun) + 5 * _NS
+    cal: dict[str, Any] = {
+        "names": list(s.cal_names),
+        "units": list(s.cal_units),
+        "smoother": s.cal_smooth,
+        "smoother_sigma": s.cal_smooth_sigma,
+        "filter_end": s.cal_filt[-1] if s.cal_filt.shape[0] else None,
+        "filter_end_sigma": s.cal_filt_sigma[-1] if s.cal_filt.shape[0] else None,
+        "filter_end_t_ns": int(s.cal_filt_t_ns[-1]) if s.cal_filt.shape[0] else None,
+        "constancy": s.cal_constancy,
+        "truth": s.truth_cal,
+    }
+    t0, t1 = int(s.t_ns[0]), int(s.t_ns[-1])
+    summary = {
+        "format": "rocket_ads postflight summary",
+        "version": 1,
+        "run": s.meta,
+        "samples": {
+            "n_gyro": s.n,
+            "t_start_ns": t0,
+            "t_end_ns": t1,
+            "t_start_utc": _iso(t0),
+            "t_end_utc": _iso(t1),
+            "duration_s": (t1 - t0) * 1e-9,
+            "n_tam_innovations": int(s.tam_t_ns.size),
+            "n_dss_innovations": int(s.dss_t_ns.size),
+            "n_calibration_history": int(s.cal_filt_t_ns.size),
+            "has_truth": s.has_truth,
+        },
+        "nis": s.nis_stats(),
+        "error_statistics": s.error_stats(from_t),
+        "error_statistics_all": s.error_stats(None),
+        "calibration": cal,
+        "calibration_errors": s.calibration_errors(),
+    }
+    return dict(_jsonable(summary))
+
+
+def write_summary(
+    solution: PostflightSolution, path: Path, extra: dict[str, Any] | None = None
+) -> None:
+    """Write :func:`build_summary` (plus ``extra`` top-level keys) as strict JSON."""
+    summary = build_summary(solution)
+    if extra:
+        summary.update(_jsonable(extra))
+    with open(path, "w", encoding="utf-8") as fh:
+        json.dump(summary, fh, indent=2, allow_nan=False)
+        fh.write("\n")
+
+
+# ---------------------------------------------------------------------------- bag
+def solution_typestore() -> Any:
+    """The project's typestore (ROS 2 Jazzy + ``rocket_ads/msg/*``, :func:`bag_io.typestore`)."""
+    from rocket_ads import bag_io
+
+    ts = bag_io.typestore()
+    if CALIBRATION_MSGTYPE not in ts.types:  # pragma: no cover - msg file missing
+        raise RuntimeError(f"{CALIBRATION_MSGTYPE} not registered: rocket_ads/msg/Calibration.msg")
+    return ts
+
+
+def odometry_covariances(
+    q: F64,
+    P_att_body: F64,
+    sigma_w: F64 | None,
+    pos_sigma: F64 | None,
+) -> tuple[F64, F64]:
+    """6x6 pose and twist covariances of the Odometry messages, ``(N, 6, 6)`` each.
+
+    Pose: ``[0:3, 0:3] = diag(pos_sigma^2)`` or ``[0, 0] = -1`` (unknown);
+    ``[3:6, 3:6] = A(q)^T P_att_body A(q)`` (attitude error in ECI axes).
+    Twist: ``[0, 0] = -1`` (linear velocity not estimated); ``[3:6, 3:6] = diag(sigma_w^2)``
+    or ``[3, 3] = -1`` (unknown).
+
+    Args:
+        q: attitude ``(N, 4)``; ``P_att_body``: attitude-error covariance, body axes,
+            ``(N, 3, 3)`` [rad^2]; ``sigma_w``: rate 1-sigma ``(N, 3)`` [rad/s] or ``None``;
+            ``pos_sigma``: ECI position 1-sigma ``(N, 3)`` [m] or ``None``.
+    """
+    n = q.shape[0]
+    a = attitude_matrix(q)
+    p_eci = np.einsum("nji,njk,nkl->nil", a, P_att_body, a)
+    p_eci = 0.5 * (p_eci + np.swapaxes(p_eci, -1, -2))
+    idx = np.arange(3)
+    pose = np.zeros((n, 6, 6))
+    if pos_sigma is None:
+        pose[:, 0, 0] = -1.0
+    else:
+        pose[:, idx, idx] = pos_sigma * pos_sigma
+    pose[:, 3:, 3:] = p_eci
+    twist = np.zeros((n, 6, 6))
+    twist[:, 0, 0] = -1.0
+    if sigma_w is None:
+        twist[:, 3, 3] = -1.0
+    else:
+        twist[:, 3 + idx, 3 + idx] = sigma_w * sigma_w
+    return pose, twist
+
+
+def _odometry_template(ts: Any) -> bytes:
+    """CDR of an all-zero Odometry with the fixed frame ids (the layout the batch fills)."""
+    t = ts.types
+    msg = t[ODOMETRY_MSGTYPE](
+        header=t["std_msgs/msg/Header"](
+            stamp=t["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id="eci"
+        ),
+        child_frame_id="body",
+        pose=t["geometry_msgs/msg/PoseWithCovariance"](
+            pose=t["geometry_msgs/msg/Pose"](
+                position=t["geometry_msgs/msg/Point"](x=0.0, y=0.0, z=0.0),
+                orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=0.0),
+            ),
+            covariance=np.zeros(36),
+        ),
+        twist=t["geometry_msgs/msg/TwistWithCovariance"](
+            twist=t["geometry_msgs/msg/Twist"](
+                linear=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+                angular=t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+            ),
+            covariance=np.zeros(36),
+        ),
+    )
+    return bytes(ts.serialize_cdr(msg, ODOMETRY_MSGTYPE))
+
+
+_ODOM_DOUBLES = 3 + 4 + 36 + 3 + 3 + 36  # position, orientation, pose cov, linear, angular, cov
+
+
+def odometry_cdr_batch(
+    ts: Any,
+    t_ns: NDArray[np.int64],
+    q: F64,
+    w: F64,
+    pos: F64 | None,
+    pose_cov: F64,
+    twist_cov: F64,
+) -> NDArray[np.uint8]:
+    """CDR payloads of ``N`` Odometry messages at once, ``(N, L)`` uint8.
+
+    With the frame ids fixed, the little-endian CDR of ``nav_msgs/Odometry`` is a fixed-size
+    record: 4-byte encapsulation header, ``int32 sec, uint32 nanosec`` at bytes 4..12, the two
+    strings, then (8-aligned) the 85 float64 of pose, pose covariance, twist and twist
+    covariance as the record's tail.  The template comes from the typestore's serializer; the
+    stamps and doubles are written into copies of it (about 50x faster than serialising each
+    message; the tests compare against ``serialize_cdr``).
+    """
+    tmpl = np.frombuffer(_odometry_template(ts), dtype=np.uint8)
+    if tmpl[1] != 1:  # CDR_LE
+        raise RuntimeError("unexpected CDR encapsulation (expected little-endian)")
+    n = t_ns.shape[0]
+    sec, nsec = np.divmod(t_ns.astype(np.int64), _NS)
+    if sec.size and (sec.min() < -(2**31) or sec.max() > _INT32_MAX):
+        raise ValueError("stamps outside the int32 seconds range of builtin_interfaces/Time")
+    out = np.tile(tmpl, (n, 1))
+    out[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(n, 4)
+    out[:, 8:12] = nsec.astype("<u4").view(np.uint8).reshape(n, 4)
+    d = np.zeros((n, _ODOM_DOUBLES), dtype="<f8")
+    if pos is not None:
+        d[:, 0:3] = pos
+    d[:, 3:7] = q
+    d[:, 7:43] = pose_cov.reshape(n, 36)
+    d[:, 46:49] = w
+    d[:, 49:85] = twist_cov.reshape(n, 36)
+    off = tmpl.size - 8 * _ODOM_DOUBLES
+    out[:, off:] = d.view(np.uint8).reshape(n, 8 * _ODOM_DOUBLES)
+    return out
+
+
+def _stored(topic: str) -> str:
+    """Topic name as stored in the bag: absolute, like ``ros2 bag record`` and ``bag_io``."""
+    return "/" + topic.lstrip("/")
+
+
+def _calibration_msg(ts: Any, t_ns: int, s: PostflightSolution, v: F64, sig: F64, src: str):
+    t = ts.types
+    sec, nsec = divmod(int(t_ns), _NS)
+    return t[CALIBRATION_MSGTYPE](
+        header=t["std_msgs/msg/Header"](
+            stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id="body"
+        ),
+        names=list(s.cal_names),
+        values=np.asarray(v, dtype=np.float64),
+        sigmas=np.asarray(sig, dtype=np.float64),
+        units=list(s.cal_units),
+        source=src,
+    )
+
+
+def write_solution_bag(
+    solution: PostflightSolution,
+    path: Path,
+    *,
+    storage: str = "mcap",
+    progress: Progress | None = None,
+) -> dict[str, int]:
+    """Write the solution bag (see the module docstring for the message layout).
+
+    Topics: ``ads/filtered/odometry`` and ``ads/smoothed/odometry`` (one message per gyro
+    sample), ``ads/calibration`` (the filter history with ``source="filter"`` and one final
+    message with the smoothed values, ``source="smoother"``, stamped at the last sample).
+    Topics are stored with a leading ``/`` (``/ads/filtered/odometry``, as ``ros2 bag record``
+    names them).  Messages are written in stamp order; bag log time = ``header.stamp``.  Written
+    through :class:`rocket_ads.bag_io.BagWriter`, which embeds the full message definitions
+    (the custom Calibration one included).
+
+    Args:
+        path: the bag directory (must not exist).
+        storage: ``"mcap"`` or ``"sqlite3"``.
+
+    Returns:
+        Message counts per topic.
+    """
+    from rocket_ads.bag_io import BagWriter
+
+    if storage not in ("mcap", "sqlite3"):
+        raise ValueError(f"bag storage must be 'mcap' or 'sqlite3', got {storage!r}")
+    s = solution
+    ts = solution_typestore()
+    payloads: list[NDArray[np.uint8]] = []
+    for which, q, w, sw in (
+        ("filter", s.q_filt, s.w_filt, s.sigma_w_filt),
+        ("smoother", s.q_smooth, s.w_smooth, s.sigma_w_smooth),
+    ):
+        pose_cov, twist_cov = odometry_covariances(q, s.P_att(which), sw, s.pos_sigma)
+        payloads.append(odometry_cdr_batch(ts, s.t_ns, q, w, s.pos_eci, pose_cov, twist_cov))
+
+    cal_msgs = [
+        bytes(ts.serialize_cdr(
+            _calibration_msg(ts, int(t), s, s.cal_filt[i], s.cal_filt_sigma[i], "filter"),
+            CALIBRATION_MSGTYPE,
+        ))
+        for i, t in enumerate(s.cal_filt_t_ns)
+    ]  # fmt: skip
+    t_end = int(max(s.t_ns[-1], s.cal_filt_t_ns[-1] if s.cal_filt_t_ns.size else s.t_ns[-1]))
+    cal_msgs.append(
+        bytes(ts.serialize_cdr(
+            _calibration_msg(ts, t_end, s, s.cal_smooth, s.cal_smooth_sigma, "smoother"),
+            CALIBRATION_MSGTYPE,
+        ))
+    )  # fmt: skip
+    cal_t = np.concatenate([s.cal_filt_t_ns, [t_end]]).astype(np.int64)
+
+    # merge the three streams in stamp order (ties: filtered, smoothed, calibration)
+    n = s.n
+    stamps = np.concatenate([s.t_ns, s.t_ns, cal_t])
+    stream = np.concatenate([np.zeros(n, np.int8), np.ones(n, np.int8), np.full(cal_t.size, 2)])
+    index = np.concatenate([np.arange(n), np.arange(n), np.arange(cal_t.size)])
+    order = np.lexsort((stream, stamps))
+    total = order.size
+    step = max(1, total // 50)
+    topics = [_stored(TOPIC_FILTERED), _stored(TOPIC_SMOOTHED), _stored(TOPIC_CALIBRATION)]
+    with BagWriter(path, storage=storage, typestore=ts) as writer:
+        writer.add_topic(topics[0], ODOMETRY_MSGTYPE)
+        writer.add_topic(topics[1], ODOMETRY_MSGTYPE)
+        writer.add_topic(topics[2], CALIBRATION_MSGTYPE)
+        for j, k in enumerate(order.tolist()):
+            st, i = int(stream[k]), int(index[k])
+            data = cal_msgs[i] if st == 2 else payloads[st][i].tobytes()
+            writer.write_raw(topics[st], int(stamps[k]), data)
+            if progress is not None and j % step == 0:
+                progress(j / total)
+    if progress is not None:
+        progress(1.0)
+    return {TOPIC_FILTERED: n, TOPIC_SMOOTHED: n, TOPIC_CALIBRATION: int(cal_t.size)}
+
+
+# ---------------------------------------------------------------------------- the folder
+def _make_tmp_dir(out_dir: Path) -> Path:
+    """Create ``out_dir.parent / ".NAME.tmp-XXXXXXXX"`` (``os.mkdir``: honours the umask,
+    unlike ``tempfile.mkdtemp``'s 0700, so the renamed products keep normal permissions)."""
+    for _ in range(100):
+        tmp = out_dir.parent / f".{out_dir.name}.tmp-{uuid.uuid4().hex[:8]}"
+        try:
+            os.mkdir(tmp)
+        except FileExistsError:
+            continue
+        return tmp
+    raise FileExistsError(f"could not create a temporary folder next to {out_dir}")
+
+
+def _replace_dir(tmp: Path, out_dir: Path) -> None:
+    """Rename ``tmp`` to ``out_dir``; an existing ``out_dir`` is moved aside first and deleted
+    only after the new one is in place (restored if the rename fails)."""
+    if not out_dir.exists():
+        os.rename(tmp, out_dir)
+        return
+    old = out_dir.parent / f".{out_dir.name}.old-{uuid.uuid4().hex[:8]}"
+    os.rename(out_dir, old)
+    try:
+        os.rename(tmp, out_dir)
+    except BaseException:
+        os.rename(old, out_dir)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def write_products(
+    solution: PostflightSolution,
+    out_dir: str | os.PathLike[str],
+    *,
+    bag_storage: str = "mcap",
+    plots: bool = True,
+    progress: Progress | None = None,
+) -> Path:
+    """Write every postflight product into ``out_dir``, atomically.
+
+    Args:
+        solution: the processed flight.
+        out_dir: the products folder (created, or replaced as a whole on success).
+        bag_storage: ``"mcap"`` (default) or ``"sqlite3"`` for ``solution/``.
+        plots: also render the PNG plots (:mod:`rocket_ads.postflight.plots`).
+        progress: optional callback receiving the completed fraction in ``[0, 1]``.
+
+    Returns:
+        The products folder.
+
+    Raises:
+        NotADirectoryError: ``out_dir`` exists and is not a folder.
+        Exception: whatever failed while writing; ``out_dir`` is then untouched and no
+            temporary folder is left behind.
+    """
+    out = Path(out_dir).absolute()
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"{out} exists and is not a directory")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    stages = _Stages(progress, {"csv": 1.0, "bag": 4.0, "plots": 3.0 if plots else 0.0})
+    tmp = _make_tmp_dir(out)
+    t_start = time.perf_counter()
+    try:
+        write_attitude_csv(solution, tmp / "attitude.csv")
+        write_calibration_csv(solution, tmp / "calibration.csv")
+        stages.sub("csv")(1.0)
+        counts = write_solution_bag(
+            solution, tmp / "solution", storage=bag_storage, progress=stages.sub("bag")
+        )
+        pngs: list[str] = []
+        if plots:
+            from rocket_ads.postflight import plots as plotting
+
+            pngs = [p.name for p in plotting.write_plots(solution, tmp, stages.sub("plots"))]
+        files = sorted(p.name for p in tmp.iterdir()) + ["summary.json"]
+        write_summary(
+            solution,
+            tmp / "summary.json",
+            extra={
+                "products": {
+                    "files": sorted(files),
+                    "bag_storage": bag_storage,
+                    "bag_messages": counts,
+                    "plots": pngs,
+                    "write_time_s": time.perf_counter() - t_start,
+                }
+            },
+        )
+        _replace_dir(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if progress is not None:
+        progress(1.0)
+    return out

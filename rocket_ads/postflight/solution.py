@@ -1,0 +1,431 @@
+"""The postflight solution: plain arrays of one processed flight, ready for the products writer.
+
+The lead wires the forward filter (``FilterResult``) and the RTS smoother (``SmootherResult``)
+into this container; :func:`rocket_ads.postflight.products.write_products` turns it into the
+products of INTERFACES.md ("Postflight products").  Nothing here depends on the estimator's
+internals.
+
+Conventions (docs/ARCHITECTURE.md): stamps are int64 ns UTC; quaternions are the paper's
+``[q1, q2, q3, q4]`` (scalar last, = ROS ``x, y, z, w``) of the body attitude in ECI, with
+``A(q)`` mapping ECI -> body; attitude errors ``da`` are small rotation vectors in **body axes**
+(``q_true = dq(da) (x) q_est``, MODEL.md section 1); internal units rad, rad/s, nT, px.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.stats import chi2
+
+from rocket_ads.attitude import error_angle, error_vector
+from rocket_ads.estimation.state import CAL_NAMES, CAL_UNITS, N_CAL
+
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+B8 = NDArray[np.bool_]
+
+__all__ = ["PostflightSolution", "calibration_constancy", "windowed_mean", "nis_bounds"]
+
+_RAD2DEG = 180.0 / np.pi
+
+
+def _f64(name: str, a: Any, shape: tuple[int | None, ...]) -> F64:
+    arr = np.asarray(a, dtype=np.float64)
+    _check_shape(name, arr, shape)
+    return arr
+
+
+def _i64(name: str, a: Any, shape: tuple[int | None, ...]) -> I64:
+    arr = np.asarray(a)
+    if arr.size and not np.issubdtype(arr.dtype, np.integer):
+        raise ValueError(f"{name}: stamps must be int64 nanoseconds, got dtype {arr.dtype}")
+    arr = arr.astype(np.int64)
+    _check_shape(name, arr, shape)
+    return arr
+
+
+def _check_shape(name: str, arr: np.ndarray, shape: tuple[int | None, ...]) -> None:
+    ok = arr.ndim == len(shape) and all(s is None or s == d for s, d in zip(shape, arr.shape))
+    if not ok:
+        want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+        raise ValueError(f"{name}: expected shape {want}, got {arr.shape}")
+
+
+def _check_increasing(name: str, t: I64) -> None:
+    if t.size > 1 and np.any(np.diff(t) <= 0):
+        k = int(np.argmax(np.diff(t) <= 0))
+        raise ValueError(f"{name}: stamps must increase strictly (index {k + 1}: {t[k + 1]} ns)")
+
+
+def calibration_constancy(cal_hist: Any, cal_ref: Any, sigma: Any) -> F64:
+    """How constant a smoothed calibration history is: ``max_k |c_k - c_ref| / sigma``.
+
+    Args:
+        cal_hist: smoothed calibration at the solution samples, shape ``(K, 26)``.
+        cal_ref: the reported smoothed calibration, shape ``(26,)``.
+        sigma: its 1-sigma, shape ``(26,)`` (same units).
+
+    Returns:
+        The maximum deviation in units of sigma per parameter, shape ``(26,)``; values well
+        below 1 mean the smoother's calibration is constant over the flight.
+    """
+    h = np.asarray(cal_hist, dtype=np.float64)
+    ref = np.asarray(cal_ref, dtype=np.float64)
+    s = np.asarray(sigma, dtype=np.float64)
+    return np.asarray(np.max(np.abs(h - ref), axis=0) / s, dtype=np.float64)
+
+
+def windowed_mean(x: Any, window: int) -> F64:
+    """Trailing moving average over ``window`` samples (shorter at the start), shape of ``x``.
+
+    ``m_k = mean(x[max(0, k - window + 1) : k + 1])``.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    if x.size == 0:
+        return x.copy()
+    c = np.concatenate([[0.0], np.cumsum(x)])
+    k = np.arange(1, x.size + 1)
+    lo = np.maximum(0, k - window)
+    return np.asarray((c[k] - c[lo]) / (k - lo), dtype=np.float64)
+
+
+def nis_bounds(n: Any, dof: int, level: float = 0.95) -> tuple[F64, F64]:
+    """Two-sided chi-square bounds of the average of ``n`` NIS values with ``dof`` each.
+
+    ``n * mean(NIS) ~ chi2(n * dof)``, so the bounds of the mean are
+    ``chi2.ppf((1 -/+ level) / 2, n dof) / n`` (Bar-Shalom).  ``n`` may be an array.
+    """
+    n_arr = np.maximum(np.asarray(n, dtype=np.float64), 1.0)
+    a = 0.5 * (1.0 - level)
+    lo = chi2.ppf(a, n_arr * dof) / n_arr
+    hi = chi2.ppf(1.0 - a, n_arr * dof) / n_arr
+    return np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+
+
+def _none_if_nan(x: float) -> float | None:
+    return None if not np.isfinite(x) else float(x)
+
+
+@dataclass
+class PostflightSolution:
+    """All arrays of one processed flight (filter, smoother, innovations, truth).
+
+    ``N`` is the number of gyro samples in the solution, ``M`` the length of the decimated
+    filter calibration history, ``Kt`` / ``Kd`` the number of TAM / DSS innovations.
+
+    Attributes:
+        t_ns: UTC stamps of the gyro samples [int64 ns], ``(N,)``, strictly increasing.
+        q_filt: forward-filter attitude (paper ``[q1..q4]`` = ROS ``x,y,z,w``), ``(N, 4)``.
+        sigma_filt: filter 1-sigma attitude error about the body axes [rad], ``(N, 3)``.
+        q_smooth: smoothed attitude, ``(N, 4)``.
+        sigma_smooth: smoothed 1-sigma attitude error about the body axes [rad], ``(N, 3)``.
+        w_filt: filter calibrated body rate ``w_hat`` [rad/s], ``(N, 3)``.
+        w_smooth: smoothed calibrated body rate [rad/s], ``(N, 3)``.
+        cal_filt_t_ns: stamps of the filter calibration history [int64 ns], ``(M,)``; its last
+            entry is taken as "the filter's end".
+        cal_filt: filter calibration estimates, state order, internal units, ``(M, 26)``.
+        cal_filt_sigma: their 1-sigma, ``(M, 26)``.
+        cal_smooth: smoothed calibration, ``(26,)``.
+        cal_smooth_sigma: its 1-sigma, ``(26,)``.
+        P_att_filt: filter attitude-error covariance, body axes [rad^2], ``(N, 3, 3)`` or
+            ``None`` (then ``diag(sigma_filt^2)`` is used).
+        P_att_smooth: smoothed attitude-error covariance [rad^2], ``(N, 3, 3)`` or ``None``.
+        sigma_w_filt: 1-sigma of ``w_filt`` [rad/s], ``(N, 3)`` or ``None``.
+        sigma_w_smooth: 1-sigma of ``w_smooth`` [rad/s], ``(N, 3)`` or ``None``.
+        pos_eci: ECI (J2000) position of the rocket [m], ``(N, 3)`` or ``None``.
+        pos_sigma: 1-sigma of ``pos_eci`` per ECI axis [m], ``(N, 3)`` or ``None``.
+        cal_names: the 26 calibration names (``rocket_ads.estimation.state.CAL_NAMES``).
+        cal_units: their units (``CAL_UNITS``).
+        cal_constancy: max deviation / sigma of the smoothed calibration over the flight,
+            ``(26,)`` (see :func:`calibration_constancy`) or ``None``.
+        tam_t_ns: TAM innovation stamps ``(Kt,)``; ``tam_nu`` innovations [nT] ``(Kt, 3)``;
+            ``tam_S`` innovation covariances [nT^2] ``(Kt, 3, 3)``; ``tam_accepted`` ``(Kt,)``
+            (False: rejected by the gate, not used in the update).
+        dss_t_ns: DSS innovation stamps ``(Kd,)``; ``dss_nu`` [px] ``(Kd,)``; ``dss_S``
+            [px^2] ``(Kd,)``; ``dss_accepted`` ``(Kd,)``.
+        meta: run facts, JSON-serialisable (inputs, counts, rejections, initialisation time
+            and residual, re-initialisations, run times, ``first_sun_t_ns``, ...).
+        truth_t_ns: stamps of the truth attitude ``(Nt,)`` (usually ``t_ns``) or ``None``.
+        truth_q: true attitude ``(Nt, 4)`` or ``None``.
+        truth_cal: true calibration ``(26,)`` or ``None``.
+    """
+
+    t_ns: I64
+    q_filt: F64
+    sigma_filt: F64
+    q_smooth: F64
+    sigma_smooth: F64
+    w_filt: F64
+    w_smooth: F64
+    cal_filt_t_ns: I64
+    cal_filt: F64
+    cal_filt_sigma: F64
+    cal_smooth: F64
+    cal_smooth_sigma: F64
+    P_att_filt: F64 | None = None
+    P_att_smooth: F64 | None = None
+    sigma_w_filt: F64 | None = None
+    sigma_w_smooth: F64 | None = None
+    pos_eci: F64 | None = None
+    pos_sigma: F64 | None = None
+    cal_names: tuple[str, ...] = CAL_NAMES
+    cal_units: tuple[str, ...] = CAL_UNITS
+    cal_constancy: F64 | None = None
+    tam_t_ns: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    tam_nu: F64 = field(default_factory=lambda: np.zeros((0, 3)))
+    tam_S: F64 = field(default_factory=lambda: np.zeros((0, 3, 3)))
+    tam_accepted: B8 | None = None
+    dss_t_ns: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    dss_nu: F64 = field(default_factory=lambda: np.zeros(0))
+    dss_S: F64 = field(default_factory=lambda: np.zeros(0))
+    dss_accepted: B8 | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+    truth_t_ns: I64 | None = None
+    truth_q: F64 | None = None
+    truth_cal: F64 | None = None
+
+    def __post_init__(self) -> None:
+        self.t_ns = _i64("t_ns", self.t_ns, (None,))
+        n = self.t_ns.shape[0]
+        if n == 0:
+            raise ValueError("t_ns: the solution has no samples")
+        _check_increasing("t_ns", self.t_ns)
+        self.q_filt = _f64("q_filt", self.q_filt, (n, 4))
+        self.q_smooth = _f64("q_smooth", self.q_smooth, (n, 4))
+        for name in ("sigma_filt", "sigma_smooth", "w_filt", "w_smooth"):
+            setattr(self, name, _f64(name, getattr(self, name), (n, 3)))
+        for name in ("sigma_w_filt", "sigma_w_smooth", "pos_eci", "pos_sigma"):
+            if getattr(self, name) is not None:
+                setattr(self, name, _f64(name, getattr(self, name), (n, 3)))
+        for name in ("P_att_filt", "P_att_smooth"):
+            if getattr(self, name) is not None:
+                setattr(self, name, _f64(name, getattr(self, name), (n, 3, 3)))
+        if self.pos_sigma is not None and self.pos_eci is None:
+            raise ValueError("pos_sigma given without pos_eci")
+
+        self.cal_names = tuple(str(s) for s in self.cal_names)
+        self.cal_units = tuple(str(s) for s in self.cal_units)
+        if len(self.cal_names) != N_CAL or len(self.cal_units) != N_CAL:
+            raise ValueError(f"cal_names/cal_units: expected {N_CAL} entries")
+        self.cal_filt_t_ns = _i64("cal_filt_t_ns", self.cal_filt_t_ns, (None,))
+        _check_increasing("cal_filt_t_ns", self.cal_filt_t_ns)
+        m = self.cal_filt_t_ns.shape[0]
+        self.cal_filt = _f64("cal_filt", self.cal_filt, (m, N_CAL))
+        self.cal_filt_sigma = _f64("cal_filt_sigma", self.cal_filt_sigma, (m, N_CAL))
+        self.cal_smooth = _f64("cal_smooth", self.cal_smooth, (N_CAL,))
+        self.cal_smooth_sigma = _f64("cal_smooth_sigma", self.cal_smooth_sigma, (N_CAL,))
+        if self.cal_constancy is not None:
+            self.cal_constancy = _f64("cal_constancy", self.cal_constancy, (N_CAL,))
+
+        self.tam_t_ns = _i64("tam_t_ns", self.tam_t_ns, (None,))
+        kt = self.tam_t_ns.shape[0]
+        self.tam_nu = _f64("tam_nu", self.tam_nu, (kt, 3))
+        self.tam_S = _f64("tam_S", self.tam_S, (kt, 3, 3))
+        self.tam_accepted = (
+            np.ones(kt, dtype=bool)
+            if self.tam_accepted is None
+            else np.asarray(self.tam_accepted, dtype=bool)
+        )
+        _check_shape("tam_accepted", self.tam_accepted, (kt,))
+        self.dss_t_ns = _i64("dss_t_ns", self.dss_t_ns, (None,))
+        kd = self.dss_t_ns.shape[0]
+        self.dss_nu = _f64("dss_nu", self.dss_nu, (kd,))
+        self.dss_S = _f64("dss_S", self.dss_S, (kd,))
+        self.dss_accepted = (
+            np.ones(kd, dtype=bool)
+            if self.dss_accepted is None
+            else np.asarray(self.dss_accepted, dtype=bool)
+        )
+        _check_shape("dss_accepted", self.dss_accepted, (kd,))
+
+        self.meta = dict(self.meta)
+        if (self.truth_q is None) != (self.truth_t_ns is None):
+            raise ValueError("truth_t_ns and truth_q must be given together")
+        if self.truth_t_ns is not None:
+            self.truth_t_ns = _i64("truth_t_ns", self.truth_t_ns, (None,))
+            _check_increasing("truth_t_ns", self.truth_t_ns)
+            self.truth_q = _f64("truth_q", self.truth_q, (self.truth_t_ns.shape[0], 4))
+        if self.truth_cal is not None:
+            self.truth_cal = _f64("truth_cal", self.truth_cal, (N_CAL,))
+
+    # ------------------------------------------------------------------ basic facts
+    @property
+    def n(self) -> int:
+        """Number of gyro samples ``N``."""
+        return int(self.t_ns.shape[0])
+
+    @property
+    def has_truth(self) -> bool:
+        """True when a truth attitude is attached."""
+        return self.truth_q is not None
+
+    def seconds(self, t_ns: Any | None = None) -> F64:
+        """Float seconds since the first solution sample (for plotting only)."""
+        t = self.t_ns if t_ns is None else np.asarray(t_ns, dtype=np.int64)
+        return np.asarray((t - self.t_ns[0]), dtype=np.float64) * 1e-9
+
+    def P_att(self, which: str) -> F64:
+        """Attitude-error covariance in body axes, ``(N, 3, 3)`` [rad^2].
+
+        Args:
+            which: ``"filter"`` or ``"smoother"``; when the full matrix was not given the
+                diagonal ``diag(sigma^2)`` is returned.
+        """
+        p, s = self._pick(which, "P_att", "sigma")
+        if p is not None:
+            return p
+        out = np.zeros((self.n, 3, 3))
+        idx = np.arange(3)
+        out[:, idx, idx] = s * s
+        return out
+
+    def _pick(self, which: str, a: str, b: str) -> tuple[Any, Any]:
+        suffix = {"filter": "_filt", "smoother": "_smooth"}.get(which)
+        if suffix is None:
+            raise ValueError(f"which must be 'filter' or 'smoother', got {which!r}")
+        return getattr(self, a + suffix), getattr(self, b + suffix)
+
+    # ------------------------------------------------------------------ truth comparisons
+    def truth_match(self) -> tuple[I64, I64]:
+        """Indices ``(i_sol, i_truth)`` of the samples whose stamps exist in both series."""
+        if self.truth_t_ns is None:
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        _, i_sol, i_tru = np.intersect1d(
+            self.t_ns, self.truth_t_ns, assume_unique=True, return_indices=True
+        )
+        return i_sol.astype(np.int64), i_tru.astype(np.int64)
+
+    def attitude_errors(self, which: str) -> tuple[I64, F64, F64]:
+        """Errors of one estimate against the truth, at the matched samples.
+
+        Returns:
+            ``(i_sol, angle, da)``: solution indices ``(K,)``, total attitude error
+            ``2 asin(|vec(q_true (x) q_est^-1)|)`` [rad] ``(K,)`` and the error rotation
+            vector in body axes ``da`` with ``q_true = dq(da) (x) q_est`` [rad] ``(K, 3)``.
+        """
+        q_est, _ = self._pick(which, "q", "sigma")
+        i_sol, i_tru = self.truth_match()
+        assert self.truth_q is not None or i_sol.size == 0
+        if i_sol.size == 0:
+            return i_sol, np.zeros(0), np.zeros((0, 3))
+        q_true = self.truth_q[i_tru]  # type: ignore[index]
+        q = q_est[i_sol]
+        return i_sol, error_angle(q_true, q), error_vector(q_true, q)
+
+    def error_stats(self, from_t_ns: int | None = None) -> dict[str, Any] | None:
+        """Attitude error statistics against the truth (``None`` without truth).
+
+        For the filter and the smoother over the matched samples with ``t >= from_t_ns``:
+        mean / max / RMS of the total attitude error [deg] (``attitude.error_angle``) and the
+        fraction of samples whose body-axis error ``da = attitude.error_vector(q_true,
+        q_est)`` lies inside ``|da_i| <= 3 sigma_i`` per axis (and on all three at once).
+
+        Args:
+            from_t_ns: first stamp included [int64 ns]; ``None`` = the whole solution.
+
+        Returns:
+            ``{"from_t_ns", "n_samples", "filter": {...}, "smoother": {...}}`` with
+            ``mean_deg, max_deg, rms_deg, inside_3sigma [x, y, z], inside_3sigma_all``;
+            statistics of an empty selection are ``None``.
+        """
+        if not self.has_truth:
+            return None
+        out: dict[str, Any] = {"from_t_ns": None if from_t_ns is None else int(from_t_ns)}
+        for which in ("filter", "smoother"):
+            i_sol, ang, da = self.attitude_errors(which)
+            _, sig = self._pick(which, "q", "sigma")
+            keep = np.ones(i_sol.size, dtype=bool)
+            if from_t_ns is not None:
+                keep = self.t_ns[i_sol] >= int(from_t_ns)
+            ang, da, s = ang[keep], da[keep], sig[i_sol[keep]]
+            out["n_samples"] = int(ang.size)
+            if ang.size == 0:
+                out[which] = {
+                    "mean_deg": None, "max_deg": None, "rms_deg": None,
+                    "inside_3sigma": [None, None, None], "inside_3sigma_all": None,
+                }  # fmt: skip
+                continue
+            deg = ang * _RAD2DEG
+            inside = np.abs(da) <= 3.0 * s
+            out[which] = {
+                "mean_deg": float(np.mean(deg)),
+                "max_deg": float(np.max(deg)),
+                "rms_deg": float(np.sqrt(np.mean(deg * deg))),
+                "inside_3sigma": [float(v) for v in np.mean(inside, axis=0)],
+                "inside_3sigma_all": float(np.mean(np.all(inside, axis=1))),
+            }
+        return out
+
+    def calibration_errors(self) -> dict[str, Any] | None:
+        """Calibration against the truth (``None`` without ``truth_cal``).
+
+        Returns:
+            ``{"names", "truth", "filter_error", "filter_nerr", "smoother_error",
+            "smoother_nerr"}``: errors ``estimate - truth`` (internal units) and normalised
+            errors ``(estimate - truth) / sigma`` for the filter's end and the smoother.
+        """
+        if self.truth_cal is None:
+            return None
+        out: dict[str, Any] = {"names": list(self.cal_names), "truth": self.truth_cal.tolist()}
+        if self.cal_filt.shape[0]:
+            e = self.cal_filt[-1] - self.truth_cal
+            out["filter_error"] = e.tolist()
+            out["filter_nerr"] = (e / self.cal_filt_sigma[-1]).tolist()
+        e = self.cal_smooth - self.truth_cal
+        out["smoother_error"] = e.tolist()
+        out["smoother_nerr"] = (e / self.cal_smooth_sigma).tolist()
+        return out
+
+    # ------------------------------------------------------------------ innovations
+    def tam_nis(self) -> F64:
+        """TAM normalised innovation squared ``nu^T S^-1 nu`` (3 dof), ``(Kt,)``."""
+        if self.tam_nu.shape[0] == 0:
+            return np.zeros(0)
+        x = np.linalg.solve(self.tam_S, self.tam_nu[..., None])[..., 0]
+        return np.asarray(np.einsum("ki,ki->k", self.tam_nu, x), dtype=np.float64)
+
+    def dss_nis(self) -> F64:
+        """DSS normalised innovation squared ``nu^2 / S`` (1 dof), ``(Kd,)``."""
+        return np.asarray(self.dss_nu * self.dss_nu / self.dss_S, dtype=np.float64)
+
+    def nis_stats(self, level: float = 0.95) -> dict[str, Any]:
+        """Time-averaged NIS of TAM and DSS over the accepted innovations, with bounds.
+
+        For each sensor with ``K`` accepted innovations of ``dof`` components:
+        ``mean_nis = mean(NIS_k)``, and the two-sided chi-square bounds of that average,
+        ``chi2.ppf((1 -/+ level)/2, K dof) / K`` (consistent filter: inside).  Also the
+        fraction of single NIS values inside the per-sample bounds ``chi2.ppf(., dof)``.
+
+        Returns:
+            ``{"level", "tam": {...}, "dss": {...}}`` with ``dof, n, n_accepted,
+            n_rejected, mean_nis, bounds [lo, hi], inside, fraction_inside_single``.
+        """
+        out: dict[str, Any] = {"level": float(level)}
+        a = 0.5 * (1.0 - level)
+        for name, nis, acc, dof in (
+            ("tam", self.tam_nis(), self.tam_accepted, 3),
+            ("dss", self.dss_nis(), self.dss_accepted, 1),
+        ):
+            assert acc is not None
+            v = nis[acc]
+            k = int(v.size)
+            rec: dict[str, Any] = {
+                "dof": dof, "n": int(nis.size), "n_accepted": k, "n_rejected": int(nis.size - k),
+            }  # fmt: skip
+            if k:
+                lo, hi = nis_bounds(k, dof, level)
+                m = float(np.mean(v))
+                slo, shi = chi2.ppf(a, dof), chi2.ppf(1.0 - a, dof)
+                rec.update(
+                    mean_nis=_none_if_nan(m),
+                    bounds=[float(lo), float(hi)],
+                    inside=bool(lo <= m <= hi),
+                    fraction_inside_single=float(np.mean((v >= slo) & (v <= shi))),
+                )
+            else:
+                rec.update(mean_nis=None, bounds=None, inside=None, fraction_inside_single=None)
+            out[name] = rec
+        return out

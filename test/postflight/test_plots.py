@@ -1,0 +1,58 @@
+"""The PNG plots: valid, non-trivial images for every kind of solution; peak-keeping decimation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from rocket_ads.postflight import plots
+
+
+def test_write_plots_without_truth(tmp_path: Path, solution_factory: Any, check_png: Any) -> None:
+    """(The plots with truth are checked on the products of test_products.py.)"""
+    s = solution_factory(400, truth=False)
+    seen: list[float] = []
+    paths = plots.write_plots(s, tmp_path, progress=seen.append)
+    assert [p.name for p in paths] == list(plots.PLOT_FILES)
+    assert seen == pytest.approx([1 / 3, 2 / 3, 1.0])
+    for p in paths:
+        check_png(p)
+
+
+def test_plots_without_innovations_or_history(
+    tmp_path: Path, solution_factory: Any, check_png: Any
+) -> None:
+    s = solution_factory(
+        50, truth=False,
+        tam_t_ns=np.zeros(0, np.int64), tam_nu=np.zeros((0, 3)), tam_S=np.zeros((0, 3, 3)),
+        tam_accepted=None, dss_accepted=None,
+        dss_t_ns=np.zeros(0, np.int64), dss_nu=np.zeros(0), dss_S=np.zeros(0),
+        cal_filt_t_ns=np.zeros(0, np.int64), cal_filt=np.zeros((0, 26)),
+        cal_filt_sigma=np.zeros((0, 26)), cal_constancy=None, meta={},
+    )  # fmt: skip
+    for p in plots.write_plots(s, tmp_path, which=("calibration.png", "innovations.png")):
+        check_png(p)
+
+
+def test_decimation_keeps_extremes() -> None:
+    rng = np.random.default_rng(5)
+    y = rng.normal(size=(50_000, 2))
+    y[12_345, 0] = 40.0
+    y[33_333, 1] = -55.0
+    idx = plots.decimation_index(y, nbins=500)
+    assert idx.size <= 500 * 5 + 1
+    assert np.all(np.diff(idx) > 0) and idx[0] == 0 and idx[-1] == y.shape[0] - 1
+    assert 12_345 in idx and 33_333 in idx
+    # every bin keeps its own min and max of each column
+    edges = np.linspace(0, y.shape[0], 501).astype(int)
+    for b in (0, 17, 250, 499):
+        seg = slice(edges[b], edges[b + 1])
+        kept = idx[(idx >= edges[b]) & (idx < edges[b + 1])]
+        for c in range(2):
+            assert y[kept, c].max() == y[seg, c].max()
+            assert y[kept, c].min() == y[seg, c].min()
+    short = plots.decimation_index(np.arange(10.0), nbins=500)
+    np.testing.assert_array_equal(short, np.arange(10))
