@@ -1,0 +1,74 @@
+# Estimator (MEKF) parameters -- ROS 2 params-file format, read by
+#   rocket-ads estimate BAG --params-file config/estimator.yaml
+# and by rocket_ads.estimation.mekf.FilterConfig.from_params().
+# Units are the estimator's internal ones: rad, rad/s, nT, px (deg values in the comments).
+# Vectors follow the state order of MODEL.md section 3 / rocket_ads.estimation.state.
+estimator:
+  ros__parameters:
+    # "full" = the 29-state filter; "six_state" = attitude + gyro bias only (the other 23
+    # parameters held at nominal zero) -- the paper's baseline.
+    mode: full
+
+    # ---- process noise spectral densities (P-26) --------------------------------------
+    # gyro rate white noise per axis [rad/sqrt(s)]: 1.4, 0.3, 0.3 deg/sqrt(s) (MODEL.md 10;
+    # CAPER-like flights: 0.2 deg/sqrt(s) on each axis)
+    s_v: [0.024434609527920613, 0.005235987755982988, 0.005235987755982988]
+    # gyro-bias random walk [rad/s/sqrt(s)] (near zero: a random constant)
+    s_u: [1.0e-7, 1.0e-7, 1.0e-7]
+    # gyro m_g = [ex, ey, ez, lgx, lgy, lgz] random walk [rad/sqrt(s) x3, 1/sqrt(s) x3]
+    s_g: [1.0e-8, 1.0e-8, 1.0e-8, 1.0e-8, 1.0e-8, 1.0e-8]
+    # TAM m_m = [rxy, rxz, ryz, lmx, lmy, lmz, ryx, rzx, rzy] random walk
+    # [rad/sqrt(s) x3, 1/sqrt(s) x3, rad/sqrt(s) x3]
+    s_m: [1.0e-8, 1.0e-8, 1.0e-8, 1.0e-8, 1.0e-8, 1.0e-8, 1.0e-8, 1.0e-8, 1.0e-8]
+    # TAM-bias random walk [nT/sqrt(s)]: absorbs the reference-field model error (IGRF
+    # bias and drift, not in the filter's model), MODEL.md section 11
+    s_b: [5.0, 5.0, 5.0]
+    # DSS m_s = [phi_s, theta_s, psi_s, bs, de] random walk [rad/sqrt(s) x3, px/sqrt(s) x2]
+    s_s: [1.0e-8, 1.0e-8, 1.0e-8, 1.0e-5, 1.0e-4]
+
+    # ---- measurement noise (P-35) -----------------------------------------------------
+    # TAM white noise 1-sigma per axis [nT]: the sensor's 190 nT inflated to 300 nT to cover the
+    # reference-field error (in body axes its transverse part spins with the rocket, so the
+    # TAM-bias walk cannot absorb it), MODEL.md section 11; measured better on all three
+    # standard scenarios (IMEF mean error 1.52 -> 1.05 deg)
+    s_tam: 300.0
+    s_dss: 1.5            # DSS centroid white noise 1-sigma [px]
+
+    # ---- initial 1-sigma (diagonal P0; the calibration starts at cal0) --------------------
+    sig0_da_field: 0.17453292519943295   # attitude about the measured field [rad] (10 deg)
+    sig0_da: 0.05235987755982988         # attitude across the field [rad] (3 deg)
+    sig0_beta: [0.02617993877991494, 0.02617993877991494, 0.02617993877991494]  # [rad/s] (1.5 deg/s)
+    # m_g: [rad x3 (1 deg), 1 x3]
+    sig0_mg: [0.017453292519943295, 0.017453292519943295, 0.017453292519943295, 0.02, 0.02, 0.02]
+    # m_m: [rad x3 (2 deg), 1 x3, rad x3 (2 deg)]
+    sig0_mm: [0.03490658503988659, 0.03490658503988659, 0.03490658503988659, 0.005, 0.005, 0.005,
+              0.03490658503988659, 0.03490658503988659, 0.03490658503988659]
+    sig0_b: [300.0, 300.0, 300.0]        # TAM bias [nT]
+    # m_s: [rad x3 (1 deg), px, px]
+    sig0_ms: [0.017453292519943295, 0.017453292519943295, 0.017453292519943295, 5.0, 40.0]
+    # initial calibration estimate (26 values in state order, internal units); nominal zero
+    cal0: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+           0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+
+    # ---- sun sensor geometry ----------------------------------------------------------------
+    # nominal mounting T0 (sensor <- body) as 1-2-3 Euler angles [deg]; zero = boresight on
+    # body +z (the paper).  T0 = Rotation.from_euler("xyz", angles, degrees=True).as_matrix().T
+    T0_euler_deg: [0.0, 0.0, 0.0]
+    e0: 571.4285714285714  # pinhole height in pixels, h / pitch = 4 mm / 7 um [px]
+
+    # ---- gating (0 = off) ----------------------------------------------------------------
+    tam_gate: 0.0          # reject a TAM reading with NIS (3 dof) above this [1]
+    dss_gate: 0.0          # reject a DSS reading with NIS (1 dof) above this [1]
+
+    # ---- start and re-initialisation (MODEL.md section 8, paper section V) -----------------
+    reinit_check_s: 20.0   # watch the NIS this long after a start [s]; 0 = never re-initialise
+    reinit_window: 20      # sun readings per NIS window [1]
+    reinit_alpha: 0.001    # false-alarm probability per window of the chi-square test [1]
+    reinit_threshold: 0.0  # explicit windowed-mean NIS threshold [1]; 0 = chi2 bound (6.24)
+    max_reinit: 5          # at most this many re-initialisations [1]
+    init_margin_deg: 3.0   # initializer's plane-tolerance margin [deg]
+    init_grid_deg: 0.01    # initializer's phi grid [deg]
+
+    # ---- gyro regressor (see FilterConfig.gyro_regressor) -----------------------------------
+    # rate entering Gamma_g(.) in w_hat and in F: raw (MODEL.md 2.1), previous, neighbors
+    gyro_regressor: raw

@@ -1,0 +1,1427 @@
+"""The 29-state multiplicative extended Kalman filter (MODEL.md sections 3-6, paper P-37..40).
+
+State (error state, :mod:`rocket_ads.estimation.state`): ``x = [da, beta, m_g, m_m, b, m_s]``;
+the estimate is the attitude quaternion ``q`` plus the 26 calibration parameters ``cal``.
+
+Events and steps
+----------------
+The gyro, TAM and DSS stamps are merged into one sorted list of distinct stamps, the filter
+*steps* (each sensor's samples are sorted by stamp first, so arrival order does not matter).
+At step ``k`` (stamp ``t_k``):
+
+1. the a-priori estimate ``q-_k, cal-_k`` and ``P-_k`` are at ``t_k``;
+2. a gyro sample at ``t_k`` becomes the *held* rate ``w~`` (zero-order hold: the rate of the
+   latest gyro sample at or before ``t``, the propagation of P-37);
+3. every TAM reading at ``t_k`` (joint 3-row update), then every DSS reading at ``t_k``
+   (1 row), is processed.  All rows are linearised at the a-priori estimate and processed
+   sequentially, ``nu = z - h(x-) - H dx`` with ``dx`` the update accumulated so far at this
+   step, which equals the joint update of P-38 with ``R = diag(s_DSS^2, s_TAM^2 I3)``:
+
+       U = P H^T,  S = H U + R,  K = U S^-1,  dx += K nu,
+       P <- P - K U^T - U K^T + K S K^T
+
+   (the Joseph form ``(I-KH) P (I-KH)^T + K R K^T`` expanded, O(n^2 m): symmetric by
+   construction and, like the Joseph form, insensitive to first order to errors in ``K``);
+4. fold-in (P-39, 40): ``q+ = normalize(q- + 1/2 Xi(q-) dx[0:3])``, ``cal+ = cal- + dx[3:]``;
+   ``w_hat+ = w~ + Gamma_g(w~) m_g+ - beta+``;
+5. propagation to ``t_{k+1}`` with ``dT = (t_{k+1} - t_k) 1e-9`` and the held rate: the exact
+   ``q-_{k+1} = exp(1/2 Omega(w_hat+) dT) q+_k`` (:func:`rocket_ads.attitude.propagation_matrix`)
+   and ``P-_{k+1} = Phi_k P+_k Phi_k^T + Q_k`` with the structured ``Phi_k``, ``Q_k`` of
+   :mod:`.discretization` (only rows 0-2 of ``Phi`` differ from the identity: 3 n^2 work).
+
+A measurement between two gyro samples is thus processed at its own stamp, after a
+propagation with the held rate.  Measurements after the last gyro stamp are dropped.
+
+Start and re-initialisation
+---------------------------
+The filter starts at the first valid sun reading: :func:`initializer.initialize` with the TAM
+reading nearest in time (rotated to the sun stamp with the held raw rate,
+``b(t_s) = exp(-[w~ x] (t_s - t_m)) b(t_m)``) and the reference field at the TAM stamp.  The
+initial covariance is diagonal per state group, except the attitude block, which is
+``s_perp^2 I + (s_field^2 - s_perp^2) bb bb^T``: the start is known well across the measured
+field direction ``bb`` and poorly about it (MODEL.md section 8).
+
+During the first ``reinit_check_s`` seconds after a start, after every ``reinit_window`` sun
+readings (non-overlapping windows, so the false-alarm rate per start stays near
+``alpha x windows``) the combined NIS of the steps with a sun reading (TAM + DSS, 4 degrees of
+freedom) is handed to :func:`initializer.bad_start` (windowed mean above the chi-square bound
+``chi2.ppf(1 - reinit_alpha, 4 window) / window`` -- 6.24 for ``window = 20``,
+``alpha = 1e-3`` -- or growing over three windows).  On a bad start the filter
+re-initialises on the next sun reading and starts over from there (the result holds the
+steps from the final start on); after ``max_reinit`` re-initialisations the last start is
+kept.
+
+Inactive states
+---------------
+``FilterConfig.active`` masks states out (e.g. the 6-state baseline
+:meth:`FilterConfig.six_state`): they are held at their initial value (nominal zero) with zero
+covariance and zero process noise, so their rows and columns of ``P`` stay exactly zero and no
+update reaches them.  Consumers inverting ``P`` (the smoother) must use the active sub-block.
+
+Implementations
+---------------
+The per-step loop is a ``numba`` kernel (``@njit(cache=True)``) calling the sensors' per-sample
+kernels (``gyro.corrected_rate_1``, ``magnetometer.tam_predict_jac_1``,
+``sun_sensor.dss_predict_jac_1``) and :func:`discretization.discretize_1`.
+``run_filter(..., reference=True)`` runs a plain numpy loop (vectorised sensor models, dense
+``Phi``/``Q`` from :func:`discretization.discretize`, the literal Joseph form) used as the test
+oracle.
+
+Memory per step (float64): ``P_plus`` 6728 B, ``phi_top`` and ``q_top`` 696 B each,
+``q_diag`` 208 B, ``q/cal`` minus/plus 480 B, ``dx_plus`` 232 B, ``w_hat`` 24 B, stamps and
+indices 17 B: about 9.1 kB per step (0.43 GB for the 47,000 steps of IMEF from first sun).
+
+Units: rad, rad/s, nT, px throughout (with nT the covariance's condition number is ~1e13;
+float64 and the Joseph-type update handle it without scaling).
+
+Tuning notes (MODEL.md section 11) -- see :class:`FilterConfig` and ``config/estimator.yaml``:
+
+* the reference field error of the truth model (50 nT bias + Gauss-Markov drift) is not in the
+  filter's model: the TAM bias is given a random walk of 5 nT/sqrt(s) and the TAM ``R`` is
+  inflated from 190 to 300 nT, which keeps the filter consistent and is markedly more
+  accurate (the body-axes image of an ECI field error spins with the rocket);
+* the TAM scale factors still absorb the field *magnitude* error: on the rich flight (where
+  they are observed to ~1e-5) ``lm_x..lm_z`` end tens of sigma off the truth;
+* the gyro scale and misalignment states multiply the noisy measured rate: when the per-sample
+  gyro noise exceeds the transverse motion (IMEF before 240 s) the products
+  ``Gamma_g(w~) m_g`` are dominated by noise; ``lg_y``, ``lg_z`` then drift along a nearly
+  unobservable direction (measured on IMEF seed 1: to -0.19 vs +0.009/+0.012 true, -12 sigma,
+  at 240 s; back within 1-3 sigma at 300 s after the coning grows).  The drift vanishes in a
+  simulation with small transverse gyro noise and does not go away with a regressor that
+  excludes the sample's own noise (``FilterConfig.gyro_regressor``), so it is not a simple
+  errors-in-variables bias; its effect on the attitude is small (the biases compensate).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+import numba
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from rocket_ads.attitude import (
+    attitude_matrix,
+    fold_in,
+    normalize,
+    propagate,
+)
+from rocket_ads.estimation import initializer as _init
+from rocket_ads.estimation.discretization import assemble, discretize, discretize_1
+from rocket_ads.estimation.state import (
+    CAL_BETA,
+    CAL_MG,
+    CAL_MM,
+    CAL_MS,
+    N_CAL,
+    N_STATE,
+)
+from rocket_ads.flight import FlightData
+from rocket_ads.sensors.gyro import corrected_rate, corrected_rate_1
+from rocket_ads.sensors.magnetometer import tam_jacobian, tam_predict, tam_predict_jac_1
+from rocket_ads.sensors.sun_sensor import (
+    E0_PX,
+    dss_jacobian,
+    dss_predict,
+    dss_predict_jac_1,
+)
+
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+B8 = NDArray[np.bool_]
+
+__all__ = [
+    "FilterConfig",
+    "FilterInputs",
+    "FilterResult",
+    "InitAttempt",
+    "FilterError",
+    "prepare_inputs",
+    "run_filter",
+    "gyro_regressor",
+    "BYTES_PER_STEP",
+]
+
+_DEG = math.pi / 180.0
+
+#: Approximate memory of one filter step in a :class:`FilterResult` [bytes].
+BYTES_PER_STEP = 8 * (29 * 29 + 3 * 29 * 2 + 26 + 2 * (4 + 26) + 29 + 3) + 8 + 8 + 1
+
+
+class FilterError(RuntimeError):
+    """The filter cannot run on these inputs (no usable start, bad arrays)."""
+
+
+def _vec(n: int, *v: float) -> Any:
+    arr = np.array(v, dtype=np.float64)
+    return field(default_factory=lambda: np.broadcast_to(arr, (n,)).copy())
+
+
+@dataclass
+class FilterConfig:
+    """Tuning and model settings of the MEKF.  Internal units (rad, rad/s, nT, px).
+
+    Every per-group value may be given as a scalar or as one value per element of the group.
+
+    Attributes:
+        s_v: gyro rate white noise ``sigma_v`` per axis [rad/sqrt(s)] (P-26), ``(3,)``.
+        s_u: gyro-bias random walk [rad/s/sqrt(s)], ``(3,)``.
+        s_g: gyro ``m_g`` random walk [rad/sqrt(s), 1/sqrt(s)], ``(6,)``.
+        s_m: TAM ``m_m`` random walk [rad/sqrt(s), 1/sqrt(s)], ``(9,)``.
+        s_b: TAM-bias random walk [nT/sqrt(s)], ``(3,)`` (MODEL.md section 11: ~5 nT/sqrt(s)
+            keeps the filter consistent despite the truth-only reference-field error).
+        s_s: DSS ``m_s`` random walk [rad/sqrt(s) x3, px/sqrt(s) x2], ``(5,)``.
+        s_tam: TAM measurement 1-sigma per axis [nT].  Default 300: the sensor's 190 nT
+            inflated for the reference-field error of MODEL.md section 11 (its transverse
+            part spins with the rocket in body axes, so the TAM-bias walk cannot absorb it);
+            measured on seeds 1-3 it lowers the IMEF mean error from 1.52 to ~1.05 deg and
+            also helps rich and caper.
+        s_dss: DSS white noise [px].
+        sig0_da_field: initial attitude 1-sigma about the measured field direction [rad].
+        sig0_da: initial attitude 1-sigma across the field direction [rad].
+        sig0_beta: initial gyro-bias 1-sigma [rad/s], ``(3,)``.
+        sig0_mg: initial ``m_g`` 1-sigma [rad x3, 1 x3], ``(6,)``.
+        sig0_mm: initial ``m_m`` 1-sigma [rad x3, 1 x3, rad x3], ``(9,)``.
+        sig0_b: initial TAM-bias 1-sigma [nT], ``(3,)``.
+        sig0_ms: initial ``m_s`` 1-sigma [rad x3, px x2], ``(5,)``.
+        cal0: initial calibration estimate (state order), ``(26,)``; nominal zero.
+        active: active-state mask, ``(29,)`` bool (attitude states must be active).
+        T0: nominal DSS mounting (sensor <- body), ``(3, 3)``.
+        e0: nominal pinhole height [px].
+        tam_gate: reject a TAM reading whose NIS (3 dof) exceeds this; ``0`` disables.
+        dss_gate: reject a DSS reading whose NIS (1 dof) exceeds this; ``0`` disables.
+        reinit_check_s: how long after a start the NIS is watched [s]; ``0`` disables
+            re-initialisation.
+        reinit_window: sun readings per NIS window of :func:`initializer.bad_start`.
+        reinit_alpha: false-alarm probability per window of the bad-start test.
+        reinit_threshold: explicit windowed-mean NIS threshold (``0`` = the chi-square bound).
+        max_reinit: maximum number of re-initialisations.
+        init_margin_deg: plane-tolerance margin of the initializer [deg].
+        init_grid_deg: ``phi`` grid spacing of the initializer [deg].
+        gyro_regressor: the rate ``w_reg`` inside ``Gamma_g`` in ``w_hat = w~ +
+            Gamma_g(w_reg) m_g - beta`` and in ``F``: ``"raw"`` (``w_reg = w~_k``, MODEL.md
+            2.1 literally, the default), ``"previous"`` (``w~_{k-1}``) or ``"neighbors"``
+            (``(w~_{k-1} + w~_{k+1})/2``).  The latter two make the regressor independent of
+            the sample's own noise (the extra model error is ``Mg (w~_k - w_reg)``, ~2 % of the
+            noise).  Measured on IMEF they do *not* remove the drift of ``lg_y``, ``lg_z``
+            while the transverse rate is below the per-sample gyro noise (MODEL.md 11): that
+            drift is driven by the realised transverse gyro noise (it vanishes when the
+            simulated y/z noise is made small) along a nearly unobservable direction
+            (``lg_y w~_y`` vs ``beta_y`` while ``w~_y`` is almost constant), and it is
+            undone once the coning grows.
+    """
+
+    s_v: F64 = _vec(3, 1.4 * _DEG, 0.3 * _DEG, 0.3 * _DEG)
+    s_u: F64 = _vec(3, 1e-7)
+    s_g: F64 = _vec(6, 1e-8)
+    s_m: F64 = _vec(9, 1e-8)
+    s_b: F64 = _vec(3, 5.0)
+    s_s: F64 = _vec(5, 1e-8, 1e-8, 1e-8, 1e-5, 1e-4)
+    s_tam: float = 300.0
+    s_dss: float = 1.5
+    sig0_da_field: float = 10.0 * _DEG
+    sig0_da: float = 3.0 * _DEG
+    sig0_beta: F64 = _vec(3, 1.5 * _DEG)
+    sig0_mg: F64 = _vec(6, 1.0 * _DEG, 1.0 * _DEG, 1.0 * _DEG, 0.02, 0.02, 0.02)
+    sig0_mm: F64 = _vec(
+        9, 2.0 * _DEG, 2.0 * _DEG, 2.0 * _DEG, 5e-3, 5e-3, 5e-3, 2.0 * _DEG, 2.0 * _DEG, 2.0 * _DEG
+    )
+    sig0_b: F64 = _vec(3, 300.0)
+    sig0_ms: F64 = _vec(5, 1.0 * _DEG, 1.0 * _DEG, 1.0 * _DEG, 5.0, 40.0)
+    cal0: F64 = _vec(26, 0.0)
+    active: B8 = field(default_factory=lambda: np.ones(N_STATE, dtype=bool))
+    T0: F64 = field(default_factory=lambda: np.eye(3))
+    e0: float = E0_PX
+    tam_gate: float = 0.0
+    dss_gate: float = 0.0
+    reinit_check_s: float = 20.0
+    reinit_window: int = 20
+    reinit_alpha: float = 1e-3
+    reinit_threshold: float = 0.0
+    max_reinit: int = 5
+    init_margin_deg: float = 3.0
+    init_grid_deg: float = 0.01
+    gyro_regressor: str = "raw"
+
+    _SIZES = {
+        "s_v": 3, "s_u": 3, "s_g": 6, "s_m": 9, "s_b": 3, "s_s": 5,
+        "sig0_beta": 3, "sig0_mg": 6, "sig0_mm": 9, "sig0_b": 3, "sig0_ms": 5, "cal0": 26,
+    }  # fmt: skip
+
+    def __post_init__(self) -> None:
+        for name, n in self._SIZES.items():
+            v = np.asarray(getattr(self, name), dtype=np.float64)
+            if v.ndim == 0:
+                v = np.full(n, float(v))
+            if v.shape != (n,):
+                raise ValueError(f"FilterConfig.{name} must have {n} elements, got {v.shape}")
+            if not np.all(np.isfinite(v)) or (name != "cal0" and np.any(v < 0.0)):
+                raise ValueError(f"FilterConfig.{name} must be finite and non-negative: {v}")
+            setattr(self, name, v)
+        act = np.asarray(self.active, dtype=bool).reshape(-1)
+        if act.shape != (N_STATE,):
+            raise ValueError(f"FilterConfig.active must have 29 elements, got {act.shape}")
+        if not act[0:3].all():
+            raise ValueError("FilterConfig.active: the attitude states 0-2 must be active")
+        self.active = act
+        if self.gyro_regressor not in ("raw", "previous", "neighbors"):
+            raise ValueError(
+                f"FilterConfig.gyro_regressor must be raw, previous or neighbors, "
+                f"got {self.gyro_regressor!r}"
+            )
+        T0 = np.asarray(self.T0, dtype=np.float64)
+        if T0.shape != (3, 3) or not np.allclose(T0 @ T0.T, np.eye(3), atol=1e-9):
+            raise ValueError("FilterConfig.T0 must be a 3x3 rotation matrix")
+        self.T0 = T0
+        for name in ("s_tam", "s_dss", "sig0_da_field", "sig0_da", "e0"):
+            if not (float(getattr(self, name)) > 0.0):
+                raise ValueError(f"FilterConfig.{name} must be positive")
+
+    # ------------------------------------------------------------------ derived arrays
+    def qc(self) -> F64:
+        """Process-noise spectral densities ``diag(Q~)`` (29,), zero on inactive states."""
+        q = np.concatenate([self.s_v, self.s_u, self.s_g, self.s_m, self.s_b, self.s_s]) ** 2
+        return np.where(self.active, q, 0.0)
+
+    def p0_cal(self) -> F64:
+        """Initial calibration variances (26,), zero on inactive states."""
+        v = np.concatenate([self.sig0_beta, self.sig0_mg, self.sig0_mm, self.sig0_b, self.sig0_ms])
+        return np.where(self.active[3:], v**2, 0.0)
+
+    def p0(self, bb: ArrayLike | None = None) -> F64:
+        """Initial covariance (29, 29).
+
+        Attitude block ``s_perp^2 I + (s_field^2 - s_perp^2) bb bb^T`` with ``bb`` the unit
+        measured field (body); ``bb = None`` gives ``s_field^2 I``.  Diagonal elsewhere.
+        """
+        P = np.zeros((N_STATE, N_STATE))
+        if bb is None:
+            P[0:3, 0:3] = self.sig0_da_field**2 * np.eye(3)
+        else:
+            u = np.asarray(bb, dtype=np.float64)
+            u = u / np.linalg.norm(u)
+            P[0:3, 0:3] = self.sig0_da**2 * np.eye(3) + (
+                self.sig0_da_field**2 - self.sig0_da**2
+            ) * np.outer(u, u)
+        P[3:, 3:] = np.diag(self.p0_cal())
+        return P
+
+    def cal_init(self) -> F64:
+        """Initial calibration estimate (26,); inactive states are held at it."""
+        return np.array(self.cal0, dtype=np.float64)
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def six_state(cls, **kw: Any) -> FilterConfig:
+        """The 6-state baseline: attitude + gyro bias; the other 23 parameters held at zero."""
+        act = np.zeros(N_STATE, dtype=bool)
+        act[0:6] = True
+        kw.setdefault("active", act)
+        return cls(**kw)
+
+    def with_changes(self, **kw: Any) -> FilterConfig:
+        """A copy with some fields replaced (validated)."""
+        return replace(self, **kw)
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any]) -> FilterConfig:
+        """Build from a ROS params-file dict (``config/estimator.yaml``).
+
+        Accepts the whole file (``{"estimator": {"ros__parameters": {...}}}``, or any single
+        node name), the ``ros__parameters`` dict, or a flat dict of :class:`FilterConfig`
+        fields.  Extra keys: ``mode`` (``"full"`` or ``"six_state"``), ``active`` as a list of
+        29 booleans or 0/1, ``T0`` as 9 numbers (row-major) or 3x3, ``T0_euler_deg`` (1-2-3
+        Euler angles ``[phi0, theta0, psi0]`` of the mounting, ``T0 = Rotation.from_euler(
+        "xyz", angles, degrees=True).as_matrix().T``).  Unknown keys raise ``ValueError``
+        (keys starting with ``node.`` or belonging to other nodes' interfaces must be
+        filtered out by the caller -- see ``ignore``).
+        """
+        p: dict[str, Any] = dict(params)
+        if len(p) == 1:
+            (only,) = p.values()
+            if isinstance(only, dict):
+                p = dict(only)
+        if "ros__parameters" in p and isinstance(p["ros__parameters"], dict):
+            p = dict(p["ros__parameters"])
+        names = {f.name for f in fields(cls)}
+        kw: dict[str, Any] = {}
+        mode = str(p.pop("mode", "full"))
+        if mode not in ("full", "six_state"):
+            raise ValueError(f"estimator parameter mode must be 'full' or 'six_state', got {mode}")
+        ignore = set(p.pop("ignore", []) or [])
+        euler = p.pop("T0_euler_deg", None)
+        for key, val in p.items():
+            if key in ignore:
+                continue
+            if key not in names:
+                raise ValueError(f"unknown estimator parameter {key!r}")
+            if key == "T0":
+                val = np.asarray(val, dtype=np.float64).reshape(3, 3)
+            elif key == "active":
+                val = np.asarray(val).astype(bool)
+            kw[key] = val
+        if euler is not None:
+            from scipy.spatial.transform import Rotation
+
+            rot = Rotation.from_euler("xyz", np.asarray(euler, dtype=float), degrees=True)
+            kw["T0"] = rot.as_matrix().T
+        if mode == "six_state":
+            return cls.six_state(**kw)
+        return cls(**kw)
+
+
+@dataclass
+class FilterInputs:
+    """Sensor inputs and reference vectors, as arrays (each sensor with its own stamps).
+
+    Attributes:
+        gyro_t_ns: gyro stamps (int64 ns UTC), ``(N,)``; ``gyro``: raw rates [rad/s], ``(N, 3)``.
+        mag_t_ns: TAM stamps ``(M,)``; ``mag``: raw readings [nT] ``(M, 3)``; ``B_eci``:
+            reference field at the TAM stamps [nT], ``(M, 3)``.
+        sun_t_ns: DSS stamps ``(K,)``; ``sun``: centroids [px] ``(K,)``; ``S_eci``: unit sun
+            vector at the DSS stamps ``(K, 3)``; ``sun_ok``: optional validity ``(K,)``.
+    """
+
+    gyro_t_ns: I64
+    gyro: F64
+    mag_t_ns: I64
+    mag: F64
+    B_eci: F64
+    sun_t_ns: I64
+    sun: F64
+    S_eci: F64
+    sun_ok: B8 | None = None
+
+    def __post_init__(self) -> None:
+        self.gyro_t_ns = np.asarray(self.gyro_t_ns, dtype=np.int64).reshape(-1)
+        self.mag_t_ns = np.asarray(self.mag_t_ns, dtype=np.int64).reshape(-1)
+        self.sun_t_ns = np.asarray(self.sun_t_ns, dtype=np.int64).reshape(-1)
+        self.gyro = np.asarray(self.gyro, dtype=np.float64).reshape(-1, 3)
+        self.mag = np.asarray(self.mag, dtype=np.float64).reshape(-1, 3)
+        self.B_eci = np.asarray(self.B_eci, dtype=np.float64).reshape(-1, 3)
+        self.sun = np.asarray(self.sun, dtype=np.float64).reshape(-1)
+        self.S_eci = np.asarray(self.S_eci, dtype=np.float64).reshape(-1, 3)
+        n, m, k = self.gyro_t_ns.size, self.mag_t_ns.size, self.sun_t_ns.size
+        for name, a, ln in (
+            ("gyro", self.gyro, n),
+            ("mag", self.mag, m),
+            ("B_eci", self.B_eci, m),
+            ("sun", self.sun, k),
+            ("S_eci", self.S_eci, k),
+        ):
+            if a.shape[0] != ln:
+                raise ValueError(f"FilterInputs.{name} has {a.shape[0]} rows, stamps {ln}")
+        if self.sun_ok is not None:
+            self.sun_ok = np.asarray(self.sun_ok, dtype=bool).reshape(-1)
+            if self.sun_ok.size != k:
+                raise ValueError("FilterInputs.sun_ok must match sun_t_ns")
+
+
+def prepare_inputs(flight: FlightData, reference: Any = None) -> FilterInputs:
+    """Filter inputs of a flight: reference field and sun at the sensor stamps.
+
+    Args:
+        flight: the flight's sensor arrays (and position track).
+        reference: a ready :class:`rocket_ads.reference.ReferenceModel` (built from the
+            flight's position samples when ``None``).
+
+    Returns:
+        :class:`FilterInputs`; ``sun_ok`` marks sun readings with the sun not occulted by the
+        Earth.
+    """
+    if reference is None:
+        from rocket_ads.reference import ReferenceModel
+
+        reference = ReferenceModel(flight.pos_t_ns, flight.lat_deg, flight.lon_deg, flight.alt_m)
+    B = reference.field_eci(flight.mag_t_ns) if flight.mag_t_ns.size else np.zeros((0, 3))
+    if flight.sun_t_ns.size:
+        S = reference.sun_eci(flight.sun_t_ns)
+        ok = reference.sun_visible(flight.sun_t_ns) & np.isfinite(flight.sun)
+    else:
+        S = np.zeros((0, 3))
+        ok = np.zeros(0, dtype=bool)
+    return FilterInputs(
+        gyro_t_ns=flight.gyro_t_ns,
+        gyro=flight.gyro,
+        mag_t_ns=flight.mag_t_ns,
+        mag=flight.mag,
+        B_eci=B,
+        sun_t_ns=flight.sun_t_ns,
+        sun=flight.sun,
+        S_eci=S,
+        sun_ok=ok,
+    )
+
+
+@dataclass
+class InitAttempt:
+    """One (re-)initialisation: stamp, initializer residual, and why it ended."""
+
+    t_ns: int
+    sun_index: int
+    residual_px: float
+    outcome: str  # "accepted", "bad start", "init failed"
+
+
+@dataclass
+class FilterResult:
+    """Output of :func:`run_filter`: arrays over the ``S`` steps from the (final) start on.
+
+    Attributes:
+        t_ns: step stamps (int64 ns UTC), ``(S,)``.
+        is_gyro: True where a gyro sample has this stamp, ``(S,)``.
+        gyro_index: index (into the *input* gyro arrays) of the held gyro sample, ``(S,)``.
+        q_minus, cal_minus: a-priori estimate at step k, ``(S, 4)``, ``(S, 26)``.
+        q_plus, cal_plus: a-posteriori estimate at step k, ``(S, 4)``, ``(S, 26)``.
+        dx_plus: the update ``K nu`` made at k (zero where none), ``(S, 29)``.
+        P_plus: a-posteriori covariance, ``(S, 29, 29)``.
+        phi_top: rows 0-2 of ``Phi_k`` (step k -> k+1; last row: ``[I3 0]``), ``(S, 3, 29)``.
+        q_top: rows 0-2 of ``Q_k`` (last row zero), ``(S, 3, 29)``.
+        q_diag: diagonal of the calibration block of ``Q_k``, ``(S, 26)``.
+        w_hat: calibrated body rate after the update at k [rad/s], ``(S, 3)``.
+        step_nis: total NIS of the updates at step k (``nan`` where none), ``(S,)``;
+            ``step_dof``: their number of rows, ``(S,)``.
+        tam_t_ns, tam_step, tam_nu (nT), tam_S (nT^2), tam_nis, tam_used: one entry per TAM
+            reading processed (after the start), ``(M',)``, ``(M', 3)``, ``(M', 3, 3)``.
+        dss_t_ns, dss_step, dss_nu (px), dss_S (px^2), dss_nis, dss_used: per DSS reading.
+        active: active-state mask ``(29,)``.
+        init_t_ns: stamp of the accepted start; init_residual_px: its initializer residual;
+        n_reinit: number of re-initialisations; attempts: every start tried.
+        qc: the process-noise spectral densities used ``(29,)``.
+    """
+
+    t_ns: I64
+    is_gyro: B8
+    gyro_index: I64
+    q_minus: F64
+    cal_minus: F64
+    q_plus: F64
+    cal_plus: F64
+    dx_plus: F64
+    P_plus: F64
+    phi_top: F64
+    q_top: F64
+    q_diag: F64
+    w_hat: F64
+    step_nis: F64
+    step_dof: I64
+    tam_t_ns: I64
+    tam_step: I64
+    tam_nu: F64
+    tam_S: F64
+    tam_nis: F64
+    tam_used: B8
+    dss_t_ns: I64
+    dss_step: I64
+    dss_nu: F64
+    dss_S: F64
+    dss_nis: F64
+    dss_used: B8
+    active: B8
+    init_t_ns: int
+    init_residual_px: float
+    n_reinit: int
+    attempts: list[InitAttempt]
+    qc: F64
+
+    @property
+    def sigma_plus(self) -> F64:
+        """A-posteriori 1-sigma of every state, ``(S, 29)``."""
+        d = np.diagonal(self.P_plus, axis1=1, axis2=2)
+        return np.sqrt(np.maximum(d, 0.0))
+
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the per-step arrays [bytes]."""
+        return int(
+            sum(
+                getattr(self, f.name).nbytes
+                for f in fields(self)
+                if isinstance(getattr(self, f.name), np.ndarray)
+            )
+        )
+
+
+# ============================================================================ numba kernel
+
+
+@numba.njit(cache=True)
+def _quat_step(q: F64, w: F64, dt: float) -> None:  # pragma: no cover - numba
+    """In place ``q <- exp(1/2 Omega(w) dT) q`` (closed form of attitude.propagation_matrix)."""
+    n = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    half = 0.5 * n * dt
+    c = math.cos(half)
+    if half < 1e-6:
+        s = 0.5 * dt * (1.0 - half * half / 6.0)
+    else:
+        s = math.sin(half) / n
+    wx, wy, wz = w[0], w[1], w[2]
+    q0, q1, q2, q3 = q[0], q[1], q[2], q[3]
+    # Omega(w) q
+    o0 = wz * q1 - wy * q2 + wx * q3
+    o1 = -wz * q0 + wx * q2 + wy * q3
+    o2 = wy * q0 - wx * q1 + wz * q3
+    o3 = -wx * q0 - wy * q1 - wz * q2
+    q[0] = c * q0 + s * o0
+    q[1] = c * q1 + s * o1
+    q[2] = c * q2 + s * o2
+    q[3] = c * q3 + s * o3
+
+
+@numba.njit(cache=True)
+def _att_matrix(q: F64, A: F64) -> None:  # pragma: no cover - numba
+    r0, r1, r2, q4 = q[0], q[1], q[2], q[3]
+    d = q4 * q4 - (r0 * r0 + r1 * r1 + r2 * r2)
+    A[0, 0] = d + 2.0 * r0 * r0
+    A[0, 1] = 2.0 * r0 * r1 + 2.0 * q4 * r2
+    A[0, 2] = 2.0 * r0 * r2 - 2.0 * q4 * r1
+    A[1, 0] = 2.0 * r1 * r0 - 2.0 * q4 * r2
+    A[1, 1] = d + 2.0 * r1 * r1
+    A[1, 2] = 2.0 * r1 * r2 + 2.0 * q4 * r0
+    A[2, 0] = 2.0 * r2 * r0 + 2.0 * q4 * r1
+    A[2, 1] = 2.0 * r2 * r1 - 2.0 * q4 * r0
+    A[2, 2] = d + 2.0 * r2 * r2
+
+
+@numba.njit(cache=True)
+def _update(
+    P: F64, H: F64, nu: F64, r: float, m: int, dx: F64, S_out: F64, act: F64
+) -> float:  # pragma: no cover - numba
+    """Joint update with ``m`` (1 or 3) rows ``H[:m]``, innovation ``nu[:m]``, ``R = r I``.
+
+    ``dx += K nu``; ``P <- P - K U^T - U K^T + K S K^T``; returns the NIS (``S_out`` gets S).
+    """
+    n = P.shape[0]
+    U = np.zeros((n, 3))
+    for i in range(n):
+        if act[i] == 0.0:
+            continue
+        for a in range(m):
+            acc = 0.0
+            for j in range(n):
+                acc += P[i, j] * H[a, j]
+            U[i, a] = acc
+    S = np.zeros((3, 3))
+    for a in range(m):
+        for b in range(m):
+            acc = 0.0
+            for j in range(n):
+                acc += H[a, j] * U[j, b]
+            S[a, b] = acc
+        S[a, a] += r
+    for a in range(m):
+        for b in range(a):
+            v = 0.5 * (S[a, b] + S[b, a])
+            S[a, b] = v
+            S[b, a] = v
+    Si = np.zeros((3, 3))
+    if m == 1:
+        Si[0, 0] = 1.0 / S[0, 0]
+    else:
+        c00 = S[1, 1] * S[2, 2] - S[1, 2] * S[2, 1]
+        c01 = S[1, 2] * S[2, 0] - S[1, 0] * S[2, 2]
+        c02 = S[1, 0] * S[2, 1] - S[1, 1] * S[2, 0]
+        det = S[0, 0] * c00 + S[0, 1] * c01 + S[0, 2] * c02
+        Si[0, 0] = c00 / det
+        Si[1, 0] = c01 / det
+        Si[2, 0] = c02 / det
+        Si[0, 1] = (S[0, 2] * S[2, 1] - S[0, 1] * S[2, 2]) / det
+        Si[1, 1] = (S[0, 0] * S[2, 2] - S[0, 2] * S[2, 0]) / det
+        Si[2, 1] = (S[0, 1] * S[2, 0] - S[0, 0] * S[2, 1]) / det
+        Si[0, 2] = (S[0, 1] * S[1, 2] - S[0, 2] * S[1, 1]) / det
+        Si[1, 2] = (S[0, 2] * S[1, 0] - S[0, 0] * S[1, 2]) / det
+        Si[2, 2] = (S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]) / det
+    for a in range(m):
+        for b in range(m):
+            S_out[a, b] = S[a, b]
+    nis = 0.0
+    for a in range(m):
+        for b in range(m):
+            nis += nu[a] * Si[a, b] * nu[b]
+    K = np.zeros((n, 3))
+    KS = np.zeros((n, 3))
+    for i in range(n):
+        for a in range(m):
+            acc = 0.0
+            for b in range(m):
+                acc += U[i, b] * Si[b, a]
+            K[i, a] = acc
+    for i in range(n):
+        for a in range(m):
+            acc = 0.0
+            for b in range(m):
+                acc += K[i, b] * S[b, a]
+            KS[i, a] = acc
+    for i in range(n):
+        acc = 0.0
+        for a in range(m):
+            acc += K[i, a] * nu[a]
+        dx[i] += acc
+    for i in range(n):
+        if act[i] == 0.0:
+            continue
+        for j in range(i, n):
+            if act[j] == 0.0:
+                continue
+            acc = 0.0
+            for a in range(m):
+                acc += -K[i, a] * U[j, a] - U[i, a] * K[j, a] + KS[i, a] * K[j, a]
+            v = P[i, j] + acc
+            P[i, j] = v
+            P[j, i] = v
+    return nis
+
+
+@numba.njit(cache=True)
+def _kernel(
+    k0: int,
+    k1: int,
+    step_t: I64,
+    step_gyro: I64,
+    gyro: F64,
+    mag_lo: I64,
+    mag_hi: I64,
+    mag: F64,
+    B_eci: F64,
+    sun_lo: I64,
+    sun_hi: I64,
+    sun: F64,
+    S_eci: F64,
+    qc: F64,
+    r_tam: float,
+    r_dss: float,
+    T0: F64,
+    de_off: float,
+    tam_gate: float,
+    dss_gate: float,
+    act: F64,
+    gyro_reg: F64,
+    q: F64,
+    cal: F64,
+    P: F64,
+    w_meas: F64,
+    held: I64,
+    q_minus: F64,
+    cal_minus: F64,
+    q_plus: F64,
+    cal_plus: F64,
+    dx_plus: F64,
+    P_plus: F64,
+    phi_top: F64,
+    q_top: F64,
+    q_diag: F64,
+    w_hat_out: F64,
+    gyro_index: I64,
+    step_nis: F64,
+    step_dof: I64,
+    tam_nu: F64,
+    tam_S: F64,
+    tam_nis: F64,
+    tam_used: B8,
+    dss_nu: F64,
+    dss_S: F64,
+    dss_nis: F64,
+    dss_used: B8,
+) -> None:  # pragma: no cover - numba
+    """Run steps ``k0 .. k1-1``; ``q, cal, P, w_meas, held`` carry the a-priori state in/out."""
+    n = N_STATE
+    S_last = step_t.shape[0] - 1
+    A = np.empty((3, 3))
+    H = np.zeros((3, n))
+    nu = np.zeros(3)
+    dx = np.zeros(n)
+    Sm = np.zeros((3, 3))
+    ms = np.empty(5)
+    for k in range(k0, k1):
+        for i in range(4):
+            q_minus[k, i] = q[i]
+        for i in range(N_CAL):
+            cal_minus[k, i] = cal[i]
+        g = step_gyro[k]
+        if g >= 0:
+            held[0] = g
+            for i in range(3):
+                w_meas[i] = gyro[g, i]
+        gyro_index[k] = held[0]
+        for i in range(n):
+            dx[i] = 0.0
+        nis_tot = 0.0
+        dof = 0
+        have_meas = mag_hi[k] > mag_lo[k] or sun_hi[k] > sun_lo[k]
+        if have_meas:
+            _att_matrix(q, A)
+        # ---- TAM (3 rows each)
+        for j in range(mag_lo[k], mag_hi[k]):
+            ok = True
+            for i in range(3):
+                if not np.isfinite(mag[j, i]) or not np.isfinite(B_eci[j, i]):
+                    ok = False
+            if not ok:
+                tam_used[j] = False
+                tam_nis[j] = np.nan
+                continue
+            h = tam_predict_jac_1(A, B_eci[j], cal[9:18], cal[18:21], H)
+            for a in range(3):
+                acc = 0.0
+                for c in range(n):
+                    acc += H[a, c] * dx[c]
+                nu[a] = mag[j, a] - h[a] - acc
+                tam_nu[j, a] = nu[a]
+            if tam_gate > 0.0:
+                # gate on the NIS before updating (P untouched if rejected)
+                Pc = P.copy()
+                dxc = dx.copy()
+                nis = _update(Pc, H, nu, r_tam, 3, dxc, Sm, act)
+                if nis > tam_gate:
+                    used = False
+                else:
+                    used = True
+                    P[:, :] = Pc
+                    dx[:] = dxc
+            else:
+                nis = _update(P, H, nu, r_tam, 3, dx, Sm, act)
+                used = True
+            for a in range(3):
+                for b in range(3):
+                    tam_S[j, a, b] = Sm[a, b]
+            tam_nis[j] = nis
+            tam_used[j] = used
+            if used:
+                nis_tot += nis
+                dof += 3
+        # ---- DSS (1 row each)
+        for j in range(sun_lo[k], sun_hi[k]):
+            for i in range(3):
+                ms[i] = cal[21 + i]
+            ms[3] = cal[24]
+            ms[4] = cal[25] + de_off
+            Hrow = H[0]
+            h1 = dss_predict_jac_1(A, S_eci[j], ms, T0, Hrow)
+            # predicted sun in front of the sensor (nominal mounting) and formula defined
+            sz = 0.0
+            for i in range(3):
+                ui = A[i, 0] * S_eci[j, 0] + A[i, 1] * S_eci[j, 1] + A[i, 2] * S_eci[j, 2]
+                sz += T0[2, i] * ui
+            if not (np.isfinite(h1) and np.isfinite(sun[j]) and sz > 0.0):
+                dss_used[j] = False
+                dss_nis[j] = np.nan
+                dss_nu[j] = np.nan
+                continue
+            acc = 0.0
+            for c in range(n):
+                acc += Hrow[c] * dx[c]
+            nu[0] = sun[j] - h1 - acc
+            dss_nu[j] = nu[0]
+            if dss_gate > 0.0:
+                Pc = P.copy()
+                dxc = dx.copy()
+                nis = _update(Pc, H, nu, r_dss, 1, dxc, Sm, act)
+                if nis > dss_gate:
+                    used = False
+                else:
+                    used = True
+                    P[:, :] = Pc
+                    dx[:] = dxc
+            else:
+                nis = _update(P, H, nu, r_dss, 1, dx, Sm, act)
+                used = True
+            dss_S[j] = Sm[0, 0]
+            dss_nis[j] = nis
+            dss_used[j] = used
+            if used:
+                nis_tot += nis
+                dof += 1
+        step_nis[k] = nis_tot if dof > 0 else np.nan
+        step_dof[k] = dof
+        # ---- fold in
+        for i in range(n):
+            if act[i] == 0.0:
+                dx[i] = 0.0
+            dx_plus[k, i] = dx[i]
+        if dof > 0:
+            r0, r1, r2, q4 = q[0], q[1], q[2], q[3]
+            d0, d1, d2 = 0.5 * dx[0], 0.5 * dx[1], 0.5 * dx[2]
+            # q + 1/2 Xi(q) da,  Xi(q) = [q4 I + [rho x]; -rho^T]
+            n0 = r0 + q4 * d0 + (r1 * d2 - r2 * d1)
+            n1 = r1 + q4 * d1 + (r2 * d0 - r0 * d2)
+            n2 = r2 + q4 * d2 + (r0 * d1 - r1 * d0)
+            n3 = q4 - (r0 * d0 + r1 * d1 + r2 * d2)
+            nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
+            q[0] = n0 / nn
+            q[1] = n1 / nn
+            q[2] = n2 / nn
+            q[3] = n3 / nn
+            for i in range(N_CAL):
+                cal[i] += dx[3 + i]
+        for i in range(4):
+            q_plus[k, i] = q[i]
+        for i in range(N_CAL):
+            cal_plus[k, i] = cal[i]
+        for i in range(n):
+            for j in range(n):
+                P_plus[k, i, j] = P[i, j]
+        # w_hat = w~ + Gamma_g(w_reg) m_g - beta  (w_reg = w~ for gyro_regressor="raw")
+        w_reg = gyro_reg[held[0]]
+        wh = corrected_rate_1(w_reg, cal[3:9], cal[0:3])
+        for i in range(3):
+            wh[i] += w_meas[i] - w_reg[i]
+        for i in range(3):
+            w_hat_out[k, i] = wh[i]
+        # ---- propagate to k+1
+        if k < S_last:
+            dt = (step_t[k + 1] - step_t[k]) * 1e-9
+            pt = phi_top[k]
+            qt = q_top[k]
+            discretize_1(wh, gyro_reg[held[0]], dt, qc, pt, qt, q_diag[k])
+            _quat_step(q, wh, dt)
+            # T = Phi_top P  (3 x n); Phi_top non-zero in columns 0..11
+            T = np.zeros((3, n))
+            for i in range(3):
+                for l in range(12):
+                    c = pt[i, l]
+                    if c != 0.0:
+                        for j in range(n):
+                            T[i, j] += c * P[l, j]
+            for i in range(3):
+                for j in range(3):
+                    acc = 0.0
+                    for l in range(12):
+                        acc += T[i, l] * pt[j, l]
+                    P[i, j] = acc
+                for j in range(3, n):
+                    P[i, j] = T[i, j]
+                    P[j, i] = T[i, j]
+            for i in range(3):
+                for j in range(n):
+                    P[i, j] += qt[i, j]
+                for j in range(3, n):
+                    P[j, i] += qt[i, j]
+            for j in range(N_CAL):
+                P[3 + j, 3 + j] += q_diag[k, j]
+            # exact symmetry of the attitude block
+            for i in range(3):
+                for j in range(i):
+                    v = 0.5 * (P[i, j] + P[j, i])
+                    P[i, j] = v
+                    P[j, i] = v
+        else:
+            for i in range(3):
+                for j in range(n):
+                    phi_top[k, i, j] = 1.0 if i == j else 0.0
+                    q_top[k, i, j] = 0.0
+            for j in range(N_CAL):
+                q_diag[k, j] = 0.0
+
+
+# ============================================================================ numpy reference
+
+
+def _reference_steps(
+    k0: int,
+    k1: int,
+    ev: _Events,
+    ca: dict[str, Any],
+    st: dict[str, Any],
+    out: dict[str, Any],
+) -> None:
+    """Plain numpy twin of :func:`_kernel` (dense matrices, literal Joseph form)."""
+    n = N_STATE
+    cfg_arrays = ca
+    qc = cfg_arrays["qc"]
+    act = cfg_arrays["act"] > 0.0
+    T0 = cfg_arrays["T0"]
+    de_off = cfg_arrays["de_off"]
+    q, cal, P = st["q"], st["cal"], st["P"]
+    S_last = ev.step_t.size - 1
+    for k in range(k0, k1):
+        out["q_minus"][k] = q
+        out["cal_minus"][k] = cal
+        g = ev.step_gyro[k]
+        if g >= 0:
+            st["held"][0] = g
+            st["w_meas"][:] = ev.gyro[g]
+        out["gyro_index"][k] = st["held"][0]
+        w_meas = st["w_meas"].copy()
+        dx = np.zeros(n)
+        nis_tot, dof = 0.0, 0
+        m_m, b = cal[CAL_MM], cal[18:21]
+        for j in range(ev.mag_lo[k], ev.mag_hi[k]):
+            if not (np.all(np.isfinite(ev.mag[j])) and np.all(np.isfinite(ev.B_eci[j]))):
+                out["tam_used"][j] = False
+                out["tam_nis"][j] = np.nan
+                continue
+            h = tam_predict(q, ev.B_eci[j], m_m, b)
+            H = tam_jacobian(q, ev.B_eci[j], m_m, b)
+            nu = ev.mag[j] - h - H @ dx
+            out["tam_nu"][j] = nu
+            Pa = P.copy()
+            dxa, nis, S, Pn = _ref_update(Pa, H, nu, cfg_arrays["r_tam"], act, dx)
+            out["tam_S"][j] = S
+            out["tam_nis"][j] = nis
+            used = not (cfg_arrays["tam_gate"] > 0.0 and nis > cfg_arrays["tam_gate"])
+            out["tam_used"][j] = used
+            if used:
+                P, dx = Pn, dxa
+                nis_tot += nis
+                dof += 3
+        for j in range(ev.sun_lo[k], ev.sun_hi[k]):
+            ms = cal[CAL_MS].copy()
+            ms[4] += de_off
+            h1 = float(dss_predict(q, ev.S_eci[j], ms, T0))
+            Hr = dss_jacobian(q, ev.S_eci[j], ms, T0)[None, :]
+            sz = float((T0 @ attitude_matrix(q) @ ev.S_eci[j])[2])
+            if not (np.isfinite(h1) and np.isfinite(ev.sun[j]) and sz > 0.0):
+                out["dss_used"][j] = False
+                out["dss_nis"][j] = np.nan
+                out["dss_nu"][j] = np.nan
+                continue
+            nu = np.array([ev.sun[j] - h1]) - Hr @ dx
+            out["dss_nu"][j] = nu[0]
+            dxa, nis, S, Pn = _ref_update(P.copy(), Hr, nu, cfg_arrays["r_dss"], act, dx)
+            out["dss_S"][j] = S[0, 0]
+            out["dss_nis"][j] = nis
+            used = not (cfg_arrays["dss_gate"] > 0.0 and nis > cfg_arrays["dss_gate"])
+            out["dss_used"][j] = used
+            if used:
+                P, dx = Pn, dxa
+                nis_tot += nis
+                dof += 1
+        out["step_nis"][k] = nis_tot if dof else np.nan
+        out["step_dof"][k] = dof
+        dx = np.where(act, dx, 0.0)
+        out["dx_plus"][k] = dx
+        if dof:
+            q = fold_in(q, dx[0:3])
+            cal = cal + dx[3:]
+        out["q_plus"][k] = q
+        out["cal_plus"][k] = cal
+        out["P_plus"][k] = P
+        w_reg = ev.gyro_reg[int(st["held"][0])]
+        wh = w_meas + (corrected_rate(w_reg, cal[CAL_MG], cal[CAL_BETA]) - w_reg)
+        out["w_hat"][k] = wh
+        if k < S_last:
+            dt = (int(ev.step_t[k + 1]) - int(ev.step_t[k])) * 1e-9
+            pt, qt, qd = discretize(wh, w_reg, dt, qc)
+            out["phi_top"][k], out["q_top"][k], out["q_diag"][k] = pt, qt, qd
+            Phi, Q = assemble(pt, qt, qd)
+            q = normalize(propagate(q, wh, dt))
+            P = Phi @ P @ Phi.T + Q
+            P = 0.5 * (P + P.T)
+        else:
+            out["phi_top"][k] = np.eye(3, n)
+            out["q_top"][k] = 0.0
+            out["q_diag"][k] = 0.0
+    st["q"][:] = q
+    st["cal"][:] = cal
+    st["P"][:] = P
+
+
+def _ref_update(
+    P: F64, H: F64, nu: F64, r: float, act: B8, dx: F64
+) -> tuple[F64, float, F64, F64]:
+    """Dense update with the literal Joseph form; returns ``(dx_new, nis, S, P_new)``."""
+    n = P.shape[0]
+    H = np.where(act[None, :], H, 0.0)
+    R = r * np.eye(H.shape[0])
+    S = H @ P @ H.T + R
+    S = 0.5 * (S + S.T)
+    K = np.linalg.solve(S, H @ P).T
+    K[~act] = 0.0
+    IKH = np.eye(n) - K @ H
+    Pn = IKH @ P @ IKH.T + K @ R @ K.T
+    Pn = 0.5 * (Pn + Pn.T)
+    nis = float(nu @ np.linalg.solve(S, nu))
+    return dx + K @ nu, nis, S, Pn
+
+
+# ============================================================================ driver
+
+
+@dataclass
+class _Events:
+    step_t: I64
+    step_gyro: I64
+    gyro: F64
+    gyro_reg: F64  # rate entering Gamma_g (see FilterConfig.gyro_regressor)
+    gyro_orig: I64  # sorted gyro index -> input index
+    mag_lo: I64
+    mag_hi: I64
+    mag: F64
+    B_eci: F64
+    mag_t: I64
+    sun_lo: I64
+    sun_hi: I64
+    sun: F64
+    S_eci: F64
+    sun_t: I64
+    sun_orig: I64
+    sun_step: I64
+
+
+def _sorted(t: I64) -> NDArray[np.intp]:
+    return np.argsort(t, kind="stable")
+
+
+def gyro_regressor(gyro: ArrayLike, mode: str) -> F64:
+    """The rate ``w_reg`` entering ``Gamma_g`` for each (time-sorted) gyro sample.
+
+    ``"raw"``: ``w~_k`` (MODEL.md 2.1 literally); ``"previous"``: ``w~_{k-1}``;
+    ``"neighbors"``: ``(w~_{k-1} + w~_{k+1}) / 2`` (one neighbour at the ends).  See
+    :class:`FilterConfig` ``gyro_regressor`` for why.
+
+    Args:
+        gyro: raw rates sorted by stamp, ``(N, 3)``.
+        mode: one of the above.
+
+    Returns:
+        ``(N, 3)``.
+    """
+    g = np.asarray(gyro, dtype=np.float64)
+    if mode == "raw" or g.shape[0] < 2:
+        return np.ascontiguousarray(g.copy())
+    out = np.empty_like(g)
+    if mode == "previous":
+        out[1:] = g[:-1]
+        out[0] = g[0]
+    elif mode == "neighbors":
+        out[1:-1] = 0.5 * (g[:-2] + g[2:])
+        out[0] = g[1]
+        out[-1] = g[-2]
+    else:
+        raise ValueError(f"gyro_regressor must be raw, previous or neighbors, got {mode!r}")
+    return out
+
+
+def _build_events(inp: FilterInputs, t_from: int, reg_mode: str = "raw") -> _Events:
+    """Merge the sensors' stamps from ``t_from`` on into sorted distinct steps."""
+    og = _sorted(inp.gyro_t_ns)
+    gt = inp.gyro_t_ns[og]
+    gyro = inp.gyro[og]
+    t_end = int(gt[-1])
+    om = _sorted(inp.mag_t_ns)
+    mt = inp.mag_t_ns[om]
+    keep_m = (mt >= t_from) & (mt <= t_end)
+    om = om[keep_m]
+    mt = mt[keep_m]
+    ok = np.ones(inp.sun_t_ns.size, bool) if inp.sun_ok is None else inp.sun_ok
+    os_ = _sorted(inp.sun_t_ns)
+    st = inp.sun_t_ns[os_]
+    keep_s = ok[os_] & (st >= t_from) & (st <= t_end)
+    os_ = os_[keep_s]
+    st = st[keep_s]
+    keep_g = gt >= t_from
+    steps = np.unique(np.concatenate([gt[keep_g], mt, st]))
+    step_gyro = np.full(steps.size, -1, dtype=np.int64)
+    gi = np.flatnonzero(keep_g)
+    # duplicate gyro stamps: the last sample with a stamp wins (held rate)
+    pos = np.searchsorted(steps, gt[gi])
+    step_gyro[pos] = gi
+    mag_lo = np.searchsorted(mt, steps, side="left").astype(np.int64)
+    mag_hi = np.searchsorted(mt, steps, side="right").astype(np.int64)
+    sun_lo = np.searchsorted(st, steps, side="left").astype(np.int64)
+    sun_hi = np.searchsorted(st, steps, side="right").astype(np.int64)
+    return _Events(
+        step_t=steps.astype(np.int64),
+        step_gyro=step_gyro,
+        gyro=np.ascontiguousarray(gyro),
+        gyro_reg=gyro_regressor(gyro, reg_mode),
+        gyro_orig=og.astype(np.int64),
+        mag_lo=mag_lo,
+        mag_hi=mag_hi,
+        mag=np.ascontiguousarray(inp.mag[om]),
+        B_eci=np.ascontiguousarray(inp.B_eci[om]),
+        mag_t=mt.astype(np.int64),
+        sun_lo=sun_lo,
+        sun_hi=sun_hi,
+        sun=np.ascontiguousarray(inp.sun[os_]),
+        S_eci=np.ascontiguousarray(inp.S_eci[os_]),
+        sun_t=st.astype(np.int64),
+        sun_orig=os_.astype(np.int64),
+        sun_step=np.searchsorted(steps, st).astype(np.int64),
+    )
+
+
+def _alloc(S: int, M: int, K: int) -> dict[str, Any]:
+    n = N_STATE
+    return {
+        "q_minus": np.zeros((S, 4)),
+        "cal_minus": np.zeros((S, N_CAL)),
+        "q_plus": np.zeros((S, 4)),
+        "cal_plus": np.zeros((S, N_CAL)),
+        "dx_plus": np.zeros((S, n)),
+        "P_plus": np.empty((S, n, n)),
+        "phi_top": np.zeros((S, 3, n)),
+        "q_top": np.zeros((S, 3, n)),
+        "q_diag": np.zeros((S, N_CAL)),
+        "w_hat": np.zeros((S, 3)),
+        "gyro_index": np.zeros(S, dtype=np.int64),
+        "step_nis": np.full(S, np.nan),
+        "step_dof": np.zeros(S, dtype=np.int64),
+        "tam_nu": np.full((M, 3), np.nan),
+        "tam_S": np.full((M, 3, 3), np.nan),
+        "tam_nis": np.full(M, np.nan),
+        "tam_used": np.zeros(M, dtype=bool),
+        "dss_nu": np.full(K, np.nan),
+        "dss_S": np.full(K, np.nan),
+        "dss_nis": np.full(K, np.nan),
+        "dss_used": np.zeros(K, dtype=bool),
+    }
+
+
+def _run_steps(
+    k0: int,
+    k1: int,
+    ev: _Events,
+    ca: dict[str, Any],
+    st: dict[str, Any],
+    out: dict[str, Any],
+    reference: bool,
+) -> None:
+    if k1 <= k0:
+        return
+    if reference:
+        _reference_steps(k0, k1, ev, ca, st, out)
+        return
+    _kernel(
+        k0, k1, ev.step_t, ev.step_gyro, ev.gyro, ev.mag_lo, ev.mag_hi, ev.mag, ev.B_eci,
+        ev.sun_lo, ev.sun_hi, ev.sun, ev.S_eci, ca["qc"], ca["r_tam"], ca["r_dss"], ca["T0"],
+        ca["de_off"], ca["tam_gate"], ca["dss_gate"], ca["act"], ev.gyro_reg,
+        st["q"], st["cal"], st["P"], st["w_meas"], st["held"],
+        out["q_minus"], out["cal_minus"], out["q_plus"], out["cal_plus"], out["dx_plus"],
+        out["P_plus"], out["phi_top"], out["q_top"], out["q_diag"], out["w_hat"],
+        out["gyro_index"], out["step_nis"], out["step_dof"],
+        out["tam_nu"], out["tam_S"], out["tam_nis"], out["tam_used"],
+        out["dss_nu"], out["dss_S"], out["dss_nis"], out["dss_used"],
+    )  # fmt: skip
+
+
+def _rot_body(b: F64, w: F64, dt: float) -> F64:
+    """Body components of a fixed inertial vector after ``dt``: ``exp(-[w x] dt) b``."""
+    from scipy.spatial.transform import Rotation
+
+    return np.asarray(Rotation.from_rotvec(-w * dt).apply(b))
+
+
+def _initial_state(
+    ev: _Events, inp: FilterInputs, cfg: FilterConfig, j_sun: int, dt_gyro: float, k: int
+) -> tuple[dict[str, Any], float]:
+    """Initialise at sorted sun reading ``j_sun`` (step ``k``); returns state and residual."""
+    t_s = int(ev.sun_t[j_sun])
+    gsorted_t = inp.gyro_t_ns[ev.gyro_orig]
+    g = int(np.searchsorted(gsorted_t, t_s, side="right")) - 1
+    if g < 0:
+        raise _init.InitializationError("no gyro sample at or before the sun reading")
+    w = ev.gyro[g]
+    mt_all = inp.mag_t_ns
+    ok_m = np.all(np.isfinite(inp.mag), axis=1) & np.all(np.isfinite(inp.B_eci), axis=1)
+    if not ok_m.any():
+        raise _init.InitializationError("no valid TAM reading")
+    cand = np.flatnonzero(ok_m)
+    m = int(cand[np.argmin(np.abs(mt_all[cand] - t_s))])
+    b_body = _rot_body(inp.mag[m], w, (t_s - int(mt_all[m])) * 1e-9)
+    res = _init.initialize(
+        b_body,
+        inp.B_eci[m],
+        ev.S_eci[j_sun],
+        float(ev.sun[j_sun]),
+        w,
+        dt_gyro,
+        T0=cfg.T0,
+        e0=cfg.e0,
+        grid_deg=cfg.init_grid_deg,
+        margin_deg=cfg.init_margin_deg,
+    )
+    st = {
+        "q": np.array(res.q, dtype=np.float64),
+        "cal": cfg.cal_init(),
+        "P": cfg.p0(b_body),
+        "w_meas": np.array(w, dtype=np.float64),
+        "held": np.array([g], dtype=np.int64),
+    }
+    return st, float(res.residual_px)
+
+
+def run_filter(
+    inputs: FilterInputs,
+    config: FilterConfig | None = None,
+    init: tuple[int, ArrayLike] | None = None,
+    reference: bool = False,
+) -> FilterResult:
+    """Run the MEKF over a flight (batch API).
+
+    Args:
+        inputs: sensor arrays and reference vectors (any order within each sensor).
+        config: tuning; default :class:`FilterConfig()`.
+        init: optional explicit start ``(t_ns, q0)``: start at stamp ``t_ns`` (rounded to the
+            first step at or after it) with attitude ``q0`` instead of the initializer; no
+            re-initialisation.
+        reference: run the plain numpy reference loop instead of the numba kernel.
+
+    Returns:
+        :class:`FilterResult`.
+
+    Raises:
+        FilterError: no gyro data, or no sun reading gives a usable start.
+    """
+    cfg = FilterConfig() if config is None else config
+    if inputs.gyro_t_ns.size < 2:
+        raise FilterError("run_filter: need at least two gyro samples")
+    if not np.all(np.isfinite(inputs.gyro)):
+        raise FilterError("run_filter: non-finite gyro samples (reject them before the filter)")
+    gt_sorted = np.sort(inputs.gyro_t_ns)
+    dgt = np.diff(gt_sorted)
+    dt_gyro = float(np.median(dgt[dgt > 0])) * 1e-9 if np.any(dgt > 0) else 0.0
+    ca: dict[str, Any] = {
+        "qc": cfg.qc(),
+        "r_tam": float(cfg.s_tam) ** 2,
+        "r_dss": float(cfg.s_dss) ** 2,
+        "T0": np.ascontiguousarray(cfg.T0),
+        "de_off": float(cfg.e0 - E0_PX),
+        "tam_gate": float(cfg.tam_gate),
+        "dss_gate": float(cfg.dss_gate),
+        "act": cfg.active.astype(np.float64),
+    }
+    attempts: list[InitAttempt] = []
+
+    if init is not None:
+        t0 = int(init[0])
+        ev = _build_events(inputs, t0, cfg.gyro_regressor)
+        if ev.step_t.size == 0:
+            raise FilterError("run_filter: no data after the given start")
+        g = int(np.searchsorted(gt_sorted, ev.step_t[0], side="right")) - 1
+        if g < 0:
+            raise FilterError("run_filter: no gyro sample at or before the given start")
+        st = {
+            "q": normalize(np.asarray(init[1], dtype=np.float64)),
+            "cal": cfg.cal_init(),
+            "P": cfg.p0(None),
+            "w_meas": ev.gyro[g].copy(),
+            "held": np.array([g], dtype=np.int64),
+        }
+        out = _alloc(ev.step_t.size, ev.mag_t.size, ev.sun_t.size)
+        _run_steps(0, ev.step_t.size, ev, ca, st, out, reference)
+        attempts.append(InitAttempt(int(ev.step_t[0]), -1, float("nan"), "accepted"))
+        return _result(ev, out, 0, cfg, ca, attempts, float("nan"))
+
+    ok = np.ones(inputs.sun_t_ns.size, bool) if inputs.sun_ok is None else inputs.sun_ok
+    good = ok & np.isfinite(inputs.sun) & np.all(np.isfinite(inputs.S_eci), axis=1)
+    if not good.any():
+        raise FilterError("run_filter: no valid sun reading to start from")
+    t_first = int(np.min(inputs.sun_t_ns[good]))
+    inputs_ok = replace(inputs, sun_ok=good)
+    ev = _build_events(inputs_ok, t_first, cfg.gyro_regressor)
+    out = _alloc(ev.step_t.size, ev.mag_t.size, ev.sun_t.size)
+    S_all = ev.step_t.size
+    check_ns = int(cfg.reinit_check_s * 1e9)
+    j = 0  # candidate start (sorted sun index)
+    n_reinit = 0
+    final_k = -1
+    final_res = float("nan")
+    while j < ev.sun_t.size:
+        k_start = int(ev.sun_step[j])
+        try:
+            st, resid = _initial_state(ev, inputs_ok, cfg, j, dt_gyro, k_start)
+        except _init.InitializationError:
+            attempts.append(InitAttempt(int(ev.sun_t[j]), int(ev.sun_orig[j]), float("nan"),
+                                        "init failed"))  # fmt: skip
+            j += 1
+            continue
+        # the first sun reading of this attempt is j; watch the NIS for check_ns
+        t_start = int(ev.step_t[k_start])
+        k = k_start
+        bad_at = -1
+        if check_ns > 0 and n_reinit < cfg.max_reinit:
+            jj = j
+            hist: list[float] = []
+            while jj < ev.sun_t.size and int(ev.sun_t[jj]) - t_start <= check_ns:
+                ks = int(ev.sun_step[jj])
+                _run_steps(k, ks + 1, ev, ca, st, out, reference)
+                k = ks + 1
+                if out["step_dof"][ks] >= 4 and np.isfinite(out["step_nis"][ks]):
+                    hist.append(float(out["step_nis"][ks]))
+                if hist and len(hist) % cfg.reinit_window == 0:
+                    thr = cfg.reinit_threshold if cfg.reinit_threshold > 0.0 else None
+                    if _init.bad_start(
+                        np.array(hist), window=cfg.reinit_window, threshold=thr, dof=4,
+                        alpha=cfg.reinit_alpha,
+                    ):  # fmt: skip
+                        bad_at = jj
+                        break
+                # skip sun readings sharing this step
+                jj += 1
+                while jj < ev.sun_t.size and int(ev.sun_step[jj]) == ks:
+                    jj += 1
+        if bad_at >= 0:
+            attempts.append(InitAttempt(t_start, int(ev.sun_orig[j]), resid, "bad start"))
+            n_reinit += 1
+            nxt = bad_at + 1
+            while nxt < ev.sun_t.size and int(ev.sun_step[nxt]) == int(ev.sun_step[bad_at]):
+                nxt += 1
+            j = nxt
+            continue
+        _run_steps(k, S_all, ev, ca, st, out, reference)
+        attempts.append(InitAttempt(t_start, int(ev.sun_orig[j]), resid, "accepted"))
+        final_k = k_start
+        final_res = resid
+        break
+    if final_k < 0:
+        raise FilterError(
+            f"run_filter: no usable start ({len(attempts)} attempts: "
+            + ", ".join(a.outcome for a in attempts[:10])
+            + ")"
+        )
+    res = _result(ev, out, final_k, cfg, ca, attempts, final_res)
+    res.n_reinit = n_reinit
+    return res
+
+
+def _result(
+    ev: _Events,
+    out: dict[str, Any],
+    k0: int,
+    cfg: FilterConfig,
+    ca: dict[str, Any],
+    attempts: list[InitAttempt],
+    resid: float,
+) -> FilterResult:
+    sl = slice(k0, None)
+    m0 = int(ev.mag_lo[k0])
+    s0 = int(ev.sun_lo[k0])
+    gi = ev.gyro_orig[out["gyro_index"][sl]]
+    return FilterResult(
+        t_ns=ev.step_t[sl].copy(),
+        is_gyro=ev.step_gyro[sl] >= 0,
+        gyro_index=gi.astype(np.int64),
+        q_minus=out["q_minus"][sl],
+        cal_minus=out["cal_minus"][sl],
+        q_plus=out["q_plus"][sl],
+        cal_plus=out["cal_plus"][sl],
+        dx_plus=out["dx_plus"][sl],
+        P_plus=out["P_plus"][sl],
+        phi_top=out["phi_top"][sl],
+        q_top=out["q_top"][sl],
+        q_diag=out["q_diag"][sl],
+        w_hat=out["w_hat"][sl],
+        step_nis=out["step_nis"][sl],
+        step_dof=out["step_dof"][sl],
+        tam_t_ns=ev.mag_t[m0:].copy(),
+        tam_step=(np.searchsorted(ev.step_t, ev.mag_t[m0:]) - k0).astype(np.int64),
+        tam_nu=out["tam_nu"][m0:],
+        tam_S=out["tam_S"][m0:],
+        tam_nis=out["tam_nis"][m0:],
+        tam_used=out["tam_used"][m0:],
+        dss_t_ns=ev.sun_t[s0:].copy(),
+        dss_step=(ev.sun_step[s0:] - k0).astype(np.int64),
+        dss_nu=out["dss_nu"][s0:],
+        dss_S=out["dss_S"][s0:],
+        dss_nis=out["dss_nis"][s0:],
+        dss_used=out["dss_used"][s0:],
+        active=cfg.active.copy(),
+        init_t_ns=int(ev.step_t[k0]),
+        init_residual_px=resid,
+        n_reinit=0,
+        attempts=attempts,
+        qc=ca["qc"].copy(),
+    )

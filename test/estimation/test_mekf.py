@@ -1,0 +1,329 @@
+"""The 29-state MEKF: fast kernel vs numpy reference, convergence, stamps, covariance health.
+
+The flights here are generated in the test from the sensors' truth models (an independent,
+minimal truth simulation: exact quaternion propagation of a spinning, coning body, gyro /
+TAM / DSS models with the MODEL.md section 10 calibration), so the filter is checked against
+data it did not produce.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from rocket_ads.attitude import attitude_matrix, error_angle, error_vector, propagate
+from rocket_ads.estimation import mekf
+from rocket_ads.estimation.discretization import assemble
+from rocket_ads.estimation.state import CAL_MG, CAL_MM, CAL_MS, paper_truth_calibration
+from rocket_ads.sensors import gyro as gyro_model
+from rocket_ads.sensors import magnetometer as tam_model
+from rocket_ads.sensors import sun_sensor as dss_model
+
+T0_NS = 1_120_996_800_000_000_000  # 2005-07-10 12:00 UTC
+CONFIG = Path(__file__).resolve().parents[2] / "config" / "estimator.yaml"
+EXTRA: dict[str, np.ndarray] = {}  # truth details of the last synth_flight()
+
+
+def synth_flight(
+    duration: float = 20.0, rate: float = 100.0, seed: int = 0, spin_hz: float = 2.0
+) -> tuple[mekf.FilterInputs, np.ndarray, np.ndarray, np.ndarray]:
+    """A spinning, coning flight with gyro, TAM (shared stamps) and one DSS reading per spin.
+
+    Returns:
+        ``(inputs, t_ns, q_true, cal_true)``; ``q_true`` at the gyro stamps.
+    """
+    rng = np.random.default_rng(seed)
+    dt_ns = int(round(1e9 / rate))
+    dt = dt_ns * 1e-9
+    n = int(duration * rate) + 1
+    t_ns = T0_NS + np.arange(n, dtype=np.int64) * dt_ns
+    ts = np.arange(n) * dt
+    spin = 2 * np.pi * spin_hz
+    a = np.radians(8.0) * (1.0 + ts / duration)
+    lam = 0.95 * spin
+    wx = spin * (1.0 - 0.2 * ts / duration)
+    w = np.stack([wx, a * np.cos(lam * ts), -a * np.sin(lam * ts)], 1)
+    q = np.empty((n, 4))
+    q[0] = [0.1, -0.2, 0.05, 1.0]
+    q[0] /= np.linalg.norm(q[0])
+    for k in range(n - 1):
+        q[k + 1] = propagate(q[k], w[k], dt)
+    cal = paper_truth_calibration()
+    s_v = np.radians([0.3, 0.2, 0.2])
+    eta = rng.standard_normal((n, 3)) * s_v / np.sqrt(dt)
+    gyro = gyro_model.raw_rate(w, cal[CAL_MG], cal[0:3], eta)
+    B_eci = np.array([12000.0, 30000.0, 38000.0]) + np.outer(ts, [5.0, -3.0, 2.0])
+    v_tam = rng.standard_normal((n, 3)) * 190.0
+    mag = tam_model.tam_predict(q, B_eci, cal[CAL_MM], cal[18:21]) + v_tam
+    EXTRA.update(w=w, v_tam=v_tam, B_eci=B_eci, q=q, t_ns=t_ns)
+    # sun 55 deg from the spin axis's mean direction
+    ax = attitude_matrix(q[0]).T @ np.array([1.0, 0.0, 0.0])  # spin axis in ECI at start
+    perp = np.cross(ax, [0.0, 0.0, 1.0])
+    perp /= np.linalg.norm(perp)
+    S = np.cos(np.radians(55)) * ax + np.sin(np.radians(55)) * perp
+    S_eci = np.broadcast_to(S, (n, 3))
+    s = dss_model.sun_in_sensor(q, S_eci, cal[CAL_MS][:3], None, exact=True)
+    sy = s[:, 1]
+    cross = np.flatnonzero((np.sign(sy[:-1]) != np.sign(sy[1:])) & (s[:-1, 2] > 0))
+    idx = np.where(np.abs(sy[cross]) <= np.abs(sy[cross + 1]), cross, cross + 1)
+    xc = dss_model.centroid_from_sensor(s[idx], cal[25], cal[24])
+    xc = xc + rng.standard_normal(idx.size) * 1.5
+    keep = np.abs(xc) < dss_model.HALF_ARRAY_PX
+    idx, xc = idx[keep], xc[keep]
+    inputs = mekf.FilterInputs(
+        gyro_t_ns=t_ns,
+        gyro=gyro,
+        mag_t_ns=t_ns.copy(),
+        mag=mag,
+        B_eci=B_eci,
+        sun_t_ns=t_ns[idx],
+        sun=xc,
+        S_eci=np.array(S_eci[idx]),
+    )
+    return inputs, t_ns, q, cal
+
+
+def _config(**kw: object) -> mekf.FilterConfig:
+    # the synthetic flights have no reference-field error: the true TAM noise is the right R
+    base: dict[str, object] = {
+        "s_v": np.radians([0.3, 0.2, 0.2]), "s_tam": 190.0, "reinit_check_s": 0.0,
+    }  # fmt: skip
+    base.update(kw)
+    return mekf.FilterConfig(**base)  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="module")
+def flight() -> tuple[mekf.FilterInputs, np.ndarray, np.ndarray, np.ndarray]:
+    return synth_flight()
+
+
+@pytest.fixture(scope="module")
+def result(flight: tuple) -> mekf.FilterResult:
+    return mekf.run_filter(flight[0], _config())
+
+
+def _truth_at(t_ns: np.ndarray, q: np.ndarray, res: mekf.FilterResult) -> tuple:
+    idx = np.searchsorted(t_ns, res.t_ns)
+    ok = (idx < t_ns.size) & (t_ns[np.minimum(idx, t_ns.size - 1)] == res.t_ns)
+    return idx[ok], ok
+
+
+def test_converges_and_calibrates(flight: tuple, result: mekf.FilterResult) -> None:
+    inputs, t_ns, q, cal = flight
+    res = result
+    assert res.init_t_ns == int(inputs.sun_t_ns.min())
+    idx, ok = _truth_at(t_ns, q, res)
+    err = np.degrees(error_angle(q[idx], res.q_plus[ok]))
+    ts = (res.t_ns[ok] - res.t_ns[0]) * 1e-9
+    late = err[ts > 10.0].mean()
+    assert late < 0.5, late
+    assert late < 0.5 * max(err[0], 1.0)
+    # consistency: the attitude error is inside 3 sigma almost always after convergence
+    ev = error_vector(q[idx], res.q_plus[ok])
+    sig = res.sigma_plus[ok, 0:3]
+    frac = np.mean(np.all(np.abs(ev[ts > 5.0]) < 3.5 * sig[ts > 5.0], axis=1))
+    assert frac > 0.95, frac
+    # calibration moves toward the truth: overall, and for every parameter the flight observes
+    # well (final sigma below 30 % of the prior) the error at least halves
+    sig0 = res.sigma_plus[0, 3:]
+    cal_err0 = np.abs(res.cal_minus[0] - cal)
+    cal_err1 = np.abs(res.cal_plus[-1] - cal)
+    assert np.sum((cal_err1 / sig0) ** 2) < 0.3 * np.sum((cal_err0 / sig0) ** 2)
+    well = res.sigma_plus[-1, 3:] < 0.3 * sig0
+    assert well.sum() >= 8
+    assert np.all(cal_err1[well] < 0.5 * cal_err0[well]), np.flatnonzero(well)
+    # and the final calibration errors are mostly within 3 sigma
+    ratio = cal_err1 / res.sigma_plus[-1, 3:]
+    assert np.sum(ratio < 3.0) >= 22, ratio
+    # NIS near its expectation (3 for the TAM, 1 for the DSS)
+    assert 2.0 < np.nanmean(res.tam_nis[res.tam_used]) < 4.5
+    assert 0.3 < np.nanmean(res.dss_nis[res.dss_used]) < 3.0
+
+
+def test_covariance_symmetric_positive_definite(result: mekf.FilterResult) -> None:
+    P = result.P_plus
+    assert np.all(np.isfinite(P))
+    asym = np.abs(P - np.swapaxes(P, 1, 2)).max(axis=(1, 2)) / np.abs(P).max(axis=(1, 2))
+    assert asym.max() < 1e-12
+    for k in np.linspace(0, P.shape[0] - 1, 40).astype(int):
+        d = np.sqrt(np.diag(P[k]))
+        ev = np.linalg.eigvalsh(P[k] / np.outer(d, d))
+        assert ev.min() > 0.0, (k, ev.min())
+
+
+def test_prior_quaternion_is_exact_propagation(result: mekf.FilterResult) -> None:
+    """q-_{k+1} = exp(1/2 Omega(w_hat+_k) dT) q+_k (attitude.propagate as the oracle)."""
+    res = result
+    k = np.arange(res.t_ns.size - 1)
+    dt = np.diff(res.t_ns) * 1e-9
+    qp = propagate(res.q_plus[k], res.w_hat[k], dt)
+    np.testing.assert_allclose(qp, res.q_minus[k + 1], atol=1e-12)
+
+
+def test_prior_rebuilt_from_structured_parts(flight: tuple) -> None:
+    inputs = flight[0]
+    # drop the TAM on most samples so steps without a measurement exist
+    keep = np.arange(inputs.mag_t_ns.size) % 5 == 0
+    thin = replace(inputs, mag_t_ns=inputs.mag_t_ns[keep], mag=inputs.mag[keep],
+                   B_eci=inputs.B_eci[keep])  # fmt: skip
+    res = mekf.run_filter(thin, _config())
+    none = np.flatnonzero(res.step_dof[1:] == 0) + 1
+    assert none.size > 100
+    for k1 in none[:: max(1, none.size // 50)]:
+        k = k1 - 1
+        Phi, Q = assemble(res.phi_top[k], res.q_top[k], res.q_diag[k])
+        Pm = Phi @ res.P_plus[k] @ Phi.T + Q
+        np.testing.assert_allclose(res.P_plus[k1], Pm, rtol=1e-9, atol=1e-12 * np.abs(Pm).max())
+        assert np.all(res.dx_plus[k1] == 0.0)
+
+
+def _short(flight: tuple, seconds: float) -> mekf.FilterInputs:
+    inputs = flight[0]
+    t_end = int(inputs.sun_t_ns.min()) + int(seconds * 1e9)
+    g = inputs.gyro_t_ns <= t_end
+    return replace(
+        inputs, gyro_t_ns=inputs.gyro_t_ns[g], gyro=inputs.gyro[g],
+        mag_t_ns=inputs.mag_t_ns[g], mag=inputs.mag[g], B_eci=inputs.B_eci[g],
+    )  # fmt: skip
+
+
+def test_fast_kernel_equals_numpy_reference(flight: tuple) -> None:
+    inputs = _short(flight, 4.0)
+    # a TAM reading between gyro samples and one with no gyro sample at its stamp
+    mt = inputs.mag_t_ns.copy()
+    mt[150] += 3_000_000
+    mt[200] += 7_000_000
+    inputs = replace(inputs, mag_t_ns=mt)
+    for mode in ("raw", "neighbors"):
+        cfg = _config(gyro_regressor=mode, tam_gate=30.0)
+        fast = mekf.run_filter(inputs, cfg)
+        ref = mekf.run_filter(inputs, cfg, reference=True)
+        assert fast.t_ns.size == ref.t_ns.size > 400
+        assert np.count_nonzero(fast.dss_used) >= 6
+        for name in ("q_minus", "q_plus", "w_hat"):
+            np.testing.assert_allclose(getattr(fast, name), getattr(ref, name), rtol=0, atol=1e-10)
+        for name in ("cal_plus", "dx_plus", "phi_top", "q_top", "q_diag", "P_plus", "tam_nu",
+                     "tam_S", "dss_nu", "dss_S"):  # fmt: skip
+            a, b = getattr(fast, name), getattr(ref, name)
+            scale = np.abs(b).max(axis=0) + 1e-300
+            assert np.nanmax(np.abs(a - b) / scale) < 1e-10, name
+        np.testing.assert_array_equal(fast.gyro_index, ref.gyro_index)
+        np.testing.assert_array_equal(fast.tam_used, ref.tam_used)
+
+
+def test_measurement_between_gyro_samples(flight: tuple) -> None:
+    inputs = _short(flight, 6.0)
+    base = mekf.run_filter(inputs, _config())
+    # a TAM reading at a gyro stamp in A; in B the same reading (same noise) is taken 4 ms
+    # later, between gyro samples, from the truth propagated over those 4 ms
+    j = 300
+    mt = inputs.mag_t_ns.copy()
+    mt[j] += 4_000_000
+    assert EXTRA["t_ns"][j] == inputs.mag_t_ns[j]
+    q_later = propagate(EXTRA["q"][j], EXTRA["w"][j], 0.004)
+    cal = paper_truth_calibration()
+    mag = inputs.mag.copy()
+    mag[j] = tam_model.tam_predict(q_later, EXTRA["B_eci"][j], cal[CAL_MM], cal[18:21])
+    mag[j] += EXTRA["v_tam"][j]
+    moved = mekf.run_filter(replace(inputs, mag_t_ns=mt, mag=mag), _config())
+    assert moved.t_ns.size == base.t_ns.size + 1
+    k = int(np.flatnonzero(moved.t_ns == mt[j])[0])
+    assert not moved.is_gyro[k] and moved.is_gyro[k - 1]
+    # held rate: the sub-step keeps the previous gyro sample and its a-priori attitude is the
+    # exact propagation over the 4 ms with that rate
+    assert moved.gyro_index[k] == moved.gyro_index[k - 1]
+    np.testing.assert_allclose(
+        moved.q_minus[k], propagate(moved.q_plus[k - 1], moved.w_hat[k - 1], 0.004), atol=1e-13
+    )
+    assert moved.step_dof[k] == 3 and moved.step_dof[k - 1] == 0
+    # before the reading both runs are identical; after it they differ, but only slightly
+    kb = int(np.flatnonzero(base.t_ns == inputs.mag_t_ns[j])[0])
+    np.testing.assert_array_equal(base.q_plus[:kb], moved.q_plus[:kb])
+    g_after = np.flatnonzero(moved.t_ns > mt[j])[:50]
+    b_after = g_after - 1
+    d = np.degrees(error_angle(base.q_plus[b_after], moved.q_plus[g_after]))
+    assert d.max() > 1e-6
+    assert d.max() < 0.01
+    # whereas stamping the later reading at the gyro sample (ignoring the 4 ms of spin, 2.9 deg)
+    # visibly pulls the attitude
+    wrong = mekf.run_filter(replace(inputs, mag=mag), _config())
+    d_wrong = np.degrees(error_angle(base.q_plus[b_after], wrong.q_plus[b_after]))
+    assert d_wrong.max() > 10 * d.max()
+
+
+def test_out_of_order_arrival_gives_identical_results(flight: tuple) -> None:
+    inputs = _short(flight, 5.0)
+    rng = np.random.default_rng(3)
+    pg = rng.permutation(inputs.gyro_t_ns.size)
+    pm = rng.permutation(inputs.mag_t_ns.size)
+    ps = rng.permutation(inputs.sun_t_ns.size)
+    shuffled = mekf.FilterInputs(
+        gyro_t_ns=inputs.gyro_t_ns[pg], gyro=inputs.gyro[pg],
+        mag_t_ns=inputs.mag_t_ns[pm], mag=inputs.mag[pm], B_eci=inputs.B_eci[pm],
+        sun_t_ns=inputs.sun_t_ns[ps], sun=inputs.sun[ps], S_eci=inputs.S_eci[ps],
+    )  # fmt: skip
+    a = mekf.run_filter(inputs, _config())
+    b = mekf.run_filter(shuffled, _config())
+    for name in ("t_ns", "q_plus", "cal_plus", "P_plus", "dx_plus", "tam_nis", "dss_nis"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    # gyro_index refers to the caller's arrays
+    np.testing.assert_array_equal(inputs.gyro_t_ns[a.gyro_index], shuffled.gyro_t_ns[b.gyro_index])
+
+
+def test_six_state_is_a_configuration(flight: tuple) -> None:
+    inputs = _short(flight, 6.0)
+    cfg = mekf.FilterConfig.six_state(s_v=np.radians([0.3, 0.2, 0.2]), reinit_check_s=0.0)
+    cfg = cfg.with_changes(s_tam=190.0)
+    assert cfg.active[:6].all() and not cfg.active[6:].any()
+    res = mekf.run_filter(inputs, cfg)
+    assert np.all(res.cal_plus[:, 3:] == 0.0)
+    assert np.all(res.P_plus[:, 6:, :] == 0.0) and np.all(res.P_plus[:, :, 6:] == 0.0)
+    assert np.all(res.dx_plus[:, 6:] == 0.0)
+    assert np.any(res.cal_plus[-1, 0:3] != 0.0)
+
+
+def test_params_file_and_from_params() -> None:
+    doc = yaml.safe_load(CONFIG.read_text())
+    cfg = mekf.FilterConfig.from_params(doc)
+    assert cfg.s_tam == doc["estimator"]["ros__parameters"]["s_tam"]
+    np.testing.assert_allclose(cfg.s_v, np.radians([1.4, 0.3, 0.3]))
+    np.testing.assert_allclose(cfg.T0, np.eye(3))
+    assert cfg.active.all()
+    six = mekf.FilterConfig.from_params({"mode": "six_state", "s_b": 2.0})
+    assert six.active.sum() == 6 and np.all(six.s_b == 2.0)
+    with pytest.raises(ValueError, match="unknown estimator parameter"):
+        mekf.FilterConfig.from_params({"s_tamm": 1.0})
+    with pytest.raises(ValueError):
+        mekf.FilterConfig(s_v=[1.0, 2.0])
+    # the mounting from Euler angles (SciPy convention of the scenario files)
+    cfg2 = mekf.FilterConfig.from_params({"T0_euler_deg": [0.0, 0.0, 90.0]})
+    np.testing.assert_allclose(cfg2.T0 @ np.array([1.0, 0.0, 0.0]), [0.0, -1.0, 0.0], atol=1e-12)
+
+
+def test_start_skips_invalid_sun_and_reinit_mechanism(flight: tuple) -> None:
+    inputs = _short(flight, 12.0)
+    ok = np.ones(inputs.sun_t_ns.size, bool)
+    ok[0] = False
+    res = mekf.run_filter(replace(inputs, sun_ok=ok), _config())
+    assert res.init_t_ns == int(inputs.sun_t_ns[1])
+    # a threshold no NIS window can meet forces a re-initialisation after every window
+    cfg = _config(reinit_check_s=10.0, reinit_window=3, reinit_threshold=1e-9, max_reinit=2)
+    forced = mekf.run_filter(inputs, cfg)
+    assert forced.n_reinit == 2
+    assert [a.outcome for a in forced.attempts] == ["bad start", "bad start", "accepted"]
+    assert forced.init_t_ns > int(inputs.sun_t_ns[5])
+    assert forced.t_ns[0] == forced.init_t_ns and forced.dss_t_ns[0] == forced.init_t_ns
+    # a good start with the default chi-square test is accepted
+    good = mekf.run_filter(inputs, _config(reinit_check_s=10.0, reinit_window=5))
+    assert good.n_reinit == 0
+
+
+def test_memory_per_step(result: mekf.FilterResult) -> None:
+    per_step = result.nbytes / result.t_ns.size
+    assert result.P_plus[0].nbytes == 6728
+    assert 8500 < per_step < 12000
+    assert mekf.BYTES_PER_STEP == pytest.approx(9113, abs=200)
