@@ -60,9 +60,8 @@ def paper_truth_calibration() -> NDArray[np.float64]:
     cal[CAL_BETA] = np.array([1.0, 0.5, 0.7]) * _DEG
     cal[CAL_MG] = np.concatenate([np.array([0.4, 0.6, -0.6]) * _DEG, [17.5e-3, 8.7e-3, 12.2e-3]])
     # m_m = [rxy, rxz, ryz, lmx, lmy, lmz, ryx, rzx, rzy]
-    cal[CAL_MM] = np.array(
-        [1.0 * _DEG, 1.3 * _DEG, 1.5 * _DEG, 3e-3, 2.5e-3, 3.5e-3, 0.8 * _DEG, 1.0 * _DEG, 1.2 * _DEG]
-    )
+    cal[CAL_MM] = np.array([1.0, 1.3, 1.5, 0.0, 0.0, 0.0, 0.8, 1.0, 1.2]) * _DEG
+    cal[CAL_MM][3:6] = [3e-3, 2.5e-3, 3.5e-3]
     cal[CAL_B] = [100.0, 130.0, 150.0]
     cal[CAL_MS] = [0.7 * _DEG, -0.7 * _DEG, 0.5 * _DEG, 3.0, -28.6]
     return cal
