@@ -19,8 +19,6 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-import yaml
-
 EXIT_OK = 0
 EXIT_USAGE = 2
 EXIT_FAILED = 1
@@ -28,16 +26,6 @@ EXIT_FAILED = 1
 
 class CliError(Exception):
     """A problem the user can fix; printed without a traceback."""
-
-
-def _parse_overrides(items: Sequence[str]) -> dict[str, object]:
-    out: dict[str, object] = {}
-    for item in items:
-        if "=" not in item:
-            raise CliError(f"--set expects key=value, got {item!r}")
-        key, value = item.split("=", 1)
-        out[key.strip()] = yaml.safe_load(value)
-    return out
 
 
 def _progress(prefix: str) -> Callable[[float], None]:
@@ -61,8 +49,9 @@ def _progress(prefix: str) -> Callable[[float], None]:
 def cmd_simulate(args: argparse.Namespace) -> int:
     from rocket_ads import bag_io
     from rocket_ads.simulation import load_scenario, simulate
+    from rocket_ads.simulation.scenario import parse_overrides
 
-    overrides = _parse_overrides(args.set or [])
+    overrides = parse_overrides(args.set or [])
     scenario = load_scenario(args.scenario, overrides)
     t0 = time.monotonic()
     flight = simulate(scenario, seed=args.seed)
