@@ -15,6 +15,7 @@ package_name = "rocket_ads"
 # lands in lib/rocket_ads of an install and resolves through ament_index_python.
 CONSOLE_SCRIPTS = [
     "rocket-ads = rocket_ads.cli:main",
+    "player = rocket_ads.nodes.player:main",
 ]
 
 setup(

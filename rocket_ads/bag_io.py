@@ -1,0 +1,1192 @@
+"""Every rosbag2 read and write of the project (rosbags 0.11, no ROS installation needed).
+
+Three layers:
+
+* **Typestore** -- :func:`make_typestore` / :func:`typestore`: the ROS 2 Jazzy message types plus
+  the package's own ``rocket_ads/msg/*.msg`` definitions (type names ``rocket_ads/msg/<Name>``),
+  registered by :func:`register_package_msgs`.
+* **Generic bags** -- :class:`BagReader` (:func:`open_reader`) iterates raw or decoded messages by
+  topic, MCAP or SQLite3 storage alike, and decodes the sensor topics into arrays (a vectorised
+  CDR fast path with a per-message fallback).  :class:`BagWriter` writes MCAP (default, optional
+  zstd chunk compression) or SQLite3 **atomically**: the bag is built in a hidden temporary
+  sibling folder and renamed into place only when it is complete, so a failed write leaves
+  nothing that looks like a bag.  Every connection is added with its full message definition
+  (dependencies included), so a written bag -- custom record types too -- is decodable by a tool
+  that has never seen this package (``AnyReader``, ``ros2 bag``, Foxglove).
+* **Flights** -- :func:`write_flight` / :func:`read_flight` convert a
+  :class:`~rocket_ads.flight.FlightData` to and from the INTERFACES.md topics.
+
+Per-message decoders (:func:`stamp_ns`, :func:`imu_to_array`, :func:`mag_to_array`, ...) only
+use attribute access, so they work on rosbags message objects and on rclpy messages alike (the
+estimator node calls them on live messages: one conversion path).
+
+Conventions on the wire (INTERFACES.md):
+
+* ``header.stamp`` = UTC sample time; the bag log time is written equal to it.  Reading uses
+  the header stamps only; within a topic the storage (log-time) order is kept, so a stamp that
+  goes backwards stays visible to the estimator's validation and is counted in
+  ``FlightData.meta["stamp_backsteps"]``.  Nothing depends on the ordering across topics.
+* Magnetometer in **tesla** on the wire, nT in memory: written as ``B_nT / 1e9`` and read as
+  ``B_T * 1e9``, each correctly rounded, so a round trip returns within 1 ulp (all other values
+  are bit-exact).
+
+Every failure is a :class:`BagError` naming the bag, and where known the topic and stamp.  Input
+bags are opened read-only and never modified.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import shutil
+import tempfile
+from collections.abc import Callable, Collection, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rocket_ads.estimation.state import CAL_NAMES, CAL_UNITS, N_CAL
+from rocket_ads.flight import FlightData, Truth
+
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+
+__all__ = [
+    "BagError",
+    "BagReader",
+    "BagWriter",
+    "TopicNames",
+    "MSGTYPES",
+    "NT_PER_TESLA",
+    "make_typestore",
+    "typestore",
+    "register_package_msgs",
+    "open_reader",
+    "read_topic_arrays",
+    "read_flight",
+    "write_flight",
+    "stamp_ns",
+    "split_stamp",
+    "imu_to_array",
+    "imu_gyro_variance",
+    "mag_to_array",
+    "sun_to_array",
+    "gps_to_array",
+    "quaternion_to_array",
+    "vector3_to_array",
+    "normalize_topic",
+]
+
+NT_PER_TESLA = 1e9
+_NS = 1_000_000_000
+
+#: ROS type of each array kind understood by :meth:`BagReader.arrays`.
+MSGTYPES: dict[str, str] = {
+    "imu": "sensor_msgs/msg/Imu",
+    "mag": "sensor_msgs/msg/MagneticField",
+    "sun": "geometry_msgs/msg/PointStamped",
+    "gps": "sensor_msgs/msg/NavSatFix",
+    "quaternion": "geometry_msgs/msg/QuaternionStamped",
+    "vector3": "geometry_msgs/msg/Vector3Stamped",
+    "string": "std_msgs/msg/String",
+}
+
+
+_DIGEST_KEY = "rocket_ads.digest"
+_MOD = 1 << 256
+
+
+def _message_digest(t_ns: int, raw: bytes | memoryview) -> int:
+    """256-bit hash of one message (log time and bytes)."""
+    h = hashlib.blake2b(int(t_ns).to_bytes(8, "little", signed=True), digest_size=32)
+    h.update(raw)
+    return int.from_bytes(h.digest(), "little")
+
+
+class BagError(Exception):
+    """A bag cannot be read or written; the message names the path, topic, stamp and problem."""
+
+
+# --------------------------------------------------------------------------------------------
+# Typestore
+# --------------------------------------------------------------------------------------------
+
+
+def register_package_msgs(store: Any, folder: str | os.PathLike[str] | None = None) -> list[str]:
+    """Register the ``.msg`` files of ``folder`` as ``rocket_ads/msg/<Name>`` in ``store``.
+
+    Args:
+        store: a rosbags ``Typestore`` (modified in place).
+        folder: folder of ``.msg`` files; default the package's ``rocket_ads/msg``.
+
+    Returns:
+        The registered type names, sorted.
+
+    Raises:
+        BagError: a definition does not parse or conflicts with a registered type.
+    """
+    from rosbags.typesys import get_types_from_msg
+
+    if folder is None:
+        from rocket_ads.resources import msg_dir
+
+        folder = msg_dir()
+    folder = Path(folder)
+    typs: dict[str, Any] = {}
+    for f in sorted(folder.glob("*.msg")):
+        name = f"rocket_ads/msg/{f.stem}"
+        try:
+            typs.update(get_types_from_msg(f.read_text(encoding="utf-8"), name))
+        except Exception as exc:  # noqa: BLE001 - any parser failure is a definition error
+            raise BagError(f"cannot parse message definition {f}: {exc}") from exc
+    if typs:
+        try:
+            store.register(typs)
+        except Exception as exc:  # noqa: BLE001
+            raise BagError(f"cannot register message definitions of {folder}: {exc}") from exc
+    return sorted(typs)
+
+
+def make_typestore(msg_folder: str | os.PathLike[str] | None = None) -> Any:
+    """A new ROS 2 Jazzy typestore with the custom messages of ``msg_folder`` registered."""
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    register_package_msgs(store, msg_folder)
+    return store
+
+
+_DEFAULT_STORE: Any = None
+
+
+def typestore() -> Any:
+    """The shared Jazzy + package typestore (built once per process)."""
+    global _DEFAULT_STORE
+    if _DEFAULT_STORE is None:
+        _DEFAULT_STORE = make_typestore()
+    return _DEFAULT_STORE
+
+
+# --------------------------------------------------------------------------------------------
+# Per-message decoders (rosbags objects and rclpy messages)
+# --------------------------------------------------------------------------------------------
+
+
+def normalize_topic(topic: str) -> str:
+    """Topic name without leading slash, for comparing ``/imu/data_raw`` with ``imu/data_raw``."""
+    return topic.lstrip("/")
+
+
+def stamp_ns(header: Any) -> int:
+    """``header.stamp`` (``sec``, ``nanosec``) as int64 nanoseconds: ``sec * 1e9 + nanosec``."""
+    return int(header.stamp.sec) * _NS + int(header.stamp.nanosec)
+
+
+def split_stamp(t_ns: int) -> tuple[int, int]:
+    """Nanoseconds to ``(sec, nanosec)`` with ``0 <= nanosec < 1e9`` (floor division)."""
+    sec, nsec = divmod(int(t_ns), _NS)
+    return sec, nsec
+
+
+def imu_to_array(msg: Any) -> tuple[int, F64]:
+    """``sensor_msgs/Imu`` -> ``(t_ns, w~)``; ``w~ = angular_velocity`` [rad/s], shape ``(3,)``."""
+    w = msg.angular_velocity
+    return stamp_ns(msg.header), np.array([w.x, w.y, w.z], dtype=np.float64)
+
+
+def imu_gyro_variance(msg: Any) -> F64 | None:
+    """Per-axis gyro noise variance from the ``angular_velocity_covariance`` diagonal.
+
+    Returns:
+        ``(3,)`` variances [rad^2/s^2], or ``None`` when the covariance is unknown (all zero
+        per REP-145) or marked absent (``[0] = -1``).
+    """
+    c = np.asarray(msg.angular_velocity_covariance, dtype=np.float64).reshape(9)
+    if c[0] < 0 or not np.any(c):
+        return None
+    return np.array([c[0], c[4], c[8]])
+
+
+def mag_to_array(msg: Any) -> tuple[int, F64]:
+    """``sensor_msgs/MagneticField`` -> ``(t_ns, B~)`` with ``B~ = magnetic_field * 1e9`` [nT]."""
+    b = msg.magnetic_field
+    return stamp_ns(msg.header), np.array([b.x, b.y, b.z], dtype=np.float64) * NT_PER_TESLA
+
+
+def sun_to_array(msg: Any) -> tuple[int, float]:
+    """``geometry_msgs/PointStamped`` -> ``(t_ns, x~c)``; centroid ``point.x`` [px]."""
+    return stamp_ns(msg.header), float(msg.point.x)
+
+
+def gps_to_array(msg: Any) -> tuple[int, F64]:
+    """``sensor_msgs/NavSatFix`` -> ``(t_ns, [lat_deg, lon_deg, alt_m])``, shape ``(3,)``."""
+    return stamp_ns(msg.header), np.array(
+        [msg.latitude, msg.longitude, msg.altitude], dtype=np.float64
+    )
+
+
+def quaternion_to_array(msg: Any) -> tuple[int, F64]:
+    """``geometry_msgs/QuaternionStamped`` -> ``(t_ns, q)``; ``q = (x, y, z, w)``, ``(4,)``."""
+    q = msg.quaternion
+    return stamp_ns(msg.header), np.array([q.x, q.y, q.z, q.w], dtype=np.float64)
+
+
+def vector3_to_array(msg: Any) -> tuple[int, F64]:
+    """``geometry_msgs/Vector3Stamped`` -> ``(t_ns, v)``, shape ``(3,)``."""
+    v = msg.vector
+    return stamp_ns(msg.header), np.array([v.x, v.y, v.z], dtype=np.float64)
+
+
+_DECODERS: dict[str, Callable[[Any], tuple[int, Any]]] = {
+    "imu": imu_to_array,
+    "mag": mag_to_array,
+    "sun": sun_to_array,
+    "gps": gps_to_array,
+    "quaternion": quaternion_to_array,
+    "vector3": vector3_to_array,
+}
+
+# Vectorised CDR fast path: for header-first messages, the float64 fields used by each kind,
+# as (index of the first float64 after the header, number of values, total float64 count,
+# extra bytes between the header and the first float64 block).  Layout (little-endian CDR,
+# offsets relative to the body after the 4-byte encapsulation): sec int32 @0, nanosec uint32
+# @4, frame_id uint32 length L (with NUL) @8, chars @12..12+L, float64 block aligned to 8.
+_FAST: dict[str, tuple[int, int, int]] = {
+    # Imu: orientation(4) orientation_cov(9) angular_velocity(3) av_cov(9) lin_acc(3) la_cov(9)
+    "imu": (13, 3, 37),
+    "mag": (0, 3, 12),  # magnetic_field(3), cov(9)
+    "sun": (0, 1, 3),  # point(3): x only
+    "quaternion": (0, 4, 4),
+    "vector3": (0, 3, 3),
+}
+
+
+def _fast_decode(kind: str, raws: list[bytes]) -> tuple[I64, F64] | None:
+    """Decode equal-layout CDR messages with numpy, or ``None`` when a message does not fit."""
+    spec = _FAST.get(kind)
+    if spec is None or not raws:
+        return None
+    first, count, total = spec
+    n = len(raws)
+    lengths = np.fromiter((len(r) for r in raws), dtype=np.int64, count=n)
+    if np.any(lengths != lengths[0]):
+        return None
+    size = int(lengths[0])
+    if size < 16:
+        return None
+    buf = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(n, size)
+    if np.any(buf[:, 0] != 0) or np.any(buf[:, 1] != 1):  # CDR_LE encapsulation only
+        return None
+    strlen = buf[:, 12:16].copy().view("<u4")[:, 0]
+    if np.any(strlen != strlen[0]):
+        return None
+    body_off = 12 + int(strlen[0])
+    start = 4 + ((body_off + 7) // 8) * 8
+    if not 0 <= size - (start + 8 * total) <= 3:  # fixed layout (+ CDR padding to 4 bytes)
+        return None
+    sec = buf[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
+    nsec = buf[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
+    vals = buf[:, start : start + 8 * total].copy().view("<f8")[:, first : first + count]
+    return sec * _NS + nsec, np.ascontiguousarray(vals, dtype=np.float64)
+
+
+# --------------------------------------------------------------------------------------------
+# Reading
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    """One topic of a bag: name as stored, ROS type, message count."""
+
+    name: str
+    msgtype: str
+    count: int
+
+
+class BagReader:
+    """A read-only rosbag2 (MCAP or SQLite3) with a typestore built from its own definitions.
+
+    Use through :func:`open_reader`.  Messages are deserialised with the definitions embedded
+    in the bag (falling back to the Jazzy + package typestore for connections that carry none),
+    so bags from other ROS distributions decode as recorded.
+
+    Attributes:
+        path: the bag folder (or storage file).
+        topics: ``{name as stored: TopicInfo}``.
+    """
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        from rosbags.rosbag2 import Reader
+
+        self.path = Path(path)
+        if not self.path.exists():
+            raise BagError(f"bag {self.path}: does not exist")
+        try:
+            self._reader = Reader(self.path)
+            self._reader.open()
+        except Exception as exc:  # noqa: BLE001 - rosbags raises many kinds; all are "unreadable"
+            raise BagError(f"bag {self.path}: cannot open ({type(exc).__name__}: {exc})") from exc
+        self._closed = False
+        try:
+            self._store = self._build_store()
+        except Exception:
+            self.close()
+            raise
+        topics: dict[str, TopicInfo] = {}
+        for c in self._reader.connections:
+            prev = topics.get(c.topic)
+            if prev is not None and prev.msgtype != c.msgtype:
+                self.close()
+                raise BagError(
+                    f"bag {self.path}: topic {c.topic!r} carries two types "
+                    f"({prev.msgtype}, {c.msgtype})"
+                )
+            topics[c.topic] = TopicInfo(
+                c.topic, c.msgtype, (prev.count if prev else 0) + c.msgcount
+            )
+        self.topics = topics
+        self._digests: dict[str, dict[str, Any]] = {}
+        text = self.custom_data.get(_DIGEST_KEY)
+        if text:
+            try:
+                loaded = json.loads(text)
+                if isinstance(loaded, dict):
+                    self._digests = {k: v for k, v in loaded.items() if isinstance(v, dict)}
+            except json.JSONDecodeError:
+                pass
+
+    # -- set-up -------------------------------------------------------------------------------
+    def _build_store(self) -> Any:
+        from rosbags.interfaces import MessageDefinitionFormat
+        from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
+
+        typs: dict[str, Any] = {}
+        missing = False
+        for c in self._reader.connections:
+            fmt, data = c.msgdef.format, c.msgdef.data
+            try:
+                if fmt == MessageDefinitionFormat.MSG:
+                    typs.update(get_types_from_msg(data, c.msgtype))
+                elif fmt == MessageDefinitionFormat.IDL:
+                    sep = "=" * 80 + "\n"
+                    for part in data.split(sep)[1:] if data.startswith(sep) else [data]:
+                        body = part.split("\n", 1)[1] if part.startswith("IDL: ") else part
+                        typs.update(get_types_from_idl(body))
+                else:
+                    missing = True
+            except Exception as exc:  # noqa: BLE001
+                raise BagError(
+                    f"bag {self.path}: topic {c.topic!r}: embedded definition of {c.msgtype} "
+                    f"does not parse ({exc})"
+                ) from exc
+        store = get_typestore(Stores.EMPTY)
+        try:
+            store.register(typs)
+        except Exception as exc:  # noqa: BLE001
+            raise BagError(f"bag {self.path}: embedded definitions conflict ({exc})") from exc
+        if missing:  # older bags without definitions: use the known types
+            default = typestore()
+            store.register({k: v for k, v in default.fielddefs.items() if k not in store.fielddefs})
+        return store
+
+    # -- context ------------------------------------------------------------------------------
+    def close(self) -> None:
+        """Close the storage (idempotent)."""
+        if not self._closed:
+            self._closed = True
+            try:
+                self._reader.close()
+            except Exception:  # noqa: BLE001, S110 - closing a broken bag must not mask errors
+                pass
+
+    def __enter__(self) -> BagReader:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    # -- queries ------------------------------------------------------------------------------
+    @property
+    def typestore(self) -> Any:
+        """The typestore built from the bag's definitions."""
+        return self._store
+
+    @property
+    def start_ns(self) -> int:
+        """Earliest log time [ns]."""
+        return int(self._reader.start_time)
+
+    @property
+    def end_ns(self) -> int:
+        """Latest log time + 1 [ns]."""
+        return int(self._reader.end_time)
+
+    @property
+    def message_count(self) -> int:
+        """Messages in the bag."""
+        return int(self._reader.message_count)
+
+    @property
+    def custom_data(self) -> dict[str, str]:
+        """``metadata.yaml`` ``custom_data`` (empty for storage files or when absent)."""
+        storage = getattr(self._reader, "storage", None)
+        meta = getattr(storage, "metadata", None)
+        custom = getattr(meta, "custom", None)
+        return dict(custom) if custom else {}
+
+    def find_topic(self, topic: str) -> TopicInfo | None:
+        """The stored topic matching ``topic`` with or without the leading slash."""
+        if topic in self.topics:
+            return self.topics[topic]
+        want = normalize_topic(topic)
+        for name, info in self.topics.items():
+            if normalize_topic(name) == want:
+                return info
+        return None
+
+    def require(self, topic: str, msgtype: str | None = None) -> TopicInfo:
+        """The topic's info; :class:`BagError` when it is missing or of another type."""
+        info = self.find_topic(topic)
+        if info is None:
+            have = ", ".join(f"{t} ({i.msgtype})" for t, i in sorted(self.topics.items()))
+            raise BagError(f"bag {self.path}: required topic {topic!r} missing (has: {have})")
+        if msgtype is not None and info.msgtype != msgtype:
+            raise BagError(
+                f"bag {self.path}: topic {info.name!r} has type {info.msgtype}, expected {msgtype}"
+            )
+        return info
+
+    # -- iteration ----------------------------------------------------------------------------
+    def raw_messages(
+        self, topics: Collection[str] | None = None
+    ) -> Iterator[tuple[TopicInfo, int, bytes]]:
+        """Raw CDR messages in storage (log-time) order.
+
+        Args:
+            topics: topic names to keep (with or without leading slash); ``None`` = all.
+
+        Yields:
+            ``(topic info, log time [ns], serialized bytes)``.
+
+        Raises:
+            BagError: the storage is truncated or corrupt (names the last good log time).
+        """
+        conns = list(self._reader.connections)
+        if topics is not None:
+            want = {normalize_topic(t) for t in topics}
+            conns = [c for c in conns if normalize_topic(c.topic) in want]
+            if not conns:
+                return
+        last: int | None = None
+        topic = "?"
+        try:
+            for conn, t, raw in self._reader.messages(connections=conns):
+                topic = conn.topic
+                last = t
+                yield self.topics[conn.topic], int(t), bytes(raw)
+        except BagError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - storage-level failure mid-bag
+            where = (
+                f"after log time {last} ns (topic {topic!r})" if last is not None else "at start"
+            )
+            raise BagError(
+                f"bag {self.path}: corrupt or truncated storage {where}: "
+                f"{type(exc).__name__}: {exc}"
+            ) from exc
+
+    def collect_raw(self, topics: Collection[str]) -> dict[str, tuple[list[int], list[bytes]]]:
+        """Raw messages of several topics in one pass: ``{stored name: (log times, raws)}``.
+
+        Topics that are not in the bag are left out.
+        """
+        infos = [i for i in (self.find_topic(t) for t in topics) if i is not None]
+        buckets: dict[str, tuple[list[int], list[bytes]]] = {i.name: ([], []) for i in infos}
+        if buckets:
+            for info, t, raw in self.raw_messages(list(buckets)):
+                b = buckets[info.name]
+                b[0].append(t)
+                b[1].append(raw)
+        for info in infos:
+            self.verify_topic(info, *buckets[info.name])
+        return buckets
+
+    def verify_topic(self, info: TopicInfo, logs: list[int], raws: list[bytes]) -> None:
+        """Check that a topic was read completely and unaltered.
+
+        The message count must match the bag's index; for bags written by :class:`BagWriter`
+        the order-independent sum of per-message BLAKE2b hashes stored in ``custom_data``
+        (``rocket_ads.digest``) must match too, which catches corrupted bytes that still
+        parse (rosbags does not check MCAP chunk CRCs).
+
+        Raises:
+            BagError: naming the topic and the mismatch.
+        """
+        if len(logs) != info.count:
+            raise BagError(
+                f"bag {self.path}: topic {info.name!r}: read {len(logs)} messages, the index "
+                f"lists {info.count} (truncated or corrupt storage)"
+            )
+        ref = self._digests.get(info.name)
+        if ref is None:
+            return
+        total = 0
+        for t, raw in zip(logs, raws):
+            total = (total + _message_digest(t, raw)) % _MOD
+        if int(ref.get("count", -1)) != len(logs) or f"{total:064x}" != ref.get("sum"):
+            raise BagError(
+                f"bag {self.path}: topic {info.name!r}: message content does not match the "
+                f"checksum written with the bag (corrupt storage)"
+            )
+
+    def deserialize(
+        self, raw: bytes, msgtype: str, topic: str = "?", t_ns: int | None = None
+    ) -> Any:
+        """Deserialize one CDR message with the bag's typestore; :class:`BagError` on failure."""
+        try:
+            return self._store.deserialize_cdr(raw, msgtype)
+        except Exception as exc:  # noqa: BLE001
+            raise BagError(
+                f"bag {self.path}: topic {topic!r}: message at log time {t_ns} ns does not "
+                f"decode as {msgtype} ({type(exc).__name__}: {exc})"
+            ) from exc
+
+    def messages(self, topic: str) -> Iterator[tuple[int, Any]]:
+        """Decoded messages of one topic: ``(log time [ns], message)``."""
+        info = self.require(topic)
+        for _, t, raw in self.raw_messages([info.name]):
+            yield t, self.deserialize(raw, info.msgtype, info.name, t)
+
+    def arrays(self, topic: str, kind: str) -> tuple[I64, F64]:
+        """Decode a sensor/truth topic into arrays (vectorised when the layout is uniform).
+
+        Args:
+            topic: topic name (leading slash optional).
+            kind: one of ``imu`` (-> ``(N, 3)`` rad/s), ``mag`` (``(N, 3)`` nT), ``sun``
+                (``(N,)`` px), ``gps`` (``(N, 3)`` lat deg, lon deg, alt m), ``quaternion``
+                (``(N, 4)`` x, y, z, w), ``vector3`` (``(N, 3)``).
+
+        Returns:
+            ``(t_ns (N,), values)`` with header stamps, in storage order.
+
+        Raises:
+            BagError: missing topic, wrong type, undecodable message.
+        """
+        return self.read_arrays({topic: kind})[topic]
+
+    def read_arrays(self, requests: Mapping[str, str]) -> dict[str, tuple[I64, F64]]:
+        """Several topics as arrays in one pass over the bag (see :meth:`arrays`).
+
+        Args:
+            requests: ``{topic: kind}``.
+
+        Returns:
+            ``{topic (as requested): (t_ns, values)}``.
+        """
+        infos: dict[str, TopicInfo] = {}
+        for topic, kind in requests.items():
+            if kind not in _DECODERS:
+                raise ValueError(
+                    f"unknown array kind {kind!r}; expected one of {sorted(_DECODERS)}"
+                )
+            infos[topic] = self.require(topic, MSGTYPES[kind])
+        buckets = self.collect_raw([i.name for i in infos.values()])
+        return {
+            topic: self._decode(info, requests[topic], *buckets[info.name])
+            for topic, info in infos.items()
+        }
+
+    def _decode(
+        self, info: TopicInfo, kind: str, logs: list[int], raws: list[bytes]
+    ) -> tuple[I64, F64]:
+        fast = _fast_decode(kind, raws)
+        if fast is not None and kind == "mag":
+            fast = (fast[0], fast[1] * NT_PER_TESLA)
+        if fast is not None and raws:
+            # Cross-check the fast path on the first message against the generic decoder.
+            t0, v0 = _DECODERS[kind](self.deserialize(raws[0], info.msgtype, info.name, logs[0]))
+            same = np.array_equal(np.atleast_1d(v0), np.atleast_1d(fast[1][0]), equal_nan=True)
+            if t0 != fast[0][0] or not same:
+                fast = None
+        if fast is not None:
+            t_ns, vals = fast
+            return t_ns, (vals[:, 0].copy() if kind == "sun" else vals)
+        width = {"sun": 0, "quaternion": 4}.get(kind, 3)
+        t_out = np.empty(len(raws), dtype=np.int64)
+        v_out = np.empty((len(raws),) if width == 0 else (len(raws), width))
+        for i, (t, raw) in enumerate(zip(logs, raws)):
+            msg = self.deserialize(raw, info.msgtype, info.name, t)
+            t_out[i], v_out[i] = _DECODERS[kind](msg)
+        return t_out, v_out
+
+
+@contextmanager
+def open_reader(path: str | os.PathLike[str]) -> Iterator[BagReader]:
+    """Open a bag read-only (context manager yielding a :class:`BagReader`)."""
+    reader = BagReader(path)
+    try:
+        yield reader
+    finally:
+        reader.close()
+
+
+def read_topic_arrays(path: str | os.PathLike[str], topic: str, kind: str) -> tuple[I64, F64]:
+    """One topic of a bag as arrays; see :meth:`BagReader.arrays`."""
+    with open_reader(path) as r:
+        return r.arrays(topic, kind)
+
+
+# --------------------------------------------------------------------------------------------
+# Writing
+# --------------------------------------------------------------------------------------------
+
+
+class BagWriter:
+    """Atomic rosbag2 writer (context manager).
+
+    The bag is written into a hidden temporary sibling folder ``.<name>.partial-XXXX`` and
+    renamed to ``path`` when the ``with`` block ends without an exception; on an exception the
+    temporary folder is deleted and ``path`` is left untouched.
+
+    Args:
+        path: the bag folder to create.
+        storage: ``"mcap"`` (default) or ``"sqlite3"``.
+        compress: zstd compression (MCAP: chunk compression, readable by every MCAP reader;
+            SQLite3: per-message compression).
+        typestore: types to serialise and to take definitions from (default :func:`typestore`).
+        overwrite: replace an existing ``path`` (only once the new bag is complete).
+
+    Example::
+
+        with BagWriter(out) as w:
+            w.add_topic("/imu/data_raw", "sensor_msgs/msg/Imu")
+            w.write("/imu/data_raw", t_ns, msg)
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        storage: str = "mcap",
+        compress: bool = False,
+        typestore: Any = None,
+        overwrite: bool = False,
+    ) -> None:
+        if storage not in ("mcap", "sqlite3"):
+            raise ValueError(f"storage must be 'mcap' or 'sqlite3', not {storage!r}")
+        self.path = Path(path)
+        self.storage = storage
+        self.compress = compress
+        self.overwrite = overwrite
+        self._store = typestore
+        self._tmp: Path | None = None
+        self._writer: Any = None
+        self._conns: dict[str, Any] = {}
+        self._types: dict[str, str] = {}
+        self._custom: dict[str, str] = {}
+        self.counts: dict[str, int] = {}
+        self._digest: dict[str, int] = {}
+
+    @property
+    def store(self) -> Any:
+        """The typestore used for serialisation."""
+        if self._store is None:
+            self._store = typestore()
+        return self._store
+
+    def __enter__(self) -> BagWriter:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+
+        if self.path.exists() and not self.overwrite:
+            raise BagError(f"bag {self.path}: exists already, not overwriting")
+        parent = self.path.parent
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+            self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.partial-", dir=parent))
+            plugin = StoragePlugin.MCAP if self.storage == "mcap" else StoragePlugin.SQLITE3
+            self._writer = Writer(self._tmp / self.path.name, version=9, storage_plugin=plugin)
+            if self.compress:
+                mode = (
+                    CompressionMode.STORAGE if self.storage == "mcap" else CompressionMode.MESSAGE
+                )
+                self._writer.set_compression(mode, CompressionFormat.ZSTD)
+            self._writer.open()
+        except Exception as exc:  # noqa: BLE001
+            self._cleanup()
+            raise BagError(f"bag {self.path}: cannot create ({type(exc).__name__}: {exc})") from exc
+        return self
+
+    def set_metadata(self, key: str, value: str) -> None:
+        """Store ``key: value`` in ``metadata.yaml`` ``custom_data``."""
+        self._custom[key] = str(value)
+
+    def add_topic(self, topic: str, msgtype: str, qos: Any = None) -> None:
+        """Add a topic (idempotent for the same type) with its full embedded definition.
+
+        Args:
+            topic: topic name as stored.
+            msgtype: ROS type name (``pkg/msg/Name``) known to the writer's typestore.
+            qos: optional rosbags ``Qos`` list offered on this topic.
+        """
+        if self._writer is None:
+            raise BagError(f"bag {self.path}: writer not open (use it as a context manager)")
+        if topic in self._types:
+            if self._types[topic] != msgtype:
+                raise BagError(
+                    f"bag {self.path}: topic {topic!r} already added as {self._types[topic]}"
+                )
+            return
+        if msgtype not in self.store.types:
+            raise BagError(f"bag {self.path}: topic {topic!r}: unknown message type {msgtype}")
+        kwargs: dict[str, Any] = {"typestore": self.store}
+        if qos:
+            kwargs["offered_qos_profiles"] = list(qos)
+        self._conns[topic] = self._writer.add_connection(topic, msgtype, **kwargs)
+        self._types[topic] = msgtype
+        self.counts[topic] = 0
+        self._digest[topic] = 0
+
+    def write_raw(self, topic: str, t_ns: int, data: bytes | memoryview) -> None:
+        """Write serialized CDR bytes with log time ``t_ns`` on an added topic."""
+        conn = self._conns.get(topic)
+        if conn is None:
+            raise BagError(f"bag {self.path}: topic {topic!r} not added")
+        self._writer.write(conn, int(t_ns), data)
+        self.counts[topic] += 1
+        self._digest[topic] = (self._digest[topic] + _message_digest(t_ns, data)) % _MOD
+
+    def write(self, topic: str, t_ns: int, msg: Any) -> None:
+        """Serialize a rosbags message object and write it with log time ``t_ns``."""
+        self.write_raw(topic, t_ns, self.store.serialize_cdr(msg, self._types[topic]))
+
+    def _cleanup(self) -> None:
+        if self._tmp is not None:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            self._tmp = None
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        writer, self._writer = self._writer, None
+        if exc_type is not None:
+            try:
+                if writer is not None:
+                    writer.abort()
+            finally:
+                self._cleanup()
+            return
+        assert self._tmp is not None and writer is not None
+        try:
+            for k, v in self._custom.items():
+                writer.set_custom_data(k, v)
+            digests = {
+                t: {"count": self.counts[t], "sum": f"{d:064x}"} for t, d in self._digest.items()
+            }
+            writer.set_custom_data(_DIGEST_KEY, json.dumps(digests))
+            writer.close()
+            built = self._tmp / self.path.name
+            old: Path | None = None
+            if self.path.exists():
+                if not self.overwrite:
+                    raise BagError(f"bag {self.path}: appeared while writing, not overwriting")
+                old = self._tmp / (self.path.name + ".old")
+                os.replace(self.path, old)
+            os.replace(built, self.path)
+        except BagError:
+            self._cleanup()
+            raise
+        except Exception as exc:  # noqa: BLE001
+            self._cleanup()
+            raise BagError(f"bag {self.path}: cannot finish ({type(exc).__name__}: {exc})") from exc
+        self._cleanup()
+
+
+# --------------------------------------------------------------------------------------------
+# Flights
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TopicNames:
+    """The flight topics (INTERFACES.md defaults); any of them can be renamed."""
+
+    imu: str = "imu/data_raw"
+    mag: str = "imu/mag"
+    sun: str = "sun_sensor/centroid"
+    gps: str = "gps/fix"
+    truth_attitude: str = "truth/attitude"
+    truth_rate: str = "truth/rate"
+    truth_calibration: str = "truth/calibration"
+
+
+_META_KEY = "rocket_ads.meta"
+
+
+def _abs(topic: str) -> str:
+    return topic if topic.startswith("/") else "/" + topic
+
+
+def _json_default(o: object) -> object:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    return str(o)
+
+
+def _fast_encode(t_ns: I64, block: F64, frame: str) -> list[bytes]:
+    """CDR-serialise header-first messages whose body is a float64 block, vectorised.
+
+    Produces exactly the bytes of the rosbags/Fast CDR serialisers (little-endian CDR,
+    encapsulation ``00 01 00 00``, zero padding): ``sec, nanosec, frame_id`` then the block.
+
+    Args:
+        t_ns: stamps ``(N,)``.
+        block: all float64 fields of each message in declaration order, ``(N, K)``.
+        frame: ``header.frame_id``.
+    """
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    block = np.ascontiguousarray(block, dtype="<f8")
+    n, k = block.shape
+    fid = frame.encode("utf-8") + b"\x00"
+    start = 4 + ((12 + len(fid) + 7) // 8) * 8
+    size = start + 8 * k
+    buf = np.zeros((n, size), dtype=np.uint8)
+    buf[:, 1] = 1
+    sec, nsec = np.divmod(t_ns, _NS)
+    if n and (sec.min() < -(2**31) or sec.max() >= 2**31):
+        raise BagError("stamp outside the int32 seconds range of builtin_interfaces/Time")
+    buf[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(n, 4)
+    buf[:, 8:12] = nsec.astype("<u4").view(np.uint8).reshape(n, 4)
+    buf[:, 12:16] = np.frombuffer(np.array([len(fid)], dtype="<u4").tobytes(), dtype=np.uint8)
+    buf[:, 16 : 16 + len(fid)] = np.frombuffer(fid, dtype=np.uint8)
+    buf[:, start:] = block.view(np.uint8).reshape(n, 8 * k)
+    flat = buf.tobytes()
+    return [flat[i * size : (i + 1) * size] for i in range(n)]
+
+
+def write_flight(
+    flight: FlightData,
+    path: str | os.PathLike[str],
+    storage: str = "mcap",
+    compress: bool = False,
+    *,
+    topics: TopicNames | None = None,
+    imu_frame: str = "imu",
+    mag_frame: str = "tam",
+    sun_frame: str = "sun_sensor",
+    gps_frame: str = "gps",
+    overwrite: bool = False,
+    **topic_names: str,
+) -> Path:
+    """Write a flight as a bag with the INTERFACES.md input (and truth) topics.
+
+    Each sample is one message whose ``header.stamp`` and bag log time are its UTC stamp;
+    messages are written in stamp order across topics (ties: topic order below, then sample
+    order).  ``imu/data_raw`` carries ``orientation = (0, 0, 0, 1)`` with
+    ``orientation_covariance[0] = -1`` (no orientation), ``linear_acceleration_covariance[0] =
+    -1`` (no accelerometer) and a zero ``angular_velocity_covariance`` (unknown); ``imu/mag``
+    carries ``B_nT / 1e9`` tesla with zero covariance; ``sun_sensor/centroid`` the centroid in
+    ``point.x``; ``gps/fix`` status FIX/GPS, covariance type UNKNOWN.  With ``flight.truth``,
+    ``truth/attitude`` (frame ``eci``) and ``truth/rate`` (frame ``body``) follow at the truth
+    stamps and ``truth/calibration`` once at the first truth stamp.  ``flight.meta`` goes to the
+    bag's ``custom_data`` (key ``rocket_ads.meta``, JSON).  Topics are stored with a leading
+    slash (as ``ros2 bag record`` stores them).
+
+    Args:
+        flight: the flight to write.
+        path: the bag folder to create (atomically, see :class:`BagWriter`).
+        storage: ``"mcap"`` or ``"sqlite3"``.
+        compress: zstd compression.
+        topics: topic names; alternatively keyword overrides such as ``imu="my/imu"``
+            (field names of :class:`TopicNames`).
+        imu_frame, mag_frame, sun_frame, gps_frame: ``header.frame_id`` values.
+        overwrite: replace an existing bag.
+
+    Returns:
+        The bag path.
+
+    Raises:
+        BagError: the bag cannot be written (nothing is left at ``path`` then).
+    """
+    names = _topic_names(topics, topic_names)
+    store = typestore()
+    T = store.types
+
+    def ints(name: str, a: object) -> I64:
+        arr = np.asarray(a)
+        if arr.dtype.kind not in "iu":
+            raise BagError(f"bag {path}: {name} must be integer nanoseconds, got {arr.dtype}")
+        return arr.astype(np.int64)
+
+    def f64(a: object, width: int) -> F64:
+        return np.asarray(a, dtype=np.float64).reshape(-1, width)
+
+    absent = np.zeros(9)
+    absent[0] = -1.0
+    g_t = ints("gyro_t_ns", flight.gyro_t_ns)
+    m_t = ints("mag_t_ns", flight.mag_t_ns)
+    s_t = ints("sun_t_ns", flight.sun_t_ns)
+    p_t = ints("pos_t_ns", flight.pos_t_ns)
+    n = len(g_t)
+    imu_block = np.zeros((n, 37))
+    imu_block[:, 3] = 1.0  # orientation w
+    imu_block[:, 4:13] = absent
+    imu_block[:, 13:16] = f64(flight.gyro, 3)
+    imu_block[:, 28:37] = absent
+    mag_block = np.zeros((len(m_t), 12))
+    mag_block[:, 0:3] = f64(flight.mag, 3) / NT_PER_TESLA
+    sun_block = np.zeros((len(s_t), 3))
+    sun_block[:, 0] = np.asarray(flight.sun, dtype=np.float64).reshape(-1)
+
+    Time = T["builtin_interfaces/msg/Time"]
+    Header = T["std_msgs/msg/Header"]
+    Fix = T["sensor_msgs/msg/NavSatFix"]
+    Status = T["sensor_msgs/msg/NavSatStatus"]
+    zero9 = np.zeros(9)
+    lat = np.asarray(flight.lat_deg, dtype=np.float64)
+    lon = np.asarray(flight.lon_deg, dtype=np.float64)
+    alt = np.asarray(flight.alt_m, dtype=np.float64)
+    gps_raw = []
+    for i in range(len(p_t)):
+        s, ns = split_stamp(int(p_t[i]))
+        msg = Fix(
+            header=Header(stamp=Time(sec=s, nanosec=ns), frame_id=gps_frame),
+            status=Status(status=0, service=1),
+            latitude=float(lat[i]),
+            longitude=float(lon[i]),
+            altitude=float(alt[i]),
+            position_covariance=zero9,
+            position_covariance_type=0,
+        )
+        gps_raw.append(bytes(store.serialize_cdr(msg, MSGTYPES["gps"])))
+
+    try:
+        streams: list[tuple[str, str, I64, list[bytes]]] = [
+            (names.imu, MSGTYPES["imu"], g_t, _fast_encode(g_t, imu_block, imu_frame)),
+            (names.mag, MSGTYPES["mag"], m_t, _fast_encode(m_t, mag_block, mag_frame)),
+            (names.sun, MSGTYPES["sun"], s_t, _fast_encode(s_t, sun_block, sun_frame)),
+            (names.gps, MSGTYPES["gps"], p_t, gps_raw),
+        ]
+        truth = flight.truth
+        if truth is not None:
+            tt = ints("truth.t_ns", truth.t_ns)
+            cal_text = json.dumps(
+                {
+                    "names": list(CAL_NAMES),
+                    "values": [float(v) for v in np.asarray(truth.calibration, np.float64)],
+                    "units": list(CAL_UNITS),
+                }
+            )
+            cal_raw = bytes(
+                store.serialize_cdr(T["std_msgs/msg/String"](data=cal_text), MSGTYPES["string"])
+            )
+            streams += [
+                (names.truth_attitude, MSGTYPES["quaternion"], tt,
+                 _fast_encode(tt, f64(truth.q, 4), "eci")),
+                (names.truth_rate, MSGTYPES["vector3"], tt,
+                 _fast_encode(tt, f64(truth.w, 3), "body")),
+                (names.truth_calibration, MSGTYPES["string"], tt[:1], [cal_raw] * len(tt[:1])),
+            ]  # fmt: skip
+    except BagError as exc:
+        raise BagError(f"bag {path}: {exc}") from exc
+    for topic, _, t, raws in streams:
+        if len(t) != len(raws):
+            raise BagError(f"bag {path}: topic {topic!r}: {len(t)} stamps for {len(raws)} values")
+
+    stamps = np.concatenate([s[2] for s in streams])
+    which = np.concatenate([np.full(len(s[2]), k, dtype=np.int64) for k, s in enumerate(streams)])
+    index = np.concatenate([np.arange(len(s[2]), dtype=np.int64) for s in streams])
+    order = np.lexsort((index, which, stamps))
+
+    with BagWriter(path, storage=storage, compress=compress, overwrite=overwrite) as w:
+        for topic, msgtype, _, _ in streams:
+            w.add_topic(_abs(topic), msgtype)
+        w.set_metadata(_META_KEY, json.dumps(dict(flight.meta), default=_json_default))
+        tops = [_abs(s[0]) for s in streams]
+        raws_by = [s[3] for s in streams]
+        for k, i, t in zip(which[order].tolist(), index[order].tolist(), stamps[order].tolist()):
+            w.write_raw(tops[k], t, raws_by[k][i])
+    return Path(path)
+
+
+def _topic_names(topics: TopicNames | None, overrides: Mapping[str, str]) -> TopicNames:
+    names = topics or TopicNames()
+    if overrides:
+        bad = set(overrides) - set(TopicNames.__dataclass_fields__)
+        if bad:
+            raise TypeError(f"unknown topic keyword(s) {sorted(bad)}")
+        names = TopicNames(**{**names.__dict__, **overrides})
+    return names
+
+
+def _backsteps(t_ns: I64) -> int:
+    return int(np.count_nonzero(np.diff(t_ns) < 0)) if len(t_ns) > 1 else 0
+
+
+def read_flight(
+    path: str | os.PathLike[str],
+    *,
+    topics: TopicNames | None = None,
+    required: Collection[str] = ("imu", "mag", "sun"),
+    **topic_names: str,
+) -> FlightData:
+    """Read a bag with the INTERFACES.md topics into a :class:`FlightData`.
+
+    Values come from the messages (header stamps, tesla converted to nT); the bag's log times
+    and the ordering across topics are not used.  Optional topics that are absent give empty
+    arrays; the truth is read when ``truth/attitude`` is present.
+
+    Args:
+        path: bag folder (MCAP or SQLite3) or storage file.
+        topics: topic names; or keyword overrides (``imu="..."``, ...) as in
+            :func:`write_flight`.
+        required: which of ``imu, mag, sun, gps`` must be present.
+
+    Returns:
+        The flight; ``meta`` holds the writer's ``rocket_ads.meta`` (if any), ``source_bag``,
+        and ``stamp_backsteps`` (per topic, count of stamps going backwards in storage order).
+
+    Raises:
+        BagError: unreadable/truncated bag, missing required topic, wrong message type,
+            inconsistent truth topics, malformed calibration JSON.
+    """
+    names = _topic_names(topics, topic_names)
+    with open_reader(path) as r:
+        for key in required:
+            if key not in ("imu", "mag", "sun", "gps"):
+                raise ValueError(f"unknown required topic key {key!r}")
+            r.require(getattr(names, key), MSGTYPES[key])
+
+        want = {
+            "imu": (names.imu, "imu"),
+            "mag": (names.mag, "mag"),
+            "sun": (names.sun, "sun"),
+            "gps": (names.gps, "gps"),
+            "tq": (names.truth_attitude, "quaternion"),
+            "tw": (names.truth_rate, "vector3"),
+        }
+        have_q = r.find_topic(names.truth_attitude) is not None
+        if have_q and r.find_topic(names.truth_rate) is None:
+            raise BagError(
+                f"bag {r.path}: {names.truth_attitude!r} present but {names.truth_rate!r} missing"
+            )
+        present = {k: v for k, v in want.items() if r.find_topic(v[0]) is not None}
+        for topic, kind in present.values():
+            r.require(topic, MSGTYPES[kind])
+        cal_info = r.find_topic(names.truth_calibration)
+        if cal_info is not None:
+            r.require(cal_info.name, MSGTYPES["string"])
+        buckets = r.collect_raw(
+            [r.require(t).name for t, _ in present.values()] + ([cal_info.name] if cal_info else [])
+        )
+        got = {
+            topic: r._decode(r.require(topic), kind, *buckets[r.require(topic).name])
+            for topic, kind in present.values()
+        }
+
+        def opt(key: str, width: int) -> tuple[I64, F64]:
+            if key not in present:
+                shape = (0,) if width == 0 else (0, width)
+                return np.empty(0, dtype=np.int64), np.empty(shape)
+            return got[present[key][0]]
+
+        g_t, g = opt("imu", 3)
+        m_t, m = opt("mag", 3)
+        s_t, s = opt("sun", 0)
+        p_t, p = opt("gps", 3)
+
+        truth: Truth | None = None
+        if have_q:
+            q_t, q = opt("tq", 4)
+            w_t, w = opt("tw", 3)
+            if not np.array_equal(q_t, w_t):
+                raise BagError(
+                    f"bag {r.path}: truth topics {names.truth_attitude!r} and "
+                    f"{names.truth_rate!r} have different stamps"
+                )
+            cal = _read_calibration(r, cal_info, buckets.get(cal_info.name) if cal_info else None)
+            truth = Truth(t_ns=q_t, q=q, w=w, calibration=cal)
+
+        meta: dict[str, object] = {}
+        text = r.custom_data.get(_META_KEY)
+        if text:
+            try:
+                loaded = json.loads(text)
+                if isinstance(loaded, dict):
+                    meta.update(loaded)
+            except json.JSONDecodeError:
+                pass
+        meta["source_bag"] = str(Path(path))
+        meta["stamp_backsteps"] = {
+            "imu": _backsteps(g_t),
+            "mag": _backsteps(m_t),
+            "sun": _backsteps(s_t),
+            "gps": _backsteps(p_t),
+        }
+
+    return FlightData(
+        gyro_t_ns=g_t,
+        gyro=g,
+        mag_t_ns=m_t,
+        mag=m,
+        sun_t_ns=s_t,
+        sun=s,
+        pos_t_ns=p_t,
+        lat_deg=p[:, 0].copy(),
+        lon_deg=p[:, 1].copy(),
+        alt_m=p[:, 2].copy(),
+        truth=truth,
+        meta=meta,
+    )
+
+
+def _read_calibration(
+    r: BagReader, info: TopicInfo | None, bucket: tuple[list[int], list[bytes]] | None
+) -> F64:
+    """The 26 truth calibration values (state order) from the JSON String topic, NaN if absent."""
+    if info is None or bucket is None or not bucket[0]:
+        return np.full(N_CAL, np.nan)
+    t, raw = bucket[0][0], bucket[1][0]
+    msg = r.deserialize(raw, info.msgtype, info.name, t)
+    where = f"bag {r.path}: topic {info.name!r} at log time {t} ns"
+    try:
+        obj = json.loads(msg.data)
+        names, values, units = list(obj["names"]), list(obj["values"]), list(obj["units"])
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise BagError(f"{where}: malformed calibration JSON ({exc})") from exc
+    if not (len(names) == len(values) == len(units)):
+        raise BagError(f"{where}: names/values/units lengths differ")
+    table = dict(zip(names, zip(values, units)))
+    missing = [n for n in CAL_NAMES if n not in table]
+    if missing:
+        raise BagError(f"{where}: calibration lacks {missing}")
+    out = np.empty(N_CAL)
+    for k, (n, unit) in enumerate(zip(CAL_NAMES, CAL_UNITS)):
+        v, u = table[n]
+        if u != unit:
+            raise BagError(f"{where}: {n} in {u!r}, expected {unit!r}")
+        try:
+            out[k] = float(v)
+        except (TypeError, ValueError) as exc:
+            raise BagError(f"{where}: {n} = {v!r} is not a number") from exc
+        if math.isinf(out[k]):
+            raise BagError(f"{where}: {n} is infinite")
+    return out

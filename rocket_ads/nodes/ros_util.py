@@ -1,0 +1,199 @@
+"""Helpers shared by the rclpy nodes: QoS profiles, stamp conversion, parameters, ``main()``.
+
+QoS (measured with rmw_fastrtps_cpp, the RMW of these wheels; see :mod:`rocket_ads.nodes.player`
+for the numbers):
+
+* :func:`replay_qos` -- RELIABLE, KEEP_ALL, VOLATILE.  Every node that consumes replayed bag
+  data (estimator, smoother, tests) subscribes with this profile.  A KEEP_LAST reader silently
+  overwrites samples whenever its callback lags the publisher (a depth-10 reader kept 10 of a
+  20,000-message burst); KEEP_ALL readers hold up to Fast DDS's default resource limit (about
+  5,000 samples per reader) and the player paces itself so that limit is never reached.
+* :func:`sensor_qos` -- BEST_EFFORT, KEEP_LAST(10): live sensors, where the newest sample
+  matters more than completeness.
+* :func:`clock_qos` -- BEST_EFFORT, KEEP_LAST(1) for ``/clock`` (rclcpp's ``ClockQoS``).
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from rocket_ads.bag_io import split_stamp, stamp_ns
+
+__all__ = [
+    "replay_qos",
+    "sensor_qos",
+    "clock_qos",
+    "lean_pub_events",
+    "lean_sub_events",
+    "to_ros_time",
+    "from_ros_time",
+    "declare",
+    "run_node",
+]
+
+
+def replay_qos() -> Any:
+    """RELIABLE + KEEP_ALL + VOLATILE: lossless replay (publishers and subscribers alike)."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_ALL,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+def sensor_qos(depth: int = 10) -> Any:
+    """BEST_EFFORT + KEEP_LAST(depth): live sensor streams."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+def clock_qos() -> Any:
+    """BEST_EFFORT + KEEP_LAST(1) for ``/clock``."""
+    return sensor_qos(1)
+
+
+def lean_pub_events() -> Any:
+    """Publisher event callbacks without rclpy's default QoS-event handlers.
+
+    rclpy attaches two event handlers (incompatible QoS, incompatible type) to every
+    publisher and subscription; each is one more waitable that the executor rebuilds into its
+    wait set on *every* cycle, which dominated the replay cost (measured: 20 waitables per
+    cycle for a 4-topic player + subscriber, ~60% of the executor time).  High-rate replay
+    endpoints pass ``event_callbacks=lean_pub_events()`` / ``lean_sub_events()``; the player's
+    RELIABLE/KEEP_ALL/VOLATILE publishers are compatible with every subscriber profile except
+    TRANSIENT_LOCAL, so nothing useful is lost.
+    """
+    from rclpy.event_handler import PublisherEventCallbacks
+
+    return PublisherEventCallbacks(use_default_callbacks=False)
+
+
+def lean_sub_events() -> Any:
+    """Subscription event callbacks without default handlers (see :func:`lean_pub_events`)."""
+    from rclpy.event_handler import SubscriptionEventCallbacks
+
+    return SubscriptionEventCallbacks(use_default_callbacks=False)
+
+
+def to_ros_time(t_ns: int) -> Any:
+    """int64 ns UTC -> ``builtin_interfaces/msg/Time`` (``0 <= nanosec < 1e9``)."""
+    from builtin_interfaces.msg import Time
+
+    sec, nsec = split_stamp(t_ns)
+    return Time(sec=sec, nanosec=nsec)
+
+
+def from_ros_time(stamp: Any) -> int:
+    """``builtin_interfaces/msg/Time`` (or a header, or ``rclpy.time.Time``) -> int64 ns."""
+    if hasattr(stamp, "nanoseconds"):  # rclpy.time.Time
+        return int(stamp.nanoseconds)
+    if hasattr(stamp, "stamp"):  # a Header
+        return stamp_ns(stamp)
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def declare(
+    node: Any,
+    name: str,
+    default: Any,
+    description: str,
+    *,
+    dynamic_typing: bool = False,
+    read_only: bool = False,
+    param_type: Any = None,
+) -> Any:
+    """Declare a parameter with a descriptor and return its value.
+
+    Args:
+        node: the ``rclpy.node.Node``.
+        name: parameter name.
+        default: default value (its type is the parameter type unless ``dynamic_typing``).
+        description: human-readable description (shown by ``ros2 param describe``).
+        dynamic_typing: accept values of any type (e.g. ``bool`` or ``int``).
+        read_only: the parameter cannot be changed after start.
+        param_type: explicit ``rclpy.Parameter.Type`` (needed for empty-list defaults).
+    """
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    desc = ParameterDescriptor(
+        description=description, dynamic_typing=dynamic_typing, read_only=read_only
+    )
+    if param_type is not None:
+        from rclpy.exceptions import ParameterUninitializedException
+
+        node.declare_parameter(name, param_type, desc)
+        try:
+            value = node.get_parameter(name).value
+        except ParameterUninitializedException:
+            return default
+        return default if value is None else value
+    return node.declare_parameter(name, default, desc).value
+
+
+def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None) -> int:
+    """Standard ``main()``: init rclpy, spin one node on a SingleThreadedExecutor, shut down.
+
+    The node may expose ``done_future`` (an ``rclpy.task.Future``): spinning stops when it
+    completes.  Its ``exit_code`` attribute (default 0) is returned.  Ctrl-C and an external
+    shutdown end the spin quietly (exit code 130 for Ctrl-C).  Safe ROS defaults
+    (:func:`rocket_ads.ros_env.apply_safe_defaults`) are applied before ``rclpy.init``.
+
+    Args:
+        node_factory: builds the node once rclpy is initialised.
+        args: command-line arguments (``--ros-args ...``); default ``sys.argv``.
+
+    Returns:
+        The process exit code.
+    """
+    from rocket_ads.ros_env import apply_safe_defaults
+
+    apply_safe_defaults()
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    rclpy.init(args=list(args) if args is not None else sys.argv)
+    node = None
+    code = 0
+    executor = SingleThreadedExecutor()
+    try:
+        node = node_factory()
+        executor.add_node(node)
+        future = getattr(node, "done_future", None)
+        if future is not None:
+            executor.spin_until_future_complete(future)
+        else:
+            executor.spin()
+        code = int(getattr(node, "exit_code", 0))
+    except KeyboardInterrupt:
+        code = 130
+    except ExternalShutdownException:
+        code = int(getattr(node, "exit_code", 0)) if node is not None else 0
+    except Exception as exc:  # noqa: BLE001 - report, do not dump a traceback at users
+        if not rclpy.ok():  # a signal (SIGTERM) shut the context down mid-spin
+            code = int(getattr(node, "exit_code", 0)) if getattr(node, "done", False) else 130
+        else:
+            print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
+            code = 1
+    finally:
+        try:
+            executor.shutdown(timeout_sec=1.0)
+        except Exception:  # noqa: BLE001, S110
+            pass
+        if node is not None:
+            try:
+                node.destroy_node()
+            except Exception:  # noqa: BLE001, S110
+                pass
+        if rclpy.ok():
+            rclpy.try_shutdown()
+    return code

@@ -1,0 +1,445 @@
+"""``smoother``: the RTS smoother over an estimator state record; writes the postflight products.
+
+    ros2 run rocket_ads smoother --ros-args -p record:=RECORD -p out:=DIR
+
+Parameters (declared with descriptors):
+
+=====================  ========  ===========================================================
+``record``             string    the estimator's state record bag (required)
+``out``                string    the products folder ``DIR`` (required; replaced atomically)
+``publish``            bool      after smoothing, publish ``ads/filtered/odometry`` and
+                                 ``ads/smoothed/odometry`` (RELIABLE, KEEP_ALL; default false)
+``plots``              bool      render the PNG plots (default true)
+``bag_storage``        string    storage of ``DIR/solution``: ``mcap`` (default) or ``sqlite3``
+``in_place``           bool      memory saving (default true): the smoother writes its
+                                 covariance over the record's ``P_plus``; the filter's
+                                 sigmas are taken first (``assemble.extract_filter``)
+``calibration_rate``   double    rate of the filter calibration history [Hz] (default 10)
+``publish_batch``      int       messages per topic per executor cycle when publishing
+``ack_timeout``        double    seconds a reliable subscriber may lag before giving up
+=====================  ========  ===========================================================
+
+Work, one stage per timer tick (so the executor stays responsive between stages): read the
+record (:func:`rocket_ads.record.read_record`), take the filter-side products, run
+:func:`rocket_ads.estimation.smoother.rts_smooth`, assemble the
+:class:`~rocket_ads.postflight.solution.PostflightSolution`
+(:func:`rocket_ads.postflight.assemble.build_solution`), write every product with
+:func:`rocket_ads.postflight.products.write_products` (atomic: ``DIR`` is replaced only when
+everything is written), then optionally publish the odometry.  Progress is logged in
+fractions (and handed to an optional ``progress`` callback); a summary line ends the run.
+
+At the end :attr:`SmootherNode.done` is set and :attr:`SmootherNode.done_future` completed
+with :attr:`SmootherNode.exit_code` (0, or 1 with :attr:`SmootherNode.error` naming the
+record, topic and stamp where the reader/smoother gave them), as the player does.
+
+The odometry messages are the products' own (``products.odometry_cdr_batch``: the same bytes
+as in ``DIR/solution``), published raw.  ``ads/calibration`` is not published: its message
+type (``rocket_ads/msg/Calibration``) is embedded in the bags but not generated as an rclpy
+class by this ament_python package.  Publishing is paced like the player's replay: at most
+``publish_batch`` messages per topic per cycle, and nothing while a reliable subscriber has not
+acknowledged everything (so KEEP_ALL readers never overflow).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from rclpy.duration import Duration
+from rclpy.node import Node
+from rclpy.task import Future
+
+from rocket_ads.nodes.ros_util import declare, lean_pub_events, replay_qos, run_node
+
+__all__ = ["SmootherNode", "SmoothingError", "run_smoother", "main"]
+
+Progress = Callable[[float], None]
+_ZERO = Duration(seconds=0)
+
+#: Share of the whole run each stage takes (for the progress fraction; measured on imef).
+_WEIGHTS = {"read": 0.30, "smooth": 0.15, "assemble": 0.10, "write": 0.45}
+
+
+class SmoothingError(RuntimeError):
+    """The smoother could not process the record (the message says which record and why)."""
+
+
+def _record_parts(rec: Any) -> tuple[Any, Any, Any, dict[str, Any]]:
+    """``(gyro, truth, positions, meta)`` of a record read by ``read_record``."""
+    gyro = getattr(rec, "gyro", None)
+    if gyro is None:
+        raise ValueError("the record carries no raw gyro per step (FilterStep.gyro)")
+    truth = getattr(rec, "truth", None)
+    positions = getattr(rec, "positions", None)
+    meta = dict(getattr(rec, "meta", None) or {})
+    return gyro, truth, positions, meta
+
+
+class SmootherNode(Node):
+    """Smooths a state record and writes the products; see the module docstring.
+
+    Args:
+        node_name: node name (default ``smoother``).
+        progress: optional callback receiving the completed fraction in ``[0, 1]``.
+        **kwargs: passed to ``rclpy.node.Node`` (``context``, ``parameter_overrides``, ...).
+
+    Attributes:
+        done: ``True`` once the run has finished (or failed).
+        done_future: completed with :attr:`exit_code` at the same moment.
+        exit_code: 0 on success, 1 on failure.
+        error: the failure message, or ``None``.
+        summary: the content of ``summary.json`` after a successful run.
+        out_dir: the products folder.
+        published: odometry messages published per topic.
+    """
+
+    def __init__(
+        self, node_name: str = "smoother", *, progress: Progress | None = None, **kwargs: Any
+    ) -> None:
+        super().__init__(node_name, **kwargs)
+        self.record_path = str(declare(self, "record", "", "estimator state record bag"))
+        self.out_path = str(declare(self, "out", "", "postflight products folder"))
+        self.publish = bool(
+            declare(self, "publish", False, "publish the filtered and smoothed odometry")
+        )
+        self.plots = bool(declare(self, "plots", True, "render the PNG plots"))
+        self.bag_storage = str(
+            declare(self, "bag_storage", "mcap", "storage of DIR/solution: mcap or sqlite3")
+        )
+        self.in_place = bool(
+            declare(
+                self, "in_place", True,
+                "smooth over the record's P_plus (memory saving; filter sigmas taken first)",
+            )
+        )  # fmt: skip
+        self.cal_rate = float(
+            declare(self, "calibration_rate", 10.0, "filter calibration history rate [Hz]")
+        )
+        self.publish_batch = max(
+            1, int(declare(self, "publish_batch", 1, "publish: messages/topic/cycle"))
+        )
+        self.ack_timeout = float(
+            declare(self, "ack_timeout", 30.0, "seconds without acknowledgement before failing")
+        )
+        self.done = False
+        self.done_future: Future = Future()
+        self.exit_code = 0
+        self.error: str | None = None
+        self.summary: dict[str, Any] | None = None
+        self.out_dir = Path(self.out_path)
+        self.published: dict[str, int] = {}
+        self._progress_cb = progress
+        self._last_logged = -1
+        self._t0 = time.perf_counter()
+        self._times: dict[str, float] = {}
+        self._stage = "read"
+        self._state: dict[str, Any] = {}
+        self._pubs: list[Any] = []
+        self._topics: list[str] = []
+
+        problems = []
+        if not self.record_path:
+            problems.append("parameter 'record' (the state record bag) is not set")
+        if not self.out_path:
+            problems.append("parameter 'out' (the products folder) is not set")
+        if self.bag_storage not in ("mcap", "sqlite3"):
+            problems.append(f"bag_storage must be 'mcap' or 'sqlite3', got {self.bag_storage!r}")
+        if problems:
+            raise ValueError("smoother: " + "; ".join(problems))
+        if self.publish:
+            from nav_msgs.msg import Odometry
+
+            from rocket_ads.postflight.products import TOPIC_FILTERED, TOPIC_SMOOTHED
+
+            qos = replay_qos()
+            self._pubs = [
+                self.create_publisher(Odometry, t, qos, event_callbacks=lean_pub_events())
+                for t in (TOPIC_FILTERED, TOPIC_SMOOTHED)
+            ]
+        self._timer = self.create_timer(0.0, self._tick)
+        self.get_logger().info(f"smoothing {self.record_path} -> {self.out_path}")
+
+    # -- progress -----------------------------------------------------------------------------
+    def _stage_progress(self, stage: str) -> Progress:
+        start = 0.0
+        for k, w in _WEIGHTS.items():
+            if k == stage:
+                break
+            start += w
+        width = _WEIGHTS[stage]
+
+        def cb(frac: float) -> None:
+            self._report(start + width * min(max(float(frac), 0.0), 1.0))
+
+        return cb
+
+    def _report(self, frac: float) -> None:
+        if self._progress_cb is not None:
+            self._progress_cb(frac)
+        pct = int(frac * 10) * 10
+        if pct > self._last_logged:
+            self._last_logged = pct
+            self.get_logger().info(f"progress {pct:3d} % ({self._stage})")
+
+    # -- stages -------------------------------------------------------------------------------
+    def _tick(self) -> None:
+        if self.done:
+            return
+        stage = self._stage
+        t = time.perf_counter()
+        try:
+            getattr(self, "_do_" + stage)()
+        except Exception as exc:  # noqa: BLE001 - every failure becomes one clear message
+            self._fail(stage, exc)
+            return
+        if stage != "publish":
+            self._times[stage] = time.perf_counter() - t
+
+    def _do_read(self) -> None:
+        from rocket_ads.record import read_record
+
+        self._state["rec"] = read_record(self.record_path)
+        self._stage_progress("read")(1.0)
+        self._stage = "smooth"
+
+    def _do_smooth(self) -> None:
+        from rocket_ads.estimation.smoother import rts_smooth
+        from rocket_ads.postflight.assemble import extract_filter
+
+        rec = self._state["rec"]
+        gyro, _, _, _ = _record_parts(rec)
+        self._state["extract"] = extract_filter(rec, gyro, cal_rate_hz=self.cal_rate)
+        self._state["smooth"] = rts_smooth(rec, gyro, in_place=self.in_place)
+        self._stage_progress("smooth")(1.0)
+        self._stage = "assemble"
+
+    def _do_assemble(self) -> None:
+        from rocket_ads.postflight.assemble import build_solution
+
+        rec = self._state["rec"]
+        gyro, truth, positions, meta = _record_parts(rec)
+        meta.setdefault("record", str(self.record_path))
+        meta["smoother"] = {"in_place": self.in_place, "node": self.get_name()}
+        meta["run_times_s"] = dict(meta.get("run_times_s") or {})
+        meta["run_times_s"].update({f"smoother_{k}": v for k, v in self._times.items()})
+        self._state["solution"] = build_solution(
+            rec,
+            self._state.pop("smooth"),
+            gyro=gyro,
+            truth=truth,
+            positions=positions,
+            meta=meta,
+            filter_extract=self._state.pop("extract"),
+            cal_rate_hz=self.cal_rate,
+        )
+        self._stage_progress("assemble")(1.0)
+        self._stage = "write"
+
+    def _do_write(self) -> None:
+        from rocket_ads.postflight.products import write_products
+
+        sol = self._state["solution"]
+        self._state.pop("rec", None)  # the record's arrays are no longer needed
+        sol.meta["run_times_s"]["smoother_assemble"] = self._times.get("assemble", 0.0)
+        out = write_products(
+            sol,
+            self.out_path,
+            bag_storage=self.bag_storage,
+            plots=self.plots,
+            progress=self._stage_progress("write"),
+        )
+        self.out_dir = out
+        with open(out / "summary.json", encoding="utf-8") as fh:
+            self.summary = json.load(fh)
+        self._report(1.0)
+        self._log_summary()
+        if self.publish:
+            self._prepare_publish(sol)
+            self._stage = "publish"
+        else:
+            self._state.clear()
+            self._finish(0)
+
+    # -- publishing ---------------------------------------------------------------------------
+    def _prepare_publish(self, sol: Any) -> None:
+        from rocket_ads.postflight.products import (
+            TOPIC_FILTERED,
+            TOPIC_SMOOTHED,
+            odometry_cdr_batch,
+            odometry_covariances,
+            solution_typestore,
+        )
+
+        ts = solution_typestore()
+        payloads = []
+        for which, q, w, sw in (
+            ("filter", sol.q_filt, sol.w_filt, sol.sigma_w_filt),
+            ("smoother", sol.q_smooth, sol.w_smooth, sol.sigma_w_smooth),
+        ):
+            pose, twist = odometry_covariances(q, sol.P_att(which), sw, sol.pos_sigma)
+            payloads.append(odometry_cdr_batch(ts, sol.t_ns, q, w, sol.pos_eci, pose, twist))
+        self._state.clear()
+        self._state["payloads"] = payloads
+        self._state["next"] = 0
+        self._state["last_progress"] = time.monotonic()
+        self.published = {TOPIC_FILTERED: 0, TOPIC_SMOOTHED: 0}
+        self._topics = [TOPIC_FILTERED, TOPIC_SMOOTHED]
+
+    def _do_publish(self) -> None:
+        now = time.monotonic()
+        if not all(p.wait_for_all_acked(_ZERO) for p in self._pubs):
+            if now - self._state["last_progress"] > self.ack_timeout:
+                raise TimeoutError(
+                    f"subscribers did not acknowledge the odometry for {self.ack_timeout} s; "
+                    "stopping instead of losing messages"
+                )
+            return
+        self._state["last_progress"] = now
+        payloads = self._state["payloads"]
+        n = payloads[0].shape[0]
+        i = self._state["next"]
+        listeners = any(p.get_subscription_count() > 0 for p in self._pubs)
+        batch = self.publish_batch if listeners else 1000
+        j = min(n, i + batch)
+        for k in range(i, j):
+            for pub, pay, name in zip(self._pubs, payloads, self._topics):
+                pub.publish(pay[k].tobytes())
+                self.published[name] += 1
+        self._state["next"] = j
+        if j >= n:
+            self._state["draining"] = True
+            if all(p.wait_for_all_acked(_ZERO) for p in self._pubs):
+                self._state.clear()
+                self.get_logger().info(
+                    f"published {n} messages on each of {', '.join(self._topics)}"
+                )
+                self._finish(0)
+
+    # -- end ----------------------------------------------------------------------------------
+    def _log_summary(self) -> None:
+        s = self.summary or {}
+        st = s.get("error_statistics") or {}
+        nis = s.get("nis") or {}
+        parts = [f"{s.get('samples', {}).get('n_gyro', '?')} gyro samples"]
+        if st:
+            f = (st.get("filter") or {}).get("mean_deg")
+            m = (st.get("smoother") or {}).get("mean_deg")
+            if f is not None and m is not None:
+                parts.append(f"mean attitude error filter {f:.3f} deg, smoother {m:.3f} deg")
+        for k in ("tam", "dss"):
+            v = (nis.get(k) or {}).get("mean_nis")
+            if v is not None:
+                parts.append(f"{k.upper()} NIS {v:.2f}")
+        wall = time.perf_counter() - self._t0
+        self.get_logger().info(
+            f"products in {self.out_dir}: " + ", ".join(parts) + f" ({wall:.1f} s)"
+        )
+
+    def _fail(self, stage: str, exc: BaseException) -> None:
+        msg = str(exc) or type(exc).__name__
+        if self.record_path not in msg:
+            msg = f"record {self.record_path}: {msg}"
+        self.error = f"smoother ({stage}): {type(exc).__name__}: {msg}"
+        self.get_logger().error(self.error)
+        self._state.clear()
+        self._finish(1)
+
+    def _finish(self, code: int) -> None:
+        if self.done:
+            return
+        self.exit_code = code
+        self.done = True
+        self._timer.cancel()
+        if not self.done_future.done():
+            self.done_future.set_result(code)
+
+
+def run_smoother(
+    record: str | Path,
+    out_dir: str | Path,
+    *,
+    plots: bool = True,
+    publish: bool = False,
+    progress: Progress | None = None,
+    context: Any = None,
+    bag_storage: str = "mcap",
+    in_place: bool = True,
+) -> dict[str, Any]:
+    """Smooth a state record and write the products, through an in-process executor.
+
+    Creates (unless given) and initialises an ``rclpy.Context`` with the safe environment
+    defaults (:func:`rocket_ads.ros_env.apply_safe_defaults`), a :class:`SmootherNode` and a
+    ``SingleThreadedExecutor``, spins until the node is done and shuts everything down.
+
+    Args:
+        record: the estimator's state record bag.
+        out_dir: the products folder (replaced atomically on success).
+        plots: render the PNG plots.
+        publish: also publish the odometry topics.
+        progress: optional callback receiving the completed fraction in ``[0, 1]``.
+        context: an initialised ``rclpy.Context`` to use (left running); default: a new one,
+            shut down at the end.
+        bag_storage: storage of ``DIR/solution``.
+        in_place: let the smoother overwrite the record's ``P_plus`` (memory saving).
+
+    Returns:
+        The content of ``summary.json``.
+
+    Raises:
+        SmoothingError: the record could not be smoothed (the message names the record and,
+            where known, the topic and stamp); nothing in ``out_dir`` was changed.
+    """
+    from rocket_ads.ros_env import apply_safe_defaults
+
+    apply_safe_defaults()
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    own = context is None
+    ctx = rclpy.Context() if own else context
+    if own:
+        rclpy.init(args=[], context=ctx)
+    node: SmootherNode | None = None
+    executor = SingleThreadedExecutor(context=ctx)
+    try:
+        params = [
+            Parameter("record", value=str(record)),
+            Parameter("out", value=str(out_dir)),
+            Parameter("plots", value=bool(plots)),
+            Parameter("publish", value=bool(publish)),
+            Parameter("bag_storage", value=str(bag_storage)),
+            Parameter("in_place", value=bool(in_place)),
+        ]
+        try:
+            node = SmootherNode(
+                context=ctx,
+                parameter_overrides=params,
+                progress=progress,
+                start_parameter_services=False,
+            )
+        except ValueError as exc:
+            raise SmoothingError(str(exc)) from None
+        executor.add_node(node)
+        executor.spin_until_future_complete(node.done_future)
+        if node.exit_code != 0 or node.summary is None:
+            raise SmoothingError(node.error or f"record {record}: smoothing failed")
+        return node.summary
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        if own and ctx.ok():
+            rclpy.shutdown(context=ctx)
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """``ros2 run rocket_ads smoother --ros-args -p record:=R -p out:=D``; the exit code."""
+    return run_node(lambda: SmootherNode(), args)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
