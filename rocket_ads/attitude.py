@@ -185,7 +185,7 @@ def propagate(q: ArrayLike, w: ArrayLike, dt: ArrayLike) -> Array:
 
 
 def small_angle_quat(da: ArrayLike) -> Array:
-    """Unit quaternion of the rotation vector ``da`` (body axes), ``~[da/2; 1]`` for small angles."""
+    """Unit quaternion of the rotation vector ``da`` (body axes), ``~[da/2; 1]`` when small."""
     da = _f(da)
     ang = np.linalg.norm(da, axis=-1)
     half = 0.5 * ang

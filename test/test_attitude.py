@@ -28,7 +28,9 @@ def test_attitude_matrix_is_xi_t_psi_and_orthonormal(rng: np.random.Generator) -
     q = _rand_q(rng, 100)
     A = att.attitude_matrix(q)
     np.testing.assert_allclose(np.swapaxes(att.xi(q), -1, -2) @ att.psi(q), A, atol=1e-14)
-    np.testing.assert_allclose(A @ np.swapaxes(A, -1, -2), np.broadcast_to(np.eye(3), A.shape), atol=1e-14)
+    np.testing.assert_allclose(
+        A @ np.swapaxes(A, -1, -2), np.broadcast_to(np.eye(3), A.shape), atol=1e-14
+    )
     np.testing.assert_allclose(np.linalg.det(A), 1.0, atol=1e-13)
 
 
@@ -96,7 +98,9 @@ def test_body_rate_rotates_body_frame(rng: np.random.Generator) -> None:
 
 
 @pytest.mark.parametrize("w", [[0.3, -0.2, 0.5], [37.7, 0.03, -0.04], [1e-9, 0.0, 2e-9]])
-def test_propagation_matches_numerical_integration(w: list[float], rng: np.random.Generator) -> None:
+def test_propagation_matches_numerical_integration(
+    w: list[float], rng: np.random.Generator
+) -> None:
     q0 = _rand_q(rng, 1)[0]
     w = np.asarray(w)
     dt = 0.05

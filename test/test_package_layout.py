@@ -41,7 +41,9 @@ def _declared_console_scripts() -> list[str]:
     text = (REPO / "setup.py").read_text()
     start = text.index("CONSOLE_SCRIPTS = [")
     block = text[start : text.index("]", start)]
-    names = [line.split("=")[0].strip().strip('"') for line in block.splitlines()[1:] if "=" in line]
+    names = [
+        line.split("=")[0].strip().strip('"') for line in block.splitlines()[1:] if "=" in line
+    ]
     assert names, "setup.py declares no console scripts"
     return names
 
@@ -101,7 +103,11 @@ def test_colcon_install_layout(tmp_path: Path) -> None:
     env["PYTHONPATH"] = str(site)
     run = subprocess.run(
         [str(prefix / "lib" / "rocket_ads" / "rocket-ads"), "--help"],
-        cwd=tmp_path, env=env, capture_output=True, text=True, check=False,
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=False,
     )
     assert run.returncode == 0, run.stderr
     assert "simulate" in run.stdout

@@ -167,7 +167,8 @@ def test_sun_readings_match_independent_model(imef: bag_io.FlightData) -> None:
     T_bs = Rotation.from_euler("ZYX", [psi, theta, phi]).as_matrix()
     T_sb = T_bs.T
     np.testing.assert_allclose(
-        T_sb, np.eye(3) - np.array([[0, -psi, theta], [psi, 0, -phi], [-theta, phi, 0]]),
+        T_sb,
+        np.eye(3) - np.array([[0, -psi, theta], [psi, 0, -phi], [-theta, phi, 0]]),
         atol=2e-4,
     )
     s_sensor = np.einsum("ij,njk,nk->ni", T_sb, A, s_eci)

@@ -67,17 +67,6 @@ class SmoothingError(RuntimeError):
     """The smoother could not process the record (the message says which record and why)."""
 
 
-def _record_parts(rec: Any) -> tuple[Any, Any, Any, dict[str, Any]]:
-    """``(gyro, truth, positions, meta)`` of a record read by ``read_record``."""
-    gyro = getattr(rec, "gyro", None)
-    if gyro is None:
-        raise ValueError("the record carries no raw gyro per step (FilterStep.gyro)")
-    truth = getattr(rec, "truth", None)
-    positions = getattr(rec, "positions", None)
-    meta = dict(getattr(rec, "meta", None) or {})
-    return gyro, truth, positions, meta
-
-
 class SmootherNode(Node):
     """Smooths a state record and writes the products; see the module docstring.
 
@@ -207,10 +196,12 @@ class SmootherNode(Node):
 
     def _do_smooth(self) -> None:
         from rocket_ads.estimation.smoother import rts_smooth
-        from rocket_ads.postflight.assemble import extract_filter
+        from rocket_ads.postflight.assemble import extract_filter, record_inputs
 
         rec = self._state["rec"]
-        gyro, _, _, _ = _record_parts(rec)
+        inputs = record_inputs(rec)
+        self._state["inputs"] = inputs
+        gyro = inputs["gyro"]
         self._state["extract"] = extract_filter(rec, gyro, cal_rate_hz=self.cal_rate)
         self._state["smooth"] = rts_smooth(rec, gyro, in_place=self.in_place)
         self._stage_progress("smooth")(1.0)
@@ -220,7 +211,8 @@ class SmootherNode(Node):
         from rocket_ads.postflight.assemble import build_solution
 
         rec = self._state["rec"]
-        gyro, truth, positions, meta = _record_parts(rec)
+        inputs = self._state.pop("inputs")
+        meta = inputs["meta"]
         meta.setdefault("record", str(self.record_path))
         meta["smoother"] = {"in_place": self.in_place, "node": self.get_name()}
         meta["run_times_s"] = dict(meta.get("run_times_s") or {})
@@ -228,9 +220,9 @@ class SmootherNode(Node):
         self._state["solution"] = build_solution(
             rec,
             self._state.pop("smooth"),
-            gyro=gyro,
-            truth=truth,
-            positions=positions,
+            gyro=inputs["gyro"],
+            truth=inputs["truth"],
+            positions=inputs["positions"],
             meta=meta,
             filter_extract=self._state.pop("extract"),
             cal_rate_hz=self.cal_rate,
