@@ -14,10 +14,14 @@ traceback.
 from __future__ import annotations
 
 import argparse
+import math
+import shutil
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 EXIT_OK = 0
 EXIT_USAGE = 2
@@ -64,6 +68,155 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _human_value(value: float, unit: str) -> tuple[float, str]:
+    """Internal units -> the units a flight report uses (deg, deg/s, e-3, nT, px)."""
+    deg = 180.0 / math.pi
+    if unit == "rad/s":
+        return value * deg, "deg/s"
+    if unit == "rad":
+        return value * deg, "deg"
+    if unit == "1":
+        return value * 1e3, "e-3"
+    return value, unit
+
+
+def format_report(summary: dict[str, Any], out_dir: Path, wall_s: float) -> str:
+    """The short table ``make demo`` prints: attitude error and calibration against truth."""
+    lines: list[str] = []
+    errs = summary.get("error_statistics")
+    if errs:
+        lines.append("Total attitude error from first sun + 5 s (deg):")
+        lines.append(f"  {'':10s} {'mean':>8s} {'max':>8s} {'rms':>8s} {'in 3-sigma':>11s}")
+        for which in ("filter", "smoother"):
+            e = errs.get(which) or {}
+            if e.get("mean_deg") is None:
+                continue
+            inside = e.get("inside_3sigma_all")
+            inside_s = "-" if inside is None else f"{100 * inside:.1f} %"
+            lines.append(
+                f"  {which:10s} {e['mean_deg']:8.3f} {e['max_deg']:8.3f} {e['rms_deg']:8.3f} "
+                f"{inside_s:>11s}"
+            )
+    else:
+        lines.append("No truth in the bag: attitude error statistics not available.")
+    cal = summary.get("calibration") or {}
+    names = cal.get("names") or []
+    truth = cal.get("truth")
+    est = cal.get("smoother") or []
+    sig = cal.get("smoother_sigma") or []
+    if names and est:
+        lines.append("")
+        lines.append("Calibration (smoother) against truth:")
+        head = f"  {'name':8s} {'unit':>6s} {'estimate':>10s} {'1-sigma':>9s}"
+        if truth:
+            head += f" {'truth':>10s} {'err/sigma':>9s}"
+        lines.append(head)
+        units = cal.get("units") or [""] * len(names)
+        for i, name in enumerate(names):
+            if est[i] is None:
+                continue
+            v, u = _human_value(float(est[i]), units[i])
+            sg = _human_value(float(sig[i]), units[i])[0] if sig[i] is not None else math.nan
+            row = f"  {name:8s} {u:>6s} {v:10.4g} {sg:9.3g}"
+            if truth:
+                tv = _human_value(float(truth[i]), units[i])[0]
+                nerr = (v - tv) / sg if sg > 0 else math.nan
+                row += f" {tv:10.4g} {nerr:9.2f}"
+            lines.append(row)
+    lines.append("")
+    lines.append(f"Run time: {wall_s:.1f} s")
+    lines.append(f"Products: {out_dir}/ (attitude.csv, calibration.csv, summary.json, solution/)")
+    pngs = sorted(p.name for p in out_dir.glob("*.png"))
+    if pngs:
+        lines.append(f"Plots:    {', '.join(str(out_dir / p) for p in pngs)}")
+    return "\n".join(lines)
+
+
+def cmd_estimate(args: argparse.Namespace) -> int:
+    from rocket_ads import pipeline
+
+    summary = pipeline.estimate(
+        Path(args.bag),
+        Path(args.record),
+        params_file=None if args.params_file is None else Path(args.params_file),
+        progress=_progress("estimate"),
+        use_topics=not args.direct,
+    )
+    print(f"estimate: record written to {args.record}")
+    for key in ("steps", "init_t_ns", "n_reinit", "rejected"):
+        if key in summary:
+            print(f"  {key}: {summary[key]}")
+    return EXIT_OK
+
+
+def cmd_smooth(args: argparse.Namespace) -> int:
+    from rocket_ads.nodes.smoother import run_smoother
+
+    t0 = time.monotonic()
+    summary = run_smoother(
+        Path(args.record), Path(args.out), plots=not args.no_plots, progress=_progress("smooth")
+    )
+    print(format_report(summary, Path(args.out), time.monotonic() - t0))
+    return EXIT_OK
+
+
+def run_process(
+    bag: Path,
+    out: Path,
+    *,
+    params_file: Path | None = None,
+    record: Path | None = None,
+    through_topics: bool = False,
+    plots: bool = True,
+) -> dict[str, Any]:
+    """Estimate + smooth one bag into ``out`` (the main job); returns the summary."""
+    from rocket_ads import pipeline
+    from rocket_ads.nodes.smoother import run_smoother
+
+    keep = record is not None
+    if record is None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        record = Path(tempfile.mkdtemp(prefix=f".{out.name}.record-", dir=out.parent)) / "record"
+    try:
+        pipeline.estimate(
+            bag,
+            record,
+            params_file=params_file,
+            progress=_progress("estimate"),
+            use_topics=through_topics,
+        )
+        return run_smoother(record, out, plots=plots, progress=_progress("smooth"))
+    finally:
+        if not keep:
+            shutil.rmtree(record.parent, ignore_errors=True)
+
+
+def cmd_process(args: argparse.Namespace) -> int:
+    t0 = time.monotonic()
+    out = Path(args.out)
+    summary = run_process(
+        Path(args.bag),
+        out,
+        params_file=None if args.params_file is None else Path(args.params_file),
+        record=None if args.record is None else Path(args.record),
+        through_topics=args.through_topics,
+        plots=not args.no_plots,
+    )
+    print(format_report(summary, out, time.monotonic() - t0))
+    return EXIT_OK
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    bag = Path(args.bag)
+    if not bag.exists():
+        raise CliError(f"demo bag {bag} not found (run `make bags` to regenerate bags/)")
+    print(f"rocket-ads demo: postflight reconstruction of {bag} -> {args.out}", flush=True)
+    t0 = time.monotonic()
+    summary = run_process(bag, Path(args.out))
+    print(format_report(summary, Path(args.out), time.monotonic() - t0))
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="rocket-ads",
@@ -81,7 +234,42 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--compress", action="store_true", help="compress MCAP chunks (zstd)")
     s.set_defaults(func=cmd_simulate)
 
+    e = sub.add_parser("estimate", help="player + estimator nodes over a bag: the state record")
+    e.add_argument("bag", help="input flight bag (INTERFACES.md topics)")
+    e.add_argument("--record", required=True, help="state record bag to write")
+    e.add_argument("--params-file", help="estimator ROS params file (config/estimator.yaml)")
+    e.add_argument("--direct", action="store_true", help="estimator reads the bag itself")
+    e.set_defaults(func=cmd_estimate)
+
+    m = sub.add_parser("smooth", help="smoother node over a state record: postflight products")
+    m.add_argument("record", help="state record bag written by `estimate`")
+    m.add_argument("--out", required=True, help="output folder (written atomically)")
+    m.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    m.set_defaults(func=cmd_smooth)
+
+    r = sub.add_parser("process", help="estimate + smooth: the postflight solution of a bag")
+    r.add_argument("bag", help="input flight bag")
+    r.add_argument("--out", required=True, help="output folder (written atomically)")
+    r.add_argument("--params-file", help="estimator ROS params file")
+    r.add_argument("--record", help="keep the state record here (default: temporary)")
+    r.add_argument("--through-topics", action="store_true", help="feed through the player")
+    r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    r.set_defaults(func=cmd_process)
+
+    d = sub.add_parser("demo", help="process the shipped sample flight and print the table")
+    d.add_argument("--bag", default=str(_default_bag()), help="flight bag (default: bags/imef)")
+    d.add_argument("--out", default="out/demo", help="output folder")
+    d.set_defaults(func=cmd_demo)
     return p
+
+
+def _default_bag() -> Path:
+    from rocket_ads.resources import share_dirs
+
+    for d in share_dirs():
+        if (d / "bags" / "imef").exists():
+            return d / "bags" / "imef"
+    return Path("bags/imef")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
