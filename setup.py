@@ -16,6 +16,7 @@ package_name = "rocket_ads"
 CONSOLE_SCRIPTS = [
     "rocket-ads = rocket_ads.cli:main",
     "player = rocket_ads.nodes.player:main",
+    "smoother = rocket_ads.nodes.smoother:main",
 ]
 
 setup(

@@ -190,7 +190,16 @@ class SmootherNode(Node):
     def _do_read(self) -> None:
         from rocket_ads.record import read_record
 
-        self._state["rec"] = read_record(self.record_path)
+        rec = read_record(self.record_path)
+        self._state["rec"] = rec
+        if not getattr(rec, "complete", True) or getattr(rec, "recovered", False):
+            why = (getattr(rec, "meta", None) or {}).get("reason", "")
+            self.get_logger().warning(
+                f"record {self.record_path} is incomplete"
+                + (" (recovered after an interruption)" if getattr(rec, "recovered", False) else "")
+                + (f": {why}" if why else "")
+                + f"; smoothing its {rec.t_ns.shape[0]} steps"
+            )
         self._stage_progress("read")(1.0)
         self._stage = "smooth"
 

@@ -1,0 +1,251 @@
+"""Tests of ``build_solution``: a simulated flight through the MEKF and the RTS smoother.
+
+The flight is a 150 s CAPER-like flight with the truth-only field error switched off, and the
+filter is given the truth model's noise levels (``s_tam = 190`` nT, the scenario's gyro noise),
+so the filter's model matches the simulation and its 3-sigma bounds must hold.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from rocket_ads.estimation import mekf
+from rocket_ads.estimation.smoother import rts_smooth
+from rocket_ads.estimation.state import N_CAL
+from rocket_ads.postflight.assemble import (
+    build_solution,
+    decimation_indices,
+    extract_filter,
+    positions_eci,
+    rate_sigma,
+)
+from rocket_ads.sensors.gyro import corrected_rate
+from rocket_ads.simulation import load_scenario, simulate
+
+_DEG = np.pi / 180.0
+
+
+@pytest.fixture(scope="module")
+def run() -> dict[str, Any]:
+    sc = load_scenario("caper", {"duration_s": 150.0, "field_error.enabled": False})
+    fl = simulate(sc, seed=1)
+    cfg = mekf.FilterConfig(s_tam=190.0, s_v=np.asarray(sc.gyro.noise_deg_rt_s) * _DEG)
+    filt = mekf.run_filter(mekf.prepare_inputs(fl), cfg)
+    gyro = fl.gyro[filt.gyro_index]
+    smooth = rts_smooth(filt, gyro)
+    sol = build_solution(
+        filt, smooth, gyro=gyro, truth=fl.truth, positions=fl, meta={"source": "test"}
+    )
+    return {"flight": fl, "filt": filt, "smooth": smooth, "gyro": gyro, "sol": sol}
+
+
+def _angle_deg(q_true: np.ndarray, q_est: np.ndarray) -> np.ndarray:
+    """Total attitude error with SciPy (paper q = ROS x,y,z,w of body in ECI)."""
+    r = Rotation.from_quat(q_true) * Rotation.from_quat(q_est).inv()
+    return np.degrees(r.magnitude())
+
+
+def test_shapes_and_gyro_selection(run: dict[str, Any]) -> None:
+    filt, sol = run["filt"], run["sol"]
+    g = np.flatnonzero(filt.is_gyro)
+    n = g.size
+    assert sol.n == n
+    assert np.array_equal(sol.t_ns, filt.t_ns[g])
+    for name, shape in (
+        ("q_filt", (n, 4)), ("q_smooth", (n, 4)), ("sigma_filt", (n, 3)),
+        ("sigma_smooth", (n, 3)), ("w_filt", (n, 3)), ("w_smooth", (n, 3)),
+        ("P_att_filt", (n, 3, 3)), ("P_att_smooth", (n, 3, 3)), ("sigma_w_filt", (n, 3)),
+        ("sigma_w_smooth", (n, 3)), ("pos_eci", (n, 3)),
+    ):  # fmt: skip
+        assert getattr(sol, name).shape == shape, name
+    assert sol.cal_smooth.shape == (N_CAL,) and sol.cal_smooth_sigma.shape == (N_CAL,)
+    assert sol.cal_constancy is not None and sol.cal_constancy.shape == (N_CAL,)
+    assert sol.tam_nu.shape == (filt.tam_t_ns.size, 3)
+    assert sol.dss_nu.shape == (filt.dss_t_ns.size,)
+    assert np.array_equal(sol.tam_accepted, filt.tam_used)
+    assert np.array_equal(sol.dss_accepted, filt.dss_used)
+
+
+def test_filter_attitude_is_q_plus_at_gyro_steps(run: dict[str, Any]) -> None:
+    filt, sol = run["filt"], run["sol"]
+    # look the steps up by stamp (independent of the selection in build_solution)
+    k = np.searchsorted(filt.t_ns, sol.t_ns)
+    assert np.array_equal(filt.t_ns[k], sol.t_ns) and filt.is_gyro[k].all()
+    np.testing.assert_array_equal(sol.q_filt, filt.q_plus[k])
+    np.testing.assert_array_equal(sol.w_filt, filt.w_hat[k])
+    np.testing.assert_allclose(
+        sol.sigma_filt**2, np.stack([filt.P_plus[k, i, i] for i in range(3)], axis=1)
+    )
+    np.testing.assert_array_equal(sol.q_smooth, run["smooth"].q[k])
+
+
+def test_smoother_beats_filter_and_bounds_hold(run: dict[str, Any]) -> None:
+    fl, sol = run["flight"], run["sol"]
+    t_from = int(np.min(fl.sun_t_ns)) + 5_000_000_000
+    assert sol.meta["first_sun_t_ns"] == int(np.min(fl.sun_t_ns))
+    # independent error computation (SciPy) at the matched stamps
+    i = np.searchsorted(fl.truth.t_ns, sol.t_ns)
+    assert np.array_equal(fl.truth.t_ns[i], sol.t_ns)
+    m = sol.t_ns >= t_from
+    e_f = _angle_deg(fl.truth.q[i][m], sol.q_filt[m])
+    e_s = _angle_deg(fl.truth.q[i][m], sol.q_smooth[m])
+    assert e_s.mean() < 0.8 * e_f.mean()
+    assert e_s.mean() < 0.5  # deg
+    st = sol.error_stats(t_from)
+    assert st is not None
+    assert st["smoother"]["mean_deg"] == pytest.approx(e_s.mean(), rel=1e-6)
+    for which in ("filter", "smoother"):
+        assert st[which]["inside_3sigma_all"] >= 0.95, (which, st[which])
+
+
+def test_calibration_history_and_constancy(run: dict[str, Any]) -> None:
+    filt, smooth, sol = run["filt"], run["smooth"], run["sol"]
+    # ~10 Hz, last entry = the filter's final step
+    assert sol.cal_filt_t_ns[-1] == filt.t_ns[-1]
+    np.testing.assert_array_equal(sol.cal_filt[-1], filt.cal_plus[-1])
+    np.testing.assert_allclose(sol.cal_filt_sigma[-1], np.sqrt(np.diag(filt.P_plus[-1])[3:]))
+    dt = np.diff(sol.cal_filt_t_ns[:-1]) * 1e-9
+    assert np.median(dt) == pytest.approx(0.1, abs=1e-9)
+    # smoothed calibration: the first step's value; random constants are constant
+    np.testing.assert_array_equal(sol.cal_smooth, smooth.cal[0])
+    cc = sol.meta["calibration_constancy"]
+    walk = np.asarray(cc["random_walk"])
+    assert walk[18:21].all()  # TAM bias has a 5 nT/sqrt(s) walk
+    assert not walk[:18].any()
+    assert np.all(sol.cal_constancy[~walk] < 0.05)
+    assert cc["worst_constant"] < 0.05
+    # smoothed calibration within 3 sigma of the truth on this matched-model flight
+    nerr = (sol.cal_smooth - run["flight"].truth.calibration) / sol.cal_smooth_sigma
+    assert np.mean(np.abs(nerr) < 3.0) >= 0.9
+
+
+def test_rate_sigma_against_finite_difference_jacobian(run: dict[str, Any]) -> None:
+    smooth, sol, gyro = run["smooth"], run["sol"], run["gyro"]
+    k = np.flatnonzero(run["filt"].is_gyro)[::97]
+    cal = smooth.cal[k]
+    # J = d w / d cal[0:9] by central differences of the nonlinear rate model
+    J = np.zeros((k.size, 3, 9))
+    for j in range(9):
+        h = 1e-6
+        cp, cm = cal.copy(), cal.copy()
+        cp[:, j] += h
+        cm[:, j] -= h
+        wp = corrected_rate(gyro[k], cp[:, 3:9], cp[:, 0:3])
+        wm = corrected_rate(gyro[k], cm[:, 3:9], cm[:, 0:3])
+        J[:, :, j] = (wp - wm) / (2 * h)
+    P = smooth.P[k, 3:12, 3:12]
+    var = np.einsum("kij,kjl,kil->ki", J, P, J)
+    sel = np.searchsorted(sol.t_ns, smooth.t_ns[k])
+    np.testing.assert_allclose(sol.sigma_w_smooth[sel], np.sqrt(var), rtol=1e-6)
+    # and against the smoother's own rate covariance
+    C = smooth.rate_covariance()[k]
+    np.testing.assert_allclose(
+        sol.sigma_w_smooth[sel] ** 2, np.diagonal(C, axis1=1, axis2=2), rtol=1e-9
+    )
+    np.testing.assert_allclose(rate_sigma(P, gyro[k]) ** 2, var, rtol=1e-6)
+    # smoothed rate = the rate model with the smoothed calibration
+    np.testing.assert_allclose(
+        sol.w_smooth[sel], corrected_rate(gyro[k], cal[:, 3:9], cal[:, 0:3]), atol=1e-15
+    )
+
+
+def test_in_place_smoothing_needs_the_extract_and_matches(run: dict[str, Any]) -> None:
+    filt, gyro, sol = run["filt"], run["gyro"], run["sol"]
+    f2 = dataclasses.replace(filt, P_plus=filt.P_plus.copy())
+    ex = extract_filter(f2, gyro)
+    s2 = rts_smooth(f2, gyro, in_place=True)
+    assert s2.P is f2.P_plus
+    with pytest.raises(ValueError, match="in_place"):
+        build_solution(f2, s2, gyro=gyro)
+    sol2 = build_solution(f2, s2, gyro=gyro, filter_extract=ex, truth=run["flight"].truth)
+    for name in ("sigma_filt", "sigma_smooth", "sigma_w_filt", "sigma_w_smooth", "q_smooth",
+                 "cal_filt_sigma", "cal_smooth", "cal_smooth_sigma", "P_att_filt"):  # fmt: skip
+        np.testing.assert_allclose(getattr(sol2, name), getattr(sol, name), rtol=1e-12, atol=0)
+
+
+def test_positions_eci_norm_matches_wgs84(run: dict[str, Any]) -> None:
+    fl, sol = run["flight"], run["sol"]
+    # at the position samples themselves the spline interpolates exactly; the ECEF -> ECI
+    # rotation preserves the norm, so |r_eci| = |r_ecef(lat, lon, alt)| (WGS-84, written out)
+    a, f = 6378137.0, 1.0 / 298.257223563
+    e2 = f * (2 - f)
+    lat, lon, h = np.radians(fl.lat_deg), np.radians(fl.lon_deg), fl.alt_m
+    nn = a / np.sqrt(1 - e2 * np.sin(lat) ** 2)
+    r = np.stack([
+        (nn + h) * np.cos(lat) * np.cos(lon),
+        (nn + h) * np.cos(lat) * np.sin(lon),
+        (nn * (1 - e2) + h) * np.sin(lat),
+    ], axis=1)  # fmt: skip
+    both, i_sol, i_pos = np.intersect1d(sol.t_ns, fl.pos_t_ns, return_indices=True)
+    assert both.size > 100
+    np.testing.assert_allclose(
+        np.linalg.norm(sol.pos_eci[i_sol], axis=1), np.linalg.norm(r[i_pos], axis=1), rtol=1e-9
+    )
+    # out-of-span stamps: NaN and counted; the tuple (t, llh) form gives the same positions
+    t = np.concatenate([sol.t_ns[:3], [fl.pos_t_ns[-1] + 5_000_000_000]])
+    llh = np.stack([fl.lat_deg, fl.lon_deg, fl.alt_m], axis=1)
+    p, n_out = positions_eci((fl.pos_t_ns, llh), t)
+    assert n_out == 1 and np.isnan(p[-1]).all()
+    np.testing.assert_allclose(p[:3], sol.pos_eci[:3], rtol=1e-12)
+    assert sol.meta["positions"] == {"available": True, "n_outside_span": 0}
+
+
+def test_truth_matching_by_stamp(run: dict[str, Any]) -> None:
+    fl, filt, smooth, gyro = run["flight"], run["filt"], run["smooth"], run["gyro"]
+    tr = fl.truth
+    rng = np.random.default_rng(3)
+    perm = rng.permutation(tr.t_ns.size)
+    # as a mapping in the record's form, shuffled, with a calibration holding a NaN
+    cal = tr.calibration.copy()
+    cal[5] = np.nan
+    truth = {"truth/attitude": (tr.t_ns[perm], tr.q[perm]), "truth/calibration": cal}
+    sol = build_solution(filt, smooth, gyro=gyro, truth=truth)
+    assert sol.truth_cal is None  # incomplete calibration truth is dropped
+    i_sol, i_tru = sol.truth_match()
+    assert i_sol.size == sol.n
+    j = np.searchsorted(tr.t_ns, sol.t_ns[i_sol])
+    np.testing.assert_array_equal(sol.truth_q[i_tru], tr.q[j])
+    # no truth
+    sol0 = build_solution(filt, smooth, gyro=gyro)
+    assert not sol0.has_truth and sol0.error_stats() is None and sol0.pos_eci is None
+
+
+def test_meta_counts_and_caller_keys(run: dict[str, Any]) -> None:
+    filt, sol = run["filt"], run["sol"]
+    c = sol.meta["counts"]
+    assert c["filter_steps"] == filt.t_ns.size
+    assert c["gyro_steps"] == sol.n
+    assert c["tam_used"] + c["tam_rejected"] == filt.tam_t_ns.size
+    assert c["dss_used"] == int(filt.dss_used.sum())
+    assert sol.meta["source"] == "test"
+    assert sol.meta["init_t_ns"] == filt.init_t_ns
+    assert sol.meta["init_attempts"][-1]["outcome"] == "accepted"
+
+
+def test_mismatched_smoother_rejected(run: dict[str, Any]) -> None:
+    filt, smooth, gyro = run["filt"], run["smooth"], run["gyro"]
+    bad = dataclasses.replace(smooth, t_ns=smooth.t_ns + 1)
+    with pytest.raises(ValueError, match="does not belong"):
+        build_solution(filt, bad, gyro=gyro)
+    with pytest.raises(ValueError, match="gyro"):
+        build_solution(filt, smooth, gyro=gyro[:-1])
+
+
+def test_decimation_indices() -> None:
+    rng = np.random.default_rng(0)
+    t = np.cumsum(rng.integers(1_000_000, 60_000_000, size=2000)).astype(np.int64) + 10**18
+    idx = decimation_indices(t, 10.0)
+    assert idx[0] == 0 and idx[-1] == t.size - 1
+    assert np.all(np.diff(idx) > 0)
+    # exactly one kept sample per 100 ms bin (the first of the bin), plus the last sample
+    bins = (t - t[0]) // 100_000_000
+    first_of_bin = np.flatnonzero(np.concatenate([[True], np.diff(bins) > 0]))
+    expect = np.union1d(first_of_bin, [t.size - 1])
+    np.testing.assert_array_equal(idx, expect)
+    np.testing.assert_array_equal(decimation_indices(t[:5], 0.0), np.arange(5))
+    assert decimation_indices(t[:1], 10.0).tolist() == [0]
