@@ -17,6 +17,7 @@ CONSOLE_SCRIPTS = [
     "rocket-ads = rocket_ads.cli:main",
     "player = rocket_ads.nodes.player:main",
     "smoother = rocket_ads.nodes.smoother:main",
+    "estimator = rocket_ads.nodes.estimator:main",
 ]
 
 setup(

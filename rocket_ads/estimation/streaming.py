@@ -1,0 +1,1264 @@
+"""Streaming driver of the MEKF: samples in, filter steps out, same numbers as the batch API.
+
+:class:`StreamingFilter` takes the sensor samples one at a time (``add_gyro``, ``add_mag``,
+``add_sun``), in any interleaving across topics, and runs the numba kernel of
+:mod:`rocket_ads.estimation.mekf` (``mekf._kernel``, the batch filter's own per-step loop) over
+the samples that have become *final*.  It gives the same estimates as
+:func:`mekf.run_filter` on the same inputs (to the last bits: both run the same kernel on
+the same numbers; the tests compare to 1e-12), including the start at the first valid sun
+reading and the NIS-watched re-initialisation of MODEL.md section 8.
+
+Finality and the reorder window
+-------------------------------
+``advance(until_t_ns)`` declares that no sample with a stamp ``<= until_t_ns`` will arrive any
+more (the node calls it with ``latest stamp seen - reorder_window``); the filter then runs
+every step it can.  A step at ``t_k`` is run (update at ``t_k`` *and* propagation to
+``t_{k+1}``) once ``t_{k+1}`` is final, so the newest final step waits for its successor.
+Steps after the newest final gyro sample wait for a later gyro sample: the batch filter drops
+measurements after the last gyro stamp, and :meth:`finish` does the same.  ``finish()`` makes
+everything final and runs to the end.
+
+Rejected input (counted per topic and reason in :class:`Rejections`, logged, never raised):
+
+* ``late`` -- stamp ``<=`` the last ``until`` (older than the reorder window);
+* ``out_of_order`` -- stamp below the previous accepted stamp of the same topic;
+* ``duplicate`` -- stamp equal to the previous accepted stamp of the same topic;
+* ``non_finite`` -- NaN or infinite values;
+* ``no_position`` -- (with a reference model) the stamp is outside the position track;
+* ``after_last_gyro`` -- TAM/DSS samples after the last gyro sample (dropped by :meth:`finish`,
+  as in the batch filter);
+* ``sun_not_usable`` -- DSS reading with the sun occulted by the Earth (the batch filter does
+  not use these either).
+
+The batch filter keeps a duplicated gyro stamp (the last sample wins) and turns a non-finite
+TAM reading into a step without an update; the streaming filter rejects both instead (so on
+such inputs the two differ by design).
+
+Start, re-initialisation and latency
+------------------------------------
+Before the start only the last few gyro samples and TAM readings are kept.  The start is
+tried on each final valid sun reading (initialised by ``mekf._initial_state``, the batch
+function: it needs the TAM reading nearest in time, so it waits until that one is known).
+While the start is watched (the first ``reinit_check_s`` seconds after it, when
+``reinit_check_s > 0`` and fewer than ``max_reinit`` re-initialisations were made) the steps
+are computed but **held back**: if the windowed NIS flags a bad start they are discarded and
+the filter restarts on the next sun reading, exactly as :func:`mekf.run_filter` does, so a bad
+start's steps are never emitted.  The latency of the first emitted step is therefore
+``reinit_check_s`` (20 s by default) plus the reorder window; once the start is accepted the
+latency is the reorder window plus one step (plus, with a :class:`StreamingReference`, the
+position look-ahead).  ``gyro_index`` of a step counts the gyro samples in arrival order,
+rejected ones included (= the index in the input bag's imu topic when it is played in
+order), unless ``add_gyro`` is given explicit indices.
+
+``dt_gyro`` (the initializer's nominal gyro interval) is the median of the positive gyro
+intervals seen up to the start; the batch filter takes the median over the whole flight.
+Both are the same for a regularly sampled gyro.
+
+Reference vectors
+-----------------
+Each TAM/DSS sample needs the reference field / sun direction at its stamp.  Either the
+caller passes them (``add_mag(t, B, B_eci)``, ``add_sun(t, xc, S_eci, ok)``) or the filter is
+given a reference model: any object with ``field_eci(t_ns)``, ``sun_eci(t_ns)``,
+``sun_visible(t_ns)`` (e.g. :class:`rocket_ads.reference.ReferenceModel` over a known track)
+and optionally ``covered_until()`` (finality is then limited to stamps the model can evaluate
+finally) and ``finish()``.  :class:`StreamingReference` builds the model from position samples
+as they arrive (``gps/fix``) and reproduces :class:`ReferenceModel` on the whole track (to
+~1e-16 relative: the not-a-knot cubic spline is evaluated on a window of knots around the
+stamps, ``lookahead`` knots beyond them, whose influence decays as 0.27 per knot).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import datetime
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from rocket_ads.estimation import initializer as _init
+from rocket_ads.estimation import mekf
+from rocket_ads.estimation.mekf import FilterConfig, FilterResult, InitAttempt
+from rocket_ads.sensors.sun_sensor import E0_PX
+
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+B8 = NDArray[np.bool_]
+
+__all__ = [
+    "Rejections",
+    "StepChunk",
+    "StreamingFilter",
+    "StreamingReference",
+    "concat_chunks",
+    "TOPICS",
+]
+
+#: topic keys of the streaming filter (the reference model's positions are ``gps``).
+TOPICS = ("gyro", "mag", "sun", "gps")
+
+_NEVER = -(2**63)
+_FOREVER = 2**63 - 1
+#: steps per kernel call (bounds the per-call output arrays, ~9 kB per step)
+MAX_CHUNK = 2048
+
+
+# ============================================================================ rejections
+
+
+class Rejections:
+    """Counter of rejected samples by topic and reason, with rate-limited logging.
+
+    Args:
+        log: called with a one-line message for the first ``max_logged`` rejections of each
+            (topic, reason) and then for every 1000th; ``None`` = silent.
+        max_logged: see ``log``.
+
+    Attributes:
+        counts: ``{topic: {reason: count}}``.
+        first: ``{(topic, reason): (t_ns, detail)}`` of the first occurrence.
+    """
+
+    def __init__(self, log: Callable[[str], None] | None = None, max_logged: int = 5) -> None:
+        self.log = log
+        self.max_logged = max_logged
+        self.counts: dict[str, dict[str, int]] = {}
+        self.first: dict[tuple[str, str], tuple[int, str]] = {}
+
+    def add(self, topic: str, reason: str, t_ns: int, detail: str = "", n: int = 1) -> None:
+        """Count ``n`` rejections of ``topic`` samples for ``reason`` (first at ``t_ns``)."""
+        if n <= 0:
+            return
+        per = self.counts.setdefault(topic, {})
+        before = per.get(reason, 0)
+        per[reason] = before + n
+        self.first.setdefault((topic, reason), (int(t_ns), detail))
+        if self.log is not None and (
+            before < self.max_logged or (before + n) // 1000 > before // 1000
+        ):
+            extra = f" ({detail})" if detail else ""
+            self.log(
+                f"rejected {topic} sample at stamp {int(t_ns)} ns: {reason}{extra} "
+                f"[{before + n} so far]"
+            )
+
+    def total(self, topic: str | None = None) -> int:
+        """Total rejections (of one topic, or all)."""
+        if topic is not None:
+            return sum(self.counts.get(topic, {}).values())
+        return sum(sum(v.values()) for v in self.counts.values())
+
+    def as_dict(self) -> dict[str, dict[str, int]]:
+        """A JSON-ready copy of :attr:`counts`."""
+        return {t: dict(v) for t, v in self.counts.items()}
+
+
+# ============================================================================ reference
+
+
+class StreamingReference:
+    """The :class:`rocket_ads.reference.ReferenceModel` of a growing position track.
+
+    Positions are added in stamp order (``add_position``); a stamp can be evaluated *finally*
+    once ``lookahead`` position samples beyond it are known (:meth:`covered_until`), or after
+    :meth:`finish`.  The IGRF field is computed once per position sample (same epoch rule as
+    ``ReferenceModel``: the first position stamp) and the not-a-knot cubic splines of the ECEF
+    position and field are built on a window of samples around the queried stamps with
+    ``lookahead`` samples of margin on each side (the true ends where the window reaches
+    them), with the same time origin as the whole-track model; the rotation to ``eci``, the
+    sun and the occultation use the same functions as ``ReferenceModel``.
+
+    IGRF (``ppigrf``) costs ~30 ms per call whatever the number of points (it reads its
+    coefficient file each time), so positions are taken into the model in blocks of
+    ``block`` samples (:meth:`covered_until` advances block-wise until :meth:`finish`).
+
+    Args:
+        lookahead: margin in position samples (24: the far samples' influence is below
+            ~1e-14 of the field's local spline curvature term; at 10 Hz a 2.4 s latency).
+        epoch: IGRF coefficient epoch (default: the first position stamp).
+        block: position samples per IGRF evaluation (16: at 10 Hz up to 1.6 s more latency).
+    """
+
+    def __init__(self, lookahead: int = 24, epoch: datetime | None = None, block: int = 16) -> None:
+        if lookahead < 2:
+            raise ValueError("StreamingReference: lookahead must be >= 2")
+        self.lookahead = int(lookahead)
+        self.block = max(1, int(block))
+        self._epoch = epoch
+        self.epoch: datetime | None = None
+        self._t: list[int] = []
+        self._llh: list[tuple[float, float, float]] = []
+        self._r: F64 = np.zeros((0, 3))
+        self._b: F64 = np.zeros((0, 3))
+        self.finished = False
+
+    @property
+    def count(self) -> int:
+        """Position samples held."""
+        return len(self._t)
+
+    def add_position(self, t_ns: int, lat_deg: float, lon_deg: float, alt_m: float) -> str | None:
+        """Append a position sample; returns ``None`` or the rejection reason."""
+        t = int(t_ns)
+        vals = (float(lat_deg), float(lon_deg), float(alt_m))
+        if not all(math.isfinite(v) for v in vals):
+            return "non_finite"
+        if self._t:
+            if t == self._t[-1]:
+                return "duplicate"
+            if t < self._t[-1]:
+                return "out_of_order"
+        self._t.append(t)
+        self._llh.append(vals)
+        return None
+
+    def finish(self) -> None:
+        """No more positions: the track's end is final."""
+        self.finished = True
+
+    def covered_until(self) -> int:
+        """Largest stamp whose reference values are final now (``-2**63`` if none)."""
+        from rocket_ads.reference import EXTRAPOLATION_TOLERANCE_NS
+
+        n = len(self._t)
+        if n < 2:
+            return _NEVER
+        if self.finished:
+            return self._t[-1] + EXTRAPOLATION_TOLERANCE_NS
+        n = (n // self.block) * self.block
+        if n - 1 - self.lookahead < 0:
+            return _NEVER
+        return self._t[n - 1 - self.lookahead] - 1
+
+    def _update_field(self) -> None:
+        from rocket_ads.reference.field import igrf_ecef, resolve_epoch
+        from rocket_ads.reference.frames import geodetic_to_ecef
+
+        n = len(self._t)
+        done = self._b.shape[0]
+        if done == n:
+            return
+        t = np.asarray(self._t[done:], dtype=np.int64)
+        llh = np.asarray(self._llh[done:], dtype=np.float64)
+        if self.epoch is None:
+            self.epoch = resolve_epoch(np.asarray(self._t[:1], dtype=np.int64), self._epoch)
+        r = geodetic_to_ecef(llh[:, 0], llh[:, 1], llh[:, 2])
+        b = igrf_ecef(t, llh[:, 0], llh[:, 1], llh[:, 2], self.epoch)
+        self._r = np.concatenate([self._r, r])
+        self._b = np.concatenate([self._b, b])
+
+    def _splines(self, t: I64) -> tuple[Any, Any, float]:
+        from scipy.interpolate import CubicSpline
+
+        from rocket_ads.reference import EXTRAPOLATION_TOLERANCE_NS
+        from rocket_ads.reference.time import check_range
+
+        check_range(t)
+        n = len(self._t)
+        if n < 2:
+            raise ValueError("StreamingReference: fewer than two position samples")
+        self._update_field()
+        knots = np.asarray(self._t, dtype=np.int64)
+        lo_t, hi_t = int(t.min()), int(t.max())
+        if lo_t < knots[0] - EXTRAPOLATION_TOLERANCE_NS or hi_t > (
+            knots[-1] + EXTRAPOLATION_TOLERANCE_NS
+        ):
+            raise ValueError(
+                f"stamps {lo_t}..{hi_t} ns reach outside the position span "
+                f"{int(knots[0])}..{int(knots[-1])} ns by more than the 1 s tolerance"
+            )
+        i_lo = max(0, int(np.searchsorted(knots, lo_t, side="right")) - 1 - self.lookahead)
+        i_hi = min(n, int(np.searchsorted(knots, hi_t, side="right")) + 1 + self.lookahead)
+        if i_hi - i_lo < 2:
+            i_lo = max(0, i_hi - 2)
+        x = (knots[i_lo:i_hi] - knots[0]) * 1e-9
+        r_s = CubicSpline(x, self._r[i_lo:i_hi], axis=0)
+        b_s = CubicSpline(x, self._b[i_lo:i_hi], axis=0)
+        return r_s, b_s, float(knots[0])
+
+    def _x(self, t: I64) -> F64:
+        return np.asarray((t - self._t[0]) * 1e-9, dtype=np.float64)
+
+    def field_eci(self, t_ns: ArrayLike) -> F64:
+        """IGRF field in ``eci`` [nT] at the stamps, ``(..., 3)``."""
+        from rocket_ads.reference.frames import ecef_to_eci_matrix
+
+        t = np.asarray(t_ns, dtype=np.int64)
+        if t.size == 0:
+            return np.zeros(t.shape + (3,))
+        _, b_s, _ = self._splines(t)
+        return np.asarray(
+            np.einsum("...ij,...j->...i", ecef_to_eci_matrix(t), b_s(self._x(t))),
+            dtype=np.float64,
+        )
+
+    def sun_eci(self, t_ns: ArrayLike) -> F64:
+        """Unit sun vector in ``eci`` at the stamps, ``(..., 3)``."""
+        from rocket_ads.reference.sun import sun_eci
+
+        t = np.asarray(t_ns, dtype=np.int64)
+        if t.size == 0:
+            return np.zeros(t.shape + (3,))
+        self._splines(t)  # range check as ReferenceModel
+        return np.asarray(sun_eci(t), dtype=np.float64)
+
+    def sun_visible(self, t_ns: ArrayLike) -> B8:
+        """Whether the sun is not occulted by the Earth at the stamps."""
+        from rocket_ads.reference.frames import ecef_to_eci_matrix
+        from rocket_ads.reference.sun import sun_eci, sun_visible
+
+        t = np.asarray(t_ns, dtype=np.int64)
+        if t.size == 0:
+            return np.zeros(t.shape, dtype=bool)
+        r_s, _, _ = self._splines(t)
+        m = ecef_to_eci_matrix(t)
+        r = np.einsum("...ij,...j->...i", m, r_s(self._x(t)))
+        return np.asarray(sun_visible(r, sun_eci(t), m[..., :, 2]), dtype=bool)
+
+    def position_eci(self, t_ns: ArrayLike) -> F64:
+        """Interpolated position in ``eci`` [m], ``(..., 3)``."""
+        from rocket_ads.reference.frames import ecef_to_eci_matrix
+
+        t = np.asarray(t_ns, dtype=np.int64)
+        if t.size == 0:
+            return np.zeros(t.shape + (3,))
+        r_s, _, _ = self._splines(t)
+        return np.asarray(
+            np.einsum("...ij,...j->...i", ecef_to_eci_matrix(t), r_s(self._x(t))),
+            dtype=np.float64,
+        )
+
+    def in_span(self, t_ns: ArrayLike) -> B8:
+        """Which stamps lie within the (tolerance-extended) span of the positions so far."""
+        from rocket_ads.reference import EXTRAPOLATION_TOLERANCE_NS
+
+        t = np.asarray(t_ns, dtype=np.int64)
+        if len(self._t) < 2:
+            return np.zeros(t.shape, dtype=bool)
+        tol = EXTRAPOLATION_TOLERANCE_NS
+        return (t >= self._t[0] - tol) & (t <= self._t[-1] + tol)
+
+
+# ============================================================================ output
+
+
+@dataclass
+class StepChunk:
+    """Consecutive filter steps (the rows of a :class:`mekf.FilterResult`) and their innovations.
+
+    ``k0`` is the index of the first step counted from the accepted start (step 0).  Per-step
+    arrays have ``S`` rows; ``gyro`` is the raw rate held at each step.  ``tam_*`` / ``dss_*``
+    list the measurements processed at these steps (``tam_step`` / ``dss_step`` are absolute
+    step indices like ``k0``).  ``last`` marks the final chunk of the run (its last step has
+    ``phi_top = [I 0]``, ``q_top = 0``, ``q_diag = 0`` as in the batch result).
+    """
+
+    k0: int
+    t_ns: I64
+    is_gyro: B8
+    gyro_index: I64
+    gyro: F64
+    q_minus: F64
+    cal_minus: F64
+    q_plus: F64
+    cal_plus: F64
+    dx_plus: F64
+    P_plus: F64
+    phi_top: F64
+    q_top: F64
+    q_diag: F64
+    w_hat: F64
+    step_nis: F64
+    step_dof: I64
+    tam_t_ns: I64
+    tam_step: I64
+    tam_nu: F64
+    tam_S: F64
+    tam_nis: F64
+    tam_used: B8
+    dss_t_ns: I64
+    dss_step: I64
+    dss_nu: F64
+    dss_S: F64
+    dss_nis: F64
+    dss_used: B8
+    last: bool = False
+
+    @property
+    def size(self) -> int:
+        """Number of steps."""
+        return int(self.t_ns.shape[0])
+
+    def shifted(self, dk: int) -> StepChunk:
+        """The same chunk with step indices moved by ``dk``."""
+        return _replace_chunk(
+            self, k0=self.k0 + dk, tam_step=self.tam_step + dk, dss_step=self.dss_step + dk
+        )
+
+
+def _replace_chunk(c: StepChunk, **kw: Any) -> StepChunk:
+    from dataclasses import replace
+
+    return replace(c, **kw)
+
+
+_STEP_FIELDS = (
+    "t_ns",
+    "is_gyro",
+    "gyro_index",
+    "gyro",
+    "q_minus",
+    "cal_minus",
+    "q_plus",
+    "cal_plus",
+    "dx_plus",
+    "P_plus",
+    "phi_top",
+    "q_top",
+    "q_diag",
+    "w_hat",
+    "step_nis",
+    "step_dof",
+)
+_MEAS_FIELDS = (
+    "tam_t_ns",
+    "tam_step",
+    "tam_nu",
+    "tam_S",
+    "tam_nis",
+    "tam_used",
+    "dss_t_ns",
+    "dss_step",
+    "dss_nu",
+    "dss_S",
+    "dss_nis",
+    "dss_used",
+)
+
+
+def concat_chunks(
+    chunks: list[StepChunk],
+    config: FilterConfig,
+    attempts: list[InitAttempt] | None = None,
+    init_residual_px: float = float("nan"),
+    n_reinit: int = 0,
+) -> FilterResult:
+    """Concatenate emitted chunks into a :class:`mekf.FilterResult` (for tests, small runs).
+
+    Raises:
+        ValueError: no chunks, or chunks that are not consecutive.
+    """
+    if not chunks:
+        raise ValueError("concat_chunks: no steps")
+    k = 0
+    for c in chunks:
+        if c.k0 != k:
+            raise ValueError(f"concat_chunks: chunk starts at step {c.k0}, expected {k}")
+        k += c.size
+    cat = {f: np.concatenate([getattr(c, f) for c in chunks]) for f in _STEP_FIELDS + _MEAS_FIELDS}
+    return FilterResult(
+        t_ns=cat["t_ns"],
+        is_gyro=cat["is_gyro"],
+        gyro_index=cat["gyro_index"],
+        q_minus=cat["q_minus"],
+        cal_minus=cat["cal_minus"],
+        q_plus=cat["q_plus"],
+        cal_plus=cat["cal_plus"],
+        dx_plus=cat["dx_plus"],
+        P_plus=cat["P_plus"],
+        phi_top=cat["phi_top"],
+        q_top=cat["q_top"],
+        q_diag=cat["q_diag"],
+        w_hat=cat["w_hat"],
+        step_nis=cat["step_nis"],
+        step_dof=cat["step_dof"],
+        tam_t_ns=cat["tam_t_ns"],
+        tam_step=cat["tam_step"],
+        tam_nu=cat["tam_nu"],
+        tam_S=cat["tam_S"],
+        tam_nis=cat["tam_nis"],
+        tam_used=cat["tam_used"],
+        dss_t_ns=cat["dss_t_ns"],
+        dss_step=cat["dss_step"],
+        dss_nu=cat["dss_nu"],
+        dss_S=cat["dss_S"],
+        dss_nis=cat["dss_nis"],
+        dss_used=cat["dss_used"],
+        active=config.active.copy(),
+        init_t_ns=int(cat["t_ns"][0]),
+        init_residual_px=float(init_residual_px),
+        n_reinit=int(n_reinit),
+        attempts=list(attempts or []),
+        qc=config.qc(),
+    )
+
+
+# ============================================================================ buffers
+
+
+class _Buf:
+    """A final (time-sorted) sample buffer: stamps, values and extras as numpy arrays."""
+
+    def __init__(self, width: dict[str, tuple[int, ...]], dtypes: dict[str, Any]) -> None:
+        self.t: I64 = np.zeros(0, dtype=np.int64)
+        self.cols: dict[str, NDArray[Any]] = {
+            k: np.zeros((0,) + w, dtype=dtypes.get(k, np.float64)) for k, w in width.items()
+        }
+        self.base = 0  # number of samples dropped from the front so far
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+    def extend(self, t: I64, **cols: NDArray[Any]) -> None:
+        if t.size == 0:
+            return
+        self.t = np.concatenate([self.t, t])
+        for k, v in cols.items():
+            self.cols[k] = np.concatenate([self.cols[k], v])
+
+    def drop_front(self, n: int) -> None:
+        if n <= 0:
+            return
+        self.t = self.t[n:]
+        for k in self.cols:
+            self.cols[k] = self.cols[k][n:]
+        self.base += n
+
+
+# ============================================================================ the driver
+
+
+class StreamingFilter:
+    """Incremental MEKF over sample streams; see the module docstring.
+
+    Args:
+        config: the filter tuning (:class:`mekf.FilterConfig`).
+        reference: reference model for the TAM/DSS reference vectors (``None``: pass them
+            to ``add_mag`` / ``add_sun``); see the module docstring.
+        on_steps: called with each emitted :class:`StepChunk` (else collect the return
+            values of :meth:`advance` / :meth:`finish`).
+        log: one-line log sink for rejections and (re-)initialisations.
+
+    Attributes:
+        rejections: the :class:`Rejections` counter.
+        attempts: every start tried (:class:`mekf.InitAttempt`, ``sun_index`` = arrival index
+            of the sun reading).
+        n_reinit: re-initialisations so far.
+        received: samples received per topic (rejected ones included).
+        accepted: samples accepted per topic.
+        steps_emitted: steps emitted so far.
+        started: a start has been accepted (steps are being emitted).
+        init_t_ns, init_residual_px: the accepted start.
+    """
+
+    def __init__(
+        self,
+        config: FilterConfig | None = None,
+        reference: Any = None,
+        on_steps: Callable[[StepChunk], None] | None = None,
+        log: Callable[[str], None] | None = None,
+    ) -> None:
+        self.cfg = FilterConfig() if config is None else config
+        self.reference = reference
+        self.on_steps = on_steps
+        self.log = log
+        self.rejections = Rejections(log)
+        cfg = self.cfg
+        self._ca: dict[str, Any] = {
+            "qc": cfg.qc(),
+            "r_tam": float(cfg.s_tam) ** 2,
+            "r_dss": float(cfg.s_dss) ** 2,
+            "T0": np.ascontiguousarray(cfg.T0),
+            "de_off": float(cfg.e0 - E0_PX),
+            "tam_gate": float(cfg.tam_gate),
+            "dss_gate": float(cfg.dss_gate),
+            "act": cfg.active.astype(np.float64),
+        }
+        self._check_ns = int(cfg.reinit_check_s * 1e9)
+        # pending (not yet final) accepted samples, in arrival (= stamp) order per topic
+        self._pend: dict[str, list[tuple[Any, ...]]] = {"gyro": [], "mag": [], "sun": []}
+        self._last_t: dict[str, int] = {k: _NEVER for k in TOPICS}
+        self.received: dict[str, int] = {k: 0 for k in TOPICS}
+        self.accepted: dict[str, int] = {k: 0 for k in TOPICS}
+        self.latest_t_ns: int = _NEVER
+        self.final_until: int = _NEVER
+        self._finishing = False
+        self.done = False
+        # final buffers
+        self._g = _Buf({"w": (3,), "idx": ()}, {"idx": np.int64})
+        self._m = _Buf({"B": (3,), "Be": (3,)}, {})
+        self._s = _Buf({"x": (), "S": (3,), "idx": ()}, {"idx": np.int64})
+        self._g_total = 0  # final gyro samples ever (global sorted index of the next one)
+        self._dt_hist: Counter[int] = Counter()
+        self._last_final_gyro_t = _NEVER
+        # state machine
+        self.phase = "wait"  # wait -> watch -> run (-> done)
+        self._after = _NEVER  # next start candidate: first valid sun stamp > this
+        self.attempts: list[InitAttempt] = []
+        self.n_reinit = 0
+        self.started = False
+        self.init_t_ns: int | None = None
+        self.init_residual_px = float("nan")
+        self.steps_emitted = 0
+        self._att_t = 0
+        self._att_idx = -1
+        self._att_resid = float("nan")
+        self._st: dict[str, Any] = {}
+        self._held_g = -1  # global sorted index of the held gyro sample
+        self._t_next = _FOREVER  # stamp of the next (pending) step
+        self._k = 0  # steps run in this attempt
+        self._hold: list[StepChunk] = []
+        self._hist: list[float] = []
+        self._watch_sun_t = _NEVER  # sun readings up to this stamp were checked
+        #: gyro regressor of the sample held at step 0 (for rebuilding Phi from a record)
+        self.gyro_reg0: F64 | None = None
+
+    # ------------------------------------------------------------------ input
+    def _accept(self, topic: str, t_ns: int, values_ok: bool) -> bool:
+        self.received[topic] += 1
+        if not values_ok:
+            self.rejections.add(topic, "non_finite", t_ns, "NaN or infinite value")
+            return False
+        if t_ns <= self.final_until or self._finishing:
+            self.rejections.add(
+                topic,
+                "late",
+                t_ns,
+                f"stamp is not after the processed horizon {self.final_until} ns",
+            )
+            return False
+        last = self._last_t[topic]
+        if t_ns == last:
+            self.rejections.add(topic, "duplicate", t_ns, "stamp repeats the previous one")
+            return False
+        if t_ns < last:
+            self.rejections.add(topic, "out_of_order", t_ns, f"previous stamp {last} ns")
+            return False
+        self._last_t[topic] = t_ns
+        self.accepted[topic] += 1
+        if t_ns > self.latest_t_ns:
+            self.latest_t_ns = t_ns
+        return True
+
+    def add_gyro(self, t_ns: int, w: ArrayLike, index: int | None = None) -> bool:
+        """Add a raw gyro sample ``w~`` [rad/s] ``(3,)``; returns False when rejected.
+
+        Args:
+            t_ns: stamp [int64 ns UTC].
+            w: raw rate.
+            index: the sample's index in its input topic (default: the arrival count).
+        """
+        idx = self.received["gyro"] if index is None else int(index)
+        wv = np.asarray(w, dtype=np.float64).reshape(3)
+        if not self._accept("gyro", int(t_ns), bool(np.all(np.isfinite(wv)))):
+            return False
+        self._pend["gyro"].append((int(t_ns), wv, idx))
+        return True
+
+    def add_mag(self, t_ns: int, B_nT: ArrayLike, B_eci: ArrayLike | None = None) -> bool:
+        """Add a raw TAM reading ``B~`` [nT] ``(3,)`` (and its reference field, or ``None``)."""
+        b = np.asarray(B_nT, dtype=np.float64).reshape(3)
+        be = None if B_eci is None else np.asarray(B_eci, dtype=np.float64).reshape(3)
+        ok = bool(np.all(np.isfinite(b))) and (be is None or bool(np.all(np.isfinite(be))))
+        if be is None and self.reference is None:
+            raise ValueError("add_mag: B_eci is required when the filter has no reference model")
+        if not self._accept("mag", int(t_ns), ok):
+            return False
+        self._pend["mag"].append((int(t_ns), b, be))
+        return True
+
+    def add_sun(
+        self,
+        t_ns: int,
+        xc: float,
+        S_eci: ArrayLike | None = None,
+        ok: bool | None = None,
+    ) -> bool:
+        """Add a DSS centroid ``x~c`` [px] (and the unit sun vector, and its visibility).
+
+        ``ok = False`` marks a reading that must not be used (e.g. sun occulted); with a
+        reference model, ``S_eci``/``ok`` left ``None`` are evaluated from it.
+        """
+        idx = self.received["sun"]
+        x = float(xc)
+        s = None if S_eci is None else np.asarray(S_eci, dtype=np.float64).reshape(3)
+        good = math.isfinite(x) and (s is None or bool(np.all(np.isfinite(s))))
+        if s is None and self.reference is None:
+            raise ValueError("add_sun: S_eci is required when the filter has no reference model")
+        if not self._accept("sun", int(t_ns), good):
+            return False
+        self._pend["sun"].append((int(t_ns), x, s, ok, idx))
+        return True
+
+    def add_position(self, t_ns: int, lat_deg: float, lon_deg: float, alt_m: float) -> bool:
+        """Forward a position sample to the reference model (a :class:`StreamingReference`)."""
+        self.received["gps"] += 1
+        add = getattr(self.reference, "add_position", None)
+        if add is None:
+            return False
+        why = add(t_ns, lat_deg, lon_deg, alt_m)
+        if why is not None:
+            self.rejections.add("gps", why, int(t_ns))
+            return False
+        self.accepted["gps"] += 1
+        return True
+
+    # ------------------------------------------------------------------ finality
+    def _horizon(self, until: int) -> int:
+        if self.reference is not None and hasattr(self.reference, "covered_until"):
+            until = min(until, int(self.reference.covered_until()))
+        return until
+
+    def _finalize(self, until: int) -> None:
+        """Move pending samples with stamps <= until into the final buffers."""
+        if until <= self.final_until:
+            return
+        self.final_until = until
+        g = self._pend["gyro"]
+        n = _count_le(g, until)
+        if n:
+            items, self._pend["gyro"] = g[:n], g[n:]
+            t = np.fromiter((it[0] for it in items), dtype=np.int64, count=n)
+            w = np.array([it[1] for it in items], dtype=np.float64).reshape(n, 3)
+            idx = np.fromiter((it[2] for it in items), dtype=np.int64, count=n)
+            prev = self._last_final_gyro_t
+            d = np.diff(np.concatenate([[prev], t]) if prev != _NEVER else t)
+            self._dt_hist.update(int(v) for v in d[d > 0])
+            self._g.extend(t, w=w, idx=idx)
+            self._g_total += n
+            self._last_final_gyro_t = int(t[-1])
+        m = self._pend["mag"]
+        n = _count_le(m, until)
+        if n:
+            items, self._pend["mag"] = m[:n], m[n:]
+            t = np.fromiter((it[0] for it in items), dtype=np.int64, count=n)
+            B = np.array([it[1] for it in items], dtype=np.float64).reshape(n, 3)
+            Be = np.empty((n, 3))
+            need = np.array([it[2] is None for it in items])
+            for i, it in enumerate(items):
+                if it[2] is not None:
+                    Be[i] = it[2]
+            keep = np.ones(n, dtype=bool)
+            if need.any():
+                keep &= self._ref_eval(t, need, "mag", Be, None, None)
+            if not keep.all():
+                t, B, Be = t[keep], B[keep], Be[keep]
+            self._m.extend(t, B=B, Be=Be)
+        s = self._pend["sun"]
+        n = _count_le(s, until)
+        if n:
+            items, self._pend["sun"] = s[:n], s[n:]
+            t = np.fromiter((it[0] for it in items), dtype=np.int64, count=n)
+            x = np.fromiter((it[1] for it in items), dtype=np.float64, count=n)
+            idx = np.fromiter((it[4] for it in items), dtype=np.int64, count=n)
+            S = np.empty((n, 3))
+            ok = np.ones(n, dtype=bool)
+            need_s = np.array([it[2] is None for it in items])
+            need_ok = np.array([it[3] is None for it in items])
+            for i, it in enumerate(items):
+                if it[2] is not None:
+                    S[i] = it[2]
+                if it[3] is not None:
+                    ok[i] = bool(it[3])
+            keep = np.ones(n, dtype=bool)
+            if (need_s | need_ok).any() and self.reference is not None:
+                keep &= self._ref_eval(t, need_s | need_ok, "sun", S, ok, need_ok)
+            usable = keep & ok & np.all(np.isfinite(S), axis=1)
+            bad = keep & ~usable
+            if bad.any():
+                self.rejections.add(
+                    "sun",
+                    "sun_not_usable",
+                    int(t[bad][0]),
+                    "sun occulted by the Earth or marked not ok",
+                    int(bad.sum()),
+                )
+            self._s.extend(t[usable], x=x[usable], S=S[usable], idx=idx[usable])
+
+    def _ref_eval(
+        self,
+        t: I64,
+        need: B8,
+        topic: str,
+        out: F64,
+        ok: B8 | None,
+        need_ok: B8 | None,
+    ) -> B8:
+        """Fill reference values where ``need``; returns the mask of samples kept."""
+        keep = np.ones(t.size, dtype=bool)
+        ref = self.reference
+        span = getattr(ref, "in_span", None)
+        if span is not None:
+            inside = np.asarray(span(t), dtype=bool)
+            out_ = need & ~inside
+            if out_.any():
+                self.rejections.add(
+                    topic,
+                    "no_position",
+                    int(t[out_][0]),
+                    "stamp outside the position track",
+                    int(out_.sum()),
+                )
+                keep &= ~out_
+        sel = need & keep
+        if not sel.any():
+            return keep
+        ts = t[sel]
+        try:
+            if topic == "mag":
+                out[sel] = ref.field_eci(ts)
+            else:
+                out[sel] = ref.sun_eci(ts)
+                if ok is not None and need_ok is not None:
+                    vis = np.asarray(ref.sun_visible(ts), dtype=bool)
+                    sub = need_ok[sel]
+                    idx = np.flatnonzero(sel)
+                    ok[idx[sub]] = vis[sub]
+        except ValueError as exc:
+            self.rejections.add(topic, "no_position", int(ts[0]), str(exc), int(sel.sum()))
+            keep &= ~sel
+        return keep
+
+    # ------------------------------------------------------------------ public driving
+    def advance(self, until_t_ns: int) -> list[StepChunk]:
+        """Declare stamps ``<= until_t_ns`` final and run every step that can run.
+
+        Returns:
+            The chunks emitted by this call (also passed to ``on_steps``).
+        """
+        if self.done or self._finishing:
+            return []
+        until = self._horizon(int(until_t_ns))
+        self._finalize(until)
+        return self._process()
+
+    def finish(self) -> list[StepChunk]:
+        """No more input: make everything final and run to the end.
+
+        Returns:
+            The chunks emitted by this call.
+        """
+        if self.done:
+            return []
+        fin = getattr(self.reference, "finish", None)
+        if fin is not None:
+            fin()
+        self._finalize(_FOREVER - 1)
+        self._finishing = True
+        out = self._process()
+        # measurements after the last gyro sample are dropped (batch semantics)
+        if self._last_final_gyro_t != _NEVER:
+            for buf, topic in ((self._m, "mag"), (self._s, "sun")):
+                n = int(np.count_nonzero(buf.t > self._last_final_gyro_t))
+                if n:
+                    t0 = int(buf.t[buf.t > self._last_final_gyro_t][0])
+                    self.rejections.add(
+                        topic, "after_last_gyro", t0, "after the last gyro sample", n
+                    )
+        self.done = True
+        self.phase = "done"
+        return out
+
+    @property
+    def pending(self) -> int:
+        """Samples buffered and not yet final."""
+        return sum(len(v) for v in self._pend.values())
+
+    def summary(self) -> dict[str, Any]:
+        """Counts, rejections and start information (JSON-ready)."""
+        return {
+            "phase": self.phase,
+            "started": self.started,
+            "init_t_ns": self.init_t_ns,
+            "init_residual_px": None
+            if not math.isfinite(self.init_residual_px)
+            else self.init_residual_px,
+            "n_reinit": self.n_reinit,
+            "attempts": [
+                {
+                    "t_ns": a.t_ns,
+                    "sun_index": a.sun_index,
+                    "residual_px": a.residual_px if math.isfinite(a.residual_px) else None,
+                    "outcome": a.outcome,
+                }
+                for a in self.attempts
+            ],
+            "received": dict(self.received),
+            "accepted": dict(self.accepted),
+            "rejected": self.rejections.as_dict(),
+            "steps": self.steps_emitted,
+            "final_until_t_ns": self.final_until if self.final_until != _NEVER else None,
+        }
+
+    # ------------------------------------------------------------------ state machine
+    def _emit(self, chunks: list[StepChunk], out: list[StepChunk]) -> None:
+        for c in chunks:
+            self.steps_emitted += c.size
+            out.append(c)
+            if self.on_steps is not None:
+                self.on_steps(c)
+
+    def _process(self) -> list[StepChunk]:
+        out: list[StepChunk] = []
+        while True:
+            if self.phase == "wait":
+                if not self._try_start():
+                    break
+                continue
+            if self.phase in ("watch", "run"):
+                progressed = self._run_available()
+                if self.phase == "watch":
+                    verdict = self._watch()
+                    if verdict == "bad":
+                        continue
+                    if verdict == "accepted":
+                        self._accept_start(out)
+                elif self._hold:
+                    self._emit(self._hold, out)
+                    self._hold = []
+                if self.phase == "run":
+                    self._prune()
+                if not progressed:
+                    break
+                continue
+            break
+        if self.phase in ("run", "watch") and self._t_next == _FOREVER and self._finishing:
+            self.phase = "done"
+        return out
+
+    def _accept_start(self, out: list[StepChunk]) -> None:
+        self.phase = "run"
+        self.started = True
+        self.init_t_ns = self._att_t
+        self.init_residual_px = self._att_resid
+        self.attempts.append(InitAttempt(self._att_t, self._att_idx, self._att_resid, "accepted"))
+        if self.log is not None:
+            self.log(
+                f"start accepted at stamp {self._att_t} ns (residual {self._att_resid:.3f} px, "
+                f"{self.n_reinit} re-initialisation(s))"
+            )
+        hold, self._hold = self._hold, []
+        self._emit(hold, out)
+
+    # -- start
+    def _dt_gyro(self) -> float:
+        if not self._dt_hist:
+            return 0.0
+        keys = sorted(self._dt_hist)
+        counts = np.array([self._dt_hist[k] for k in keys])
+        n = int(counts.sum())
+        cum = np.cumsum(counts)
+
+        def kth(i: int) -> int:
+            return int(keys[int(np.searchsorted(cum, i + 1))])
+
+        if n % 2:
+            med = float(kth(n // 2))
+        else:
+            med = 0.5 * (kth(n // 2 - 1) + kth(n // 2))
+        return med * 1e-9
+
+    def _try_start(self) -> bool:
+        """Initialise on the next candidate sun reading; True when the phase changed."""
+        s = self._s
+        gl = self._last_final_gyro_t
+        while True:
+            j = int(np.searchsorted(s.t, self._after, side="right"))
+            if j >= len(s):
+                self._prune_wait(self.final_until)
+                return False
+            t_s = int(s.t[j])
+            if gl == _NEVER or t_s > gl:
+                self._prune_wait(t_s)
+                return False  # wait for a gyro sample after it (or the end)
+            if not self._finishing and not self._nearest_tam_known(t_s):
+                self._prune_wait(t_s)
+                return False
+            ev = SimpleNamespace(
+                sun_t=s.t,
+                gyro_orig=np.arange(len(self._g), dtype=np.int64),
+                gyro=self._g.cols["w"],
+                S_eci=s.cols["S"],
+                sun=s.cols["x"],
+            )
+            inp = SimpleNamespace(
+                gyro_t_ns=self._g.t,
+                mag_t_ns=self._m.t,
+                mag=self._m.cols["B"],
+                B_eci=self._m.cols["Be"],
+            )
+            try:
+                st, resid = mekf._initial_state(ev, inp, self.cfg, j, self._dt_gyro(), 0)  # type: ignore[arg-type]
+            except _init.InitializationError as exc:
+                self.attempts.append(
+                    InitAttempt(t_s, int(s.cols["idx"][j]), float("nan"), "init failed")
+                )
+                if self.log is not None:
+                    self.log(f"initialisation at stamp {t_s} ns failed: {exc}")
+                self._after = t_s
+                continue
+            self._st = {
+                "q": st["q"],
+                "cal": st["cal"],
+                "P": st["P"],
+                "w_meas": st["w_meas"],
+            }
+            self._held_g = self._g.base + int(st["held"][0])
+            self._att_t = t_s
+            self._att_idx = int(s.cols["idx"][j])
+            self._att_resid = resid
+            self._t_next = t_s
+            self._k = 0
+            self._hold = []
+            self._hist = []
+            self._watch_sun_t = t_s - 1
+            watch = self._check_ns > 0 and self.n_reinit < self.cfg.max_reinit
+            if watch:
+                self.phase = "watch"
+            else:
+                self._hold = []
+                self.phase = "watch"  # accepted right after the first run, see _watch
+                self._watch_sun_t = _FOREVER
+            return True
+
+    def _nearest_tam_known(self, t_s: int) -> bool:
+        m = self._m
+        if len(m) and int(m.t[-1]) >= t_s:
+            return True
+        if not len(m):
+            return False
+        d = t_s - int(m.t[-1])
+        return self.final_until >= t_s + d
+
+    def _prune_wait(self, keep_from: int) -> None:
+        """Before a start: keep the gyro samples from the last one <= keep_from (and one
+        before it), the TAM readings from the last one <= keep_from, the sun readings after
+        the last candidate."""
+        g = self._g
+        i = int(np.searchsorted(g.t, keep_from, side="right")) - 2
+        g.drop_front(max(0, i))
+        m = self._m
+        i = int(np.searchsorted(m.t, keep_from, side="right")) - 1
+        m.drop_front(max(0, i))
+        s = self._s
+        s.drop_front(int(np.searchsorted(s.t, self._after, side="right")))
+
+    def _prune(self) -> None:
+        """After the accepted start: drop what the steps run so far no longer need."""
+        g = self._g
+        hb = self._held_g - g.base
+        g.drop_front(max(0, hb - 1))
+        for buf in (self._m, self._s):
+            buf.drop_front(int(np.searchsorted(buf.t, self._t_next, side="left")))
+
+    # -- watch
+    def _watch(self) -> str:
+        """Check the NIS of newly run sun steps; 'bad', 'accepted' or 'watching'."""
+        if self._watch_sun_t == _FOREVER:
+            return "accepted"
+        cfg = self.cfg
+        t_end = self._att_t + self._check_ns
+        # sun readings run since the last check, up to the end of the watch period
+        run_to = self._t_next if self._t_next != _FOREVER else _FOREVER
+        for c in self._hold:
+            if c.dss_t_ns.size == 0:
+                continue
+            sel = (c.dss_t_ns > self._watch_sun_t) & (c.dss_t_ns <= t_end)
+            for t_sun, ks in zip(c.dss_t_ns[sel].tolist(), c.dss_step[sel].tolist()):
+                i = ks - c.k0
+                if c.step_dof[i] >= 4 and np.isfinite(c.step_nis[i]):
+                    self._hist.append(float(c.step_nis[i]))
+                self._watch_sun_t = t_sun
+                if self._hist and len(self._hist) % cfg.reinit_window == 0:
+                    thr = cfg.reinit_threshold if cfg.reinit_threshold > 0.0 else None
+                    if _init.bad_start(
+                        np.array(self._hist),
+                        window=cfg.reinit_window,
+                        threshold=thr,
+                        dof=4,
+                        alpha=cfg.reinit_alpha,
+                    ):
+                        self._bad_start(t_sun)
+                        return "bad"
+        if run_to > t_end or (self._finishing and self._t_next == _FOREVER):
+            return "accepted"
+        return "watching"
+
+    def _bad_start(self, t_bad: int) -> None:
+        self.attempts.append(InitAttempt(self._att_t, self._att_idx, self._att_resid, "bad start"))
+        if self.log is not None:
+            self.log(
+                f"bad start at stamp {self._att_t} ns (NIS test failed at the sun reading "
+                f"{t_bad} ns): re-initialising on the next sun reading"
+            )
+        self.n_reinit += 1
+        self._hold = []
+        self._hist = []
+        self._after = t_bad
+        self._t_next = _FOREVER
+        self.phase = "wait"
+
+    # -- running steps
+    def _reg(self, lo: int, hi: int) -> F64:
+        """Gyro regressor (FilterConfig.gyro_regressor) of final buffer rows lo..hi-1."""
+        w = self._g.cols["w"]
+        mode = self.cfg.gyro_regressor
+        out = np.ascontiguousarray(w[lo:hi].copy())
+        if mode == "raw":
+            return out
+        n_all = self._g_total
+        if n_all < 2:
+            return out
+        for r in range(lo, hi):
+            gi = self._g.base + r  # global sorted index
+            first = gi == 0
+            last = self._finishing and gi == n_all - 1
+            if mode == "previous":
+                out[r - lo] = w[r] if first else w[r - 1]
+            else:  # neighbors
+                if first:
+                    out[r - lo] = w[r + 1]
+                elif last:
+                    out[r - lo] = w[r - 1]
+                elif r + 1 >= w.shape[0]:
+                    out[r - lo] = w[r]  # the pending step's sample: not used before its successor
+                else:
+                    out[r - lo] = 0.5 * (w[r - 1] + w[r + 1])
+        return out
+
+    def _run_available(self) -> bool:
+        """Run the steps whose successor is final; True if any step ran."""
+        if self._t_next == _FOREVER:
+            return False
+        gl = self._last_final_gyro_t
+        if gl == _NEVER:
+            return False
+        limit = gl  # steps after the last final gyro sample wait (or are dropped at the end)
+        t0 = self._t_next
+        g, m, s = self._g, self._m, self._s
+        g_lo = int(np.searchsorted(g.t, t0, side="left"))
+        g_hi = int(np.searchsorted(g.t, limit, side="right"))
+        m_lo = int(np.searchsorted(m.t, t0, side="left"))
+        m_hi = int(np.searchsorted(m.t, limit, side="right"))
+        s_lo = int(np.searchsorted(s.t, t0, side="left"))
+        s_hi = int(np.searchsorted(s.t, limit, side="right"))
+        steps = np.unique(np.concatenate([g.t[g_lo:g_hi], m.t[m_lo:m_hi], s.t[s_lo:s_hi]]))
+        if steps.size == 0 or steps[0] != t0:
+            # the pending step must be the first (it has an event at t0)
+            steps = np.unique(np.concatenate([[t0], steps]))
+        last = self._finishing and self._g_total == g.base + g_hi and g_hi == len(g)
+        n_run = steps.size if last else steps.size - 1
+        if n_run <= 0:
+            return False
+        if n_run > MAX_CHUNK:
+            n_run = MAX_CHUNK
+            last = False
+        steps = steps[: n_run + (0 if last else 1)]
+        t_hi = int(steps[-1])
+        # events of the passed steps (the pending last one's events are included; the
+        # kernel does not run it)
+        g_hi = int(np.searchsorted(g.t, t_hi, side="right"))
+        m_hi = int(np.searchsorted(m.t, t_hi, side="right"))
+        s_hi = int(np.searchsorted(s.t, t_hi, side="right"))
+        hb = self._held_g - g.base
+        gyro = np.ascontiguousarray(g.cols["w"][hb:g_hi])
+        reg = self._reg(hb, g_hi)
+        step_gyro = np.full(steps.size, -1, dtype=np.int64)
+        pos = np.searchsorted(steps, g.t[g_lo:g_hi])
+        step_gyro[pos] = np.arange(g_lo, g_hi, dtype=np.int64) - hb
+        mt = m.t[m_lo:m_hi]
+        st_t = s.t[s_lo:s_hi]
+        mag_lo = np.searchsorted(mt, steps, side="left").astype(np.int64)
+        mag_hi = np.searchsorted(mt, steps, side="right").astype(np.int64)
+        sun_lo = np.searchsorted(st_t, steps, side="left").astype(np.int64)
+        sun_hi = np.searchsorted(st_t, steps, side="right").astype(np.int64)
+        ev = mekf._Events(
+            step_t=steps.astype(np.int64),
+            step_gyro=step_gyro,
+            gyro=gyro,
+            gyro_reg=reg,
+            gyro_orig=np.zeros(0, dtype=np.int64),
+            mag_lo=mag_lo,
+            mag_hi=mag_hi,
+            mag=np.ascontiguousarray(m.cols["B"][m_lo:m_hi]),
+            B_eci=np.ascontiguousarray(m.cols["Be"][m_lo:m_hi]),
+            mag_t=mt,
+            sun_lo=sun_lo,
+            sun_hi=sun_hi,
+            sun=np.ascontiguousarray(s.cols["x"][s_lo:s_hi]),
+            S_eci=np.ascontiguousarray(s.cols["S"][s_lo:s_hi]),
+            sun_t=st_t,
+            sun_orig=np.zeros(0, dtype=np.int64),
+            sun_step=np.zeros(0, dtype=np.int64),
+        )
+        outd = mekf._alloc(steps.size, mt.size, st_t.size)
+        kst = {
+            "q": self._st["q"],
+            "cal": self._st["cal"],
+            "P": self._st["P"],
+            "w_meas": self._st["w_meas"],
+            "held": np.array([0], dtype=np.int64),
+        }
+        mekf._run_steps(0, n_run, ev, self._ca, kst, outd, False)
+        self._held_g = self._g.base + hb + int(kst["held"][0])
+        # slice the run steps and the measurements processed at them
+        sl = slice(0, n_run)
+        n_m = int(mag_lo[n_run]) if not last else mt.size
+        n_s = int(sun_lo[n_run]) if not last else st_t.size
+        gidx_local = outd["gyro_index"][sl]
+        grows = hb + gidx_local
+        k0 = self._k
+        if k0 == 0:
+            self.gyro_reg0 = reg[0].copy()  # regressor of the held sample at step 0
+        chunk = StepChunk(
+            k0=k0,
+            t_ns=steps[sl].astype(np.int64),
+            is_gyro=step_gyro[sl] >= 0,
+            gyro_index=g.cols["idx"][grows].astype(np.int64),
+            gyro=g.cols["w"][grows].copy(),
+            q_minus=outd["q_minus"][sl],
+            cal_minus=outd["cal_minus"][sl],
+            q_plus=outd["q_plus"][sl],
+            cal_plus=outd["cal_plus"][sl],
+            dx_plus=outd["dx_plus"][sl],
+            P_plus=outd["P_plus"][sl],
+            phi_top=outd["phi_top"][sl],
+            q_top=outd["q_top"][sl],
+            q_diag=outd["q_diag"][sl],
+            w_hat=outd["w_hat"][sl],
+            step_nis=outd["step_nis"][sl],
+            step_dof=outd["step_dof"][sl],
+            tam_t_ns=mt[:n_m].copy(),
+            tam_step=(np.searchsorted(steps, mt[:n_m]) + k0).astype(np.int64),
+            tam_nu=outd["tam_nu"][:n_m],
+            tam_S=outd["tam_S"][:n_m],
+            tam_nis=outd["tam_nis"][:n_m],
+            tam_used=outd["tam_used"][:n_m],
+            dss_t_ns=st_t[:n_s].copy(),
+            dss_step=(np.searchsorted(steps, st_t[:n_s]) + k0).astype(np.int64),
+            dss_nu=outd["dss_nu"][:n_s],
+            dss_S=outd["dss_S"][:n_s],
+            dss_nis=outd["dss_nis"][:n_s],
+            dss_used=outd["dss_used"][:n_s],
+            last=last,
+        )
+        self._k += n_run
+        self._t_next = _FOREVER if last else int(steps[n_run])
+        self._hold.append(chunk)
+        return True
+
+
+def _count_le(items: list[tuple[Any, ...]], until: int) -> int:
+    """Number of leading items (stamp-sorted) with stamp <= until."""
+    lo, hi = 0, len(items)
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if items[mid][0] <= until:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo

@@ -1,0 +1,1031 @@
+"""``estimator``: the forward MEKF as a ROS 2 node (streaming), with the state record.
+
+Inputs (INTERFACES.md; names are parameters and remappable): ``imu/data_raw``
+(sensor_msgs/Imu), ``imu/mag`` (sensor_msgs/MagneticField, tesla), ``sun_sensor/centroid``
+(geometry_msgs/PointStamped), ``gps/fix`` (sensor_msgs/NavSatFix); converted with the
+:mod:`rocket_ads.bag_io` per-message decoders and fed to
+:class:`rocket_ads.estimation.streaming.StreamingFilter` (same estimates as the batch
+:func:`mekf.run_filter`).  The truth topics (``truth/attitude``, ``truth/rate``,
+``truth/calibration``) and ``gps/fix`` are copied into the record when present.
+
+Timing.  Samples are buffered by the callbacks; every ``advance_every`` input samples (and
+on a ``advance_period_s`` wall timer) the filter is advanced to ``latest stamp -
+reorder_window_s``.  The TAM/DSS reference vectors need the position at their stamps: the
+filter waits until ``gps/fix`` covers a stamp with ``position_lookahead`` samples beyond it
+(:class:`streaming.StreamingReference`; at 10 Hz that is 2.4 s), so the output latency is
+the reorder window plus that look-ahead, and ``reinit_check_s`` more for the first steps
+after the start (they are held back until the start is accepted).  A sample that arrives
+after its stamp became final is rejected (``late``), as are out-of-order, duplicate and
+non-finite samples (counted per topic and reason on ``diagnostics`` and in the record).
+
+Outputs:
+
+* ``ads/filtered/odometry`` (nav_msgs/Odometry) at ``odometry_rate_hz`` in stamp time (0 =
+  every step): ``frame_id`` ``eci``, ``child_frame_id`` ``body``, orientation ``q+``, pose
+  covariance rotational block ``A(q)^T P_att A(q)`` (ECI axes), position the interpolated
+  ECI position with unknown variance (``pose.covariance[0] = -1``), twist angular ``w_hat``
+  with ``diag(J P J^T)``, ``J = [-I3, Gamma_g(w~)]`` on states 3..11 (calibration part; the
+  gyro white noise is not included), linear velocity unknown (``twist.covariance[0] = -1``)
+  -- built with :func:`rocket_ads.postflight.products.odometry_covariances`.
+* ``ads/calibration``: live as **std_msgs/String JSON** ``{"names", "values", "sigmas",
+  "units", "stamp" (ns), "source": "filter"}`` (an ament_python package cannot provide rclpy
+  type support for its custom ``rocket_ads/msg/Calibration``), at ``calibration_rate_hz``
+  (>= 1 Hz, stamp time) and once at the end; in the record as the typed
+  ``rocket_ads/msg/Calibration``.
+* ``diagnostics`` (diagnostic_msgs/DiagnosticArray) every ``diagnostics_period_s`` and at the
+  end: initialised / watching the start / waiting, NIS of the last window against its 95 %
+  chi-square bounds, inputs received / accepted / rejected per topic and reason, gyro gaps
+  (intervals above ``gap_s``).
+
+With ``input_bag`` set the node does not subscribe: it reads the bag with
+:func:`bag_io.read_flight` (the fast offline path of ``rocket-ads process``), evaluates the
+reference over the whole track (:func:`mekf.prepare_inputs`) and runs the same streaming
+filter and record writer, then completes :attr:`EstimatorNode.done_future`.
+
+QoS (``qos``): ``replay`` = RELIABLE / KEEP_ALL / VOLATILE (:func:`ros_util.replay_qos`,
+lossless with the player), ``sensor`` = BEST_EFFORT / KEEP_LAST(10) for live sensors.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.task import Future
+
+from rocket_ads import bag_io
+from rocket_ads.bag_io import BagError
+from rocket_ads.estimation.mekf import FilterConfig
+from rocket_ads.estimation.state import CAL_NAMES, CAL_UNITS
+from rocket_ads.estimation.streaming import StepChunk, StreamingFilter, StreamingReference
+from rocket_ads.nodes.ros_util import (
+    declare,
+    lean_pub_events,
+    lean_sub_events,
+    replay_qos,
+    sensor_qos,
+)
+
+__all__ = ["EstimatorNode", "EstimatorError", "FILTER_PARAMS", "main"]
+
+_NS = 1_000_000_000
+
+
+class EstimatorError(RuntimeError):
+    """The estimator cannot produce a result (names the topic / stamp / problem)."""
+
+
+_D = math.pi / 180.0
+#: FilterConfig tuning parameters: name -> (description with units, kind); defaults come from
+#: ``FilterConfig()`` (= config/estimator.yaml).
+FILTER_PARAMS: dict[str, tuple[str, str]] = {
+    "s_v": ("gyro rate white noise per axis [rad/sqrt(s)]", "array"),
+    "s_u": ("gyro-bias random walk [rad/s/sqrt(s)]", "array"),
+    "s_g": ("gyro m_g random walk [rad/sqrt(s) x3, 1/sqrt(s) x3]", "array"),
+    "s_m": ("TAM m_m random walk [rad/sqrt(s) x3, 1/sqrt(s) x3, rad/sqrt(s) x3]", "array"),
+    "s_b": ("TAM-bias random walk [nT/sqrt(s)]", "array"),
+    "s_s": ("DSS m_s random walk [rad/sqrt(s) x3, px/sqrt(s) x2]", "array"),
+    "s_tam": ("TAM white noise 1-sigma per axis [nT]", "double"),
+    "s_dss": ("DSS centroid white noise 1-sigma [px]", "double"),
+    "sig0_da_field": ("initial attitude 1-sigma about the measured field [rad]", "double"),
+    "sig0_da": ("initial attitude 1-sigma across the field [rad]", "double"),
+    "sig0_beta": ("initial gyro-bias 1-sigma [rad/s]", "array"),
+    "sig0_mg": ("initial m_g 1-sigma [rad x3, 1 x3]", "array"),
+    "sig0_mm": ("initial m_m 1-sigma [rad x3, 1 x3, rad x3]", "array"),
+    "sig0_b": ("initial TAM-bias 1-sigma [nT]", "array"),
+    "sig0_ms": ("initial m_s 1-sigma [rad x3, px x2]", "array"),
+    "cal0": ("initial calibration estimate, 26 values in state order [internal units]", "array"),
+    "T0_euler_deg": ("nominal DSS mounting T0 as 1-2-3 Euler angles [deg]", "array"),
+    "e0": ("pinhole height [px]", "double"),
+    "tam_gate": ("reject a TAM reading with NIS (3 dof) above this; 0 = off [1]", "double"),
+    "dss_gate": ("reject a DSS reading with NIS (1 dof) above this; 0 = off [1]", "double"),
+    "reinit_check_s": ("watch the NIS this long after a start; 0 = never re-init [s]", "double"),
+    "reinit_window": ("sun readings per NIS window [1]", "int"),
+    "reinit_alpha": ("false-alarm probability per window of the chi-square test [1]", "double"),
+    "reinit_threshold": ("explicit windowed-mean NIS threshold; 0 = chi2 bound [1]", "double"),
+    "max_reinit": ("at most this many re-initialisations [1]", "int"),
+    "init_margin_deg": ("initializer's plane-tolerance margin [deg]", "double"),
+    "init_grid_deg": ("initializer's phi grid [deg]", "double"),
+    "gyro_regressor": ("rate in Gamma_g: raw, previous or neighbors", "string"),
+}
+
+
+def _filter_defaults() -> dict[str, Any]:
+    cfg = FilterConfig()
+    out: dict[str, Any] = {}
+    for name in FILTER_PARAMS:
+        if name == "T0_euler_deg":
+            out[name] = [0.0, 0.0, 0.0]
+            continue
+        v = getattr(cfg, name)
+        out[name] = [float(x) for x in v] if isinstance(v, np.ndarray) else v
+    return out
+
+
+def _imu_raw_stamp(raw: bytes) -> int:
+    """Header stamp of a header-first CDR message (``sec`` int32 @4, ``nanosec`` @8)."""
+    sec = int.from_bytes(raw[4:8], "little", signed=True)
+    nsec = int.from_bytes(raw[8:12], "little", signed=False)
+    return sec * _NS + nsec
+
+
+class EstimatorNode(Node):
+    """The estimator node; parameters in the module docstring and :data:`FILTER_PARAMS`.
+
+    Args:
+        node_name: default ``estimator`` (the params-file key).
+        **kwargs: passed to ``rclpy.node.Node`` (``context``, ``parameter_overrides``, ...).
+
+    Attributes:
+        filter: the :class:`StreamingFilter`.
+        config: the :class:`FilterConfig` in use.
+        done_future: completed (with the summary dict) when the run is finished.
+        summary: the run summary once finished.
+    """
+
+    def __init__(self, node_name: str = "estimator", **kwargs: Any) -> None:
+        kwargs.setdefault("start_parameter_services", False)
+        super().__init__(node_name, **kwargs)
+        d = _filter_defaults()
+        params: dict[str, Any] = {}
+        for name, (desc, kind) in FILTER_PARAMS.items():
+            if kind == "array":
+                params[name] = declare(self, name, d[name], desc, dynamic_typing=True)
+            else:
+                params[name] = declare(self, name, d[name], desc, dynamic_typing=kind != "string")
+        mode = declare(self, "mode", "full", "full (29 states) or six_state (attitude + bias)")
+        params["mode"] = mode
+        try:
+            self.config = FilterConfig.from_params(
+                {k: (list(v) if isinstance(v, (list, tuple)) else v) for k, v in params.items()}
+            )
+        except ValueError as exc:
+            raise EstimatorError(f"estimator parameters: {exc}") from exc
+        self.mode = str(mode)
+        self.topics = {
+            "imu": declare(self, "imu_topic", "imu/data_raw", "gyro input (sensor_msgs/Imu)"),
+            "mag": declare(self, "mag_topic", "imu/mag", "TAM input (sensor_msgs/MagneticField)"),
+            "sun": declare(
+                self,
+                "sun_topic",
+                "sun_sensor/centroid",
+                "DSS input (geometry_msgs/PointStamped, px)",
+            ),
+            "gps": declare(self, "gps_topic", "gps/fix", "positions (sensor_msgs/NavSatFix)"),
+            "truth_attitude": declare(
+                self, "truth_attitude_topic", "truth/attitude", "truth pass-through into the record"
+            ),
+            "truth_rate": declare(
+                self, "truth_rate_topic", "truth/rate", "truth pass-through into the record"
+            ),
+            "truth_calibration": declare(
+                self,
+                "truth_calibration_topic",
+                "truth/calibration",
+                "truth pass-through into the record",
+            ),
+            "odometry": declare(
+                self, "odometry_topic", "ads/filtered/odometry", "filter output (nav_msgs/Odometry)"
+            ),
+            "calibration": declare(
+                self,
+                "calibration_topic",
+                "ads/calibration",
+                "calibration output (std_msgs/String JSON)",
+            ),
+            "diagnostics": declare(
+                self, "diagnostics_topic", "diagnostics", "health (diagnostic_msgs/DiagnosticArray)"
+            ),
+        }
+        self.qos_name = str(declare(self, "qos", "replay", "replay (lossless) or sensor (live)"))
+        if self.qos_name not in ("replay", "sensor"):
+            raise EstimatorError(
+                f"estimator parameter qos must be replay or sensor, not {self.qos_name!r}"
+            )
+        self.window_ns = int(
+            float(
+                declare(
+                    self,
+                    "reorder_window_s",
+                    0.2,
+                    "samples may arrive this late (stamp time) [s]",
+                    dynamic_typing=True,
+                )
+            )
+            * 1e9
+        )
+        odo_rate = float(
+            declare(
+                self,
+                "odometry_rate_hz",
+                10.0,
+                "odometry publish rate in stamp time; 0 = every step [Hz]",
+                dynamic_typing=True,
+            )
+        )
+        cal_rate = float(
+            declare(
+                self,
+                "calibration_rate_hz",
+                1.0,
+                "calibration publish rate in stamp time (>= 1) [Hz]",
+                dynamic_typing=True,
+            )
+        )
+        if odo_rate < 0:
+            raise EstimatorError("estimator parameter odometry_rate_hz must be >= 0")
+        if cal_rate < 1.0:
+            raise EstimatorError("estimator parameter calibration_rate_hz must be >= 1")
+        self.odo_period_ns = 0 if odo_rate == 0 else int(round(1e9 / odo_rate))
+        self.cal_period_ns = int(round(1e9 / cal_rate))
+        self.record_path = str(declare(self, "record", "", "state record bag folder; empty = none"))
+        self.record_storage = str(declare(self, "record_storage", "mcap", "mcap or sqlite3"))
+        self.input_bag = str(
+            declare(self, "input_bag", "", "read this bag directly instead of subscribing")
+        )
+        lookahead = int(
+            declare(
+                self,
+                "position_lookahead",
+                24,
+                "gps samples beyond a stamp before it is processed [1]",
+            )
+        )
+        self.advance_every = max(
+            1,
+            int(declare(self, "advance_every", 64, "advance the filter every N input samples [1]")),
+        )
+        adv_period = float(
+            declare(
+                self,
+                "advance_period_s",
+                0.1,
+                "also advance on this wall-time period [s]",
+                dynamic_typing=True,
+            )
+        )
+        diag_period = float(
+            declare(
+                self,
+                "diagnostics_period_s",
+                1.0,
+                "diagnostics publish period (wall time) [s]",
+                dynamic_typing=True,
+            )
+        )
+        self.gap_ns = int(
+            float(
+                declare(
+                    self,
+                    "gap_s",
+                    0.1,
+                    "a gyro interval above this is a gap [s]",
+                    dynamic_typing=True,
+                )
+            )
+            * 1e9
+        )
+
+        self.done = False
+        self.done_future: Future = Future()
+        self.exit_code = 0
+        self.summary: dict[str, Any] = {}
+        self.error: str | None = None
+        self._t_wall0 = time.monotonic()
+        self._n_in = 0
+        self._last_gyro_t = -(2**63)
+        self.gaps = {"count": 0, "max_s": 0.0}
+        self._next_odo = -(2**63)
+        self._next_cal = -(2**63)
+        self._last_chunk: StepChunk | None = None
+        self._nis_hist: dict[str, list[tuple[float, int]]] = {"tam": [], "dss": []}
+        self.published = {"odometry": 0, "calibration": 0, "diagnostics": 0}
+        self._first_stamp: int | None = None
+        self._bag_exc: Exception | None = None
+        self._raw: dict[str, list[bytes]] = {"imu": [], "mag": [], "sun": []}
+        self._sub_of: dict[str, Any] = {}
+        self.drain = bool(
+            declare(self, "drain", True, "take every queued sensor message in one callback")
+        )
+        self.passthrough = bool(
+            declare(self, "passthrough", True, "copy the truth topics into the record")
+        )
+
+        self.reference: Any = None if self.input_bag else StreamingReference(lookahead)
+        self.filter = StreamingFilter(
+            self.config, self.reference, on_steps=self._on_steps, log=self.get_logger().info
+        )
+        self._store = bag_io.typestore()
+        self.recorder: Any = None
+        if self.record_path:
+            from rocket_ads.record import RecordWriter
+
+            self.recorder = RecordWriter(self.record_path, storage=self.record_storage).open()
+            self._write_meta("open")
+
+        from diagnostic_msgs.msg import DiagnosticArray
+        from nav_msgs.msg import Odometry
+        from std_msgs.msg import String
+
+        depth = int(
+            declare(
+                self,
+                "output_depth",
+                1000,
+                "reliable KEEP_LAST depth of the output publishers (the steps held "
+                "back during the start's NIS watch come out in one burst) [1]",
+            )
+        )
+        out_qos = _output_qos(depth)
+        self._pub_odo = self.create_publisher(
+            Odometry, self.topics["odometry"], out_qos, event_callbacks=lean_pub_events()
+        )
+        self._pub_cal = self.create_publisher(
+            String, self.topics["calibration"], out_qos, event_callbacks=lean_pub_events()
+        )
+        self._pub_diag = self.create_publisher(
+            DiagnosticArray, self.topics["diagnostics"], 10, event_callbacks=lean_pub_events()
+        )
+        self._String = String
+        self._subs: list[Any] = []
+        if self.input_bag:
+            self._bag_timer = self.create_timer(0.0, self._run_bag_once)
+        else:
+            self._subscribe()
+            self._adv_timer = self.create_timer(adv_period, self._advance)
+        self._diag_timer = self.create_timer(diag_period, self._publish_diagnostics)
+
+    # ------------------------------------------------------------------ subscriptions
+    def _subscribe(self) -> None:
+        from geometry_msgs.msg import PointStamped, QuaternionStamped, Vector3Stamped
+        from sensor_msgs.msg import Imu, MagneticField, NavSatFix
+        from std_msgs.msg import String
+
+        qos = replay_qos() if self.qos_name == "replay" else sensor_qos()
+        ev = lean_sub_events()
+        t = self.topics
+        subs: list[tuple[Any, str, Any]] = [
+            (Imu, t["imu"], self._raw_cb("imu")),
+            (MagneticField, t["mag"], self._raw_cb("mag")),
+            (PointStamped, t["sun"], self._raw_cb("sun")),
+            (NavSatFix, t["gps"], self._on_gps),
+        ]
+        if self.passthrough:
+            subs += [
+                (
+                    QuaternionStamped,
+                    t["truth_attitude"],
+                    self._pass(t["truth_attitude"], "geometry_msgs/msg/QuaternionStamped"),
+                ),
+                (
+                    Vector3Stamped,
+                    t["truth_rate"],
+                    self._pass(t["truth_rate"], "geometry_msgs/msg/Vector3Stamped"),
+                ),
+                (String, t["truth_calibration"], self._on_truth_cal),
+            ]
+        for typ, topic, cb in subs:
+            sub = self.create_subscription(typ, topic, cb, qos, raw=True, event_callbacks=ev)
+            self._subs.append(sub)
+            kind = getattr(cb, "kind", None)
+            if kind is not None:
+                self._sub_of[kind] = sub
+
+    @property
+    def received(self) -> int:
+        """Input messages received (all subscribed topics, pass-through included)."""
+        return self._n_in
+
+    def _raw_cb(self, kind: str) -> Any:
+        raw_lists = self._raw
+        subs = self._sub_of
+
+        def cb(raw: bytes) -> None:
+            lst = raw_lists[kind]
+            lst.append(raw)
+            n = 1
+            # drain what else is queued on this subscription (an executor takes one message
+            # per subscription and wait cycle; the callback is cheap, so take them all)
+            sub = subs.get(kind)
+            if sub is not None and self.drain:
+                try:
+                    with sub.handle:
+                        while n < 4096:
+                            got = sub.handle.take_message(sub.msg_type, True)
+                            if got is None:
+                                break
+                            lst.append(got[0])
+                            n += 1
+                except Exception:  # noqa: BLE001, S110 - destroyed handle: nothing to drain
+                    pass
+            self._tick(n)
+
+        cb.kind = kind  # type: ignore[attr-defined]
+        return cb
+
+    def _tick(self, n: int = 1) -> None:
+        before = self._n_in
+        self._n_in += n
+        if self._n_in // self.advance_every != before // self.advance_every:
+            self._advance()
+
+    def _decode_raw(self) -> None:
+        """Decode the buffered raw sensor messages (vectorised CDR path of bag_io, with the
+        per-message decoders as fallback) and hand them to the filter, topic by topic."""
+        from geometry_msgs.msg import PointStamped
+        from rclpy.serialization import deserialize_message
+        from sensor_msgs.msg import Imu, MagneticField
+
+        for kind, cls, dec in (
+            ("imu", Imu, bag_io.imu_to_array),
+            ("mag", MagneticField, bag_io.mag_to_array),
+            ("sun", PointStamped, bag_io.sun_to_array),
+        ):
+            raws = self._raw[kind]
+            if not raws:
+                continue
+            self._raw[kind] = []
+            fast = bag_io._fast_decode(kind, raws)
+            if fast is not None:
+                t_arr, vals = fast
+                if kind == "mag":
+                    vals = vals * bag_io.NT_PER_TESLA
+                items: Any = zip(t_arr.tolist(), vals)
+            else:
+                items = (dec(deserialize_message(r, cls)) for r in raws)
+            if kind == "imu":
+                for t, w in items:
+                    self._note_stamp(t)
+                    if self.filter.add_gyro(t, w):
+                        self._gap_check(t, log=True)
+            elif kind == "mag":
+                for t, b in items:
+                    self._note_stamp(t)
+                    self.filter.add_mag(t, b)
+            else:
+                for t, x in items:
+                    self._note_stamp(t)
+                    self.filter.add_sun(t, float(np.asarray(x).reshape(-1)[0]))
+
+    def _on_gps(self, raw: bytes) -> None:
+        from rclpy.serialization import deserialize_message
+        from sensor_msgs.msg import NavSatFix
+
+        msg = deserialize_message(raw, NavSatFix)
+        t, llh = bag_io.gps_to_array(msg)
+        if int(msg.status.status) < 0:
+            self.filter.received["gps"] += 1
+            self.filter.rejections.add("gps", "no_fix", t, "NavSatFix status NO_FIX")
+        else:
+            self.filter.add_position(t, float(llh[0]), float(llh[1]), float(llh[2]))
+        self._record_raw(self.topics["gps"], "sensor_msgs/msg/NavSatFix", t, raw)
+        self._tick()
+
+    def _pass(self, topic: str, msgtype: str) -> Any:
+        def cb(raw: bytes) -> None:
+            self._record_raw(topic, msgtype, _imu_raw_stamp(raw), raw)
+            self._tick()
+
+        return cb
+
+    def _on_truth_cal(self, raw: bytes) -> None:
+        t = self._first_stamp if self._first_stamp is not None else self.filter.latest_t_ns
+        self._record_raw(self.topics["truth_calibration"], "std_msgs/msg/String", max(t, 0), raw)
+        self._tick()
+
+    def _note_stamp(self, t: int) -> None:
+        if self._first_stamp is None:
+            self._first_stamp = t
+
+    def _record_raw(self, topic: str, msgtype: str, t_ns: int, raw: bytes) -> None:
+        rec = self.recorder
+        if rec is None or rec.closed:
+            return
+        if not rec.has_topic(topic):
+            rec.add_topic(topic, msgtype)
+        rec.write_raw(topic, t_ns, raw)
+
+    # ------------------------------------------------------------------ processing
+    def _advance(self) -> None:
+        if self.done:
+            return
+        self._decode_raw()
+        lat = self.filter.latest_t_ns
+        if lat > -(2**62):
+            self.filter.advance(lat - self.window_ns)
+
+    def _on_steps(self, c: StepChunk) -> None:
+        if c.k0 == 0 and self.recorder is not None:
+            self._write_meta("started")
+        if self.recorder is not None:
+            self.recorder.write_chunk(c)
+        self._last_chunk = c
+        for key, nis, used, dof in (
+            ("tam", c.tam_nis, c.tam_used, 3),
+            ("dss", c.dss_nis, c.dss_used, 1),
+        ):
+            ok = used & np.isfinite(nis)
+            h = self._nis_hist[key]
+            h.extend((float(v), dof) for v in nis[ok][-200:])
+            del h[:-200]
+        self._publish_odometry(c)
+        self._publish_calibration(c)
+
+    def _odometry_rows(self, c: StepChunk) -> np.ndarray:
+        if self.odo_period_ns == 0:
+            return np.arange(c.size)
+        rows = []
+        nxt = self._next_odo
+        for i, t in enumerate(c.t_ns.tolist()):
+            if t >= nxt:
+                rows.append(i)
+                nxt = t + self.odo_period_ns
+        self._next_odo = nxt
+        return np.asarray(rows, dtype=np.int64)
+
+    def _publish_odometry(self, c: StepChunk) -> None:
+        from rocket_ads.postflight.products import odometry_cdr_batch, odometry_covariances
+        from rocket_ads.sensors.gyro import gamma_g
+
+        rows = self._odometry_rows(c)
+        if rows.size == 0:
+            return
+        q = c.q_plus[rows]
+        P = c.P_plus[rows]
+        J = np.zeros((rows.size, 3, 9))
+        J[:, :, 0:3] = -np.eye(3)
+        J[:, :, 3:9] = gamma_g(c.gyro[rows])
+        cw = np.einsum("kij,kjl,kml->kim", J, P[:, 3:12, 3:12], J)
+        sig_w = np.sqrt(np.maximum(np.diagonal(cw, axis1=1, axis2=2), 0.0))
+        pose, twist = odometry_covariances(q, P[:, 0:3, 0:3], sig_w, None)
+        pos = None
+        if self.reference is not None and hasattr(self.reference, "position_eci"):
+            try:
+                pos = self.reference.position_eci(c.t_ns[rows])
+            except ValueError:
+                pos = None
+        raws = odometry_cdr_batch(self._store, c.t_ns[rows], q, c.w_hat[rows], pos, pose, twist)
+        for i in range(rows.size):
+            data = raws[i].tobytes()
+            self._pub_odo.publish(data)
+            self._record_raw(
+                self.topics["odometry"], "nav_msgs/msg/Odometry", int(c.t_ns[rows[i]]), data
+            )
+        self.published["odometry"] += int(rows.size)
+
+    def _publish_calibration(self, c: StepChunk, force: bool = False) -> None:
+        rows: list[int] = []
+        nxt = self._next_cal
+        for i, t in enumerate(c.t_ns.tolist()):
+            if t >= nxt:
+                rows.append(i)
+                nxt = t + self.cal_period_ns
+        self._next_cal = nxt
+        if force and (not rows or rows[-1] != c.size - 1):
+            rows.append(c.size - 1)
+        for i in rows:
+            self._send_calibration(int(c.t_ns[i]), c.cal_plus[i], c.P_plus[i])
+
+    def _send_calibration(self, t_ns: int, cal: np.ndarray, P: np.ndarray) -> None:
+        sig = np.sqrt(np.maximum(np.diagonal(P)[3:], 0.0))
+        text = json.dumps(
+            {
+                "names": list(CAL_NAMES),
+                "values": [float(v) for v in cal],
+                "sigmas": [float(v) for v in sig],
+                "units": list(CAL_UNITS),
+                "stamp": int(t_ns),
+                "source": "filter",
+            }
+        )
+        self._pub_cal.publish(self._String(data=text))
+        self.published["calibration"] += 1
+        rec = self.recorder
+        if rec is not None and not rec.closed:
+            from rocket_ads.record import CALIBRATION_MSGTYPE, TOPIC_CALIBRATION
+
+            T = self._store.types
+            sec, nsec = divmod(int(t_ns), _NS)
+            msg = T[CALIBRATION_MSGTYPE](
+                header=T["std_msgs/msg/Header"](
+                    stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id="body"
+                ),
+                names=list(CAL_NAMES),
+                values=np.asarray(cal, dtype=np.float64),
+                sigmas=sig,
+                units=list(CAL_UNITS),
+                source="filter",
+            )
+            if not rec.has_topic(TOPIC_CALIBRATION):
+                rec.add_topic(TOPIC_CALIBRATION, CALIBRATION_MSGTYPE)
+            rec.write_msg(TOPIC_CALIBRATION, t_ns, msg, CALIBRATION_MSGTYPE)
+
+    # ------------------------------------------------------------------ diagnostics
+    def status(self) -> dict[str, Any]:
+        """The health facts published on ``diagnostics`` (JSON-ready)."""
+        from rocket_ads.postflight.solution import nis_bounds
+
+        sf = self.filter
+        nis: dict[str, Any] = {}
+        for key, dof in (("tam", 3), ("dss", 1)):
+            h = self._nis_hist[key]
+            if h:
+                vals = np.array([v for v, _ in h])
+                lo, hi = nis_bounds(vals.size, dof)
+                nis[key] = {
+                    "mean": float(vals.mean()),
+                    "n": int(vals.size),
+                    "dof": dof,
+                    "lo": float(lo),
+                    "hi": float(hi),
+                }
+        return {
+            "phase": sf.phase,
+            "initialised": sf.started,
+            "steps": sf.steps_emitted,
+            "nis": nis,
+            "received": dict(sf.received),
+            "accepted": dict(sf.accepted),
+            "rejected": sf.rejections.as_dict(),
+            "pending": sf.pending,
+            "gaps": dict(self.gaps),
+            "published": dict(self.published),
+        }
+
+    def _publish_diagnostics(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+        st = self.status()
+        level = DiagnosticStatus.OK
+        if st["phase"] == "wait":
+            text = "waiting for a valid start (first sun reading)"
+            level = DiagnosticStatus.WARN
+        elif st["phase"] == "watch":
+            text = "started; watching the NIS before accepting the start"
+        elif self.done:
+            text = "finished"
+        else:
+            text = "initialised, running"
+        kv = [
+            KeyValue(key="phase", value=st["phase"]),
+            KeyValue(key="initialised", value=str(st["initialised"])),
+            KeyValue(key="steps", value=str(st["steps"])),
+            KeyValue(key="pending", value=str(st["pending"])),
+            KeyValue(key="gyro_gaps", value=str(st["gaps"]["count"])),
+            KeyValue(key="gyro_max_gap_s", value=f"{st['gaps']['max_s']:.3f}"),
+        ]
+        for key, v in st["nis"].items():
+            kv.append(KeyValue(key=f"nis_{key}_mean", value=f"{v['mean']:.3f}"))
+            kv.append(KeyValue(key=f"nis_{key}_bounds", value=f"{v['lo']:.3f}..{v['hi']:.3f}"))
+            if not v["lo"] <= v["mean"] <= v["hi"]:
+                level = max(level, DiagnosticStatus.WARN)
+                text += f"; {key} NIS outside its 95% bounds"
+        for topic in st["received"]:
+            kv.append(KeyValue(key=f"{topic}_received", value=str(st["received"][topic])))
+            kv.append(KeyValue(key=f"{topic}_accepted", value=str(st["accepted"][topic])))
+        for topic, reasons in st["rejected"].items():
+            for reason, n in reasons.items():
+                kv.append(KeyValue(key=f"{topic}_rejected_{reason}", value=str(n)))
+                level = max(level, DiagnosticStatus.WARN)
+        if st["gaps"]["count"]:
+            level = max(level, DiagnosticStatus.WARN)
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [
+            DiagnosticStatus(
+                level=level,
+                name="rocket_ads: estimator",
+                message=text,
+                hardware_id="rocket_ads",
+                values=kv,
+            )
+        ]
+        self._pub_diag.publish(arr)
+        self.published["diagnostics"] += 1
+
+    # ------------------------------------------------------------------ record meta
+    def _write_meta(self, kind: str, **extra: Any) -> None:
+        from rocket_ads.record import clean_json, config_to_dict
+
+        rec = self.recorder
+        if rec is None or rec.closed:
+            return
+        sf = self.filter
+        meta: dict[str, Any] = {
+            "kind": kind,
+            "config": config_to_dict(self.config),
+            "mode": self.mode,
+            "topics": dict(self.topics),
+            "input_bag": self.input_bag or None,
+            "reorder_window_s": self.window_ns * 1e-9,
+            "wall_s": time.monotonic() - self._t_wall0,
+            **sf.summary(),
+        }
+        if kind != "open":
+            meta["gyro_reg0"] = None if sf.gyro_reg0 is None else sf.gyro_reg0.tolist()
+        meta.update(extra)
+        t = sf.latest_t_ns if sf.latest_t_ns > -(2**62) else 0
+        if kind == "started" and sf.init_t_ns is not None:
+            t = sf.init_t_ns
+        rec.write_meta(max(int(t), 0), clean_json(meta))
+
+    # ------------------------------------------------------------------ the end
+    def finish_run(self, status: str = "ok") -> dict[str, Any]:
+        """Finish the filter, publish the final calibration and diagnostics, close the record.
+
+        Args:
+            status: ``ok`` for a normal end, else why the run stopped (``interrupted``,
+                ``failed: ...``); the record's ``end`` meta says ``complete`` only for ``ok``.
+
+        Returns:
+            The run summary.  Idempotent.
+        """
+        if self.done:
+            return self.summary
+        err: Exception | None = None
+        if status == "ok":
+            try:
+                self._decode_raw()
+                self.filter.finish()
+            except Exception as exc:  # noqa: BLE001 - still close the record below
+                err = exc
+                status = f"failed: {type(exc).__name__}: {exc}"
+        self.done = True
+        c = self._last_chunk
+        if c is not None and c.size:
+            try:
+                self._send_calibration(int(c.t_ns[-1]), c.cal_plus[-1], c.P_plus[-1])
+            except Exception:  # noqa: BLE001, S110 - publishing at shutdown may fail
+                pass
+        sf = self.filter
+        summ = self.status()
+        summ.update(sf.summary())
+        summ["status"] = status
+        summ["complete"] = status == "ok" and sf.started
+        summ["wall_s"] = time.monotonic() - self._t_wall0
+        if not sf.started and status == "ok":
+            n_sun = sf.accepted.get("sun", 0)
+            summ["complete"] = False
+            summ["status"] = status = (
+                f"failed: no usable start ({n_sun} sun readings accepted, "
+                f"{len(sf.attempts)} attempts: "
+                + ", ".join(f"{a.outcome} at {a.t_ns} ns" for a in sf.attempts[:5])
+                + ")"
+            )
+        rec = self.recorder
+        if rec is not None and not rec.closed:
+            try:
+                self._write_meta(
+                    "end",
+                    status=status,
+                    complete=summ["complete"],
+                    published=dict(self.published),
+                    gaps=dict(self.gaps),
+                )
+            finally:
+                rec.close()
+            summ["record"] = {
+                "path": str(rec.path),
+                "steps": rec.steps,
+                "bytes": _folder_bytes(rec.path),
+                "counts": dict(rec.counts),
+            }
+            if rec.steps:
+                summ["record"]["bytes_per_step"] = summ["record"]["bytes"] / rec.steps
+        try:
+            self._publish_diagnostics()
+        except Exception:  # noqa: BLE001, S110
+            pass
+        self.summary = summ
+        if err is not None or summ["status"] != "ok":
+            self.exit_code = 1
+            self.error = summ["status"]
+        if not self.done_future.done():
+            self.done_future.set_result(summ)
+        if err is not None:
+            raise err
+        return summ
+
+    # ------------------------------------------------------------------ input_bag path
+    def _run_bag_once(self) -> None:
+        self._bag_timer.cancel()
+        try:
+            self.process_bag()
+        except Exception as exc:  # noqa: BLE001 - recorded, reported by main()/pipeline
+            self.error = f"{type(exc).__name__}: {exc}"
+            self.exit_code = 1
+            if not self.done:
+                self.finish_run(status=f"failed: {self.error}")
+            if not self.done_future.done():
+                self.done_future.set_result(self.summary)
+            self._bag_exc = exc
+
+    def process_bag(self, progress: Any = None) -> dict[str, Any]:
+        """The ``input_bag`` path: read the whole bag and run the filter (see module doc)."""
+        from rocket_ads.estimation.mekf import prepare_inputs
+
+        path = self.input_bag
+        t = self.topics
+        flight = bag_io.read_flight(
+            path,
+            imu=t["imu"],
+            mag=t["mag"],
+            sun=t["sun"],
+            gps=t["gps"],
+            truth_attitude=t["truth_attitude"],
+            truth_rate=t["truth_rate"],
+            truth_calibration=t["truth_calibration"],
+            required=("imu", "mag", "sun", "gps"),
+        )
+        try:
+            inp = prepare_inputs(flight)
+        except ValueError as exc:
+            raise BagError(f"bag {path}: topic {t['gps']!r}: {exc}") from exc
+        from rocket_ads.reference import ReferenceModel
+
+        self.reference = ReferenceModel(
+            flight.pos_t_ns, flight.lat_deg, flight.lon_deg, flight.alt_m
+        )
+        sf = self.filter
+        sf.reference = None
+        sf.received["gps"] = sf.accepted["gps"] = int(flight.pos_t_ns.size)
+        self._first_stamp = int(min(np.min(inp.gyro_t_ns), np.min(inp.mag_t_ns)))
+        self.copy_passthrough(path, gps=True)
+        # all samples, in stamp order across topics (each topic in its storage order)
+        g_t, m_t, s_t = inp.gyro_t_ns, inp.mag_t_ns, inp.sun_t_ns
+        stamps = np.concatenate([g_t, m_t, s_t])
+        which = np.concatenate(
+            [np.zeros(g_t.size, np.int8), np.ones(m_t.size, np.int8), np.full(s_t.size, 2, np.int8)]
+        )
+        index = np.concatenate([np.arange(g_t.size), np.arange(m_t.size), np.arange(s_t.size)])
+        # within a topic keep the storage order (a backwards stamp is then rejected)
+        order = np.lexsort((index, which, _topic_running_max(stamps, which)))
+        sun_ok = inp.sun_ok if inp.sun_ok is not None else np.ones(s_t.size, bool)
+        n = order.size
+        step = max(1, n // 100)
+        for j, k in enumerate(order.tolist()):
+            kind, i = int(which[k]), int(index[k])
+            if kind == 0:
+                if sf.add_gyro(int(g_t[i]), inp.gyro[i], index=i):
+                    self._gap_check(int(g_t[i]))
+            elif kind == 1:
+                sf.add_mag(int(m_t[i]), inp.mag[i], inp.B_eci[i])
+            else:
+                sf.add_sun(int(s_t[i]), float(inp.sun[i]), inp.S_eci[i], bool(sun_ok[i]))
+            if j % 4096 == 4095:
+                sf.advance(sf.latest_t_ns - self.window_ns)
+            if progress is not None and j % step == 0:
+                progress(j / n)
+        return self.finish_run()
+
+    def copy_passthrough(self, path: str | Path, gps: bool = False) -> dict[str, int]:
+        """Copy the truth topics (and ``gps/fix`` with ``gps``) of a bag into the record.
+
+        Used instead of the truth subscriptions when the bag is at hand (``input_bag`` and
+        :func:`rocket_ads.pipeline.estimate`, which sets ``passthrough: false``).
+
+        Returns:
+            Messages copied per topic.
+        """
+        counts: dict[str, int] = {}
+        if self.recorder is None:
+            return counts
+        keys = ["truth_attitude", "truth_rate", "truth_calibration"] + (["gps"] if gps else [])
+        with bag_io.open_reader(path) as r:
+            want = {}
+            for key in keys:
+                info = r.find_topic(self.topics[key])
+                if info is not None:
+                    want[info.name] = info
+            for info, log_t, raw in r.raw_messages(list(want)):
+                self._record_raw(info.name, info.msgtype, log_t, raw)
+                counts[info.name] = counts.get(info.name, 0) + 1
+        return counts
+
+    def _gap_check(self, t: int, log: bool = False) -> None:
+        if self._last_gyro_t != -(2**63):
+            d = t - self._last_gyro_t
+            if d > self.gap_ns:
+                self.gaps["count"] += 1
+                self.gaps["max_s"] = max(self.gaps["max_s"], d * 1e-9)
+                if log and self.gaps["count"] <= 5:
+                    self.get_logger().warning(
+                        f"{self.topics['imu']}: gap of {d * 1e-9:.3f} s before stamp {t} ns"
+                    )
+        self._last_gyro_t = t
+
+    def destroy_node(self) -> None:
+        """Close the record (status ``interrupted`` if the run had not finished)."""
+        if not self.done:
+            try:
+                self.finish_run(status="interrupted")
+            except Exception:  # noqa: BLE001, S110
+                pass
+        super().destroy_node()
+
+
+def _output_qos(depth: int) -> Any:
+    """RELIABLE, KEEP_LAST(depth), VOLATILE: deep enough for the burst after the start."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=max(1, depth),
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
+def _topic_running_max(stamps: np.ndarray, which: np.ndarray) -> np.ndarray:
+    """Per-topic running maximum of the stamps (so a backwards stamp keeps its place)."""
+    out = np.empty_like(stamps)
+    for k in np.unique(which):
+        sel = np.flatnonzero(which == k)
+        out[sel] = np.maximum.accumulate(stamps[sel])
+    return out
+
+
+def _folder_bytes(path: Path) -> int:
+    return sum(p.stat().st_size for p in Path(path).rglob("*") if p.is_file())
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """``ros2 run rocket_ads estimator [--ros-args ...]``; returns the exit code.
+
+    SIGINT/SIGTERM end the run quietly: the record is closed (``status: interrupted``).
+    """
+    from rocket_ads.ros_env import apply_safe_defaults
+
+    apply_safe_defaults()
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    def _term(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _term)
+    rclpy.init(args=list(args) if args is not None else sys.argv)
+    node: EstimatorNode | None = None
+    code = 0
+    executor = SingleThreadedExecutor()
+    try:
+        node = EstimatorNode(start_parameter_services=True)
+        executor.add_node(node)
+        if node.input_bag:
+            executor.spin_until_future_complete(node.done_future)
+            if node._bag_exc is not None:
+                raise node._bag_exc
+        else:
+            executor.spin()
+        code = node.exit_code
+    except KeyboardInterrupt:
+        code = 130
+        if node is not None:
+            node.finish_run(status="interrupted")
+    except ExternalShutdownException:
+        if node is not None:
+            node.finish_run(status="interrupted")
+            code = node.exit_code
+    except Exception as exc:  # noqa: BLE001 - one line for the user, no traceback
+        print(f"estimator: error: {exc}", file=sys.stderr)
+        code = 1
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        if node is not None:
+            try:
+                if not node.done:
+                    node.finish_run(status="interrupted")
+            except Exception as exc:  # noqa: BLE001
+                print(f"estimator: error: {exc}", file=sys.stderr)
+                code = code or 1
+            if node.error and code == 0:
+                print(f"estimator: error: {node.error}", file=sys.stderr)
+                code = 1
+        try:
+            executor.shutdown(timeout_sec=1.0)
+        except Exception:  # noqa: BLE001, S110
+            pass
+        if node is not None:
+            try:
+                node.destroy_node()
+            except Exception:  # noqa: BLE001, S110
+                pass
+        if rclpy.ok():
+            rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
+
+
+_ = Parameter  # re-exported for parameter_overrides in callers

@@ -1,0 +1,240 @@
+"""Functions the ``rocket-ads`` command calls (the same nodes, run in-process).
+
+:func:`estimate` runs the player and the estimator nodes in one process -- one
+``SingleThreadedExecutor`` on its own ``rclpy.Context`` with the safe ROS environment
+(:func:`rocket_ads.ros_env.apply_safe_defaults`) -- or, with ``use_topics=False``, the
+estimator's ``input_bag`` path (no player, no topics: the fast offline path; same
+estimates).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+__all__ = ["PipelineError", "estimate", "load_params"]
+
+
+class PipelineError(RuntimeError):
+    """A pipeline run failed; the message names the bag / topic / stamp / problem."""
+
+
+def load_params(
+    params_file: str | os.PathLike[str] | None, node: str = "estimator"
+) -> dict[str, Any]:
+    """The ``ros__parameters`` of ``node`` (or ``/**``) in a ROS 2 params file ({} if None).
+
+    Raises:
+        PipelineError: unreadable or malformed file.
+    """
+    if params_file is None:
+        return {}
+    import yaml
+
+    try:
+        data = yaml.safe_load(Path(params_file).read_text(encoding="utf-8")) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise PipelineError(f"params file {params_file}: cannot read ({exc})") from exc
+    if not isinstance(data, dict):
+        raise PipelineError(f"params file {params_file}: not a mapping")
+    out: dict[str, Any] = {}
+    for key in ("/**", node, "/" + node):
+        sec = data.get(key)
+        if isinstance(sec, dict) and isinstance(sec.get("ros__parameters"), dict):
+            out.update(sec["ros__parameters"])
+    if not out and data:
+        raise PipelineError(
+            f"params file {params_file}: no '{node}: ros__parameters:' section (has {sorted(data)})"
+        )
+    return out
+
+
+def _parameters(values: Mapping[str, Any]) -> list[Any]:
+    from rclpy.parameter import Parameter
+
+    out = []
+    for k, v in values.items():
+        if isinstance(v, tuple):
+            v = list(v)
+        if isinstance(v, list) and v and all(isinstance(x, (int, float)) for x in v):
+            if not all(isinstance(x, bool) for x in v):
+                v = [float(x) for x in v]
+        out.append(Parameter(k, value=v))
+    return out
+
+
+def estimate(
+    bag: str | os.PathLike[str],
+    record: str | os.PathLike[str],
+    params_file: str | os.PathLike[str] | None = None,
+    progress: Callable[[float], None] | None = None,
+    use_topics: bool = True,
+    overrides: Mapping[str, Any] | None = None,
+    timeout_s: float = 60.0,
+    player_batch: int = 16,
+) -> dict[str, Any]:
+    """Player + estimator over ``bag``; writes the state record ``record``.
+
+    Args:
+        bag: input bag (INTERFACES.md topics).
+        record: record folder to create.
+        params_file: ROS params file with an ``estimator:`` section (``config/estimator.yaml``).
+        progress: called with the fraction done (0..1); default: a line on stderr.
+        use_topics: run the player and go through ROS topics (default); ``False`` = the
+            estimator reads the bag itself (``input_bag``).
+        overrides: extra estimator parameters (win over the params file).
+        timeout_s: fail if no message arrives for this long while the player still sends.
+        player_batch: the player's messages per topic per executor cycle; the estimator's
+            callbacks drain their queues, so it keeps pace (measured lossless, see the
+            benchmark).
+
+    Returns:
+        The estimator's run summary (counts, rejections, start, record size, ``wall_s``,
+        ``messages`` played).
+
+    Raises:
+        PipelineError / BagError / EstimatorError: naming the bag, topic, stamp and problem;
+        the record written so far is closed and kept (``end`` meta ``complete: false``).
+    """
+    from rocket_ads.ros_env import apply_safe_defaults
+
+    apply_safe_defaults()
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from rocket_ads.bag_io import BagError, BagReader, normalize_topic
+    from rocket_ads.nodes.estimator import EstimatorNode
+
+    bag = Path(bag)
+    record = Path(record)
+    if progress is None:
+        progress = _stderr_progress("estimate")
+    params = load_params(params_file)
+    params.update(overrides or {})
+    params["record"] = str(record)
+    if not use_topics:
+        params["input_bag"] = str(bag)
+    else:
+        # the truth topics are copied from the bag straight into the record (they are not
+        # estimator inputs; playing them would double the messages through the executor)
+        params.setdefault("passthrough", False)
+    if not bag.exists():
+        raise BagError(f"bag {bag}: does not exist")
+    t0 = time.monotonic()
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, args=[])
+    ex = SingleThreadedExecutor(context=ctx)
+    est: EstimatorNode | None = None
+    player: Any = None
+    try:
+        est = EstimatorNode(context=ctx, parameter_overrides=_parameters(params))
+        ex.add_node(est)
+        if not use_topics:
+            summary = est.process_bag(progress=progress)
+        else:
+            from rocket_ads.nodes.player import BagPlayer
+
+            with BagReader(bag) as r:
+                names = {normalize_topic(n): info for n, info in r.topics.items()}
+            keys = ["imu", "mag", "sun", "gps"]
+            if est.passthrough:
+                keys += ["truth_attitude", "truth_rate", "truth_calibration"]
+            wanted = [est.topics[k] for k in keys]
+            play = [names[normalize_topic(t)].name for t in wanted if normalize_topic(t) in names]
+            for key in ("imu", "mag", "sun", "gps"):
+                if normalize_topic(est.topics[key]) not in names:
+                    raise BagError(
+                        f"bag {bag}: required topic {est.topics[key]!r} missing "
+                        f"(has: {', '.join(sorted(names))})"
+                    )
+            total = sum(names[normalize_topic(t)].count for t in play)
+            player = BagPlayer(
+                context=ctx,
+                parameter_overrides=[
+                    Parameter("bag", value=str(bag)),
+                    Parameter("topics", value=play),
+                    Parameter("wait_for_subscribers", value=1),
+                    Parameter("wait_topics", value=play),
+                    Parameter("wait_timeout", value=10.0),
+                    Parameter("batch", value=int(player_batch)),
+                ],
+            )
+            ex.add_node(player)
+            if not est.passthrough:
+                est.copy_passthrough(bag)
+            last_n, last_t = -1, time.monotonic()
+            while True:
+                ex.spin_once(timeout_sec=0.02)
+                n = est.received
+                if player.done and n >= total:
+                    break
+                now = time.monotonic()
+                if n != last_n:
+                    last_n, last_t = n, now
+                    progress(min(0.99, n / max(total, 1)))
+                elif now - last_t > timeout_s:
+                    raise PipelineError(
+                        f"bag {bag}: the estimator received {n} of {total} messages and "
+                        f"nothing for {timeout_s:.0f} s (player "
+                        f"{'done' if player.done else 'still sending'})"
+                    )
+                if player.done and player.exit_code != 0 and now - last_t > 2.0:
+                    raise PipelineError(
+                        f"bag {bag}: the player failed (exit {player.exit_code}) after "
+                        f"{n} of {total} messages; see its log"
+                    )
+            if player.exit_code != 0:
+                raise PipelineError(f"bag {bag}: the player failed (exit {player.exit_code})")
+            summary = est.finish_run()
+            summary["messages"] = total
+        progress(1.0)
+        if summary.get("status") != "ok":
+            raise PipelineError(f"bag {bag}: estimator {summary.get('status')}")
+        summary["pipeline_wall_s"] = time.monotonic() - t0
+        return summary
+    except BaseException as exc:
+        if est is not None and not est.done:
+            why = (
+                "interrupted"
+                if isinstance(exc, KeyboardInterrupt)
+                else (f"failed: {type(exc).__name__}: {exc}")
+            )
+            try:
+                est.finish_run(status=why)
+            except Exception:  # noqa: BLE001, S110 - the original error is reported
+                pass
+        raise
+    finally:
+        for node in (player, est):
+            if node is not None:
+                try:
+                    ex.remove_node(node)
+                    node.destroy_node()
+                except Exception:  # noqa: BLE001, S110
+                    pass
+        try:
+            ex.shutdown(timeout_sec=1.0)
+        except Exception:  # noqa: BLE001, S110
+            pass
+        if ctx.ok():
+            rclpy.shutdown(context=ctx)
+
+
+def _stderr_progress(prefix: str) -> Callable[[float], None]:
+    state = {"t": 0.0, "pct": -1}
+
+    def show(frac: float) -> None:
+        now = time.monotonic()
+        pct = int(100 * max(0.0, min(1.0, frac)))
+        if frac < 1.0 and (now - state["t"] < 0.5 or pct == state["pct"]):
+            return
+        state["t"], state["pct"] = now, pct
+        end = "\n" if frac >= 1.0 else "\r"
+        print(f"{prefix}: {pct:3d} %", end=end, file=sys.stderr, flush=True)
+
+    return show

@@ -1,0 +1,1171 @@
+"""The estimator's state record: a rosbag2 bag the smoother reads (write, read, recover).
+
+Topics (stored with a leading ``/``, log time = ``header.stamp`` or the sample's stamp):
+
+==========================  =================================  ===============================
+``ads/record/step``         ``rocket_ads/msg/FilterStep``      every filter step
+``ads/record/innovation``   ``rocket_ads/msg/Innovation``      every TAM / DSS measurement
+``ads/record/meta``         ``std_msgs/msg/String`` (JSON)     ``kind`` = ``open`` (at the
+                                                               start: config incl. ``qc``,
+                                                               ``active``, ``T0``, ``e0``;
+                                                               inputs), ``started`` (the
+                                                               accepted start), ``end``
+                                                               (counts, rejections, status)
+``ads/filtered/odometry``   ``nav_msgs/msg/Odometry``          as published by the node
+``ads/calibration``         ``rocket_ads/msg/Calibration``     as published (typed here)
+pass-through                the input types                    ``truth/attitude``,
+                                                               ``truth/rate``,
+                                                               ``truth/calibration``,
+                                                               ``gps/fix`` when present
+==========================  =================================  ===============================
+
+The message definitions (custom ones included) are embedded, so the record decodes with a
+plain ``rosbags`` ``AnyReader`` that has never seen this package.
+
+Durability
+----------
+:class:`RecordWriter` writes **in place** (not via a temporary folder: an interrupted run
+must leave what it wrote) and streams to disk: the MCAP writer's pending chunk is closed and
+the file flushed to the OS every ``flush_steps`` steps or ``flush_s`` seconds (defaults 256
+steps / 0.5 s; a chunk holds ~1.1 MB of steps at most), SQLite3 storage is committed at the
+same points.  Exceptions, SIGINT and SIGTERM close the writer normally (the node and
+:func:`rocket_ads.pipeline.estimate` do this; the ``end`` meta then says ``complete: false``
+and why): the bag is complete and readable up to the last step written.  After a SIGKILL or
+power loss the MCAP file has no summary/footer and the folder no ``metadata.yaml``; rosbags
+cannot open that.  :func:`recover` (called by :func:`read_record` automatically) rebuilds the
+bag from the file's records up to the last complete message -- with uncompressed chunks (the
+default) even inside the last, unfinished chunk -- so at most the steps of the MCAP writer's
+in-memory chunk are lost (those since the last flush).  For SQLite3 ``recover`` writes the
+``metadata.yaml`` from the committed rows (SQLite's journal keeps the database consistent).
+
+Size: a FilterStep is 4,285 bytes (4,224 of them the 531 float64s; ``P+`` as its upper
+triangle); with the innovations (149 B per TAM, 69 B per DSS reading) and MCAP record/index
+overhead a 200 Hz flight with shared TAM stamps records ~4.5 kB per step (see
+:data:`STEP_BYTES`).
+
+Reading
+-------
+:func:`read_record` returns a :class:`RecordResult` with the :class:`mekf.FilterResult` fields
+the smoother needs.  ``phi_top``, ``q_top`` and ``q_diag`` are not stored: they are rebuilt
+from ``(w_hat, gyro regressor, dt to the next step, qc)`` with the filter's own per-step
+kernel :func:`discretization.discretize_1` (bit-identical to the filter's values; the
+vectorised :func:`discretization.discretize` agrees to ~1e-16 relative but not bitwise).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import struct
+import tempfile
+import time
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from rocket_ads.bag_io import BagError, BagReader, split_stamp, typestore
+from rocket_ads.estimation.discretization import discretize_1
+from rocket_ads.estimation.mekf import FilterConfig, InitAttempt
+from rocket_ads.estimation.state import N_CAL, N_STATE
+
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+B8 = NDArray[np.bool_]
+
+__all__ = [
+    "RecordWriter",
+    "RecordResult",
+    "read_record",
+    "recover",
+    "config_to_dict",
+    "config_from_dict",
+    "encode_steps",
+    "decode_steps",
+    "rebuild_transitions",
+    "TOPIC_STEP",
+    "TOPIC_INNOVATION",
+    "TOPIC_META",
+    "TOPIC_ODOMETRY",
+    "TOPIC_CALIBRATION",
+    "STEP_MSGTYPE",
+    "INNOVATION_MSGTYPE",
+    "CALIBRATION_MSGTYPE",
+    "STEP_BYTES",
+]
+
+TOPIC_STEP = "/ads/record/step"
+TOPIC_INNOVATION = "/ads/record/innovation"
+TOPIC_META = "/ads/record/meta"
+TOPIC_ODOMETRY = "/ads/filtered/odometry"
+TOPIC_CALIBRATION = "/ads/calibration"
+STEP_MSGTYPE = "rocket_ads/msg/FilterStep"
+INNOVATION_MSGTYPE = "rocket_ads/msg/Innovation"
+CALIBRATION_MSGTYPE = "rocket_ads/msg/Calibration"
+STRING_MSGTYPE = "std_msgs/msg/String"
+ODOMETRY_MSGTYPE = "nav_msgs/msg/Odometry"
+
+_NS = 1_000_000_000
+_IU = np.triu_indices(N_STATE)
+# FilterStep little-endian CDR layout with frame_id "body" (offsets from the message start,
+# i.e. 4 + the CDR body offset): stamp @4, frame_id @12..21, step @24, is_gyro @28,
+# gyro_index @32, then 531 float64 from 36 (q_minus 4, cal_minus 26, q_plus 4, cal_plus 26,
+# dx_plus 29, p_plus 435, w_hat 3, gyro 3, nis 1) and dof (uint8) @4284; 4285 bytes.
+_STEP_FRAME = "body"
+_STEP_F0 = 36
+_STEP_NF = 4 + 26 + 4 + 26 + 29 + 435 + 3 + 3 + 1
+#: size of one FilterStep message [bytes]
+STEP_BYTES = _STEP_F0 + 8 * _STEP_NF + 1
+_SLICES = {
+    "q_minus": (0, 4),
+    "cal_minus": (4, 30),
+    "q_plus": (30, 34),
+    "cal_plus": (34, 60),
+    "dx_plus": (60, 89),
+    "p_plus": (89, 524),
+    "w_hat": (524, 527),
+    "gyro": (527, 530),
+    "nis": (530, 531),
+}
+
+
+# ============================================================================ config <-> dict
+
+
+def config_to_dict(cfg: FilterConfig) -> dict[str, Any]:
+    """A :class:`FilterConfig` as a JSON-ready dict (every field, plus ``qc``)."""
+    out: dict[str, Any] = {}
+    for f in fields(cfg):
+        v = getattr(cfg, f.name)
+        if isinstance(v, np.ndarray):
+            v = v.tolist()
+        elif isinstance(v, np.generic):
+            v = v.item()
+        out[f.name] = v
+    out["qc"] = cfg.qc().tolist()
+    return out
+
+
+def config_from_dict(d: dict[str, Any]) -> FilterConfig:
+    """Inverse of :func:`config_to_dict` (``qc`` is derived, so it is ignored)."""
+    names = {f.name for f in fields(FilterConfig)}
+    kw = {k: v for k, v in d.items() if k in names}
+    if "active" in kw:
+        kw["active"] = np.asarray(kw["active"], dtype=bool)
+    if "T0" in kw:
+        kw["T0"] = np.asarray(kw["T0"], dtype=np.float64).reshape(3, 3)
+    return FilterConfig(**kw)
+
+
+# ============================================================================ step codec
+
+
+def _step_template() -> NDArray[np.uint8]:
+    ts = typestore()
+    T = ts.types
+    msg = T[STEP_MSGTYPE](
+        header=T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=_STEP_FRAME
+        ),
+        step=0,
+        is_gyro=False,
+        gyro_index=0,
+        q_minus=np.zeros(4),
+        cal_minus=np.zeros(26),
+        q_plus=np.zeros(4),
+        cal_plus=np.zeros(26),
+        dx_plus=np.zeros(29),
+        p_plus=np.zeros(435),
+        w_hat=np.zeros(3),
+        gyro=np.zeros(3),
+        nis=0.0,
+        dof=0,
+    )
+    raw = np.frombuffer(bytes(ts.serialize_cdr(msg, STEP_MSGTYPE)), dtype=np.uint8)
+    if raw.size != STEP_BYTES or raw[1] != 1:
+        raise BagError(
+            f"FilterStep CDR layout changed ({raw.size} bytes): update rocket_ads.record"
+        )
+    return raw
+
+
+_TEMPLATE: NDArray[np.uint8] | None = None
+
+
+def encode_steps(
+    k0: int,
+    t_ns: I64,
+    is_gyro: B8,
+    gyro_index: I64,
+    floats: dict[str, F64],
+    step_dof: I64,
+) -> NDArray[np.uint8]:
+    """CDR payloads of ``S`` FilterStep messages at once, ``(S, STEP_BYTES)`` uint8.
+
+    Args:
+        k0: step index of the first row.
+        t_ns: stamps ``(S,)``; is_gyro ``(S,)``; gyro_index ``(S,)``; step_dof ``(S,)``.
+        floats: ``q_minus (S,4)``, ``cal_minus (S,26)``, ``q_plus``, ``cal_plus``,
+            ``dx_plus (S,29)``, ``P_plus (S,29,29)``, ``w_hat (S,3)``, ``gyro (S,3)``,
+            ``step_nis (S,)``.
+
+    Byte-identical to ``rosbags`` ``serialize_cdr`` (tested).
+    """
+    global _TEMPLATE
+    if _TEMPLATE is None:
+        _TEMPLATE = _step_template()
+    n = int(t_ns.shape[0])
+    out = np.tile(_TEMPLATE, (n, 1))
+    sec, nsec = np.divmod(np.asarray(t_ns, dtype=np.int64), _NS)
+    out[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(n, 4)
+    out[:, 8:12] = nsec.astype("<u4").view(np.uint8).reshape(n, 4)
+    out[:, 24:28] = (np.arange(n, dtype=np.int64) + k0).astype("<u4").view(np.uint8).reshape(n, 4)
+    out[:, 28] = np.asarray(is_gyro, dtype=np.uint8)
+    out[:, 32:36] = np.asarray(gyro_index, dtype="<u4").view(np.uint8).reshape(n, 4)
+    d = np.empty((n, _STEP_NF), dtype="<f8")
+    for name, key in (
+        ("q_minus", "q_minus"),
+        ("cal_minus", "cal_minus"),
+        ("q_plus", "q_plus"),
+        ("cal_plus", "cal_plus"),
+        ("dx_plus", "dx_plus"),
+        ("w_hat", "w_hat"),
+        ("gyro", "gyro"),
+    ):
+        a, b = _SLICES[name]
+        d[:, a:b] = floats[key]
+    a, b = _SLICES["p_plus"]
+    d[:, a:b] = np.asarray(floats["P_plus"])[:, _IU[0], _IU[1]]
+    d[:, 530] = floats["step_nis"]
+    out[:, _STEP_F0 : _STEP_F0 + 8 * _STEP_NF] = d.view(np.uint8).reshape(n, 8 * _STEP_NF)
+    out[:, STEP_BYTES - 1] = np.asarray(step_dof, dtype=np.uint8)
+    return out
+
+
+def decode_steps(raws: list[bytes], store: Any = None) -> dict[str, NDArray[Any]]:
+    """Decode FilterStep payloads (vectorised when they have the standard layout).
+
+    Returns:
+        ``{"t_ns", "step", "is_gyro", "gyro_index", "q_minus", "cal_minus", "q_plus",
+        "cal_plus", "dx_plus", "P_plus" (S,29,29), "w_hat", "gyro", "step_nis", "step_dof"}``.
+    """
+    n = len(raws)
+    fast = n > 0 and all(len(r) == STEP_BYTES for r in raws)
+    if fast:
+        buf = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(n, STEP_BYTES)
+        fast = bool(
+            np.all(buf[:, 1] == 1)
+            and np.all(buf[:, 12:16].copy().view("<u4")[:, 0] == len(_STEP_FRAME) + 1)
+        )
+    if not fast:
+        return _decode_steps_slow(raws, store)
+    sec = buf[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
+    nsec = buf[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
+    d = buf[:, _STEP_F0 : _STEP_F0 + 8 * _STEP_NF].copy().view("<f8")
+    out: dict[str, NDArray[Any]] = {
+        "t_ns": sec * _NS + nsec,
+        "step": buf[:, 24:28].copy().view("<u4")[:, 0].astype(np.int64),
+        "is_gyro": buf[:, 28] != 0,
+        "gyro_index": buf[:, 32:36].copy().view("<u4")[:, 0].astype(np.int64),
+        "step_dof": buf[:, STEP_BYTES - 1].astype(np.int64),
+        "step_nis": d[:, 530].copy(),
+    }
+    for name in ("q_minus", "cal_minus", "q_plus", "cal_plus", "dx_plus", "w_hat", "gyro"):
+        a, b = _SLICES[name]
+        out[name] = np.ascontiguousarray(d[:, a:b])
+    a, b = _SLICES["p_plus"]
+    out["P_plus"] = _unpack_p(d[:, a:b])
+    return out
+
+
+def _unpack_p(tri: F64) -> F64:
+    n = tri.shape[0]
+    P = np.empty((n, N_STATE, N_STATE))
+    P[:, _IU[0], _IU[1]] = tri
+    P[:, _IU[1], _IU[0]] = tri
+    return P
+
+
+def _decode_steps_slow(raws: list[bytes], store: Any) -> dict[str, NDArray[Any]]:
+    store = typestore() if store is None else store
+    cols: dict[str, list[Any]] = {
+        k: []
+        for k in (
+            "t_ns",
+            "step",
+            "is_gyro",
+            "gyro_index",
+            "q_minus",
+            "cal_minus",
+            "q_plus",
+            "cal_plus",
+            "dx_plus",
+            "p_plus",
+            "w_hat",
+            "gyro",
+            "step_nis",
+            "step_dof",
+        )
+    }
+    for raw in raws:
+        m = store.deserialize_cdr(raw, STEP_MSGTYPE)
+        cols["t_ns"].append(int(m.header.stamp.sec) * _NS + int(m.header.stamp.nanosec))
+        cols["step"].append(m.step)
+        cols["is_gyro"].append(bool(m.is_gyro))
+        cols["gyro_index"].append(m.gyro_index)
+        for k in (
+            "q_minus",
+            "cal_minus",
+            "q_plus",
+            "cal_plus",
+            "dx_plus",
+            "p_plus",
+            "w_hat",
+            "gyro",
+        ):
+            cols[k].append(np.asarray(getattr(m, k), dtype=np.float64))
+        cols["step_nis"].append(m.nis)
+        cols["step_dof"].append(m.dof)
+    n = len(raws)
+    out: dict[str, NDArray[Any]] = {
+        "t_ns": np.asarray(cols["t_ns"], dtype=np.int64),
+        "step": np.asarray(cols["step"], dtype=np.int64),
+        "is_gyro": np.asarray(cols["is_gyro"], dtype=bool),
+        "gyro_index": np.asarray(cols["gyro_index"], dtype=np.int64),
+        "step_nis": np.asarray(cols["step_nis"], dtype=np.float64),
+        "step_dof": np.asarray(cols["step_dof"], dtype=np.int64),
+    }
+    widths = {
+        "q_minus": 4,
+        "cal_minus": 26,
+        "q_plus": 4,
+        "cal_plus": 26,
+        "dx_plus": 29,
+        "w_hat": 3,
+        "gyro": 3,
+    }
+    for k, w in widths.items():
+        out[k] = np.asarray(cols[k], dtype=np.float64).reshape(n, w)
+    out["P_plus"] = _unpack_p(np.asarray(cols["p_plus"], dtype=np.float64).reshape(n, 435))
+    return out
+
+
+# ---------------------------------------------------------------------------- innovations
+def _innovation_raw(
+    store: Any, t_ns: int, sensor: int, step: int, nu: F64, S: F64, nis: float, used: bool
+) -> bytes:
+    T = store.types
+    sec, nsec = split_stamp(t_ns)
+    msg = T[INNOVATION_MSGTYPE](
+        header=T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id="body"
+        ),
+        sensor=sensor,
+        step=step,
+        nu=np.asarray(nu, dtype=np.float64).reshape(-1),
+        s=np.asarray(S, dtype=np.float64).reshape(-1),
+        nis=float(nis),
+        used=bool(used),
+    )
+    return bytes(store.serialize_cdr(msg, INNOVATION_MSGTYPE))
+
+
+def _decode_innovations(raws: list[bytes], store: Any) -> dict[str, NDArray[Any]]:
+    """Split innovation messages into TAM and DSS arrays (as FilterResult's tam_*/dss_*)."""
+    tam: dict[str, list[Any]] = {k: [] for k in ("t", "step", "nu", "S", "nis", "used")}
+    dss: dict[str, list[Any]] = {k: [] for k in ("t", "step", "nu", "S", "nis", "used")}
+    nu: Any
+    S: Any
+    for raw in raws:
+        b = memoryview(raw)
+        if len(raw) == 149 and raw[1] == 1 and raw[12] == 5 and raw[21] == 0:
+            sec, nsec = struct.unpack_from("<iI", b, 4)
+            step = struct.unpack_from("<I", b, 24)[0]
+            vals = np.frombuffer(raw, dtype="<f8", count=3, offset=36)
+            Sv = np.frombuffer(raw, dtype="<f8", count=9, offset=68)
+            nis = struct.unpack_from("<d", b, 140)[0]
+            used = raw[148] != 0
+            dst, nu, S = tam, vals.copy(), Sv.reshape(3, 3).copy()
+        elif len(raw) == 69 and raw[1] == 1 and raw[12] == 5 and raw[21] == 1:
+            sec, nsec = struct.unpack_from("<iI", b, 4)
+            step = struct.unpack_from("<I", b, 24)[0]
+            nu_v = struct.unpack_from("<d", b, 36)[0]
+            s_v = struct.unpack_from("<d", b, 52)[0]
+            nis = struct.unpack_from("<d", b, 60)[0]
+            used = raw[68] != 0
+            dst, nu, S = dss, nu_v, s_v
+        else:
+            m = store.deserialize_cdr(raw, INNOVATION_MSGTYPE)
+            sec, nsec = m.header.stamp.sec, m.header.stamp.nanosec
+            step, nis, used = m.step, m.nis, bool(m.used)
+            if m.sensor == 0:
+                dst, nu, S = tam, np.asarray(m.nu).copy(), np.asarray(m.s).reshape(3, 3).copy()
+            else:
+                dst, nu, S = dss, float(m.nu[0]), float(m.s[0])
+        dst["t"].append(int(sec) * _NS + int(nsec))
+        dst["step"].append(int(step))
+        dst["nu"].append(nu)
+        dst["S"].append(S)
+        dst["nis"].append(float(nis))
+        dst["used"].append(bool(used))
+    out: dict[str, NDArray[Any]] = {}
+    for pre, d, w in (("tam", tam, (3,)), ("dss", dss, ())):
+        k = len(d["t"])
+        out[f"{pre}_t_ns"] = np.asarray(d["t"], dtype=np.int64)
+        out[f"{pre}_step"] = np.asarray(d["step"], dtype=np.int64)
+        out[f"{pre}_nu"] = np.asarray(d["nu"], dtype=np.float64).reshape((k,) + w)
+        out[f"{pre}_S"] = np.asarray(d["S"], dtype=np.float64).reshape((k,) + w + w)
+        out[f"{pre}_nis"] = np.asarray(d["nis"], dtype=np.float64)
+        out[f"{pre}_used"] = np.asarray(d["used"], dtype=bool)
+    return out
+
+
+# ============================================================================ writer
+
+
+class RecordWriter:
+    """Streams a state record bag to disk (context manager; see the module docstring).
+
+    Args:
+        path: the record folder to create (must not exist unless ``overwrite``).
+        storage: ``"mcap"`` (default) or ``"sqlite3"``.
+        flush_steps: close the MCAP chunk / commit after this many steps ...
+        flush_s: ... or this many seconds of wall time, whichever first.
+        overwrite: replace an existing folder (deleted when the writer opens).
+
+    Attributes:
+        counts: messages written per topic.
+        steps: FilterStep messages written.
+        nbytes: payload bytes written.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        storage: str = "mcap",
+        flush_steps: int = 256,
+        flush_s: float = 0.5,
+        overwrite: bool = False,
+    ) -> None:
+        if storage not in ("mcap", "sqlite3"):
+            raise ValueError(f"record storage must be 'mcap' or 'sqlite3', not {storage!r}")
+        self.path = Path(path)
+        self.storage = storage
+        self.flush_steps = max(1, int(flush_steps))
+        self.flush_s = float(flush_s)
+        self.overwrite = overwrite
+        self.store = typestore()
+        self._w: Any = None
+        self._conns: dict[str, Any] = {}
+        self.counts: dict[str, int] = {}
+        self.steps = 0
+        self.nbytes = 0
+        self._since_flush = 0
+        self._t_flush = time.monotonic()
+        self.closed = False
+
+    # -- lifecycle
+    def open(self) -> RecordWriter:
+        """Create the bag folder and the storage file."""
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        if self.path.exists():
+            if not self.overwrite:
+                raise BagError(f"record {self.path}: exists already, not overwriting")
+            shutil.rmtree(self.path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        plugin = StoragePlugin.MCAP if self.storage == "mcap" else StoragePlugin.SQLITE3
+        try:
+            self._w = Writer(self.path, version=9, storage_plugin=plugin)
+            self._w.open()
+        except Exception as exc:  # noqa: BLE001
+            raise BagError(
+                f"record {self.path}: cannot create ({type(exc).__name__}: {exc})"
+            ) from exc
+        for topic, typ in (
+            (TOPIC_META, STRING_MSGTYPE),
+            (TOPIC_STEP, STEP_MSGTYPE),
+            (TOPIC_INNOVATION, INNOVATION_MSGTYPE),
+        ):
+            self.add_topic(topic, typ)
+        return self
+
+    def __enter__(self) -> RecordWriter:
+        return self.open()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Finish the bag (summary, ``metadata.yaml``); idempotent.  Never deletes data."""
+        if self.closed or self._w is None:
+            self.closed = True
+            return
+        self.closed = True
+        try:
+            self._w.close()
+        except Exception as exc:  # noqa: BLE001
+            raise BagError(
+                f"record {self.path}: cannot finish ({type(exc).__name__}: {exc})"
+            ) from exc
+
+    # -- topics and raw writes
+    def add_topic(self, topic: str, msgtype: str) -> None:
+        """Add a topic (idempotent) with its full embedded definition."""
+        topic = "/" + topic.lstrip("/")
+        if topic in self._conns:
+            return
+        if msgtype not in self.store.types:
+            raise BagError(f"record {self.path}: topic {topic!r}: unknown type {msgtype}")
+        self._conns[topic] = self._w.add_connection(topic, msgtype, typestore=self.store)
+        self.counts[topic] = 0
+
+    def has_topic(self, topic: str) -> bool:
+        """Whether ``topic`` was added."""
+        return "/" + topic.lstrip("/") in self._conns
+
+    def write_raw(self, topic: str, t_ns: int, data: bytes | memoryview) -> None:
+        """Write serialized CDR bytes on an added topic at log time ``t_ns``."""
+        topic = "/" + topic.lstrip("/")
+        self._w.write(self._conns[topic], int(t_ns), data)
+        self.counts[topic] += 1
+        self.nbytes += len(data)
+
+    def write_msg(self, topic: str, t_ns: int, msg: Any, msgtype: str) -> None:
+        """Serialize a rosbags message object and write it."""
+        self.write_raw(topic, t_ns, self.store.serialize_cdr(msg, msgtype))
+
+    def write_meta(self, t_ns: int, meta: dict[str, Any]) -> None:
+        """Write one ``ads/record/meta`` JSON message (flushed at once)."""
+        text = json.dumps(meta, default=_json_default, allow_nan=False)
+        self.write_msg(
+            TOPIC_META, t_ns, self.store.types[STRING_MSGTYPE](data=text), STRING_MSGTYPE
+        )
+        self.flush()
+
+    def write_chunk(self, chunk: Any) -> None:
+        """Write the steps and innovations of a :class:`streaming.StepChunk`."""
+        n = chunk.size
+        if n:
+            payload = encode_steps(
+                chunk.k0,
+                chunk.t_ns,
+                chunk.is_gyro,
+                chunk.gyro_index,
+                {
+                    "q_minus": chunk.q_minus,
+                    "cal_minus": chunk.cal_minus,
+                    "q_plus": chunk.q_plus,
+                    "cal_plus": chunk.cal_plus,
+                    "dx_plus": chunk.dx_plus,
+                    "P_plus": chunk.P_plus,
+                    "w_hat": chunk.w_hat,
+                    "gyro": chunk.gyro,
+                    "step_nis": chunk.step_nis,
+                },
+                chunk.step_dof,
+            )
+            # innovations in stamp order, each after the step that processed it
+            inn: list[tuple[int, int, bytes]] = []
+            for j in range(chunk.tam_t_ns.size):
+                inn.append(
+                    (
+                        int(chunk.tam_step[j]),
+                        0,
+                        _innovation_raw(
+                            self.store,
+                            int(chunk.tam_t_ns[j]),
+                            0,
+                            int(chunk.tam_step[j]),
+                            chunk.tam_nu[j],
+                            chunk.tam_S[j],
+                            chunk.tam_nis[j],
+                            chunk.tam_used[j],
+                        ),
+                    )
+                )
+            for j in range(chunk.dss_t_ns.size):
+                inn.append(
+                    (
+                        int(chunk.dss_step[j]),
+                        1,
+                        _innovation_raw(
+                            self.store,
+                            int(chunk.dss_t_ns[j]),
+                            1,
+                            int(chunk.dss_step[j]),
+                            np.array([chunk.dss_nu[j]]),
+                            np.array([chunk.dss_S[j]]),
+                            chunk.dss_nis[j],
+                            chunk.dss_used[j],
+                        ),
+                    )
+                )
+            inn.sort(key=lambda x: (x[0], x[1]))
+            ii = 0
+            t_list = chunk.t_ns.tolist()
+            for i in range(n):
+                self.write_raw(TOPIC_STEP, t_list[i], payload[i].tobytes())
+                k = chunk.k0 + i
+                while ii < len(inn) and inn[ii][0] == k:
+                    self.write_raw(TOPIC_INNOVATION, t_list[i], inn[ii][2])
+                    ii += 1
+            self.steps += n
+            self._since_flush += n
+        if self._since_flush >= self.flush_steps or (
+            time.monotonic() - self._t_flush >= self.flush_s
+        ):
+            self.flush()
+
+    def flush(self) -> None:
+        """Push everything written so far to the file (MCAP: close the chunk; SQLite: commit)."""
+        if self._w is None or self.closed:
+            return
+        st = self._w.storage
+        if self.storage == "mcap":
+            chunk = getattr(st, "chunk", None)
+            if chunk is not None and chunk.bio.tell():
+                st.close_chunk()
+            st.bio.flush()
+        else:
+            st.conn.commit()
+        self._since_flush = 0
+        self._t_flush = time.monotonic()
+
+
+def _json_default(o: object) -> object:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return str(o)
+
+
+def clean_json(obj: Any) -> Any:
+    """Replace non-finite floats by ``None`` (recursively) so ``json.dumps`` is valid JSON."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {str(k): clean_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [clean_json(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return clean_json(obj.tolist())
+    if isinstance(obj, np.generic):
+        return clean_json(obj.item())
+    return obj
+
+
+# ============================================================================ recovery
+
+
+def _storage_file(path: Path) -> tuple[Path, str] | None:
+    for ext, kind in ((".mcap", "mcap"), (".db3", "sqlite3")):
+        f = path / f"{path.name}{ext}"
+        if f.exists():
+            return f, kind
+    for ext, kind in ((".mcap", "mcap"), (".db3", "sqlite3")):
+        found = sorted(path.glob(f"*{ext}"))
+        if found:
+            return found[0], kind
+    return None
+
+
+def _is_readable(path: Path) -> bool:
+    try:
+        with BagReader(path) as r:
+            infos = list(r.topics.values())
+            r.collect_raw([i.name for i in infos])  # verifies counts against the index
+        return True
+    except BagError:
+        return False
+
+
+def recover(path: str | os.PathLike[str]) -> dict[str, int]:
+    """Rebuild a record folder left by a killed writer (no ``metadata.yaml`` / no MCAP footer).
+
+    MCAP: the file's records are parsed up to the last complete one (inside a truncated
+    uncompressed chunk too); schemas, channels and messages found are written into a new,
+    complete bag that replaces the folder.  SQLite3: ``metadata.yaml`` is written from the
+    committed rows.  A readable bag is left alone.
+
+    Returns:
+        Messages recovered per topic.
+
+    Raises:
+        BagError: nothing recoverable (no storage file, not MCAP/SQLite, no messages).
+    """
+    path = Path(path)
+    if path.is_dir() and (path / "metadata.yaml").exists() and _is_readable(path):
+        with BagReader(path) as r:
+            return {i.name: i.count for i in r.topics.values()}
+    found = _storage_file(path) if path.is_dir() else None
+    if found is None:
+        raise BagError(f"record {path}: no MCAP or SQLite3 storage file to recover")
+    sfile, kind = found
+    if kind == "sqlite3":
+        return _recover_sqlite(path, sfile)
+    return _recover_mcap(path, sfile)
+
+
+def _mcap_records(data: bytes, start: int) -> Any:
+    """Yield ``(op, body)`` of complete top-level MCAP records from ``start``."""
+    pos, n = start, len(data)
+    while pos + 9 <= n:
+        op = data[pos]
+        (ln,) = struct.unpack_from("<Q", data, pos + 1)
+        end = pos + 9 + ln
+        if end > n:
+            yield op, data[pos + 9 : n], False  # truncated record (partial body)
+            return
+        yield op, data[pos + 9 : end], True
+        pos = end
+
+
+def _parse_inner(
+    body: bytes,
+    schemas: dict[int, tuple[str, str, str]],
+    channels: dict[int, tuple[int, str]],
+    msgs: list[tuple[int, int, bytes]],
+) -> None:
+    """Parse schema / channel / message records (a chunk's content or top-level ones)."""
+    for op, rec, complete in _mcap_records(body, 0):
+        if not complete:
+            return
+        _one_record(op, rec, schemas, channels, msgs)
+
+
+def _read_str(b: bytes, p: int) -> tuple[str, int]:
+    (ln,) = struct.unpack_from("<I", b, p)
+    return b[p + 4 : p + 4 + ln].decode("utf-8"), p + 4 + ln
+
+
+def _one_record(
+    op: int,
+    rec: bytes,
+    schemas: dict[int, tuple[str, str, str]],
+    channels: dict[int, tuple[int, str]],
+    msgs: list[tuple[int, int, bytes]],
+) -> None:
+    if op == 0x03:  # schema
+        (sid,) = struct.unpack_from("<H", rec, 0)
+        name, p = _read_str(rec, 2)
+        enc, p = _read_str(rec, p)
+        (ln,) = struct.unpack_from("<I", rec, p)
+        schemas[sid] = (name, enc, rec[p + 4 : p + 4 + ln].decode("utf-8"))
+    elif op == 0x04:  # channel
+        cid, sid = struct.unpack_from("<HH", rec, 0)
+        topic, _ = _read_str(rec, 4)
+        channels[cid] = (sid, topic)
+    elif op == 0x05:  # message
+        (cid,) = struct.unpack_from("<H", rec, 0)
+        (log_t,) = struct.unpack_from("<Q", rec, 6)
+        msgs.append((cid, int(log_t), rec[22:]))
+
+
+def _recover_mcap(path: Path, sfile: Path) -> dict[str, int]:
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    data = sfile.read_bytes()
+    if data[:8] != b"\x89MCAP0\r\n":
+        raise BagError(f"record {path}: {sfile.name} is not an MCAP file")
+    schemas: dict[int, tuple[str, str, str]] = {}
+    channels: dict[int, tuple[int, str]] = {}
+    msgs: list[tuple[int, int, bytes]] = []
+    for op, rec, complete in _mcap_records(data, 8):
+        if op == 0x06:  # chunk: start, end, uncompressed size, crc, compression, records
+            if len(rec) < 32:
+                break
+            p = 28
+            comp, p = _read_str(rec, p)
+            (size,) = struct.unpack_from("<Q", rec, p)
+            inner = rec[p + 8 : p + 8 + size]
+            if comp == "zstd":
+                if not complete:
+                    break
+                from rosbags.rosbag2.storage_mcap import decompress
+
+                (usize,) = struct.unpack_from("<Q", rec, 16)
+                inner = decompress(inner, comp, usize, 0)
+            elif comp not in ("",):
+                break
+            _parse_inner(inner, schemas, channels, msgs)
+            if not complete:
+                break
+        elif not complete:
+            break
+        elif op in (0x03, 0x04, 0x05):
+            _one_record(op, rec, schemas, channels, msgs)
+        elif op in (0x02, 0x0F):  # footer / data end
+            break
+    if not msgs:
+        raise BagError(f"record {path}: no complete message to recover in {sfile.name}")
+    store = typestore()
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.recover-", dir=path.parent))
+    out = tmp / path.name
+    counts: dict[str, int] = {}
+    try:
+        w = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP)
+        w.open()
+        conns: dict[int, Any] = {}
+        for cid, (sid, topic) in sorted(channels.items()):
+            name, enc, text = schemas.get(sid, ("", "", ""))
+            if name in store.types:
+                conns[cid] = w.add_connection(topic, name, typestore=store)
+            else:
+                conns[cid] = w.add_connection(topic, name, msgdef=text, rihs01="RIHS01_" + "0" * 64)
+            counts[topic] = 0
+        for cid, t, raw in msgs:
+            c = conns.get(cid)
+            if c is None:
+                continue
+            w.write(c, t, raw)
+            counts[channels[cid][1]] += 1
+        w.set_custom_data(
+            "rocket_ads.recovered", json.dumps({"from": sfile.name, "bytes": len(data)})
+        )
+        w.close()
+        shutil.rmtree(path)
+        os.replace(out, path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return counts
+
+
+def _recover_sqlite(path: Path, sfile: Path) -> dict[str, int]:
+    import sqlite3
+
+    from rosbags.rosbag2.metadata import dump_qos_v9  # noqa: F401 - presence check
+    from ruamel.yaml import YAML
+
+    con = sqlite3.connect(f"file:{sfile}?mode=ro", uri=True)
+    try:
+        topics = con.execute(
+            "SELECT id, name, type, serialization_format, offered_qos_profiles,"
+            " type_description_hash FROM topics"
+        ).fetchall()
+        counts = dict(con.execute("SELECT topic_id, COUNT(*) FROM messages GROUP BY topic_id"))
+        row = con.execute(
+            "SELECT MIN(timestamp), MAX(timestamp), COUNT(*) FROM messages"
+        ).fetchone()
+        has_meta = con.execute("SELECT COUNT(*) FROM metadata").fetchone()[0]
+    finally:
+        con.close()
+    if not row or not row[2]:
+        raise BagError(f"record {path}: no committed message to recover in {sfile.name}")
+    t0, t1, total = int(row[0]), int(row[1]), int(row[2])
+    if not has_meta:
+        con = sqlite3.connect(f"file:{sfile}", uri=True)
+        try:
+            con.execute("INSERT INTO metadata(metadata_version, metadata) VALUES(?, ?)", (9, ""))
+            con.commit()
+        finally:
+            con.close()
+    meta = {
+        "rosbag2_bagfile_information": {
+            "version": 9,
+            "storage_identifier": "sqlite3",
+            "relative_file_paths": [sfile.name],
+            "duration": {"nanoseconds": t1 - t0},
+            "starting_time": {"nanoseconds_since_epoch": t0},
+            "message_count": total,
+            "topics_with_message_count": [
+                {
+                    "topic_metadata": {
+                        "name": name,
+                        "type": typ,
+                        "serialization_format": fmt,
+                        "offered_qos_profiles": qos or [],
+                        "type_description_hash": digest,
+                    },
+                    "message_count": int(counts.get(tid, 0)),
+                }
+                for tid, name, typ, fmt, qos, digest in topics
+            ],
+            "compression_format": "",
+            "compression_mode": "",
+            "files": [
+                {
+                    "path": sfile.name,
+                    "starting_time": {"nanoseconds_since_epoch": t0},
+                    "duration": {"nanoseconds": t1 - t0},
+                    "message_count": total,
+                }
+            ],
+            "custom_data": {"rocket_ads.recovered": sfile.name},
+            "ros_distro": "rosbags",
+        }
+    }
+    yaml = YAML(typ="safe")
+    yaml.default_flow_style = False
+    with (path / "metadata.yaml").open("w", encoding="utf-8") as fh:
+        yaml.dump(meta, fh)
+    return {name: int(counts.get(tid, 0)) for tid, name, *_ in topics}
+
+
+# ============================================================================ reading
+
+
+@numba.njit(cache=True)
+def _rebuild_kernel(
+    t_ns: I64, w_hat: F64, reg: F64, qc: F64, phi_top: F64, q_top: F64, q_diag: F64
+) -> None:  # pragma: no cover - numba
+    S = t_ns.shape[0]
+    for k in range(S):
+        if k < S - 1:
+            dt = (t_ns[k + 1] - t_ns[k]) * 1e-9
+            discretize_1(w_hat[k], reg[k], dt, qc, phi_top[k], q_top[k], q_diag[k])
+        else:
+            for i in range(3):
+                for j in range(N_STATE):
+                    phi_top[k, i, j] = 1.0 if i == j else 0.0
+                    q_top[k, i, j] = 0.0
+            for j in range(N_CAL):
+                q_diag[k, j] = 0.0
+
+
+def rebuild_transitions(t_ns: I64, w_hat: F64, gyro_reg: F64, qc: F64) -> tuple[F64, F64, F64]:
+    """``phi_top (S,3,29)``, ``q_top (S,3,29)``, ``q_diag (S,26)`` of every step -> next.
+
+    Uses the filter's kernel :func:`discretization.discretize_1` with
+    ``dt = (t_{k+1} - t_k) 1e-9``; the last step gets ``[I 0]``, 0, 0 (as the filter).
+    """
+    S = int(t_ns.shape[0])
+    phi = np.zeros((S, 3, N_STATE))
+    qt = np.zeros((S, 3, N_STATE))
+    qd = np.zeros((S, N_CAL))
+    _rebuild_kernel(
+        np.ascontiguousarray(t_ns, dtype=np.int64),
+        np.ascontiguousarray(w_hat, dtype=np.float64),
+        np.ascontiguousarray(gyro_reg, dtype=np.float64),
+        np.ascontiguousarray(qc, dtype=np.float64),
+        phi,
+        qt,
+        qd,
+    )
+    return phi, qt, qd
+
+
+def _regressor(gyro: F64, gyro_index: I64, mode: str, reg0: Any, complete: bool) -> F64:
+    """The gyro regressor of each step (FilterConfig.gyro_regressor) from the held samples."""
+    if mode == "raw":
+        return np.ascontiguousarray(gyro)
+    S = gyro.shape[0]
+    # distinct held samples in step order
+    change = np.ones(S, dtype=bool)
+    change[1:] = gyro_index[1:] != gyro_index[:-1]
+    seq = gyro[change]
+    which = np.cumsum(change) - 1
+    n = seq.shape[0]
+    reg = np.empty_like(seq)
+    for r in range(n):
+        if r == 0 and reg0 is not None:
+            reg[r] = reg0
+        elif mode == "previous":
+            reg[r] = seq[r - 1] if r > 0 else seq[r]
+        elif r == n - 1:
+            reg[r] = seq[r - 1] if (complete and n > 1) else seq[r]
+        else:
+            reg[r] = 0.5 * (seq[r - 1] + seq[r + 1]) if r > 0 else seq[r + 1]
+    return np.ascontiguousarray(reg[which])
+
+
+@dataclass
+class RecordResult:
+    """A state record as arrays: the :class:`mekf.FilterResult` fields the smoother needs.
+
+    Per step (``S``): ``t_ns``, ``is_gyro``, ``gyro_index``, ``gyro`` (raw held rate),
+    ``q_minus``, ``cal_minus``, ``q_plus``, ``cal_plus``, ``dx_plus``, ``P_plus (S,29,29)``,
+    ``phi_top``, ``q_top``, ``q_diag`` (rebuilt), ``w_hat``, ``step_nis``, ``step_dof``;
+    per measurement ``tam_*`` / ``dss_*`` as in FilterResult; ``active``, ``qc``, ``config``;
+    ``meta`` (the last meta message: ``end`` when complete), ``metas`` (all of them),
+    ``complete`` (the writer closed normally after the run ended), ``recovered`` (rebuilt by
+    :func:`recover`), ``init_t_ns``, ``init_residual_px``, ``n_reinit``, ``attempts``, and
+    the pass-through topics' raw messages in ``extra`` (``{topic: (log times, raws)}``).
+    """
+
+    t_ns: I64
+    is_gyro: B8
+    gyro_index: I64
+    gyro: F64
+    q_minus: F64
+    cal_minus: F64
+    q_plus: F64
+    cal_plus: F64
+    dx_plus: F64
+    P_plus: F64
+    phi_top: F64
+    q_top: F64
+    q_diag: F64
+    w_hat: F64
+    step_nis: F64
+    step_dof: I64
+    tam_t_ns: I64
+    tam_step: I64
+    tam_nu: F64
+    tam_S: F64
+    tam_nis: F64
+    tam_used: B8
+    dss_t_ns: I64
+    dss_step: I64
+    dss_nu: F64
+    dss_S: F64
+    dss_nis: F64
+    dss_used: B8
+    active: B8
+    qc: F64
+    config: FilterConfig
+    meta: dict[str, Any]
+    metas: list[dict[str, Any]]
+    complete: bool
+    recovered: bool
+    init_t_ns: int
+    init_residual_px: float
+    n_reinit: int
+    attempts: list[InitAttempt] = field(default_factory=list)
+    extra: dict[str, tuple[list[int], list[bytes]]] = field(default_factory=dict)
+
+    @property
+    def size(self) -> int:
+        """Number of steps."""
+        return int(self.t_ns.shape[0])
+
+
+def read_record(
+    path: str | os.PathLike[str], *, auto_recover: bool = True, extra: bool = True
+) -> RecordResult:
+    """Read a state record (recovering an interrupted one first, see :func:`recover`).
+
+    Args:
+        path: the record folder.
+        auto_recover: rebuild a folder without ``metadata.yaml`` (killed writer) in place.
+        extra: also return the pass-through topics' raw messages.
+
+    Raises:
+        BagError: unreadable record, no steps, or steps out of order.
+    """
+    path = Path(path)
+    recovered = False
+    if path.is_dir() and not (path / "metadata.yaml").exists():
+        if not auto_recover:
+            raise BagError(f"record {path}: no metadata.yaml (interrupted); call record.recover")
+        recover(path)
+        recovered = True
+    with BagReader(path) as r:
+        recovered = recovered or "rocket_ads.recovered" in r.custom_data
+        info = r.require(TOPIC_STEP, STEP_MSGTYPE)
+        want = [info.name]
+        for t in (TOPIC_INNOVATION, TOPIC_META):
+            i = r.find_topic(t)
+            if i is not None:
+                want.append(i.name)
+        others = [n for n in r.topics if n not in want] if extra else []
+        buckets = r.collect_raw(want + others)
+        store = r.typestore
+        steps = decode_steps(buckets[info.name][1], store)
+        inn_i = r.find_topic(TOPIC_INNOVATION)
+        inn = _decode_innovations(buckets[inn_i.name][1] if inn_i else [], store)
+        meta_i = r.find_topic(TOPIC_META)
+        metas: list[dict[str, Any]] = []
+        if meta_i is not None:
+            for raw in buckets[meta_i.name][1]:
+                try:
+                    metas.append(json.loads(store.deserialize_cdr(raw, STRING_MSGTYPE).data))
+                except (json.JSONDecodeError, ValueError) as exc:
+                    raise BagError(f"record {path}: malformed meta JSON ({exc})") from exc
+        ext = {n: buckets[n] for n in others}
+    S = int(steps["t_ns"].shape[0])
+    if S == 0:
+        raise BagError(f"record {path}: no filter steps")
+    order = np.argsort(steps["step"], kind="stable")
+    if not np.array_equal(steps["step"][order], np.arange(S)):
+        raise BagError(f"record {path}: step indices are not 0..{S - 1} (missing steps)")
+    if not np.array_equal(order, np.arange(S)):
+        steps = {k: v[order] for k, v in steps.items()}
+    if np.any(np.diff(steps["t_ns"]) <= 0):
+        raise BagError(f"record {path}: step stamps do not increase")
+    by_kind = {m.get("kind"): m for m in metas}
+    opened = by_kind.get("open", {})
+    started = by_kind.get("started", {})
+    end = by_kind.get("end")
+    cfg_d = (end or started or opened).get("config") or opened.get("config")
+    config = config_from_dict(cfg_d) if cfg_d else FilterConfig()
+    qc = np.asarray(
+        (end or started or opened).get("config", {}).get("qc", config.qc()), dtype=np.float64
+    )
+    complete = bool(end is not None and end.get("complete", False))
+    reg0 = started.get("gyro_reg0")
+    reg = _regressor(
+        steps["gyro"],
+        steps["gyro_index"],
+        config.gyro_regressor,
+        None if reg0 is None else np.asarray(reg0, dtype=np.float64),
+        complete,
+    )
+    phi, qt, qd = rebuild_transitions(steps["t_ns"], steps["w_hat"], reg, qc)
+    attempts = [
+        InitAttempt(
+            int(a["t_ns"]),
+            int(a["sun_index"]),
+            float("nan") if a.get("residual_px") is None else float(a["residual_px"]),
+            str(a["outcome"]),
+        )
+        for a in (end or started).get("attempts", [])
+    ]
+    init_res = (end or started).get("init_residual_px")
+    return RecordResult(
+        t_ns=steps["t_ns"],
+        is_gyro=steps["is_gyro"],
+        gyro_index=steps["gyro_index"],
+        gyro=steps["gyro"],
+        q_minus=steps["q_minus"],
+        cal_minus=steps["cal_minus"],
+        q_plus=steps["q_plus"],
+        cal_plus=steps["cal_plus"],
+        dx_plus=steps["dx_plus"],
+        P_plus=steps["P_plus"],
+        phi_top=phi,
+        q_top=qt,
+        q_diag=qd,
+        w_hat=steps["w_hat"],
+        step_nis=steps["step_nis"],
+        step_dof=steps["step_dof"],
+        tam_t_ns=inn["tam_t_ns"],
+        tam_step=inn["tam_step"],
+        tam_nu=inn["tam_nu"],
+        tam_S=inn["tam_S"],
+        tam_nis=inn["tam_nis"],
+        tam_used=inn["tam_used"],
+        dss_t_ns=inn["dss_t_ns"],
+        dss_step=inn["dss_step"],
+        dss_nu=inn["dss_nu"],
+        dss_S=inn["dss_S"],
+        dss_nis=inn["dss_nis"],
+        dss_used=inn["dss_used"],
+        active=config.active.copy(),
+        qc=qc,
+        config=config,
+        meta=metas[-1] if metas else {},
+        metas=metas,
+        complete=complete,
+        recovered=recovered,
+        init_t_ns=int(steps["t_ns"][0]),
+        init_residual_px=float("nan") if init_res is None else float(init_res),
+        n_reinit=int((end or started).get("n_reinit", 0)),
+        attempts=attempts,
+        extra=ext,
+    )

@@ -1,0 +1,272 @@
+"""Streaming MEKF driver == batch run_filter (bit for bit), arrival order, rejections, re-init.
+
+The flight is the simulator's IMEF scenario shortened to 40 s with the sun from 5 s, so the
+start, the 20 s NIS watch and 15 s of accepted steps all fit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import fields
+
+import numpy as np
+import pytest
+
+from rocket_ads.estimation import mekf
+from rocket_ads.estimation.streaming import (
+    Rejections,
+    StreamingFilter,
+    StreamingReference,
+    concat_chunks,
+)
+from rocket_ads.reference import ReferenceModel
+from rocket_ads.simulation import load_scenario, simulate
+
+ARRAYS = [
+    f.name
+    for f in fields(mekf.FilterResult)
+    if f.name not in ("active", "init_t_ns", "init_residual_px", "n_reinit", "attempts", "qc")
+]
+
+
+@pytest.fixture(scope="module")
+def flight() -> object:
+    return simulate(load_scenario("imef", {"duration_s": 40, "dss": {"sun_from_s": 5.0}}), seed=1)
+
+
+@pytest.fixture(scope="module")
+def inputs(flight: object) -> mekf.FilterInputs:
+    return mekf.prepare_inputs(flight)  # type: ignore[arg-type]
+
+
+def events(inp: mekf.FilterInputs) -> list[tuple[int, int, int]]:
+    ev = [(int(t), 0, i) for i, t in enumerate(inp.gyro_t_ns)]
+    ev += [(int(t), 1, i) for i, t in enumerate(inp.mag_t_ns)]
+    ev += [(int(t), 2, i) for i, t in enumerate(inp.sun_t_ns)]
+    ev.sort()
+    return ev
+
+
+def feed(
+    sf: StreamingFilter,
+    inp: mekf.FilterInputs,
+    order: list[tuple[int, int, int]],
+    window_ns: int,
+    every: int = 37,
+) -> list:
+    out = []
+    for n, (_, k, i) in enumerate(order):
+        if k == 0:
+            sf.add_gyro(int(inp.gyro_t_ns[i]), inp.gyro[i])
+        elif k == 1:
+            sf.add_mag(int(inp.mag_t_ns[i]), inp.mag[i], inp.B_eci[i])
+        else:
+            sf.add_sun(int(inp.sun_t_ns[i]), inp.sun[i], inp.S_eci[i], bool(inp.sun_ok[i]))
+        if n % every == 0:
+            out += sf.advance(sf.latest_t_ns - window_ns)
+    out += sf.finish()
+    return out
+
+
+def assert_same(a: mekf.FilterResult, b: mekf.FilterResult) -> None:
+    for name in ARRAYS:
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.shape == y.shape, name
+        if x.dtype.kind == "f":
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=0, equal_nan=True, err_msg=name)
+        else:
+            assert np.array_equal(x, y), name
+    assert a.init_t_ns == b.init_t_ns
+    assert [(t.t_ns, t.outcome) for t in a.attempts] == [(t.t_ns, t.outcome) for t in b.attempts]
+
+
+def test_in_order_equals_batch_bitwise(inputs: mekf.FilterInputs) -> None:
+    cfg = mekf.FilterConfig()
+    ref = mekf.run_filter(inputs, cfg)
+    sf = StreamingFilter(cfg)
+    chunks = feed(sf, inputs, events(inputs), 50_000_000)
+    res = concat_chunks(chunks, cfg, sf.attempts)
+    assert_same(res, ref)
+    # the same kernel on the same numbers: identical to the last bit
+    for name in ("q_plus", "P_plus", "cal_plus", "phi_top", "q_top"):
+        assert np.array_equal(getattr(res, name), getattr(ref, name)), name
+    assert sf.rejections.total() == 0
+    assert chunks[-1].last and sum(c.size for c in chunks) == ref.t_ns.size
+
+
+def test_shuffled_arrival_within_window_and_bad_samples_rejected(
+    inputs: mekf.FilterInputs,
+) -> None:
+    cfg = mekf.FilterConfig()
+    ref = mekf.run_filter(inputs, cfg)
+    rng = np.random.default_rng(3)
+    window = 60_000_000
+    # arrival = stamp + a per-topic random delay (< window), monotone within each topic
+    arr = []
+    for k, t in ((0, inputs.gyro_t_ns), (1, inputs.mag_t_ns), (2, inputs.sun_t_ns)):
+        delay = rng.integers(0, window - 5_000_000, t.size)
+        a = np.maximum.accumulate(t + delay)
+        arr += [(int(a[i]), k, i) for i in range(t.size)]
+    arr.sort()
+    assert [e[1] for e in arr] != [e[1] for e in events(inputs)]  # really shuffled
+    logs: list[str] = []
+    sf = StreamingFilter(cfg, log=logs.append)
+    out = []
+    n_bad = 0
+    for n, (_, k, i) in enumerate(arr):
+        if k == 0:
+            sf.add_gyro(int(inputs.gyro_t_ns[i]), inputs.gyro[i], index=i)
+            if i == 3000:  # duplicate, NaN, backwards (gyro_index counts arrivals unless given)
+                assert not sf.add_gyro(int(inputs.gyro_t_ns[i]), inputs.gyro[i])
+                assert not sf.add_gyro(int(inputs.gyro_t_ns[i]) + 1, [np.nan, 0.0, 0.0])
+                assert not sf.add_gyro(int(inputs.gyro_t_ns[i - 5]), inputs.gyro[i - 5])
+                n_bad += 3
+        elif k == 1:
+            sf.add_mag(int(inputs.mag_t_ns[i]), inputs.mag[i], inputs.B_eci[i])
+            if i == 5000:
+                late = int(sf.final_until) - 1_000_000
+                assert not sf.add_sun(late, 10.0, inputs.S_eci[0], True)
+                n_bad += 1
+        else:
+            sf.add_sun(
+                int(inputs.sun_t_ns[i]), inputs.sun[i], inputs.S_eci[i], bool(inputs.sun_ok[i])
+            )
+        if n % 53 == 0:
+            out += sf.advance(sf.latest_t_ns - window)
+    out += sf.finish()
+    assert_same(concat_chunks(out, cfg, sf.attempts), ref)
+    rej = sf.rejections.counts
+    assert rej["gyro"] == {"duplicate": 1, "non_finite": 1, "out_of_order": 1}
+    assert rej["sun"] == {"late": 1}
+    assert sf.rejections.total() == n_bad
+    assert any("late" in m for m in logs) and any("duplicate" in m for m in logs)
+
+
+def test_reinitialisation_identical_and_bad_start_never_emitted(
+    inputs: mekf.FilterInputs,
+) -> None:
+    cfg = mekf.FilterConfig(reinit_threshold=1.2, max_reinit=3)  # forces re-initialisations
+    ref = mekf.run_filter(inputs, cfg)
+    assert [a.outcome for a in ref.attempts][-1] == "accepted" and ref.n_reinit >= 2
+    emitted: list = []
+    sf = StreamingFilter(cfg, on_steps=emitted.append)
+    feed(sf, inputs, events(inputs), 20_000_000)
+    res = concat_chunks(emitted, cfg, sf.attempts)
+    assert_same(res, ref)
+    assert sf.n_reinit == ref.n_reinit
+    # nothing of the rejected starts was emitted: the first step is the accepted start
+    assert emitted[0].k0 == 0 and int(emitted[0].t_ns[0]) == ref.init_t_ns
+
+
+def test_hold_back_latency(inputs: mekf.FilterInputs) -> None:
+    """Steps are held back until the start's NIS watch (reinit_check_s) has passed."""
+    cfg = mekf.FilterConfig(reinit_check_s=10.0)
+    sf = StreamingFilter(cfg)
+    t_start = int(inputs.sun_t_ns[inputs.sun_ok][0])
+    got = []
+    for t, k, i in events(inputs):
+        if k == 0:
+            sf.add_gyro(t, inputs.gyro[i])
+        elif k == 1:
+            sf.add_mag(t, inputs.mag[i], inputs.B_eci[i])
+        else:
+            sf.add_sun(t, inputs.sun[i], inputs.S_eci[i], bool(inputs.sun_ok[i]))
+        got += sf.advance(t - 1)  # samples at t from other topics may still come
+        if t < t_start + 9_900_000_000:
+            assert not got, "steps emitted during the watch period"
+        if t > t_start + 10_200_000_000:
+            break
+    assert got and sf.started and sf.phase == "run" and sf.rejections.total() == 0
+    assert int(got[0].t_ns[0]) == t_start
+    # once accepted, the newest step waits only for its successor
+    assert int(got[-1].t_ns[-1]) >= t - 10_000_000
+
+
+@pytest.mark.parametrize("mode", ["previous", "neighbors"])
+def test_gyro_regressor_modes(inputs: mekf.FilterInputs, mode: str) -> None:
+    cfg = mekf.FilterConfig(gyro_regressor=mode, reinit_check_s=0.0)
+    ref = mekf.run_filter(inputs, cfg)
+    sf = StreamingFilter(cfg)
+    chunks = feed(sf, inputs, events(inputs), 10_000_000)
+    assert_same(concat_chunks(chunks, cfg, sf.attempts), ref)
+
+
+def test_streaming_reference_matches_whole_track_model(flight: object) -> None:
+    f = flight
+    R = ReferenceModel(f.pos_t_ns, f.lat_deg, f.lon_deg, f.alt_m)  # type: ignore[attr-defined]
+    full = R.field_eci(f.mag_t_ns)  # type: ignore[attr-defined]
+    S = StreamingReference(lookahead=24, block=4)
+    got = np.full_like(full, np.nan)
+    done = 0
+    for i in range(f.pos_t_ns.size):  # type: ignore[attr-defined]
+        S.add_position(f.pos_t_ns[i], f.lat_deg[i], f.lon_deg[i], f.alt_m[i])  # type: ignore[attr-defined]
+        hi = int(np.searchsorted(f.mag_t_ns, S.covered_until(), side="right"))  # type: ignore[attr-defined]
+        if hi > done:
+            got[done:hi] = S.field_eci(f.mag_t_ns[done:hi])  # type: ignore[attr-defined]
+            done = hi
+    assert 0 < done < full.shape[0]  # part of it evaluated before the end of the track
+    S.finish()
+    got[done:] = S.field_eci(f.mag_t_ns[done:])  # type: ignore[attr-defined]
+    assert np.max(np.abs(got - full)) < 1e-14 * np.max(np.abs(full)) * 100  # ~1e-16 relative
+    ts = f.sun_t_ns  # type: ignore[attr-defined]
+    assert np.array_equal(S.sun_visible(ts), R.sun_visible(ts))
+    np.testing.assert_allclose(S.position_eci(ts), R.position_eci(ts), rtol=1e-15, atol=1e-6)
+    assert S.add_position(int(f.pos_t_ns[-1]), 0.0, 0.0, 0.0) == "duplicate"  # type: ignore[attr-defined]
+    assert S.add_position(int(f.pos_t_ns[-1]) + 1, np.nan, 0.0, 0.0) == "non_finite"  # type: ignore[attr-defined]
+
+
+def test_filter_with_reference_model_waits_for_positions(
+    flight: object, inputs: mekf.FilterInputs
+) -> None:
+    """With a StreamingReference the filter evaluates B_eci/S_eci itself, positions interleaved."""
+    f = flight
+    cfg = mekf.FilterConfig()
+    ref = mekf.run_filter(inputs, cfg)
+    sf = StreamingFilter(cfg, StreamingReference())
+    ev = [(int(t), 0, i) for i, t in enumerate(f.gyro_t_ns)]  # type: ignore[attr-defined]
+    ev += [(int(t), 1, i) for i, t in enumerate(f.mag_t_ns)]  # type: ignore[attr-defined]
+    ev += [(int(t), 2, i) for i, t in enumerate(f.sun_t_ns)]  # type: ignore[attr-defined]
+    ev += [(int(t), 3, i) for i, t in enumerate(f.pos_t_ns)]  # type: ignore[attr-defined]
+    ev.sort()
+    out = []
+    for n, (t, k, i) in enumerate(ev):
+        if k == 0:
+            sf.add_gyro(t, f.gyro[i])  # type: ignore[attr-defined]
+        elif k == 1:
+            sf.add_mag(t, f.mag[i])  # type: ignore[attr-defined]
+        elif k == 2:
+            sf.add_sun(t, f.sun[i])  # type: ignore[attr-defined]
+        else:
+            sf.add_position(t, f.lat_deg[i], f.lon_deg[i], f.alt_m[i])  # type: ignore[attr-defined]
+        if n % 64 == 0:
+            out += sf.advance(sf.latest_t_ns - 1)
+            assert sf.final_until <= sf.reference.covered_until() or sf.final_until == -(2**63)
+    out += sf.finish()
+    res = concat_chunks(out, cfg, sf.attempts)
+    assert res.t_ns.size == ref.t_ns.size and sf.rejections.total() == 0
+    # the reference vectors differ from the whole-track ones by ~1e-16 (spline windows)
+    d_att = np.max(np.abs(res.q_plus - ref.q_plus))
+    sig = np.sqrt(np.diagonal(ref.P_plus, axis1=1, axis2=2))
+    d_cal = np.max(np.abs(res.cal_plus - ref.cal_plus) / np.where(sig[:, 3:] > 0, sig[:, 3:], 1))
+    assert d_att < 1e-12 and d_cal < 1e-10, (d_att, d_cal)
+
+
+def test_rejections_counter() -> None:
+    msgs: list[str] = []
+    r = Rejections(msgs.append, max_logged=2)
+    for k in range(5):
+        r.add("imu", "late", 100 + k)
+    r.add("mag", "non_finite", 7, n=3)
+    assert r.counts == {"imu": {"late": 5}, "mag": {"non_finite": 3}}
+    assert r.total() == 8 and r.total("imu") == 5
+    assert len(msgs) == 3 and "stamp 100 ns" in msgs[0]
+    assert r.first[("imu", "late")] == (100, "")
+
+
+def test_no_start_without_sun(inputs: mekf.FilterInputs) -> None:
+    sf = StreamingFilter(mekf.FilterConfig())
+    for i in range(400):
+        sf.add_gyro(int(inputs.gyro_t_ns[i]), inputs.gyro[i])
+        sf.add_mag(int(inputs.mag_t_ns[i]), inputs.mag[i], inputs.B_eci[i])
+    assert sf.finish() == [] and not sf.started and sf.steps_emitted == 0
+    # before a start only a few samples are kept
+    assert len(sf._g) <= 3 and len(sf._m) <= 2

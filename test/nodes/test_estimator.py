@@ -1,0 +1,273 @@
+"""The estimator node: player -> estimator in one executor == the batch filter; outputs; main()."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+
+from rocket_ads import bag_io, pipeline, record  # noqa: E402
+from rocket_ads.attitude import attitude_matrix  # noqa: E402
+from rocket_ads.estimation import mekf  # noqa: E402
+from rocket_ads.nodes.estimator import EstimatorNode  # noqa: E402
+from rocket_ads.nodes.player import BagPlayer  # noqa: E402
+from rocket_ads.nodes.ros_util import lean_sub_events, replay_qos  # noqa: E402
+from rocket_ads.simulation import load_scenario, simulate  # noqa: E402
+
+pytestmark = pytest.mark.ros
+OVR = {"reinit_check_s": 5.0, "odometry_rate_hz": 20.0, "calibration_rate_hz": 2.0}
+
+
+@pytest.fixture(scope="module")
+def flight_bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, mekf.FilterResult]:
+    f = simulate(load_scenario("imef", {"duration_s": 20, "dss": {"sun_from_s": 3.0}}), seed=2)
+    bag = tmp_path_factory.mktemp("est") / "flight"
+    bag_io.write_flight(f, bag)
+    fl = bag_io.read_flight(bag)
+    ref = mekf.run_filter(mekf.prepare_inputs(fl), mekf.FilterConfig(reinit_check_s=5.0))
+    return bag, ref
+
+
+class Collector(Node):
+    def __init__(self, context: Any) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from nav_msgs.msg import Odometry
+        from std_msgs.msg import String
+
+        super().__init__("collector", context=context, start_parameter_services=False)
+        self.odo: list[Any] = []
+        self.cal: list[Any] = []
+        self.diag: list[Any] = []
+        for typ, topic, lst in (
+            (Odometry, "ads/filtered/odometry", self.odo),
+            (String, "ads/calibration", self.cal),
+            (DiagnosticArray, "diagnostics", self.diag),
+        ):
+            self.create_subscription(
+                typ, topic, lst.append, replay_qos(), event_callbacks=lean_sub_events()
+            )
+
+
+def spin_until(ex: SingleThreadedExecutor, cond: Callable[[], bool], timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while not cond() and time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.02)
+    return cond()
+
+
+def closeness(rec: Any, ref: mekf.FilterResult) -> dict[str, float]:
+    """Attitude difference [rad], calibration and covariance differences in sigmas."""
+    sig = np.sqrt(np.diagonal(ref.P_plus, axis1=1, axis2=2))
+    s = np.where(sig > 0, sig, 1.0)
+    corr = np.abs(rec.P_plus - ref.P_plus) / (s[:, :, None] * s[:, None, :])
+    return {
+        "q": float(np.max(np.abs(rec.q_plus - ref.q_plus))),
+        "cal_sigma": float(np.max(np.abs(rec.cal_plus - ref.cal_plus) / s[:, 3:])),
+        "P_corr": float(np.max(corr)),
+        "w": float(np.max(np.abs(rec.w_hat - ref.w_hat))),
+    }
+
+
+def test_player_to_estimator_equals_batch(
+    ros_context: Any, tmp_path: Path, flight_bag: tuple
+) -> None:
+    bag, ref = flight_bag
+    rec_path = tmp_path / "rec"
+    ex = SingleThreadedExecutor(context=ros_context)
+    col = Collector(ros_context)
+    params = [Parameter("record", value=str(rec_path))] + [
+        Parameter(k, value=v) for k, v in OVR.items()
+    ]
+    est = EstimatorNode(context=ros_context, parameter_overrides=params)
+    with bag_io.open_reader(bag) as r:
+        total = sum(i.count for i in r.topics.values())
+    player = BagPlayer(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("bag", value=str(bag)),
+            Parameter("wait_for_subscribers", value=1),
+            Parameter("batch", value=16),
+        ],
+    )
+    for n in (col, est, player):
+        ex.add_node(n)
+    t0 = time.monotonic()
+    assert spin_until(ex, lambda: player.done and est.received >= total, 60.0), (
+        est.received,
+        total,
+    )
+    summary = est.finish_run()
+    wall = time.monotonic() - t0
+    spin_until(ex, lambda: bool(col.diag) and len(col.cal) >= 2, 2.0)
+    assert player.exit_code == 0 and summary["status"] == "ok" and summary["complete"]
+    assert est.received == total and est.filter.rejections.total() == 0
+    print(f"\nnode pipeline: {total} messages in {wall:.2f} s")
+
+    rec = record.read_record(rec_path)
+    n_odo = len(rec.extra["/ads/filtered/odometry"][0])
+    n_cal = len(rec.extra["/ads/calibration"][0])
+    spin_until(ex, lambda: len(col.odo) >= n_odo and len(col.cal) >= n_cal, 10.0)
+    assert rec.complete and rec.size == ref.t_ns.size
+    assert np.array_equal(rec.t_ns, ref.t_ns) and np.array_equal(rec.gyro_index, ref.gyro_index)
+    d = closeness(rec, ref)
+    print("node vs batch:", d)
+    assert d["q"] < 1e-12 and d["cal_sigma"] < 1e-9 and d["P_corr"] < 1e-9 and d["w"] < 1e-12
+    # pass-through copies of truth and positions
+    with bag_io.open_reader(bag) as r:
+        src = {i.name: i.count for i in r.topics.values()}
+    for t in ("/truth/attitude", "/truth/rate", "/truth/calibration", "/gps/fix"):
+        assert len(rec.extra[t][0]) == src[t], t
+
+    # odometry: ECI-axes attitude covariance, calibrated rate, 20 Hz in stamp time
+    assert col.odo and len(col.odo) == len(rec.extra["/ads/filtered/odometry"][0])
+    k_of = {int(t): k for k, t in enumerate(rec.t_ns)}
+    for m in col.odo[:: max(1, len(col.odo) // 10)]:
+        t = m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+        k = k_of[t]
+        assert m.header.frame_id == "eci" and m.child_frame_id == "body"
+        q = rec.q_plus[k]
+        o = m.pose.pose.orientation
+        assert np.array_equal([o.x, o.y, o.z, o.w], q)
+        A = attitude_matrix(q)
+        cov = np.asarray(m.pose.covariance).reshape(6, 6)
+        np.testing.assert_allclose(
+            cov[3:, 3:], A.T @ rec.P_plus[k][0:3, 0:3] @ A, rtol=1e-12, atol=1e-20
+        )
+        assert cov[0, 0] == -1.0  # position variance unknown
+        w = m.twist.twist.angular
+        assert np.array_equal([w.x, w.y, w.z], rec.w_hat[k])
+    dt = np.diff([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in col.odo])
+    assert np.all(dt >= 50_000_000)
+    # calibration JSON and the typed record copy
+    cal = json.loads(col.cal[-1].data)
+    assert cal["names"][0] == "beta_x" and len(cal["values"]) == 26 and cal["source"] == "filter"
+    k = k_of[cal["stamp"]]
+    assert np.array_equal(cal["values"], rec.cal_plus[k])
+    np.testing.assert_allclose(cal["sigmas"], np.sqrt(np.diagonal(rec.P_plus[k])[3:]))
+    assert len(rec.extra["/ads/calibration"][0]) == len(col.cal)
+    # diagnostics
+    keys = {kv.key: kv.value for kv in col.diag[-1].status[0].values}
+    assert keys["initialised"] == "True" and int(keys["gyro_accepted"]) == src["/imu/data_raw"]
+    assert "nis_tam_mean" in keys and "nis_dss_bounds" in keys
+    for node in (player, est, col):
+        node.destroy_node()
+    ex.shutdown()
+
+
+def test_pipeline_input_bag_is_the_batch_filter(tmp_path: Path, flight_bag: tuple) -> None:
+    bag, ref = flight_bag
+    rec_path = tmp_path / "rec"
+    fracs: list[float] = []
+    s = pipeline.estimate(
+        bag,
+        rec_path,
+        params_file="config/estimator.yaml",
+        use_topics=False,
+        overrides=OVR,
+        progress=fracs.append,
+    )
+    assert s["status"] == "ok" and fracs[-1] == 1.0 and s["steps"] == ref.t_ns.size
+    import yaml
+
+    cfg = mekf.FilterConfig.from_params(yaml.safe_load(Path("config/estimator.yaml").read_text()))
+    ref = mekf.run_filter(
+        mekf.prepare_inputs(bag_io.read_flight(bag)), cfg.with_changes(reinit_check_s=5.0)
+    )
+    rec = record.read_record(rec_path)
+    for name in ("q_plus", "cal_plus", "P_plus", "phi_top", "q_top", "w_hat", "tam_nu", "dss_nu"):
+        assert np.array_equal(getattr(rec, name), getattr(ref, name), equal_nan=True), name
+    assert s["record"]["bytes_per_step"] > record.STEP_BYTES
+    assert len(rec.extra["/truth/attitude"][0]) > 0
+
+
+def test_pipeline_through_topics(tmp_path: Path, flight_bag: tuple) -> None:
+    bag, ref = flight_bag
+    s = pipeline.estimate(bag, tmp_path / "rec", overrides=OVR, progress=lambda f: None)
+    assert s["status"] == "ok" and s["received"]["gyro"] == s["accepted"]["gyro"]
+    rec = record.read_record(tmp_path / "rec")
+    d = closeness(rec, ref)
+    assert d["q"] < 1e-12 and d["cal_sigma"] < 1e-9, d
+    assert len(rec.extra["/truth/rate"][0]) > 0  # copied from the bag (passthrough off)
+
+
+def test_pipeline_errors_name_the_problem(tmp_path: Path, flight_bag: tuple) -> None:
+    bag, _ = flight_bag
+    f = bag_io.read_flight(bag)
+    no_sun = tmp_path / "nosun"
+    f.sun = np.full_like(f.sun, np.nan)
+    bag_io.write_flight(f, no_sun)
+    with pytest.raises(pipeline.PipelineError, match="no usable start"):
+        pipeline.estimate(
+            no_sun, tmp_path / "rec1", use_topics=False, overrides=OVR, progress=lambda x: None
+        )
+    meta = record.read_record  # the record exists, closed, with an 'end' meta
+    with bag_io.open_reader(tmp_path / "rec1") as r:
+        metas = [
+            json.loads(r.deserialize(raw, "std_msgs/msg/String").data)["kind"]
+            for _, _, raw in r.raw_messages(["/ads/record/meta"])
+        ]
+    assert metas == ["open", "end"] and meta is not None
+    with pytest.raises(bag_io.BagError, match="sun_sensor/centroid"):
+        pipeline.estimate(
+            bag, tmp_path / "rec2", overrides={"sun_topic": "nope/sun"}, progress=lambda x: None
+        )
+    with pytest.raises(pipeline.PipelineError, match="params file"):
+        pipeline.load_params(tmp_path / "missing.yaml")
+    from rocket_ads.nodes.estimator import EstimatorError
+
+    with pytest.raises(EstimatorError, match="calibration_rate_hz"):
+        pipeline.estimate(
+            bag,
+            tmp_path / "rec3",
+            use_topics=False,
+            overrides={"calibration_rate_hz": 0.5},
+            progress=lambda x: None,
+        )
+
+
+def test_main_sigint_closes_the_record(tmp_path: Path, subprocess_env: dict[str, str]) -> None:
+    rec = tmp_path / "rec"
+    code = (
+        "import sys; from rocket_ads.nodes.estimator import main; "
+        f"sys.exit(main(['estimator', '--ros-args', '-p', 'record:={rec}']))"
+    )
+    p = subprocess.Popen(
+        [sys.executable, "-c", code],
+        env=subprocess_env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        end = time.monotonic() + 30
+        while not rec.exists() and time.monotonic() < end and p.poll() is None:
+            time.sleep(0.1)
+        time.sleep(0.5)
+        os.kill(p.pid, signal.SIGINT)
+        out, err = p.communicate(timeout=20)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130, err.decode()
+    assert b"Traceback" not in err
+    with bag_io.open_reader(rec) as r:
+        metas = [
+            json.loads(r.deserialize(raw, "std_msgs/msg/String").data)
+            for _, _, raw in r.raw_messages(["/ads/record/meta"])
+        ]
+    assert metas[-1]["kind"] == "end" and metas[-1]["status"] == "interrupted"
+    assert metas[-1]["complete"] is False

@@ -1,0 +1,68 @@
+"""The ``rocket-ads`` command: clear errors without tracebacks, and the simulate command."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from rocket_ads import bag_io, cli
+
+
+def _run(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    return subprocess.run(
+        [sys.executable, "-m", "rocket_ads.cli", *args],
+        cwd=cwd, env=env, capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+
+
+def test_simulate_writes_a_readable_bag(tmp_path: Path) -> None:
+    out = tmp_path / "flight"
+    rc = cli.main(["simulate", "caper", "--out", str(out), "--seed", "2", "--set", "duration_s=5"])
+    assert rc == 0
+    flight = bag_io.read_flight(out)
+    assert flight.meta.get("seed") == 2
+    assert len(flight.gyro_t_ns) == 5 * 20 + 1 or len(flight.gyro_t_ns) == 5 * 20
+    assert flight.truth is not None
+
+
+def test_unknown_scenario_key_is_a_clear_error(tmp_path: Path) -> None:
+    res = _run("simulate", "imef", "--out", str(tmp_path / "x"), "--set", "bogus=1", cwd=tmp_path)
+    assert res.returncode == 2
+    assert "bogus" in res.stderr
+    assert "Traceback" not in res.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_missing_bag_is_a_clear_error(tmp_path: Path) -> None:
+    res = _run("process", str(tmp_path / "nope"), "--out", str(tmp_path / "out"), cwd=tmp_path)
+    assert res.returncode != 0
+    assert "nope" in res.stderr
+    assert "Traceback" not in res.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_bag_without_required_topic_names_it(tmp_path: Path) -> None:
+    from rocket_ads.simulation import load_scenario, simulate
+
+    flight = simulate(load_scenario("caper", {"duration_s": 5}), seed=1)
+    bag = tmp_path / "nosun"
+    bag_io.write_flight(flight, bag, topics=bag_io.TopicNames(sun="other/centroid"))
+    res = _run("process", str(bag), "--out", str(tmp_path / "out"), cwd=tmp_path)
+    assert res.returncode != 0
+    assert "sun_sensor/centroid" in res.stderr
+    assert "Traceback" not in res.stderr
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["process", "--help"], ["demo", "--help"]])
+def test_help(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        cli.main(argv)
+    assert exc.value.code == 0
+    assert "usage" in capsys.readouterr().out

@@ -1,0 +1,265 @@
+"""State record: CDR codec vs rosbags, round trip vs the batch FilterResult, interrupted runs."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from rocket_ads import bag_io, record
+from rocket_ads.estimation import mekf
+from rocket_ads.estimation.discretization import discretize
+from rocket_ads.estimation.streaming import StreamingFilter
+from rocket_ads.simulation import load_scenario, simulate
+
+CFG = mekf.FilterConfig(reinit_check_s=5.0)
+FIELDS = [
+    "t_ns",
+    "is_gyro",
+    "gyro_index",
+    "q_minus",
+    "cal_minus",
+    "q_plus",
+    "cal_plus",
+    "dx_plus",
+    "P_plus",
+    "phi_top",
+    "q_top",
+    "q_diag",
+    "w_hat",
+    "step_nis",
+    "step_dof",
+    "tam_t_ns",
+    "tam_step",
+    "tam_nu",
+    "tam_S",
+    "tam_nis",
+    "tam_used",
+    "dss_t_ns",
+    "dss_step",
+    "dss_nu",
+    "dss_S",
+    "dss_nis",
+    "dss_used",
+]
+
+
+@pytest.fixture(scope="module")
+def run() -> tuple[mekf.FilterInputs, mekf.FilterResult]:
+    f = simulate(load_scenario("imef", {"duration_s": 20, "dss": {"sun_from_s": 3.0}}), seed=2)
+    inp = mekf.prepare_inputs(f)
+    return inp, mekf.run_filter(inp, CFG)
+
+
+def write_record(
+    path: Path,
+    inp: mekf.FilterInputs,
+    *,
+    storage: str = "mcap",
+    snapshot_at: float | None = None,
+    snapshot: Path | None = None,
+    fail_at: float | None = None,
+) -> record.RecordWriter:
+    """Stream the flight through the filter into a record (optionally copy it mid-run, as a
+    killed process leaves it, or raise mid-run)."""
+    ev = sorted(
+        [(int(t), 0, i) for i, t in enumerate(inp.gyro_t_ns)]
+        + [(int(t), 1, i) for i, t in enumerate(inp.mag_t_ns)]
+        + [(int(t), 2, i) for i, t in enumerate(inp.sun_t_ns)]
+    )
+    w = record.RecordWriter(path, storage=storage, flush_steps=100)
+    with w:
+        w.write_meta(int(inp.gyro_t_ns[0]), {"kind": "open", "config": record.config_to_dict(CFG)})
+        sf = StreamingFilter(CFG, on_steps=w.write_chunk)
+        for n, (_, k, i) in enumerate(ev):
+            if k == 0:
+                sf.add_gyro(int(inp.gyro_t_ns[i]), inp.gyro[i])
+            elif k == 1:
+                sf.add_mag(int(inp.mag_t_ns[i]), inp.mag[i], inp.B_eci[i])
+            else:
+                sf.add_sun(int(inp.sun_t_ns[i]), inp.sun[i], inp.S_eci[i], bool(inp.sun_ok[i]))
+            if n % 50 == 0:
+                sf.advance(sf.latest_t_ns - 20_000_000)
+            if snapshot_at is not None and snapshot is not None and n == int(snapshot_at * len(ev)):
+                shutil.copytree(path, snapshot)
+            if fail_at is not None and n == int(fail_at * len(ev)):
+                raise RuntimeError("simulated failure")
+        sf.finish()
+        w.write_meta(
+            int(sf.latest_t_ns),
+            {"kind": "end", "complete": True, "config": record.config_to_dict(CFG), **sf.summary()},
+        )
+    return w
+
+
+def compare_prefix(rec: Any, ref: mekf.FilterResult, n: int, full: bool) -> None:
+    for name in FIELDS:
+        a, b = getattr(rec, name), getattr(ref, name)
+        if name.startswith(("tam_", "dss_")):
+            m = int(np.count_nonzero(getattr(ref, name[:4] + "step") < n))
+            a, b = a[:m], b[:m]
+        else:
+            b = b[:n]
+        if not full and name in ("phi_top", "q_top", "q_diag"):
+            a, b = a[:-1], b[:-1]  # the last step of a cut record has no successor
+        assert a.shape == b.shape, name
+        assert np.array_equal(a, b, equal_nan=True), name
+
+
+def test_step_codec_matches_rosbags() -> None:
+    rng = np.random.default_rng(0)
+    n = 5
+    P = rng.normal(size=(n, 29, 29))
+    P = P + np.swapaxes(P, 1, 2)
+    fl = {
+        k: rng.normal(size=(n, w))
+        for k, w in (
+            ("q_minus", 4),
+            ("cal_minus", 26),
+            ("q_plus", 4),
+            ("cal_plus", 26),
+            ("dx_plus", 29),
+            ("w_hat", 3),
+            ("gyro", 3),
+        )
+    }
+    fl["P_plus"] = P
+    fl["step_nis"] = np.array([1.5, np.nan, 0.0, 2.0, 1e300])
+    t = np.array([1_120_996_800_000_000_001 + 5_000_000 * k for k in range(n)], dtype=np.int64)
+    isg = np.array([True, False, True, True, False])
+    gi = np.array([7, 7, 8, 9, 9])
+    dof = np.array([4, 0, 3, 1, 3])
+    raws = record.encode_steps(11, t, isg, gi, fl, dof)
+    ts = bag_io.typestore()
+    for k in range(n):
+        msg = ts.deserialize_cdr(raws[k].tobytes(), record.STEP_MSGTYPE)
+        assert msg.step == 11 + k and bool(msg.is_gyro) == isg[k] and msg.gyro_index == gi[k]
+        assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == t[k]
+        assert msg.header.frame_id == "body" and msg.dof == dof[k]
+        iu = np.triu_indices(29)
+        assert np.array_equal(msg.p_plus, P[k][iu])
+        assert np.array_equal(msg.q_plus, fl["q_plus"][k])
+        # byte-identical to the rosbags serializer
+        assert bytes(ts.serialize_cdr(msg, record.STEP_MSGTYPE)) == raws[k].tobytes()
+    dec = record.decode_steps([r.tobytes() for r in raws])
+    assert np.array_equal(dec["P_plus"], P) and np.array_equal(dec["t_ns"], t)
+    assert np.array_equal(dec["step_nis"], fl["step_nis"], equal_nan=True)
+    slow = record._decode_steps_slow([r.tobytes() for r in raws], ts)
+    for k, v in dec.items():
+        assert np.array_equal(v, slow[k], equal_nan=True), k
+
+
+def test_round_trip_equals_filter_result(tmp_path: Path, run: tuple) -> None:
+    inp, ref = run
+    path = tmp_path / "rec"
+    w = write_record(path, inp)
+    rec = record.read_record(path)
+    assert rec.complete and not rec.recovered and rec.size == ref.t_ns.size
+    compare_prefix(rec, ref, ref.t_ns.size, full=True)
+    # Phi/Q rebuilt with the filter's kernel: bit-identical; the numpy twin agrees closely
+    assert np.array_equal(rec.phi_top, ref.phi_top) and np.array_equal(rec.q_top, ref.q_top)
+    dt = np.diff(rec.t_ns) * 1e-9
+    pt, qt, qd = discretize(rec.w_hat[:-1], rec.gyro[:-1], dt, rec.qc)
+    np.testing.assert_allclose(pt, ref.phi_top[:-1], rtol=1e-12, atol=1e-16)
+    np.testing.assert_allclose(qd, ref.q_diag[:-1], rtol=1e-14, atol=0)
+    assert np.array_equal(rec.qc, ref.qc) and np.array_equal(rec.active, ref.active)
+    assert rec.config.reinit_check_s == CFG.reinit_check_s
+    assert [m["kind"] for m in rec.metas] == ["open", "end"]
+    # size: ~4.3 kB FilterStep + innovations + MCAP overhead per step
+    size = sum(p.stat().st_size for p in path.iterdir())
+    per_step = size / rec.size
+    print(f"\nrecord: {rec.size} steps, {size} bytes, {per_step:.0f} B/step")
+    assert record.STEP_BYTES == 4285 and 4285 < per_step < 5200
+    assert w.counts["/ads/record/step"] == rec.size
+
+
+def test_record_decodes_with_a_fresh_anyreader(tmp_path: Path, run: tuple) -> None:
+    """The custom definitions are embedded: rosbags' AnyReader decodes them unaided."""
+    from rosbags.highlevel import AnyReader
+
+    inp, ref = run
+    path = tmp_path / "rec"
+    write_record(path, inp)
+    with AnyReader([path]) as r:
+        conns = [c for c in r.connections if c.topic == record.TOPIC_STEP]
+        assert conns and conns[0].msgtype == record.STEP_MSGTYPE
+        for k, (c, t, raw) in enumerate(r.messages(connections=conns)):
+            msg = r.deserialize(raw, c.msgtype)
+            assert msg.step == k and t == ref.t_ns[k]
+            assert np.array_equal(msg.q_plus, ref.q_plus[k])
+            if k == 10:
+                break
+        inn = [c for c in r.connections if c.topic == record.TOPIC_INNOVATION]
+        c, t, raw = next(r.messages(connections=inn))
+        msg = r.deserialize(raw, c.msgtype)
+        assert msg.sensor in (0, 1) and len(msg.nu) in (1, 3)
+
+
+def test_exception_mid_run_leaves_a_readable_record(tmp_path: Path, run: tuple) -> None:
+    inp, ref = run
+    path = tmp_path / "rec"
+    with pytest.raises(RuntimeError, match="simulated"):
+        write_record(path, inp, fail_at=0.8)
+    rec = record.read_record(path)
+    assert not rec.complete and not rec.recovered
+    assert 0 < rec.size < ref.t_ns.size
+    compare_prefix(rec, ref, rec.size, full=False)
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_killed_writer_is_recovered(tmp_path: Path, run: tuple, storage: str) -> None:
+    """A copy taken mid-run is what SIGKILL leaves: no metadata.yaml, no MCAP summary."""
+    inp, ref = run
+    path, snap = tmp_path / "rec", tmp_path / "killed"
+    write_record(path, inp, storage=storage, snapshot_at=0.85, snapshot=snap)
+    assert not (snap / "metadata.yaml").exists()
+    with pytest.raises(bag_io.BagError):
+        record.read_record(snap, auto_recover=False)
+    rec = record.read_record(snap)
+    assert rec.recovered and not rec.complete and rec.size > 0
+    compare_prefix(rec, ref, rec.size, full=False)
+    full = record.read_record(path)
+    assert full.size == ref.t_ns.size
+    # flushed every 100 steps: at most that many of the steps computed so far are lost
+    print(f"\n{storage}: recovered {rec.size} steps")
+
+
+def test_hard_truncation_inside_a_chunk(tmp_path: Path, run: tuple) -> None:
+    """Cut the MCAP file at an arbitrary byte: everything up to the last complete step."""
+    inp, ref = run
+    path, snap = tmp_path / "rec", tmp_path / "killed"
+    write_record(path, inp, snapshot_at=0.9, snapshot=snap)
+    f = next(snap.glob("*.mcap"))
+    data = f.read_bytes()
+    for cut in (len(data) - 1, len(data) - 3000, int(len(data) * 0.7) + 17):
+        work = tmp_path / f"cut{cut}"
+        shutil.copytree(snap, work)
+        g = next(work.glob("*.mcap"))
+        g.write_bytes(data[:cut])
+        rec = record.read_record(work)
+        assert rec.recovered and rec.size > 0
+        compare_prefix(rec, ref, rec.size, full=False)
+    # a cut inside the last chunk keeps more than the chunks before it
+    counts = record.recover(tmp_path / f"cut{len(data) - 1}")
+    assert counts["/ads/record/step"] >= rec.size
+
+
+def test_config_dict_round_trip() -> None:
+    cfg = mekf.FilterConfig.six_state(s_tam=250.0, gyro_regressor="previous")
+    d = record.config_to_dict(cfg)
+    back = record.config_from_dict(d)
+    assert np.array_equal(back.active, cfg.active) and back.s_tam == 250.0
+    assert np.array_equal(back.qc(), cfg.qc()) and d["qc"] == cfg.qc().tolist()
+    assert back.gyro_regressor == "previous" and np.array_equal(back.T0, cfg.T0)
+
+
+def test_recover_rejects_garbage(tmp_path: Path) -> None:
+    (tmp_path / "x").mkdir()
+    with pytest.raises(bag_io.BagError):
+        record.recover(tmp_path / "x")
+    (tmp_path / "x" / "x.mcap").write_bytes(b"not an mcap")
+    with pytest.raises(bag_io.BagError):
+        record.recover(tmp_path / "x")
