@@ -260,7 +260,36 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--bag", default=str(_default_bag()), help="flight bag (default: bags/imef)")
     d.add_argument("--out", default="out/demo", help="output folder")
     d.set_defaults(func=cmd_demo)
+
+    rp = sub.add_parser("report", help="accuracy report against the paper (REPORT.md + figures)")
+    rp.add_argument("--out", required=True, help="output folder for REPORT.md and the figures")
+    rp.add_argument("--quick", action="store_true", help="fewer seeds and runs (for CI)")
+    rp.add_argument("--seeds", type=int, nargs="+", default=None, help="seeds per scenario")
+    rp.add_argument("--mc-runs", type=int, default=None, help="Monte Carlo runs per scenario")
+    rp.add_argument("--workers", type=int, default=None, help="worker processes (default: cores)")
+    rp.add_argument("--scheduler", default=None, help="Dask scheduler address (optional)")
+    rp.add_argument("--update-readme", action="store_true", help="copy the table into README.md")
+    rp.set_defaults(func=cmd_report)
+
+    im = sub.add_parser("import", help="telemetry CSV -> flight bag (INTERFACES.md topics)")
+    im.add_argument("telemetry", help="telemetry export (CSV)")
+    im.add_argument("--map", required=True, help="column map YAML (see config/telemetry_map.yaml)")
+    im.add_argument("--out", required=True, help="output bag folder (written atomically)")
+    im.add_argument("--storage", choices=["mcap", "sqlite3"], default="mcap")
+    im.set_defaults(func=cmd_import)
     return p
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from rocket_ads.analysis import report
+
+    return int(report.run_report_command(args))
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    from rocket_ads import telemetry
+
+    return int(telemetry.run_import_command(args))
 
 
 def _default_bag() -> Path:
