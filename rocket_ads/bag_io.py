@@ -14,7 +14,9 @@ Three layers:
   (dependencies included), so a written bag -- custom record types too -- is decodable by a tool
   that has never seen this package (``AnyReader``, ``ros2 bag``, Foxglove).
 * **Flights** -- :func:`write_flight` / :func:`read_flight` convert a
-  :class:`~rocket_ads.flight.FlightData` to and from the INTERFACES.md topics.
+  :class:`~rocket_ads.flight.FlightData` to and from the INTERFACES.md topics;
+  :func:`encode_flight` is the one flight-to-CDR serialisation (the bag writer and the simulator
+  node both publish its bytes).
 
 Per-message decoders (:func:`stamp_ns`, :func:`imu_to_array`, :func:`mag_to_array`, ...) only
 use attribute access, so they work on rosbags message objects and on rclpy messages alike (the
@@ -42,12 +44,12 @@ import math
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Collection, Iterator, Mapping
+from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -72,6 +74,9 @@ __all__ = [
     "read_topic_arrays",
     "read_flight",
     "write_flight",
+    "encode_flight",
+    "merge_order",
+    "FlightStream",
     "stamp_ns",
     "split_stamp",
     "imu_to_array",
@@ -882,49 +887,61 @@ def _fast_encode(t_ns: I64, block: F64, frame: str) -> list[bytes]:
     return [flat[i * size : (i + 1) * size] for i in range(n)]
 
 
-def write_flight(
+class FlightStream(NamedTuple):
+    """One topic of an encoded flight (see :func:`encode_flight`).
+
+    Attributes:
+        topic: topic name as configured (no leading slash is added).
+        msgtype: ROS type name, ``pkg/msg/Name``.
+        t_ns: header stamps = sample times, int64 ns UTC, shape ``(n,)``.
+        raws: the ``n`` CDR-serialised messages (little-endian CDR, as stored in a bag and as
+            ``Publisher.publish(bytes)`` takes them).
+    """
+
+    topic: str
+    msgtype: str
+    t_ns: I64
+    raws: list[bytes]
+
+
+def encode_flight(
     flight: FlightData,
-    path: str | os.PathLike[str],
-    storage: str = "mcap",
-    compress: bool = False,
     *,
     topics: TopicNames | None = None,
     imu_frame: str = "imu",
     mag_frame: str = "tam",
     sun_frame: str = "sun_sensor",
     gps_frame: str = "gps",
-    overwrite: bool = False,
+    truth: bool = True,
     **topic_names: str,
-) -> Path:
-    """Write a flight as a bag with the INTERFACES.md input (and truth) topics.
+) -> list[FlightStream]:
+    """Serialise a flight into the INTERFACES.md topics: the one flight-to-CDR conversion.
 
-    Each sample is one message whose ``header.stamp`` and bag log time are its UTC stamp;
-    messages are written in stamp order across topics (ties: topic order below, then sample
-    order).  ``imu/data_raw`` carries ``orientation = (0, 0, 0, 1)`` with
+    :func:`write_flight` stores these streams in a bag and the simulator node publishes them;
+    both therefore carry identical bytes.  One message per sample, ``header.stamp`` = its UTC
+    stamp.  ``imu/data_raw`` carries ``orientation = (0, 0, 0, 1)`` with
     ``orientation_covariance[0] = -1`` (no orientation), ``linear_acceleration_covariance[0] =
     -1`` (no accelerometer) and a zero ``angular_velocity_covariance`` (unknown); ``imu/mag``
     carries ``B_nT / 1e9`` tesla with zero covariance; ``sun_sensor/centroid`` the centroid in
-    ``point.x``; ``gps/fix`` status FIX/GPS, covariance type UNKNOWN.  With ``flight.truth``,
-    ``truth/attitude`` (frame ``eci``) and ``truth/rate`` (frame ``body``) follow at the truth
-    stamps and ``truth/calibration`` once at the first truth stamp.  ``flight.meta`` goes to the
-    bag's ``custom_data`` (key ``rocket_ads.meta``, JSON).  Topics are stored with a leading
-    slash (as ``ros2 bag record`` stores them).
+    ``point.x``; ``gps/fix`` status FIX/GPS, covariance type UNKNOWN.  With ``flight.truth`` (and
+    ``truth=True``), ``truth/attitude`` (frame ``eci``) and ``truth/rate`` (frame ``body``) at
+    the truth stamps and ``truth/calibration`` (JSON ``names``/``values``/``units``) once at the
+    first truth stamp.
 
     Args:
-        flight: the flight to write.
-        path: the bag folder to create (atomically, see :class:`BagWriter`).
-        storage: ``"mcap"`` or ``"sqlite3"``.
-        compress: zstd compression.
+        flight: the flight.
         topics: topic names; alternatively keyword overrides such as ``imu="my/imu"``
             (field names of :class:`TopicNames`).
         imu_frame, mag_frame, sun_frame, gps_frame: ``header.frame_id`` values.
-        overwrite: replace an existing bag.
+        truth: include the truth topics (when the flight has a truth).
 
     Returns:
-        The bag path.
+        Streams in the order imu, mag, sun, gps[, truth attitude, rate, calibration]; every
+        stream is present (possibly empty).  :func:`merge_order` interleaves them by stamp.
 
     Raises:
-        BagError: the bag cannot be written (nothing is left at ``path`` then).
+        BagError: non-integer stamps, a stamp outside the int32-seconds range, or a stream
+            whose stamp and value counts differ.
     """
     names = _topic_names(topics, topic_names)
     store = typestore()
@@ -933,7 +950,7 @@ def write_flight(
     def ints(name: str, a: object) -> I64:
         arr = np.asarray(a)
         if arr.dtype.kind not in "iu":
-            raise BagError(f"bag {path}: {name} must be integer nanoseconds, got {arr.dtype}")
+            raise BagError(f"{name} must be integer nanoseconds, got {arr.dtype}")
         return arr.astype(np.int64)
 
     def f64(a: object, width: int) -> F64:
@@ -978,51 +995,111 @@ def write_flight(
         )
         gps_raw.append(bytes(store.serialize_cdr(msg, MSGTYPES["gps"])))
 
+    streams = [
+        FlightStream(names.imu, MSGTYPES["imu"], g_t, _fast_encode(g_t, imu_block, imu_frame)),
+        FlightStream(names.mag, MSGTYPES["mag"], m_t, _fast_encode(m_t, mag_block, mag_frame)),
+        FlightStream(names.sun, MSGTYPES["sun"], s_t, _fast_encode(s_t, sun_block, sun_frame)),
+        FlightStream(names.gps, MSGTYPES["gps"], p_t, gps_raw),
+    ]
+    tr = flight.truth
+    if tr is not None and truth:
+        tt = ints("truth.t_ns", tr.t_ns)
+        cal_text = json.dumps(
+            {
+                "names": list(CAL_NAMES),
+                "values": [float(v) for v in np.asarray(tr.calibration, np.float64)],
+                "units": list(CAL_UNITS),
+            }
+        )
+        cal_raw = bytes(
+            store.serialize_cdr(T["std_msgs/msg/String"](data=cal_text), MSGTYPES["string"])
+        )
+        streams += [
+            FlightStream(names.truth_attitude, MSGTYPES["quaternion"], tt,
+                         _fast_encode(tt, f64(tr.q, 4), "eci")),
+            FlightStream(names.truth_rate, MSGTYPES["vector3"], tt,
+                         _fast_encode(tt, f64(tr.w, 3), "body")),
+            FlightStream(names.truth_calibration, MSGTYPES["string"], tt[:1],
+                         [cal_raw] * len(tt[:1])),
+        ]  # fmt: skip
+    for st in streams:
+        if len(st.t_ns) != len(st.raws):
+            raise BagError(f"topic {st.topic!r}: {len(st.t_ns)} stamps for {len(st.raws)} values")
+    return streams
+
+
+def merge_order(streams: Sequence[FlightStream]) -> tuple[I64, I64, I64]:
+    """The stamp-ordered interleaving of several streams (stable, ties by stream order).
+
+    Returns:
+        ``(which, index, t_ns)``, each ``(sum n,)``: message ``j`` of the merged sequence is
+        ``streams[which[j]].raws[index[j]]`` at stamp ``t_ns[j]``; ordered by stamp, then
+        stream position, then sample order.
+    """
+    if not streams:
+        empty = np.empty(0, dtype=np.int64)
+        return empty, empty.copy(), empty.copy()
+    stamps = np.concatenate([np.asarray(s.t_ns, dtype=np.int64) for s in streams])
+    which = np.concatenate([np.full(len(s.t_ns), k, dtype=np.int64) for k, s in enumerate(streams)])
+    index = np.concatenate([np.arange(len(s.t_ns), dtype=np.int64) for s in streams])
+    order = np.lexsort((index, which, stamps))
+    return which[order], index[order], stamps[order]
+
+
+def write_flight(
+    flight: FlightData,
+    path: str | os.PathLike[str],
+    storage: str = "mcap",
+    compress: bool = False,
+    *,
+    topics: TopicNames | None = None,
+    imu_frame: str = "imu",
+    mag_frame: str = "tam",
+    sun_frame: str = "sun_sensor",
+    gps_frame: str = "gps",
+    overwrite: bool = False,
+    **topic_names: str,
+) -> Path:
+    """Write a flight as a bag with the INTERFACES.md input (and truth) topics.
+
+    The messages are those of :func:`encode_flight` (see there for their content); each one's
+    bag log time is its header stamp, and they are written in stamp order across topics
+    (:func:`merge_order`: ties by topic order imu, mag, sun, gps, truth, then sample order).
+    ``flight.meta`` goes to the bag's ``custom_data`` (key ``rocket_ads.meta``, JSON).  Topics
+    are stored with a leading slash (as ``ros2 bag record`` stores them).
+
+    Args:
+        flight: the flight to write.
+        path: the bag folder to create (atomically, see :class:`BagWriter`).
+        storage: ``"mcap"`` or ``"sqlite3"``.
+        compress: zstd compression.
+        topics: topic names; alternatively keyword overrides such as ``imu="my/imu"``
+            (field names of :class:`TopicNames`).
+        imu_frame, mag_frame, sun_frame, gps_frame: ``header.frame_id`` values.
+        overwrite: replace an existing bag.
+
+    Returns:
+        The bag path.
+
+    Raises:
+        BagError: the bag cannot be written (nothing is left at ``path`` then).
+    """
     try:
-        streams: list[tuple[str, str, I64, list[bytes]]] = [
-            (names.imu, MSGTYPES["imu"], g_t, _fast_encode(g_t, imu_block, imu_frame)),
-            (names.mag, MSGTYPES["mag"], m_t, _fast_encode(m_t, mag_block, mag_frame)),
-            (names.sun, MSGTYPES["sun"], s_t, _fast_encode(s_t, sun_block, sun_frame)),
-            (names.gps, MSGTYPES["gps"], p_t, gps_raw),
-        ]
-        truth = flight.truth
-        if truth is not None:
-            tt = ints("truth.t_ns", truth.t_ns)
-            cal_text = json.dumps(
-                {
-                    "names": list(CAL_NAMES),
-                    "values": [float(v) for v in np.asarray(truth.calibration, np.float64)],
-                    "units": list(CAL_UNITS),
-                }
-            )
-            cal_raw = bytes(
-                store.serialize_cdr(T["std_msgs/msg/String"](data=cal_text), MSGTYPES["string"])
-            )
-            streams += [
-                (names.truth_attitude, MSGTYPES["quaternion"], tt,
-                 _fast_encode(tt, f64(truth.q, 4), "eci")),
-                (names.truth_rate, MSGTYPES["vector3"], tt,
-                 _fast_encode(tt, f64(truth.w, 3), "body")),
-                (names.truth_calibration, MSGTYPES["string"], tt[:1], [cal_raw] * len(tt[:1])),
-            ]  # fmt: skip
+        streams = encode_flight(
+            flight, topics=_topic_names(topics, topic_names), imu_frame=imu_frame,
+            mag_frame=mag_frame, sun_frame=sun_frame, gps_frame=gps_frame,
+        )  # fmt: skip
     except BagError as exc:
         raise BagError(f"bag {path}: {exc}") from exc
-    for topic, _, t, raws in streams:
-        if len(t) != len(raws):
-            raise BagError(f"bag {path}: topic {topic!r}: {len(t)} stamps for {len(raws)} values")
-
-    stamps = np.concatenate([s[2] for s in streams])
-    which = np.concatenate([np.full(len(s[2]), k, dtype=np.int64) for k, s in enumerate(streams)])
-    index = np.concatenate([np.arange(len(s[2]), dtype=np.int64) for s in streams])
-    order = np.lexsort((index, which, stamps))
+    which, index, stamps = merge_order(streams)
 
     with BagWriter(path, storage=storage, compress=compress, overwrite=overwrite) as w:
         for topic, msgtype, _, _ in streams:
             w.add_topic(_abs(topic), msgtype)
         w.set_metadata(_META_KEY, json.dumps(dict(flight.meta), default=_json_default))
-        tops = [_abs(s[0]) for s in streams]
-        raws_by = [s[3] for s in streams]
-        for k, i, t in zip(which[order].tolist(), index[order].tolist(), stamps[order].tolist()):
+        tops = [_abs(s.topic) for s in streams]
+        raws_by = [s.raws for s in streams]
+        for k, i, t in zip(which.tolist(), index.tolist(), stamps.tolist()):
             w.write_raw(tops[k], t, raws_by[k][i])
     return Path(path)
 

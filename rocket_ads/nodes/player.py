@@ -1,10 +1,15 @@
 """``player``: replay any rosbag2 (MCAP or SQLite3) onto its topics, losslessly.
 
+The publishing engine is :class:`ReplayNode`: it publishes any time-ordered
+:class:`MessageSource` -- a bag (:class:`BagSource`, used by :class:`BagPlayer`) or in-memory
+streams merged by stamp (:class:`StreamSource`, used by the simulator node) -- with the pacing
+and flow control below.
+
 Parameters (all declared with descriptors):
 
 ========================  ==========  ========================================================
 ``bag``                   string      bag folder or storage file (required)
-``rate``                  double      real-time factor; ``0`` = as fast as possible (default 0)
+``rate``                  number      real-time factor; ``0`` = as fast as possible (default 0)
 ``topics``                string[]    topics to play (leading ``/`` optional); empty = all
 ``publish_clock``         bool        publish ``/clock`` (rosgraph_msgs/Clock) from log times
 ``wait_for_subscribers``  int|bool    before playing, wait until every topic of
@@ -18,11 +23,12 @@ Parameters (all declared with descriptors):
                                       the player gives up with an error (default 30)
 ========================  ==========  ========================================================
 
-Messages are published as the bag's raw CDR bytes (``Publisher.publish(bytes)``), in log-time
-order; the message classes are imported from their ROS packages (``sensor_msgs.msg`` ...);
-topics whose type is not importable are skipped with a warning.  At the end the player logs
-the count per topic, checks them against the bag index, sets :attr:`BagPlayer.done` and
-completes :attr:`BagPlayer.done_future` (``exit_code`` 0, or 1 on a bag or delivery error).
+Messages are published as the source's raw CDR bytes (``Publisher.publish(bytes)``), in time
+order (a bag's log time); the message classes are imported from their ROS packages
+(``sensor_msgs.msg`` ...); topics whose type is not importable are skipped with a warning.  At
+the end the node logs the count per topic, checks them against the source's index (the bag
+index), sets :attr:`ReplayNode.done` and completes :attr:`ReplayNode.done_future`
+(``exit_code`` 0, or 1 on a source or delivery error).
 
 Flow control -- what was measured (rmw_fastrtps_cpp of these wheels, rclpy 7.1, one process,
 one SingleThreadedExecutor, 2 shared cores):
@@ -66,15 +72,23 @@ from __future__ import annotations
 
 import importlib
 import time
-from collections.abc import Iterator, Sequence
-from typing import Any
+from collections.abc import Collection, Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
 
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
 
-from rocket_ads.bag_io import BagError, BagReader, TopicInfo, normalize_topic
+from rocket_ads.bag_io import (
+    BagError,
+    BagReader,
+    FlightStream,
+    TopicInfo,
+    merge_order,
+    normalize_topic,
+)
 from rocket_ads.nodes.ros_util import (
     clock_qos,
     declare,
@@ -84,9 +98,22 @@ from rocket_ads.nodes.ros_util import (
     to_ros_time,
 )
 
-__all__ = ["BagPlayer", "message_class", "main"]
+__all__ = [
+    "BagPlayer",
+    "BagSource",
+    "MessageSource",
+    "ReplayNode",
+    "ReplaySettings",
+    "StreamSource",
+    "declare_replay_parameters",
+    "message_class",
+    "main",
+]
 
 _ZERO = Duration(seconds=0)
+
+#: One message of a source: ``(topic info, time [ns], serialized CDR bytes)``.
+Message = tuple[TopicInfo, int, bytes]
 
 
 def message_class(msgtype: str) -> Any:
@@ -108,83 +135,263 @@ def message_class(msgtype: str) -> Any:
         raise ImportError(f"{pkg}.{kind} has no message {name}") from None
 
 
-class BagPlayer(Node):
-    """Replays a bag; see the module docstring for parameters and flow control.
+# --------------------------------------------------------------------------------------------
+# Message sources
+# --------------------------------------------------------------------------------------------
 
-    Args:
-        node_name: node name (default ``player``).
-        **kwargs: passed to ``rclpy.node.Node`` (``context``, ``parameter_overrides``, ...).
+
+class MessageSource(Protocol):
+    """A time-ordered source of serialized messages that :class:`ReplayNode` publishes.
 
     Attributes:
-        done: ``True`` once playback has finished (or failed).
-        done_future: completed with :attr:`exit_code` at the same moment.
-        exit_code: 0 on success, 1 on a bag or delivery error.
-        counts: messages published per topic (as stored in the bag).
+        description: what is played, for log and error lines (``bag PATH``, ``simulated
+            imef (seed 1)``, ...).
+        topics: the topics offered; ``TopicInfo.name`` is the topic published (a relative
+            name is resolved in the node's namespace) and ``TopicInfo.count`` the number of
+            messages a complete pass yields (checked at the end).
     """
 
-    def __init__(self, node_name: str = "player", **kwargs: Any) -> None:
-        # Parameter services add six services to every executor wait cycle (~15% of the
-        # replay cost); the player takes its parameters at start, so they are off by default.
+    description: str
+
+    @property
+    def topics(self) -> Sequence[TopicInfo]:
+        """The topics offered (see the class docstring)."""
+        ...
+
+    def messages(self, topics: Collection[str]) -> Iterator[Message]:
+        """A fresh pass over the messages of ``topics`` (names as in :attr:`topics`).
+
+        Yields:
+            ``(topic info, time [ns], CDR bytes)`` in non-decreasing time; the time drives
+            pacing and ``/clock``.  May raise :class:`~rocket_ads.bag_io.BagError`.
+        """
+        ...
+
+    def close(self) -> None:
+        """Release resources (idempotent)."""
+        ...
+
+
+class BagSource:
+    """A rosbag2 as a :class:`MessageSource`: raw messages in log-time (storage) order.
+
+    Args:
+        path: bag folder or storage file.
+
+    Raises:
+        BagError: the bag does not exist or cannot be opened.
+    """
+
+    def __init__(self, path: str) -> None:
+        self.description = f"bag {path}"
+        self.reader = BagReader(path)
+
+    @property
+    def topics(self) -> Sequence[TopicInfo]:
+        """The bag's topics with their index counts."""
+        return list(self.reader.topics.values())
+
+    def messages(self, topics: Collection[str]) -> Iterator[Message]:
+        """Raw messages of ``topics`` in log-time order (see :meth:`BagReader.raw_messages`)."""
+        if not topics:
+            return iter(())
+        return self.reader.raw_messages(list(topics))
+
+    def close(self) -> None:
+        """Close the bag."""
+        self.reader.close()
+
+
+class StreamSource:
+    """In-memory per-topic streams, merged by stamp, as a :class:`MessageSource`.
+
+    The merged order is :func:`~rocket_ads.bag_io.merge_order` (stamp, then stream position,
+    then sample order): exactly the order :func:`~rocket_ads.bag_io.write_flight` stores the
+    same streams in a bag.
+
+    Args:
+        streams: ``(topic, msgtype, t_ns (n,), raws)`` per topic, e.g. from
+            :func:`~rocket_ads.bag_io.encode_flight`; topic names must be distinct.
+        description: for log lines.
+
+    Raises:
+        ValueError: a duplicate topic, or stamp/message counts that differ.
+    """
+
+    def __init__(self, streams: Sequence[FlightStream], description: str = "memory") -> None:
+        self.description = description
+        self._streams = [FlightStream(*s) for s in streams]
+        names = [s.topic for s in self._streams]
+        if len(set(names)) != len(names):
+            raise ValueError(f"duplicate topics in {names}")
+        for s in self._streams:
+            if len(s.t_ns) != len(s.raws):
+                raise ValueError(f"{s.topic}: {len(s.t_ns)} stamps for {len(s.raws)} messages")
+        self._infos = [TopicInfo(s.topic, s.msgtype, len(s.raws)) for s in self._streams]
+
+    @property
+    def topics(self) -> Sequence[TopicInfo]:
+        """One :class:`TopicInfo` per stream (count = its length)."""
+        return list(self._infos)
+
+    def messages(self, topics: Collection[str]) -> Iterator[Message]:
+        """The messages of ``topics``, merged by stamp."""
+        keep = [k for k, s in enumerate(self._streams) if s.topic in set(topics)]
+        streams = [self._streams[k] for k in keep]
+        infos = [self._infos[k] for k in keep]
+        which, index, stamps = merge_order(streams)
+        raws = [s.raws for s in streams]
+        for k, i, t in zip(which.tolist(), index.tolist(), stamps.tolist()):
+            yield infos[k], t, raws[k][i]
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+# --------------------------------------------------------------------------------------------
+# The publishing engine
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class ReplaySettings:
+    """How a :class:`ReplayNode` publishes (see the module docstring for each)."""
+
+    rate: float = 0.0
+    publish_clock: bool = False
+    wait_count: int = 0
+    wait_topics: Sequence[str] = ()
+    wait_timeout: float = 10.0
+    loop: bool = False
+    batch: int = 1
+    window: int = 1000
+    ack_timeout: float = 30.0
+
+    def __post_init__(self) -> None:
+        if not self.rate >= 0:  # also rejects NaN
+            raise ValueError(f"rate must be >= 0, got {self.rate}")
+        self.batch = max(1, int(self.batch))
+        self.window = max(1, int(self.window))
+
+
+def declare_replay_parameters(
+    node: Node, *, rate_default: float = 0.0, with_loop: bool = True
+) -> ReplaySettings:
+    """Declare the publishing parameters (with descriptors) and return their values.
+
+    Declares ``rate, publish_clock, wait_for_subscribers, wait_topics, wait_timeout, batch,
+    window, ack_timeout`` and, with ``with_loop``, ``loop``.
+
+    ``rate`` accepts an int or a double (``-p rate:=2`` and ``rate:=2.0`` alike).
+
+    Raises:
+        ValueError: ``rate`` not a number ``>= 0`` or ``wait_for_subscribers`` neither int nor
+            bool.
+    """
+    rate_value = declare(
+        node, "rate", float(rate_default),
+        "real-time factor; 0 = as fast as possible, lossless (int or double)",
+        dynamic_typing=True,
+    )  # fmt: skip
+    if isinstance(rate_value, bool) or not isinstance(rate_value, int | float):
+        raise ValueError(f"rate must be a number >= 0, got {rate_value!r}")
+    rate = float(rate_value)
+    publish_clock = bool(
+        declare(node, "publish_clock", False, "publish /clock from the message times")
+    )
+    wait = declare(
+        node, "wait_for_subscribers", 0,
+        "before playing, wait for this many subscribers on each wait topic (true = 1)",
+        dynamic_typing=True,
+    )  # fmt: skip
+    wait_topics = declare(
+        node, "wait_topics", [], "topics the subscriber wait applies to; empty = all",
+        param_type=Parameter.Type.STRING_ARRAY,
+    )  # fmt: skip
+    wait_timeout = float(
+        declare(node, "wait_timeout", 10.0, "seconds to wait for subscribers, then play")
+    )
+    loop = bool(declare(node, "loop", False, "start over at the end")) if with_loop else False
+    batch = int(declare(node, "batch", 1, "rate 0: messages/topic/cycle"))
+    window = int(declare(node, "window", 1000, "max unacknowledged messages per topic"))
+    ack_timeout = float(
+        declare(node, "ack_timeout", 30.0, "seconds without acknowledgement before failing")
+    )
+    if isinstance(wait, bool):
+        wait_count = int(wait)
+    elif isinstance(wait, int):
+        wait_count = wait
+    else:
+        raise ValueError(f"wait_for_subscribers must be an int or bool, got {wait!r}")
+    return ReplaySettings(
+        rate=rate, publish_clock=publish_clock, wait_count=wait_count,
+        wait_topics=list(wait_topics), wait_timeout=wait_timeout, loop=loop, batch=batch,
+        window=window, ack_timeout=ack_timeout,
+    )  # fmt: skip
+
+
+class ReplayNode(Node):
+    """A node that publishes a :class:`MessageSource` losslessly (the engine of the module
+    docstring): pacing at a real-time factor or as fast as possible, ``/clock``, the
+    subscriber wait, the acknowledgement window, the count summary and the done future.
+
+    Subclasses declare their parameters, build a source and call :meth:`start_replay`.
+
+    Args:
+        node_name: node name.
+        **kwargs: passed to ``rclpy.node.Node`` (``context``, ``parameter_overrides``, ...);
+            parameter services are off unless ``start_parameter_services=True`` (they add six
+            services to every executor wait cycle, ~15% of the replay cost).
+
+    Attributes:
+        done: ``True`` once publishing has finished (or failed).
+        done_future: completed with :attr:`exit_code` at the same moment.
+        exit_code: 0 on success, 1 on a source or delivery error.
+        counts: messages published per topic (names as in the source).
+        settings: the :class:`ReplaySettings` in use (after :meth:`start_replay`).
+    """
+
+    def __init__(self, node_name: str, **kwargs: Any) -> None:
         kwargs.setdefault("start_parameter_services", False)
         super().__init__(node_name, **kwargs)
-        self.bag_path: str = declare(self, "bag", "", "rosbag2 folder or storage file to play")
-        self.rate = float(
-            declare(self, "rate", 0.0, "real-time factor; 0 = as fast as possible, lossless")
-        )
-        topics = declare(
-            self, "topics", [], "topics to play; empty = all",
-            param_type=Parameter.Type.STRING_ARRAY,
-        )  # fmt: skip
-        self.publish_clock = bool(
-            declare(self, "publish_clock", False, "publish /clock from the bag's log times")
-        )
-        wait = declare(
-            self, "wait_for_subscribers", 0,
-            "before playing, wait for this many subscribers on each wait topic (true = 1)",
-            dynamic_typing=True,
-        )  # fmt: skip
-        wait_topics = declare(
-            self, "wait_topics", [], "topics the subscriber wait applies to; empty = all",
-            param_type=Parameter.Type.STRING_ARRAY,
-        )  # fmt: skip
-        self.wait_timeout = float(
-            declare(self, "wait_timeout", 10.0, "seconds to wait for subscribers, then play")
-        )
-        self.loop = bool(declare(self, "loop", False, "start over at the end of the bag"))
-        self.batch = max(1, int(declare(self, "batch", 1, "rate 0: messages/topic/cycle")))
-        self.window = max(
-            1, int(declare(self, "window", 1000, "max unacknowledged messages per topic"))
-        )
-        self.ack_timeout = float(
-            declare(self, "ack_timeout", 30.0, "seconds without acknowledgement before failing")
-        )
-        if self.rate < 0:
-            raise ValueError(f"rate must be >= 0, got {self.rate}")
-        if isinstance(wait, bool):
-            self.wait_count = int(wait)
-        elif isinstance(wait, int):
-            self.wait_count = wait
-        else:
-            raise ValueError(f"wait_for_subscribers must be an int or bool, got {wait!r}")
-        if not self.bag_path:
-            raise BagError("player: parameter 'bag' is not set")
-
         self.done = False
         self.done_future: Future = Future()
         self.exit_code = 0
         self.counts: dict[str, int] = {}
+        self.settings = ReplaySettings()
+        self._source: MessageSource | None = None
+        self._timer: Any = None
+        self._pubs: dict[str, Any] = {}
+        self._infos: dict[str, TopicInfo] = {}
 
-        self._reader = BagReader(self.bag_path)
-        infos = list(self._reader.topics.values())
+    def start_replay(
+        self,
+        source: MessageSource,
+        settings: ReplaySettings,
+        topics: Collection[str] | None = None,
+    ) -> None:
+        """Create the publishers and start publishing ``source`` from the executor.
+
+        Args:
+            source: the messages; owned (closed) by the node from now on.
+            settings: pacing and flow control.
+            topics: topics of the source to publish (leading ``/`` optional); ``None`` or
+                empty = all.  Topics whose message type is not importable are skipped with a
+                warning.
+
+        Raises:
+            BagError: a requested topic is not in the source.
+        """
+        self._source = source
+        self.settings = settings
+        infos = list(source.topics)
         if topics:
             want = {normalize_topic(t) for t in topics}
             missing = want - {normalize_topic(i.name) for i in infos}
             if missing:
-                self._reader.close()
-                raise BagError(f"bag {self.bag_path}: topics not in the bag: {sorted(missing)}")
+                source.close()
+                raise BagError(f"topics not in the {source.description}: {sorted(missing)}")
             infos = [i for i in infos if normalize_topic(i.name) in want]
-        self._pubs: dict[str, Any] = {}
-        self._infos: dict[str, TopicInfo] = {}
         qos = replay_qos()
         for info in infos:
             try:
@@ -198,18 +405,18 @@ class BagPlayer(Node):
             self._infos[info.name] = info
             self.counts[info.name] = 0
         self._clock_pub = None
-        if self.publish_clock:
+        if settings.publish_clock:
             from rosgraph_msgs.msg import Clock
 
             self._clock_pub = self.create_publisher(
                 Clock, "/clock", clock_qos(), event_callbacks=lean_pub_events()
             )
-        wt = {normalize_topic(t) for t in wait_topics}
+        wt = {normalize_topic(t) for t in settings.wait_topics}
         self._wait_pubs = [p for n, p in self._pubs.items() if not wt or normalize_topic(n) in wt]
 
-        self._it: Iterator[tuple[TopicInfo, int, bytes]] | None = None
-        self._next: tuple[TopicInfo, int, bytes] | None = None
-        self._phase = "wait" if self.wait_count > 0 else "play"
+        self._it: Iterator[Message] | None = None
+        self._next: Message | None = None
+        self._phase = "wait" if settings.wait_count > 0 else "play"
         self._t_start = time.monotonic()
         self._last_progress = time.monotonic()
         self._wall0 = 0
@@ -218,17 +425,18 @@ class BagPlayer(Node):
         self._published = 0
         self._inflight: dict[str, int] = dict.fromkeys(self._pubs, 0)
         self._open_stream()
-        period = 0.0 if self.rate == 0 else 0.001
+        period = 0.0 if settings.rate == 0 else 0.001
         self._timer = self.create_timer(period, self._tick)
         self.get_logger().info(
-            f"playing {self.bag_path}: {len(self._pubs)} topics, "
+            f"playing {source.description}: {len(self._pubs)} topics, "
             f"{sum(i.count for i in self._infos.values())} messages, "
-            f"rate {'max' if self.rate == 0 else self.rate}"
+            f"rate {'max' if settings.rate == 0 else settings.rate}"
         )
 
     # -- stream -------------------------------------------------------------------------------
     def _open_stream(self) -> None:
-        self._it = self._reader.raw_messages(list(self._pubs)) if self._pubs else iter(())
+        assert self._source is not None
+        self._it = self._source.messages(list(self._pubs)) if self._pubs else iter(())
         self._advance()
         if self._next is not None:
             self._bag0 = self._next[1]
@@ -250,20 +458,22 @@ class BagPlayer(Node):
             elif self._phase == "drain":
                 if self._all_acked():
                     self._finish(0)
-                elif time.monotonic() - self._last_progress > self.ack_timeout:
-                    self._fail(f"subscribers did not acknowledge within {self.ack_timeout} s")
+                elif time.monotonic() - self._last_progress > self.settings.ack_timeout:
+                    self._fail(
+                        f"subscribers did not acknowledge within {self.settings.ack_timeout} s"
+                    )
         except BagError as exc:
             self._fail(str(exc))
 
     def _wait_tick(self) -> None:
-        lacking = [p.topic_name for p in self._wait_pubs
-                   if p.get_subscription_count() < self.wait_count]  # fmt: skip
+        need = self.settings.wait_count
+        lacking = [p.topic_name for p in self._wait_pubs if p.get_subscription_count() < need]
         elapsed = time.monotonic() - self._t_start
-        if lacking and elapsed < self.wait_timeout:
+        if lacking and elapsed < self.settings.wait_timeout:
             return
         if lacking:
             self.get_logger().warning(
-                f"after {self.wait_timeout:.1f} s still fewer than {self.wait_count} "
+                f"after {self.settings.wait_timeout:.1f} s still fewer than {need} "
                 f"subscriber(s) on {lacking}; playing anyway"
             )
         self._phase = "play"
@@ -282,21 +492,22 @@ class BagPlayer(Node):
 
     def _play_tick(self) -> None:
         self._refresh_acks()
-        full = sorted(n for n, k in self._inflight.items() if k >= self.window)
+        window = self.settings.window
+        full = sorted(n for n, k in self._inflight.items() if k >= window)
         if full:
-            if time.monotonic() - self._last_progress > self.ack_timeout:
+            if time.monotonic() - self._last_progress > self.settings.ack_timeout:
                 self._fail(
-                    f"subscribers of {full} did not acknowledge for {self.ack_timeout} s; "
-                    "stopping instead of losing messages"
+                    f"subscribers of {full} did not acknowledge for {self.settings.ack_timeout} "
+                    "s; stopping instead of losing messages"
                 )
             return
         self._last_progress = time.monotonic()
-        if self.rate == 0:
+        if self.settings.rate == 0:
             self._publish_batch()
         else:
             self._publish_due()
         if self._next is None:
-            if self.loop:
+            if self.settings.loop:
                 self._open_stream()
                 if self._next is None:
                     self._phase = "drain"
@@ -317,7 +528,7 @@ class BagPlayer(Node):
         try:
             self._pubs[info.name].publish(raw)
         except Exception as exc:  # noqa: BLE001 - RCLError "cannot publish data": history full
-            self._inflight[info.name] = max(self._inflight[info.name], self.window)
+            self._inflight[info.name] = max(self._inflight[info.name], self.settings.window)
             self.get_logger().warning(
                 f"{info.name}: publish refused ({exc}); waiting for subscribers", once=True
             )
@@ -332,38 +543,40 @@ class BagPlayer(Node):
         per: dict[str, int] = {}
         if self._next is not None:
             self._publish_clock(self._next[1])
+        batch, window = self.settings.batch, self.settings.window
         while self._next is not None:
             name = self._next[0].name
             k = per.get(name, 0)
-            if k >= self.batch:
+            if k >= batch:
                 break
             per[name] = k + 1
-            if self._inflight[name] >= self.window or not self._publish_one():
+            if self._inflight[name] >= window or not self._publish_one():
                 break
 
     def _publish_due(self) -> None:
         elapsed = time.monotonic_ns() - self._wall0
-        bag_now = self._bag0 + int(elapsed * self.rate)
+        bag_now = self._bag0 + int(elapsed * self.settings.rate)
         self._publish_clock(bag_now)
         n = 0
+        window = self.settings.window
         while self._next is not None and self._next[1] <= bag_now and n < 10_000:
-            if self._inflight[self._next[0].name] >= self.window or not self._publish_one():
+            if self._inflight[self._next[0].name] >= window or not self._publish_one():
                 break
             n += 1
 
     # -- end ----------------------------------------------------------------------------------
     def _fail(self, why: str) -> None:
-        self.get_logger().error(f"player: {why}")
+        self.get_logger().error(f"{self.get_name()}: {why}")
         self._finish(1)
 
     def _finish(self, code: int) -> None:
         if self.done:
             return
-        if code == 0 and not self.loop:
+        if code == 0 and not self.settings.loop:
             short = {n: (c, self._infos[n].count) for n, c in self.counts.items()
                      if c != self._infos[n].count}  # fmt: skip
             if short:
-                self.get_logger().error(f"published counts differ from the bag index: {short}")
+                self.get_logger().error(f"published counts differ from the source index: {short}")
                 code = 1
         summary = ", ".join(f"{n}: {c}" for n, c in sorted(self.counts.items()))
         wall = time.monotonic() - self._t_start
@@ -373,15 +586,50 @@ class BagPlayer(Node):
         )
         self.exit_code = code
         self.done = True
-        self._timer.cancel()
-        self._reader.close()
+        if self._timer is not None:
+            self._timer.cancel()
+        if self._source is not None:
+            self._source.close()
         if not self.done_future.done():
             self.done_future.set_result(code)
 
     def destroy_node(self) -> None:
-        """Close the bag and destroy the node."""
-        self._reader.close()
+        """Close the source and destroy the node."""
+        if self._source is not None:
+            self._source.close()
         super().destroy_node()
+
+
+# --------------------------------------------------------------------------------------------
+# The bag player
+# --------------------------------------------------------------------------------------------
+
+
+class BagPlayer(ReplayNode):
+    """Replays a bag; see the module docstring for parameters and flow control.
+
+    Args:
+        node_name: node name (default ``player``).
+        **kwargs: passed to ``rclpy.node.Node`` (``context``, ``parameter_overrides``, ...).
+
+    Attributes:
+        bag_path: the bag played.
+        done, done_future, exit_code, counts: see :class:`ReplayNode` (counts keyed by topic
+            as stored in the bag).
+    """
+
+    def __init__(self, node_name: str = "player", **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        self.bag_path: str = declare(self, "bag", "", "rosbag2 folder or storage file to play")
+        topics = declare(
+            self, "topics", [], "topics to play; empty = all",
+            param_type=Parameter.Type.STRING_ARRAY,
+        )  # fmt: skip
+        settings = declare_replay_parameters(self, rate_default=0.0)
+        if not self.bag_path:
+            raise BagError("player: parameter 'bag' is not set")
+        self.rate = settings.rate
+        self.start_replay(BagSource(self.bag_path), settings, topics)
 
 
 def main(args: Sequence[str] | None = None) -> int:
