@@ -18,6 +18,7 @@ CONSOLE_SCRIPTS = [
     "player = rocket_ads.nodes.player:main",
     "smoother = rocket_ads.nodes.smoother:main",
     "estimator = rocket_ads.nodes.estimator:main",
+    "simulator = rocket_ads.nodes.simulator:main",
 ]
 
 setup(

@@ -615,8 +615,19 @@ class BagReader:
         }
 
     def _decode(
-        self, info: TopicInfo, kind: str, logs: list[int], raws: list[bytes]
+        self,
+        info: TopicInfo,
+        kind: str,
+        logs: list[int],
+        raws: list[bytes],
+        bad: list[tuple[str, int, int, str]] | None = None,
     ) -> tuple[I64, F64]:
+        """Decode one topic's raw messages (see :meth:`arrays`).
+
+        With ``bad`` (a list), a message that does not decode is left out and listed there as
+        ``(topic, index in the topic, log time, reason)`` instead of raising; the kept
+        messages' log times are then ``logs`` without those entries.
+        """
         fast = _fast_decode(kind, raws)
         if fast is not None and kind == "mag":
             fast = (fast[0], fast[1] * NT_PER_TESLA)
@@ -632,9 +643,23 @@ class BagReader:
         width = {"sun": 0, "quaternion": 4}.get(kind, 3)
         t_out = np.empty(len(raws), dtype=np.int64)
         v_out = np.empty((len(raws),) if width == 0 else (len(raws), width))
+        keep = np.ones(len(raws), dtype=bool)
         for i, (t, raw) in enumerate(zip(logs, raws)):
-            msg = self.deserialize(raw, info.msgtype, info.name, t)
-            t_out[i], v_out[i] = _DECODERS[kind](msg)
+            try:
+                msg = self.deserialize(raw, info.msgtype, info.name, t)
+                t_out[i], v_out[i] = _DECODERS[kind](msg)
+            except (BagError, ValueError, TypeError, OverflowError, AttributeError) as exc:
+                if bad is None:
+                    if isinstance(exc, BagError):
+                        raise
+                    raise BagError(
+                        f"bag {self.path}: topic {info.name!r}: message at log time {t} ns: "
+                        f"{type(exc).__name__}: {exc}"
+                    ) from exc
+                keep[i] = False
+                bad.append((info.name, i, int(t), f"{type(exc).__name__}: {exc}"))
+        if not keep.all():
+            return t_out[keep], v_out[keep]
         return t_out, v_out
 
 
@@ -1123,6 +1148,8 @@ def read_flight(
     *,
     topics: TopicNames | None = None,
     required: Collection[str] = ("imu", "mag", "sun"),
+    log_times: dict[str, I64] | None = None,
+    undecodable: list[tuple[str, int, int, str]] | None = None,
     **topic_names: str,
 ) -> FlightData:
     """Read a bag with the INTERFACES.md topics into a :class:`FlightData`.
@@ -1136,6 +1163,11 @@ def read_flight(
         topics: topic names; or keyword overrides (``imu="..."``, ...) as in
             :func:`write_flight`.
         required: which of ``imu, mag, sun, gps`` must be present.
+        log_times: if given (a dict), filled with the bag log times of the kept messages of
+            each present topic (keys ``imu, mag, sun, gps``): the arrival order.
+        undecodable: if given (a list), messages of ``imu, mag, sun, gps`` that do not decode
+            are left out and listed there as ``(topic, index, log time, reason)`` instead of
+            raising.
 
     Returns:
         The flight; ``meta`` holds the writer's ``rocket_ads.meta`` (if any), ``source_bag``,
@@ -1174,10 +1206,19 @@ def read_flight(
         buckets = r.collect_raw(
             [r.require(t).name for t, _ in present.values()] + ([cal_info.name] if cal_info else [])
         )
-        got = {
-            topic: r._decode(r.require(topic), kind, *buckets[r.require(topic).name])
-            for topic, kind in present.values()
-        }
+        got = {}
+        for key, (topic, kind) in present.items():
+            info = r.require(topic)
+            logs, raws = buckets[info.name]
+            tolerant = undecodable if key in ("imu", "mag", "sun", "gps") else None
+            n_bad = 0 if tolerant is None else len(tolerant)
+            got[topic] = r._decode(info, kind, logs, raws, tolerant)
+            if log_times is not None and key in ("imu", "mag", "sun", "gps"):
+                lt = np.asarray(logs, dtype=np.int64)
+                if tolerant is not None and len(tolerant) > n_bad:
+                    drop = [b[1] for b in tolerant[n_bad:]]
+                    lt = np.delete(lt, drop)
+                log_times[key] = lt
 
         def opt(key: str, width: int) -> tuple[I64, F64]:
             if key not in present:
