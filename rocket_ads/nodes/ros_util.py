@@ -161,7 +161,11 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None)
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-    rclpy.init(args=list(args) if args is not None else sys.argv)
+    try:
+        rclpy.init(args=list(args) if args is not None else sys.argv)
+    except Exception as exc:  # noqa: BLE001 - e.g. malformed --ros-args
+        print(f"error: cannot initialise ROS: {exc}", file=sys.stderr)
+        return 2
     node = None
     code = 0
     executor = SingleThreadedExecutor()
@@ -177,7 +181,9 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None)
     except KeyboardInterrupt:
         code = 130
     except ExternalShutdownException:
-        code = int(getattr(node, "exit_code", 0)) if node is not None else 0
+        # a signal shut the context down: an unfinished node was interrupted
+        done = node is not None and bool(getattr(node, "done", False))
+        code = int(getattr(node, "exit_code", 0)) if done else 130
     except Exception as exc:  # noqa: BLE001 - report, do not dump a traceback at users
         if not rclpy.ok():  # a signal (SIGTERM) shut the context down mid-spin
             code = int(getattr(node, "exit_code", 0)) if getattr(node, "done", False) else 130
