@@ -33,19 +33,24 @@ class CliError(Exception):
 
 
 def _progress(prefix: str) -> Callable[[float], None]:
-    """A throttled progress printer on stderr: call with a fraction in [0, 1]."""
-    state = {"last": -1.0, "t": 0.0}
+    """A throttled progress printer on stderr: call with a fraction in [0, 1].
+
+    On a terminal it redraws one line; otherwise (logs, CI) it prints a line per 25 %.
+    """
+    tty = sys.stderr.isatty()
+    step = 1 if tty else 25
+    state = {"last": -1, "t": 0.0}
 
     def show(frac: float) -> None:
         now = time.monotonic()
-        if frac < 1.0 and now - state["t"] < 0.5:
-            return
-        state["t"] = now
         pct = int(100 * max(0.0, min(1.0, frac)))
-        if pct != state["last"]:
-            state["last"] = pct
-            end = "\n" if frac >= 1.0 else "\r"
-            print(f"{prefix}: {pct:3d} %", end=end, file=sys.stderr, flush=True)
+        if frac < 1.0 and (now - state["t"] < 0.5 or pct < state["last"] + step):
+            return
+        if pct == state["last"]:
+            return
+        state["t"], state["last"] = now, pct
+        end = "\n" if (frac >= 1.0 or not tty) else "\r"
+        print(f"{prefix}: {pct:3d} %", end=end, file=sys.stderr, flush=True)
 
     return show
 
