@@ -57,8 +57,29 @@ estimator:
     e0: 571.4285714285714  # pinhole height in pixels, h / pitch = 4 mm / 7 um [px]
 
     # ---- gating (0 = off) ----------------------------------------------------------------
-    tam_gate: 0.0          # reject a TAM reading with NIS (3 dof) above this [1]
-    dss_gate: 0.0          # reject a DSS reading with NIS (1 dof) above this [1]
+    # A reading whose NIS exceeds the gate is not used (counted as rejected "nis_gate"): a
+    # sun glint or a corrupted TAM reading that passes the checks below.  100 = 10 sigma for
+    # the DSS; the node's defaults (FilterConfig itself has them off).
+    tam_gate: 100.0        # reject a TAM reading with NIS (3 dof) above this [1]
+    dss_gate: 100.0        # reject a DSS reading with NIS (1 dof) above this [1]
+
+    # ---- input validation (rocket_ads.estimation.validation; not FilterConfig fields) -----
+    # Each rejected sample is logged (topic, stamp in ns and UTC, reason) and counted per
+    # topic and reason on diagnostics and in the record / summary.json ("rejected").
+    gyro_range: 69.81317007977318   # a gyro component at or beyond this is "saturated"
+                                    # [rad/s] (4000 deg/s); 0 = off
+    gyro_spike: 10.0       # a gyro component changing more than this between consecutive
+                           # samples is a "spike" [rad/s] (573 deg/s); 0 = off
+    spike_reset: 3         # after this many consecutive spikes the new level is accepted [1]
+    gap_s: 0.1             # a gyro interval above this is a flagged gap (propagated) [s]
+    max_gap_s: 1.0         # a gyro gap above this stops the run (exit 1); a forward stamp jump
+                           # above it must be confirmed by the next sample ("stamp_jump") [s]
+    field_tolerance_nT: 6000.0  # scalar check: | |B~| - |B_igrf| | above this is rejected
+                                # ("field_magnitude") [nT]; 0 = off
+    sun_max_px: 1024.0     # a centroid beyond +-this is "off_array" [px]; 0 = off
+    # keys above that are not FilterConfig fields (for FilterConfig.from_params on this file)
+    ignore: [gyro_range, gyro_spike, spike_reset, gap_s, max_gap_s, field_tolerance_nT,
+             sun_max_px]
 
     # ---- start and re-initialisation (MODEL.md section 8, paper section V) -----------------
     reinit_check_s: 20.0   # watch the NIS this long after a start [s]; 0 = never re-initialise

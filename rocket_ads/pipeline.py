@@ -107,7 +107,7 @@ def estimate(
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
-    from rocket_ads.bag_io import BagError, BagReader, normalize_topic
+    from rocket_ads.bag_io import MSGTYPES, BagError, BagReader, normalize_topic
     from rocket_ads.nodes.estimator import EstimatorNode
 
     bag = Path(bag)
@@ -141,6 +141,10 @@ def estimate(
 
             with BagReader(bag) as r:
                 names = {normalize_topic(n): info for n, info in r.topics.items()}
+                # a required topic missing or of another type is fatal (the subscription
+                # would never receive it)
+                for key, kind in (("imu", "imu"), ("mag", "mag"), ("sun", "sun"), ("gps", "gps")):
+                    r.require(est.topics[key], MSGTYPES[kind])
             keys = ["imu", "mag", "sun", "gps"]
             if est.passthrough:
                 keys += ["truth_attitude", "truth_rate", "truth_calibration"]

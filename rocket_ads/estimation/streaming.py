@@ -117,17 +117,34 @@ class Rejections:
         log: called with a one-line message for the first ``max_logged`` rejections of each
             (topic, reason) and then for every 1000th; ``None`` = silent.
         max_logged: see ``log``.
+        names: topic key -> topic name for the messages (``gyro`` -> ``imu/data_raw``).
 
     Attributes:
         counts: ``{topic: {reason: count}}``.
         first: ``{(topic, reason): (t_ns, detail)}`` of the first occurrence.
+        examples: the first ``max_logged`` messages per (topic, reason), as logged.
     """
 
-    def __init__(self, log: Callable[[str], None] | None = None, max_logged: int = 5) -> None:
+    def __init__(
+        self,
+        log: Callable[[str], None] | None = None,
+        max_logged: int = 5,
+        names: dict[str, str] | None = None,
+    ) -> None:
         self.log = log
         self.max_logged = max_logged
+        self.names: dict[str, str] = dict(names or {})
         self.counts: dict[str, dict[str, int]] = {}
         self.first: dict[tuple[str, str], tuple[int, str]] = {}
+        self.examples: dict[tuple[str, str], list[str]] = {}
+
+    def message(self, topic: str, reason: str, t_ns: int, detail: str = "") -> str:
+        """The one-line message of a rejection: topic name, stamp (UTC ISO and ns), reason."""
+        from rocket_ads.estimation.validation import stamp_text
+
+        name = self.names.get(topic, topic)
+        extra = f" ({detail})" if detail else ""
+        return f"rejected {name} sample at stamp {stamp_text(t_ns)}: {reason}{extra}"
 
     def add(self, topic: str, reason: str, t_ns: int, detail: str = "", n: int = 1) -> None:
         """Count ``n`` rejections of ``topic`` samples for ``reason`` (first at ``t_ns``)."""
@@ -137,14 +154,26 @@ class Rejections:
         before = per.get(reason, 0)
         per[reason] = before + n
         self.first.setdefault((topic, reason), (int(t_ns), detail))
-        if self.log is not None and (
-            before < self.max_logged or (before + n) // 1000 > before // 1000
-        ):
-            extra = f" ({detail})" if detail else ""
-            self.log(
-                f"rejected {topic} sample at stamp {int(t_ns)} ns: {reason}{extra} "
-                f"[{before + n} so far]"
-            )
+        logged = before < self.max_logged
+        if logged or (before + n) // 1000 > before // 1000:
+            text = self.message(topic, reason, t_ns, detail)
+            if n > 1:
+                text += f" and {n - 1} more"
+            if logged:
+                self.examples.setdefault((topic, reason), []).append(text)
+            if self.log is not None:
+                self.log(f"{text} [{before + n} so far]")
+
+    def merge(self, other: Rejections) -> None:
+        """Add the counts (and first occurrences, examples) of another counter."""
+        for topic, per in other.counts.items():
+            mine = self.counts.setdefault(topic, {})
+            for reason, n in per.items():
+                mine[reason] = mine.get(reason, 0) + n
+        for key, v in other.first.items():
+            self.first.setdefault(key, v)
+        for key, lst in other.examples.items():
+            self.examples.setdefault(key, []).extend(lst)
 
     def total(self, topic: str | None = None) -> int:
         """Total rejections (of one topic, or all)."""
@@ -155,6 +184,13 @@ class Rejections:
     def as_dict(self) -> dict[str, dict[str, int]]:
         """A JSON-ready copy of :attr:`counts`."""
         return {t: dict(v) for t, v in self.counts.items()}
+
+    def examples_dict(self) -> dict[str, dict[str, list[str]]]:
+        """``{topic: {reason: [first messages]}}`` (JSON-ready)."""
+        out: dict[str, dict[str, list[str]]] = {}
+        for (topic, reason), lst in self.examples.items():
+            out.setdefault(topic, {})[reason] = list(lst)
+        return out
 
 
 # ============================================================================ reference
@@ -542,6 +578,11 @@ class StreamingFilter:
         on_steps: called with each emitted :class:`StepChunk` (else collect the return
             values of :meth:`advance` / :meth:`finish`).
         log: one-line log sink for rejections and (re-)initialisations.
+        validation: screen every input sample with
+            :class:`rocket_ads.estimation.validation.InputScreen` (saturation, spikes, stamp
+            jumps, gaps, off-array sun, scalar field check; see that module); ``None`` = only
+            the checks listed in the module docstring (the batch-identical behaviour).
+        names: topic key -> topic name for the messages.
 
     Attributes:
         rejections: the :class:`Rejections` counter.
@@ -561,12 +602,20 @@ class StreamingFilter:
         reference: Any = None,
         on_steps: Callable[[StepChunk], None] | None = None,
         log: Callable[[str], None] | None = None,
+        validation: Any = None,
+        names: dict[str, str] | None = None,
     ) -> None:
         self.cfg = FilterConfig() if config is None else config
         self.reference = reference
         self.on_steps = on_steps
         self.log = log
-        self.rejections = Rejections(log)
+        self.rejections = Rejections(log, names=names)
+        self.validation = validation
+        self.screen: Any = None
+        if validation is not None:
+            from rocket_ads.estimation.validation import InputScreen
+
+            self.screen = InputScreen(validation, self.rejections, log, names)
         cfg = self.cfg
         self._ca: dict[str, Any] = {
             "qc": cfg.qc(),
@@ -654,18 +703,62 @@ class StreamingFilter:
         """
         idx = self.received["gyro"] if index is None else int(index)
         wv = np.asarray(w, dtype=np.float64).reshape(3)
+        if self.screen is not None:
+            return self._screened("gyro", int(t_ns), wv, idx)
+        return self._add_gyro(int(t_ns), wv, idx)
+
+    def _add_gyro(self, t_ns: int, wv: F64, idx: int) -> bool:
         if not self._accept("gyro", int(t_ns), bool(np.all(np.isfinite(wv)))):
             return False
         self._pend["gyro"].append((int(t_ns), wv, idx))
         return True
 
+    def _screened(self, topic: str, t_ns: int, value: Any, payload: Any) -> bool:
+        """Push through the screen; hand the released samples to the filter.  Returns False
+        when this sample was rejected by the screen (True when accepted or held)."""
+        rel = self.screen.push(topic, t_ns, value, payload)
+        status = self.screen.last_status
+        res = status == "held"
+        for r in rel:
+            ok = self._dispatch_one(r)
+            if status == "accepted" and r[0] == topic and r[1] == t_ns and r[3] is payload:
+                res = ok
+        return res
+
+    def _dispatch(self, rel: list[tuple[str, int, Any, Any]]) -> None:
+        for r in rel:
+            self._dispatch_one(r)
+
+    def _dispatch_one(self, r: tuple[str, int, Any, Any]) -> bool:
+        topic, t, v, p = r
+        if topic == "gyro":
+            return self._add_gyro(t, v, p)
+        if topic == "mag":
+            return self._add_mag(t, v, p)
+        if topic == "sun":
+            return self._add_sun(t, float(np.asarray(v).reshape(-1)[0]), *p)
+        lat, lon, alt = (float(x) for x in np.asarray(v).reshape(3))
+        return self._add_position(t, lat, lon, alt)
+
+    @property
+    def received_counts(self) -> dict[str, int]:
+        """Samples received per topic (rejected ones included; the screen's count if any)."""
+        if self.screen is not None:
+            return dict(self.screen.received)
+        return dict(self.received)
+
     def add_mag(self, t_ns: int, B_nT: ArrayLike, B_eci: ArrayLike | None = None) -> bool:
         """Add a raw TAM reading ``B~`` [nT] ``(3,)`` (and its reference field, or ``None``)."""
         b = np.asarray(B_nT, dtype=np.float64).reshape(3)
         be = None if B_eci is None else np.asarray(B_eci, dtype=np.float64).reshape(3)
-        ok = bool(np.all(np.isfinite(b))) and (be is None or bool(np.all(np.isfinite(be))))
         if be is None and self.reference is None:
             raise ValueError("add_mag: B_eci is required when the filter has no reference model")
+        if self.screen is not None:
+            return self._screened("mag", int(t_ns), b, be)
+        return self._add_mag(int(t_ns), b, be)
+
+    def _add_mag(self, t_ns: int, b: F64, be: F64 | None) -> bool:
+        ok = bool(np.all(np.isfinite(b))) and (be is None or bool(np.all(np.isfinite(be))))
         if not self._accept("mag", int(t_ns), ok):
             return False
         self._pend["mag"].append((int(t_ns), b, be))
@@ -683,12 +776,21 @@ class StreamingFilter:
         ``ok = False`` marks a reading that must not be used (e.g. sun occulted); with a
         reference model, ``S_eci``/``ok`` left ``None`` are evaluated from it.
         """
-        idx = self.received["sun"]
+        idx = self.screen.received["sun"] if self.screen is not None else self.received["sun"]
         x = float(xc)
         s = None if S_eci is None else np.asarray(S_eci, dtype=np.float64).reshape(3)
-        good = math.isfinite(x) and (s is None or bool(np.all(np.isfinite(s))))
         if s is None and self.reference is None:
             raise ValueError("add_sun: S_eci is required when the filter has no reference model")
+        if self.screen is not None:
+            return self._screened("sun", int(t_ns), np.array([x]), (s, ok, idx))
+        return self._add_sun(int(t_ns), x, s, ok, idx)
+
+    def _add_sun(
+        self, t_ns: int, x: float, s: F64 | None, ok: bool | None, idx: int | None = None
+    ) -> bool:
+        if idx is None:
+            idx = self.received["sun"]
+        good = math.isfinite(x) and (s is None or bool(np.all(np.isfinite(s))))
         if not self._accept("sun", int(t_ns), good):
             return False
         self._pend["sun"].append((int(t_ns), x, s, ok, idx))
@@ -696,6 +798,12 @@ class StreamingFilter:
 
     def add_position(self, t_ns: int, lat_deg: float, lon_deg: float, alt_m: float) -> bool:
         """Forward a position sample to the reference model (a :class:`StreamingReference`)."""
+        if self.screen is not None:
+            v = np.array([float(lat_deg), float(lon_deg), float(alt_m)])
+            return self._screened("gps", int(t_ns), v, None)
+        return self._add_position(int(t_ns), float(lat_deg), float(lon_deg), float(alt_m))
+
+    def _add_position(self, t_ns: int, lat_deg: float, lon_deg: float, alt_m: float) -> bool:
         self.received["gps"] += 1
         add = getattr(self.reference, "add_position", None)
         if add is None:
@@ -745,6 +853,8 @@ class StreamingFilter:
             keep = np.ones(n, dtype=bool)
             if need.any():
                 keep &= self._ref_eval(t, need, "mag", Be, None, None)
+            if self.validation is not None:
+                keep &= ~self._field_check(t, B, Be, keep)
             if not keep.all():
                 t, B, Be = t[keep], B[keep], Be[keep]
             self._m.extend(t, B=B, Be=Be)
@@ -778,6 +888,26 @@ class StreamingFilter:
                     int(bad.sum()),
                 )
             self._s.extend(t[usable], x=x[usable], S=S[usable], idx=idx[usable])
+
+    def _field_check(self, t: I64, B: F64, Be: F64, keep: B8) -> B8:
+        """Scalar field check of the kept readings; counts and returns the bad ones."""
+        from rocket_ads.estimation.validation import field_magnitude_bad
+
+        tol = float(self.validation.field_tolerance_nT)
+        bad = np.zeros(t.size, dtype=bool)
+        if tol <= 0 or not keep.any():
+            return bad
+        bad[keep] = field_magnitude_bad(B[keep], Be[keep], tol)
+        self.accepted["mag"] -= int(bad.sum())  # accepted on arrival, rejected now
+        for i in np.flatnonzero(bad).tolist():
+            d = float(np.linalg.norm(B[i]) - np.linalg.norm(Be[i]))
+            self.rejections.add(
+                "mag",
+                "field_magnitude",
+                int(t[i]),
+                f"|B~| - |B_igrf| = {d:.0f} nT beyond field_tolerance_nT {tol:g} nT",
+            )
+        return bad
 
     def _ref_eval(
         self,
@@ -844,6 +974,8 @@ class StreamingFilter:
         """
         if self.done:
             return []
+        if self.screen is not None:
+            self._dispatch(self.screen.finish())
         fin = getattr(self.reference, "finish", None)
         if fin is not None:
             fin()
@@ -887,9 +1019,11 @@ class StreamingFilter:
                 }
                 for a in self.attempts
             ],
-            "received": dict(self.received),
+            "received": self.received_counts,
             "accepted": dict(self.accepted),
             "rejected": self.rejections.as_dict(),
+            "rejection_examples": self.rejections.examples_dict(),
+            "gaps": None if self.screen is None else dict(self.screen.gaps),
             "steps": self.steps_emitted,
             "final_until_t_ns": self.final_until if self.final_until != _NEVER else None,
         }
@@ -897,6 +1031,7 @@ class StreamingFilter:
     # ------------------------------------------------------------------ state machine
     def _emit(self, chunks: list[StepChunk], out: list[StepChunk]) -> None:
         for c in chunks:
+            self._count_gated(c)
             self.steps_emitted += c.size
             out.append(c)
             if self.on_steps is not None:
@@ -929,6 +1064,24 @@ class StreamingFilter:
         if self.phase in ("run", "watch") and self._t_next == _FOREVER and self._finishing:
             self.phase = "done"
         return out
+
+    def _count_gated(self, c: StepChunk) -> None:
+        """Count the readings the NIS gates rejected (``nis_gate``) in an emitted chunk."""
+        for topic, t, used, nis, gate in (
+            ("mag", c.tam_t_ns, c.tam_used, c.tam_nis, self.cfg.tam_gate),
+            ("sun", c.dss_t_ns, c.dss_used, c.dss_nis, self.cfg.dss_gate),
+        ):
+            if gate <= 0 or t.size == 0:
+                continue
+            gated = ~used & np.isfinite(nis)
+            for i in np.flatnonzero(gated).tolist():
+                self.rejections.add(
+                    topic,
+                    "nis_gate",
+                    int(t[i]),
+                    f"NIS {float(nis[i]):.4g} above the gate {float(gate):g} (inconsistent with "
+                    "the prediction)",
+                )
 
     def _accept_start(self, out: list[StepChunk]) -> None:
         self.phase = "run"

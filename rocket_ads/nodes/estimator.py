@@ -15,8 +15,15 @@ filter waits until ``gps/fix`` covers a stamp with ``position_lookahead`` sample
 (:class:`streaming.StreamingReference`; at 10 Hz that is 2.4 s), so the output latency is
 the reorder window plus that look-ahead, and ``reinit_check_s`` more for the first steps
 after the start (they are held back until the start is accepted).  A sample that arrives
-after its stamp became final is rejected (``late``), as are out-of-order, duplicate and
-non-finite samples (counted per topic and reason on ``diagnostics`` and in the record).
+after its stamp became final is rejected (``late``).  Every input sample first passes the
+screen of :mod:`rocket_ads.estimation.validation` (non-finite, saturated, spike, off-array,
+out-of-range, duplicate, out-of-order, stamp jump, scalar field check; gyro gaps flagged, and
+fatal beyond ``max_gap_s``), on both the topic and the ``input_bag`` path with the same
+decisions; messages that do not decode are rejected (``undecodable``), readings the NIS gates
+(``tam_gate``, ``dss_gate``, node default 100) refuse are counted (``nis_gate``).  Each
+rejection is logged (topic, stamp in ns and UTC, reason) and counted per topic and reason on
+``diagnostics`` and in the record (``rejected``, ``rejection_examples``, ``gaps``; the
+smoother's ``summary.json`` shows them under ``run.estimator.end``).
 
 Outputs:
 
@@ -67,6 +74,13 @@ from rocket_ads.bag_io import BagError
 from rocket_ads.estimation.mekf import FilterConfig
 from rocket_ads.estimation.state import CAL_NAMES, CAL_UNITS
 from rocket_ads.estimation.streaming import StepChunk, StreamingFilter, StreamingReference
+from rocket_ads.estimation.validation import (
+    VALIDATION_PARAMS,
+    InputScreen,
+    ValidationConfig,
+    field_magnitude_bad,
+    screen_arrays,
+)
 from rocket_ads.nodes.ros_util import (
     declare,
     lean_pub_events,
@@ -119,6 +133,14 @@ FILTER_PARAMS: dict[str, tuple[str, str]] = {
 }
 
 
+#: NIS gates of the node (and of config/estimator.yaml) where ``FilterConfig`` has them off:
+#: a reading more than 10 sigma from the prediction is rejected (``nis_gate``), so a glint on
+#: the sun sensor or a corrupted TAM reading that passes the scalar check does not kick the
+#: attitude (measured: 1 % corrupted samples, CAPER 200 s, smoother mean error 0.628 deg
+#: ungated vs 0.564 deg gated, clean 0.558 deg).  Set 0 to switch off.
+NODE_GATES: dict[str, float] = {"tam_gate": 100.0, "dss_gate": 100.0}
+
+
 def _filter_defaults() -> dict[str, Any]:
     cfg = FilterConfig()
     out: dict[str, Any] = {}
@@ -128,6 +150,7 @@ def _filter_defaults() -> dict[str, Any]:
             continue
         v = getattr(cfg, name)
         out[name] = [float(x) for x in v] if isinstance(v, np.ndarray) else v
+    out.update(NODE_GATES)
     return out
 
 
@@ -295,6 +318,20 @@ class EstimatorNode(Node):
             * 1e9
         )
 
+        vdef = ValidationConfig()
+        vparams: dict[str, Any] = {"gap_s": self.gap_ns * 1e-9}
+        for name, desc in VALIDATION_PARAMS.items():
+            if name == "gap_s":
+                continue
+            default = getattr(vdef, name)
+            vparams[name] = declare(
+                self, name, default, desc, dynamic_typing=not isinstance(default, int)
+            )
+        try:
+            self.validation = ValidationConfig.from_params(vparams)
+        except ValueError as exc:
+            raise EstimatorError(f"estimator parameters: {exc}") from exc
+
         self.done = False
         self.done_future: Future = Future()
         self.exit_code = 0
@@ -303,7 +340,6 @@ class EstimatorNode(Node):
         self._t_wall0 = time.monotonic()
         self._n_in = 0
         self._last_gyro_t = -(2**63)
-        self.gaps = {"count": 0, "max_s": 0.0}
         self._next_odo = -(2**63)
         self._next_cal = -(2**63)
         self._last_chunk: StepChunk | None = None
@@ -321,9 +357,21 @@ class EstimatorNode(Node):
         )
 
         self.reference: Any = None if self.input_bag else StreamingReference(lookahead)
+        names = {
+            "gyro": self.topics["imu"],
+            "mag": self.topics["mag"],
+            "sun": self.topics["sun"],
+            "gps": self.topics["gps"],
+        }
         self.filter = StreamingFilter(
-            self.config, self.reference, on_steps=self._on_steps, log=self.get_logger().info
+            self.config,
+            self.reference,
+            on_steps=self._on_steps,
+            log=self.get_logger().info,
+            validation=self.validation,
+            names=names,
         )
+        self.gaps = self.filter.screen.gaps
         self._store = bag_io.typestore()
         self.recorder: Any = None
         if self.record_path:
@@ -461,12 +509,11 @@ class EstimatorNode(Node):
                     vals = vals * bag_io.NT_PER_TESLA
                 items: Any = zip(t_arr.tolist(), vals)
             else:
-                items = (dec(deserialize_message(r, cls)) for r in raws)
+                items = self._decode_each(kind, raws, cls, dec, deserialize_message)
             if kind == "imu":
                 for t, w in items:
                     self._note_stamp(t)
-                    if self.filter.add_gyro(t, w):
-                        self._gap_check(t, log=True)
+                    self.filter.add_gyro(t, w)
             elif kind == "mag":
                 for t, b in items:
                     self._note_stamp(t)
@@ -476,14 +523,45 @@ class EstimatorNode(Node):
                     self._note_stamp(t)
                     self.filter.add_sun(t, float(np.asarray(x).reshape(-1)[0]))
 
+    def _decode_each(
+        self, kind: str, raws: list[bytes], cls: Any, dec: Any, deserialize: Any
+    ) -> list[tuple[int, Any]]:
+        """Per-message decoding; a message that does not decode is rejected (``undecodable``)."""
+        key = {"imu": "gyro"}.get(kind, kind)
+        out = []
+        for r in raws:
+            try:
+                out.append(dec(deserialize(r, cls)))
+            except Exception as exc:  # noqa: BLE001 - any decoding failure is bad input
+                self._undecodable(key, r, exc)
+        return out
+
+    def _undecodable(self, key: str, raw: bytes, exc: Exception) -> None:
+        t = _imu_raw_stamp(raw) if len(raw) >= 12 else 0
+        self.filter.rejections.add(
+            key, "undecodable", t, f"message does not decode ({type(exc).__name__}: {exc})"
+        )
+        if self.filter.screen is not None:
+            self.filter.screen.received[key] += 1
+        else:
+            self.filter.received[key] += 1
+
     def _on_gps(self, raw: bytes) -> None:
         from rclpy.serialization import deserialize_message
         from sensor_msgs.msg import NavSatFix
 
-        msg = deserialize_message(raw, NavSatFix)
-        t, llh = bag_io.gps_to_array(msg)
+        try:
+            msg = deserialize_message(raw, NavSatFix)
+            t, llh = bag_io.gps_to_array(msg)
+        except Exception as exc:  # noqa: BLE001 - bad input, counted
+            self._undecodable("gps", raw, exc)
+            self._tick()
+            return
         if int(msg.status.status) < 0:
-            self.filter.received["gps"] += 1
+            if self.filter.screen is not None:
+                self.filter.screen.received["gps"] += 1
+            else:
+                self.filter.received["gps"] += 1
             self.filter.rejections.add("gps", "no_fix", t, "NavSatFix status NO_FIX")
         else:
             self.filter.add_position(t, float(llh[0]), float(llh[1]), float(llh[2]))
@@ -653,7 +731,7 @@ class EstimatorNode(Node):
             "initialised": sf.started,
             "steps": sf.steps_emitted,
             "nis": nis,
-            "received": dict(sf.received),
+            "received": sf.received_counts,
             "accepted": dict(sf.accepted),
             "rejected": sf.rejections.as_dict(),
             "pending": sf.pending,
@@ -830,11 +908,22 @@ class EstimatorNode(Node):
             self._bag_exc = exc
 
     def process_bag(self, progress: Any = None) -> dict[str, Any]:
-        """The ``input_bag`` path: read the whole bag and run the filter (see module doc)."""
+        """The ``input_bag`` path: read the whole bag and run the filter (see module doc).
+
+        The samples are screened first (:func:`validation.screen_arrays`, in the bag's
+        log-time order: the same decisions as the streaming screen of the topic path), the
+        reference is evaluated over the accepted position track, readings outside it are
+        rejected (``no_position``), the scalar field check is applied, and the accepted samples
+        are fed to the streaming filter in stamp order.
+        """
         from rocket_ads.estimation.mekf import prepare_inputs
+        from rocket_ads.flight import FlightData
+        from rocket_ads.reference import EXTRAPOLATION_TOLERANCE_NS, ReferenceModel
 
         path = self.input_bag
         t = self.topics
+        log_t: dict[str, np.ndarray] = {}
+        undecodable: list[tuple[str, int, int, str]] = []
         flight = bag_io.read_flight(
             path,
             imu=t["imu"],
@@ -845,23 +934,99 @@ class EstimatorNode(Node):
             truth_rate=t["truth_rate"],
             truth_calibration=t["truth_calibration"],
             required=("imu", "mag", "sun", "gps"),
-        )
-        try:
-            inp = prepare_inputs(flight)
-        except ValueError as exc:
-            raise BagError(f"bag {path}: topic {t['gps']!r}: {exc}") from exc
-        from rocket_ads.reference import ReferenceModel
-
-        self.reference = ReferenceModel(
-            flight.pos_t_ns, flight.lat_deg, flight.lon_deg, flight.alt_m
+            log_times=log_t,
+            undecodable=undecodable,
         )
         sf = self.filter
+        rej = sf.rejections
+        screen: InputScreen = sf.screen
+        key_of = {bag_io.normalize_topic(t[k]): v for k, v in
+                  (("imu", "gyro"), ("mag", "mag"), ("sun", "sun"), ("gps", "gps"))}  # fmt: skip
+        for topic, i, lt, why in undecodable:
+            key = key_of.get(bag_io.normalize_topic(topic), "gyro")
+            screen.received[key] += 1
+            rej.add(
+                key, "undecodable", lt, f"message {i} (log time {lt} ns) does not decode: {why}"
+            )
+        pos = np.stack([flight.lat_deg, flight.lon_deg, flight.alt_m], axis=-1)
+        kept = screen_arrays(
+            screen,
+            {
+                "gyro": (flight.gyro_t_ns, flight.gyro),
+                "mag": (flight.mag_t_ns, flight.mag),
+                "sun": (flight.sun_t_ns, flight.sun.reshape(-1, 1)),
+                "gps": (flight.pos_t_ns, pos),
+            },
+            {"gyro": log_t["imu"], "mag": log_t["mag"], "sun": log_t["sun"], "gps": log_t["gps"]},
+        )
+        g_i, m_i, s_i, p_i = kept["gyro"], kept["mag"], kept["sun"], kept["gps"]
+        if p_i.size < 2:
+            raise BagError(
+                f"bag {path}: topic {t['gps']!r}: {p_i.size} valid position samples "
+                f"(of {flight.pos_t_ns.size}); at least two are needed"
+            )
+        p_t = flight.pos_t_ns[p_i]
+        try:
+            reference = ReferenceModel(
+                p_t, flight.lat_deg[p_i], flight.lon_deg[p_i], flight.alt_m[p_i]
+            )
+        except ValueError as exc:
+            raise BagError(f"bag {path}: topic {t['gps']!r}: {exc}") from exc
+        lo = int(p_t[0]) - EXTRAPOLATION_TOLERANCE_NS
+        hi = int(p_t[-1]) + EXTRAPOLATION_TOLERANCE_NS
+
+        def in_track(key: str, idx: np.ndarray, stamps: np.ndarray) -> np.ndarray:
+            ts = stamps[idx]
+            inside = (ts >= lo) & (ts <= hi)
+            for tt in ts[~inside].tolist():
+                rej.add(key, "no_position", int(tt), "stamp outside the position track")
+            return idx[inside]
+
+        m_i = in_track("mag", m_i, flight.mag_t_ns)
+        s_i = in_track("sun", s_i, flight.sun_t_ns)
+        clean = FlightData(
+            gyro_t_ns=flight.gyro_t_ns[g_i],
+            gyro=flight.gyro[g_i],
+            mag_t_ns=flight.mag_t_ns[m_i],
+            mag=flight.mag[m_i],
+            sun_t_ns=flight.sun_t_ns[s_i],
+            sun=flight.sun[s_i],
+            pos_t_ns=p_t,
+            lat_deg=flight.lat_deg[p_i],
+            lon_deg=flight.lon_deg[p_i],
+            alt_m=flight.alt_m[p_i],
+            truth=flight.truth,
+            meta=flight.meta,
+        )
+        if clean.gyro_t_ns.size == 0 or clean.mag_t_ns.size == 0:
+            raise EstimatorError(
+                f"bag {path}: no valid samples on {t['imu']!r} or {t['mag']!r} "
+                f"(rejected: {rej.as_dict()})"
+            )
+        try:
+            inp = prepare_inputs(clean, reference)
+        except ValueError as exc:
+            raise BagError(f"bag {path}: topic {t['gps']!r}: {exc}") from exc
+        # scalar field check (the streaming filter does it when the field becomes known)
+        tol = self.validation.field_tolerance_nT
+        bad_f = field_magnitude_bad(inp.mag, inp.B_eci, tol)
+        for i in np.flatnonzero(bad_f).tolist():
+            d = float(np.linalg.norm(inp.mag[i]) - np.linalg.norm(inp.B_eci[i]))
+            rej.add(
+                "mag",
+                "field_magnitude",
+                int(inp.mag_t_ns[i]),
+                f"|B~| - |B_igrf| = {d:.0f} nT beyond field_tolerance_nT {tol:g} nT",
+            )
+        good_f = ~bad_f
+        self.reference = reference
+        sf.screen = None  # the samples below are screened already
         sf.reference = None
-        sf.received["gps"] = sf.accepted["gps"] = int(flight.pos_t_ns.size)
         self._first_stamp = int(min(np.min(inp.gyro_t_ns), np.min(inp.mag_t_ns)))
         self.copy_passthrough(path, gps=True)
         # all samples, in stamp order across topics (each topic in its storage order)
-        g_t, m_t, s_t = inp.gyro_t_ns, inp.mag_t_ns, inp.sun_t_ns
+        g_t, s_t = inp.gyro_t_ns, inp.sun_t_ns
+        m_t, m_v, m_ref = inp.mag_t_ns[good_f], inp.mag[good_f], inp.B_eci[good_f]
         stamps = np.concatenate([g_t, m_t, s_t])
         which = np.concatenate(
             [np.zeros(g_t.size, np.int8), np.ones(m_t.size, np.int8), np.full(s_t.size, 2, np.int8)]
@@ -875,16 +1040,17 @@ class EstimatorNode(Node):
         for j, k in enumerate(order.tolist()):
             kind, i = int(which[k]), int(index[k])
             if kind == 0:
-                if sf.add_gyro(int(g_t[i]), inp.gyro[i], index=i):
-                    self._gap_check(int(g_t[i]))
+                sf.add_gyro(int(g_t[i]), inp.gyro[i], index=int(g_i[i]))
             elif kind == 1:
-                sf.add_mag(int(m_t[i]), inp.mag[i], inp.B_eci[i])
+                sf.add_mag(int(m_t[i]), m_v[i], m_ref[i])
             else:
                 sf.add_sun(int(s_t[i]), float(inp.sun[i]), inp.S_eci[i], bool(sun_ok[i]))
             if j % 4096 == 4095:
                 sf.advance(sf.latest_t_ns - self.window_ns)
             if progress is not None and j % step == 0:
                 progress(j / n)
+        sf.accepted["gps"] = int(p_i.size)
+        sf.received.update(screen.received)
         return self.finish_run()
 
     def copy_passthrough(self, path: str | Path, gps: bool = False) -> dict[str, int]:
@@ -910,18 +1076,6 @@ class EstimatorNode(Node):
                 self._record_raw(info.name, info.msgtype, log_t, raw)
                 counts[info.name] = counts.get(info.name, 0) + 1
         return counts
-
-    def _gap_check(self, t: int, log: bool = False) -> None:
-        if self._last_gyro_t != -(2**63):
-            d = t - self._last_gyro_t
-            if d > self.gap_ns:
-                self.gaps["count"] += 1
-                self.gaps["max_s"] = max(self.gaps["max_s"], d * 1e-9)
-                if log and self.gaps["count"] <= 5:
-                    self.get_logger().warning(
-                        f"{self.topics['imu']}: gap of {d * 1e-9:.3f} s before stamp {t} ns"
-                    )
-        self._last_gyro_t = t
 
     def destroy_node(self) -> None:
         """Close the record (status ``interrupted`` if the run had not finished)."""

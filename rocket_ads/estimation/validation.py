@@ -1,0 +1,401 @@
+"""Input validation: the documented handling of bad sensor samples (INTERFACES "Bad input").
+
+One screen, :class:`InputScreen`, is applied to the samples of each input topic in arrival
+order (the bag's storage / log-time order) on both estimator paths: the streaming filter
+(topics, :class:`rocket_ads.estimation.streaming.StreamingFilter` with ``validation``) and the
+estimator's direct ``input_bag`` path (:func:`screen_arrays`, a pre-pass over the bag's
+arrays).  Each topic is screened on its own, in its own order, so the decisions are the same on
+both paths.  Every rejection is counted per topic and reason
+(:class:`rocket_ads.estimation.streaming.Rejections`) and logged with the topic name, the stamp
+(UTC ISO and ns) and the reason.
+
+Checks and reasons (per sample ``t`` of topic ``X``; ``cfg`` = :class:`ValidationConfig`):
+
+============== =============================================================================
+reason          rule (rejected sample, the run continues unless said otherwise)
+============== =============================================================================
+non_finite      a NaN or infinite value
+saturated       gyro: some ``|w_i| >= cfg.gyro_range`` [rad/s] (``0`` = off)
+spike           gyro: some ``|w_i - w_prev,i| > cfg.gyro_spike`` [rad/s] against the last
+                accepted sample (not across a gap above ``gap_s``); after ``spike_reset``
+                consecutive spikes the new level is accepted (a real step)
+off_array       sun: ``|x| > cfg.sun_max_px`` [px] (the centroid cannot lie off the array)
+out_of_range    gps: ``|lat| > 90`` deg, ``|lon| > 360`` deg or altitude outside
+                ``[-12 km, 50,000 km]``
+duplicate       stamp equal to the previous accepted stamp of the topic
+out_of_order    stamp below the previous accepted stamp of the topic
+stamp_jump      stamp more than ``max_gap_s`` after the previous accepted one and not
+                confirmed: the next sample of the topic is not after it (or, for mag / sun /
+                gps, the gyro does not reach it first; at the end: nothing confirms it)
+field_magnitude mag: ``| |B~| - |B_igrf| | > cfg.field_tolerance_nT`` (scalar check, paper
+                section V; applied where the reference field is known: streaming
+                ``_finalize`` / direct pre-pass)
+gap             gyro: an interval above ``gap_s`` is flagged (counted in ``gaps``, the filter
+                propagates through it); above ``max_gap_s`` (confirmed by the next sample)
+                the run **stops** with :class:`InputError`
+============== =============================================================================
+
+A confirmed forward jump (a real gap) is accepted.  Candidates are held back until confirmed,
+so a wrong stamp in the future never moves the filter's processing horizon.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from rocket_ads.sensors.sun_sensor import HALF_ARRAY_PX
+
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+B8 = NDArray[np.bool_]
+
+__all__ = [
+    "InputError",
+    "InputScreen",
+    "ValidationConfig",
+    "VALIDATION_PARAMS",
+    "field_magnitude_bad",
+    "iso_stamp",
+    "screen_arrays",
+    "stamp_text",
+]
+
+_DEG = math.pi / 180.0
+_NS = 1_000_000_000
+#: topics of the screen (the keys of the streaming filter)
+SCREEN_TOPICS = ("gyro", "mag", "sun", "gps")
+
+
+class InputError(RuntimeError):
+    """Fatal bad input (e.g. a gyro gap beyond ``max_gap_s``); names topic, stamp and reason."""
+
+
+def iso_stamp(t_ns: int) -> str:
+    """A stamp as UTC ISO 8601 with nanoseconds (``2005-07-10T12:01:05.000000000Z``)."""
+    try:
+        return str(np.datetime64(int(t_ns), "ns")) + "Z"
+    except (OverflowError, ValueError):  # pragma: no cover - int64 always converts
+        return "?"
+
+
+def stamp_text(t_ns: int) -> str:
+    """``<ns> ns (<UTC ISO>)``: how messages name a stamp."""
+    return f"{int(t_ns)} ns ({iso_stamp(t_ns)})"
+
+
+@dataclass
+class ValidationConfig:
+    """Thresholds of the input screen (documented in ``config/estimator.yaml``).
+
+    Attributes:
+        gyro_range: gyro measuring range [rad/s]; a component at or beyond it is saturated
+            (default 4000 deg/s, above the spin of the standard flights); ``0`` = off.
+        gyro_spike: largest plausible change of a gyro component between consecutive samples
+            [rad/s] (default 10 rad/s = 573 deg/s; the standard flights reach 4.1); ``0`` = off.
+        spike_reset: consecutive spikes after which the new level is accepted [1].
+        gap_s: a gyro interval above this is a flagged gap [s].
+        max_gap_s: a confirmed gyro gap above this stops the run; also the forward stamp jump
+            that needs confirmation (every topic) [s].
+        field_tolerance_nT: largest ``| |B~| - |B_igrf| |`` [nT] (default 6000 nT; the raw
+            readings of the standard flights reach 3000 nT: scale, bias and field-model
+            error); ``0`` = off.
+        sun_max_px: largest ``|x~c|`` on the array [px] (half the 2048-pixel array);
+            ``0`` = off.
+    """
+
+    gyro_range: float = 4000.0 * _DEG
+    gyro_spike: float = 10.0
+    spike_reset: int = 3
+    gap_s: float = 0.1
+    max_gap_s: float = 1.0
+    field_tolerance_nT: float = 6000.0
+    sun_max_px: float = HALF_ARRAY_PX
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = float(getattr(self, f.name))
+            if not math.isfinite(v) or v < 0:
+                raise ValueError(f"validation parameter {f.name} must be finite and >= 0, not {v}")
+        if self.max_gap_s <= 0 or self.gap_s <= 0:
+            raise ValueError("validation parameters gap_s and max_gap_s must be > 0")
+        if self.spike_reset < 1:
+            raise ValueError("validation parameter spike_reset must be >= 1")
+        self.spike_reset = int(self.spike_reset)
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any]) -> ValidationConfig:
+        """Take the known keys of a flat parameter dict (others are ignored)."""
+        names = {f.name for f in fields(cls)}
+        kw: dict[str, Any] = {
+            k: (int(v) if k == "spike_reset" else float(v)) for k, v in params.items() if k in names
+        }
+        return cls(**kw)
+
+
+#: estimator node parameters of the screen: name -> description with units
+VALIDATION_PARAMS: dict[str, str] = {
+    "gyro_range": "gyro range: a component at or beyond it is saturated; 0 = off [rad/s]",
+    "gyro_spike": "largest gyro change between consecutive samples; 0 = off [rad/s]",
+    "spike_reset": "consecutive gyro spikes after which the new level is accepted [1]",
+    "gap_s": "a gyro interval above this is a (flagged) gap [s]",
+    "max_gap_s": "a gyro gap above this stops the run; forward stamp jumps need confirmation [s]",
+    "field_tolerance_nT": "largest | |B~| - |B_igrf| | (scalar check); 0 = off [nT]",
+    "sun_max_px": "largest |centroid| on the array; 0 = off [px]",
+}
+
+
+def field_magnitude_bad(B_nT: ArrayLike, B_ref_nT: ArrayLike, tolerance_nT: float) -> B8:
+    """Scalar check: ``| |B~| - |B_ref| | > tolerance`` per reading, ``(...,)`` of ``(..., 3)``.
+
+    ``tolerance <= 0`` disables the check (all False).  Non-finite inputs are not flagged here.
+    """
+    b = np.asarray(B_nT, dtype=np.float64)
+    r = np.asarray(B_ref_nT, dtype=np.float64)
+    if tolerance_nT <= 0:
+        return np.zeros(b.shape[:-1], dtype=bool)
+    d = np.abs(np.linalg.norm(b, axis=-1) - np.linalg.norm(r, axis=-1))
+    return np.asarray(d > tolerance_nT, dtype=bool)
+
+
+@dataclass
+class _TopicState:
+    last_t: int | None = None
+    last_v: Any = None
+    cand: tuple[int, Any, Any] | None = None
+    n_spike: int = 0
+
+
+Released = tuple[str, int, Any, Any]
+
+
+class InputScreen:
+    """The per-topic screen of the module docstring, one sample at a time.
+
+    Args:
+        cfg: thresholds.
+        rejections: a :class:`rocket_ads.estimation.streaming.Rejections` (counts, log).
+        log: one-line sink for warnings (gaps, spike resets); ``None`` = silent.
+        names: topic key -> topic name, for the messages.
+
+    Attributes:
+        gaps: ``{"count", "max_s", "first_t_ns"}`` of the flagged gyro gaps.
+        received: samples pushed per topic.
+    """
+
+    def __init__(
+        self,
+        cfg: ValidationConfig,
+        rejections: Any,
+        log: Callable[[str], None] | None = None,
+        names: dict[str, str] | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.rej = rejections
+        self.log = log
+        self.names = dict(names or {})
+        self._st = {k: _TopicState() for k in SCREEN_TOPICS}
+        self.gaps: dict[str, Any] = {"count": 0, "max_s": 0.0, "first_t_ns": None}
+        self.received = {k: 0 for k in SCREEN_TOPICS}
+        #: what :meth:`push` did with its sample: ``accepted``, ``held`` or ``rejected``
+        self.last_status = ""
+        self._gap_ns = int(round(cfg.gap_s * 1e9))
+        self._max_gap_ns = int(round(cfg.max_gap_s * 1e9))
+
+    def _name(self, topic: str) -> str:
+        return self.names.get(topic, topic)
+
+    # ------------------------------------------------------------------ stateless checks
+    def value_problem(self, topic: str, v: F64) -> tuple[str, str] | None:
+        """``(reason, detail)`` of a sample's values, or ``None`` when they are plausible."""
+        cfg = self.cfg
+        if not bool(np.all(np.isfinite(v))):
+            return "non_finite", "NaN or infinite value"
+        if topic == "gyro":
+            if cfg.gyro_range > 0 and float(np.max(np.abs(v))) >= cfg.gyro_range:
+                return (
+                    "saturated",
+                    f"|w| = {float(np.max(np.abs(v))):.4g} rad/s at or beyond gyro_range "
+                    f"{cfg.gyro_range:.4g} rad/s",
+                )
+        elif topic == "sun":
+            if cfg.sun_max_px > 0 and abs(float(v.reshape(-1)[0])) > cfg.sun_max_px:
+                return (
+                    "off_array",
+                    f"centroid {float(v.reshape(-1)[0]):.6g} px beyond +-{cfg.sun_max_px:g} px",
+                )
+        elif topic == "gps":
+            lat, lon, alt = (float(x) for x in v.reshape(3))
+            if abs(lat) > 90.0 or abs(lon) > 360.0 or not -12e3 <= alt <= 5e7:
+                return "out_of_range", f"lat {lat:.6g} deg, lon {lon:.6g} deg, alt {alt:.6g} m"
+        return None
+
+    # ------------------------------------------------------------------ the screen
+    def push(self, topic: str, t_ns: int, value: ArrayLike, payload: Any = None) -> list[Released]:
+        """Screen one sample; returns the samples released now, in order.
+
+        A released sample is ``(topic, t_ns, value, payload)``; it may be an earlier held one
+        (of this topic, or of another topic when a gyro sample confirms it).
+
+        Raises:
+            InputError: a confirmed gyro gap above ``max_gap_s``.
+        """
+        t = int(t_ns)
+        self.received[topic] += 1
+        v = np.asarray(value, dtype=np.float64)
+        self.last_status = "rejected"
+        bad = self.value_problem(topic, v)
+        if bad is not None:
+            self.rej.add(topic, bad[0], t, bad[1])
+            return []
+        st = self._st[topic]
+        out: list[Released] = []
+        if st.cand is not None:
+            ct, cv, cp = st.cand
+            st.cand = None
+            if t > ct:
+                out += self._release(topic, ct, cv, cp)
+            else:
+                self._reject_jump(topic, ct, f"the next sample is at stamp {stamp_text(t)}")
+        last = st.last_t
+        if last is not None:
+            if t == last:
+                self.rej.add(topic, "duplicate", t, "stamp repeats the previous one")
+                return out
+            if t < last:
+                self.rej.add(topic, "out_of_order", t, f"previous stamp {stamp_text(last)}")
+                return out
+            if t - last > self._max_gap_ns:
+                st.cand = (t, v, payload)  # held until confirmed
+                self.last_status = "held"
+                return out
+        rel = self._release(topic, t, v, payload)
+        if rel and rel[0][0] == topic and rel[0][1] == t:
+            self.last_status = "accepted"
+        return out + rel
+
+    def _reject_jump(self, topic: str, t: int, why: str) -> None:
+        last = self._st[topic].last_t
+        ahead = "" if last is None else f"{(t - last) * 1e-9:.6g} s after the previous sample; "
+        self.rej.add(topic, "stamp_jump", t, f"{ahead}not confirmed: {why}")
+
+    def _release(self, topic: str, t: int, v: F64, payload: Any) -> list[Released]:
+        st = self._st[topic]
+        cfg = self.cfg
+        if topic == "gyro":
+            last = st.last_t
+            if last is not None:
+                d = t - last
+                if cfg.gyro_spike > 0 and d <= self._gap_ns and st.last_v is not None:
+                    step = float(np.max(np.abs(v - st.last_v)))
+                    if step > cfg.gyro_spike:
+                        st.n_spike += 1
+                        if st.n_spike < cfg.spike_reset:
+                            self.rej.add(
+                                "gyro",
+                                "spike",
+                                t,
+                                f"change {step:.4g} rad/s from the previous sample above "
+                                f"gyro_spike {cfg.gyro_spike:.4g} rad/s",
+                            )
+                            return []
+                        if self.log is not None:
+                            self.log(
+                                f"{self._name('gyro')}: {st.n_spike} consecutive spikes at "
+                                f"{stamp_text(t)}: accepting the new rate level"
+                            )
+                st.n_spike = 0
+                if d > self._gap_ns:
+                    g = self.gaps
+                    g["count"] += 1
+                    g["max_s"] = max(float(g["max_s"]), d * 1e-9)
+                    if g["first_t_ns"] is None:
+                        g["first_t_ns"] = t
+                    if d > self._max_gap_ns:
+                        raise InputError(
+                            f"topic {self._name('gyro')!r}: gap of {d * 1e-9:.6g} s before "
+                            f"stamp {stamp_text(t)} exceeds max_gap_s = {cfg.max_gap_s:g} s (the "
+                            f"attitude cannot be propagated through it; raise max_gap_s or "
+                            f"split the flight)"
+                        )
+                    if self.log is not None and g["count"] <= 5:
+                        self.log(
+                            f"{self._name('gyro')}: gap of {d * 1e-9:.6g} s before "
+                            f"{stamp_text(t)} (propagated through)"
+                        )
+        st.last_t = t
+        st.last_v = v
+        out: list[Released] = [(topic, t, v, payload)]
+        if topic == "gyro":
+            # the gyro reaching a held stamp of another topic confirms it
+            for other in ("mag", "sun", "gps"):
+                o = self._st[other]
+                if o.cand is not None and o.cand[0] <= t:
+                    ct, cv, cp = o.cand
+                    o.cand = None
+                    out += self._release(other, ct, cv, cp)
+        return out
+
+    def finish(self) -> list[Released]:
+        """End of input: held samples are confirmed by the gyro or rejected (``stamp_jump``)."""
+        out: list[Released] = []
+        g_last = self._st["gyro"].last_t
+        for topic in SCREEN_TOPICS:
+            st = self._st[topic]
+            if st.cand is None:
+                continue
+            ct, cv, cp = st.cand
+            st.cand = None
+            if topic != "gyro" and g_last is not None and ct <= g_last:
+                out += self._release(topic, ct, cv, cp)
+            else:
+                self._reject_jump(topic, ct, "no later sample")
+        return out
+
+
+def screen_arrays(
+    screen: InputScreen,
+    arrays: dict[str, tuple[I64, Any]],
+    log_t: dict[str, I64] | None = None,
+) -> dict[str, I64]:
+    """Run a screen over whole topics in arrival order (the direct path's pre-pass).
+
+    Args:
+        screen: the screen (its rejections collect the counts).
+        arrays: ``{topic key: (stamps (n,), values (n, ...))}`` in storage order per topic.
+        log_t: ``{topic key: log times (n,)}``: the arrival order across topics (default: the
+            stamps; ties by topic order gyro, mag, sun, gps).
+
+    Returns:
+        ``{topic key: indices of the accepted samples, ascending}``.
+
+    Raises:
+        InputError: as :meth:`InputScreen.push`.
+    """
+    keys = [k for k in SCREEN_TOPICS if k in arrays]
+    order_t, which, index = [], [], []
+    for j, k in enumerate(keys):
+        t = np.asarray(arrays[k][0], dtype=np.int64)
+        lt = t if log_t is None or k not in log_t else np.asarray(log_t[k], dtype=np.int64)
+        order_t.append(lt)
+        which.append(np.full(t.size, j, dtype=np.int64))
+        index.append(np.arange(t.size, dtype=np.int64))
+    lt_all = np.concatenate(order_t) if order_t else np.zeros(0, np.int64)
+    w_all = np.concatenate(which) if which else np.zeros(0, np.int64)
+    i_all = np.concatenate(index) if index else np.zeros(0, np.int64)
+    order = np.lexsort((i_all, w_all, lt_all))
+    kept: dict[str, list[int]] = {k: [] for k in keys}
+    for m in order.tolist():
+        k = keys[int(w_all[m])]
+        i = int(i_all[m])
+        t_arr, v_arr = arrays[k]
+        for topic, _, _, idx in screen.push(k, int(t_arr[i]), v_arr[i], i):
+            kept[topic].append(int(idx))
+    for topic, _, _, idx in screen.finish():
+        kept[topic].append(int(idx))
+    return {k: np.asarray(sorted(v), dtype=np.int64) for k, v in kept.items()}

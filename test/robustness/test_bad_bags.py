@@ -1,0 +1,273 @@
+"""Bad-input suite: hand-made corruptions of a simulated flight, through ``rocket-ads process``.
+
+Each case asserts the exit code, the message (topic, stamp, reason) and what was written; the
+input bag is never modified.  The bags are rewritten with plain rosbags (``corruption.py``),
+without the project's checksums: "someone else's tools".
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import struct
+from pathlib import Path
+from typing import Any
+
+import corruption as cx
+import pytest
+
+pytest.importorskip("rclpy")
+
+from rocket_ads import bag_io, cli  # noqa: E402
+from rocket_ads.estimation.validation import iso_stamp  # noqa: E402
+
+IMU, MAG, SUN = "/imu/data_raw", "/imu/mag", "/sun_sensor/centroid"
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from rocket_ads.simulation import load_scenario, simulate
+
+    f = simulate(load_scenario("caper", {"duration_s": 30.0}), seed=1)
+    bag = tmp_path_factory.mktemp("bad") / "clean"
+    bag_io.write_flight(f, bag)
+    return bag
+
+
+def digest(path: Path) -> str:
+    h = hashlib.sha256()
+    for p in sorted(path.rglob("*")):
+        if p.is_file():
+            h.update(p.name.encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def process(
+    bag: Path, out: Path, capfd: pytest.CaptureFixture[str], *extra: str
+) -> tuple[int, str]:
+    before = digest(bag)
+    rc = cli.main(["process", str(bag), "--out", str(out), "--no-plots", *extra])
+    err = capfd.readouterr().err
+    assert digest(bag) == before, "the input bag was modified"
+    assert "Traceback" not in err
+    return rc, err
+
+
+def end_meta(summary: dict[str, Any]) -> dict[str, Any]:
+    return dict(summary["run"]["estimator"]["end"])
+
+
+def stamps(bag: Path, topic: str) -> list[int]:
+    with bag_io.open_reader(bag) as r:
+        return [cx.get_stamp(raw) for _, _, raw in r.raw_messages([topic])]
+
+
+def edit_values(topic: str, which: dict[int, Any]) -> cx.Editor:
+    """Editor applying ``which[index](raw, msgtype) -> raw`` to messages of ``topic``."""
+
+    def ed(tp: str, msgtype: str, i: int, raw: bytes) -> list[tuple[int, bytes]] | None:
+        if tp != topic or i not in which:
+            return None
+        return [(cx.get_stamp(raw), which[i](raw, msgtype))]
+
+    return ed
+
+
+def nan(raw: bytes, mt: str) -> bytes:
+    return cx.set_value(raw, mt, 0, float("nan"))
+
+
+def times(k: float, comp: int = 0) -> Any:
+    return lambda raw, mt: cx.set_value(raw, mt, comp, cx.get_value(raw, mt, comp) * k)
+
+
+def scaled(k: float) -> Any:
+    def f(raw: bytes, mt: str) -> bytes:
+        for c in range(3):
+            raw = cx.set_value(raw, mt, c, cx.get_value(raw, mt, c) * k)
+        return raw
+
+    return f
+
+
+def const(v: float, comp: int = 0) -> Any:
+    return lambda raw, mt: cx.set_value(raw, mt, comp, v)
+
+
+# (name, topic, {index: edit}, reason key in rejected, expected count)
+RECOVERABLE = [
+    ("nan", IMU, {100: nan, 200: nan, 300: nan}, ("gyro", "non_finite"), 3),
+    ("inf_mag", MAG, {50: const(float("inf"), 1)}, ("mag", "non_finite"), 1),
+    ("saturated", IMU, {k: const(75.0) for k in range(400, 405)}, ("gyro", "saturated"), 5),
+    ("spike", IMU, {k: const(-40.0) for k in (150, 350)}, ("gyro", "spike"), 2),
+    ("field_magnitude", MAG, {k: scaled(1.3) for k in (120, 220, 320, 420)},
+     ("mag", "field_magnitude"), 4),
+    ("off_array", SUN, {3: const(3000.0), 5: const(-1500.0)}, ("sun", "off_array"), 2),
+    ("glint", SUN, {k: lambda raw, mt: cx.set_value(raw, mt, 0, cx.get_value(raw, mt, 0) + 400.0)
+                    for k in (24, 26)}, ("sun", "nis_gate"), 2),
+    ("undecodable", IMU, {120: lambda raw, mt: raw[:12] + struct.pack("<I", 2**30) + raw[16:]},
+     ("gyro", "undecodable"), 1),
+    ("stamp_jump", IMU, {222: lambda raw, mt: cx.set_stamp(raw, cx.get_stamp(raw) + 4096 * 10**9)},
+     ("gyro", "stamp_jump"), 1),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("case", RECOVERABLE, ids=[c[0] for c in RECOVERABLE])
+def test_recoverable_case(base: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str],
+                          case: tuple) -> None:  # fmt: skip
+    name, topic, which, (key, reason), n = case
+    bag = tmp_path / name
+    cx.rewrite_bag(base, bag, edit_values(topic, which))
+    out = tmp_path / "out"
+    rc, err = process(bag, out, capfd)
+    assert rc == 0, err
+    summary = json.loads((out / "summary.json").read_text())
+    end = end_meta(summary)
+    assert end["rejected"][key][reason] == n, end["rejected"]
+    assert end["status"] == "ok" and end["complete"]
+    # the message names the topic, the stamp (ns and UTC) and the reason
+    first = min(which)
+    t = stamps(bag, topic)[first] if name != "undecodable" else stamps(base, topic)[first]
+    if name == "stamp_jump":
+        t = stamps(bag, topic)[first]
+    msg = end["rejection_examples"][key][reason][0]
+    assert topic.lstrip("/") in msg and reason in msg
+    if name != "glint":  # gated readings are counted in stamp order as well
+        assert str(t) in msg and iso_stamp(t) in msg
+    assert f"rejected {topic.lstrip('/')} sample at stamp" in err
+    assert (out / "attitude.csv").exists() and summary["error_statistics"]["smoother"][
+        "mean_deg"
+    ] < 3
+
+
+def test_backwards_and_repeated_stamps(base: Path, tmp_path: Path,
+                                       capfd: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    st = stamps(base, IMU)
+    bag = tmp_path / "order"
+    cx.rewrite_bag(base, bag, edit_values(IMU, {
+        150: lambda raw, mt: cx.set_stamp(raw, st[140]),
+        160: lambda raw, mt: cx.set_stamp(raw, st[159]),
+    }))  # fmt: skip
+    rc, err = process(bag, tmp_path / "out", capfd)
+    assert rc == 0
+    end = end_meta(json.loads((tmp_path / "out" / "summary.json").read_text()))
+    assert end["rejected"]["gyro"] == {"out_of_order": 1, "duplicate": 1}
+    assert f"{st[140]} ns" in err and "out_of_order" in err and "duplicate" in err
+
+
+def drop_range(topic: str, lo: int, hi: int) -> cx.Editor:
+    def ed(tp: str, mt: str, i: int, raw: bytes) -> list[tuple[int, bytes]] | None:
+        return [] if tp == topic and lo <= i < hi else None
+
+    return ed
+
+
+def test_gap_within_the_limit_is_flagged(base: Path, tmp_path: Path,
+                                         capfd: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    bag = tmp_path / "gap"
+    cx.rewrite_bag(base, bag, drop_range(IMU, 300, 310))  # 0.55 s at 20 Hz
+    rc, err = process(bag, tmp_path / "out", capfd)
+    assert rc == 0
+    end = end_meta(json.loads((tmp_path / "out" / "summary.json").read_text()))
+    assert end["gaps"]["count"] == 1 and end["gaps"]["max_s"] == pytest.approx(0.55)
+    assert "gap of 0.55 s" in err
+
+
+@pytest.mark.parametrize("topics", [False, True], ids=["direct", "through_topics"])
+def test_gap_beyond_the_limit_stops(base: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str],
+                                    topics: bool) -> None:  # fmt: skip
+    bag = tmp_path / "biggap"
+    cx.rewrite_bag(base, bag, drop_range(IMU, 300, 340))  # 2.05 s
+    t_after = stamps(bag, IMU)[300]
+    rec = tmp_path / "rec"
+    extra = ["--record", str(rec)] + (["--through-topics"] if topics else [])
+    rc, err = process(bag, tmp_path / "out", capfd, *extra)
+    assert rc == 1
+    assert "imu/data_raw" in err and "gap of 2.05 s" in err and str(t_after) in err
+    assert "max_gap_s" in err
+    assert not (tmp_path / "out").exists()
+    # the record written so far is kept, closed, and says why it stopped
+    with bag_io.open_reader(rec) as r:
+        metas = [json.loads(r.deserialize(raw, "std_msgs/msg/String").data)
+                 for _, _, raw in r.raw_messages(["/ads/record/meta"])]  # fmt: skip
+    assert metas[-1]["kind"] == "end" and metas[-1]["complete"] is False
+    assert "gap of" in metas[-1]["status"]
+
+
+@pytest.mark.parametrize("topics", [False, True], ids=["direct", "through_topics"])
+def test_fatal_bag_problems(base: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str],
+                            topics: bool) -> None:  # fmt: skip
+    extra = ["--through-topics"] if topics else []
+    # a required topic missing
+    bag = tmp_path / "nosun"
+    cx.rewrite_bag(base, bag, drop=(SUN,))
+    rc, err = process(bag, tmp_path / "o1", capfd, *extra)
+    assert rc == 1 and "sun_sensor/centroid" in err and "missing" in err
+    assert not (tmp_path / "o1").exists()
+    # an unknown message type on a required topic (same bytes, another declared type)
+    bag = tmp_path / "retyped"
+    cx.rewrite_bag(base, bag, retype={SUN: "geometry_msgs/msg/Vector3Stamped"})
+    rc, err = process(bag, tmp_path / "o2", capfd, *extra)
+    assert rc == 1 and "geometry_msgs/msg/Vector3Stamped" in err
+    assert "expected geometry_msgs/msg/PointStamped" in err
+    assert not (tmp_path / "o2").exists()
+
+
+def test_truncated_and_corrupted_storage(base: Path, tmp_path: Path,
+                                         capfd: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    bag = tmp_path / "trunc"
+    shutil.copytree(base, bag)
+    (mcap,) = bag.glob("*.mcap")
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[: int(len(data) * 0.6)])
+    rc, err = process(bag, tmp_path / "o1", capfd)
+    assert rc == 1 and str(bag) in err
+    assert any(w in err for w in ("truncated", "corrupt", "cannot open")), err
+    assert not (tmp_path / "o1").exists()
+    # bytes changed in place inside a chunk (the bag's checksum catches it)
+    bag = tmp_path / "flipped"
+    shutil.copytree(base, bag)
+    (mcap,) = bag.glob("*.mcap")
+    buf = bytearray(mcap.read_bytes())
+    i = len(buf) // 2
+    buf[i : i + 8] = bytes(b ^ 0x5A for b in buf[i : i + 8])
+    mcap.write_bytes(bytes(buf))
+    rc, err = process(bag, tmp_path / "o2", capfd)
+    assert rc == 1 and str(bag) in err and "corrupt" in err
+    assert not (tmp_path / "o2").exists()
+
+
+def test_both_paths_count_the_same(base: Path, tmp_path: Path,
+                                   capfd: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    """A bag with several kinds of bad samples: the direct and the topic path agree."""
+    st = stamps(base, IMU)
+    edits = {
+        100: nan,
+        150: lambda raw, mt: cx.set_stamp(raw, st[140]),
+        250: const(80.0),
+        300: lambda raw, mt: cx.set_stamp(raw, cx.get_stamp(raw) + 2**20 * 10**9),
+    }
+
+    def ed(tp: str, mt: str, i: int, raw: bytes) -> list[tuple[int, bytes]] | None:
+        if tp == IMU and i in edits:
+            return [(cx.get_stamp(raw), edits[i](raw, mt))]
+        if tp == MAG and i in (90, 190):
+            return [(cx.get_stamp(raw), scaled(1.4)(raw, mt))]
+        return None
+
+    bag = tmp_path / "mixed"
+    cx.rewrite_bag(base, bag, ed)
+    got = []
+    for extra in ([], ["--through-topics"]):
+        out = tmp_path / f"out{len(extra)}"
+        rc, _ = process(bag, out, capfd, *extra)
+        assert rc == 0
+        end = end_meta(json.loads((out / "summary.json").read_text()))
+        got.append((end["rejected"], end["received"], end["accepted"]))
+    assert got[0] == got[1]
+    assert got[0][0]["gyro"] == {"non_finite": 1, "out_of_order": 1, "saturated": 1,
+                                 "stamp_jump": 1}  # fmt: skip
+    assert got[0][0]["mag"]["field_magnitude"] == 2

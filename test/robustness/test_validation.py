@@ -1,0 +1,259 @@
+"""The input screen (rocket_ads.estimation.validation): each documented rule, both paths alike."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rocket_ads.estimation.streaming import Rejections, StreamingFilter
+from rocket_ads.estimation.validation import (
+    InputError,
+    InputScreen,
+    ValidationConfig,
+    field_magnitude_bad,
+    iso_stamp,
+    screen_arrays,
+)
+
+T0 = 1_121_000_000_000_000_000  # 2005-07-10T12:53:20Z
+DT = 5_000_000  # 200 Hz
+
+
+def make(**kw: float) -> tuple[InputScreen, Rejections, list[str]]:
+    msgs: list[str] = []
+    rej = Rejections(msgs.append, names={"gyro": "imu/data_raw", "mag": "imu/mag"})
+    return InputScreen(ValidationConfig(**kw), rej, msgs.append, rej.names), rej, msgs
+
+
+def accepted(screen: InputScreen, topic: str, samples: list[tuple[int, object]]) -> list[int]:
+    out = []
+    for t, v in samples:
+        out += [r[1] for r in screen.push(topic, t, v) if r[0] == topic]
+    out += [r[1] for r in screen.finish() if r[0] == topic]
+    return out
+
+
+def test_iso_stamp() -> None:
+    assert iso_stamp(T0 + 5) == "2005-07-10T12:53:20.000000005Z"
+
+
+def test_value_rules() -> None:
+    s, rej, msgs = make()
+    w = np.array([1.0, 0.0, 0.0])
+    assert accepted(s, "gyro", [(T0, w), (T0 + DT, [np.nan, 0, 0]), (T0 + 2 * DT, [0, 70.0, 0])])
+    assert rej.counts["gyro"] == {"non_finite": 1, "saturated": 1}
+    assert "imu/data_raw" in msgs[0] and "2005-07-10T12:53:20.005000000Z" in msgs[0]
+    assert str(T0 + DT) in msgs[0]
+    assert accepted(s, "sun", [(T0, [1024.0]), (T0 + DT, [-1024.5]), (T0 + 2 * DT, [np.inf])]) == [
+        T0
+    ]
+    assert rej.counts["sun"] == {"off_array": 1, "non_finite": 1}
+    got = accepted(s, "gps", [(T0, [69.0, 16.0, 1e5]), (T0 + DT, [91.0, 16.0, 1e5]),
+                              (T0 + 2 * DT, [69.0, 16.0, -2e4])])  # fmt: skip
+    assert got == [T0] and rej.counts["gps"] == {"out_of_range": 2}
+    # 0 switches a check off
+    s2, rej2, _ = make(gyro_range=0.0, sun_max_px=0.0)
+    assert accepted(s2, "gyro", [(T0, [500.0, 0, 0])]) == [T0]
+    assert accepted(s2, "sun", [(T0, [5000.0])]) == [T0] and rej2.total() == 0
+
+
+def test_stamp_rules() -> None:
+    s, rej, _ = make()
+    w = np.zeros(3)
+    seq = [T0, T0 + DT, T0 + DT, T0 + 3 * DT, T0 + 2 * DT, T0 + 4 * DT]
+    assert accepted(s, "gyro", [(t, w) for t in seq]) == [T0, T0 + DT, T0 + 3 * DT, T0 + 4 * DT]
+    assert rej.counts["gyro"] == {"duplicate": 1, "out_of_order": 1}
+
+
+def test_isolated_forward_jump_is_rejected_not_fatal() -> None:
+    s, rej, msgs = make()
+    w = np.zeros(3)
+    jump = T0 + 2 * DT + 2048 * 1_000_000_000  # a flipped bit in header.stamp.sec
+    seq = [T0, T0 + DT, jump, T0 + 3 * DT, T0 + 4 * DT]
+    assert accepted(s, "gyro", [(t, w) for t in seq]) == [T0, T0 + DT, T0 + 3 * DT, T0 + 4 * DT]
+    assert rej.counts["gyro"] == {"stamp_jump": 1}
+    assert any("stamp_jump" in m and str(jump) in m for m in msgs)
+    # a jump on the last sample is never confirmed
+    s, rej, _ = make()
+    assert accepted(s, "gyro", [(T0, w), (T0 + 5 * 10**9, w)]) == [T0]
+    assert rej.counts["gyro"] == {"stamp_jump": 1}
+
+
+def test_gaps_flagged_and_fatal() -> None:
+    s, rej, msgs = make(gap_s=0.1, max_gap_s=1.0)
+    w = np.zeros(3)
+    seq = [T0, T0 + DT, T0 + DT + 500_000_000, T0 + 2 * DT + 500_000_000]
+    assert len(accepted(s, "gyro", [(t, w) for t in seq])) == 4
+    assert s.gaps["count"] == 1 and s.gaps["max_s"] == pytest.approx(0.5)
+    assert rej.total() == 0 and any("gap of 0.5 s" in m for m in msgs)
+    s, _, _ = make(max_gap_s=1.0)
+    t_after = T0 + DT + 3_000_000_000
+    s.push("gyro", T0, w)
+    s.push("gyro", T0 + DT, w)
+    assert s.push("gyro", t_after, w) == []  # held: not yet confirmed
+    with pytest.raises(InputError) as exc:
+        s.push("gyro", t_after + DT, w)  # confirmed: a real 3 s gap
+    text = str(exc.value)
+    assert "imu/data_raw" in text and "gap of 3 s" in text and str(t_after) in text
+    assert iso_stamp(t_after) in text and "max_gap_s" in text
+
+
+def test_spike_and_reset() -> None:
+    s, rej, msgs = make(gyro_spike=10.0, spike_reset=3)
+    base = np.array([30.0, 0.5, -0.5])
+    seq = [(T0, base), (T0 + DT, base + [25.0, 0, 0]), (T0 + 2 * DT, base + [0.1, 0, 0])]
+    assert accepted(s, "gyro", seq) == [T0, T0 + 2 * DT]
+    assert rej.counts["gyro"] == {"spike": 1}
+    # a real step: after three consecutive "spikes" the new level is accepted
+    s, rej, msgs = make(gyro_spike=10.0, spike_reset=3)
+    seq = [(T0 + k * DT, base if k < 2 else base + [20.0, 0, 0]) for k in range(6)]
+    got = accepted(s, "gyro", seq)
+    assert got == [T0, T0 + DT, T0 + 4 * DT, T0 + 5 * DT] and rej.counts["gyro"] == {"spike": 2}
+    assert any("accepting the new rate level" in m for m in msgs)
+
+
+def test_other_topics_confirmed_by_the_gyro() -> None:
+    s, rej, _ = make(max_gap_s=1.0)
+    w = np.zeros(3)
+    b = np.array([2e4, 0.0, 4e4])
+    s.push("gyro", T0, w)
+    s.push("mag", T0, b)
+    t_m = T0 + 2_000_000_000  # a mag gap of 2 s (mag dropout), the gyro keeps going
+    assert s.push("mag", t_m, b) == []
+    rel = []
+    for k in range(1, 500):
+        rel += s.push("gyro", T0 + k * DT, w)
+    assert ("mag", t_m) in [(r[0], r[1]) for r in rel] and rej.total() == 0
+
+
+def test_field_magnitude_oracle() -> None:
+    ref = np.array([[3e4, 0.0, 4e4], [0.0, 5e4, 0.0]])  # |B| = 50000 nT
+    b = np.array([[3e4, 0.0, 4e4 + 5999.0], [0.0, 0.0, 56500.0]])
+    assert field_magnitude_bad(b, ref, 6000.0).tolist() == [False, True]
+    assert field_magnitude_bad(b, ref, 0.0).tolist() == [False, False]
+    assert field_magnitude_bad(b[None], ref[None], 100.0).shape == (1, 2)
+
+
+def test_config_rejects_nonsense() -> None:
+    with pytest.raises(ValueError, match="max_gap_s"):
+        ValidationConfig(max_gap_s=0.0)
+    with pytest.raises(ValueError, match="gyro_range"):
+        ValidationConfig(gyro_range=-1.0)
+    c = ValidationConfig.from_params({"gyro_range": 1, "s_tam": 3.0, "spike_reset": 2.0})
+    assert c.gyro_range == 1.0 and c.spike_reset == 2
+
+
+# ------------------------------------------------------------------ property-based
+_sample = st.tuples(
+    st.sampled_from(["gyro", "gyro", "gyro", "mag", "mag", "sun", "gps"]),
+    st.integers(-3, 400),  # stamp in steps (jumps, repeats, backwards)
+    st.sampled_from(["ok", "nan", "inf", "big", "huge_t"]),
+)
+
+
+def _value(topic: str, kind: str, k: int) -> np.ndarray:
+    v = {"gyro": np.array([30.0, 0.1, -0.1]), "mag": np.array([2e4, 1e4, 4e4]),
+         "sun": np.array([10.0]), "gps": np.array([69.0, 16.0, 1e5])}[topic].copy()  # fmt: skip
+    if kind == "nan":
+        v[0] = math.nan
+    elif kind == "inf":
+        v[-1] = -math.inf
+    elif kind == "big":
+        v[0] *= 1e3
+    return v
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(_sample, min_size=1, max_size=120))
+def test_screen_never_crashes_and_keeps_order(samples: list) -> None:
+    s, rej, _ = make(max_gap_s=1.0)
+    out: dict[str, list[int]] = {}
+    pushed = []
+    try:
+        for topic, k, kind in samples:
+            t = T0 + k * DT + (2**40 if kind == "huge_t" else 0)
+            pushed.append((topic, t))
+            for r in s.push(topic, t, _value(topic, kind, k)):
+                out.setdefault(r[0], []).append(r[1])
+        for r in s.finish():
+            out.setdefault(r[0], []).append(r[1])
+    except InputError as exc:
+        assert "gap of" in str(exc)
+        return
+    for topic, ts in out.items():
+        assert all(b > a for a, b in zip(ts, ts[1:])), topic  # strictly increasing
+        for j, t in enumerate(ts[1:], start=1):
+            if t - ts[j - 1] <= 10**9:
+                continue
+            # a forward jump above max_gap_s is accepted only when confirmed: a later sample of
+            # the topic after it, or (mag, sun, gps) a gyro sample reaching it
+            later = [u for tp, u in pushed[pushed.index((topic, t)) + 1 :] if tp == topic]
+            gyro = [u for tp, u in pushed if tp == "gyro"]
+            assert any(u > t for u in later) or (topic != "gyro" and any(u >= t for u in gyro))
+    n_acc = sum(len(v) for v in out.values())
+    assert n_acc + rej.total() == len(pushed)  # every sample accepted or counted
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(_sample, min_size=1, max_size=80))
+def test_array_prepass_equals_streaming_screen(samples: list) -> None:
+    per: dict[str, list[tuple[int, np.ndarray]]] = {}
+    for topic, k, kind in samples:
+        t = T0 + k * DT + (2**40 if kind == "huge_t" else 0)
+        per.setdefault(topic, []).append((t, _value(topic, kind, k)))
+    arrays = {k: (np.array([t for t, _ in v], dtype=np.int64), np.array([x for _, x in v]))
+              for k, v in per.items()}  # fmt: skip
+    # arrival order = the order of `samples`; log time = position in the sequence
+    log: dict[str, list[int]] = {}
+    for j, (topic, _, _) in enumerate(samples):
+        log.setdefault(topic, []).append(j)
+    s1, r1, _ = make()
+    s2, r2, _ = make()
+    try:
+        kept = screen_arrays(s1, arrays, {k: np.array(v) for k, v in log.items()})
+    except InputError:
+        kept = None
+    stream: dict[str, list[int]] = {}
+    idx = {k: 0 for k in per}
+    try:
+        for topic, _, _ in samples:
+            i = idx[topic]
+            idx[topic] += 1
+            t, v = per[topic][i]
+            for r in s2.push(topic, t, v, i):
+                stream.setdefault(r[0], []).append(r[3])
+        for r in s2.finish():
+            stream.setdefault(r[0], []).append(r[3])
+    except InputError:
+        assert kept is None
+        return
+    assert kept is not None and r1.counts == r2.counts
+    for k in per:
+        assert kept[k].tolist() == sorted(stream.get(k, [])), k
+
+
+def test_streaming_filter_with_validation_counts(capsys: pytest.CaptureFixture[str]) -> None:
+    from rocket_ads.estimation import mekf
+
+    cfg = mekf.FilterConfig()
+    sf = StreamingFilter(cfg, validation=ValidationConfig(), names={"gyro": "imu/data_raw"})
+    w = np.array([30.0, 0.0, 0.0])
+    assert sf.add_gyro(T0, w)
+    assert not sf.add_gyro(T0 + DT, [np.nan, 0, 0])
+    assert not sf.add_gyro(T0 + 2 * DT, [80.0, 0, 0])
+    assert sf.add_gyro(T0 + 3 * DT, w)
+    assert sf.add_gyro(T0 + 3 * DT + 5 * 10**9, w)  # held
+    assert sf.add_gyro(T0 + 4 * DT, w)
+    # accepted on arrival; the scalar check rejects it once its stamp is final
+    assert sf.add_mag(T0, [1e9, 0, 0], [2e4, 0, 4e4])
+    sf.finish()
+    summ = sf.summary()
+    assert summ["received"]["gyro"] == 6
+    assert summ["rejected"]["gyro"] == {"non_finite": 1, "saturated": 1, "stamp_jump": 1}
+    assert summ["rejected"]["mag"] == {"field_magnitude": 1}
+    ex = summ["rejection_examples"]["gyro"]["saturated"][0]
+    assert "imu/data_raw" in ex and str(T0 + 2 * DT) in ex
