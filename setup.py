@@ -31,6 +31,7 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*.yaml")),
         ("share/" + package_name + "/config/scenarios", glob("config/scenarios/*.yaml")),
+        ("share/" + package_name + "/config/examples", glob("config/examples/*")),
         ("share/" + package_name + "/msg", glob("rocket_ads/msg/*.msg")),
     ],
     install_requires=[

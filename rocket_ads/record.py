@@ -248,6 +248,75 @@ def encode_steps(
     return out
 
 
+_STEP_SHAPES: dict[str, tuple[tuple[int, ...], Any]] = {
+    "t_ns": ((), np.int64),
+    "step": ((), np.int64),
+    "is_gyro": ((), np.bool_),
+    "gyro_index": ((), np.int64),
+    "q_minus": ((4,), np.float64),
+    "cal_minus": ((N_CAL,), np.float64),
+    "q_plus": ((4,), np.float64),
+    "cal_plus": ((N_CAL,), np.float64),
+    "dx_plus": ((N_STATE,), np.float64),
+    "P_plus": ((N_STATE, N_STATE), np.float64),
+    "w_hat": ((3,), np.float64),
+    "gyro": ((3,), np.float64),
+    "step_nis": ((), np.float64),
+    "step_dof": ((), np.int64),
+}
+
+
+def _alloc_steps(n: int) -> dict[str, NDArray[Any]]:
+    """Empty per-step arrays for ``n`` steps (the :func:`decode_steps` keys and shapes)."""
+    return {k: np.empty((n, *shape), dtype=dt) for k, (shape, dt) in _STEP_SHAPES.items()}
+
+
+def _standard_layout(buf: NDArray[np.uint8]) -> bool:
+    """Whether every row of ``buf (n, STEP_BYTES)`` is little-endian CDR with frame ``body``."""
+    return bool(
+        np.all(buf[:, 1] == 1)
+        and np.all(buf[:, 12:16].copy().view("<u4")[:, 0] == len(_STEP_FRAME) + 1)
+    )
+
+
+def _decode_block_into(out: dict[str, NDArray[Any]], r0: int, buf: NDArray[np.uint8]) -> None:
+    """Decode standard-layout FilterStep rows ``buf (n, STEP_BYTES)`` into ``out[k][r0:r0+n]``.
+
+    Writes straight into the (preallocated) destination arrays: the only temporary is the
+    block's float64 part (``n x 531``).
+    """
+    n = buf.shape[0]
+    r1 = r0 + n
+    sec = buf[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
+    nsec = buf[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
+    out["t_ns"][r0:r1] = sec * _NS + nsec
+    out["step"][r0:r1] = buf[:, 24:28].copy().view("<u4")[:, 0]
+    out["is_gyro"][r0:r1] = buf[:, 28] != 0
+    out["gyro_index"][r0:r1] = buf[:, 32:36].copy().view("<u4")[:, 0]
+    out["step_dof"][r0:r1] = buf[:, STEP_BYTES - 1]
+    d = buf[:, _STEP_F0 : _STEP_F0 + 8 * _STEP_NF].copy().view("<f8")
+    out["step_nis"][r0:r1] = d[:, 530]
+    for name in ("q_minus", "cal_minus", "q_plus", "cal_plus", "dx_plus", "w_hat", "gyro"):
+        a, b = _SLICES[name]
+        out[name][r0:r1] = d[:, a:b]
+    a, b = _SLICES["p_plus"]
+    _unpack_tri_into(d[:, a:b], out["P_plus"][r0:r1])
+
+
+@numba.njit(cache=True)
+def _unpack_tri_into(tri: F64, P: F64) -> None:  # pragma: no cover - numba
+    """``P[k]`` = the symmetric matrix whose row-major upper triangle is ``tri[k]``."""
+    n = P.shape[1]
+    for k in range(P.shape[0]):
+        m = 0
+        for i in range(n):
+            for j in range(i, n):
+                v = tri[k, m]
+                P[k, i, j] = v
+                P[k, j, i] = v
+                m += 1
+
+
 def decode_steps(raws: list[bytes], store: Any = None) -> dict[str, NDArray[Any]]:
     """Decode FilterStep payloads (vectorised when they have the standard layout).
 
@@ -256,32 +325,80 @@ def decode_steps(raws: list[bytes], store: Any = None) -> dict[str, NDArray[Any]
         "cal_plus", "dx_plus", "P_plus" (S,29,29), "w_hat", "gyro", "step_nis", "step_dof"}``.
     """
     n = len(raws)
-    fast = n > 0 and all(len(r) == STEP_BYTES for r in raws)
-    if fast:
+    if n > 0 and all(len(r) == STEP_BYTES for r in raws):
         buf = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(n, STEP_BYTES)
-        fast = bool(
-            np.all(buf[:, 1] == 1)
-            and np.all(buf[:, 12:16].copy().view("<u4")[:, 0] == len(_STEP_FRAME) + 1)
-        )
-    if not fast:
-        return _decode_steps_slow(raws, store)
-    sec = buf[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
-    nsec = buf[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
-    d = buf[:, _STEP_F0 : _STEP_F0 + 8 * _STEP_NF].copy().view("<f8")
-    out: dict[str, NDArray[Any]] = {
-        "t_ns": sec * _NS + nsec,
-        "step": buf[:, 24:28].copy().view("<u4")[:, 0].astype(np.int64),
-        "is_gyro": buf[:, 28] != 0,
-        "gyro_index": buf[:, 32:36].copy().view("<u4")[:, 0].astype(np.int64),
-        "step_dof": buf[:, STEP_BYTES - 1].astype(np.int64),
-        "step_nis": d[:, 530].copy(),
-    }
-    for name in ("q_minus", "cal_minus", "q_plus", "cal_plus", "dx_plus", "w_hat", "gyro"):
-        a, b = _SLICES[name]
-        out[name] = np.ascontiguousarray(d[:, a:b])
-    a, b = _SLICES["p_plus"]
-    out["P_plus"] = _unpack_p(d[:, a:b])
-    return out
+        if _standard_layout(buf):
+            out = _alloc_steps(n)
+            _decode_block_into(out, 0, buf)
+            return out
+    return _decode_steps_slow(raws, store)
+
+
+class _StepSink:
+    """Decodes FilterStep payloads block by block into preallocated ``(cap, ...)`` arrays.
+
+    Memory: the arrays themselves plus one block of raw bytes (``block x STEP_BYTES``); the raw
+    messages are never all held at once.
+    """
+
+    def __init__(self, cap: int, store: Any, where: str, block: int = 2048) -> None:
+        self.cap = int(cap)
+        self.store = store
+        self.where = where
+        self.out = _alloc_steps(self.cap)
+        self.n = 0
+        self.buf = np.empty((min(block, max(self.cap, 1)), STEP_BYTES), dtype=np.uint8)
+        self.nb = 0
+
+    def add(self, raw: bytes | memoryview) -> None:
+        if self.n + self.nb >= self.cap:
+            raise BagError(f"{self.where}: more steps than the bag's index lists ({self.cap})")
+        if len(raw) == STEP_BYTES:
+            self.buf[self.nb] = np.frombuffer(raw, dtype=np.uint8)
+            self.nb += 1
+            if self.nb == self.buf.shape[0]:
+                self.flush()
+        else:
+            self.flush()
+            self._slow([bytes(raw)])
+
+    def add_rows(self, rows: NDArray[np.uint8]) -> None:
+        """Add ``(k, STEP_BYTES)`` payload rows at once."""
+        k = rows.shape[0]
+        if self.n + self.nb + k > self.cap:
+            raise BagError(f"{self.where}: more steps than the bag's index lists ({self.cap})")
+        self.flush()
+        for a in range(0, k, self.buf.shape[0]):
+            b = rows[a : a + self.buf.shape[0]]
+            if _standard_layout(b):
+                _decode_block_into(self.out, self.n, b)
+                self.n += b.shape[0]
+            else:
+                self._slow([r.tobytes() for r in b])
+
+    def _slow(self, raws: list[bytes]) -> None:
+        dec = _decode_steps_slow(raws, self.store)
+        r1 = self.n + len(raws)
+        for k, v in dec.items():
+            self.out[k][self.n : r1] = v
+        self.n = r1
+
+    def flush(self) -> None:
+        if not self.nb:
+            return
+        b = self.buf[: self.nb]
+        self.nb = 0
+        if _standard_layout(b):
+            _decode_block_into(self.out, self.n, b)
+            self.n += b.shape[0]
+        else:
+            self._slow([r.tobytes() for r in b])
+
+    def result(self) -> dict[str, NDArray[Any]]:
+        self.flush()
+        if self.n == self.cap:
+            return self.out
+        return {k: v[: self.n] for k, v in self.out.items()}
 
 
 def _unpack_p(tri: F64) -> F64:
@@ -357,6 +474,13 @@ def _decode_steps_slow(raws: list[bytes], store: Any) -> dict[str, NDArray[Any]]
 
 
 # ---------------------------------------------------------------------------- innovations
+# little-endian CDR of rocket_ads/msg/Innovation with frame_id "body": stamp @4, frame_id @12,
+# sensor (uint8) @21, step @24, then per sensor: total bytes, offset of nu, len(nu), offset of
+# S, len(S), offset of nis, offset of used (see the offsets the template is checked against)
+_INN_LAYOUT = {0: (149, 36, 3, 68, 9, 140, 148), 1: (69, 36, 1, 52, 1, 60, 68)}
+_INN_TEMPLATES: dict[int, NDArray[np.uint8]] = {}
+
+
 def _innovation_raw(
     store: Any, t_ns: int, sensor: int, step: int, nu: F64, S: F64, nis: float, used: bool
 ) -> bytes:
@@ -376,8 +500,90 @@ def _innovation_raw(
     return bytes(store.serialize_cdr(msg, INNOVATION_MSGTYPE))
 
 
+def _innovation_template(sensor: int) -> NDArray[np.uint8]:
+    tmpl = _INN_TEMPLATES.get(sensor)
+    if tmpl is None:
+        size, _, n_nu, _, n_s, _, _ = _INN_LAYOUT[sensor]
+        raw = _innovation_raw(typestore(), 0, sensor, 0, np.zeros(n_nu), np.zeros(n_s), 0.0, False)
+        tmpl = np.frombuffer(raw, dtype=np.uint8)
+        if tmpl.size != size or tmpl[1] != 1 or tmpl[12] != 5 or tmpl[21] != sensor:
+            raise BagError(
+                f"Innovation CDR layout changed ({tmpl.size} bytes): update rocket_ads.record"
+            )
+        _INN_TEMPLATES[sensor] = tmpl
+    return tmpl
+
+
+def encode_innovations(
+    sensor: int, t_ns: I64, step: I64, nu: F64, S: F64, nis: F64, used: B8
+) -> NDArray[np.uint8]:
+    """CDR payloads of ``K`` Innovation messages of one sensor at once, ``(K, L)`` uint8.
+
+    Args:
+        sensor: 0 = TAM (``nu (K, 3)``, ``S (K, 3, 3)``, ``L = 149``), 1 = DSS (``nu (K,)``,
+            ``S (K,)``, ``L = 69``).
+        t_ns: stamps ``(K,)``; step: filter step of each ``(K,)``; nis ``(K,)``; used ``(K,)``.
+
+    Byte-identical to ``rosbags`` ``serialize_cdr`` (tested).
+    """
+    size, o_nu, n_nu, o_s, n_s, o_nis, o_used = _INN_LAYOUT[sensor]
+    tmpl = _innovation_template(sensor)
+    k = int(np.asarray(t_ns).shape[0])
+    out = np.tile(tmpl, (k, 1))
+    sec, nsec = np.divmod(np.asarray(t_ns, dtype=np.int64), _NS)
+    out[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(k, 4)
+    out[:, 8:12] = nsec.astype("<u4").view(np.uint8).reshape(k, 4)
+    out[:, 24:28] = np.asarray(step, dtype="<u4").view(np.uint8).reshape(k, 4)
+    for off, n, v in ((o_nu, n_nu, nu), (o_s, n_s, S), (o_nis, 1, nis)):
+        a = np.ascontiguousarray(np.asarray(v, dtype="<f8").reshape(k, n))
+        out[:, off : off + 8 * n] = a.view(np.uint8).reshape(k, 8 * n)
+    out[:, o_used] = np.asarray(used, dtype=bool).astype(np.uint8)
+    return out
+
+
 def _decode_innovations(raws: list[bytes], store: Any) -> dict[str, NDArray[Any]]:
-    """Split innovation messages into TAM and DSS arrays (as FilterResult's tam_*/dss_*)."""
+    """Split innovation messages into TAM and DSS arrays (as FilterResult's tam_*/dss_*).
+
+    Vectorised when every message has the standard layout (what :class:`RecordWriter`
+    writes); otherwise message by message.
+    """
+    n = len(raws)
+    lens = np.fromiter((len(r) for r in raws), dtype=np.int64, count=n)
+    sel = {s: lens == _INN_LAYOUT[s][0] for s in (0, 1)}
+    if not np.all(sel[0] | sel[1]):
+        return _decode_innovations_slow(raws, store)
+    bufs = {}
+    for s in (0, 1):
+        size = _INN_LAYOUT[s][0]
+        b = np.frombuffer(b"".join(r for r, k in zip(raws, sel[s]) if k), dtype=np.uint8)
+        b = b.reshape(-1, size)
+        if not (np.all(b[:, 1] == 1) and np.all(b[:, 12] == 5) and np.all(b[:, 21] == s)):
+            return _decode_innovations_slow(raws, store)
+        bufs[s] = b
+    out: dict[str, NDArray[Any]] = {}
+    for pre, s in (("tam", 0), ("dss", 1)):
+        size, o_nu, n_nu, o_s, n_s, o_nis, o_used = _INN_LAYOUT[s]
+        b = bufs[s]
+        k = b.shape[0]
+        sec = b[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
+        nsec = b[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
+        out[f"{pre}_t_ns"] = sec * _NS + nsec
+        out[f"{pre}_step"] = b[:, 24:28].copy().view("<u4")[:, 0].astype(np.int64)
+        nu = b[:, o_nu : o_nu + 8 * n_nu].copy().view("<f8").astype(np.float64)
+        S = b[:, o_s : o_s + 8 * n_s].copy().view("<f8").astype(np.float64)
+        if s == 0:
+            out[f"{pre}_nu"] = nu.reshape(k, 3)
+            out[f"{pre}_S"] = S.reshape(k, 3, 3)
+        else:
+            out[f"{pre}_nu"] = nu.reshape(k)
+            out[f"{pre}_S"] = S.reshape(k)
+        out[f"{pre}_nis"] = b[:, o_nis : o_nis + 8].copy().view("<f8")[:, 0].astype(np.float64)
+        out[f"{pre}_used"] = b[:, o_used] != 0
+    return out
+
+
+def _decode_innovations_slow(raws: list[bytes], store: Any) -> dict[str, NDArray[Any]]:
+    """Message-by-message twin of :func:`_decode_innovations` (any layout)."""
     tam: dict[str, list[Any]] = {k: [] for k in ("t", "step", "nu", "S", "nis", "used")}
     dss: dict[str, list[Any]] = {k: [] for k in ("t", "step", "nu", "S", "nis", "used")}
     nu: Any
@@ -426,6 +632,87 @@ def _decode_innovations(raws: list[bytes], store: Any) -> dict[str, NDArray[Any]
     return out
 
 
+# ============================================================================ fast MCAP writes
+
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+_MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish
+_REC_HEAD = struct.Struct("<BQ")
+_MSG_IDS = struct.Struct("<HIQ")
+_CHUNK_LIMIT = 1 << 20  # rosbags closes a chunk once it holds more than this
+
+
+class FastMcapWrite:
+    """Byte-identical, allocation-free stand-in for ``rosbags`` ``Writer.write`` on MCAP.
+
+    ``rosbags``' MCAP writer builds every message record in a fresh ``BytesIO`` with five small
+    writes (~20 us per message); this writes the same 31-byte record header with one
+    ``struct.pack`` and updates the same bookkeeping (chunk message index, time bounds, channel
+    statistics, the writer's counts and time span), closing the chunk at the same size -- the
+    file is byte for byte what ``Writer.write`` would produce (tested).  Only for uncompressed or
+    chunk-compressed MCAP storage of the ``rosbags`` version it was written for:
+    :meth:`of` returns ``None`` otherwise, and callers then use ``Writer.write``.
+
+    Args:
+        writer: an open ``rosbags.rosbag2.Writer``.
+    """
+
+    def __init__(self, writer: Any) -> None:
+        self._w = writer
+        self._st = writer.storage
+        self._counts = writer.counts
+
+    @staticmethod
+    def of(writer: Any) -> FastMcapWrite | None:
+        """The fast writer for ``writer``, or ``None`` when the fast path does not apply."""
+        try:
+            from rosbags.rosbag2.enums import CompressionMode
+            from rosbags.rosbag2.storage_mcap import McapWriter
+        except ImportError:  # pragma: no cover - other rosbags layout
+            return None
+        st = getattr(writer, "storage", None)
+        if type(st) is not McapWriter or getattr(writer, "compression_mode", None) not in (
+            CompressionMode.NONE,
+            CompressionMode.STORAGE,
+        ):
+            return None
+        chunk = getattr(st, "chunk", None)
+        need = ("bio", "msgs", "message_start_time", "message_end_time")
+        if chunk is None or not all(hasattr(chunk, a) for a in need):
+            return None  # pragma: no cover - other rosbags layout
+        if not all(hasattr(st, a) for a in ("channel_stats", "close_chunk", "message_end_time")):
+            return None  # pragma: no cover
+        if not all(hasattr(writer, a) for a in ("counts", "min_timestamp", "max_timestamp")):
+            return None  # pragma: no cover
+        return FastMcapWrite(writer)
+
+    def write(self, conn: Any, t_ns: int, data: Any) -> None:
+        """Write one message (``data``: bytes-like) on ``conn`` at log time ``t_ns``."""
+        st = self._st
+        ch = st.chunk
+        bio = ch.bio
+        cid = conn.id
+        if t_ns < st.message_start_time:
+            st.message_start_time = t_ns
+        if t_ns > st.message_end_time:
+            st.message_end_time = t_ns
+        st.channel_stats[cid] += 1
+        if t_ns < ch.message_start_time:
+            ch.message_start_time = t_ns
+        if t_ns > ch.message_end_time:
+            ch.message_end_time = t_ns
+        ch.msgs[cid].append((t_ns, bio.tell()))
+        bio.write(_MSG_HEAD.pack(5, 22 + len(data), cid, 0, t_ns, t_ns))
+        bio.write(data)
+        if bio.tell() > _CHUNK_LIMIT:
+            st.close_chunk()
+        self._counts[cid] += 1
+        w = self._w
+        if t_ns < w.min_timestamp:
+            w.min_timestamp = t_ns
+        if t_ns > w.max_timestamp:
+            w.max_timestamp = t_ns
+
+
 # ============================================================================ writer
 
 
@@ -463,6 +750,7 @@ class RecordWriter:
         self.overwrite = overwrite
         self.store = typestore()
         self._w: Any = None
+        self._fast: FastMcapWrite | None = None
         self._conns: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
         self.steps = 0
@@ -485,6 +773,7 @@ class RecordWriter:
         try:
             self._w = Writer(self.path, version=9, storage_plugin=plugin)
             self._w.open()
+            self._fast = FastMcapWrite.of(self._w)
         except Exception as exc:  # noqa: BLE001
             raise BagError(
                 f"record {self.path}: cannot create ({type(exc).__name__}: {exc})"
@@ -539,7 +828,10 @@ class RecordWriter:
     def write_raw(self, topic: str, t_ns: int, data: bytes | memoryview) -> None:
         """Write serialized CDR bytes on an added topic at log time ``t_ns``."""
         topic = "/" + topic.lstrip("/")
-        self._w.write(self._conns[topic], int(t_ns), data)
+        if self._fast is not None:
+            self._fast.write(self._conns[topic], int(t_ns), data)
+        else:
+            self._w.write(self._conns[topic], int(t_ns), data)
         self.counts[topic] += 1
         self.nbytes += len(data)
 
@@ -577,51 +869,45 @@ class RecordWriter:
                 },
                 chunk.step_dof,
             )
-            # innovations in stamp order, each after the step that processed it
-            inn: list[tuple[int, int, bytes]] = []
-            for j in range(chunk.tam_t_ns.size):
-                inn.append(
-                    (
-                        int(chunk.tam_step[j]),
-                        0,
-                        _innovation_raw(
-                            self.store,
-                            int(chunk.tam_t_ns[j]),
-                            0,
-                            int(chunk.tam_step[j]),
-                            chunk.tam_nu[j],
-                            chunk.tam_S[j],
-                            chunk.tam_nis[j],
-                            chunk.tam_used[j],
-                        ),
-                    )
-                )
-            for j in range(chunk.dss_t_ns.size):
-                inn.append(
-                    (
-                        int(chunk.dss_step[j]),
-                        1,
-                        _innovation_raw(
-                            self.store,
-                            int(chunk.dss_t_ns[j]),
-                            1,
-                            int(chunk.dss_step[j]),
-                            np.array([chunk.dss_nu[j]]),
-                            np.array([chunk.dss_S[j]]),
-                            chunk.dss_nis[j],
-                            chunk.dss_used[j],
-                        ),
-                    )
-                )
-            inn.sort(key=lambda x: (x[0], x[1]))
+            # innovations in stamp order, each after the step that processed it (stable order
+            # by (step, sensor): TAM before DSS at the same step)
+            tam = encode_innovations(
+                0, chunk.tam_t_ns, chunk.tam_step, chunk.tam_nu, chunk.tam_S,
+                chunk.tam_nis, chunk.tam_used,
+            )  # fmt: skip
+            dss = encode_innovations(
+                1, chunk.dss_t_ns, chunk.dss_step, chunk.dss_nu, chunk.dss_S,
+                chunk.dss_nis, chunk.dss_used,
+            )  # fmt: skip
+            n_tam = tam.shape[0]
+            inn_step = np.concatenate(
+                [np.asarray(chunk.tam_step, np.int64), np.asarray(chunk.dss_step, np.int64)]
+            )
+            inn_sensor = np.concatenate([np.zeros(n_tam, np.int8), np.ones(dss.shape[0], np.int8)])
+            order = np.lexsort((inn_sensor, inn_step)).tolist()
+            steps_sorted = inn_step[order].tolist()
+            n_inn = len(order)
             ii = 0
             t_list = chunk.t_ns.tolist()
+            conn_step = self._conns[TOPIC_STEP]
+            conn_inn = self._conns[TOPIC_INNOVATION]
+            write = self._fast.write if self._fast is not None else self._w.write
+            nbytes = 0
             for i in range(n):
-                self.write_raw(TOPIC_STEP, t_list[i], payload[i].tobytes())
+                t = t_list[i]
+                row = payload[i]
+                write(conn_step, t, row.data)
+                nbytes += STEP_BYTES
                 k = chunk.k0 + i
-                while ii < len(inn) and inn[ii][0] == k:
-                    self.write_raw(TOPIC_INNOVATION, t_list[i], inn[ii][2])
+                while ii < n_inn and steps_sorted[ii] == k:
+                    j = order[ii]
+                    raw = tam[j] if j < n_tam else dss[j - n_tam]
+                    write(conn_inn, t, raw.data)
+                    nbytes += raw.shape[0]
                     ii += 1
+            self.counts[TOPIC_STEP] += n
+            self.counts[TOPIC_INNOVATION] += ii
+            self.nbytes += nbytes
             self.steps += n
             self._since_flush += n
         if self._since_flush >= self.flush_steps or (
@@ -749,9 +1035,9 @@ def _parse_inner(
         _one_record(op, rec, schemas, channels, msgs)
 
 
-def _read_str(b: bytes, p: int) -> tuple[str, int]:
+def _read_str(b: bytes | memoryview, p: int) -> tuple[str, int]:
     (ln,) = struct.unpack_from("<I", b, p)
-    return b[p + 4 : p + 4 + ln].decode("utf-8"), p + 4 + ln
+    return bytes(b[p + 4 : p + 4 + ln]).decode("utf-8"), p + 4 + ln
 
 
 def _one_record(
@@ -984,6 +1270,222 @@ def _regressor(gyro: F64, gyro_index: I64, mode: str, reg0: Any, complete: bool)
     return np.ascontiguousarray(reg[which])
 
 
+def _mcap_storage_file(path: Path) -> Path | None:
+    """The record's single MCAP storage file per ``metadata.yaml``, or ``None`` (other storage,
+    several files, unreadable metadata: the caller then reads through ``rosbags``)."""
+    import yaml
+
+    try:
+        meta = yaml.safe_load((path / "metadata.yaml").read_text(encoding="utf-8"))
+        info = meta["rosbag2_bagfile_information"]
+        files = list(info.get("relative_file_paths") or [])
+        storage = str(info.get("storage_identifier", ""))
+    except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError):
+        return None
+    if storage != "mcap" or len(files) != 1:
+        return None
+    f = path / str(files[0])
+    return f if f.is_file() else None
+
+
+@numba.njit(cache=True)
+def _scan_records(
+    buf: NDArray[np.uint8],
+) -> tuple[Any, Any, Any, Any, Any, int]:  # pragma: no cover
+    """Top-level records of an MCAP chunk's content ``buf``.
+
+    Returns ``(op, body start, body end, channel id, log time, status)`` per record (the last
+    two only meaningful for message records, opcode 5); ``status`` is 0, or 1 when the last
+    record is truncated.
+    """
+    n = buf.shape[0]
+    cap = n // 9 + 1
+    ops = np.empty(cap, np.uint8)
+    starts = np.empty(cap, np.int64)
+    ends = np.empty(cap, np.int64)
+    cids = np.zeros(cap, np.int64)
+    logs = np.zeros(cap, np.int64)
+    pos = np.int64(0)
+    k = 0
+    status = 0
+    while pos + 9 <= n:
+        ln = np.int64(0)
+        for i in range(8):
+            ln |= np.int64(buf[pos + 1 + i]) << (8 * i)
+        b = pos + 9
+        e = b + ln
+        if ln < 0 or e > n:
+            status = 1
+            break
+        ops[k] = buf[pos]
+        starts[k] = b
+        ends[k] = e
+        if buf[pos] == 5 and ln >= 22:
+            cids[k] = np.int64(buf[b]) | (np.int64(buf[b + 1]) << 8)
+            t = np.int64(0)
+            for i in range(8):
+                t |= np.int64(buf[b + 6 + i]) << (8 * i)
+            logs[k] = t
+        k += 1
+        pos = e
+    return ops[:k], starts[:k], ends[:k], cids[:k], logs[:k], status
+
+
+class _Batch:
+    """Messages of one topic from one chunk: log times, and the payloads as ``(start, end)``
+    byte ranges of ``buf`` (MCAP fast path) or as a list of bytes (``rosbags`` path)."""
+
+    __slots__ = ("topic", "times", "buf", "starts", "ends", "raws")
+
+    def __init__(
+        self,
+        topic: str,
+        times: NDArray[np.int64],
+        buf: NDArray[np.uint8] | None = None,
+        starts: NDArray[np.int64] | None = None,
+        ends: NDArray[np.int64] | None = None,
+        raws: list[bytes] | None = None,
+    ) -> None:
+        self.topic = topic
+        self.times = times
+        self.buf = buf
+        self.starts = starts
+        self.ends = ends
+        self.raws = raws
+
+    def __len__(self) -> int:
+        return int(self.times.shape[0])
+
+    def payloads(self) -> list[bytes]:
+        """Every payload as ``bytes``."""
+        if self.raws is not None:
+            return self.raws
+        assert self.buf is not None and self.starts is not None and self.ends is not None
+        mv = memoryview(self.buf.data)
+        return [bytes(mv[a:b]) for a, b in zip(self.starts.tolist(), self.ends.tolist())]
+
+    def fixed_rows(self, size: int) -> NDArray[np.uint8] | None:
+        """The payloads as a ``(k, size)`` array when they all have ``size`` bytes, else None."""
+        if self.buf is None or self.starts is None or self.ends is None:
+            return None
+        if not bool(np.all(self.ends - self.starts == size)):
+            return None
+        rows = np.empty((self.starts.shape[0], size), dtype=np.uint8)
+        _gather_rows(self.buf, self.starts, rows)
+        return rows
+
+
+@numba.njit(cache=True)
+def _gather_rows(
+    buf: NDArray[np.uint8], starts: I64, rows: NDArray[np.uint8]
+) -> None:  # pragma: no cover
+    """``rows[k] = buf[starts[k] : starts[k] + rows.shape[1]]``."""
+    size = rows.shape[1]
+    for k in range(starts.shape[0]):
+        a = starts[k]
+        rows[k, :] = buf[a : a + size]
+
+
+def _chunk_batches(
+    buf: NDArray[np.uint8], channels: dict[int, str], keep: set[str], where: str
+) -> list[_Batch]:
+    """The messages of one chunk's content, grouped by topic (file order within a topic)."""
+    ops, starts, ends, cids, logs, status = _scan_records(buf)
+    if status:
+        raise BagError(f"{where}: truncated record inside a chunk")
+    for k in np.flatnonzero(ops == 0x04).tolist():  # channels (rosbags writes them in chunks)
+        b = int(starts[k])
+        mv = memoryview(buf.data)
+        (cid,) = struct.unpack_from("<H", mv, b)
+        channels[cid] = _read_str(mv, b + 4)[0]
+    msg = ops == 0x05
+    if not msg.any():
+        return []
+    if np.any(ends[msg] - starts[msg] < 22):
+        raise BagError(f"{where}: malformed message record")
+    out = []
+    for cid in np.unique(cids[msg]).tolist():
+        topic = channels.get(cid)
+        if topic is None:
+            raise BagError(f"{where}: message on unknown channel {cid}")
+        if topic not in keep:
+            continue
+        sel = msg & (cids == cid)
+        out.append(_Batch(topic, logs[sel], buf, starts[sel] + 22, ends[sel]))
+    return out
+
+
+def _mcap_batches(sfile: Path, keep: set[str], where: str) -> Any:
+    """Yield the :class:`_Batch` es of every chunk of an MCAP file, in file order.
+
+    Streams: one chunk (~1 MB) in memory at a time.  Chunk CRCs are checked when present;
+    compressed chunks are decompressed with ``rosbags``' decompressors.
+    """
+    import zlib
+
+    channels: dict[int, str] = {}
+    with open(sfile, "rb") as fh:
+        if fh.read(8) != _MCAP_MAGIC:
+            raise BagError(f"{where}: {sfile.name} is not an MCAP file")
+        while True:
+            hdr = fh.read(9)
+            if len(hdr) < 9:
+                raise BagError(f"{where}: {sfile.name} ends without an MCAP footer")
+            op, ln = _REC_HEAD.unpack(hdr)
+            if op == 0x06:  # chunk
+                body = fh.read(ln)
+                if len(body) != ln:
+                    raise BagError(f"{where}: {sfile.name}: truncated chunk")
+                (usize,) = struct.unpack_from("<Q", body, 16)
+                (crc,) = struct.unpack_from("<I", body, 24)
+                comp, p = _read_str(body, 28)
+                (size,) = struct.unpack_from("<Q", body, p)
+                inner: bytes | memoryview = memoryview(body)[p + 8 : p + 8 + size]
+                if comp:
+                    from rosbags.rosbag2.storage_mcap import decompress
+
+                    try:
+                        inner = decompress(bytes(inner), comp, usize, crc)
+                    except Exception as exc:  # noqa: BLE001
+                        raise BagError(f"{where}: {sfile.name}: bad chunk ({exc})") from exc
+                elif crc and zlib.crc32(inner) != crc:
+                    raise BagError(f"{where}: {sfile.name}: chunk checksum mismatch")
+                buf = np.frombuffer(inner, dtype=np.uint8)
+                yield from _chunk_batches(buf, channels, keep, where)
+            elif op in (0x04, 0x05):  # channel / message outside a chunk
+                body = fh.read(ln)
+                rec = np.frombuffer(_REC_HEAD.pack(op, ln) + body, dtype=np.uint8)
+                yield from _chunk_batches(rec, channels, keep, where)
+            elif op in (0x02, 0x0F):  # footer / data end
+                return
+            else:
+                fh.seek(ln, 1)
+
+
+def _record_batches(path: Path, r: BagReader, keep: set[str]) -> Any:
+    """:class:`_Batch` es of the record's messages on ``keep``, streamed.
+
+    Single-file MCAP records (what :class:`RecordWriter` writes) are parsed directly, in file
+    order (for a topic written in log-time order this is ``rosbags``' order; the caller sorts
+    the others); other storage goes through ``rosbags``, one message per batch.
+    """
+    sfile = _mcap_storage_file(path)
+    if sfile is not None:
+        yield from _mcap_batches(sfile, keep, f"record {path}")
+        return
+    for info, t, raw in r.raw_messages(sorted(keep)):
+        yield _Batch(info.name, np.array([t], dtype=np.int64), raws=[raw])
+
+
+def _by_time(times: list[int], items: list[Any]) -> tuple[list[int], list[Any]]:
+    """``(times, items)`` stably sorted by time (unchanged when already in order)."""
+    t = np.asarray(times, dtype=np.int64)
+    if t.size < 2 or bool(np.all(t[1:] >= t[:-1])):
+        return times, items
+    order = np.argsort(t, kind="stable").tolist()
+    return [times[i] for i in order], [items[i] for i in order]
+
+
 @dataclass
 class RecordResult:
     """A state record as arrays: the :class:`mekf.FilterResult` fields the smoother needs.
@@ -1068,26 +1570,48 @@ def read_record(
     with BagReader(path) as r:
         recovered = recovered or "rocket_ads.recovered" in r.custom_data
         info = r.require(TOPIC_STEP, STEP_MSGTYPE)
-        want = [info.name]
-        for t in (TOPIC_INNOVATION, TOPIC_META):
-            i = r.find_topic(t)
-            if i is not None:
-                want.append(i.name)
-        others = [n for n in r.topics if n not in want] if extra else []
-        buckets = r.collect_raw(want + others)
-        store = r.typestore
-        steps = decode_steps(buckets[info.name][1], store)
         inn_i = r.find_topic(TOPIC_INNOVATION)
-        inn = _decode_innovations(buckets[inn_i.name][1] if inn_i else [], store)
         meta_i = r.find_topic(TOPIC_META)
+        want = [info.name] + [i.name for i in (inn_i, meta_i) if i is not None]
+        others = [n for n in r.topics if n not in want] if extra else []
+        keep = set(want) | set(others)
+        store = r.typestore
+        sink = _StepSink(info.count, store, f"record {path}: topic {info.name!r}")
+        lists: dict[str, tuple[list[int], list[bytes]]] = {n: ([], []) for n in keep}
+        got = dict.fromkeys(keep, 0)
+        for batch in _record_batches(path, r, keep):
+            got[batch.topic] += len(batch)
+            if batch.topic == info.name:
+                rows = batch.fixed_rows(STEP_BYTES)
+                if rows is not None:
+                    sink.add_rows(rows)
+                else:
+                    for raw in batch.payloads():
+                        sink.add(raw)
+            else:
+                b = lists[batch.topic]
+                b[0].extend(batch.times.tolist())
+                b[1].extend(batch.payloads())
+        for name in keep:
+            if got[name] != r.topics[name].count:
+                raise BagError(
+                    f"record {path}: topic {name!r}: read {got[name]} messages, the index lists "
+                    f"{r.topics[name].count} (truncated or corrupt storage)"
+                )
+        steps = sink.result()
+        del sink
+        inn_raws = _by_time(*lists[inn_i.name])[1] if inn_i else []
+        inn = _decode_innovations(inn_raws, store)
+        del inn_raws
         metas: list[dict[str, Any]] = []
         if meta_i is not None:
-            for raw in buckets[meta_i.name][1]:
+            for raw in _by_time(*lists[meta_i.name])[1]:
                 try:
                     metas.append(json.loads(store.deserialize_cdr(raw, STRING_MSGTYPE).data))
                 except (json.JSONDecodeError, ValueError) as exc:
                     raise BagError(f"record {path}: malformed meta JSON ({exc})") from exc
-        ext = {n: buckets[n] for n in others}
+        ext = {n: _by_time(*lists[n]) for n in others}
+        del lists
     S = int(steps["t_ns"].shape[0])
     if S == 0:
         raise BagError(f"record {path}: no filter steps")

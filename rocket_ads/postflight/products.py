@@ -75,6 +75,9 @@ Progress = Callable[[float], None]
 F64 = NDArray[np.float64]
 _NS = 1_000_000_000
 _INT32_MAX = 2**31 - 1
+_CSV_BLOCK = 20_000
+#: samples per block of odometry payloads built at a time by :func:`write_solution_bag`
+BAG_BLOCK = 16_384
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -154,15 +157,20 @@ def write_attitude_csv(solution: PostflightSolution, path: Path) -> None:
     ``x,y,z,w``), the 1-sigma attitude error about the body axes [rad] and the calibrated body
     rate [rad/s], each ``%.17g`` (round-trips float64 exactly).
     """
-    vals = np.concatenate([solution.q_smooth, solution.sigma_smooth, solution.w_smooth], axis=1)
-    row_fmt = ",".join(["%.17g"] * vals.shape[1])
+    row_fmt = ",".join(["%.17g"] * 10)
+    n = solution.n
     with open(path, "w", encoding="utf-8", newline="\n") as fh:
         fh.write(",".join(ATTITUDE_COLUMNS) + "\n")
-        lines = [
-            format_stamp(t) + "," + (row_fmt % tuple(r)) + "\n"
-            for t, r in zip(solution.t_ns.tolist(), vals.tolist())
-        ]
-        fh.writelines(lines)
+        for a in range(0, n, _CSV_BLOCK):  # in blocks: the text of a long flight is ~50 MB
+            b = min(n, a + _CSV_BLOCK)
+            vals = np.concatenate(
+                [solution.q_smooth[a:b], solution.sigma_smooth[a:b], solution.w_smooth[a:b]],
+                axis=1,
+            )
+            fh.writelines(
+                format_stamp(t) + "," + (row_fmt % tuple(r)) + "\n"
+                for t, r in zip(solution.t_ns[a:b].tolist(), vals.tolist())
+            )
 
 
 def write_calibration_csv(solution: PostflightSolution, path: Path) -> None:
@@ -303,8 +311,19 @@ def odometry_covariances(
     return pose, twist
 
 
+_TEMPLATES: dict[int, bytes] = {}
+
+
 def _odometry_template(ts: Any) -> bytes:
-    """CDR of an all-zero Odometry with the fixed frame ids (the layout the batch fills)."""
+    """CDR of an all-zero Odometry with the fixed frame ids (the layout the batch fills);
+    cached per typestore."""
+    hit = _TEMPLATES.get(id(ts))
+    if hit is None:
+        hit = _TEMPLATES[id(ts)] = _odometry_template_uncached(ts)
+    return hit
+
+
+def _odometry_template_uncached(ts: Any) -> bytes:
     t = ts.types
     msg = t[ODOMETRY_MSGTYPE](
         header=t["std_msgs/msg/Header"](
@@ -392,6 +411,110 @@ def _calibration_msg(ts: Any, t_ns: int, s: PostflightSolution, v: F64, sig: F64
     )
 
 
+def calibration_cdr_batch(
+    ts: Any,
+    s: PostflightSolution,
+    t_ns: NDArray[np.int64],
+    values: F64,
+    sigmas: F64,
+    source: str,
+) -> list[bytes]:
+    """CDR payloads of ``M`` Calibration messages of one ``source`` at once.
+
+    With the names, units, source and frame id fixed the message has a fixed layout: the first
+    message is serialised by the typestore, the offsets of ``values`` and ``sigmas`` are
+    located with a probe message, and the stamps and the ``(M, 26)`` values / sigmas are
+    written into copies (the tests compare against ``serialize_cdr``).
+    """
+    m = int(np.asarray(t_ns).shape[0])
+    if m == 0:
+        return []
+    k = len(s.cal_names)
+
+    def one(t: int, v: Any, sg: Any) -> bytes:
+        return bytes(
+            ts.serialize_cdr(_calibration_msg(ts, t, s, v, sg, source), CALIBRATION_MSGTYPE)
+        )
+
+    probe_v = 1.0 + np.arange(k) * 2.0**-20
+    probe_s = -1.0 - np.arange(k) * 2.0**-20
+    probe = one(0, probe_v, probe_s)
+    tmpl = np.frombuffer(one(0, np.zeros(k), np.zeros(k)), dtype=np.uint8)
+    ov = probe.find(probe_v.astype("<f8").tobytes())
+    os_ = probe.find(probe_s.astype("<f8").tobytes())
+    if ov < 0 or os_ < 0 or tmpl[1] != 1 or len(probe) != tmpl.size:
+        return [one(int(t), values[i], sigmas[i]) for i, t in enumerate(np.asarray(t_ns).tolist())]
+    sec, nsec = np.divmod(np.asarray(t_ns, dtype=np.int64), _NS)
+    if sec.min() < -(2**31) or sec.max() > _INT32_MAX:
+        raise ValueError("stamps outside the int32 seconds range of builtin_interfaces/Time")
+    out = np.tile(tmpl, (m, 1))
+    out[:, 4:8] = sec.astype("<i4").view(np.uint8).reshape(m, 4)
+    out[:, 8:12] = nsec.astype("<u4").view(np.uint8).reshape(m, 4)
+    for off, arr in ((ov, values), (os_, sigmas)):
+        a = np.ascontiguousarray(np.asarray(arr, dtype="<f8").reshape(m, k))
+        out[:, off : off + 8 * k] = a.view(np.uint8).reshape(m, 8 * k)
+    return [r.tobytes() for r in out]
+
+
+def _solution_bag_writer_class() -> Any:
+    from rocket_ads import bag_io
+    from rocket_ads.record import FastMcapWrite
+
+    class SolutionBagWriter(bag_io.BagWriter):
+        """:class:`bag_io.BagWriter` with :class:`rocket_ads.record.FastMcapWrite` for MCAP.
+
+        Same bytes, counts and checksums (``rocket_ads.digest``) as ``BagWriter.write_raw``;
+        falls back to it when the fast path does not apply (SQLite3, other internals).
+        """
+
+        def __enter__(self) -> Any:
+            super().__enter__()
+            self._fast = None
+            digest = getattr(bag_io, "_message_digest", None)
+            mod = getattr(bag_io, "_MOD", None)
+            inner = getattr(self, "_writer", None)
+            if (
+                digest is not None
+                and mod is not None
+                and inner is not None
+                and isinstance(getattr(self, "_conns", None), dict)
+                and isinstance(getattr(self, "_digest", None), dict)
+            ):
+                self._fast = FastMcapWrite.of(inner)
+                self._hash, self._mod = digest, mod
+            return self
+
+        def write_raw(self, topic: str, t_ns: int, data: bytes | memoryview) -> None:
+            fast = self._fast
+            conn = self._conns.get(topic)
+            if fast is None or conn is None:
+                super().write_raw(topic, t_ns, data)
+                return
+            fast.write(conn, int(t_ns), data)
+            self.counts[topic] += 1
+            # the order-independent sum; reduced modulo 2^256 before the writer stores it
+            self._digest[topic] += self._hash(t_ns, data)
+
+        def __exit__(self, *exc: Any) -> None:
+            if self._fast is not None:
+                for k, v in self._digest.items():
+                    self._digest[k] = v % self._mod
+            super().__exit__(*exc)
+
+    return SolutionBagWriter
+
+
+def _SolutionBagWriter(path: Path, *, storage: str, typestore: Any) -> Any:  # noqa: N802
+    """A :class:`bag_io.BagWriter` for the solution bag (fast MCAP path, see above)."""
+    global _SOLUTION_WRITER
+    if _SOLUTION_WRITER is None:
+        _SOLUTION_WRITER = _solution_bag_writer_class()
+    return _SOLUTION_WRITER(path, storage=storage, typestore=typestore)
+
+
+_SOLUTION_WRITER: Any = None
+
+
 def write_solution_bag(
     solution: PostflightSolution,
     path: Path,
@@ -416,27 +539,29 @@ def write_solution_bag(
     Returns:
         Message counts per topic.
     """
-    from rocket_ads.bag_io import BagWriter
-
     if storage not in ("mcap", "sqlite3"):
         raise ValueError(f"bag storage must be 'mcap' or 'sqlite3', got {storage!r}")
     s = solution
     ts = solution_typestore()
-    payloads: list[NDArray[np.uint8]] = []
-    for which, q, w, sw in (
-        ("filter", s.q_filt, s.w_filt, s.sigma_w_filt),
-        ("smoother", s.q_smooth, s.w_smooth, s.sigma_w_smooth),
-    ):
-        pose_cov, twist_cov = odometry_covariances(q, s.P_att(which), sw, s.pos_sigma)
-        payloads.append(odometry_cdr_batch(ts, s.t_ns, q, w, s.pos_eci, pose_cov, twist_cov))
+    sources = (
+        (s.P_att("filter"), s.q_filt, s.w_filt, s.sigma_w_filt),
+        (s.P_att("smoother"), s.q_smooth, s.w_smooth, s.sigma_w_smooth),
+    )
 
-    cal_msgs = [
-        bytes(ts.serialize_cdr(
-            _calibration_msg(ts, int(t), s, s.cal_filt[i], s.cal_filt_sigma[i], "filter"),
-            CALIBRATION_MSGTYPE,
-        ))
-        for i, t in enumerate(s.cal_filt_t_ns)
-    ]  # fmt: skip
+    def payload_block(st: int, blk: int) -> NDArray[np.uint8]:
+        """Odometry CDR of samples ``[blk B, (blk + 1) B)`` of stream ``st`` (0: filter)."""
+        P, q, w, sw = sources[st]
+        a, b = blk * BAG_BLOCK, min(s.n, (blk + 1) * BAG_BLOCK)
+        pose_cov, twist_cov = odometry_covariances(
+            q[a:b],
+            P[a:b],
+            None if sw is None else sw[a:b],
+            None if s.pos_sigma is None else s.pos_sigma[a:b],
+        )
+        pos = None if s.pos_eci is None else s.pos_eci[a:b]
+        return odometry_cdr_batch(ts, s.t_ns[a:b], q[a:b], w[a:b], pos, pose_cov, twist_cov)
+
+    cal_msgs = calibration_cdr_batch(ts, s, s.cal_filt_t_ns, s.cal_filt, s.cal_filt_sigma, "filter")
     t_end = int(max(s.t_ns[-1], s.cal_filt_t_ns[-1] if s.cal_filt_t_ns.size else s.t_ns[-1]))
     cal_msgs.append(
         bytes(ts.serialize_cdr(
@@ -446,7 +571,8 @@ def write_solution_bag(
     )  # fmt: skip
     cal_t = np.concatenate([s.cal_filt_t_ns, [t_end]]).astype(np.int64)
 
-    # merge the three streams in stamp order (ties: filtered, smoothed, calibration)
+    # merge the three streams in stamp order (ties: filtered, smoothed, calibration); the
+    # odometry payloads are built block by block as the merge reaches them (each block once)
     n = s.n
     stamps = np.concatenate([s.t_ns, s.t_ns, cal_t])
     stream = np.concatenate([np.zeros(n, np.int8), np.ones(n, np.int8), np.full(cal_t.size, 2)])
@@ -455,16 +581,27 @@ def write_solution_bag(
     total = order.size
     step = max(1, total // 50)
     topics = [_stored(TOPIC_FILTERED), _stored(TOPIC_SMOOTHED), _stored(TOPIC_CALIBRATION)]
-    with BagWriter(path, storage=storage, typestore=ts) as writer:
+    blocks: list[Any] = [None, None]
+    current = [-1, -1]
+    with _SolutionBagWriter(path, storage=storage, typestore=ts) as writer:
         writer.add_topic(topics[0], ODOMETRY_MSGTYPE)
         writer.add_topic(topics[1], ODOMETRY_MSGTYPE)
         writer.add_topic(topics[2], CALIBRATION_MSGTYPE)
-        for j, k in enumerate(order.tolist()):
-            st, i = int(stream[k]), int(index[k])
-            data = cal_msgs[i] if st == 2 else payloads[st][i].tobytes()
-            writer.write_raw(topics[st], int(stamps[k]), data)
-            if progress is not None and j % step == 0:
-                progress(j / total)
+        write = writer.write_raw
+        for a in range(0, total, step):
+            ks = order[a : a + step]
+            for st, i, t in zip(stream[ks].tolist(), index[ks].tolist(), stamps[ks].tolist()):
+                if st == 2:
+                    data: Any = cal_msgs[i]
+                else:
+                    blk = i // BAG_BLOCK
+                    if blk != current[st]:
+                        blocks[st] = payload_block(st, blk)
+                        current[st] = blk
+                    data = blocks[st][i - blk * BAG_BLOCK].data
+                write(topics[st], t, data)
+            if progress is not None:
+                progress(a / total)
     if progress is not None:
         progress(1.0)
     return {TOPIC_FILTERED: n, TOPIC_SMOOTHED: n, TOPIC_CALIBRATION: int(cal_t.size)}
@@ -507,6 +644,7 @@ def write_products(
     bag_storage: str = "mcap",
     plots: bool = True,
     progress: Progress | None = None,
+    parallel_plots: bool = True,
 ) -> Path:
     """Write every postflight product into ``out_dir``, atomically.
 
@@ -515,6 +653,8 @@ def write_products(
         out_dir: the products folder (created, or replaced as a whole on success).
         bag_storage: ``"mcap"`` (default) or ``"sqlite3"`` for ``solution/``.
         plots: also render the PNG plots (:mod:`rocket_ads.postflight.plots`).
+        parallel_plots: render them in a forked process while the CSV files and the bag are
+            written (Linux; see :class:`_PlotJob`); same files either way.
         progress: optional callback receiving the completed fraction in ``[0, 1]``.
 
     Returns:
@@ -532,7 +672,10 @@ def write_products(
     stages = _Stages(progress, {"csv": 1.0, "bag": 4.0, "plots": 3.0 if plots else 0.0})
     tmp = _make_tmp_dir(out)
     t_start = time.perf_counter()
+    job: _PlotJob | None = None
     try:
+        if plots and parallel_plots:
+            job = _PlotJob.start(solution, tmp)
         write_attitude_csv(solution, tmp / "attitude.csv")
         write_calibration_csv(solution, tmp / "calibration.csv")
         stages.sub("csv")(1.0)
@@ -541,9 +684,14 @@ def write_products(
         )
         pngs: list[str] = []
         if plots:
-            from rocket_ads.postflight import plots as plotting
+            names = job.result() if job is not None else None
+            job = None
+            if names is None:  # serial (no fork, or the plot process did not answer)
+                from rocket_ads.postflight import plots as plotting
 
-            pngs = [p.name for p in plotting.write_plots(solution, tmp, stages.sub("plots"))]
+                names = [p.name for p in plotting.write_plots(solution, tmp, stages.sub("plots"))]
+            pngs = names
+            stages.sub("plots")(1.0)
         files = sorted(p.name for p in tmp.iterdir()) + ["summary.json"]
         write_summary(
             solution,
@@ -560,8 +708,116 @@ def write_products(
         )
         _replace_dir(tmp, out)
     except BaseException:
+        if job is not None:
+            job.kill()
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     if progress is not None:
         progress(1.0)
     return out
+
+
+class _PlotJob:
+    """The PNG plots rendered in a forked child process while the parent writes the rest.
+
+    ``fork`` shares the solution's arrays copy-on-write (nothing is pickled or re-imported);
+    the child disables the garbage collector (it must not finalise anything it inherited, such
+    as ROS handles), renders :func:`plots.write_plots` into the temporary folder, sends back the
+    file names -- or the exception, which :meth:`result` re-raises in the parent -- and leaves
+    with ``os._exit``.  Without ``os.fork`` (or when forking fails) :meth:`start` returns
+    ``None`` and the caller renders in-process; a child that does not answer within
+    :data:`PLOT_TIMEOUT_S` is killed and the caller renders in-process too.
+    """
+
+    def __init__(self, pid: int, fd: int) -> None:
+        self.pid = pid
+        self.fd = fd
+
+    @staticmethod
+    def start(solution: PostflightSolution, tmp: Path) -> _PlotJob | None:
+        import gc
+        import pickle
+        import sys
+
+        if not hasattr(os, "fork") or not sys.platform.startswith("linux"):
+            return None
+        r, w = os.pipe()
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            pid = os.fork()
+        except OSError:
+            os.close(r)
+            os.close(w)
+            return None
+        if pid == 0:  # pragma: no cover - the child (exercised by the tests through the parent)
+            code = 0
+            try:
+                gc.disable()
+                os.close(r)
+                from rocket_ads.postflight import plots as plotting
+
+                paths = plotting.write_plots(solution, tmp)
+                payload = pickle.dumps(("ok", [p.name for p in paths]))
+            except BaseException as exc:  # noqa: BLE001 - handed to the parent
+                code = 1
+                try:
+                    payload = pickle.dumps(("error", exc))
+                except Exception:  # noqa: BLE001
+                    payload = pickle.dumps(("error", RuntimeError(f"{type(exc).__name__}: {exc}")))
+            try:
+                view = memoryview(payload)
+                while view:
+                    view = view[os.write(w, view) :]
+            finally:
+                os._exit(code)
+        os.close(w)
+        return _PlotJob(pid, r)
+
+    def result(self) -> list[str] | None:
+        """The written file names (re-raises the child's exception); ``None`` = render serially."""
+        import pickle
+        import select
+
+        chunks: list[bytes] = []
+        deadline = time.monotonic() + PLOT_TIMEOUT_S
+        try:
+            while True:
+                left = deadline - time.monotonic()
+                if left <= 0 or not select.select([self.fd], [], [], left)[0]:
+                    self.kill()
+                    return None
+                data = os.read(self.fd, 1 << 16)
+                if not data:
+                    break
+                chunks.append(data)
+        finally:
+            os.close(self.fd)
+            self.fd = -1
+        _, status = os.waitpid(self.pid, 0)
+        self.pid = 0
+        if not chunks:
+            raise RuntimeError(f"the plot process ended without an answer (status {status})")
+        kind, value = pickle.loads(b"".join(chunks))  # noqa: S301 - our own child
+        if kind == "error":
+            raise value
+        return list(value)
+
+    def kill(self) -> None:
+        """Stop the child (idempotent)."""
+        import signal
+
+        if self.pid:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+                os.waitpid(self.pid, 0)
+            except OSError:
+                pass
+            self.pid = 0
+        if self.fd >= 0:
+            os.close(self.fd)
+            self.fd = -1
+
+
+#: seconds the plot process may take before the plots are rendered in-process instead
+PLOT_TIMEOUT_S = 600.0
