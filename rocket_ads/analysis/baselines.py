@@ -1,0 +1,252 @@
+"""Baselines on the same data as the 29-state filter, and its truth-linearised lower bound.
+
+* **6-state filter** (the paper's comparison, Fig. 6): the same MEKF with only the attitude
+  and the gyro biases active; the other 23 calibration parameters are held at their nominal
+  (zero) values with zero covariance (:meth:`FilterConfig.six_state`), every other setting
+  identical (:func:`six_state_config`, :func:`run_six_state`).
+* **Gyro-only propagation** (:func:`gyro_only`): the filter's initial estimate (the
+  initializer's attitude at the start, ``q-_0``) propagated through the held gyro samples with
+  the nominal calibration and no measurement update,
+
+      w_k     = w~_k + Gamma_g(w~_k) m_g0 - beta_0          (MODEL.md 2.1, nominal m_g0, beta_0)
+      q_{k+1} = exp(1/2 Omega(w_k) dT_k) q_k                 (P-37, the filter's propagation)
+
+  so the attitude error grows with the uncorrected gyro bias (~1 deg/s here): what the
+  magnetometer and sun sensor buy.
+* **Smoother** (:func:`rocket_ads.estimation.smoother.rts_smooth`) -- run by the caller.
+* **Attitude lower bound** (:func:`truth_linearisation`, :func:`lower_bound`): the covariance
+  recursion of the fixed-interval smoother evaluated on the linearised system about the *true*
+  trajectory (true attitude, true body rate, true calibration, the raw gyro in ``Gamma_g``),
+  with the filter's prior ``P0``, process noise ``Q~`` and measurement noise ``R``
+  (:func:`rocket_ads.analysis.observability.information_lower_bound`).  For a linear-Gaussian
+  model it is the Cramer-Rao bound: no unbiased estimator using these sensors (with that
+  prior and these noise levels) has a smaller attitude covariance.  Use the sensors' *true*
+  noise (``s_tam = 190 nT``) for "what the sensors allow"; the same inputs give the
+  observability Gramian (P-48, :func:`gramian`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from rocket_ads.analysis.montecarlo import truth_at_steps
+from rocket_ads.analysis.observability import (
+    GramianResult,
+    LowerBound,
+    MeasurementRows,
+    information_lower_bound,
+    measurement_rows,
+    observability_gramian,
+)
+from rocket_ads.attitude import propagation_matrix
+from rocket_ads.estimation.discretization import discretize
+from rocket_ads.estimation.mekf import FilterConfig, FilterInputs, FilterResult, run_filter
+from rocket_ads.estimation.state import CAL_BETA, CAL_MG, N_CAL, N_STATE
+from rocket_ads.flight import FlightData
+from rocket_ads.sensors.gyro import corrected_rate
+
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+
+__all__ = [
+    "TruthLinearisation",
+    "gramian",
+    "gyro_only",
+    "lower_bound",
+    "run_six_state",
+    "six_state_config",
+    "truth_linearisation",
+]
+
+
+# ============================================================================ 6-state filter
+
+
+def six_state_config(config: FilterConfig) -> FilterConfig:
+    """``config`` with only the attitude and gyro-bias states active (the paper's baseline)."""
+    act = np.zeros(N_STATE, dtype=bool)
+    act[0:6] = True
+    return config.with_changes(active=act)
+
+
+def run_six_state(inputs: FilterInputs, config: FilterConfig) -> FilterResult:
+    """Run the 6-state baseline (:func:`six_state_config`) on the same inputs."""
+    return run_filter(inputs, six_state_config(config))
+
+
+# ============================================================================ gyro only
+
+
+@numba.njit(cache=True)
+def _chain(M: F64, q0: F64, out: F64) -> None:  # pragma: no cover - numba
+    """``out[0] = q0``, ``out[k+1] = normalize(M[k] out[k])``."""
+    out[0] = q0
+    for k in range(M.shape[0]):
+        nrm = 0.0
+        for i in range(4):
+            acc = 0.0
+            for j in range(4):
+                acc += M[k, i, j] * out[k, j]
+            out[k + 1, i] = acc
+            nrm += acc * acc
+        nrm = np.sqrt(nrm)
+        for i in range(4):
+            out[k + 1, i] /= nrm
+
+
+def gyro_only(
+    result: FilterResult,
+    gyro: ArrayLike,
+    cal: ArrayLike | None = None,
+    q0: ArrayLike | None = None,
+) -> F64:
+    """Gyro-only attitude over the filter's steps (module docstring).
+
+    Args:
+        result: a filter run; its steps, stamps and held gyro samples (``gyro_index``) are used.
+        gyro: the flight's raw gyro ``w~`` [rad/s], ``(N, 3)`` (indexed by ``gyro_index``).
+        cal: calibration used to correct the rates, ``(26,)`` (default nominal zero: the
+            filter's a-priori knowledge at the start).
+        q0: start attitude (default the filter's initial estimate ``result.q_minus[0]``).
+
+    Returns:
+        Attitude ``(S, 4)`` at the filter's steps.
+    """
+    c = np.zeros(N_CAL) if cal is None else np.asarray(cal, dtype=np.float64).reshape(N_CAL)
+    g = np.asarray(gyro, dtype=np.float64)[np.asarray(result.gyro_index, dtype=np.int64)]
+    w = corrected_rate(g, c[CAL_MG], c[CAL_BETA])
+    t = np.asarray(result.t_ns, dtype=np.int64)
+    dt = np.diff(t).astype(np.float64) * 1e-9
+    M = np.ascontiguousarray(propagation_matrix(w[:-1], dt))
+    start = np.asarray(result.q_minus[0] if q0 is None else q0, dtype=np.float64)
+    out = np.empty((t.size, 4))
+    _chain(M, np.ascontiguousarray(start / np.linalg.norm(start)), out)
+    return out
+
+
+# ============================================================================ lower bound
+
+
+@dataclass
+class TruthLinearisation:
+    """The filter's linearised system evaluated on the true trajectory.
+
+    Attributes:
+        t_ns: the filter's step stamps ``(S,)``.
+        phi_top, q_top: rows 0-2 of ``Phi_k``, ``Q_k`` ``(S, 3, 29)``;  q_diag: ``(S, 26)``.
+        rows: measurement rows at the true attitude and calibration (readings the filter used).
+        P0: the filter's prior covariance at its start ``(29, 29)``.
+        active: state mask of the configuration ``(29,)``.
+    """
+
+    t_ns: I64
+    phi_top: F64
+    q_top: F64
+    q_diag: F64
+    rows: MeasurementRows
+    P0: F64
+    active: NDArray[np.bool_]
+
+
+def _lookup(t_all: I64, t_want: I64) -> NDArray[np.intp]:
+    order = np.argsort(t_all, kind="stable")
+    pos = np.searchsorted(t_all[order], t_want)
+    pos = np.clip(pos, 0, order.size - 1)
+    idx = order[pos]
+    if np.any(t_all[idx] != t_want):
+        raise ValueError("a reading of the filter result is not among the inputs' stamps")
+    return np.asarray(idx)
+
+
+def truth_linearisation(
+    flight: FlightData,
+    inputs: FilterInputs,
+    result: FilterResult,
+    config: FilterConfig,
+) -> TruthLinearisation:
+    """Linearised system of a filter run about the truth (for :func:`lower_bound`, :func:`gramian`).
+
+    ``Phi_k``, ``Q_k`` from :func:`discretization.discretize` with the true body rate (the
+    rotation ``exp(-[w x] dT)``) and the raw gyro (``Gamma_g(w~)``, which couples ``m_g``),
+    ``dT`` from the step stamps and ``Q~ = config.qc()``; the rows of every TAM and DSS reading
+    the filter used, at the true attitude and calibration, with ``R`` from ``config``
+    (``s_tam``, ``s_dss``); ``P0 = config.p0(bb)`` with ``bb`` the measured field direction
+    at the start (as the filter's initialisation).  One TAM reading per step (the last one if
+    a step has several).
+
+    Raises:
+        ValueError: the flight has no truth.
+    """
+    tr = flight.truth
+    if tr is None:
+        raise ValueError("truth_linearisation needs a simulated flight (truth)")
+    t = np.asarray(result.t_ns, dtype=np.int64)
+    S = t.size
+    q_true, w_true, _ = truth_at_steps(flight, t)
+    w_meas = np.asarray(flight.gyro, dtype=np.float64)[result.gyro_index]
+    dt = np.zeros(S)
+    dt[:-1] = np.diff(t) * 1e-9
+    phi, qt, qd = discretize(w_true, w_meas, dt, config.qc())
+
+    has_tam = np.zeros(S, dtype=bool)
+    B = np.zeros((S, 3))
+    mu = np.asarray(result.tam_used, dtype=bool)
+    if mu.any():
+        mi = _lookup(inputs.mag_t_ns, result.tam_t_ns[mu])
+        st = result.tam_step[mu]
+        has_tam[st] = True
+        B[st] = inputs.B_eci[mi]
+    has_sun = np.zeros(S, dtype=bool)
+    Sv = np.zeros((S, 3))
+    su = np.asarray(result.dss_used, dtype=bool)
+    if su.any():
+        si = _lookup(inputs.sun_t_ns, result.dss_t_ns[su])
+        st = result.dss_step[su]
+        has_sun[st] = True
+        Sv[st] = inputs.S_eci[si]
+    rows = measurement_rows(
+        q_true,
+        tr.calibration,
+        B,
+        Sv,
+        has_sun,
+        config.T0,
+        has_tam=has_tam,
+        sigma_tam=float(config.s_tam),
+        sigma_dss=float(config.s_dss),
+    )
+    k0 = int(np.argmin(np.abs(inputs.mag_t_ns - t[0])))
+    P0 = config.p0(inputs.mag[k0])
+    return TruthLinearisation(t, phi, qt, qd, rows, P0, np.asarray(config.active).copy())
+
+
+def lower_bound(lin: TruthLinearisation) -> LowerBound:
+    """Smoother (and filter) attitude covariance of the truth-linearised system (module doc)."""
+    act = lin.active
+    qt, qd, P0, H = lin.q_top, lin.q_diag, lin.P0, lin.rows.H
+    if not act.all():  # inactive states: held, no noise, no prior, no sensitivity
+        qt = qt * act[None, None, :]
+        qd = qd * act[None, 3:]
+        P0 = P0 * np.outer(act, act)
+        H = H * act[None, :]
+    return information_lower_bound(lin.phi_top, qt, qd, H, lin.rows.step, lin.rows.R_diag, P0)
+
+
+def gramian(
+    lin: TruthLinearisation, window: tuple[int, int] | None = None, n_weak: int = 3
+) -> GramianResult:
+    """Observability Gramian (P-48) of the truth-linearised system over ``window`` (steps)."""
+    return observability_gramian(
+        lin.phi_top,
+        lin.rows.H,
+        lin.rows.step,
+        lin.rows.R_diag,
+        lin.P0,
+        window,
+        active=lin.active,
+        n_weak=n_weak,
+    )

@@ -1,0 +1,724 @@
+"""Monte Carlo consistency runs of the MEKF and its smoother (MODEL.md section 9, P-44).
+
+``R`` runs of one scenario differ only in their seed (gyro, TAM, DSS and field-error noise and
+the initial roll).  Each run (:func:`run_nees`, one worker process each) simulates the flight,
+runs the filter (:func:`rocket_ads.estimation.mekf.run_filter`) and the RTS smoother
+(:func:`rocket_ads.estimation.smoother.rts_smooth`) and returns, at every gyro step from the
+filter's start on, the NEES of the error state against the truth
+
+    e_k   = x_true - x_hat = [da_k; cal_true - cal_k]        (consistency.state_error)
+    eps_k = e_k^T P_k^-1 e_k                                  (on the active block of P_k)
+
+for the a-posteriori filter estimate (``P+_k``) and the smoothed estimate (``P_{k|N}``), plus
+the same for the attitude block alone (3 degrees of freedom).  :func:`monte_carlo` averages
+them over the runs at each step and tests ``mean_r eps_k`` against the two-sided chi-square
+interval ``chi2.ppf([a/2, 1 - a/2], R n) / R`` (:func:`consistency.nees_bounds`, ``n`` = the
+number of active states: 29, or 6 for the 6-state filter).
+
+Time alignment.  Runs start at their own first sun reading, which depends on the seed (the roll
+is drawn from it).  Steps are therefore aligned by **stamp**, not by step index: all seeds of
+one scenario share the gyro stamps (same start time and rate), so the common grid is the set
+of gyro stamps that every run has (from the latest start to the earliest end).  If the runs'
+stamps differ (a scenario file that varies the start or rate), each run's NEES is linearly
+interpolated onto the gyro stamps of the first run inside the common window
+(:attr:`MonteCarloResult.grid` says which was used).
+
+Matched model.  NEES can only be inside its bounds when the filter's model is the truth model.
+:func:`matched_model` gives the scenario override that switches the truth-only reference-field
+error off (``field_error.enabled: false``) and the filter configuration with the sensor's
+real TAM noise ``s_tam = 190 nT`` (the shipped ``config/estimator.yaml`` inflates it to 300 nT
+to cover that field error, MODEL.md section 11) and without the TAM-bias random walk (the truth
+bias is constant; the walk is, like the inflated ``R``, an allowance for the field error).
+
+Parallelism.  :class:`Runner` maps a picklable top-level function over work items: in the
+calling process (``workers=1``), in ``concurrent.futures.ProcessPoolExecutor`` worker processes
+(``spawn`` start method: no inherited numba/ROS state), or on a Dask cluster when a scheduler
+address is given (``dask.distributed`` is imported only then; a clear
+:class:`MonteCarloError` says so when it is not installed).  Results come back in item order.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+import time
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numba
+import numpy as np
+import yaml
+from numpy.typing import ArrayLike, NDArray
+
+from rocket_ads.analysis.consistency import (
+    ChiSquareTest,
+    NEESSummary,
+    fraction_within,
+    nees_bounds,
+    state_error,
+    time_averaged_nis,
+)
+from rocket_ads.attitude import error_angle
+from rocket_ads.estimation.mekf import FilterConfig, FilterResult, prepare_inputs, run_filter
+from rocket_ads.estimation.smoother import rts_smooth
+from rocket_ads.flight import FlightData
+from rocket_ads.resources import config_path
+from rocket_ads.simulation.scenario import Scenario, load_scenario
+from rocket_ads.simulation.simulator import simulate
+
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+T = TypeVar("T")
+U = TypeVar("U")
+
+__all__ = [
+    "MATCHED_OVERRIDES",
+    "MonteCarloError",
+    "MonteCarloResult",
+    "RunNEES",
+    "RunSpec",
+    "Runner",
+    "chunked_nees",
+    "matched_model",
+    "monte_carlo",
+    "parallel_map",
+    "run_nees",
+    "shipped_config",
+    "truth_at_steps",
+]
+
+#: Scenario override that makes the truth model match the filter's (no field-model error).
+MATCHED_OVERRIDES: dict[str, object] = {"field_error.enabled": False}
+
+
+class MonteCarloError(RuntimeError):
+    """A Monte Carlo set-up problem (missing Dask, no runs, runs without a common window)."""
+
+
+# ============================================================================ configurations
+
+
+def _scenario(scenario: str | Path | Scenario, overrides: dict[str, object] | None) -> Scenario:
+    if isinstance(scenario, Scenario):
+        if overrides:
+            raise ValueError("overrides need a scenario name or path, not a Scenario object")
+        return scenario
+    return load_scenario(scenario, overrides)
+
+
+def shipped_config(
+    scenario: str | Path | Scenario | None = None,
+    params_file: str | Path | None = None,
+    **changes: Any,
+) -> FilterConfig:
+    """The filter configuration a user gets: ``config/estimator.yaml`` (or ``params_file``).
+
+    The gyro noise density ``s_v`` is taken from the scenario's gyro (the one piece of
+    preflight knowledge that differs between the standard flights: CAPER's gyros are
+    0.2 deg/sqrt(s) on each axis), as ``benchmarks/filter_accuracy.py`` does.
+
+    Args:
+        scenario: scenario name, path or object (``None``: keep the file's ``s_v``).
+        params_file: ROS params file (default the shipped ``config/estimator.yaml``).
+        **changes: :class:`FilterConfig` fields to replace afterwards (e.g. ``s_tam=190.0``).
+    """
+    path = Path(params_file) if params_file is not None else config_path("estimator.yaml")
+    doc = yaml.safe_load(path.read_text()) or {}
+    cfg = FilterConfig.from_params(doc)
+    if scenario is not None:
+        sc = _scenario(scenario, None)
+        cfg = cfg.with_changes(s_v=np.radians(np.asarray(sc.gyro.noise_deg_rt_s, dtype=float)))
+    return cfg.with_changes(**changes) if changes else cfg
+
+
+def matched_model(
+    scenario: str | Path | Scenario, s_tam: float = 190.0, s_b: float = 0.0
+) -> tuple[dict[str, object], FilterConfig]:
+    """Scenario overrides and filter configuration of a matched-model flight.
+
+    Returns ``(MATCHED_OVERRIDES, config)`` where ``config`` is :func:`shipped_config` with the
+    sensor's true TAM noise ``s_tam`` (190 nT, MODEL.md section 10) instead of the inflated
+    300 nT and a TAM-bias walk ``s_b`` (default 0: the truth bias is constant).  Both
+    allowances of the shipped configuration exist only for the truth-only reference-field
+    error, which the override switches off.
+    """
+    cfg = shipped_config(scenario, s_tam=float(s_tam), s_b=np.full(3, float(s_b)))
+    return dict(MATCHED_OVERRIDES), cfg
+
+
+# ============================================================================ parallel map
+
+
+def _dask_client(address: str) -> Any:
+    try:
+        from dask.distributed import Client  # type: ignore[import-not-found]
+    except ImportError as exc:
+        raise MonteCarloError(
+            f"a Dask scheduler address was given ({address!r}) but dask.distributed is not "
+            "installed in this environment; install it (pip install 'dask[distributed]') on this "
+            "machine and the workers, or leave out --scheduler to use local worker processes"
+        ) from exc
+    return Client(address)
+
+
+class Runner:
+    """Map picklable top-level functions over items: in process, local processes or Dask.
+
+    Use as a context manager so the worker pool (kept for several :meth:`map` calls, which
+    saves the workers' start-up) is shut down::
+
+        with Runner(workers=2) as r:
+            out = r.map(run_nees, specs)
+
+    Args:
+        workers: local worker processes (default ``os.cpu_count()``); ``1`` runs in process.
+        scheduler: Dask scheduler address (``"tcp://host:8786"``); overrides ``workers``.
+        progress: called with a one-line message after each finished item.
+    """
+
+    def __init__(
+        self,
+        workers: int | None = None,
+        scheduler: str | None = None,
+        progress: Callable[[str], None] | None = None,
+    ) -> None:
+        self.scheduler = scheduler
+        self.workers = max(1, int(workers if workers is not None else (os.cpu_count() or 1)))
+        self.progress = progress
+        self._client: Any = None
+        self._pool: Executor | None = None
+        if scheduler:
+            self._client = _dask_client(scheduler)
+
+    @property
+    def description(self) -> str:
+        """``"dask <address>"``, ``"2 processes"`` or ``"in process"``."""
+        if self._client is not None:
+            return f"dask {self.scheduler}"
+        return f"{self.workers} processes" if self.workers > 1 else "in process"
+
+    def __enter__(self) -> Runner:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Shut the worker pool (or the Dask client) down."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+        if self._client is not None:
+            self._client.close()
+            self._client = None
+
+    def _executor(self) -> Executor:
+        if self._pool is None:
+            ctx = multiprocessing.get_context("spawn")
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
+        return self._pool
+
+    def _note(self, done: int, total: int, label: str) -> None:
+        if self.progress is not None:
+            self.progress(f"[{done}/{total}] {label}")
+
+    def map(
+        self,
+        fn: Callable[[T], U],
+        items: Sequence[T],
+        labels: Sequence[str] | None = None,
+    ) -> list[U]:
+        """``[fn(x) for x in items]``, in item order, computed by the configured backend."""
+        items = list(items)
+        n = len(items)
+        labs = list(labels) if labels is not None else [str(i) for i in range(n)]
+        if n == 0:
+            return []
+        if self._client is not None:
+            futs = self._client.map(fn, items, pure=False)
+            return list(self._client.gather(futs))
+        if self.workers <= 1:
+            out: list[U] = []
+            for i, x in enumerate(items):
+                out.append(fn(x))
+                self._note(i + 1, n, labs[i])
+            return out
+        ex = self._executor()
+        futures: dict[Future[U], int] = {ex.submit(fn, x): i for i, x in enumerate(items)}
+        res: list[Any] = [None] * n
+        done = 0
+        for f in as_completed(futures):
+            i = futures[f]
+            res[i] = f.result()
+            done += 1
+            self._note(done, n, labs[i])
+        return res
+
+
+def parallel_map(
+    fn: Callable[[T], U],
+    items: Iterable[T],
+    workers: int | None = None,
+    scheduler: str | None = None,
+) -> list[U]:
+    """One-shot :meth:`Runner.map` (a pool for this call only)."""
+    with Runner(workers, scheduler) as r:
+        return r.map(fn, list(items))
+
+
+# ============================================================================ one run
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One Monte Carlo run.
+
+    Attributes:
+        scenario: scenario name (``"imef"``) or YAML path.
+        seed: the run's seed.
+        overrides: dotted-key scenario overrides (e.g. :data:`MATCHED_OVERRIDES`).
+        config: filter configuration (default :func:`shipped_config` of the scenario).
+        smoother: also run the smoother.
+    """
+
+    scenario: str
+    seed: int
+    overrides: dict[str, object] = field(default_factory=dict)
+    config: FilterConfig | None = None
+    smoother: bool = True
+
+
+@dataclass
+class RunNEES:
+    """Per-step consistency figures of one run, at its gyro steps from the start on.
+
+    Attributes:
+        seed: the run's seed.
+        t_ns: gyro-step stamps ``(K,)``.
+        nees_filter, nees_smoother: NEES on the active states, ``(K,)`` (smoother: ``None``
+            when not run).
+        att_nees_filter, att_nees_smoother: NEES of the attitude block (3 dof), ``(K,)``.
+        err_filter_deg, err_smoother_deg: total attitude error [deg], ``(K,)``.
+        n_dof: number of active states.
+        nis_tam, nis_dss: time-averaged NIS tests of the run's used readings.
+        n_sun: sun readings of the flight;  n_reinit: filter re-initialisations.
+        init_t_ns: the filter's (final) start;  elapsed_s: wall time of the run.
+        z_rms_filter: per state, ``sqrt(mean_k (e_k / sigma_k)^2)`` of the filter from 5 s
+            after its start on (``(29,)``, ~1 when consistent, 0 for inactive states): names
+            the states that go off.
+        z_end_filter: per state ``e / sigma`` of the filter at the last step, ``(29,)``.
+    """
+
+    seed: int
+    t_ns: I64
+    nees_filter: F64
+    nees_smoother: F64 | None
+    att_nees_filter: F64
+    att_nees_smoother: F64 | None
+    err_filter_deg: F64
+    err_smoother_deg: F64 | None
+    n_dof: int
+    nis_tam: ChiSquareTest | None
+    nis_dss: ChiSquareTest | None
+    n_sun: int
+    n_reinit: int
+    init_t_ns: int
+    elapsed_s: float
+    z_rms_filter: F64 = field(default_factory=lambda: np.zeros(0))
+    z_end_filter: F64 = field(default_factory=lambda: np.zeros(0))
+
+
+def truth_at_steps(flight: FlightData, t_ns: ArrayLike) -> tuple[F64, F64, I64]:
+    """True attitude and rate at the stamps ``t_ns`` (``(S, 4)``, ``(S, 3)``, truth index).
+
+    The truth is given at the gyro stamps; a stamp between two of them gets the truth of the
+    previous sample propagated with its rate (the truth model's own zero-order hold).
+
+    Raises:
+        ValueError: a flight without truth, or a stamp before the first truth sample.
+    """
+    from rocket_ads.attitude import propagate
+
+    tr = flight.truth
+    if tr is None:
+        raise ValueError("flight has no truth (not simulated)")
+    t = np.asarray(t_ns, dtype=np.int64)
+    idx = np.searchsorted(tr.t_ns, t, side="right") - 1
+    if np.any(idx < 0):
+        raise ValueError("stamp before the first truth sample")
+    q = tr.q[idx]
+    w = tr.w[idx]
+    off = t - tr.t_ns[idx]
+    if np.any(off != 0):
+        q = np.where((off != 0)[:, None], propagate(q, w, off * 1e-9), q)
+    return np.asarray(q), np.asarray(w), idx.astype(np.int64)
+
+
+@numba.njit(cache=True)
+def _nees_kernel(err: F64, P: F64, rows: I64, idx: I64, out: F64) -> None:  # pragma: no cover
+    """``out[i] = e^T P^-1 e`` on the states ``idx`` of ``err[i]`` and ``P[rows[i]]``.
+
+    Jacobi-scaled Cholesky ``C = D^-1 P D^-1 = L L^T``, ``y = L^-1 (e / d)``, ``out = |y|^2``
+    (as :func:`rocket_ads.analysis.consistency.nees`); ``nan`` where ``C`` is not positive
+    definite or a diagonal entry is not positive.
+    """
+    n = idx.size
+    L = np.empty((n, n))
+    d = np.empty(n)
+    y = np.empty(n)
+    for i in range(rows.size):
+        Pk = P[rows[i]]
+        ok = True
+        for a in range(n):
+            v = Pk[idx[a], idx[a]]
+            if not v > 0.0:
+                ok = False
+                break
+            d[a] = math.sqrt(v)
+        if ok:
+            for a in range(n):
+                for b in range(a + 1):
+                    acc = Pk[idx[a], idx[b]] / (d[a] * d[b])
+                    for c in range(b):
+                        acc -= L[a, c] * L[b, c]
+                    if a == b:
+                        if not acc > 0.0:
+                            ok = False
+                            break
+                        L[a, a] = math.sqrt(acc)
+                    else:
+                        L[a, b] = acc / L[b, b]
+                if not ok:
+                    break
+        if not ok:
+            out[i] = math.nan
+            continue
+        tot = 0.0
+        for a in range(n):
+            acc = err[i, idx[a]] / d[a]
+            for c in range(a):
+                acc -= L[a, c] * y[c]
+            y[a] = acc / L[a, a]
+            tot += y[a] * y[a]
+        out[i] = tot
+
+
+def chunked_nees(err: ArrayLike, P: ArrayLike, rows: ArrayLike, active: ArrayLike | None) -> F64:
+    """NEES ``err[i]^T P[rows[i]]^-1 err[i]`` on the ``active`` states, for every ``i``.
+
+    Same value as ``consistency.nees(err, P[rows], active)`` (the test checks it) without
+    materialising ``P[rows]`` (``(K, 29, 29)``, 0.3 GB for an IMEF flight); a numba loop with
+    a Jacobi-scaled Cholesky per step (~10x faster than the batched numpy form).
+
+    Args:
+        err: errors ``(K, n)``;  P: covariances ``(S, n, n)``;  rows: ``(K,)`` indices into
+            ``P``;  active: boolean mask ``(n,)`` or ``None`` (all states).
+
+    Returns:
+        ``(K,)``; ``nan`` where the selected block is not positive definite.
+    """
+    e = np.ascontiguousarray(np.asarray(err, dtype=np.float64))
+    Pm = np.asarray(P, dtype=np.float64)
+    if not Pm.flags.c_contiguous:
+        Pm = np.ascontiguousarray(Pm)
+    r = np.ascontiguousarray(np.asarray(rows, dtype=np.int64))
+    n = e.shape[-1]
+    if Pm.shape[-2:] != (n, n):
+        raise ValueError("P must be (S, n, n) with n = err.shape[-1]")
+    idx = (
+        np.arange(n, dtype=np.int64)
+        if active is None
+        else np.flatnonzero(np.asarray(active, dtype=bool)).astype(np.int64)
+    )
+    out = np.empty(r.size)
+    if r.size:
+        _nees_kernel(e, Pm, r, idx, out)
+    return out
+
+
+def run_nees(spec: RunSpec) -> RunNEES:
+    """Simulate, filter and smooth one flight; NEES against the truth (module docstring).
+
+    A top-level function, so it can run in a worker process.
+    """
+    t0 = time.perf_counter()
+    sc = load_scenario(spec.scenario, dict(spec.overrides))
+    cfg = spec.config if spec.config is not None else shipped_config(sc)
+    fl = simulate(sc, seed=spec.seed)
+    inp = prepare_inputs(fl)
+    res = run_filter(inp, cfg)
+    tr = fl.truth
+    assert tr is not None
+    rows = np.flatnonzero(res.is_gyro)
+    t = res.t_ns[rows]
+    q_true, _, _ = truth_at_steps(fl, t)
+    act = res.active
+    ef = state_error(q_true, tr.calibration, res.q_plus[rows], res.cal_plus[rows])
+    nf = chunked_nees(ef, res.P_plus, rows, act)
+    att = np.zeros(ef.shape[-1], dtype=bool)
+    att[:3] = True
+    af = chunked_nees(ef, res.P_plus, rows, att)
+    errf = np.degrees(error_angle(q_true, res.q_plus[rows]))
+    sig = np.sqrt(np.maximum(np.diagonal(res.P_plus, axis1=1, axis2=2)[rows], 0.0))
+    z = np.where(sig > 0.0, ef / np.where(sig > 0.0, sig, 1.0), 0.0)
+    late = t >= int(res.init_t_ns) + 5_000_000_000
+    z_rms = np.sqrt(np.mean(z[late] ** 2, axis=0) if late.any() else np.mean(z**2, axis=0))
+    z_end = z[-1].copy()
+    del sig, z
+    nis_t, nis_d = _nis_tests(res)
+    ns = as_ = errs = None
+    if spec.smoother:
+        # in place: the smoothed covariance overwrites P_plus (the filter's NEES is done)
+        sm = rts_smooth(res, fl.gyro[res.gyro_index], in_place=True)
+        es = state_error(q_true, tr.calibration, sm.q[rows], sm.cal[rows])
+        ns = chunked_nees(es, sm.P, rows, act)
+        as_ = chunked_nees(es, sm.P, rows, att)
+        errs = np.degrees(error_angle(q_true, sm.q[rows]))
+    return RunNEES(
+        seed=int(spec.seed),
+        t_ns=t.astype(np.int64),
+        nees_filter=nf,
+        nees_smoother=ns,
+        att_nees_filter=af,
+        att_nees_smoother=as_,
+        err_filter_deg=errf,
+        err_smoother_deg=errs,
+        n_dof=int(np.count_nonzero(act)),
+        nis_tam=nis_t,
+        nis_dss=nis_d,
+        n_sun=int(fl.sun_t_ns.size),
+        n_reinit=int(res.n_reinit),
+        init_t_ns=int(res.init_t_ns),
+        elapsed_s=time.perf_counter() - t0,
+        z_rms_filter=z_rms,
+        z_end_filter=z_end,
+    )
+
+
+def _nis_tests(res: FilterResult) -> tuple[ChiSquareTest | None, ChiSquareTest | None]:
+    out: list[ChiSquareTest | None] = []
+    for vals, used, dof in ((res.tam_nis, res.tam_used, 3), (res.dss_nis, res.dss_used, 1)):
+        v = vals[used]
+        v = v[np.isfinite(v)]
+        out.append(time_averaged_nis(v, dof) if v.size else None)
+    return out[0], out[1]
+
+
+# ============================================================================ the ensemble
+
+
+@dataclass
+class MonteCarloResult:
+    """Run-averaged NEES of a Monte Carlo set against the chi-square 95 % bounds.
+
+    Attributes:
+        scenario: scenario name;  overrides: scenario overrides of every run.
+        seeds: the runs' seeds.
+        t_ns: common step stamps ``(K,)``;  t_s: the same in seconds since the flight's first
+            gyro sample (``nan`` when unknown).
+        grid: ``"common"`` (identical stamps in every run) or ``"interpolated"``.
+        filter, smoother: NEES on the active states (``n`` dof) per step, bounds, share
+            inside (``smoother`` ``None`` when not run).
+        attitude_filter, attitude_smoother: the same for the attitude block (3 dof).
+        runs: the individual runs (per-step arrays on their own stamps).
+        elapsed_s: wall time;  backend: how the runs were computed.
+    """
+
+    scenario: str
+    overrides: dict[str, object]
+    seeds: list[int]
+    t_ns: I64
+    t_s: F64
+    grid: str
+    filter: NEESSummary
+    smoother: NEESSummary | None
+    attitude_filter: NEESSummary
+    attitude_smoother: NEESSummary | None
+    runs: list[RunNEES]
+    elapsed_s: float
+    backend: str
+
+    @property
+    def n_runs(self) -> int:
+        return len(self.runs)
+
+    def nis_inside_fraction(self, sensor: str) -> float:
+        """Share of the runs whose time-averaged NIS of ``sensor`` (tam, dss) is inside."""
+        tests = [getattr(r, f"nis_{sensor}") for r in self.runs]
+        tests = [t for t in tests if t is not None]
+        return float(np.mean([t.inside for t in tests])) if tests else float("nan")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly summary (no per-step arrays)."""
+
+        def summ(s: NEESSummary | None) -> dict[str, Any] | None:
+            return None if s is None else s.to_dict()
+
+        sm_err = [r.err_smoother_deg for r in self.runs if r.err_smoother_deg is not None]
+
+        return {
+            "scenario": self.scenario,
+            "overrides": {k: v for k, v in self.overrides.items()},
+            "seeds": [int(s) for s in self.seeds],
+            "n_runs": self.n_runs,
+            "n_steps": int(self.t_ns.size),
+            "grid": self.grid,
+            "window_s": [float(self.t_s[0]), float(self.t_s[-1])] if self.t_s.size else None,
+            "filter": summ(self.filter),
+            "smoother": summ(self.smoother),
+            "attitude_filter": summ(self.attitude_filter),
+            "attitude_smoother": summ(self.attitude_smoother),
+            "nis_tam_inside_fraction": self.nis_inside_fraction("tam"),
+            "nis_dss_inside_fraction": self.nis_inside_fraction("dss"),
+            "mean_error_filter_deg": float(np.mean([r.err_filter_deg.mean() for r in self.runs])),
+            "mean_error_smoother_deg": float(np.mean([e.mean() for e in sm_err]))
+            if len(sm_err) == len(self.runs)
+            else None,
+            "n_reinit": [int(r.n_reinit) for r in self.runs],
+            "elapsed_s": float(self.elapsed_s),
+            "backend": self.backend,
+        }
+
+
+def _align(runs: Sequence[RunNEES]) -> tuple[I64, str, list[NDArray[np.intp]] | None]:
+    """Common stamps of the runs (see the module docstring)."""
+    lo = max(int(r.t_ns[0]) for r in runs)
+    hi = min(int(r.t_ns[-1]) for r in runs)
+    if hi < lo:
+        raise MonteCarloError("the runs have no common time window")
+    cuts = [r.t_ns[(r.t_ns >= lo) & (r.t_ns <= hi)] for r in runs]
+    if all(c.size == cuts[0].size and np.array_equal(c, cuts[0]) for c in cuts):
+        sel = [np.flatnonzero((r.t_ns >= lo) & (r.t_ns <= hi)) for r in runs]
+        return cuts[0], "common", sel
+    return cuts[0], "interpolated", None
+
+
+def _stack(
+    runs: Sequence[RunNEES], attr: str, grid: I64, sel: list[NDArray[np.intp]] | None
+) -> F64:
+    rows = []
+    for i, r in enumerate(runs):
+        v = getattr(r, attr)
+        if sel is not None:
+            rows.append(v[sel[i]])
+        else:
+            x = (r.t_ns - grid[0]).astype(np.float64)
+            rows.append(np.interp((grid - grid[0]).astype(np.float64), x, v))
+    return np.vstack(rows)
+
+
+def _summary(vals: F64, n_dof: int, alpha: float, min_fraction: float) -> NEESSummary:
+    R = vals.shape[0]
+    m = np.asarray(vals.mean(axis=0))
+    b = nees_bounds(R, n_dof, alpha)
+    return NEESSummary(m, b, R, n_dof, float(alpha), fraction_within(m, b), float(min_fraction))
+
+
+def summarise_runs(
+    runs: Sequence[RunNEES],
+    scenario: str = "",
+    overrides: dict[str, object] | None = None,
+    alpha: float = 0.05,
+    min_fraction: float = 0.9,
+    t_first_ns: int | None = None,
+    elapsed_s: float = float("nan"),
+    backend: str = "",
+) -> MonteCarloResult:
+    """Align the runs' per-step NEES and test the run averages (module docstring)."""
+    if not runs:
+        raise MonteCarloError("no Monte Carlo runs")
+    dofs = {r.n_dof for r in runs}
+    if len(dofs) != 1:
+        raise MonteCarloError(f"runs with different state dimensions {sorted(dofs)}")
+    n = dofs.pop()
+    grid, how, sel = _align(runs)
+    smooth = all(r.nees_smoother is not None for r in runs)
+    f = _summary(_stack(runs, "nees_filter", grid, sel), n, alpha, min_fraction)
+    af = _summary(_stack(runs, "att_nees_filter", grid, sel), 3, alpha, min_fraction)
+    s = as_ = None
+    if smooth:
+        s = _summary(_stack(runs, "nees_smoother", grid, sel), n, alpha, min_fraction)
+        as_ = _summary(_stack(runs, "att_nees_smoother", grid, sel), 3, alpha, min_fraction)
+    t_s = (
+        (grid - int(t_first_ns)).astype(np.float64) * 1e-9
+        if t_first_ns is not None
+        else np.full(grid.size, math.nan)
+    )
+    return MonteCarloResult(
+        scenario=scenario,
+        overrides=dict(overrides or {}),
+        seeds=[r.seed for r in runs],
+        t_ns=grid,
+        t_s=t_s,
+        grid=how,
+        filter=f,
+        smoother=s,
+        attitude_filter=af,
+        attitude_smoother=as_,
+        runs=list(runs),
+        elapsed_s=float(elapsed_s),
+        backend=backend,
+    )
+
+
+def monte_carlo(
+    scenario: str,
+    seeds: Sequence[int],
+    *,
+    overrides: dict[str, object] | None = None,
+    config: FilterConfig | None = None,
+    smoother: bool = True,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    runner: Runner | None = None,
+    alpha: float = 0.05,
+    min_fraction: float = 0.9,
+    progress: Callable[[str], None] | None = None,
+) -> MonteCarloResult:
+    """Monte Carlo NEES of the filter and smoother over ``len(seeds)`` runs of a scenario.
+
+    Args:
+        scenario: scenario name or YAML path.
+        seeds: one run per seed.
+        overrides: scenario overrides of every run (e.g. :data:`MATCHED_OVERRIDES`).
+        config: filter configuration (default :func:`shipped_config`); see
+            :func:`matched_model` for the matched-model pair.
+        smoother: also test the smoother.
+        workers: local worker processes (default: the number of cores).
+        scheduler: Dask scheduler address; the runs go to that cluster.
+        runner: an existing :class:`Runner` (its pool is reused; ``workers``/``scheduler``
+            are then ignored).
+        alpha: significance level of the per-step interval (0.05: 95 %).
+        min_fraction: verdict threshold on the share of steps inside.
+        progress: one-line progress messages (local backends).
+
+    Returns:
+        :class:`MonteCarloResult`.
+
+    Raises:
+        MonteCarloError: no seeds, Dask requested but not installed, no common window.
+    """
+    if len(seeds) == 0:
+        raise MonteCarloError("monte_carlo needs at least one seed")
+    t0 = time.perf_counter()
+    ov = dict(overrides or {})
+    specs = [RunSpec(str(scenario), int(s), ov, config, smoother) for s in seeds]
+    labels = [f"{scenario} Monte Carlo seed {s}" for s in seeds]
+    own = runner is None
+    r = runner if runner is not None else Runner(workers, scheduler, progress)
+    try:
+        runs = r.map(run_nees, specs, labels)
+        backend = r.description
+    finally:
+        if own:
+            r.close()
+    from rocket_ads.simulation.scenario import first_sample_ns
+
+    t_first = first_sample_ns(load_scenario(scenario, ov))
+    return summarise_runs(
+        runs, str(scenario), ov, alpha, min_fraction, t_first, time.perf_counter() - t0, backend
+    )

@@ -1,0 +1,124 @@
+"""The accuracy report (rocket_ads.analysis.report): README block, CLI errors, the quick form."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import shutil
+import time
+from pathlib import Path
+
+import pytest
+
+from rocket_ads.analysis import report
+from rocket_ads.analysis.figures import FIGURES
+from rocket_ads.cli import main
+
+REPO = Path(__file__).resolve().parents[2]
+HAVE_DASK = importlib.util.find_spec("dask") is not None
+
+
+def _readme_copy(tmp_path: Path) -> Path:
+    p = tmp_path / "README.md"
+    shutil.copy(REPO / "README.md", p)
+    return p
+
+
+def _split(text: str) -> tuple[str, str, str]:
+    i = text.index(report.MARK_START) + len(report.MARK_START)
+    j = text.index(report.MARK_END)
+    return text[:i], text[i:j], text[j:]
+
+
+def test_update_readme_replaces_only_the_marked_block(tmp_path: Path) -> None:
+    p = _readme_copy(tmp_path)
+    before = p.read_text()
+    head, _, tail = _split(before)
+    table = (
+        "| case | quantity | paper | this project | |\n"
+        "| --- | --- | --- | --- | --- |\n| a | b | c | d | |"
+    )
+    report.update_readme(p, table)
+    after = p.read_text()
+    h2, block, t2 = _split(after)
+    assert h2 == head and t2 == tail
+    assert block.strip() == table
+    report.update_readme(p, table)  # idempotent
+    assert p.read_text() == after
+
+
+def test_update_readme_without_markers_is_an_error(tmp_path: Path) -> None:
+    p = tmp_path / "README.md"
+    p.write_text("# a readme\n\nno markers here\n")
+    with pytest.raises(report.ReportError, match="report-table:start"):
+        report.update_readme(p, "| x |")
+    assert p.read_text() == "# a readme\n\nno markers here\n"
+    with pytest.raises(report.ReportError, match="not found"):
+        report.update_readme(tmp_path / "missing.md", "| x |")
+
+
+@pytest.mark.skipif(HAVE_DASK, reason="dask is installed here")
+def test_report_with_scheduler_but_no_dask_fails_clearly(tmp_path: Path, capsys) -> None:
+    rc = main(
+        ["report", "--out", str(tmp_path / "r"), "--quick", "--scheduler", "tcp://127.0.0.1:9"]
+    )
+    assert rc == 1
+    err = capsys.readouterr().err
+    assert "dask" in err and "not installed" in err
+    assert not (tmp_path / "r" / "REPORT.md").exists()
+
+
+def test_plan_from_args() -> None:
+    import argparse
+
+    q = report.ReportPlan.from_args(argparse.Namespace(quick=True, seeds=None, mc_runs=None))
+    assert q.quick and q.seeds == (1,) and q.overrides["caper"]["duration_s"] == 300.0
+    f = report.ReportPlan.from_args(argparse.Namespace(quick=False, seeds=[4, 5], mc_runs=7))
+    assert f.seeds == (4, 5) and f.mc_runs == 7 and not f.overrides
+    with pytest.raises(report.ReportError):
+        report.ReportPlan.from_args(argparse.Namespace(quick=False, seeds=None, mc_runs=1))
+
+
+@pytest.mark.slow
+def test_quick_report_end_to_end(tmp_path: Path, monkeypatch, capsys) -> None:
+    """`rocket-ads report --quick --update-readme`: every row, every figure, README block."""
+    readme = _readme_copy(tmp_path)
+    head, _, tail = _split(readme.read_text())
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "rep"
+    t0 = time.monotonic()
+    rc = main(["report", "--out", str(out), "--quick", "--update-readme", "--workers", "2"])
+    wall = time.monotonic() - t0
+    assert rc == 0
+    text = (out / "REPORT.md").read_text()
+    data = json.loads((out / "report.json").read_text())
+    # every row of the comparison table, for each scenario
+    keys = {r["key"] for r in data["table"]}
+    for k in ("rich_filter_mean", "rich_below1", "gramian", "imef_smoother", "imef_29_vs_6",
+              "sun", "imef_nis", "imef_whiteness", "six_nis", "caper_smoother", "accuracy",
+              "nees_rich", "nees_imef", "nees_caper", "bound", "time"):  # fmt: skip
+        assert k in keys, k
+    for r in data["table"]:
+        assert f"| {r['case']} | {r['quantity']} | {r['paper']} | {r['ours']} |" in text
+    assert "Where we are worse than the paper, and why" in text
+    assert "190" in text and "300 nT" in text  # the matched-model explanation
+    # every figure file exists, is a PNG and is referenced
+    stems = [s for s, _ in FIGURES.values()] + [f"nees_{n}" for n in ("rich", "imef", "caper")]
+    for stem in stems:
+        png = out / "figures" / f"{stem}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", stem
+        assert f"figures/{stem}.png" in text
+    # every scenario ran in this invocation
+    assert {f["scenario"] for f in data["flights"]} == {"rich", "imef", "caper"}
+    assert set(data["monte_carlo"]) == {"rich", "imef", "caper"}
+    assert all(d["n_runs"] == 4 for d in data["monte_carlo"].values())
+    # the 29-state filter beats the gyro-only baseline on every flight
+    for f in data["flights"]:
+        assert f["gyro_only"]["mean"] > 3 * f["filter"]["mean"]
+    # README: only the marked block changed, and it holds the table of this run
+    h2, block, t2 = _split(readme.read_text())
+    assert h2 == head and t2 == tail
+    assert "| case | quantity | paper | this project |" in block
+    assert data["table"][0]["ours"] in block
+    print(f"\nquick report: {wall:.0f} s wall")
+    assert wall < 360.0  # the CI budget is ~3 min on 2 idle cores; leave room for load
