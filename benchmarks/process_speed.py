@@ -1,16 +1,20 @@
 """Wall time and peak memory of the postflight pipeline (filter + smoother + products).
 
-Default: the full IMEF flight shipped in ``bags/imef`` -- read the bag, reference vectors,
-the 29-state MEKF (``config/estimator.yaml``), the RTS smoother (in place, as the smoother
-node runs it), :func:`rocket_ads.postflight.assemble.build_solution` and
-:func:`rocket_ads.postflight.products.write_products` (CSV, summary, solution bag, plots).
-Prints the time of every stage, the total since the interpreter started (imports and the
-numba cache load included), the CPU time and the peak RSS.  Target for the whole ``process``:
-< 20 s.
+Default: ``rocket-ads process bags/imef`` (the full 300 s IMEF flight shipped in the
+repository) run as a child process, with and without plots, as a user runs it: wall time,
+CPU time, peak RSS, filter steps and the state record's bytes per step
+(:func:`long_flight.measure_process`).  Target: < 20 s wall including plots on the 2-core
+machines.  ``benchmarks/long_flight.py`` prints the same figures for the 1300 s flight.
 
-``--via-record`` instead times the path the ``rocket-ads process`` command takes: the
-estimator writes the state record (``rocket_ads.pipeline.estimate`` when present, else an
-emulation with the batch filter and ``rocket_ads.record.RecordWriter``), then
+``--stages`` times the pipeline stage by stage in this process instead: read the bag,
+reference vectors, the 29-state MEKF (``config/estimator.yaml``), the RTS smoother (in
+place, as the smoother node runs it), :func:`rocket_ads.postflight.assemble.build_solution`
+and :func:`rocket_ads.postflight.products.write_products` (CSV, summary, solution bag,
+plots), with the total since the interpreter started (imports and the numba cache load
+included), the CPU time and the peak RSS.
+
+``--via-record`` times the two halves of ``rocket-ads process`` in this process: the
+estimator writes the state record (``rocket_ads.pipeline.estimate``), then
 :func:`rocket_ads.nodes.smoother.run_smoother` reads it and writes the products.
 
 ``--accuracy`` prints the filter and smoother mean total attitude error from first sun + 5 s
@@ -20,7 +24,8 @@ imef <= 0.8 deg, rich <= 0.7 deg, caper <= 0.32 deg, and below the filter on eve
 truth's TAM noise (190 nT): the filter's model then matches the simulation and the 3-sigma
 containment should be >= 95 %.
 
-    .venv/bin/python benchmarks/process_speed.py [--bag bags/imef] [--out DIR] [--no-plots]
+    .venv/bin/python benchmarks/process_speed.py [--bag bags/imef] [--no-plots]
+    .venv/bin/python benchmarks/process_speed.py --stages [--bag bags/imef] [--out DIR]
     .venv/bin/python benchmarks/process_speed.py --accuracy [--scenarios imef rich caper]
         [--seeds 1 2 3] [--matched]
 """
@@ -112,6 +117,22 @@ def process(bag: Path, out: Path, plots: bool) -> None:
             f"smoother {st['smoother']['mean_deg']:.3f} deg"
         )
     print(f"  target: whole process < 20 s -> {'OK' if total < 20 else 'MISSED'}")
+
+
+def command(bag: Path, plot_modes: list[bool]) -> None:
+    """``rocket-ads process BAG`` in a child process, with and/or without plots."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from long_flight import measure_process, report
+
+    for plots in plot_modes:
+        with tempfile.TemporaryDirectory() as tmp:
+            m = measure_process(bag, Path(tmp), plots=plots)
+        label = f"rocket-ads process {bag}" + ("" if plots else " --no-plots")
+        print(report(label, m), flush=True)
+        if plots:
+            print(
+                f"  target: < 20 s wall including plots -> {'OK' if m['wall_s'] < 20 else 'MISSED'}"
+            )
 
 
 def _emulated_estimate(bag: Path, rec: Path) -> None:
@@ -228,6 +249,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None, help="products folder (default: temp)")
     ap.add_argument("--no-plots", action="store_true")
     ap.add_argument("--via-record", action="store_true")
+    ap.add_argument("--stages", action="store_true")
     ap.add_argument("--accuracy", action="store_true")
     ap.add_argument("--matched", action="store_true")
     ap.add_argument("--scenarios", nargs="+", default=["imef", "rich", "caper"])
@@ -235,6 +257,9 @@ def main() -> None:
     args = ap.parse_args()
     if args.accuracy:
         accuracy(args.scenarios, args.seeds, args.matched)
+        return
+    if not (args.stages or args.via_record):
+        command(args.bag, [False] if args.no_plots else [True, False])
         return
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out if args.out is not None else Path(tmp) / "products"

@@ -43,13 +43,24 @@ triangle); with the innovations (149 B per TAM, 69 B per DSS reading) and MCAP r
 overhead a 200 Hz flight with shared TAM stamps records ~4.5 kB per step (see
 :data:`STEP_BYTES`).
 
+Writing speed: steps and innovations are serialised in blocks (:func:`encode_steps`,
+:func:`encode_innovations`, byte-identical to ``rosbags``' serializer) and written with
+:class:`FastMcapWrite` (byte-identical to ``rosbags``' ``Writer.write``, ~10x cheaper per
+message).
+
 Reading
 -------
 :func:`read_record` returns a :class:`RecordResult` with the :class:`mekf.FilterResult` fields
-the smoother needs.  ``phi_top``, ``q_top`` and ``q_diag`` are not stored: they are rebuilt
-from ``(w_hat, gyro regressor, dt to the next step, qc)`` with the filter's own per-step
-kernel :func:`discretization.discretize_1` (bit-identical to the filter's values; the
-vectorised :func:`discretization.discretize` agrees to ~1e-16 relative but not bitwise).
+the smoother needs.  It streams: a single-file MCAP record is parsed chunk by chunk (a numba
+scan of each ~1 MB chunk; CRCs checked when present) and the steps are decoded block by block
+straight into preallocated arrays, so the peak is the decoded arrays (``P_plus`` 1.75 GB for a
+260,000-step flight) plus one chunk -- the raw messages are never all held (other storage goes
+through ``rosbags``, message by message, into the same arrays).
+
+``phi_top``, ``q_top`` and ``q_diag`` are not stored: they are rebuilt from ``(w_hat, gyro
+regressor, dt to the next step, qc)`` with the filter's own per-step kernel
+:func:`discretization.discretize_1` (bit-identical to the filter's values; the vectorised
+:func:`discretization.discretize` agrees to ~1e-16 relative but not bitwise).
 """
 
 from __future__ import annotations

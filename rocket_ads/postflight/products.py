@@ -794,10 +794,10 @@ class _PlotJob:
         finally:
             os.close(self.fd)
             self.fd = -1
-        _, status = os.waitpid(self.pid, 0)
+        os.waitpid(self.pid, 0)
         self.pid = 0
-        if not chunks:
-            raise RuntimeError(f"the plot process ended without an answer (status {status})")
+        if not chunks:  # the child died without answering (e.g. a signal): render serially
+            return None
         kind, value = pickle.loads(b"".join(chunks))  # noqa: S301 - our own child
         if kind == "error":
             raise value
@@ -820,4 +820,4 @@ class _PlotJob:
 
 
 #: seconds the plot process may take before the plots are rendered in-process instead
-PLOT_TIMEOUT_S = 600.0
+PLOT_TIMEOUT_S = 120.0
