@@ -19,7 +19,19 @@ estimator:
     s_g: [1.0e-8, 1.0e-8, 1.0e-8, 1.0e-8, 1.0e-8, 1.0e-8]
     # TAM m_m = [rxy, rxz, ryz, lmx, lmy, lmz, ryx, rzx, rzy] random walk
     # [rad/sqrt(s) x3, 1/sqrt(s) x3, rad/sqrt(s) x3]
-    s_m: [1.0e-8, 1.0e-8, 1.0e-8, 1.0e-8, 1.0e-8, 1.0e-8, 1.0e-8, 1.0e-8, 1.0e-8]
+    # ryz, rzy [rad/sqrt(s)] and lmy, lmz [1/sqrt(s)]: 3e-4 (was 1e-8), the others 1e-8.
+    # Reason: in body axes the transverse part of the (unmodelled) ECI reference-field error
+    # spins in step with the transverse field, so it is a TAM roll ((ryz - rzy)/2) plus a
+    # common transverse scale ((lmy + lmz)/2) -- constant calibration states -- except that it
+    # drifts (Gauss-Markov, ~100 nT per 300 s over |B_t| ~ 14000 nT on imef: ~3e-4 per 100 s).
+    # With near-zero walk the drift went into the attitude about the field (seen by the DSS
+    # only): imef seed 7 filter 1.75 -> 1.14 deg, smoother 0.80 -> 0.48 deg; imef seeds 1-9 worst
+    # filter 1.75 -> 1.39 deg, worst smoother 0.80 -> 0.68 deg.  1e-4 is too slow (seed 7 1.63
+    # deg); 1e-3 costs imef seed 3 (1.47 deg); walking all nine states (3e-4) or more costs
+    # caper (slow spin, 1000 s: smoother worst 0.33 -> 0.38 deg).  Cost: caper seed 6 smoother
+    # 0.332 -> 0.341 deg; the matched-model (no field error) imef seed 9 smoother 3-sigma
+    # containment 0.99 -> 0.94 (seed 2 0.946 -> 0.972).
+    s_m: [1.0e-8, 1.0e-8, 3.0e-4, 1.0e-8, 3.0e-4, 3.0e-4, 1.0e-8, 1.0e-8, 3.0e-4]
     # TAM-bias random walk [nT/sqrt(s)]: absorbs the reference-field model error (IGRF
     # bias and drift, not in the filter's model), MODEL.md section 11
     s_b: [5.0, 5.0, 5.0]
@@ -36,8 +48,9 @@ estimator:
 
     # ---- initial 1-sigma (diagonal P0; the calibration starts at cal0) --------------------
     sig0_da_field: 0.17453292519943295   # attitude about the measured field [rad] (10 deg)
-    sig0_da: 0.05235987755982988         # attitude across the field [rad] (3 deg)
-    sig0_beta: [0.02617993877991494, 0.02617993877991494, 0.02617993877991494]  # [rad/s] (1.5 deg/s)
+    sig0_da: 0.05235987755982989         # attitude across the field [rad] (3 deg)
+    # gyro bias [rad/s] (1.5 deg/s)
+    sig0_beta: [0.026179938779914945, 0.026179938779914945, 0.026179938779914945]
     # m_g: [rad x3 (1 deg), 1 x3]
     sig0_mg: [0.017453292519943295, 0.017453292519943295, 0.017453292519943295, 0.02, 0.02, 0.02]
     # m_m: [rad x3 (2 deg), 1 x3, rad x3 (2 deg)]

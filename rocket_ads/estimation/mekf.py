@@ -169,7 +169,14 @@ class FilterConfig:
         s_v: gyro rate white noise ``sigma_v`` per axis [rad/sqrt(s)] (P-26), ``(3,)``.
         s_u: gyro-bias random walk [rad/s/sqrt(s)], ``(3,)``.
         s_g: gyro ``m_g`` random walk [rad/sqrt(s), 1/sqrt(s)], ``(6,)``.
-        s_m: TAM ``m_m`` random walk [rad/sqrt(s), 1/sqrt(s)], ``(9,)``.
+        s_m: TAM ``m_m`` random walk [rad/sqrt(s), 1/sqrt(s)], ``(9,)``.  Default 3e-4 on
+            ``ryz, rzy, lmy, lmz`` (1e-8 elsewhere): the transverse part of the ECI
+            reference-field error spins with the transverse field in body axes, i.e. it
+            is a TAM roll ``(ryz - rzy)/2`` and a transverse scale ``(lmy + lmz)/2`` that
+            drift with the field error (MODEL.md section 11); the walk lets them follow
+            instead of the attitude about the field (imef seeds 1-9: worst filter mean
+            error 1.75 -> 1.39 deg, worst smoother 0.80 -> 0.68 deg; see
+            ``config/estimator.yaml``).
         s_b: TAM-bias random walk [nT/sqrt(s)], ``(3,)`` (MODEL.md section 11: ~5 nT/sqrt(s)
             keeps the filter consistent despite the truth-only reference-field error).
         s_s: DSS ``m_s`` random walk [rad/sqrt(s) x3, px/sqrt(s) x2], ``(5,)``.
@@ -216,7 +223,7 @@ class FilterConfig:
     s_v: F64 = _vec(3, 1.4 * _DEG, 0.3 * _DEG, 0.3 * _DEG)
     s_u: F64 = _vec(3, 1e-7)
     s_g: F64 = _vec(6, 1e-8)
-    s_m: F64 = _vec(9, 1e-8)
+    s_m: F64 = _vec(9, 1e-8, 1e-8, 3e-4, 1e-8, 3e-4, 3e-4, 1e-8, 1e-8, 3e-4)
     s_b: F64 = _vec(3, 5.0)
     s_s: F64 = _vec(5, 1e-8, 1e-8, 1e-8, 1e-5, 1e-4)
     s_tam: float = 300.0

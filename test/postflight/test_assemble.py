@@ -115,8 +115,14 @@ def test_calibration_history_and_constancy(run: dict[str, Any]) -> None:
     np.testing.assert_array_equal(sol.cal_smooth, smooth.cal[0])
     cc = sol.meta["calibration_constancy"]
     walk = np.asarray(cc["random_walk"])
-    assert walk[18:21].all()  # TAM bias has a 5 nT/sqrt(s) walk
-    assert not walk[:18].any()
+    # the states the configuration gives a real random walk (TAM bias 5 nT/sqrt(s), the TAM
+    # transverse roll/scale 3e-4/sqrt(s)) are flagged as walks, every other one as constant
+    # (the DSS bias/scale have tiny walks whose flag depends on how well they are observed)
+    qc_cal = mekf.FilterConfig(s_tam=190.0).qc()[3:]
+    strong, negligible = qc_cal > 5e-8, qc_cal < 1e-13
+    assert strong[18:21].all() and not strong[:9].any()
+    assert walk[strong].all(), walk
+    assert not walk[negligible].any(), walk
     assert np.all(sol.cal_constancy[~walk] < 0.05)
     assert cc["worst_constant"] < 0.05
     # smoothed calibration within 3 sigma of the truth on this matched-model flight
