@@ -144,7 +144,7 @@ def positions_eci(positions: Any, t_ns: I64) -> tuple[F64, int]:
         ref: Any = positions
     else:
         pt, lat, lon, alt = _llh(positions)
-        ref = _PositionTrack(pt, lat, lon, alt)
+        ref = ReferenceModel(pt, lat, lon, alt)  # IGRF is not evaluated for positions
     t = np.asarray(t_ns, dtype=np.int64)
     lo = ref.t0_ns - EXTRAPOLATION_TOLERANCE_NS
     hi = ref.t1_ns + EXTRAPOLATION_TOLERANCE_NS
@@ -153,55 +153,6 @@ def positions_eci(positions: Any, t_ns: I64) -> tuple[F64, int]:
     if inside.any():
         out[inside] = ref.position_eci(t[inside])
     return out, int(np.count_nonzero(~inside))
-
-
-class _PositionTrack:
-    """The position part of :class:`rocket_ads.reference.ReferenceModel` (no IGRF evaluation).
-
-    The same steps on the same arrays -- sort, drop repeated stamps, ``geodetic_to_ecef``,
-    not-a-knot cubic spline of the ECEF position in seconds since the first stamp, rotation
-    ``M(t) = ecef_to_eci_matrix(t)`` -- so ``position_eci`` is bit-identical to the model's
-    (tested), without the IGRF evaluation at every position sample the model's constructor does.
-    """
-
-    def __init__(self, pos_t_ns: Any, lat_deg: Any, lon_deg: Any, alt_m: Any) -> None:
-        from scipy.interpolate import CubicSpline
-
-        from rocket_ads.reference.frames import geodetic_to_ecef
-        from rocket_ads.reference.time import as_stamps, check_range
-
-        t = check_range(np.ravel(as_stamps(pos_t_ns)))
-        lat = np.ravel(np.asarray(lat_deg, dtype=np.float64))
-        lon = np.ravel(np.asarray(lon_deg, dtype=np.float64))
-        alt = np.ravel(np.asarray(alt_m, dtype=np.float64))
-        if not (t.shape == lat.shape == lon.shape == alt.shape):
-            raise ValueError(
-                f"position arrays differ in length: t {t.shape}, lat {lat.shape}, "
-                f"lon {lon.shape}, alt {alt.shape}"
-            )
-        if not (np.all(np.isfinite(lat)) and np.all(np.isfinite(lon)) and np.all(np.isfinite(alt))):
-            raise ValueError("position samples must be finite")
-        order = np.argsort(t, kind="stable")
-        t, lat, lon, alt = t[order], lat[order], lon[order], alt[order]
-        keep = np.concatenate([[True], np.diff(t) > 0]) if t.size else np.zeros(0, bool)
-        t, lat, lon, alt = t[keep], lat[keep], lon[keep], alt[keep]
-        if t.size < 2:
-            raise ValueError("ReferenceModel needs at least two position samples")
-        self.t0_ns = int(t[0])
-        self.t1_ns = int(t[-1])
-        r_ecef = geodetic_to_ecef(lat, lon, alt)
-        self._spline = CubicSpline(np.asarray((t - self.t0_ns) * 1e-9, dtype=np.float64), r_ecef,
-                                   axis=0)  # fmt: skip
-
-    def position_eci(self, t_ns: NDArray[np.int64]) -> F64:
-        from rocket_ads.reference.frames import ecef_to_eci_matrix
-        from rocket_ads.reference.time import check_range
-
-        t = check_range(t_ns)
-        x = np.asarray((t - self.t0_ns) * 1e-9, dtype=np.float64)
-        return np.asarray(
-            np.einsum("...ij,...j->...i", ecef_to_eci_matrix(t), self._spline(x)), dtype=np.float64
-        )
 
 
 def _llh(positions: Any) -> tuple[I64, F64, F64, F64]:

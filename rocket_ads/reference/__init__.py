@@ -88,10 +88,23 @@ class ReferenceModel:
         self.t1_ns: int = int(t[-1])
         self.lat_deg, self.lon_deg, self.alt_m = lat, lon, alt
         self.r_ecef: Array = geodetic_to_ecef(lat, lon, alt)
-        self.b_ecef: Array = igrf_ecef(t, lat, lon, alt, self.epoch)
-        x = self._sec(t)
-        self._r_spline = CubicSpline(x, self.r_ecef, axis=0)
-        self._b_spline = CubicSpline(x, self.b_ecef, axis=0)
+        self._r_spline = CubicSpline(self._sec(t), self.r_ecef, axis=0)
+        # IGRF is evaluated on first use of the field (positions alone do not need it)
+        self._b_ecef: Array | None = None
+        self._b_spline_cache: CubicSpline | None = None
+
+    @property
+    def b_ecef(self) -> Array:
+        """IGRF field at the position samples, ECEF components [nT], ``(L, 3)``."""
+        if self._b_ecef is None:
+            self._b_ecef = igrf_ecef(self.t_ns, self.lat_deg, self.lon_deg, self.alt_m, self.epoch)
+        return self._b_ecef
+
+    @property
+    def _b_spline(self) -> CubicSpline:
+        if self._b_spline_cache is None:
+            self._b_spline_cache = CubicSpline(self._sec(self.t_ns), self.b_ecef, axis=0)
+        return self._b_spline_cache
 
     def _sec(self, t: NDArray[np.int64]) -> Array:
         return np.asarray((t - self.t0_ns) * 1e-9, dtype=np.float64)
