@@ -143,10 +143,7 @@ def _emulated_estimate(bag: Path, rec: Path) -> None:
     flight = bag_io.read_flight(bag)
     cfg = mekf.FilterConfig.from_params(_params())
     filt = mekf.run_filter(mekf.prepare_inputs(flight), cfg)
-    names = ("t_ns", "is_gyro", "gyro_index", "q_minus", "cal_minus", "q_plus", "cal_plus",
-             "dx_plus", "P_plus", "phi_top", "q_top", "q_diag", "w_hat", "step_nis", "step_dof",
-             "tam_t_ns", "tam_step", "tam_nu", "tam_S", "tam_nis", "tam_used",
-             "dss_t_ns", "dss_step", "dss_nu", "dss_S", "dss_nis", "dss_used")  # fmt: skip
+    names = mekf.step_field_names()
     chunk = StepChunk(k0=0, gyro=flight.gyro[filt.gyro_index], last=True,
                       **{n: getattr(filt, n) for n in names})  # fmt: skip
     att = [{"t_ns": a.t_ns, "sun_index": a.sun_index, "residual_px": a.residual_px,

@@ -83,7 +83,7 @@ from numpy.typing import NDArray
 
 from rocket_ads.bag_io import BagError, BagReader, split_stamp, typestore
 from rocket_ads.estimation.discretization import discretize_1
-from rocket_ads.estimation.mekf import FilterConfig, InitAttempt
+from rocket_ads.estimation.mekf import FilterConfig, InitAttempt, StepArrays
 from rocket_ads.estimation.state import N_CAL, N_STATE
 
 F64 = NDArray[np.float64]
@@ -1498,7 +1498,7 @@ def _by_time(times: list[int], items: list[Any]) -> tuple[list[int], list[Any]]:
 
 
 @dataclass
-class RecordResult:
+class RecordResult(StepArrays):
     """A state record as arrays: the :class:`mekf.FilterResult` fields the smoother needs.
 
     Per step (``S``): ``t_ns``, ``is_gyro``, ``gyro_index``, ``gyro`` (raw held rate),
@@ -1511,34 +1511,7 @@ class RecordResult:
     the pass-through topics' raw messages in ``extra`` (``{topic: (log times, raws)}``).
     """
 
-    t_ns: I64
-    is_gyro: B8
-    gyro_index: I64
     gyro: F64
-    q_minus: F64
-    cal_minus: F64
-    q_plus: F64
-    cal_plus: F64
-    dx_plus: F64
-    P_plus: F64
-    phi_top: F64
-    q_top: F64
-    q_diag: F64
-    w_hat: F64
-    step_nis: F64
-    step_dof: I64
-    tam_t_ns: I64
-    tam_step: I64
-    tam_nu: F64
-    tam_S: F64
-    tam_nis: F64
-    tam_used: B8
-    dss_t_ns: I64
-    dss_step: I64
-    dss_nu: F64
-    dss_S: F64
-    dss_nis: F64
-    dss_used: B8
     active: B8
     qc: F64
     config: FilterConfig

@@ -136,6 +136,8 @@ __all__ = [
     "FilterConfig",
     "FilterInputs",
     "FilterResult",
+    "StepArrays",
+    "step_field_names",
     "InitAttempt",
     "FilterError",
     "prepare_inputs",
@@ -473,30 +475,11 @@ class InitAttempt:
 
 
 @dataclass
-class FilterResult:
-    """Output of :func:`run_filter`: arrays over the ``S`` steps from the (final) start on.
+class StepArrays:
+    """The per-step and per-measurement arrays of a forward pass (``S`` steps).
 
-    Attributes:
-        t_ns: step stamps (int64 ns UTC), ``(S,)``.
-        is_gyro: True where a gyro sample has this stamp, ``(S,)``.
-        gyro_index: index (into the *input* gyro arrays) of the held gyro sample, ``(S,)``.
-        q_minus, cal_minus: a-priori estimate at step k, ``(S, 4)``, ``(S, 26)``.
-        q_plus, cal_plus: a-posteriori estimate at step k, ``(S, 4)``, ``(S, 26)``.
-        dx_plus: the update ``K nu`` made at k (zero where none), ``(S, 29)``.
-        P_plus: a-posteriori covariance, ``(S, 29, 29)``.
-        phi_top: rows 0-2 of ``Phi_k`` (step k -> k+1; last row: ``[I3 0]``), ``(S, 3, 29)``.
-        q_top: rows 0-2 of ``Q_k`` (last row zero), ``(S, 3, 29)``.
-        q_diag: diagonal of the calibration block of ``Q_k``, ``(S, 26)``.
-        w_hat: calibrated body rate after the update at k [rad/s], ``(S, 3)``.
-        step_nis: total NIS of the updates at step k (``nan`` where none), ``(S,)``;
-            ``step_dof``: their number of rows, ``(S,)``.
-        tam_t_ns, tam_step, tam_nu (nT), tam_S (nT^2), tam_nis, tam_used: one entry per TAM
-            reading processed (after the start), ``(M',)``, ``(M', 3)``, ``(M', 3, 3)``.
-        dss_t_ns, dss_step, dss_nu (px), dss_S (px^2), dss_nis, dss_used: per DSS reading.
-        active: active-state mask ``(29,)``.
-        init_t_ns: stamp of the accepted start; init_residual_px: its initializer residual;
-        n_reinit: number of re-initialisations; attempts: every start tried.
-        qc: the process-noise spectral densities used ``(29,)``.
+    Shared by :class:`FilterResult`, the streaming driver's chunks and the state record's
+    reader, so the field list is written once; see :class:`FilterResult` for each field.
     """
 
     t_ns: I64
@@ -526,6 +509,40 @@ class FilterResult:
     dss_S: F64
     dss_nis: F64
     dss_used: B8
+
+
+def step_field_names() -> tuple[str, ...]:
+    """The :class:`StepArrays` field names (what a chunk or record row carries)."""
+    return tuple(f.name for f in fields(StepArrays))
+
+
+@dataclass
+class FilterResult(StepArrays):
+    """Output of :func:`run_filter`: arrays over the ``S`` steps from the (final) start on.
+
+    Attributes:
+        t_ns: step stamps (int64 ns UTC), ``(S,)``.
+        is_gyro: True where a gyro sample has this stamp, ``(S,)``.
+        gyro_index: index (into the *input* gyro arrays) of the held gyro sample, ``(S,)``.
+        q_minus, cal_minus: a-priori estimate at step k, ``(S, 4)``, ``(S, 26)``.
+        q_plus, cal_plus: a-posteriori estimate at step k, ``(S, 4)``, ``(S, 26)``.
+        dx_plus: the update ``K nu`` made at k (zero where none), ``(S, 29)``.
+        P_plus: a-posteriori covariance, ``(S, 29, 29)``.
+        phi_top: rows 0-2 of ``Phi_k`` (step k -> k+1; last row: ``[I3 0]``), ``(S, 3, 29)``.
+        q_top: rows 0-2 of ``Q_k`` (last row zero), ``(S, 3, 29)``.
+        q_diag: diagonal of the calibration block of ``Q_k``, ``(S, 26)``.
+        w_hat: calibrated body rate after the update at k [rad/s], ``(S, 3)``.
+        step_nis: total NIS of the updates at step k (``nan`` where none), ``(S,)``;
+            ``step_dof``: their number of rows, ``(S,)``.
+        tam_t_ns, tam_step, tam_nu (nT), tam_S (nT^2), tam_nis, tam_used: one entry per TAM
+            reading processed (after the start), ``(M',)``, ``(M', 3)``, ``(M', 3, 3)``.
+        dss_t_ns, dss_step, dss_nu (px), dss_S (px^2), dss_nis, dss_used: per DSS reading.
+        active: active-state mask ``(29,)``.
+        init_t_ns: stamp of the accepted start; init_residual_px: its initializer residual;
+        n_reinit: number of re-initialisations; attempts: every start tried.
+        qc: the process-noise spectral densities used ``(29,)``.
+    """
+
     active: B8
     init_t_ns: int
     init_residual_px: float

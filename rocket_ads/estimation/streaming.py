@@ -82,7 +82,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from rocket_ads.estimation import initializer as _init
 from rocket_ads.estimation import mekf
-from rocket_ads.estimation.mekf import FilterConfig, FilterResult, InitAttempt
+from rocket_ads.estimation.mekf import FilterConfig, FilterResult, InitAttempt, StepArrays
 from rocket_ads.sensors.sun_sensor import E0_PX
 
 F64 = NDArray[np.float64]
@@ -383,7 +383,7 @@ class StreamingReference:
 
 
 @dataclass
-class StepChunk:
+class StepChunk(StepArrays):
     """Consecutive filter steps (the rows of a :class:`mekf.FilterResult`) and their innovations.
 
     ``k0`` is the index of the first step counted from the accepted start (step 0).  Per-step
@@ -394,34 +394,7 @@ class StepChunk:
     """
 
     k0: int
-    t_ns: I64
-    is_gyro: B8
-    gyro_index: I64
     gyro: F64
-    q_minus: F64
-    cal_minus: F64
-    q_plus: F64
-    cal_plus: F64
-    dx_plus: F64
-    P_plus: F64
-    phi_top: F64
-    q_top: F64
-    q_diag: F64
-    w_hat: F64
-    step_nis: F64
-    step_dof: I64
-    tam_t_ns: I64
-    tam_step: I64
-    tam_nu: F64
-    tam_S: F64
-    tam_nis: F64
-    tam_used: B8
-    dss_t_ns: I64
-    dss_step: I64
-    dss_nu: F64
-    dss_S: F64
-    dss_nis: F64
-    dss_used: B8
     last: bool = False
 
     @property

@@ -49,11 +49,7 @@ def _write_record(filt: mekf.FilterResult, gyro: np.ndarray, cfg: mekf.FilterCon
     """Write ``filt`` as a state record with :class:`rocket_ads.record.RecordWriter`."""
     chunk = StepChunk(
         k0=0, gyro=gyro, last=True,
-        **{f: getattr(filt, f) for f in (
-            "t_ns", "is_gyro", "gyro_index", "q_minus", "cal_minus", "q_plus", "cal_plus",
-            "dx_plus", "P_plus", "phi_top", "q_top", "q_diag", "w_hat", "step_nis", "step_dof",
-            "tam_t_ns", "tam_step", "tam_nu", "tam_S", "tam_nis", "tam_used",
-            "dss_t_ns", "dss_step", "dss_nu", "dss_S", "dss_nis", "dss_used")},
+        **{f: getattr(filt, f) for f in mekf.step_field_names()},
     )  # fmt: skip
     attempts = [
         {"t_ns": a.t_ns, "sun_index": a.sun_index, "residual_px": a.residual_px,
