@@ -16,35 +16,7 @@ from rocket_ads.estimation.streaming import StreamingFilter
 from rocket_ads.simulation import load_scenario, simulate
 
 CFG = mekf.FilterConfig(reinit_check_s=5.0)
-FIELDS = [
-    "t_ns",
-    "is_gyro",
-    "gyro_index",
-    "q_minus",
-    "cal_minus",
-    "q_plus",
-    "cal_plus",
-    "dx_plus",
-    "P_plus",
-    "phi_top",
-    "q_top",
-    "q_diag",
-    "w_hat",
-    "step_nis",
-    "step_dof",
-    "tam_t_ns",
-    "tam_step",
-    "tam_nu",
-    "tam_S",
-    "tam_nis",
-    "tam_used",
-    "dss_t_ns",
-    "dss_step",
-    "dss_nu",
-    "dss_S",
-    "dss_nis",
-    "dss_used",
-]
+FIELDS = mekf.step_field_names()
 
 
 @pytest.fixture(scope="module")

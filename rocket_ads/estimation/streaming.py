@@ -415,40 +415,6 @@ def _replace_chunk(c: StepChunk, **kw: Any) -> StepChunk:
     return replace(c, **kw)
 
 
-_STEP_FIELDS = (
-    "t_ns",
-    "is_gyro",
-    "gyro_index",
-    "gyro",
-    "q_minus",
-    "cal_minus",
-    "q_plus",
-    "cal_plus",
-    "dx_plus",
-    "P_plus",
-    "phi_top",
-    "q_top",
-    "q_diag",
-    "w_hat",
-    "step_nis",
-    "step_dof",
-)
-_MEAS_FIELDS = (
-    "tam_t_ns",
-    "tam_step",
-    "tam_nu",
-    "tam_S",
-    "tam_nis",
-    "tam_used",
-    "dss_t_ns",
-    "dss_step",
-    "dss_nu",
-    "dss_S",
-    "dss_nis",
-    "dss_used",
-)
-
-
 def concat_chunks(
     chunks: list[StepChunk],
     config: FilterConfig,
@@ -468,35 +434,9 @@ def concat_chunks(
         if c.k0 != k:
             raise ValueError(f"concat_chunks: chunk starts at step {c.k0}, expected {k}")
         k += c.size
-    cat = {f: np.concatenate([getattr(c, f) for c in chunks]) for f in _STEP_FIELDS + _MEAS_FIELDS}
+    cat = {f: np.concatenate([getattr(c, f) for c in chunks]) for f in mekf.step_field_names()}
     return FilterResult(
-        t_ns=cat["t_ns"],
-        is_gyro=cat["is_gyro"],
-        gyro_index=cat["gyro_index"],
-        q_minus=cat["q_minus"],
-        cal_minus=cat["cal_minus"],
-        q_plus=cat["q_plus"],
-        cal_plus=cat["cal_plus"],
-        dx_plus=cat["dx_plus"],
-        P_plus=cat["P_plus"],
-        phi_top=cat["phi_top"],
-        q_top=cat["q_top"],
-        q_diag=cat["q_diag"],
-        w_hat=cat["w_hat"],
-        step_nis=cat["step_nis"],
-        step_dof=cat["step_dof"],
-        tam_t_ns=cat["tam_t_ns"],
-        tam_step=cat["tam_step"],
-        tam_nu=cat["tam_nu"],
-        tam_S=cat["tam_S"],
-        tam_nis=cat["tam_nis"],
-        tam_used=cat["tam_used"],
-        dss_t_ns=cat["dss_t_ns"],
-        dss_step=cat["dss_step"],
-        dss_nu=cat["dss_nu"],
-        dss_S=cat["dss_S"],
-        dss_nis=cat["dss_nis"],
-        dss_used=cat["dss_used"],
+        **cat,
         active=config.active.copy(),
         init_t_ns=int(cat["t_ns"][0]),
         init_residual_px=float(init_residual_px),

@@ -87,6 +87,7 @@ from rocket_ads.nodes.ros_util import (
     lean_sub_events,
     replay_qos,
     sensor_qos,
+    shutdown_quietly,
 )
 
 __all__ = ["EstimatorNode", "EstimatorError", "FILTER_PARAMS", "main"]
@@ -1164,17 +1165,7 @@ def main(args: Sequence[str] | None = None) -> int:
             if node.error and code == 0:
                 print(f"estimator: error: {node.error}", file=sys.stderr)
                 code = 1
-        try:
-            executor.shutdown(timeout_sec=1.0)
-        except Exception:  # noqa: BLE001, S110
-            pass
-        if node is not None:
-            try:
-                node.destroy_node()
-            except Exception:  # noqa: BLE001, S110
-                pass
-        if rclpy.ok():
-            rclpy.try_shutdown()
+        shutdown_quietly(executor, node)
     return code
 
 

@@ -191,15 +191,25 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None)
             print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
             code = 1
     finally:
+        shutdown_quietly(executor, node)
+    return code
+
+
+def shutdown_quietly(executor: Any, node: Any) -> None:
+    """End of a ``main()``: shut the executor down, destroy the node, shut rclpy down.
+
+    Errors while tearing down are ignored: the run's exit code is already decided.
+    """
+    import rclpy
+
+    try:
+        executor.shutdown(timeout_sec=1.0)
+    except Exception:  # noqa: BLE001, S110
+        pass
+    if node is not None:
         try:
-            executor.shutdown(timeout_sec=1.0)
+            node.destroy_node()
         except Exception:  # noqa: BLE001, S110
             pass
-        if node is not None:
-            try:
-                node.destroy_node()
-            except Exception:  # noqa: BLE001, S110
-                pass
-        if rclpy.ok():
-            rclpy.try_shutdown()
-    return code
+    if rclpy.ok():
+        rclpy.try_shutdown()
