@@ -1,14 +1,17 @@
 """Every rosbag2 read and write of the project (rosbags 0.11, no ROS installation needed).
 
-Three layers:
+Four layers:
 
 * **Typestore** -- :func:`make_typestore` / :func:`typestore`: the ROS 2 Jazzy message types plus
   the package's own ``rocket_ads/msg/*.msg`` definitions (type names ``rocket_ads/msg/<Name>``),
   registered by :func:`register_package_msgs`.
 * **Generic bags** -- :class:`BagReader` (:func:`open_reader`) iterates raw or decoded messages by
   topic, MCAP or SQLite3 storage alike, and decodes the sensor topics into arrays (a vectorised
-  CDR fast path with a per-message fallback).  :class:`BagWriter` writes MCAP (default, optional
-  zstd chunk compression) or SQLite3 **atomically**: the bag is built in a hidden temporary
+  CDR fast path with a per-message fallback).  MCAP storage with a chunk index is read by a
+  built-in chunk reader (the messages, order, checks and errors of ``rosbags``, ~10x cheaper
+  per message); anything it does not handle goes through ``rosbags``.  :class:`BagWriter`
+  writes MCAP (default, optional zstd chunk compression) or SQLite3 **atomically**: the bag is
+  built in a hidden temporary
   sibling folder and renamed into place only when it is complete, so a failed write leaves
   nothing that looks like a bag.  Every connection is added with its full message definition
   (dependencies included), so a written bag -- custom record types too -- is decodable by a tool
@@ -17,6 +20,8 @@ Three layers:
   :class:`~rocket_ads.flight.FlightData` to and from the INTERFACES.md topics;
   :func:`encode_flight` is the one flight-to-CDR serialisation (the bag writer and the simulator
   node both publish its bytes).
+* **Fast MCAP helpers** -- :class:`FastMcapWrite` (byte-identical stand-in for ``rosbags``'
+  ``Writer.write``) and the chunk parsing the state record reader and its recovery use.
 
 Per-message decoders (:func:`stamp_ns`, :func:`imu_to_array`, :func:`mag_to_array`, ...) only
 use attribute access, so they work on rosbags message objects and on rclpy messages alike (the
@@ -43,6 +48,7 @@ import json
 import math
 import os
 import shutil
+import struct
 import tempfile
 from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
 from contextlib import contextmanager
@@ -110,9 +116,8 @@ _MOD = 1 << 256
 
 def _message_digest(t_ns: int, raw: bytes | memoryview) -> int:
     """256-bit hash of one message (log time and bytes)."""
-    h = hashlib.blake2b(int(t_ns).to_bytes(8, "little", signed=True), digest_size=32)
-    h.update(raw)
-    return int.from_bytes(h.digest(), "little")
+    data = int(t_ns).to_bytes(8, "little", signed=True) + raw
+    return int.from_bytes(hashlib.blake2b(data, digest_size=32).digest(), "little")
 
 
 class BagError(Exception):
@@ -323,15 +328,23 @@ class BagReader:
     in the bag (falling back to the Jazzy + package typestore for connections that carry none),
     so bags from other ROS distributions decode as recorded.
 
+    Args:
+        path: the bag folder (or storage file).
+        fast: read MCAP storage with the built-in chunk reader (same messages, order, checks
+            and errors as ``rosbags``, see :meth:`raw_messages`); ``False`` = always through
+            ``rosbags``.
+
     Attributes:
         path: the bag folder (or storage file).
         topics: ``{name as stored: TopicInfo}``.
+        fast: as the argument.
     """
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    def __init__(self, path: str | os.PathLike[str], *, fast: bool = True) -> None:
         from rosbags.rosbag2 import Reader
 
         self.path = Path(path)
+        self.fast = bool(fast)
         if not self.path.exists():
             raise BagError(f"bag {self.path}: does not exist")
         try:
@@ -488,6 +501,31 @@ class BagReader:
 
         Raises:
             BagError: the storage is truncated or corrupt (names the last good log time).
+
+        MCAP storage with a chunk index is read by the built-in chunk reader
+        (:func:`_mcap_fast_plan`: the chunks, messages and order ``rosbags`` yields, chunk
+        CRCs checked as ``rosbags`` checks them, ~10x cheaper per message); anything else
+        (SQLite3, compressed files or messages, unindexed MCAP) through ``rosbags``.
+        """
+        for batch in self._raw_batches(topics):
+            infos = batch.infos
+            if batch.which is None:
+                info = infos[0]
+                for t, raw in zip(batch.times, batch.raws):
+                    yield info, t, raw
+            else:
+                for k, t, raw in zip(batch.which.tolist(), batch.times, batch.raws):
+                    yield infos[k], t, raw
+
+    def _raw_batches(self, topics: Collection[str] | None = None) -> Iterator[_RawBatch]:
+        """The messages of :meth:`raw_messages` in batches (one per MCAP chunk on the fast path).
+
+        MCAP storage with a chunk index is parsed directly (:func:`_mcap_fast_plan`: the same
+        chunks, messages and order as ``rosbags``, chunk CRCs checked as ``rosbags`` does, about
+        10x cheaper per message); anything else goes through ``rosbags``.  When the fast reader
+        meets something it does not handle (a bad chunk, a truncated record), ``rosbags`` takes
+        over from the first message not yet delivered, so problems are reported exactly as on
+        the ``rosbags`` path.
         """
         conns = list(self._reader.connections)
         if topics is not None:
@@ -497,11 +535,29 @@ class BagReader:
                 return
         last: int | None = None
         topic = "?"
+        done = 0
         try:
+            plan = _mcap_fast_plan(self._reader, conns, self.topics) if self.fast else None
+            if plan is not None:
+                try:
+                    for batch in _mcap_fast_batches(*plan):
+                        if batch.times:
+                            done += len(batch.times)
+                            last = batch.times[-1]
+                            k = 0 if batch.which is None else int(batch.which[-1])
+                            topic = batch.infos[k].name
+                            yield batch
+                    return
+                except _FastUnavailable:
+                    pass  # rosbags re-reads, skips the `done` messages delivered and reports
+            skip = done
             for conn, t, raw in self._reader.messages(connections=conns):
                 topic = conn.topic
                 last = t
-                yield self.topics[conn.topic], int(t), bytes(raw)
+                if skip:
+                    skip -= 1
+                    continue
+                yield _RawBatch([self.topics[conn.topic]], None, [int(t)], [bytes(raw)])
         except BagError:
             raise
         except Exception as exc:  # noqa: BLE001 - storage-level failure mid-bag
@@ -516,15 +572,25 @@ class BagReader:
     def collect_raw(self, topics: Collection[str]) -> dict[str, tuple[list[int], list[bytes]]]:
         """Raw messages of several topics in one pass: ``{stored name: (log times, raws)}``.
 
-        Topics that are not in the bag are left out.
+        Topics that are not in the bag are left out.  Each topic is checked with
+        :meth:`verify_topic` (count and checksum).
         """
         infos = [i for i in (self.find_topic(t) for t in topics) if i is not None]
         buckets: dict[str, tuple[list[int], list[bytes]]] = {i.name: ([], []) for i in infos}
         if buckets:
-            for info, t, raw in self.raw_messages(list(buckets)):
-                b = buckets[info.name]
-                b[0].append(t)
-                b[1].append(raw)
+            for batch in self._raw_batches(list(buckets)):
+                if batch.which is None or len(batch.infos) == 1:
+                    b = buckets[batch.infos[0].name]
+                    b[0].extend(batch.times)
+                    b[1].extend(batch.raws)
+                    continue
+                for k, info in enumerate(batch.infos):
+                    sel = np.flatnonzero(batch.which == k).tolist()
+                    if sel:
+                        b = buckets[info.name]
+                        times, raws = batch.times, batch.raws
+                        b[0].extend([times[i] for i in sel])
+                        b[1].extend([raws[i] for i in sel])
         for info in infos:
             self.verify_topic(info, *buckets[info.name])
         return buckets
@@ -548,9 +614,7 @@ class BagReader:
         ref = self._digests.get(info.name)
         if ref is None:
             return
-        total = 0
-        for t, raw in zip(logs, raws):
-            total = (total + _message_digest(t, raw)) % _MOD
+        total = sum(map(_message_digest, logs, raws)) % _MOD
         if int(ref.get("count", -1)) != len(logs) or f"{total:064x}" != ref.get("sum"):
             raise BagError(
                 f"bag {self.path}: topic {info.name!r}: message content does not match the "
@@ -664,9 +728,9 @@ class BagReader:
 
 
 @contextmanager
-def open_reader(path: str | os.PathLike[str]) -> Iterator[BagReader]:
-    """Open a bag read-only (context manager yielding a :class:`BagReader`)."""
-    reader = BagReader(path)
+def open_reader(path: str | os.PathLike[str], *, fast: bool = True) -> Iterator[BagReader]:
+    """Open a bag read-only (context manager yielding a :class:`BagReader`, see there)."""
+    reader = BagReader(path, fast=fast)
     try:
         yield reader
     finally:
@@ -1308,3 +1372,561 @@ def _read_calibration(
         if math.isinf(out[k]):
             raise BagError(f"{where}: {n} is infinite")
     return out
+
+
+# --------------------------------------------------------------------------------------------
+# Fast MCAP writing and record parsing (the state record, the solution bag, recovery)
+# --------------------------------------------------------------------------------------------
+
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+_MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish
+_REC_HEAD = struct.Struct("<BQ")
+_MSG_IDS = struct.Struct("<HIQ")
+_CHUNK_LIMIT = 1 << 20  # rosbags closes a chunk once it holds more than this
+
+
+class FastMcapWrite:
+    """Byte-identical, allocation-free stand-in for ``rosbags`` ``Writer.write`` on MCAP.
+
+    ``rosbags``' MCAP writer builds every message record in a fresh ``BytesIO`` with five small
+    writes (~20 us per message); this writes the same 31-byte record header with one
+    ``struct.pack`` and updates the same bookkeeping (chunk message index, time bounds, channel
+    statistics, the writer's counts and time span), closing the chunk at the same size -- the
+    file is byte for byte what ``Writer.write`` would produce (tested).  Only for uncompressed or
+    chunk-compressed MCAP storage of the ``rosbags`` version it was written for:
+    :meth:`of` returns ``None`` otherwise, and callers then use ``Writer.write``.
+
+    Args:
+        writer: an open ``rosbags.rosbag2.Writer``.
+    """
+
+    def __init__(self, writer: Any) -> None:
+        self._w = writer
+        self._st = writer.storage
+        self._counts = writer.counts
+
+    @staticmethod
+    def of(writer: Any) -> FastMcapWrite | None:
+        """The fast writer for ``writer``, or ``None`` when the fast path does not apply."""
+        try:
+            from rosbags.rosbag2.enums import CompressionMode
+            from rosbags.rosbag2.storage_mcap import McapWriter
+        except ImportError:  # pragma: no cover - other rosbags layout
+            return None
+        st = getattr(writer, "storage", None)
+        if type(st) is not McapWriter or getattr(writer, "compression_mode", None) not in (
+            CompressionMode.NONE,
+            CompressionMode.STORAGE,
+        ):
+            return None
+        chunk = getattr(st, "chunk", None)
+        need = ("bio", "msgs", "message_start_time", "message_end_time")
+        if chunk is None or not all(hasattr(chunk, a) for a in need):
+            return None  # pragma: no cover - other rosbags layout
+        if not all(hasattr(st, a) for a in ("channel_stats", "close_chunk", "message_end_time")):
+            return None  # pragma: no cover
+        if not all(hasattr(writer, a) for a in ("counts", "min_timestamp", "max_timestamp")):
+            return None  # pragma: no cover
+        return FastMcapWrite(writer)
+
+    def write(self, conn: Any, t_ns: int, data: Any) -> None:
+        """Write one message (``data``: bytes-like) on ``conn`` at log time ``t_ns``."""
+        st = self._st
+        ch = st.chunk
+        bio = ch.bio
+        cid = conn.id
+        if t_ns < st.message_start_time:
+            st.message_start_time = t_ns
+        if t_ns > st.message_end_time:
+            st.message_end_time = t_ns
+        st.channel_stats[cid] += 1
+        if t_ns < ch.message_start_time:
+            ch.message_start_time = t_ns
+        if t_ns > ch.message_end_time:
+            ch.message_end_time = t_ns
+        ch.msgs[cid].append((t_ns, bio.tell()))
+        bio.write(_MSG_HEAD.pack(5, 22 + len(data), cid, 0, t_ns, t_ns))
+        bio.write(data)
+        if bio.tell() > _CHUNK_LIMIT:
+            st.close_chunk()
+        self._counts[cid] += 1
+        w = self._w
+        if t_ns < w.min_timestamp:
+            w.min_timestamp = t_ns
+        if t_ns > w.max_timestamp:
+            w.max_timestamp = t_ns
+
+
+def _mcap_records(data: bytes, start: int) -> Any:
+    """Yield ``(op, body)`` of complete top-level MCAP records from ``start``."""
+    pos, n = start, len(data)
+    while pos + 9 <= n:
+        op = data[pos]
+        (ln,) = struct.unpack_from("<Q", data, pos + 1)
+        end = pos + 9 + ln
+        if end > n:
+            yield op, data[pos + 9 : n], False  # truncated record (partial body)
+            return
+        yield op, data[pos + 9 : end], True
+        pos = end
+
+
+def _parse_inner(
+    body: bytes,
+    schemas: dict[int, tuple[str, str, str]],
+    channels: dict[int, tuple[int, str]],
+    msgs: list[tuple[int, int, bytes]],
+) -> None:
+    """Parse schema / channel / message records (a chunk's content or top-level ones)."""
+    for op, rec, complete in _mcap_records(body, 0):
+        if not complete:
+            return
+        _one_record(op, rec, schemas, channels, msgs)
+
+
+def _read_str(b: bytes | memoryview, p: int) -> tuple[str, int]:
+    (ln,) = struct.unpack_from("<I", b, p)
+    return bytes(b[p + 4 : p + 4 + ln]).decode("utf-8"), p + 4 + ln
+
+
+def _one_record(
+    op: int,
+    rec: bytes,
+    schemas: dict[int, tuple[str, str, str]],
+    channels: dict[int, tuple[int, str]],
+    msgs: list[tuple[int, int, bytes]],
+) -> None:
+    if op == 0x03:  # schema
+        (sid,) = struct.unpack_from("<H", rec, 0)
+        name, p = _read_str(rec, 2)
+        enc, p = _read_str(rec, p)
+        (ln,) = struct.unpack_from("<I", rec, p)
+        schemas[sid] = (name, enc, rec[p + 4 : p + 4 + ln].decode("utf-8"))
+    elif op == 0x04:  # channel
+        cid, sid = struct.unpack_from("<HH", rec, 0)
+        topic, _ = _read_str(rec, 4)
+        channels[cid] = (sid, topic)
+    elif op == 0x05:  # message
+        (cid,) = struct.unpack_from("<H", rec, 0)
+        (log_t,) = struct.unpack_from("<Q", rec, 6)
+        msgs.append((cid, int(log_t), rec[22:]))
+
+
+def _mcap_storage_file(path: Path) -> Path | None:
+    """The record's single MCAP storage file per ``metadata.yaml``, or ``None`` (other storage,
+    several files, unreadable metadata: the caller then reads through ``rosbags``)."""
+    import yaml
+
+    try:
+        meta = yaml.safe_load((path / "metadata.yaml").read_text(encoding="utf-8"))
+        info = meta["rosbag2_bagfile_information"]
+        files = list(info.get("relative_file_paths") or [])
+        storage = str(info.get("storage_identifier", ""))
+    except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError):
+        return None
+    if storage != "mcap" or len(files) != 1:
+        return None
+    f = path / str(files[0])
+    return f if f.is_file() else None
+
+
+def _scan_records_py(
+    buf: NDArray[np.uint8],
+) -> tuple[Any, Any, Any, Any, Any, int]:  # pragma: no cover
+    """Top-level records of an MCAP chunk's content ``buf``.
+
+    Returns ``(op, body start, body end, channel id, log time, status)`` per record (the last
+    two only meaningful for message records, opcode 5); ``status`` is 0, or 1 when the last
+    record is truncated.
+    """
+    n = buf.shape[0]
+    cap = n // 9 + 1
+    ops = np.empty(cap, np.uint8)
+    starts = np.empty(cap, np.int64)
+    ends = np.empty(cap, np.int64)
+    cids = np.zeros(cap, np.int64)
+    logs = np.zeros(cap, np.int64)
+    pos = np.int64(0)
+    k = 0
+    status = 0
+    while pos + 9 <= n:
+        ln = np.int64(0)
+        for i in range(8):
+            ln |= np.int64(buf[pos + 1 + i]) << (8 * i)
+        b = pos + 9
+        e = b + ln
+        if ln < 0 or e > n:
+            status = 1
+            break
+        ops[k] = buf[pos]
+        starts[k] = b
+        ends[k] = e
+        if buf[pos] == 5 and ln >= 22:
+            cids[k] = np.int64(buf[b]) | (np.int64(buf[b + 1]) << 8)
+            t = np.int64(0)
+            for i in range(8):
+                t |= np.int64(buf[b + 6 + i]) << (8 * i)
+            logs[k] = t
+        k += 1
+        pos = e
+    return ops[:k], starts[:k], ends[:k], cids[:k], logs[:k], status
+
+
+class _Batch:
+    """Messages of one topic from one chunk: log times, and the payloads as ``(start, end)``
+    byte ranges of ``buf`` (MCAP fast path) or as a list of bytes (``rosbags`` path)."""
+
+    __slots__ = ("topic", "times", "buf", "starts", "ends", "raws")
+
+    def __init__(
+        self,
+        topic: str,
+        times: NDArray[np.int64],
+        buf: NDArray[np.uint8] | None = None,
+        starts: NDArray[np.int64] | None = None,
+        ends: NDArray[np.int64] | None = None,
+        raws: list[bytes] | None = None,
+    ) -> None:
+        self.topic = topic
+        self.times = times
+        self.buf = buf
+        self.starts = starts
+        self.ends = ends
+        self.raws = raws
+
+    def __len__(self) -> int:
+        return int(self.times.shape[0])
+
+    def payloads(self) -> list[bytes]:
+        """Every payload as ``bytes``."""
+        if self.raws is not None:
+            return self.raws
+        assert self.buf is not None and self.starts is not None and self.ends is not None
+        mv = memoryview(self.buf.data)
+        return [bytes(mv[a:b]) for a, b in zip(self.starts.tolist(), self.ends.tolist())]
+
+    def fixed_rows(self, size: int) -> NDArray[np.uint8] | None:
+        """The payloads as a ``(k, size)`` array when they all have ``size`` bytes, else None."""
+        if self.buf is None or self.starts is None or self.ends is None:
+            return None
+        if not bool(np.all(self.ends - self.starts == size)):
+            return None
+        rows = np.empty((self.starts.shape[0], size), dtype=np.uint8)
+        _gather_rows(self.buf, self.starts, rows)
+        return rows
+
+
+def _gather_rows_py(
+    buf: NDArray[np.uint8], starts: I64, rows: NDArray[np.uint8]
+) -> None:  # pragma: no cover
+    """``rows[k] = buf[starts[k] : starts[k] + rows.shape[1]]``."""
+    size = rows.shape[1]
+    for k in range(starts.shape[0]):
+        a = starts[k]
+        rows[k, :] = buf[a : a + size]
+
+
+def _chunk_batches(
+    buf: NDArray[np.uint8], channels: dict[int, str], keep: set[str], where: str
+) -> list[_Batch]:
+    """The messages of one chunk's content, grouped by topic (file order within a topic)."""
+    ops, starts, ends, cids, logs, status = _scan_records(buf)
+    if status:
+        raise BagError(f"{where}: truncated record inside a chunk")
+    for k in np.flatnonzero(ops == 0x04).tolist():  # channels (rosbags writes them in chunks)
+        b = int(starts[k])
+        mv = memoryview(buf.data)
+        (cid,) = struct.unpack_from("<H", mv, b)
+        channels[cid] = _read_str(mv, b + 4)[0]
+    msg = ops == 0x05
+    if not msg.any():
+        return []
+    if np.any(ends[msg] - starts[msg] < 22):
+        raise BagError(f"{where}: malformed message record")
+    out = []
+    for cid in np.unique(cids[msg]).tolist():
+        topic = channels.get(cid)
+        if topic is None:
+            raise BagError(f"{where}: message on unknown channel {cid}")
+        if topic not in keep:
+            continue
+        sel = msg & (cids == cid)
+        out.append(_Batch(topic, logs[sel], buf, starts[sel] + 22, ends[sel]))
+    return out
+
+
+def _mcap_batches(sfile: Path, keep: set[str], where: str) -> Any:
+    """Yield the :class:`_Batch` es of every chunk of an MCAP file, in file order.
+
+    Streams: one chunk (~1 MB) in memory at a time.  Chunk CRCs are checked when present;
+    compressed chunks are decompressed with ``rosbags``' decompressors.
+    """
+    import zlib
+
+    channels: dict[int, str] = {}
+    with open(sfile, "rb") as fh:
+        if fh.read(8) != _MCAP_MAGIC:
+            raise BagError(f"{where}: {sfile.name} is not an MCAP file")
+        while True:
+            hdr = fh.read(9)
+            if len(hdr) < 9:
+                raise BagError(f"{where}: {sfile.name} ends without an MCAP footer")
+            op, ln = _REC_HEAD.unpack(hdr)
+            if op == 0x06:  # chunk
+                body = fh.read(ln)
+                if len(body) != ln:
+                    raise BagError(f"{where}: {sfile.name}: truncated chunk")
+                (usize,) = struct.unpack_from("<Q", body, 16)
+                (crc,) = struct.unpack_from("<I", body, 24)
+                comp, p = _read_str(body, 28)
+                (size,) = struct.unpack_from("<Q", body, p)
+                inner: bytes | memoryview = memoryview(body)[p + 8 : p + 8 + size]
+                if comp:
+                    from rosbags.rosbag2.storage_mcap import decompress
+
+                    try:
+                        inner = decompress(bytes(inner), comp, usize, crc)
+                    except Exception as exc:  # noqa: BLE001
+                        raise BagError(f"{where}: {sfile.name}: bad chunk ({exc})") from exc
+                elif crc and zlib.crc32(inner) != crc:
+                    raise BagError(f"{where}: {sfile.name}: chunk checksum mismatch")
+                buf = np.frombuffer(inner, dtype=np.uint8)
+                yield from _chunk_batches(buf, channels, keep, where)
+            elif op in (0x04, 0x05):  # channel / message outside a chunk
+                body = fh.read(ln)
+                rec = np.frombuffer(_REC_HEAD.pack(op, ln) + body, dtype=np.uint8)
+                yield from _chunk_batches(rec, channels, keep, where)
+            elif op in (0x02, 0x0F):  # footer / data end
+                return
+            else:
+                fh.seek(ln, 1)
+
+
+def _lazy_njit(name: str) -> Callable[..., Any]:
+    """``numba.njit(cache=True)`` of the module function ``name``, compiled on first call.
+
+    Importing this module then does not import numba (~0.4 s) for the many callers that never
+    parse MCAP files themselves.
+    """
+    compiled: list[Any] = []
+
+    def call(*args: Any) -> Any:
+        if not compiled:
+            import numba
+
+            compiled.append(numba.njit(cache=True)(globals()[name]))
+        return compiled[0](*args)
+
+    call.__name__ = call.__qualname__ = name.removesuffix("_py")
+    return call
+
+
+_scan_records = _lazy_njit("_scan_records_py")
+_gather_rows = _lazy_njit("_gather_rows_py")
+
+
+# --------------------------------------------------------------------------------------------
+# Fast MCAP reading of input bags (same messages, order and errors as rosbags)
+# --------------------------------------------------------------------------------------------
+
+
+class _FastUnavailable(Exception):
+    """The fast MCAP reader met something it does not handle; ``rosbags`` takes over."""
+
+
+class _RawBatch(NamedTuple):
+    """Consecutive raw messages in storage order (see :meth:`BagReader.raw_batches`).
+
+    Attributes:
+        infos: the distinct topics of the batch.
+        which: per message, its index in ``infos`` (``None``: every message is ``infos[0]``).
+        times: log times [ns].
+        raws: serialized CDR messages.
+    """
+
+    infos: list[TopicInfo]
+    which: I64 | None
+    times: list[int]
+    raws: list[bytes]
+
+
+class _McapPlan(NamedTuple):
+    """What the fast reader reads from one MCAP storage file: the chunks ``rosbags`` would
+    read (from the file's chunk index), and the channel id -> topic mapping."""
+
+    path: Path
+    chunks: list[Any]
+    channels: dict[int, int]  # channel id -> index into the plan's topic list
+    ordered: bool  # chunks in file order without overlap in time: stream chunk by chunk
+
+
+def _mcap_fast_plan(
+    reader: Any, conns: list[Any], topics: Mapping[str, TopicInfo]
+) -> tuple[list[TopicInfo], list[_McapPlan]] | None:
+    """The fast read plan for ``conns`` of an open ``rosbags`` reader, or ``None``.
+
+    ``None`` (``rosbags`` reads) unless the bag is MCAP without file/message compression,
+    every storage file has a chunk index, and the ``rosbags`` internals are the expected ones.
+    The chunk and connection selection replicates ``rosbags`` 0.11 (``DirectoryReader`` /
+    ``McapReader.messages``), so the same messages are read.
+    """
+    try:
+        from rosbags.rosbag2.reader import DirectoryReader
+        from rosbags.rosbag2.storage_mcap import McapReader
+    except ImportError:  # pragma: no cover - other rosbags layout
+        return None
+    top = getattr(reader, "storage", None)
+    if isinstance(top, DirectoryReader):
+        if getattr(top.metadata, "compression_mode", None):
+            return None
+        storages = list(top.storages)
+    elif isinstance(top, McapReader):
+        storages = [top]
+    else:
+        return None
+    infos: list[TopicInfo] = []
+    index: dict[str, int] = {}
+    plans: list[_McapPlan] = []
+    for st in storages:
+        if type(st) is not McapReader or not all(
+            hasattr(st, a) for a in ("chunks", "connections", "path")
+        ):
+            return None
+        if top is st:
+            connmap = {c.id: c for c in conns}
+        else:
+            connmap = {
+                x.id: conn
+                for x in st.connections
+                if (
+                    conn := next(
+                        (
+                            y
+                            for y in conns
+                            if y.topic == x.topic
+                            and y.msgtype == x.msgtype
+                            and y.ext == x.ext
+                            and (not x.digest or not y.digest or y.digest == x.digest)
+                        ),
+                        None,
+                    )
+                )
+                is not None
+            }
+        if not connmap:
+            continue
+        if not st.chunks:
+            return None  # unindexed file: rosbags scans it (and checks the order)
+        channels: dict[int, int] = {}
+        for cid, conn in connmap.items():
+            if conn.topic not in index:
+                index[conn.topic] = len(infos)
+                infos.append(topics[conn.topic])
+            channels[cid] = index[conn.topic]
+        chunks = [c for c in st.chunks if any(c.channel_count.get(cid, 0) for cid in channels)]
+        offsets = [c.chunk_start_offset for c in chunks]
+        if len(set(offsets)) != len(offsets):
+            return None
+        ordered = all(
+            a.chunk_start_offset < b.chunk_start_offset
+            and a.message_end_time <= b.message_start_time
+            for a, b in zip(chunks, chunks[1:])
+        )
+        plans.append(_McapPlan(Path(str(st.path)), chunks, channels, ordered))
+    return infos, plans
+
+
+def _read_chunk(fh: Any, chunk: Any) -> NDArray[np.uint8]:
+    """A chunk's decompressed content, read as ``rosbags`` reads it (offsets from the index);
+    :class:`_FastUnavailable` on any problem (``rosbags`` then reports it)."""
+    from rosbags.rosbag2.storage_mcap import decompress
+
+    comp = str(chunk.compression)
+    head = 9 + 40 + len(comp)
+    fh.seek(int(chunk.chunk_start_offset))
+    data = fh.read(head + int(chunk.compressed_size))
+    if len(data) != head + int(chunk.compressed_size):
+        raise _FastUnavailable("truncated chunk")
+    (crc,) = struct.unpack_from("<I", data, 9 + 24)
+    try:
+        inner = decompress(data[head:], comp, int(chunk.uncompressed_size), crc)
+    except Exception as exc:  # noqa: BLE001 - bad size, checksum, compression
+        raise _FastUnavailable(str(exc)) from exc
+    return np.frombuffer(inner, dtype=np.uint8)
+
+
+def _chunk_messages(
+    buf: NDArray[np.uint8], chunk: Any, channels: Mapping[int, int]
+) -> tuple[I64, I64, I64, I64]:
+    """The selected messages of one chunk's content, in ``rosbags`` order (stable by log time).
+
+    Returns:
+        ``(topic index, log time, payload start, payload end)`` per message.
+
+    Raises:
+        _FastUnavailable: a record ``rosbags`` would not parse the same way.
+    """
+    ops, starts, ends, cids, logs, status = _scan_records(buf)
+    n = buf.shape[0]
+    if status or (n and (ends.size == 0 or int(ends[-1]) != n)):
+        raise _FastUnavailable("truncated record")
+    msg = ops == 0x05
+    if np.any(ends[msg] - starts[msg] < 22) or np.any(logs[msg] < 0):
+        raise _FastUnavailable("malformed message record")
+    lo, hi = int(chunk.message_start_time), int(chunk.message_end_time) + 1
+    keep = np.zeros(cids.shape[0], dtype=np.int64) - 1
+    for cid, k in channels.items():
+        keep[msg & (cids == cid)] = k
+    sel = np.flatnonzero((keep >= 0) & (logs >= lo) & (logs < hi))
+    sel = sel[np.argsort(logs[sel], kind="stable")]
+    return keep[sel], logs[sel], starts[sel] + 22, ends[sel]
+
+
+def _mcap_fast_batches(infos: list[TopicInfo], plans: list[_McapPlan]) -> Iterator[_RawBatch]:
+    """The planned messages in ``rosbags`` order, one batch per chunk (or per file when its
+    chunks overlap in time and have to be merged)."""
+    for plan in plans:
+        with open(plan.path, "rb") as fh:
+            if plan.ordered:
+                for chunk in plan.chunks:
+                    buf = _read_chunk(fh, chunk)
+                    which, logs, a, b = _chunk_messages(buf, chunk, plan.channels)
+                    yield _batch(infos, which, logs, [buf], np.zeros_like(a), a, b)
+                continue
+            parts = []
+            for j, chunk in enumerate(plan.chunks):
+                buf = _read_chunk(fh, chunk)
+                parts.append((j, buf, *_chunk_messages(buf, chunk, plan.channels)))
+        if not parts:
+            continue
+        # heapq.merge of the per-chunk streams: by log time, then chunk offset (file order)
+        which = np.concatenate([p[2] for p in parts])
+        logs = np.concatenate([p[3] for p in parts])
+        a = np.concatenate([p[4] for p in parts])
+        b = np.concatenate([p[5] for p in parts])
+        src = np.concatenate([np.full(p[2].shape[0], p[0], np.int64) for p in parts])
+        offs = np.array([int(c.chunk_start_offset) for c in plan.chunks], dtype=np.int64)
+        pos = np.arange(which.shape[0])
+        order = np.lexsort((pos, offs[src], logs))
+        yield _batch(
+            infos, which[order], logs[order], [p[1] for p in parts], src[order], a[order],
+            b[order],
+        )  # fmt: skip
+
+
+def _batch(
+    infos: list[TopicInfo],
+    which: I64,
+    logs: I64,
+    bufs: list[NDArray[np.uint8]],
+    src: I64,
+    a: I64,
+    b: I64,
+) -> _RawBatch:
+    views = [memoryview(x.data) for x in bufs]
+    if len(views) == 1:
+        mv = views[0]
+        raws = [bytes(mv[i:j]) for i, j in zip(a.tolist(), b.tolist())]
+    else:
+        raws = [bytes(views[s][i:j]) for s, i, j in zip(src.tolist(), a.tolist(), b.tolist())]
+    return _RawBatch(infos, which, logs.tolist(), raws)

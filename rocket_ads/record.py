@@ -45,8 +45,8 @@ overhead a 200 Hz flight with shared TAM stamps records ~4.5 kB per step (see
 
 Writing speed: steps and innovations are serialised in blocks (:func:`encode_steps`,
 :func:`encode_innovations`, byte-identical to ``rosbags``' serializer) and written with
-:class:`FastMcapWrite` (byte-identical to ``rosbags``' ``Writer.write``, ~10x cheaper per
-message).
+:class:`rocket_ads.bag_io.FastMcapWrite` (byte-identical to ``rosbags``' ``Writer.write``,
+~10x cheaper per message).
 
 Reading
 -------
@@ -81,7 +81,20 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from rocket_ads.bag_io import BagError, BagReader, split_stamp, typestore
+from rocket_ads.bag_io import (
+    BagError,
+    BagReader,
+    FastMcapWrite,
+    _Batch,
+    _mcap_batches,
+    _mcap_records,
+    _mcap_storage_file,
+    _one_record,
+    _parse_inner,
+    _read_str,
+    split_stamp,
+    typestore,
+)
 from rocket_ads.estimation.discretization import discretize_1
 from rocket_ads.estimation.mekf import FilterConfig, InitAttempt, StepArrays
 from rocket_ads.estimation.state import N_CAL, N_STATE
@@ -643,87 +656,6 @@ def _decode_innovations_slow(raws: list[bytes], store: Any) -> dict[str, NDArray
     return out
 
 
-# ============================================================================ fast MCAP writes
-
-_MCAP_MAGIC = b"\x89MCAP0\r\n"
-_MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish
-_REC_HEAD = struct.Struct("<BQ")
-_MSG_IDS = struct.Struct("<HIQ")
-_CHUNK_LIMIT = 1 << 20  # rosbags closes a chunk once it holds more than this
-
-
-class FastMcapWrite:
-    """Byte-identical, allocation-free stand-in for ``rosbags`` ``Writer.write`` on MCAP.
-
-    ``rosbags``' MCAP writer builds every message record in a fresh ``BytesIO`` with five small
-    writes (~20 us per message); this writes the same 31-byte record header with one
-    ``struct.pack`` and updates the same bookkeeping (chunk message index, time bounds, channel
-    statistics, the writer's counts and time span), closing the chunk at the same size -- the
-    file is byte for byte what ``Writer.write`` would produce (tested).  Only for uncompressed or
-    chunk-compressed MCAP storage of the ``rosbags`` version it was written for:
-    :meth:`of` returns ``None`` otherwise, and callers then use ``Writer.write``.
-
-    Args:
-        writer: an open ``rosbags.rosbag2.Writer``.
-    """
-
-    def __init__(self, writer: Any) -> None:
-        self._w = writer
-        self._st = writer.storage
-        self._counts = writer.counts
-
-    @staticmethod
-    def of(writer: Any) -> FastMcapWrite | None:
-        """The fast writer for ``writer``, or ``None`` when the fast path does not apply."""
-        try:
-            from rosbags.rosbag2.enums import CompressionMode
-            from rosbags.rosbag2.storage_mcap import McapWriter
-        except ImportError:  # pragma: no cover - other rosbags layout
-            return None
-        st = getattr(writer, "storage", None)
-        if type(st) is not McapWriter or getattr(writer, "compression_mode", None) not in (
-            CompressionMode.NONE,
-            CompressionMode.STORAGE,
-        ):
-            return None
-        chunk = getattr(st, "chunk", None)
-        need = ("bio", "msgs", "message_start_time", "message_end_time")
-        if chunk is None or not all(hasattr(chunk, a) for a in need):
-            return None  # pragma: no cover - other rosbags layout
-        if not all(hasattr(st, a) for a in ("channel_stats", "close_chunk", "message_end_time")):
-            return None  # pragma: no cover
-        if not all(hasattr(writer, a) for a in ("counts", "min_timestamp", "max_timestamp")):
-            return None  # pragma: no cover
-        return FastMcapWrite(writer)
-
-    def write(self, conn: Any, t_ns: int, data: Any) -> None:
-        """Write one message (``data``: bytes-like) on ``conn`` at log time ``t_ns``."""
-        st = self._st
-        ch = st.chunk
-        bio = ch.bio
-        cid = conn.id
-        if t_ns < st.message_start_time:
-            st.message_start_time = t_ns
-        if t_ns > st.message_end_time:
-            st.message_end_time = t_ns
-        st.channel_stats[cid] += 1
-        if t_ns < ch.message_start_time:
-            ch.message_start_time = t_ns
-        if t_ns > ch.message_end_time:
-            ch.message_end_time = t_ns
-        ch.msgs[cid].append((t_ns, bio.tell()))
-        bio.write(_MSG_HEAD.pack(5, 22 + len(data), cid, 0, t_ns, t_ns))
-        bio.write(data)
-        if bio.tell() > _CHUNK_LIMIT:
-            st.close_chunk()
-        self._counts[cid] += 1
-        w = self._w
-        if t_ns < w.min_timestamp:
-            w.min_timestamp = t_ns
-        if t_ns > w.max_timestamp:
-            w.max_timestamp = t_ns
-
-
 # ============================================================================ writer
 
 
@@ -1019,61 +951,6 @@ def recover(path: str | os.PathLike[str]) -> dict[str, int]:
     return _recover_mcap(path, sfile)
 
 
-def _mcap_records(data: bytes, start: int) -> Any:
-    """Yield ``(op, body)`` of complete top-level MCAP records from ``start``."""
-    pos, n = start, len(data)
-    while pos + 9 <= n:
-        op = data[pos]
-        (ln,) = struct.unpack_from("<Q", data, pos + 1)
-        end = pos + 9 + ln
-        if end > n:
-            yield op, data[pos + 9 : n], False  # truncated record (partial body)
-            return
-        yield op, data[pos + 9 : end], True
-        pos = end
-
-
-def _parse_inner(
-    body: bytes,
-    schemas: dict[int, tuple[str, str, str]],
-    channels: dict[int, tuple[int, str]],
-    msgs: list[tuple[int, int, bytes]],
-) -> None:
-    """Parse schema / channel / message records (a chunk's content or top-level ones)."""
-    for op, rec, complete in _mcap_records(body, 0):
-        if not complete:
-            return
-        _one_record(op, rec, schemas, channels, msgs)
-
-
-def _read_str(b: bytes | memoryview, p: int) -> tuple[str, int]:
-    (ln,) = struct.unpack_from("<I", b, p)
-    return bytes(b[p + 4 : p + 4 + ln]).decode("utf-8"), p + 4 + ln
-
-
-def _one_record(
-    op: int,
-    rec: bytes,
-    schemas: dict[int, tuple[str, str, str]],
-    channels: dict[int, tuple[int, str]],
-    msgs: list[tuple[int, int, bytes]],
-) -> None:
-    if op == 0x03:  # schema
-        (sid,) = struct.unpack_from("<H", rec, 0)
-        name, p = _read_str(rec, 2)
-        enc, p = _read_str(rec, p)
-        (ln,) = struct.unpack_from("<I", rec, p)
-        schemas[sid] = (name, enc, rec[p + 4 : p + 4 + ln].decode("utf-8"))
-    elif op == 0x04:  # channel
-        cid, sid = struct.unpack_from("<HH", rec, 0)
-        topic, _ = _read_str(rec, 4)
-        channels[cid] = (sid, topic)
-    elif op == 0x05:  # message
-        (cid,) = struct.unpack_from("<H", rec, 0)
-        (log_t,) = struct.unpack_from("<Q", rec, 6)
-        msgs.append((cid, int(log_t), rec[22:]))
-
-
 def _recover_mcap(path: Path, sfile: Path) -> dict[str, int]:
     from rosbags.rosbag2 import StoragePlugin, Writer
 
@@ -1279,198 +1156,6 @@ def _regressor(gyro: F64, gyro_index: I64, mode: str, reg0: Any, complete: bool)
         else:
             reg[r] = 0.5 * (seq[r - 1] + seq[r + 1]) if r > 0 else seq[r + 1]
     return np.ascontiguousarray(reg[which])
-
-
-def _mcap_storage_file(path: Path) -> Path | None:
-    """The record's single MCAP storage file per ``metadata.yaml``, or ``None`` (other storage,
-    several files, unreadable metadata: the caller then reads through ``rosbags``)."""
-    import yaml
-
-    try:
-        meta = yaml.safe_load((path / "metadata.yaml").read_text(encoding="utf-8"))
-        info = meta["rosbag2_bagfile_information"]
-        files = list(info.get("relative_file_paths") or [])
-        storage = str(info.get("storage_identifier", ""))
-    except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError):
-        return None
-    if storage != "mcap" or len(files) != 1:
-        return None
-    f = path / str(files[0])
-    return f if f.is_file() else None
-
-
-@numba.njit(cache=True)
-def _scan_records(
-    buf: NDArray[np.uint8],
-) -> tuple[Any, Any, Any, Any, Any, int]:  # pragma: no cover
-    """Top-level records of an MCAP chunk's content ``buf``.
-
-    Returns ``(op, body start, body end, channel id, log time, status)`` per record (the last
-    two only meaningful for message records, opcode 5); ``status`` is 0, or 1 when the last
-    record is truncated.
-    """
-    n = buf.shape[0]
-    cap = n // 9 + 1
-    ops = np.empty(cap, np.uint8)
-    starts = np.empty(cap, np.int64)
-    ends = np.empty(cap, np.int64)
-    cids = np.zeros(cap, np.int64)
-    logs = np.zeros(cap, np.int64)
-    pos = np.int64(0)
-    k = 0
-    status = 0
-    while pos + 9 <= n:
-        ln = np.int64(0)
-        for i in range(8):
-            ln |= np.int64(buf[pos + 1 + i]) << (8 * i)
-        b = pos + 9
-        e = b + ln
-        if ln < 0 or e > n:
-            status = 1
-            break
-        ops[k] = buf[pos]
-        starts[k] = b
-        ends[k] = e
-        if buf[pos] == 5 and ln >= 22:
-            cids[k] = np.int64(buf[b]) | (np.int64(buf[b + 1]) << 8)
-            t = np.int64(0)
-            for i in range(8):
-                t |= np.int64(buf[b + 6 + i]) << (8 * i)
-            logs[k] = t
-        k += 1
-        pos = e
-    return ops[:k], starts[:k], ends[:k], cids[:k], logs[:k], status
-
-
-class _Batch:
-    """Messages of one topic from one chunk: log times, and the payloads as ``(start, end)``
-    byte ranges of ``buf`` (MCAP fast path) or as a list of bytes (``rosbags`` path)."""
-
-    __slots__ = ("topic", "times", "buf", "starts", "ends", "raws")
-
-    def __init__(
-        self,
-        topic: str,
-        times: NDArray[np.int64],
-        buf: NDArray[np.uint8] | None = None,
-        starts: NDArray[np.int64] | None = None,
-        ends: NDArray[np.int64] | None = None,
-        raws: list[bytes] | None = None,
-    ) -> None:
-        self.topic = topic
-        self.times = times
-        self.buf = buf
-        self.starts = starts
-        self.ends = ends
-        self.raws = raws
-
-    def __len__(self) -> int:
-        return int(self.times.shape[0])
-
-    def payloads(self) -> list[bytes]:
-        """Every payload as ``bytes``."""
-        if self.raws is not None:
-            return self.raws
-        assert self.buf is not None and self.starts is not None and self.ends is not None
-        mv = memoryview(self.buf.data)
-        return [bytes(mv[a:b]) for a, b in zip(self.starts.tolist(), self.ends.tolist())]
-
-    def fixed_rows(self, size: int) -> NDArray[np.uint8] | None:
-        """The payloads as a ``(k, size)`` array when they all have ``size`` bytes, else None."""
-        if self.buf is None or self.starts is None or self.ends is None:
-            return None
-        if not bool(np.all(self.ends - self.starts == size)):
-            return None
-        rows = np.empty((self.starts.shape[0], size), dtype=np.uint8)
-        _gather_rows(self.buf, self.starts, rows)
-        return rows
-
-
-@numba.njit(cache=True)
-def _gather_rows(
-    buf: NDArray[np.uint8], starts: I64, rows: NDArray[np.uint8]
-) -> None:  # pragma: no cover
-    """``rows[k] = buf[starts[k] : starts[k] + rows.shape[1]]``."""
-    size = rows.shape[1]
-    for k in range(starts.shape[0]):
-        a = starts[k]
-        rows[k, :] = buf[a : a + size]
-
-
-def _chunk_batches(
-    buf: NDArray[np.uint8], channels: dict[int, str], keep: set[str], where: str
-) -> list[_Batch]:
-    """The messages of one chunk's content, grouped by topic (file order within a topic)."""
-    ops, starts, ends, cids, logs, status = _scan_records(buf)
-    if status:
-        raise BagError(f"{where}: truncated record inside a chunk")
-    for k in np.flatnonzero(ops == 0x04).tolist():  # channels (rosbags writes them in chunks)
-        b = int(starts[k])
-        mv = memoryview(buf.data)
-        (cid,) = struct.unpack_from("<H", mv, b)
-        channels[cid] = _read_str(mv, b + 4)[0]
-    msg = ops == 0x05
-    if not msg.any():
-        return []
-    if np.any(ends[msg] - starts[msg] < 22):
-        raise BagError(f"{where}: malformed message record")
-    out = []
-    for cid in np.unique(cids[msg]).tolist():
-        topic = channels.get(cid)
-        if topic is None:
-            raise BagError(f"{where}: message on unknown channel {cid}")
-        if topic not in keep:
-            continue
-        sel = msg & (cids == cid)
-        out.append(_Batch(topic, logs[sel], buf, starts[sel] + 22, ends[sel]))
-    return out
-
-
-def _mcap_batches(sfile: Path, keep: set[str], where: str) -> Any:
-    """Yield the :class:`_Batch` es of every chunk of an MCAP file, in file order.
-
-    Streams: one chunk (~1 MB) in memory at a time.  Chunk CRCs are checked when present;
-    compressed chunks are decompressed with ``rosbags``' decompressors.
-    """
-    import zlib
-
-    channels: dict[int, str] = {}
-    with open(sfile, "rb") as fh:
-        if fh.read(8) != _MCAP_MAGIC:
-            raise BagError(f"{where}: {sfile.name} is not an MCAP file")
-        while True:
-            hdr = fh.read(9)
-            if len(hdr) < 9:
-                raise BagError(f"{where}: {sfile.name} ends without an MCAP footer")
-            op, ln = _REC_HEAD.unpack(hdr)
-            if op == 0x06:  # chunk
-                body = fh.read(ln)
-                if len(body) != ln:
-                    raise BagError(f"{where}: {sfile.name}: truncated chunk")
-                (usize,) = struct.unpack_from("<Q", body, 16)
-                (crc,) = struct.unpack_from("<I", body, 24)
-                comp, p = _read_str(body, 28)
-                (size,) = struct.unpack_from("<Q", body, p)
-                inner: bytes | memoryview = memoryview(body)[p + 8 : p + 8 + size]
-                if comp:
-                    from rosbags.rosbag2.storage_mcap import decompress
-
-                    try:
-                        inner = decompress(bytes(inner), comp, usize, crc)
-                    except Exception as exc:  # noqa: BLE001
-                        raise BagError(f"{where}: {sfile.name}: bad chunk ({exc})") from exc
-                elif crc and zlib.crc32(inner) != crc:
-                    raise BagError(f"{where}: {sfile.name}: chunk checksum mismatch")
-                buf = np.frombuffer(inner, dtype=np.uint8)
-                yield from _chunk_batches(buf, channels, keep, where)
-            elif op in (0x04, 0x05):  # channel / message outside a chunk
-                body = fh.read(ln)
-                rec = np.frombuffer(_REC_HEAD.pack(op, ln) + body, dtype=np.uint8)
-                yield from _chunk_batches(rec, channels, keep, where)
-            elif op in (0x02, 0x0F):  # footer / data end
-                return
-            else:
-                fh.seek(ln, 1)
 
 
 def _record_batches(path: Path, r: BagReader, keep: set[str]) -> Any:

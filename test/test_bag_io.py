@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import shutil
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -543,3 +544,191 @@ def test_reader_lists_topics_and_counts(small_bag: Path) -> None:
         n = sum(1 for _ in r.raw_messages(["imu/mag"]))
         assert n == 150
     shutil.rmtree(small_bag)
+
+
+# --------------------------------------------------------------------------------------------
+# The fast MCAP reader (BagReader(fast=True), the default) against the rosbags path
+# --------------------------------------------------------------------------------------------
+
+
+def _all_raw(
+    bag: Path, fast: bool, topics: list[str] | None = None
+) -> list[tuple[str, int, bytes]]:
+    with bag_io.open_reader(bag, fast=fast) as r:
+        return [(i.name, t, raw) for i, t, raw in r.raw_messages(topics)]
+
+
+def _collected(bag: Path, fast: bool) -> dict[str, tuple[list[int], list[bytes]]]:
+    with bag_io.open_reader(bag, fast=fast) as r:
+        return r.collect_raw(list(r.topics))
+
+
+def _rosbags_forbidden(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Make any message read through rosbags fail (proves the fast path did the reading)."""
+
+    def boom(*args: object, **kwargs: object) -> None:
+        raise AssertionError("rosbags message iteration used")
+
+    monkeypatch.setattr(Reader, "messages", boom)
+
+
+@pytest.mark.parametrize("compress", [False, True])
+def test_fast_reader_matches_rosbags(
+    tmp_path: Path, compress: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Same topics, log times, order across topics and bytes; several chunks (> 1 MB)."""
+    bag = tmp_path / "f"
+    flight = make_flight(n=6000, seed=3)
+    bag_io.write_flight(flight, bag, compress=compress)
+    ref_all = _all_raw(bag, fast=False)
+    ref_sel = _all_raw(bag, fast=False, topics=["imu/mag", "/truth/calibration", "gps/fix"])
+    ref_col = _collected(bag, fast=False)
+    assert len(ref_all) == sum(len(v[0]) for v in ref_col.values()) > 20_000
+    with bag_io.open_reader(bag) as r:  # the written bag has several chunks
+        assert len(r._reader.storage.storages[0].chunks) >= 3
+
+    _rosbags_forbidden(monkeypatch)
+    assert _all_raw(bag, fast=True) == ref_all
+    assert _all_raw(bag, fast=True, topics=["imu/mag", "/truth/calibration", "gps/fix"]) == ref_sel
+    assert _collected(bag, fast=True) == ref_col
+    assert_flights_equal(bag_io.read_flight(bag), flight)
+
+
+def test_fast_reader_overlapping_chunks(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Chunks whose time ranges overlap (topics written one after the other, log times not
+    in file order): merged by log time exactly as rosbags merges them, ties included."""
+    ts = bag_io.typestore()
+    T = ts.types
+    bag = tmp_path / "o"
+    streams = bag_io.encode_flight(make_flight(n=5000, seed=4, truth=False))
+    with BagWriter(bag) as w:
+        for st in streams:
+            w.add_topic("/" + st.topic, st.msgtype)
+        for st in streams:  # whole topics in turn: every chunk spans the flight
+            for t, raw in zip(st.t_ns.tolist(), st.raws):
+                w.write_raw("/" + st.topic, t, raw)
+        # equal log times on two topics in different chunks
+        w.add_topic("/tie", "std_msgs/msg/String")
+        t_tie = int(streams[0].t_ns[10])
+        w.write_raw("/tie", t_tie, ts.serialize_cdr(T["std_msgs/msg/String"](data="x"),
+                                                    "std_msgs/msg/String"))  # fmt: skip
+    ref = _all_raw(bag, fast=False)
+    ref_col = _collected(bag, fast=False)
+    with bag_io.open_reader(bag) as r:
+        chunks = r._reader.storage.storages[0].chunks
+        assert len(chunks) >= 3
+        assert any(a.message_end_time > b.message_start_time for a, b in zip(chunks, chunks[1:]))
+    times = [t for _, t, _ in ref]
+    assert times == sorted(times)
+    _rosbags_forbidden(monkeypatch)
+    assert _all_raw(bag, fast=True) == ref
+    assert _collected(bag, fast=True) == ref_col
+
+
+def test_fast_reader_sqlite_uses_rosbags(tmp_path: Path) -> None:
+    bag = tmp_path / "s"
+    flight = make_flight(n=300, seed=5)
+    bag_io.write_flight(flight, bag, storage="sqlite3")
+    assert _all_raw(bag, fast=True) == _all_raw(bag, fast=False)
+    assert_flights_equal(bag_io.read_flight(bag), flight)
+
+
+def _outcome(
+    fn: Callable[[], Iterator[tuple[str, int, bytes]]],
+) -> tuple[list[tuple[str, int, bytes]], str | None]:
+    """The messages an iteration yields (before its BagError, if any) and the error text."""
+    got: list[tuple[str, int, bytes]] = []
+    try:
+        for item in fn():
+            got.append(item)
+    except BagError as exc:
+        return got, str(exc)
+    return got, None
+
+
+def _chunk_offsets(bag: Path) -> list[tuple[int, int]]:
+    with bag_io.open_reader(bag, fast=False) as r:
+        return [
+            (int(c.chunk_start_offset), int(c.chunk_length))
+            for c in r._reader.storage.storages[0].chunks
+        ]
+
+
+@pytest.mark.parametrize("compress", [False, True])
+@pytest.mark.parametrize("damage", ["zero", "truncate_record"])
+def test_fast_reader_corrupt_chunk_same_error(tmp_path: Path, compress: bool, damage: str) -> None:
+    """A damaged second chunk: the fast path delivers the same messages before the failure
+    and raises the same BagError (naming bag, topic and last good log time) as rosbags."""
+    bag = tmp_path / "c"
+    bag_io.write_flight(make_flight(n=6000, seed=6, truth=False), bag, compress=compress)
+    (store,) = bag.glob("*.mcap")
+    data = bytearray(store.read_bytes())
+    off, length = _chunk_offsets(bag)[1]
+    if damage == "zero":
+        a = off + 9 + length // 2
+        data[a : a + 64] = bytes(64)
+    else:  # a message record length pointing beyond the chunk
+        comp_len = int.from_bytes(data[off + 9 + 28 : off + 9 + 32], "little")
+        first = off + 9 + 40 + comp_len
+        if compress:
+            data[first : first + 16] = b"\xff" * 16
+        else:
+            data[first + 1 : first + 9] = (1 << 40).to_bytes(8, "little")
+    store.write_bytes(bytes(data))
+
+    slow = _outcome(lambda: _all_raw_lazy(bag, False))
+    fast = _outcome(lambda: _all_raw_lazy(bag, True))
+    assert fast == slow
+    if slow[1] is not None:
+        assert str(bag) in slow[1] and "corrupt or truncated storage" in slow[1]
+    errors = []
+    for use_fast in (False, True):
+        with bag_io.open_reader(bag, fast=use_fast) as r:
+            with pytest.raises(BagError) as info:
+                r.collect_raw(list(r.topics))
+        errors.append(str(info.value))
+    assert errors[0] == errors[1]
+    assert str(bag) in errors[0]
+    with pytest.raises(BagError, match=str(bag)):
+        bag_io.read_flight(bag)
+
+
+def _all_raw_lazy(bag: Path, fast: bool) -> Iterator[tuple[str, int, bytes]]:
+    with bag_io.open_reader(bag, fast=fast) as r:
+        for i, t, raw in r.raw_messages():
+            yield i.name, t, raw
+
+
+def test_fast_reader_checksum_still_checked(tmp_path: Path) -> None:
+    """Bytes changed inside an uncompressed chunk without a chunk CRC still parse, and the
+    per-topic checksum written with the bag catches them on both paths, with the same text."""
+    bag = tmp_path / "k"
+    flight = make_flight(n=600, seed=7, truth=False)
+    bag_io.write_flight(flight, bag)
+    (store,) = bag.glob("*.mcap")
+    data = bytearray(store.read_bytes())
+    off, _ = _chunk_offsets(bag)[0]
+    assert data[off + 9 + 24 : off + 9 + 28] == bytes(4)  # rosbags writes no chunk CRC
+    # the last float64 byte of the first IMU message: parses, but the values change
+    raws = _all_raw(bag, fast=False, topics=["imu/data_raw"])
+    first = bytes(raws[0][2])
+    pos = bytes(data).index(first)
+    data[pos + len(first) - 2] ^= 0x01
+    store.write_bytes(bytes(data))
+    msgs = []
+    for fast in (False, True):
+        with pytest.raises(BagError, match="imu/data_raw.*checksum") as info:
+            with bag_io.open_reader(bag, fast=fast) as r:
+                r.collect_raw(["imu/data_raw"])
+        msgs.append(str(info.value))
+    assert msgs[0] == msgs[1]
+    with pytest.raises(BagError, match="checksum"):
+        bag_io.read_flight(bag)
+
+
+def test_record_uses_bag_io_mcap_helpers() -> None:
+    """One implementation of the fast MCAP writer/reader: record.py imports bag_io's."""
+    from rocket_ads import record
+
+    assert record.FastMcapWrite is bag_io.FastMcapWrite
+    assert record._mcap_batches is bag_io._mcap_batches
