@@ -178,6 +178,12 @@ class GyroErrors:
     misalignment_deg: list[float] = _vec(0.4, 0.6, -0.6)
     scale_e3: list[float] = _vec(17.5, 8.7, 12.2)
     noise_deg_rt_s: list[float] = _vec(1.4, 0.3, 0.3)
+    #: ``"sensor"``: the rate noise is in the reading, ``w~ = (I3 + Mg)^-1 (w_b + beta +
+    #: eta_v)`` (MODEL.md 2.1, the physical gyro).  ``"process"``: the reading is noise free,
+    #: ``w~ = (I3 + Mg)^-1 (w_nom + beta)``, and the noise drives the truth instead, ``w_b =
+    #: w_nom - eta_v``: the filter's own model (MODEL.md 3, ``w~`` a known input and ``eta_v``
+    #: independent of it), used for matched-model consistency runs.
+    noise_form: str = "sensor"
 
 
 @dataclass
@@ -442,6 +448,10 @@ def _validate(sc: Scenario) -> None:
         raise bad("motion.coning.law", f"must be constant/linear/exponential, got {m.coning.law!r}")
     if m.coning.law == "exponential" and min(m.coning.deg_s) <= 0:
         raise bad("motion.coning.deg_s", "exponential law needs positive amplitudes")
+    if sc.gyro.noise_form not in ("sensor", "process"):
+        raise bad("gyro.noise_form", f"must be 'sensor' or 'process', got {sc.gyro.noise_form!r}")
+    if sc.gyro.noise_form == "process" and sc.truth.substeps != 1:
+        raise bad("gyro.noise_form", "'process' needs truth.substeps = 1 (noise per sample)")
     if any(x < 0 for x in sc.gyro.noise_deg_rt_s) or sc.tam.noise_nT < 0 or sc.dss.noise_px < 0:
         raise bad("noise", "noise levels must be >= 0")
     if sc.field_error.gm_tau_s <= 0 or sc.field_error.gm_std_nT < 0:

@@ -430,15 +430,18 @@ def simulate_with_details(
     q0 = initial_attitude(
         traj.rail_eci, rail_cross_eci(t_launch, L.lat_deg, L.lon_deg, L.azimuth_deg), roll
     )
-    q_true = propagate_truth(q0, sc.motion, t_s, sc.truth.substeps, w=w_true)
-
     cal = truth_calibration(sc)
     beta, m_g, m_m, b_tam, m_s = cal[CAL_BETA], cal[CAL_MG], cal[CAL_MM], cal[CAL_B], cal[CAL_MS]
 
-    # Gyro.
+    # Gyro (and, in the "process" noise form, the noise-driven truth rate).
     s_v = np.asarray(sc.gyro.noise_deg_rt_s) * _DEG
     eta = _rng(seed, "gyro").standard_normal((n, 3)) * (s_v / np.sqrt(dt))
-    gyro_raw = gyro_model.raw_rate(w_true, m_g, beta, eta)
+    if sc.gyro.noise_form == "process":
+        gyro_raw = gyro_model.raw_rate(w_true, m_g, beta, np.zeros_like(eta))
+        w_true = w_true - eta
+    else:
+        gyro_raw = gyro_model.raw_rate(w_true, m_g, beta, eta)
+    q_true = propagate_truth(q0, sc.motion, t_s, sc.truth.substeps, w=w_true)
 
     # Positions at the gyro samples.
     r_eci = traj.r_eci(gyro_t)

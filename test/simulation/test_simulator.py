@@ -476,3 +476,31 @@ def test_full_scenarios_sun_reading_counts(name: str, lo: int, hi: int) -> None:
     f = simulate(load_scenario(name), seed=1)
     assert lo <= len(f.sun) <= hi
     assert not f.meta["truncated"]
+
+
+def test_process_noise_form_puts_the_gyro_noise_into_the_truth_rate() -> None:
+    """gyro.noise_form = process: noise-free reading of the nominal rate, truth rate = nominal
+    - eta (the same eta stream the sensor form adds to the reading), attitude from it."""
+    from rocket_ads.estimation.state import CAL_BETA, CAL_MG
+    from rocket_ads.sensors.gyro import raw_rate
+    from rocket_ads.simulation.scenario import ScenarioError
+
+    over = {"duration_s": 4.0}
+    sensor = simulate(load_scenario("imef", over), seed=3)
+    proc = simulate(load_scenario("imef", {**over, "gyro.noise_form": "process"}), seed=3)
+    cal = sensor.truth.calibration
+    m_g, beta = cal[CAL_MG], cal[CAL_BETA]
+    w_nom = sensor.truth.w
+    eta = w_nom - proc.truth.w
+    np.testing.assert_allclose(proc.gyro, raw_rate(w_nom, m_g, beta), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(sensor.gyro, raw_rate(w_nom, m_g, beta, eta), rtol=0, atol=1e-12)
+    # eta has the gyro's noise level per axis (s_v / sqrt(dT))
+    s_v = np.radians([1.4, 0.3, 0.3]) * np.sqrt(200.0)
+    np.testing.assert_allclose(eta.std(axis=0), s_v, rtol=0.05)
+    r = Rotation.from_quat(proc.truth.q)
+    rv = (r[:-1].inv() * r[1:]).as_rotvec()
+    np.testing.assert_allclose(rv * 200.0, proc.truth.w[:-1], atol=1e-9, rtol=1e-9)
+    with pytest.raises(ScenarioError, match="noise_form"):
+        load_scenario("imef", {"gyro.noise_form": "reading"}).validate()
+    with pytest.raises(ScenarioError, match="substeps"):
+        load_scenario("imef", {"gyro.noise_form": "process", "truth.substeps": 4}).validate()
