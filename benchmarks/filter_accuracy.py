@@ -2,12 +2,16 @@
 
 Prints, per scenario and seed, the mean total attitude error (``attitude.error_angle``) of the
 29-state MEKF from first sun + 5 s, the 6-state baseline's (IMEF by default), the calibration
-errors in units of their final 1-sigma, the NIS means and the filter's steps/s.
+errors in units of their final 1-sigma, the NIS means and the filter's steps/s.  The filter
+runs as configured (``estimation.pilot.filter_flight``: with the shipped
+``config/estimator.yaml``, the default ``--params``, that is the two-pass start; the steps/s
+then count both passes' wall time against the second pass's steps).
 
 Usage::
 
     .venv/bin/python benchmarks/filter_accuracy.py [--scenarios imef rich caper]
         [--seeds 1 2 3] [--no-six] [--cache DIR] [--params config/estimator.yaml]
+        [--single-pass]
 
 Targets (seeds 1-3): imef <= 1.4 deg, rich <= 1.0 deg, caper <= 0.55 deg; the 6-state
 baseline >= 2x worse on imef; calibration within 3 sigma on imef for most parameters.
@@ -26,6 +30,7 @@ import yaml
 
 from rocket_ads.attitude import error_angle
 from rocket_ads.estimation import mekf
+from rocket_ads.estimation.pilot import filter_flight
 from rocket_ads.estimation.state import CAL_NAMES
 from rocket_ads.flight import FlightData
 from rocket_ads.simulation.scenario import load_scenario
@@ -62,7 +67,7 @@ def evaluate(fl: FlightData, cfg: mekf.FilterConfig) -> dict[str, Any]:
     """Run the filter on a simulated flight and compare with its truth."""
     inp = mekf.prepare_inputs(fl)
     t0 = time.perf_counter()
-    res = mekf.run_filter(inp, cfg)
+    res, _ = filter_flight(inp, cfg)
     el = time.perf_counter() - t0
     tr = fl.truth
     assert tr is not None
@@ -97,13 +102,23 @@ def main() -> None:
     ap.add_argument("--no-six", action="store_true", help="skip the 6-state baseline")
     ap.add_argument("--six-all", action="store_true", help="6-state on every scenario")
     ap.add_argument("--cache", type=Path, default=None, help="cache simulated flights here")
-    ap.add_argument("--params", type=Path, default=None, help="estimator params file")
+    ap.add_argument(
+        "--params",
+        type=Path,
+        default=Path(__file__).resolve().parents[1] / "config" / "estimator.yaml",
+        help="estimator params file (default: the shipped config/estimator.yaml)",
+    )
+    ap.add_argument(
+        "--single-pass", action="store_true", help="no two-pass start (pilot_window_s = 0)"
+    )
     ap.add_argument("--verbose", action="store_true", help="print every calibration ratio")
     args = ap.parse_args()
     base: dict[str, Any] = {}
     if args.params is not None:
         doc = yaml.safe_load(args.params.read_text())
         base = dict(doc["estimator"]["ros__parameters"])
+    if args.single_pass:
+        base["pilot_window_s"] = 0.0
 
     # JIT warm-up on a short flight (not timed)
     warm = simulate(load_scenario("imef", {"duration_s": 8.0, "dss.sun_from_s": 0.0}), seed=1)

@@ -45,6 +45,16 @@ estimator:
     # standard scenarios (IMEF mean error 1.52 -> 1.05 deg)
     s_tam: 300.0
     s_dss: 1.5            # DSS centroid white noise 1-sigma [px]
+    # sun-plane pseudo-measurement (rocket_ads/sensors/sun_sensor.py plane_predict): a reading
+    # is stamped at the gyro sample nearest the sun's crossing of the sensor plane, so at the
+    # stamp the sun is in the plane to within half a sample's rotation (uniform); one scalar
+    # update s_y = 0 per reading.  Not in the paper's model: the centroid sees the spin phase
+    # only to second order.  Window in gyro intervals (1 = nearest sample); 0 = off.
+    # Shipped flights, seeds 1-9, mean filter/smoother error: imef 1.066/0.535 -> 0.972/0.518,
+    # rich 0.756/0.506 -> 0.733/0.490, caper 0.445/0.287 -> 0.435/0.287 deg; matched-model
+    # imef Monte Carlo NEES (25 runs) filter 36.0 -> 29.9.
+    dss_plane_window: 1.0
+    dss_plane_floor_deg: 0.05  # 1-sigma added to it [deg] (modelling margin)
 
     # ---- initial 1-sigma (diagonal P0; the calibration starts at cal0) --------------------
     sig0_da_field: 0.17453292519943295   # attitude about the measured field [rad] (10 deg)
@@ -102,6 +112,14 @@ estimator:
     max_reinit: 5          # at most this many re-initialisations [1]
     init_margin_deg: 3.0   # initializer's plane-tolerance margin [deg]
     init_grid_deg: 0.01    # initializer's phi grid [deg]
+    # postflight two-pass start (rocket_ads/estimation/pilot.py): a pilot filter + smoother
+    # over this many seconds after the first sun reading gives the start attitude (the
+    # initializer's is 1-19 deg off on IMEF-like flights, and the first tens of seconds at
+    # such errors leave linearisation errors in the calibration).  Used by rocket-ads
+    # estimate/process and the input_bag path; the live (topic) node ignores it.  0 = off.
+    # Matched-model IMEF Monte Carlo (12 runs): NEES filter/smoother 49.9/50.3 -> 26.8/31.4
+    # (29 expected), mean error 1.22/0.58 -> 0.98/0.46 deg; shipped flights neutral.
+    pilot_window_s: 60.0
 
     # ---- gyro regressor (see FilterConfig.gyro_regressor) -----------------------------------
     # rate entering Gamma_g(.) in w_hat and in F: raw (MODEL.md 2.1), previous, neighbors

@@ -67,6 +67,50 @@ def _parameters(values: Mapping[str, Any]) -> list[Any]:
     return out
 
 
+def pilot_inputs(bag: str | os.PathLike[str], topics: Mapping[str, str]) -> Any:
+    """Filter inputs for the two-pass start's pilot (:mod:`rocket_ads.estimation.pilot`).
+
+    The bag's sensor topics as :class:`mekf.FilterInputs`, non-finite samples dropped (the
+    pilot only has to find a good start attitude; the run itself screens every sample).
+
+    Args:
+        bag: input bag.
+        topics: the estimator's topic names (``imu``, ``mag``, ``sun``, ``gps``).
+    """
+    import numpy as np
+
+    from rocket_ads.bag_io import read_flight
+    from rocket_ads.estimation.mekf import prepare_inputs
+    from rocket_ads.flight import FlightData
+
+    fl = read_flight(
+        bag,
+        imu=topics["imu"],
+        mag=topics["mag"],
+        sun=topics["sun"],
+        gps=topics["gps"],
+        required=("imu", "mag", "sun", "gps"),
+        undecodable=[],
+    )
+    g = np.all(np.isfinite(fl.gyro), axis=1)
+    m = np.all(np.isfinite(fl.mag), axis=1)
+    s = np.isfinite(fl.sun)
+    p = np.isfinite(fl.lat_deg) & np.isfinite(fl.lon_deg) & np.isfinite(fl.alt_m)
+    clean = FlightData(
+        gyro_t_ns=fl.gyro_t_ns[g],
+        gyro=fl.gyro[g],
+        mag_t_ns=fl.mag_t_ns[m],
+        mag=fl.mag[m],
+        sun_t_ns=fl.sun_t_ns[s],
+        sun=fl.sun[s],
+        pos_t_ns=fl.pos_t_ns[p],
+        lat_deg=fl.lat_deg[p],
+        lon_deg=fl.lon_deg[p],
+        alt_m=fl.alt_m[p],
+    )
+    return prepare_inputs(clean)
+
+
 def estimate(
     bag: str | os.PathLike[str],
     record: str | os.PathLike[str],
@@ -157,6 +201,17 @@ def estimate(
                         f"(has: {', '.join(sorted(names))})"
                     )
             total = sum(names[normalize_topic(t)].count for t in play)
+            if est.config.pilot_window_s > 0 and est.start_info["method"] == "initializer":
+                try:
+                    pilot_in = pilot_inputs(bag, est.topics)
+                except Exception as exc:  # noqa: BLE001 - the run itself reports bad input
+                    est.get_logger().warning(
+                        f"two-pass start: cannot read the pilot's inputs from {bag} ({exc}); "
+                        "starting from the initializer"
+                    )
+                    est.start_info = {"method": "initializer", "pilot_error": str(exc)}
+                else:
+                    est.use_pilot_start(pilot_in)
             player = BagPlayer(
                 context=ctx,
                 parameter_overrides=[

@@ -27,6 +27,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numba
@@ -44,10 +45,11 @@ from rocket_ads.analysis.observability import (
 )
 from rocket_ads.attitude import propagation_matrix
 from rocket_ads.estimation.discretization import discretize
-from rocket_ads.estimation.mekf import FilterConfig, FilterInputs, FilterResult, run_filter
-from rocket_ads.estimation.state import CAL_BETA, CAL_MG, N_CAL, N_STATE
+from rocket_ads.estimation.mekf import FilterConfig, FilterInputs, FilterResult
+from rocket_ads.estimation.state import CAL_BETA, CAL_MG, CAL_MS, N_CAL, N_STATE
 from rocket_ads.flight import FlightData
 from rocket_ads.sensors.gyro import corrected_rate
+from rocket_ads.sensors.sun_sensor import plane_variance, sun_in_sensor
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -74,8 +76,12 @@ def six_state_config(config: FilterConfig) -> FilterConfig:
 
 
 def run_six_state(inputs: FilterInputs, config: FilterConfig) -> FilterResult:
-    """Run the 6-state baseline (:func:`six_state_config`) on the same inputs."""
-    return run_filter(inputs, six_state_config(config))
+    """Run the 6-state baseline (:func:`six_state_config`) on the same inputs, with the same
+    start treatment as the 29-state run (:func:`rocket_ads.estimation.pilot.filter_flight`:
+    the two-pass start when ``config.pilot_window_s > 0``)."""
+    from rocket_ads.estimation.pilot import filter_flight
+
+    return filter_flight(inputs, six_state_config(config))[0]
 
 
 # ============================================================================ gyro only
@@ -174,9 +180,11 @@ def truth_linearisation(
     rotation ``exp(-[w x] dT)``) and the raw gyro (``Gamma_g(w~)``, which couples ``m_g``),
     ``dT`` from the step stamps and ``Q~ = config.qc()``; the rows of every TAM and DSS reading
     the filter used, at the true attitude and calibration, with ``R`` from ``config``
-    (``s_tam``, ``s_dss``); ``P0 = config.p0(bb)`` with ``bb`` the measured field direction
-    at the start (as the filter's initialisation).  One TAM reading per step (the last one if
-    a step has several).
+    (``s_tam``, ``s_dss``), and, when ``config.dss_plane_window > 0``, the sun-plane
+    pseudo-measurement row after each sun row (its variance from the true sun direction and
+    rate, :func:`rocket_ads.sensors.sun_sensor.plane_variance`); ``P0 = config.p0(bb)`` with
+    ``bb`` the measured field direction at the start (as the filter's initialisation).  One TAM
+    reading per step (the last one if a step has several).
 
     Raises:
         ValueError: the flight has no truth.
@@ -208,6 +216,19 @@ def truth_linearisation(
         st = result.dss_step[su]
         has_sun[st] = True
         Sv[st] = inputs.S_eci[si]
+    plane_var = None
+    if config.dss_plane_window > 0.0:
+        gt = np.sort(np.asarray(inputs.gyro_t_ns, dtype=np.int64))
+        dg = np.diff(gt)
+        dt_gyro = float(np.median(dg[dg > 0])) * 1e-9 if np.any(dg > 0) else 0.0
+        s_sen = sun_in_sensor(q_true, Sv, tr.calibration[CAL_MS][:3], config.T0)
+        plane_var = plane_variance(
+            s_sen,
+            w_true,
+            config.T0,
+            float(config.dss_plane_window) * dt_gyro,
+            math.radians(float(config.dss_plane_floor_deg)),
+        )
     rows = measurement_rows(
         q_true,
         tr.calibration,
@@ -218,6 +239,7 @@ def truth_linearisation(
         has_tam=has_tam,
         sigma_tam=float(config.s_tam),
         sigma_dss=float(config.s_dss),
+        plane_var=plane_var,
     )
     k0 = int(np.argmin(np.abs(inputs.mag_t_ns - t[0])))
     P0 = config.p0(inputs.mag[k0])

@@ -63,7 +63,8 @@ from rocket_ads.analysis.consistency import (
     time_averaged_nis,
 )
 from rocket_ads.attitude import error_angle
-from rocket_ads.estimation.mekf import FilterConfig, FilterResult, prepare_inputs, run_filter
+from rocket_ads.estimation.mekf import FilterConfig, FilterResult, prepare_inputs
+from rocket_ads.estimation.pilot import filter_flight
 from rocket_ads.estimation.smoother import rts_smooth
 from rocket_ads.flight import FlightData
 from rocket_ads.resources import config_path
@@ -76,6 +77,7 @@ T = TypeVar("T")
 U = TypeVar("U")
 
 __all__ = [
+    "FIELD_ERROR_OFF",
     "MATCHED_OVERRIDES",
     "MonteCarloError",
     "MonteCarloResult",
@@ -91,8 +93,20 @@ __all__ = [
     "truth_at_steps",
 ]
 
-#: Scenario override that makes the truth model match the filter's (no field-model error).
-MATCHED_OVERRIDES: dict[str, object] = {"field_error.enabled": False}
+#: Scenario overrides that make the truth model the filter's model: no reference-field error
+#: (not in the filter's model) and the gyro noise in the truth rate, not in the reading
+#: (``gyro.noise_form: process``: the filter treats ``w~`` as a known input and ``eta_v`` as
+#: independent of it, MODEL.md 3; with the noise in the reading the per-sample noise is in the
+#: regressor ``Gamma_g(w~)`` too -- an errors-in-variables mismatch that, on IMEF, pulls
+#: ``lg_y``, ``lg_z`` tens of sigma off, MODEL.md 11).
+MATCHED_OVERRIDES: dict[str, object] = {
+    "field_error.enabled": False,
+    "gyro.noise_form": "process",
+}
+
+#: Only the field-error switch: the physical gyro (noise in the reading) with the filter's
+#: other assumptions met (the report shows it beside the matched model).
+FIELD_ERROR_OFF: dict[str, object] = {"field_error.enabled": False}
 
 
 class MonteCarloError(RuntimeError):
@@ -136,18 +150,32 @@ def shipped_config(
 
 
 def matched_model(
-    scenario: str | Path | Scenario, s_tam: float = 190.0, s_b: float = 0.0
+    scenario: str | Path | Scenario,
+    s_tam: float = 190.0,
+    s_b: float = 0.0,
+    s_m: float = 1e-8,
+    gyro_noise: str = "process",
 ) -> tuple[dict[str, object], FilterConfig]:
     """Scenario overrides and filter configuration of a matched-model flight.
 
-    Returns ``(MATCHED_OVERRIDES, config)`` where ``config`` is :func:`shipped_config` with the
-    sensor's true TAM noise ``s_tam`` (190 nT, MODEL.md section 10) instead of the inflated
-    300 nT and a TAM-bias walk ``s_b`` (default 0: the truth bias is constant).  Both
+    Returns ``(overrides, config)``: :data:`MATCHED_OVERRIDES` (``gyro_noise="sensor"``:
+    :data:`FIELD_ERROR_OFF`, the physical gyro) and :func:`shipped_config` with the sensor's
+    true TAM noise ``s_tam`` (190 nT, MODEL.md section 10) instead of the inflated 300 nT, a
+    TAM-bias walk ``s_b`` (default 0: the truth bias is constant) and the TAM ``m_m`` walk
+    ``s_m`` on all nine states (default 1e-8, the shipped value of the five others; the
+    shipped 3e-4 on ``ryz, lmy, lmz, rzy`` follows the drifting field error).  The three
     allowances of the shipped configuration exist only for the truth-only reference-field
-    error, which the override switches off.
+    error, which the override switches off.  Everything else (priors, start, gates) is the
+    shipped configuration.
     """
-    cfg = shipped_config(scenario, s_tam=float(s_tam), s_b=np.full(3, float(s_b)))
-    return dict(MATCHED_OVERRIDES), cfg
+    if gyro_noise not in ("process", "sensor"):
+        raise ValueError(f"gyro_noise must be 'process' or 'sensor', got {gyro_noise!r}")
+    cfg = shipped_config(
+        scenario, s_tam=float(s_tam), s_b=np.full(3, float(s_b)), s_m=np.full(9, float(s_m))
+    )
+    ov = MATCHED_OVERRIDES if gyro_noise == "process" else FIELD_ERROR_OFF
+    return dict(ov), cfg
+
 
 
 # ============================================================================ parallel map
@@ -446,11 +474,14 @@ def run_nees(spec: RunSpec) -> RunNEES:
     A top-level function, so it can run in a worker process.
     """
     t0 = time.perf_counter()
-    sc = load_scenario(spec.scenario, dict(spec.overrides))
-    cfg = spec.config if spec.config is not None else shipped_config(sc)
+    ov = dict(spec.overrides)
+    cfg = spec.config
+    if cfg is None:
+        cfg = shipped_config(load_scenario(spec.scenario, ov))
+    sc = load_scenario(spec.scenario, ov)
     fl = simulate(sc, seed=spec.seed)
     inp = prepare_inputs(fl)
-    res = run_filter(inp, cfg)
+    res, _ = filter_flight(inp, cfg)
     tr = fl.truth
     assert tr is not None
     rows = np.flatnonzero(res.is_gyro)

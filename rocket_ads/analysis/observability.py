@@ -77,7 +77,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from rocket_ads.estimation.state import CAL_B, CAL_MM, CAL_MS, N_STATE, STATE_NAMES
 from rocket_ads.sensors.magnetometer import tam_jacobian
-from rocket_ads.sensors.sun_sensor import dss_jacobian
+from rocket_ads.sensors.sun_sensor import dss_jacobian, plane_jacobian
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -730,6 +730,7 @@ def measurement_rows(
     has_tam: ArrayLike | None = None,
     sigma_tam: float = 190.0,
     sigma_dss: float = 1.5,
+    plane_var: ArrayLike | None = None,
 ) -> MeasurementRows:
     """TAM and DSS rows of ``H`` (MODEL section 5) along a trajectory.
 
@@ -744,6 +745,9 @@ def measurement_rows(
         has_sun: ``(S,)`` bool;  T0: DSS nominal mounting (sensor <- body) or ``None``.
         has_tam: ``(S,)`` bool (default: every step).
         sigma_tam, sigma_dss: noise sigmas [nT], [px] for ``R_diag``.
+        plane_var: ``(S,)`` variances of the sun-plane pseudo-measurement
+            (:func:`rocket_ads.sensors.sun_sensor.plane_jacobian`, one more row after each
+            sun row, sensor code 2); ``None`` = no such rows.
 
     Returns:
         :class:`MeasurementRows`.
@@ -763,6 +767,12 @@ def measurement_rows(
     step = np.concatenate([np.repeat(kt, 3), ks]).astype(np.int64)
     R = np.concatenate([np.full(3 * kt.size, sigma_tam**2), np.full(ks.size, sigma_dss**2)])
     sensor = np.concatenate([np.zeros(3 * kt.size, np.int8), np.ones(ks.size, np.int8)])
+    if plane_var is not None:
+        Hp = plane_jacobian(qa[ks], Sv[ks], c[ks, CAL_MS], T0).reshape(-1, N_STATE)
+        H = np.concatenate([H, Hp])
+        step = np.concatenate([step, ks]).astype(np.int64)
+        R = np.concatenate([R, np.asarray(plane_var, dtype=np.float64).ravel()[ks]])
+        sensor = np.concatenate([sensor, np.full(ks.size, 2, np.int8)])
     order = np.argsort(step, kind="stable")
     return MeasurementRows(H[order], step[order], R[order], sensor[order])
 

@@ -126,6 +126,11 @@ from rocket_ads.sensors.sun_sensor import (
     dss_jacobian,
     dss_predict,
     dss_predict_jac_1,
+    plane_jacobian,
+    plane_predict,
+    plane_predict_jac_1,
+    plane_variance,
+    sun_in_sensor,
 )
 
 F64 = NDArray[np.float64]
@@ -220,6 +225,21 @@ class FilterConfig:
             simulated y/z noise is made small) along a nearly unobservable direction
             (``lg_y w~_y`` vs ``beta_y`` while ``w~_y`` is almost constant), and it is
             undone once the coning grows.
+        pilot_window_s: postflight two-pass start (:mod:`rocket_ads.estimation.pilot`): a
+            pilot filter + smoother over this many seconds after the first valid sun reading
+            gives the start attitude of the run; ``0`` = off (the initializer's start, the
+            default here; ``config/estimator.yaml`` sets 60 s for ``rocket-ads estimate`` /
+            ``process`` and the node's ``input_bag`` path; the live node ignores it).
+        dss_plane_window: the sun-plane pseudo-measurement
+            (:func:`rocket_ads.sensors.sun_sensor.plane_predict`): after each used sun
+            reading, a scalar update with ``0 = s_y + v``, ``v`` uniform over the sun's motion
+            across the sensor plane in ``dss_plane_window`` gyro intervals (``1`` = the reading
+            is stamped at the gyro sample nearest the crossing, as the simulator and the
+            paper do); not in the paper's model (MODEL.md 5 has the centroid only, which sees
+            the spin phase only to second order); ``0`` = off (MODEL.md's model).  Not in
+            ``step_nis`` / ``step_dof`` nor in the DSS innovations (its update is in
+            ``dx_plus`` and ``P_plus``).
+        dss_plane_floor_deg: 1-sigma added to the plane pseudo-measurement [deg].
     """
 
     s_v: F64 = _vec(3, 1.4 * _DEG, 0.3 * _DEG, 0.3 * _DEG)
@@ -253,6 +273,9 @@ class FilterConfig:
     init_margin_deg: float = 3.0
     init_grid_deg: float = 0.01
     gyro_regressor: str = "raw"
+    pilot_window_s: float = 0.0
+    dss_plane_window: float = 1.0
+    dss_plane_floor_deg: float = 0.05
 
     _SIZES = {
         "s_v": 3, "s_u": 3, "s_g": 6, "s_m": 9, "s_b": 3, "s_s": 5,
@@ -284,6 +307,10 @@ class FilterConfig:
         if T0.shape != (3, 3) or not np.allclose(T0 @ T0.T, np.eye(3), atol=1e-9):
             raise ValueError("FilterConfig.T0 must be a 3x3 rotation matrix")
         self.T0 = T0
+        for name in ("pilot_window_s", "dss_plane_window", "dss_plane_floor_deg"):
+            val = float(getattr(self, name))
+            if not (math.isfinite(val) and val >= 0.0):
+                raise ValueError(f"FilterConfig.{name} must be finite and >= 0")
         for name in ("s_tam", "s_dss", "sig0_da_field", "sig0_da", "e0"):
             if not (float(getattr(self, name)) > 0.0):
                 raise ValueError(f"FilterConfig.{name} must be positive")
@@ -720,6 +747,8 @@ def _kernel(
     de_off: float,
     tam_gate: float,
     dss_gate: float,
+    plane_dt: float,
+    plane_floor: float,
     act: F64,
     gyro_reg: F64,
     q: F64,
@@ -758,6 +787,7 @@ def _kernel(
     dx = np.zeros(n)
     Sm = np.zeros((3, 3))
     ms = np.empty(5)
+    om = np.empty(3)
     for k in range(k0, k1):
         for i in range(4):
             q_minus[k, i] = q[i]
@@ -857,6 +887,18 @@ def _kernel(
             if used:
                 nis_tot += nis
                 dof += 1
+            if used and plane_dt > 0.0:
+                # plane pseudo-measurement: the reading's stamp is within +-plane_dt/2 of the
+                # sun's crossing of the sensor plane, so s_y = 0 +- |ds_y/dt| plane_dt/2
+                # (uniform: variance half^2/3), s = T_sb A(q) S_eci (see FilterConfig)
+                for i in range(3):
+                    om[i] = w_meas[i] - cal[i]
+                sy, r_pl = plane_predict_jac_1(A, S_eci[j], ms, T0, om, plane_dt, plane_floor, Hrow)
+                acc = 0.0
+                for c in range(n):
+                    acc += Hrow[c] * dx[c]
+                nu[0] = -sy - acc
+                _update(P, H, nu, r_pl, 1, dx, Sm, act)
         step_nis[k] = nis_tot if dof > 0 else np.nan
         step_dof[k] = dof
         # ---- fold in
@@ -1012,6 +1054,20 @@ def _reference_steps(
                 P, dx = Pn, dxa
                 nis_tot += nis
                 dof += 1
+            if used and cfg_arrays.get("plane_dt", 0.0) > 0.0:
+                s_sen = sun_in_sensor(q, ev.S_eci[j], ms[:3], T0)
+                r_pl = float(
+                    plane_variance(
+                        s_sen,
+                        w_meas - cal[CAL_BETA],
+                        T0,
+                        cfg_arrays["plane_dt"],
+                        cfg_arrays["plane_floor"],
+                    )
+                )
+                Hp = plane_jacobian(q, ev.S_eci[j], ms, T0)[None, :]
+                nu_p = np.array([-float(plane_predict(q, ev.S_eci[j], ms, T0))]) - Hp @ dx
+                dx, _, _, P = _ref_update(P.copy(), Hp, nu_p, r_pl, act, dx)
         out["step_nis"][k] = nis_tot if dof else np.nan
         out["step_dof"][k] = dof
         dx = np.where(act, dx, 0.0)
@@ -1211,7 +1267,8 @@ def _run_steps(
     _kernel(
         k0, k1, ev.step_t, ev.step_gyro, ev.gyro, ev.mag_lo, ev.mag_hi, ev.mag, ev.B_eci,
         ev.sun_lo, ev.sun_hi, ev.sun, ev.S_eci, ca["qc"], ca["r_tam"], ca["r_dss"], ca["T0"],
-        ca["de_off"], ca["tam_gate"], ca["dss_gate"], ca["act"], ev.gyro_reg,
+        ca["de_off"], ca["tam_gate"], ca["dss_gate"], ca.get("plane_dt", 0.0),
+        ca.get("plane_floor", 0.0), ca["act"], ev.gyro_reg,
         st["q"], st["cal"], st["P"], st["w_meas"], st["held"],
         out["q_minus"], out["cal_minus"], out["q_plus"], out["cal_plus"], out["dx_plus"],
         out["P_plus"], out["phi_top"], out["q_top"], out["q_diag"], out["w_hat"],
@@ -1305,6 +1362,8 @@ def run_filter(
         "de_off": float(cfg.e0 - E0_PX),
         "tam_gate": float(cfg.tam_gate),
         "dss_gate": float(cfg.dss_gate),
+        "plane_dt": float(cfg.dss_plane_window) * dt_gyro,
+        "plane_floor": math.radians(float(cfg.dss_plane_floor_deg)),
         "act": cfg.active.astype(np.float64),
     }
     attempts: list[InitAttempt] = []

@@ -50,6 +50,12 @@ position look-ahead).  ``gyro_index`` of a step counts the gyro samples in arriv
 rejected ones included (= the index in the input bag's imu topic when it is played in
 order), unless ``add_gyro`` is given explicit indices.
 
+Explicit start: ``start=(t_ns, q0)`` reproduces ``mekf.run_filter(init=(t_ns, q0))``: no
+initializer and no re-initialisation; the first step is the first sample stamp at or after
+``t_ns``, with attitude ``q0``, the configured ``cal0`` and ``P0`` (``FilterConfig.p0(None)``);
+samples before it are dropped.  The two-pass start of :mod:`rocket_ads.estimation.pilot` uses
+it.
+
 ``dt_gyro`` (the initializer's nominal gyro interval) is the median of the positive gyro
 intervals seen up to the start; the batch filter takes the median over the whole flight.
 Both are the same for a regularly sampled gyro.
@@ -496,6 +502,7 @@ class StreamingFilter:
             jumps, gaps, off-array sun, scalar field check; see that module); ``None`` = only
             the checks listed in the module docstring (the batch-identical behaviour).
         names: topic key -> topic name for the messages.
+        start: explicit start ``(t_ns, q0)`` instead of the initializer (module docstring).
 
     Attributes:
         rejections: the :class:`Rejections` counter.
@@ -517,8 +524,10 @@ class StreamingFilter:
         log: Callable[[str], None] | None = None,
         validation: Any = None,
         names: dict[str, str] | None = None,
+        start: tuple[int, ArrayLike] | None = None,
     ) -> None:
         self.cfg = FilterConfig() if config is None else config
+        self._start: tuple[int, F64] | None = None
         self.reference = reference
         self.on_steps = on_steps
         self.log = log
@@ -538,6 +547,8 @@ class StreamingFilter:
             "de_off": float(cfg.e0 - E0_PX),
             "tam_gate": float(cfg.tam_gate),
             "dss_gate": float(cfg.dss_gate),
+            "plane_dt": 0.0,  # dss_plane_window x dt_gyro, set at the start
+            "plane_floor": math.radians(float(cfg.dss_plane_floor_deg)),
             "act": cfg.active.astype(np.float64),
         }
         self._check_ns = int(cfg.reinit_check_s * 1e9)
@@ -578,6 +589,8 @@ class StreamingFilter:
         self._watch_sun_t = _NEVER  # sun readings up to this stamp were checked
         #: gyro regressor of the sample held at step 0 (for rebuilding Phi from a record)
         self.gyro_reg0: F64 | None = None
+        if start is not None:
+            self.set_start(int(start[0]), start[1])
 
     # ------------------------------------------------------------------ input
     def _accept(self, topic: str, t_ns: int, values_ok: bool) -> bool:
@@ -1028,8 +1041,68 @@ class StreamingFilter:
             med = 0.5 * (kth(n // 2 - 1) + kth(n // 2))
         return med * 1e-9
 
+    def set_start(self, t_ns: int, q0: ArrayLike) -> None:
+        """Use the explicit start ``(t_ns, q0)`` (as the ``start`` argument); only before the
+        filter has tried a start.
+
+        Raises:
+            RuntimeError: a start was already tried.
+            ValueError: ``q0`` is not a quaternion.
+        """
+        if self.phase != "wait" or self.attempts:
+            raise RuntimeError("set_start: the filter has already started")
+        q = np.asarray(q0, dtype=np.float64).reshape(-1)
+        if q.shape != (4,) or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 0.5:
+            raise ValueError(f"explicit start: q0 must be a unit quaternion, got {q}")
+        self._start = (int(t_ns), q / np.linalg.norm(q))
+
+    def _try_explicit_start(self) -> bool:
+        """Start at the explicit ``(t_ns, q0)`` once the first step is known."""
+        assert self._start is not None
+        t0, q0 = self._start
+        gl = self._last_final_gyro_t
+        self._after = t0 - 1  # sun readings before the start are never needed
+        if gl == _NEVER or gl < t0:
+            self._prune_wait(min(t0, self.final_until) if self.final_until != _NEVER else t0)
+            return False
+        g, m, s = self._g, self._m, self._s
+        cands = [int(g.t[int(np.searchsorted(g.t, t0, side="left"))])]
+        for buf in (m, s):
+            i = int(np.searchsorted(buf.t, t0, side="left"))
+            if i < len(buf):
+                cands.append(int(buf.t[i]))
+        t1 = min(cands)
+        gi = int(np.searchsorted(g.t, t1, side="right")) - 1
+        if gi < 0:
+            raise mekf.FilterError(
+                f"explicit start at stamp {t0} ns: no gyro sample at or before the first step"
+            )
+        cfg = self.cfg
+        self._st = {
+            "q": q0.copy(),
+            "cal": cfg.cal_init(),
+            "P": cfg.p0(None),
+            "w_meas": np.array(g.cols["w"][gi], dtype=np.float64),
+        }
+        self._ca["plane_dt"] = float(cfg.dss_plane_window) * self._dt_gyro()
+        self._held_g = g.base + gi
+        self._att_t = t1
+        self._att_idx = -1
+        self._att_resid = float("nan")
+        self._t_next = t1
+        self._k = 0
+        self._hold = []
+        self._hist = []
+        self.phase = "watch"  # accepted right after the first run, see _watch
+        self._watch_sun_t = _FOREVER
+        if self.log is not None:
+            self.log(f"explicit start at stamp {t1} ns (requested {t0} ns)")
+        return True
+
     def _try_start(self) -> bool:
         """Initialise on the next candidate sun reading; True when the phase changed."""
+        if self._start is not None:
+            return self._try_explicit_start()
         s = self._s
         gl = self._last_final_gyro_t
         while True:
@@ -1073,6 +1146,7 @@ class StreamingFilter:
                 "P": st["P"],
                 "w_meas": st["w_meas"],
             }
+            self._ca["plane_dt"] = float(self.cfg.dss_plane_window) * self._dt_gyro()
             self._held_g = self._g.base + int(st["held"][0])
             self._att_t = t_s
             self._att_idx = int(s.cols["idx"][j])

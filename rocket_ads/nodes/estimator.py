@@ -61,6 +61,7 @@ import signal
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -131,6 +132,17 @@ FILTER_PARAMS: dict[str, tuple[str, str]] = {
     "init_margin_deg": ("initializer's plane-tolerance margin [deg]", "double"),
     "init_grid_deg": ("initializer's phi grid [deg]", "double"),
     "gyro_regressor": ("rate in Gamma_g: raw, previous or neighbors", "string"),
+    "dss_plane_window": (
+        "sun-plane pseudo-measurement: timing window of a reading in gyro intervals "
+        "(1 = stamped at the sample nearest the crossing); 0 = off [1]",
+        "double",
+    ),
+    "dss_plane_floor_deg": ("1-sigma added to the sun-plane pseudo-measurement [deg]", "double"),
+    "pilot_window_s": (
+        "two-pass start: pilot filter + smoother window after the first sun, input_bag path "
+        "and rocket-ads estimate/process only; 0 = off [s]",
+        "double",
+    ),
 }
 
 
@@ -140,6 +152,12 @@ FILTER_PARAMS: dict[str, tuple[str, str]] = {
 #: attitude (measured: 1 % corrupted samples, CAPER 200 s, smoother mean error 0.628 deg
 #: ungated vs 0.564 deg gated, clean 0.558 deg).  Set 0 to switch off.
 NODE_GATES: dict[str, float] = {"tam_gate": 100.0, "dss_gate": 100.0}
+
+#: Other node defaults that differ from ``FilterConfig`` (= config/estimator.yaml): the
+#: postflight two-pass start (``estimation/pilot.py``; ``FilterConfig`` keeps the batch
+#: ``run_filter`` a single pass).  Used by the ``input_bag`` path and ``rocket-ads
+#: estimate`` / ``process``; the live topic path ignores it.
+NODE_DEFAULTS: dict[str, float] = {"pilot_window_s": 60.0}
 
 
 def _filter_defaults() -> dict[str, Any]:
@@ -152,6 +170,7 @@ def _filter_defaults() -> dict[str, Any]:
         v = getattr(cfg, name)
         out[name] = [float(x) for x in v] if isinstance(v, np.ndarray) else v
     out.update(NODE_GATES)
+    out.update(NODE_DEFAULTS)
     return out
 
 
@@ -372,6 +391,29 @@ class EstimatorNode(Node):
             validation=self.validation,
             names=names,
         )
+        #: how the start was chosen (``summary["start"]``)
+        self.start_info: dict[str, Any] = {"method": "initializer"}
+        start_t = int(
+            declare(
+                self,
+                "start_t_ns",
+                0,
+                "explicit start stamp (UTC ns) with start_q instead of the initializer; "
+                "0 = initializer (or the two-pass start, pilot_window_s) [ns]",
+            )
+        )
+        start_q = declare(
+            self,
+            "start_q",
+            [0.0, 0.0, 0.0, 1.0],
+            "explicit start attitude, quaternion [x, y, z, w] (ECI -> body), with start_t_ns",
+            dynamic_typing=True,
+        )
+        if start_t != 0:
+            try:
+                self.set_start(start_t, list(start_q), method="explicit")
+            except ValueError as exc:
+                raise EstimatorError(f"estimator parameters start_t_ns/start_q: {exc}") from exc
         self.gaps = self.filter.screen.gaps
         self._store = bag_io.typestore()
         self.recorder: Any = None
@@ -849,6 +891,7 @@ class EstimatorNode(Node):
         summ = self.status()
         summ.update(sf.summary())
         summ["status"] = status
+        summ["start"] = dict(self.start_info)
         summ["complete"] = status == "ok" and sf.started
         summ["wall_s"] = time.monotonic() - self._t_wall0
         if not sf.started and status == "ok":
@@ -869,6 +912,7 @@ class EstimatorNode(Node):
                     complete=summ["complete"],
                     published=dict(self.published),
                     gaps=dict(self.gaps),
+                    start=dict(self.start_info),
                 )
             finally:
                 rec.close()
@@ -907,6 +951,46 @@ class EstimatorNode(Node):
             if not self.done_future.done():
                 self.done_future.set_result(self.summary)
             self._bag_exc = exc
+
+    def set_start(self, t_ns: int, q: Any, method: str = "explicit", **info: Any) -> None:
+        """Start the filter at ``t_ns`` with attitude ``q`` ([x, y, z, w]) instead of the
+        initializer (before any input); ``method`` and ``info`` go to ``summary["start"]``."""
+        self.filter.set_start(int(t_ns), np.asarray(q, dtype=np.float64))
+        self.start_info = {"method": method, "t_ns": int(t_ns), "q": [float(x) for x in q]}
+        self.start_info.update(info)
+        self.get_logger().info(
+            f"start: {method} at stamp {int(t_ns)} ns"
+            + "".join(f", {k} {v}" for k, v in info.items() if not isinstance(v, (list, dict)))
+        )
+
+    def use_pilot_start(self, flight_inputs: Any) -> bool:
+        """Two-pass start (``pilot_window_s > 0``, no explicit start): run the pilot filter +
+        smoother on ``flight_inputs`` (:class:`mekf.FilterInputs`) and start from its smoothed
+        attitude.  A pilot that fails is logged and the initializer is used.  True if used."""
+        from rocket_ads.estimation.pilot import pilot_start
+
+        w = float(self.config.pilot_window_s)
+        if w <= 0.0 or self.start_info["method"] != "initializer":
+            return False
+        try:
+            p = pilot_start(flight_inputs, self.config, w)
+        except Exception as exc:  # noqa: BLE001 - the initializer's start still works
+            self.get_logger().warning(
+                f"two-pass start: the pilot over the first {w:g} s failed ({exc}); "
+                "starting from the initializer"
+            )
+            self.start_info = {"method": "initializer", "pilot_error": str(exc)}
+            return False
+        self.set_start(
+            p.t_ns,
+            p.q,
+            method="pilot",
+            window_s=p.window_s,
+            sigma_deg=round(p.sigma_deg, 4),
+            pilot_steps=p.n_steps,
+            pilot_reinit=p.n_reinit,
+        )
+        return True
 
     def process_bag(self, progress: Any = None) -> dict[str, Any]:
         """The ``input_bag`` path: read the whole bag and run the filter (see module doc).
@@ -1020,6 +1104,14 @@ class EstimatorNode(Node):
                 f"|B~| - |B_igrf| = {d:.0f} nT beyond field_tolerance_nT {tol:g} nT",
             )
         good_f = ~bad_f
+        self.use_pilot_start(
+            replace(
+                inp,
+                mag_t_ns=inp.mag_t_ns[good_f],
+                mag=inp.mag[good_f],
+                B_eci=inp.B_eci[good_f],
+            )
+        )
         self.reference = reference
         sf.screen = None  # the samples below are screened already
         sf.reference = None

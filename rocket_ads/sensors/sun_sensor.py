@@ -59,8 +59,12 @@ __all__ = [
     "sun_in_sensor",
     "dss_predict",
     "dss_jacobian",
+    "plane_predict",
+    "plane_jacobian",
+    "plane_variance",
     "visible",
     "dss_predict_jac_1",
+    "plane_predict_jac_1",
 ]
 
 PIXEL_PITCH_M = 7e-6
@@ -242,6 +246,71 @@ def dss_jacobian(
     return H
 
 
+def plane_predict(
+    q: ArrayLike, S_eci: ArrayLike, m_s: ArrayLike, T0: ArrayLike | None = None
+) -> Array:
+    """Sun-plane pseudo-measurement prediction ``s_y`` of ``s = T_sb A(q) S_eci`` [1].
+
+    A reading exists only while the sun is near the sensor plane (x-z): the reading's stamp
+    is the gyro sample nearest the crossing, so at the stamp ``s_y = 0 + v`` with ``v`` the
+    sun's motion across the plane within half a sample (:func:`plane_variance`).  The filter
+    may add this as a second, scalar row per reading (``FilterConfig.dss_plane_window``; not
+    part of the paper's model, MODEL.md 5): it carries the spin phase, which the centroid
+    itself sees only to second order.
+
+    Args:
+        q: a-priori attitudes ``(..., 4)``;  S_eci: sun unit vectors ``(..., 3)``.
+        m_s: ``[phi_s, theta_s, psi_s, bs, de]`` ``(..., 5)``;  T0: nominal mounting.
+
+    Returns:
+        ``s_y``, shape ``(...)``.
+    """
+    return sun_in_sensor(q, S_eci, _f(m_s)[..., :3], T0)[..., 1]
+
+
+def plane_jacobian(
+    q: ArrayLike, S_eci: ArrayLike, m_s: ArrayLike, T0: ArrayLike | None = None
+) -> Array:
+    """Row of ``H`` of :func:`plane_predict` (29-element error state).
+
+    ``d s_y / d da = e_y^T T_sb [u x]``, ``d s_y / d alpha_s = e_y^T [(T0 u) x]``
+    (``u = A(q) S_eci``), zero elsewhere.  Shape ``(..., 29)``.
+    """
+    m = _f(m_s)
+    T0m = _t0(T0)
+    u = _mv(attitude_matrix(q), _f(S_eci))
+    T = t_sb(m[..., :3], T0m)
+    H = np.zeros(np.broadcast_shapes(u.shape[:-1], m.shape[:-1]) + (N_STATE,))
+    H[..., DA] = (T @ skew(u))[..., 1, :]
+    H[..., _MS0 : _MS0 + 3] = skew(_mv(T0m, u))[..., 1, :]
+    return H
+
+
+def plane_variance(
+    s: ArrayLike,
+    omega_body: ArrayLike,
+    T0: ArrayLike | None,
+    window_s: float,
+    floor_rad: float,
+) -> Array:
+    """Variance of the plane pseudo-measurement: uniform timing within ``+-window_s / 2``.
+
+    ``ds/dt = s x omega_s`` (a fixed inertial direction seen from the rotating sensor,
+    ``omega_s = T0 omega_body``), so ``s_y`` moves at ``s_z omega_x - s_x omega_z`` and the
+    variance is ``(|ds_y/dt| window_s / 2)^2 / 3 + floor^2``.
+
+    Args:
+        s: sun in sensor axes ``(..., 3)``;  omega_body: body rate [rad/s] ``(..., 3)``.
+        T0: nominal mounting or ``None``;  window_s: timing window [s].
+        floor_rad: extra 1-sigma [rad] (modelling margin).
+    """
+    sv = _f(s)
+    om = _mv(_t0(T0), _f(omega_body))
+    rate = sv[..., 2] * om[..., 0] - sv[..., 0] * om[..., 2]
+    half = 0.5 * np.abs(rate) * float(window_s)
+    return np.asarray(half * half / 3.0 + float(floor_rad) ** 2)
+
+
 def visible(
     s: ArrayLike,
     plane_tol_rad: ArrayLike,
@@ -328,3 +397,55 @@ def dss_predict_jac_1(
     H_out[_MS0 + 3] = 1.0
     H_out[_MS0 + 4] = f
     return k * f + m_s[3]
+
+
+@numba.njit(cache=True)
+def plane_predict_jac_1(
+    A: Array,
+    S_eci: Array,
+    m_s: Array,
+    T0: Array,
+    omega_body: Array,
+    window_s: float,
+    floor_rad: float,
+    H_out: Array,
+) -> tuple[float, float]:  # pragma: no cover - numba
+    """Per-sample :func:`plane_predict`, :func:`plane_jacobian` and :func:`plane_variance`.
+
+    Args:
+        A: attitude matrix ``A(q_bar)``;  S_eci: sun unit vector;  m_s: ``(5,)``;
+        T0: nominal mounting;  omega_body: body rate [rad/s];  window_s, floor_rad: as in
+        :func:`plane_variance`;  H_out: ``(29,)`` output row (every element written).
+
+    Returns:
+        ``(s_y, variance)``.
+    """
+    u = np.empty(3)
+    for i in range(3):
+        u[i] = A[i, 0] * S_eci[0] + A[i, 1] * S_eci[1] + A[i, 2] * S_eci[2]
+    w = np.empty(3)  # T0 u
+    for i in range(3):
+        w[i] = T0[i, 0] * u[0] + T0[i, 1] * u[1] + T0[i, 2] * u[2]
+    ph, th, ps = m_s[0], m_s[1], m_s[2]
+    # s = (I - [alpha x]) w
+    sx = w[0] - (th * w[2] - ps * w[1])
+    sy = w[1] - (ps * w[0] - ph * w[2])
+    sz = w[2] - (ph * w[1] - th * w[0])
+    om = np.empty(3)
+    for i in range(3):
+        om[i] = T0[i, 0] * omega_body[0] + T0[i, 1] * omega_body[1] + T0[i, 2] * omega_body[2]
+    half = 0.5 * abs(sz * om[0] - sx * om[2]) * window_s
+    var = half * half / 3.0 + floor_rad * floor_rad
+    for j in range(H_out.shape[0]):
+        H_out[j] = 0.0
+    # e_y^T T_sb = (e_y + alpha x e_y)^T T0 = [-psi, 1, phi] T0;  then rt^T [u x] = (rt x u)^T
+    rt = np.empty(3)
+    for c in range(3):
+        rt[c] = -ps * T0[0, c] + T0[1, c] + ph * T0[2, c]
+    H_out[_DA0 + 0] = rt[1] * u[2] - rt[2] * u[1]
+    H_out[_DA0 + 1] = rt[2] * u[0] - rt[0] * u[2]
+    H_out[_DA0 + 2] = rt[0] * u[1] - rt[1] * u[0]
+    # e_y^T [w x] = (e_y x w)^T = [w_z, 0, -w_x]
+    H_out[_MS0 + 0] = w[2]
+    H_out[_MS0 + 2] = -w[0]
+    return sy, var

@@ -83,7 +83,11 @@ def test_lower_bound_matches_matched_filter_covariance() -> None:
     inp = mekf.prepare_inputs(fl)
     res = mekf.run_filter(inp, cfg)
     lin = bl.truth_linearisation(fl, inp, res, cfg)
-    assert lin.rows.H.shape[0] == 3 * int(res.tam_used.sum()) + int(res.dss_used.sum())
+    # TAM rows, one DSS row and one sun-plane row per used reading (cfg.dss_plane_window = 1)
+    assert cfg.dss_plane_window > 0
+    n_sun = int(res.dss_used.sum())
+    assert lin.rows.H.shape[0] == 3 * int(res.tam_used.sum()) + 2 * n_sun
+    assert np.count_nonzero(lin.rows.sensor == 2) == n_sun
     lb = bl.lower_bound(lin)
     sf = np.sqrt(np.trace(res.P_plus[:, :3, :3], axis1=1, axis2=2))
     late = res.t_ns >= res.t_ns[0] + 10_000_000_000

@@ -105,9 +105,17 @@ def test_runner_in_process_keeps_order() -> None:
 
 def test_matched_model_config() -> None:
     ov, cfg = mc.matched_model("caper")
-    assert ov == {"field_error.enabled": False}
+    assert ov == {"field_error.enabled": False, "gyro.noise_form": "process"}
     assert cfg.s_tam == 190.0
     np.testing.assert_array_equal(cfg.s_b, 0.0)
+    np.testing.assert_array_equal(cfg.s_m, 1e-8)
+    # the rest is the shipped configuration (two-pass start, plane pseudo-measurement)
+    assert cfg.pilot_window_s == mc.shipped_config("caper").pilot_window_s > 0
+    assert cfg.dss_plane_window == 1.0
+    ov_s, cfg_s = mc.matched_model("caper", gyro_noise="sensor")
+    assert ov_s == {"field_error.enabled": False} and cfg_s.s_tam == 190.0
+    with pytest.raises(ValueError, match="gyro_noise"):
+        mc.matched_model("caper", gyro_noise="nope")
     # CAPER gyros: 0.2 deg/sqrt(s) on each axis, from the scenario
     np.testing.assert_allclose(cfg.s_v, np.radians([0.2, 0.2, 0.2]))
     assert not load_scenario("caper", ov).field_error.enabled

@@ -198,8 +198,8 @@ def test_fast_kernel_equals_numpy_reference(flight: tuple) -> None:
     mt[150] += 3_000_000
     mt[200] += 7_000_000
     inputs = replace(inputs, mag_t_ns=mt)
-    for mode in ("raw", "neighbors"):
-        cfg = _config(gyro_regressor=mode, tam_gate=30.0)
+    for mode, plane in (("raw", 0.0), ("neighbors", 0.0), ("raw", 1.0)):
+        cfg = _config(gyro_regressor=mode, tam_gate=30.0, dss_plane_window=plane)
         fast = mekf.run_filter(inputs, cfg)
         ref = mekf.run_filter(inputs, cfg, reference=True)
         assert fast.t_ns.size == ref.t_ns.size > 400
@@ -213,6 +213,9 @@ def test_fast_kernel_equals_numpy_reference(flight: tuple) -> None:
             assert np.nanmax(np.abs(a - b) / scale) < 1e-10, name
         np.testing.assert_array_equal(fast.gyro_index, ref.gyro_index)
         np.testing.assert_array_equal(fast.tam_used, ref.tam_used)
+        if plane > 0.0:  # the plane rows are used (not a no-op)
+            off = mekf.run_filter(inputs, cfg.with_changes(dss_plane_window=0.0))
+            assert not np.allclose(off.P_plus[-1], fast.P_plus[-1], rtol=1e-3, atol=0)
 
 
 def test_measurement_between_gyro_samples(flight: tuple) -> None:

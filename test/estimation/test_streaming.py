@@ -79,8 +79,9 @@ def assert_same(a: mekf.FilterResult, b: mekf.FilterResult) -> None:
     assert [(t.t_ns, t.outcome) for t in a.attempts] == [(t.t_ns, t.outcome) for t in b.attempts]
 
 
-def test_in_order_equals_batch_bitwise(inputs: mekf.FilterInputs) -> None:
-    cfg = mekf.FilterConfig()
+@pytest.mark.parametrize("plane", [0.0, 1.0])
+def test_in_order_equals_batch_bitwise(inputs: mekf.FilterInputs, plane: float) -> None:
+    cfg = mekf.FilterConfig(dss_plane_window=plane)
     ref = mekf.run_filter(inputs, cfg)
     sf = StreamingFilter(cfg)
     chunks = feed(sf, inputs, events(inputs), 50_000_000)
@@ -270,3 +271,25 @@ def test_no_start_without_sun(inputs: mekf.FilterInputs) -> None:
     assert sf.finish() == [] and not sf.started and sf.steps_emitted == 0
     # before a start only a few samples are kept
     assert len(sf._g) <= 3 and len(sf._m) <= 2
+
+
+@pytest.mark.parametrize("offset_ns", [0, 1_000_000])
+def test_explicit_start_equals_batch_init(inputs: mekf.FilterInputs, offset_ns: int) -> None:
+    """``StreamingFilter(start=...)`` == ``run_filter(init=...)``: same first step (the first
+    sample at or after the requested stamp, also when the stamp falls between samples), same
+    numbers, the samples before it unused."""
+    cfg = mekf.FilterConfig(dss_plane_window=1.0)
+    t0 = int(inputs.sun_t_ns[3]) + offset_ns
+    q0 = np.array([0.1, -0.2, 0.3, 0.9])
+    ref = mekf.run_filter(inputs, cfg, init=(t0, q0))
+    assert ref.t_ns[0] >= t0 and (offset_ns == 0) == (ref.t_ns[0] == t0)
+    sf = StreamingFilter(cfg, start=(t0, q0))
+    res = concat_chunks(feed(sf, inputs, events(inputs), 50_000_000), cfg, sf.attempts)
+    assert_same(res, ref)
+    assert sf.n_reinit == 0 and sf.init_t_ns == int(ref.t_ns[0])
+    np.testing.assert_allclose(res.q_minus[0], q0 / np.linalg.norm(q0), rtol=0, atol=1e-15)
+
+
+def test_explicit_start_rejects_a_non_quaternion() -> None:
+    with pytest.raises(ValueError, match="unit quaternion"):
+        StreamingFilter(mekf.FilterConfig(), start=(0, [0.0, 0.0, 0.0, 0.0]))

@@ -24,6 +24,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rocket_ads import bag_io, pipeline, record  # noqa: E402
 from rocket_ads.attitude import attitude_matrix  # noqa: E402
 from rocket_ads.estimation import mekf  # noqa: E402
+from rocket_ads.estimation.pilot import filter_flight  # noqa: E402
 from rocket_ads.nodes.estimator import EstimatorNode  # noqa: E402
 from rocket_ads.nodes.player import BagPlayer  # noqa: E402
 from rocket_ads.nodes.ros_util import lean_sub_events, replay_qos  # noqa: E402
@@ -185,9 +186,12 @@ def test_pipeline_input_bag_is_the_batch_filter(tmp_path: Path, flight_bag: tupl
     import yaml
 
     cfg = mekf.FilterConfig.from_params(yaml.safe_load(Path("config/estimator.yaml").read_text()))
-    ref = mekf.run_filter(
+    assert cfg.pilot_window_s > 0  # the shipped configuration's two-pass start
+    ref, pilot = filter_flight(
         mekf.prepare_inputs(bag_io.read_flight(bag)), cfg.with_changes(reinit_check_s=5.0)
     )
+    assert pilot is not None and s["start"]["method"] == "pilot"
+    assert s["start"]["t_ns"] == pilot.t_ns == ref.t_ns[0]
     rec = record.read_record(rec_path)
     for name in ("q_plus", "cal_plus", "P_plus", "phi_top", "q_top", "w_hat", "tam_nu", "dss_nu"):
         assert np.array_equal(getattr(rec, name), getattr(ref, name), equal_nan=True), name
@@ -197,12 +201,61 @@ def test_pipeline_input_bag_is_the_batch_filter(tmp_path: Path, flight_bag: tupl
 
 def test_pipeline_through_topics(tmp_path: Path, flight_bag: tuple) -> None:
     bag, ref = flight_bag
-    s = pipeline.estimate(bag, tmp_path / "rec", overrides=OVR, progress=lambda f: None)
+    s = pipeline.estimate(
+        bag, tmp_path / "rec", overrides={**OVR, "pilot_window_s": 0.0}, progress=lambda f: None
+    )
+    assert s["start"] == {"method": "initializer"}  # the single pass (node default: pilot)
     assert s["status"] == "ok" and s["received"]["gyro"] == s["accepted"]["gyro"]
     rec = record.read_record(tmp_path / "rec")
     d = closeness(rec, ref)
     assert d["q"] < 1e-12 and d["cal_sigma"] < 1e-9, d
     assert len(rec.extra["/truth/rate"][0]) > 0  # copied from the bag (passthrough off)
+
+
+def test_pipeline_two_pass_start_through_topics(tmp_path: Path, flight_bag: tuple) -> None:
+    """The pipeline's pilot (read from the bag) gives the node the start of the batch
+    two-pass filter, and the node's run from it is that filter's second pass."""
+    bag, _ = flight_bag
+    s = pipeline.estimate(
+        bag, tmp_path / "rec", overrides={**OVR, "pilot_window_s": 8.0}, progress=lambda f: None
+    )
+    cfg = mekf.FilterConfig(reinit_check_s=5.0, pilot_window_s=8.0)
+    ref, pilot = filter_flight(mekf.prepare_inputs(bag_io.read_flight(bag)), cfg)
+    assert pilot is not None and pilot.window_s == 8.0 and 0.0 < pilot.sigma_deg < 5.0
+    assert s["start"]["method"] == "pilot" and s["start"]["t_ns"] == pilot.t_ns
+    np.testing.assert_allclose(s["start"]["q"], pilot.q, rtol=0, atol=1e-12)
+    rec = record.read_record(tmp_path / "rec")
+    assert rec.size == ref.t_ns.size and np.array_equal(rec.t_ns, ref.t_ns)
+    d = closeness(rec, ref)
+    assert d["q"] < 1e-12 and d["cal_sigma"] < 1e-9, d
+
+
+def test_explicit_start_parameters(tmp_path: Path, flight_bag: tuple) -> None:
+    bag, _ = flight_bag
+    fl = bag_io.read_flight(bag)
+    t0 = int(fl.sun_t_ns[2])
+    assert fl.truth is not None
+    q0 = [float(x) for x in fl.truth.q[int(np.searchsorted(fl.truth.t_ns, t0))]]
+    s = pipeline.estimate(
+        bag,
+        tmp_path / "rec",
+        use_topics=False,
+        overrides={**OVR, "start_t_ns": t0, "start_q": q0, "pilot_window_s": 8.0},
+        progress=lambda f: None,
+    )
+    assert s["start"] == {"method": "explicit", "t_ns": t0, "q": q0}  # no pilot over it
+    ref = mekf.run_filter(mekf.prepare_inputs(fl), mekf.FilterConfig(), init=(t0, q0))
+    rec = record.read_record(tmp_path / "rec")
+    assert np.array_equal(rec.t_ns, ref.t_ns) and closeness(rec, ref)["q"] < 1e-12
+    from rocket_ads.nodes.estimator import EstimatorError
+
+    with pytest.raises(EstimatorError, match="start_q"):
+        pipeline.estimate(
+            bag,
+            tmp_path / "rec2",
+            overrides={"start_t_ns": t0, "start_q": [0.0, 0.0, 0.0]},
+            progress=lambda f: None,
+        )
 
 
 def test_pipeline_errors_name_the_problem(tmp_path: Path, flight_bag: tuple) -> None:

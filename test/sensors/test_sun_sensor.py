@@ -17,6 +17,10 @@ from rocket_ads.sensors.sun_sensor import (
     dss_jacobian,
     dss_predict,
     dss_predict_jac_1,
+    plane_jacobian,
+    plane_predict,
+    plane_predict_jac_1,
+    plane_variance,
     sun_in_sensor,
     t_sb,
     t_sb_exact,
@@ -183,3 +187,60 @@ def test_njit_kernel_equals_vectorised(with_T0):
                                   abs=1e-9)
         H = dss_jacobian(q[k], S[k], m_s[k], T0[k])
         np.testing.assert_allclose(H_out, H, rtol=1e-11, atol=1e-9 * np.abs(H).max())
+
+
+@pytest.mark.parametrize("with_T0", [False, True])
+def test_plane_jacobian_matches_central_differences(with_T0):
+    q, S, m_s, T0 = _random_dss_states(8, with_T0)
+    H = plane_jacobian(q, S, m_s, T0)
+    assert H.shape == (8, N_STATE)
+    np.testing.assert_allclose(
+        plane_predict(q, S, m_s, T0), sun_in_sensor(q, S, m_s[:, :3], T0)[:, 1], rtol=1e-14
+    )
+
+    def h(k, dx):
+        qq = quat_product(small_angle_quat(dx[DA]), q[k])
+        return plane_predict(qq, S[k], m_s[k] + dx[MS], T0[k])
+
+    for k in range(8):
+        H_fd = np.zeros(N_STATE)
+        for j in range(N_STATE):
+            dx = np.zeros(N_STATE)
+            dx[j] = 1e-6
+            H_fd[j] = (h(k, dx) - h(k, -dx)) / 2e-6
+        np.testing.assert_allclose(H[k], H_fd, rtol=1e-6, atol=1e-9)
+        assert np.all(H[k][MS.start + 3 :] == 0.0) and np.all(H[k][BETA] == 0.0)
+
+
+def test_plane_variance_is_the_crossing_rate_over_the_window():
+    """The s_y rate of the formula equals a numerical derivative of s_y along the rotation."""
+    q, S, m_s, T0 = _random_dss_states(6, True)
+    omega = RNG.normal(0.0, 5.0, (6, 3))  # rad/s
+    dt = 1e-6
+    for k in range(6):
+        # attitude after dt of body rate omega: A(t + dt) = exp(-[omega x] dt) A(t)
+        q2 = quat_product(small_angle_quat(omega[k] * dt), q[k])
+        rate = (plane_predict(q2, S[k], np.zeros(5), T0[k])
+                - plane_predict(q[k], S[k], np.zeros(5), T0[k])) / dt
+        s = sun_in_sensor(q[k], S[k], np.zeros(3), T0[k])
+        var = plane_variance(s, omega[k], T0[k], 0.005, 0.0)
+        assert float(var) == pytest.approx((0.5 * abs(rate) * 0.005) ** 2 / 3.0, rel=1e-4)
+        assert float(plane_variance(s, omega[k], T0[k], 0.005, 1e-3)) == pytest.approx(
+            float(var) + 1e-6, rel=1e-12)
+
+
+@pytest.mark.parametrize("with_T0", [False, True])
+def test_plane_njit_kernel_equals_vectorised(with_T0):
+    q, S, m_s, T0 = _random_dss_states(10, with_T0)
+    omega = RNG.normal(0.0, 10.0, (10, 3))
+    for k in range(10):
+        H_out = np.full(N_STATE, np.nan)
+        sy, var = plane_predict_jac_1(
+            attitude_matrix(q[k]), S[k], m_s[k], T0[k], omega[k], 0.005, 1e-3, H_out
+        )
+        assert sy == pytest.approx(float(plane_predict(q[k], S[k], m_s[k], T0[k])), abs=1e-14)
+        s = sun_in_sensor(q[k], S[k], m_s[k, :3], T0[k])
+        assert var == pytest.approx(float(plane_variance(s, omega[k], T0[k], 0.005, 1e-3)),
+                                    rel=1e-12)
+        np.testing.assert_allclose(H_out, plane_jacobian(q[k], S[k], m_s[k], T0[k]),
+                                   rtol=1e-12, atol=1e-14)
