@@ -49,6 +49,15 @@ With ``input_bag`` set the node does not subscribe: it reads the bag with
 reference over the whole track (:func:`mekf.prepare_inputs`) and runs the same streaming
 filter and record writer, then completes :attr:`EstimatorNode.done_future`.
 
+Start.  By default the filter starts from the initializer (MODEL.md section 8) on the first
+valid sun reading.  ``start_t_ns`` / ``start_q`` give an explicit start instead.  With
+``pilot_window_s > 0`` (node default 60 s) the ``input_bag`` path -- and
+``rocket_ads.pipeline.estimate`` for both paths, i.e. ``rocket-ads estimate`` / ``process`` --
+first runs the two-pass start's pilot (:mod:`rocket_ads.estimation.pilot`) on the screened
+samples and starts from its smoothed attitude; a pilot that fails is logged and the
+initializer is used.  The live topic path cannot look ahead and ignores ``pilot_window_s``.
+How the run started is in the summary and the record's ``end`` meta (``start``).
+
 QoS (``qos``): ``replay`` = RELIABLE / KEEP_ALL / VOLATILE (:func:`ros_util.replay_qos`,
 lossless with the player), ``sensor`` = BEST_EFFORT / KEEP_LAST(10) for live sensors.
 """
