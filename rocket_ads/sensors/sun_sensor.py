@@ -346,6 +346,18 @@ def visible(
 
 
 @numba.njit(cache=True)
+def _body_and_mount(A: Array, S_eci: Array, T0: Array) -> tuple[Array, Array]:  # pragma: no cover
+    """``u = A S_eci`` (sun in body axes) and ``w = T0 u`` (nominal sensor axes)."""
+    u = np.empty(3)
+    for i in range(3):
+        u[i] = A[i, 0] * S_eci[0] + A[i, 1] * S_eci[1] + A[i, 2] * S_eci[2]
+    w = np.empty(3)
+    for i in range(3):
+        w[i] = T0[i, 0] * u[0] + T0[i, 1] * u[1] + T0[i, 2] * u[2]
+    return u, w
+
+
+@numba.njit(cache=True)
 def dss_predict_jac_1(
     A: Array, S_eci: Array, m_s: Array, T0: Array, H_out: Array
 ) -> float:  # pragma: no cover - numba
@@ -359,12 +371,7 @@ def dss_predict_jac_1(
     Returns:
         ``h1`` [px].
     """
-    u = np.empty(3)
-    for i in range(3):
-        u[i] = A[i, 0] * S_eci[0] + A[i, 1] * S_eci[1] + A[i, 2] * S_eci[2]
-    w = np.empty(3)  # T0 u
-    for i in range(3):
-        w[i] = T0[i, 0] * u[0] + T0[i, 1] * u[1] + T0[i, 2] * u[2]
+    u, w = _body_and_mount(A, S_eci, T0)
     ph, th, ps = m_s[0], m_s[1], m_s[2]
     # T_sb = (I - [alpha x]) T0  -> s = w - alpha x w
     s0 = w[0] - (th * w[2] - ps * w[1])
@@ -420,12 +427,7 @@ def plane_predict_jac_1(
     Returns:
         ``(s_y, variance)``.
     """
-    u = np.empty(3)
-    for i in range(3):
-        u[i] = A[i, 0] * S_eci[0] + A[i, 1] * S_eci[1] + A[i, 2] * S_eci[2]
-    w = np.empty(3)  # T0 u
-    for i in range(3):
-        w[i] = T0[i, 0] * u[0] + T0[i, 1] * u[1] + T0[i, 2] * u[2]
+    u, w = _body_and_mount(A, S_eci, T0)
     ph, th, ps = m_s[0], m_s[1], m_s[2]
     # s = (I - [alpha x]) w
     sx = w[0] - (th * w[2] - ps * w[1])
