@@ -46,6 +46,7 @@ from rocket_ads.analysis.observability import (
 from rocket_ads.attitude import propagation_matrix
 from rocket_ads.estimation.discretization import discretize
 from rocket_ads.estimation.mekf import FilterConfig, FilterInputs, FilterResult
+from rocket_ads.estimation.pilot import filter_flight
 from rocket_ads.estimation.state import CAL_BETA, CAL_MG, CAL_MS, N_CAL, N_STATE
 from rocket_ads.flight import FlightData
 from rocket_ads.sensors.gyro import corrected_rate
@@ -79,8 +80,6 @@ def run_six_state(inputs: FilterInputs, config: FilterConfig) -> FilterResult:
     """Run the 6-state baseline (:func:`six_state_config`) on the same inputs, with the same
     start treatment as the 29-state run (:func:`rocket_ads.estimation.pilot.filter_flight`:
     the two-pass start when ``config.pilot_window_s > 0``)."""
-    from rocket_ads.estimation.pilot import filter_flight
-
     return filter_flight(inputs, six_state_config(config))[0]
 
 

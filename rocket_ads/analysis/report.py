@@ -544,7 +544,6 @@ def run_report(
             mcs[name] = mc
             mc_dicts[name] = d
         else:
-            d.pop("series", None)
             mc_sensor[name] = d
     wall = time.perf_counter() - t_start
     return {
@@ -1007,8 +1006,7 @@ def render_report(data: dict[str, Any], figures: dict[str, Path], out: Path) -> 
         "configuration covers it by inflating the TAM noise from the sensor's 190 nT to "
         "300 nT and giving the TAM bias a 5 nT/sqrt(s) random walk (MODEL.md 11), which makes "
         "the filter deliberately conservative on a flight without that error. The Monte Carlo "
-        "therefore switches the field error off (`field_error.enabled: false`) and runs the "
-        "filter with `s_tam = 190` nT and no TAM-bias walk: the model the filter assumes. "
+        "therefore switches the field error off (`field_error.enabled: false`). "
         "Runs are aligned by gyro stamp (all seeds share them); the run-averaged NEES at each "
         "step is tested against `chi2.ppf([0.025, 0.975], R n) / R`. The matched model also "
         "puts the gyro noise into the truth rate instead of the reading "

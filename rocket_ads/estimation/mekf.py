@@ -1054,7 +1054,7 @@ def _reference_steps(
                 P, dx = Pn, dxa
                 nis_tot += nis
                 dof += 1
-            if used and cfg_arrays.get("plane_dt", 0.0) > 0.0:
+            if used and cfg_arrays["plane_dt"] > 0.0:
                 s_sen = sun_in_sensor(q, ev.S_eci[j], ms[:3], T0)
                 r_pl = float(
                     plane_variance(
@@ -1267,8 +1267,8 @@ def _run_steps(
     _kernel(
         k0, k1, ev.step_t, ev.step_gyro, ev.gyro, ev.mag_lo, ev.mag_hi, ev.mag, ev.B_eci,
         ev.sun_lo, ev.sun_hi, ev.sun, ev.S_eci, ca["qc"], ca["r_tam"], ca["r_dss"], ca["T0"],
-        ca["de_off"], ca["tam_gate"], ca["dss_gate"], ca.get("plane_dt", 0.0),
-        ca.get("plane_floor", 0.0), ca["act"], ev.gyro_reg,
+        ca["de_off"], ca["tam_gate"], ca["dss_gate"], ca["plane_dt"],
+        ca["plane_floor"], ca["act"], ev.gyro_reg,
         st["q"], st["cal"], st["P"], st["w_meas"], st["held"],
         out["q_minus"], out["cal_minus"], out["q_plus"], out["cal_plus"], out["dx_plus"],
         out["P_plus"], out["phi_top"], out["q_top"], out["q_diag"], out["w_hat"],

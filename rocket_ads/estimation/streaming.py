@@ -1063,7 +1063,7 @@ class StreamingFilter:
         gl = self._last_final_gyro_t
         self._after = t0 - 1  # sun readings before the start are never needed
         if gl == _NEVER or gl < t0:
-            self._prune_wait(min(t0, self.final_until) if self.final_until != _NEVER else t0)
+            self._prune_wait(min(t0, self.final_until))
             return False
         g, m, s = self._g, self._m, self._s
         cands = [int(g.t[int(np.searchsorted(g.t, t0, side="left"))])]
