@@ -65,7 +65,10 @@ one SingleThreadedExecutor, 2 shared cores):
 
 Subscribers must use :func:`rocket_ads.nodes.ros_util.replay_qos` (RELIABLE, KEEP_ALL,
 VOLATILE), with ``event_callbacks=lean_sub_events()`` at high rates, and should keep their
-callbacks short (buffer, then process in bulk).
+callbacks short (buffer, then process in bulk).  The once-published topics of
+:data:`LATCHED_TOPICS` (``truth/calibration``) are offered TRANSIENT_LOCAL
+(``replay_qos(latched=True)``, as ``/tf_static``): a subscriber that joins after it was sent
+and asks for TRANSIENT_LOCAL still receives it.
 """
 
 from __future__ import annotations
@@ -86,6 +89,7 @@ from rocket_ads.bag_io import (
     BagReader,
     FlightStream,
     TopicInfo,
+    TopicNames,
     merge_order,
     normalize_topic,
 )
@@ -101,6 +105,7 @@ from rocket_ads.nodes.ros_util import (
 __all__ = [
     "BagPlayer",
     "BagSource",
+    "LATCHED_TOPICS",
     "MessageSource",
     "ReplayNode",
     "ReplaySettings",
@@ -111,6 +116,9 @@ __all__ = [
 ]
 
 _ZERO = Duration(seconds=0)
+
+#: Topics published once per flight, offered TRANSIENT_LOCAL (names without leading slash).
+LATCHED_TOPICS: frozenset[str] = frozenset({normalize_topic(TopicNames().truth_calibration)})
 
 #: One message of a source: ``(topic info, time [ns], serialized CDR bytes)``.
 Message = tuple[TopicInfo, int, bytes]
@@ -393,14 +401,16 @@ class ReplayNode(Node):
                 raise BagError(f"topics not in the {source.description}: {sorted(missing)}")
             infos = [i for i in infos if normalize_topic(i.name) in want]
         qos = replay_qos()
+        latched = replay_qos(latched=True)
         for info in infos:
             try:
                 cls = message_class(info.msgtype)
             except ImportError as exc:
                 self.get_logger().warning(f"skipping {info.name} ({info.msgtype}): {exc}")
                 continue
+            q = latched if normalize_topic(info.name) in LATCHED_TOPICS else qos
             self._pubs[info.name] = self.create_publisher(
-                cls, info.name, qos, event_callbacks=lean_pub_events()
+                cls, info.name, q, event_callbacks=lean_pub_events()
             )
             self._infos[info.name] = info
             self.counts[info.name] = 0

@@ -11,6 +11,10 @@ for the numbers):
 * :func:`sensor_qos` -- BEST_EFFORT, KEEP_LAST(10): live sensors, where the newest sample
   matters more than completeness.
 * :func:`clock_qos` -- BEST_EFFORT, KEEP_LAST(1) for ``/clock`` (rclcpp's ``ClockQoS``).
+* ``replay_qos(latched=True)`` -- RELIABLE, KEEP_ALL, TRANSIENT_LOCAL: the publisher profile of
+  a message published once (``truth/calibration``, like ``/tf_static``).  A subscriber that
+  joins later and asks for TRANSIENT_LOCAL still gets it; VOLATILE subscribers (the plain
+  :func:`replay_qos`) are compatible with it too.
 """
 
 from __future__ import annotations
@@ -34,14 +38,19 @@ __all__ = [
 ]
 
 
-def replay_qos() -> Any:
-    """RELIABLE + KEEP_ALL + VOLATILE: lossless replay (publishers and subscribers alike)."""
+def replay_qos(latched: bool = False) -> Any:
+    """RELIABLE + KEEP_ALL + VOLATILE: lossless replay (publishers and subscribers alike).
+
+    Args:
+        latched: TRANSIENT_LOCAL instead of VOLATILE (publishers of once-published topics:
+            late subscribers asking for TRANSIENT_LOCAL get the message too).
+    """
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     return QoSProfile(
         history=HistoryPolicy.KEEP_ALL,
         reliability=ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.VOLATILE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
     )
 
 
@@ -70,8 +79,8 @@ def lean_pub_events() -> Any:
     wait set on *every* cycle, which dominated the replay cost (measured: 20 waitables per
     cycle for a 4-topic player + subscriber, ~60% of the executor time).  High-rate replay
     endpoints pass ``event_callbacks=lean_pub_events()`` / ``lean_sub_events()``; the player's
-    RELIABLE/KEEP_ALL/VOLATILE publishers are compatible with every subscriber profile except
-    TRANSIENT_LOCAL, so nothing useful is lost.
+    RELIABLE/KEEP_ALL publishers (VOLATILE, or TRANSIENT_LOCAL for ``truth/calibration``) are
+    compatible with every subscriber profile they are meant for, so nothing useful is lost.
     """
     from rclpy.event_handler import PublisherEventCallbacks
 

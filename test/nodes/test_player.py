@@ -223,6 +223,62 @@ def test_overrun_fails_loudly_instead_of_losing(ros_context: Any, tmp_path: Path
     p.destroy_node()
 
 
+def test_truth_calibration_latched_for_late_subscribers(ros_context: Any, tmp_path: Path) -> None:
+    """``truth/calibration`` (sent once) reaches a TRANSIENT_LOCAL subscriber joining later.
+
+    The other topics stay VOLATILE: the late subscriber gets nothing of them, and a VOLATILE
+    subscriber present from the start receives the calibration as before.
+    """
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    from rocket_ads.flight import Truth
+
+    f = flight(200)
+    n = f.gyro_t_ns.size
+    cal = np.linspace(-1.0, 1.0, 26)
+    f.truth = Truth(f.gyro_t_ns, np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)), np.zeros((n, 3)), cal)
+    bag = tmp_path / "truth"
+    bag_io.write_flight(f, bag)
+    expected = bag_raws(bag)["/truth/calibration"]
+    assert len(expected) == 1
+
+    early = Collector(ros_context, {"/truth/calibration": "std_msgs/msg/String"})
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(early)
+    p = player(ros_context, bag, wait_for_subscribers=1, wait_timeout=10.0)
+    ex.add_node(p)
+    assert spin_until(ex, lambda: p.done and early.total() >= 1, 20.0)
+    assert p.exit_code == 0 and early.got["/truth/calibration"] == expected
+
+    late = Node("late", context=ros_context, start_parameter_services=False)
+    tl = QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=5,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )
+    got: dict[str, list[bytes]] = {"cal": [], "imu": []}
+    late.create_subscription(String, "/truth/calibration", got["cal"].append, tl, raw=True)
+    vol = replay_qos()
+    late.create_subscription(message_class("sensor_msgs/msg/Imu"), "/imu/data_raw",
+                             got["imu"].append, vol, raw=True)  # fmt: skip
+    ex.add_node(late)
+    assert spin_until(ex, lambda: len(got["cal"]) >= 1, 10.0)
+    spin_until(ex, lambda: False, 0.3)
+    assert got["cal"] == expected  # once, byte-identical
+    assert got["imu"] == []  # VOLATILE topics are not replayed to late joiners
+    import json
+
+    from rclpy.serialization import deserialize_message
+
+    doc = json.loads(deserialize_message(got["cal"][0], String).data)
+    np.testing.assert_allclose(doc["values"], cal)
+    ex.shutdown()
+    for nd in (p, early, late):
+        nd.destroy_node()
+
+
 def test_bad_parameters(ros_context: Any, tmp_path: Path) -> None:
     with pytest.raises(bag_io.BagError, match="does not exist"):
         player(ros_context, tmp_path / "missing")
