@@ -148,6 +148,7 @@ __all__ = [
     "prepare_inputs",
     "run_filter",
     "gyro_regressor",
+    "kernel_constants",
     "BYTES_PER_STEP",
 ]
 
@@ -1250,6 +1251,32 @@ def _alloc(S: int, M: int, K: int) -> dict[str, Any]:
     }
 
 
+def kernel_constants(cfg: FilterConfig, dt_gyro: float) -> dict[str, Any]:
+    """The configuration as the step kernel takes it (one place for batch and streaming).
+
+    Args:
+        cfg: the filter configuration.
+        dt_gyro: the gyro sample interval [s] (the sun-plane window is
+            ``cfg.dss_plane_window * dt_gyro``; the streaming filter passes 0 until it knows it).
+
+    Returns:
+        ``qc`` (29,), ``r_tam``, ``r_dss`` (variances), ``T0`` (3, 3), ``de_off`` [px],
+        ``tam_gate``, ``dss_gate``, ``plane_dt`` [s], ``plane_floor`` [rad], ``act`` (29,).
+    """
+    return {
+        "qc": cfg.qc(),
+        "r_tam": float(cfg.s_tam) ** 2,
+        "r_dss": float(cfg.s_dss) ** 2,
+        "T0": np.ascontiguousarray(cfg.T0),
+        "de_off": float(cfg.e0 - E0_PX),
+        "tam_gate": float(cfg.tam_gate),
+        "dss_gate": float(cfg.dss_gate),
+        "plane_dt": float(cfg.dss_plane_window) * float(dt_gyro),
+        "plane_floor": math.radians(float(cfg.dss_plane_floor_deg)),
+        "act": cfg.active.astype(np.float64),
+    }
+
+
 def _run_steps(
     k0: int,
     k1: int,
@@ -1354,18 +1381,7 @@ def run_filter(
     gt_sorted = np.sort(inputs.gyro_t_ns)
     dgt = np.diff(gt_sorted)
     dt_gyro = float(np.median(dgt[dgt > 0])) * 1e-9 if np.any(dgt > 0) else 0.0
-    ca: dict[str, Any] = {
-        "qc": cfg.qc(),
-        "r_tam": float(cfg.s_tam) ** 2,
-        "r_dss": float(cfg.s_dss) ** 2,
-        "T0": np.ascontiguousarray(cfg.T0),
-        "de_off": float(cfg.e0 - E0_PX),
-        "tam_gate": float(cfg.tam_gate),
-        "dss_gate": float(cfg.dss_gate),
-        "plane_dt": float(cfg.dss_plane_window) * dt_gyro,
-        "plane_floor": math.radians(float(cfg.dss_plane_floor_deg)),
-        "act": cfg.active.astype(np.float64),
-    }
+    ca = kernel_constants(cfg, dt_gyro)
     attempts: list[InitAttempt] = []
 
     if init is not None:

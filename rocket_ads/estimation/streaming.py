@@ -89,7 +89,6 @@ from numpy.typing import ArrayLike, NDArray
 from rocket_ads.estimation import initializer as _init
 from rocket_ads.estimation import mekf
 from rocket_ads.estimation.mekf import FilterConfig, FilterResult, InitAttempt, StepArrays
-from rocket_ads.sensors.sun_sensor import E0_PX
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -539,18 +538,8 @@ class StreamingFilter:
 
             self.screen = InputScreen(validation, self.rejections, log, names)
         cfg = self.cfg
-        self._ca: dict[str, Any] = {
-            "qc": cfg.qc(),
-            "r_tam": float(cfg.s_tam) ** 2,
-            "r_dss": float(cfg.s_dss) ** 2,
-            "T0": np.ascontiguousarray(cfg.T0),
-            "de_off": float(cfg.e0 - E0_PX),
-            "tam_gate": float(cfg.tam_gate),
-            "dss_gate": float(cfg.dss_gate),
-            "plane_dt": 0.0,  # dss_plane_window x dt_gyro, set at the start
-            "plane_floor": math.radians(float(cfg.dss_plane_floor_deg)),
-            "act": cfg.active.astype(np.float64),
-        }
+        # plane_dt (dss_plane_window x dt_gyro) is set at the start, when dt_gyro is known
+        self._ca: dict[str, Any] = mekf.kernel_constants(cfg, 0.0)
         self._check_ns = int(cfg.reinit_check_s * 1e9)
         # pending (not yet final) accepted samples, in arrival (= stamp) order per topic
         self._pend: dict[str, list[tuple[Any, ...]]] = {"gyro": [], "mag": [], "sun": []}
