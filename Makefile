@@ -16,7 +16,7 @@ export ROS_LOG_DIR ?= $(CURDIR)/$(BUILD)/ros_log
 export MPLBACKEND ?= Agg
 export PIP_DISABLE_PIP_VERSION_CHECK := 1
 
-.PHONY: venv demo test lint typecheck pytest bags check-bags benchmark clean
+.PHONY: venv demo test lint typecheck pytest bags check-bags benchmark clean clean-cache
 
 venv: $(STAMP)
 
@@ -51,5 +51,9 @@ bags: venv
 benchmark: venv
 	$(VPY) benchmarks/run_all.py
 
-clean:
+clean: clean-cache
 	rm -rf $(BUILD) out
+
+# numba's cache does not track kernels called from a cached kernel (edit a sensor kernel -> run this)
+clean-cache:
+	find rocket_ads \( -name '*.nbi' -o -name '*.nbc' \) -delete
