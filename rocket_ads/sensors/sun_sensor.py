@@ -28,9 +28,9 @@ grows to ~7,000 px/rad towards the ends of the array, so the small-angle predict
 the truth model by 0.12 px on average on IMEF and by up to 1.1 px (std 0.2-0.3 px) on CAPER
 and RICH, against 1.5 px of noise: a systematic error that the filter pulled into ``bs``,
 ``de`` and ``theta_s``.  Measured with the exact model (matched-model Monte Carlo, 25 runs,
-mean NEES against 29): smoother CAPER 30.8 -> 28.7, RICH 30.6 -> 27.9; IMEF 34.8 -> 36.7,
-whose excess comes from its 1.4 deg/sqrt(s) roll-gyro noise instead (it vanishes with 0.3);
-the attitude accuracy on the shipped flights is unchanged (within 0.01 deg).
+mean NEES against 29): smoother CAPER 30.8 -> 28.7, RICH 30.6 -> 27.9; IMEF 34.8 -> 36.7
+(IMEF's excess is not a DSS-model effect: :mod:`rocket_ads.analysis.montecarlo`); the
+attitude accuracy on the shipped flights is unchanged (within 0.04 deg).
 
 Jacobian (29-state error, ``u_s = A(q_bar) S_eci``, ``s = T_sb u_s``,
 ``grad_s f = [sp (1+sa^2)/(1-sa^2)^2, 0, -sa/(1-sa^2)]``):
