@@ -31,18 +31,18 @@ to cover that field error, MODEL.md section 11) and without the TAM-bias random 
 bias is constant; the walk is, like the inflated ``R``, an allowance for the field error).
 
 Known limit (measured, 25 runs, seeds 101-125).  On IMEF the matched-model smoother NEES is
-about 35-37 against 29 (its band 26.1-32.1): the filter ends ~20 % overconfident in a few
+about 35 against 29 (its band 26.1-32.1): the filter ends ~20 % overconfident in a few
 well-determined calibration combinations (TAM ``b_y`` with ``rho_yx`` and gyro ``beta_y``,
 ``b_z`` with ``rho_zx``, DSS ``theta_s`` with ``de`` and ``bs``), and the smoother holds that
 calibration over the flight.  Ruled out: numerics (two runs redone in uT and in mT agree with
-nT to three decimals), the DSS model (exact in filter and simulator alike), the fixed truth
-calibration inside the prior (its predicted effect is -1, not +6), the 1.4 deg/sqrt(s)
-roll-gyro noise (0.3 on every axis: the same 34.8).  Linearisation about the estimated
-calibration is part of it (measured with the earlier small-angle DSS model, 34.8 as is):
-relinearising every reading about the *true* calibration lowers it to 31.8 and about a first
-pass's final calibration to 31.5, but that second pass is less
-accurate on the shipped flights (IMEF seed 5 smoother 0.68 -> 0.76 deg), so it is not used.
-An iterated DSS update made it worse (filter 47, smoother 46).
+nT to three decimals); the small-angle DSS misalignment (the exact rotation in the filter
+gives 36.7, :mod:`rocket_ads.sensors.sun_sensor`); the fixed truth calibration inside the
+prior (its predicted effect is -1, not +6); the 1.4 deg/sqrt(s) roll-gyro noise (0.3 on every
+axis: 34.6).  Linearisation about the estimated calibration is part of it: relinearising
+every reading about the *true* calibration lowers it to 31.8 and about a first pass's final
+calibration to 31.5, but that second pass is less accurate on the shipped flights (IMEF seed
+5 smoother 0.68 -> 0.76 deg), so it is not used.  An iterated DSS update made it worse
+(filter 47, smoother 46).
 
 Parallelism.  :class:`Runner` maps a picklable top-level function over work items: in the
 calling process (``workers=1``), in ``concurrent.futures.ProcessPoolExecutor`` worker processes
