@@ -358,18 +358,71 @@ class InputScreen:
         return out
 
 
+def _values_ok(cfg: ValidationConfig, topic: str, v: F64) -> bool:
+    """Vectorised :meth:`InputScreen.value_problem`: every sample of the topic is plausible."""
+    if v.size == 0:
+        return True
+    if not bool(np.all(np.isfinite(v))):
+        return False
+    if topic == "gyro":
+        return not (cfg.gyro_range > 0 and bool(np.any(np.abs(v) >= cfg.gyro_range)))
+    if topic == "sun":
+        return not (cfg.sun_max_px > 0 and bool(np.any(np.abs(v[:, 0]) > cfg.sun_max_px)))
+    if topic == "gps":
+        lat, lon, alt = v[:, 0], v[:, 1], v[:, 2]
+        return bool(
+            np.all(np.abs(lat) <= 90.0)
+            and np.all(np.abs(lon) <= 360.0)
+            and np.all((alt >= -12e3) & (alt <= 5e7))
+        )
+    return True
+
+
+def _clean_topics(screen: InputScreen, arrays: dict[str, tuple[I64, F64]]) -> bool:
+    """Whether the per-sample screen would accept every sample without a message.
+
+    True when the screen is fresh (nothing pushed, nothing held), every value is plausible,
+    every topic's stamps increase strictly with no step above ``max_gap_s`` (nothing held),
+    and the gyro has no interval above ``gap_s`` and no change above ``gyro_spike``.  Then
+    the decisions do not depend on the arrival order across topics.
+    """
+    cfg = screen.cfg
+    if any(st.last_t is not None or st.cand is not None for st in screen._st.values()):
+        return False
+    for k, (t, v) in arrays.items():
+        if not _values_ok(cfg, k, v):
+            return False
+        d = np.diff(t)
+        if d.size and (int(d.min()) <= 0 or int(d.max()) > screen._max_gap_ns):
+            return False
+        if k == "gyro" and d.size:
+            if int(d.max()) > screen._gap_ns:
+                return False
+            if cfg.gyro_spike > 0 and float(np.max(np.abs(np.diff(v, axis=0)))) > cfg.gyro_spike:
+                return False
+    return True
+
+
 def screen_arrays(
     screen: InputScreen,
     arrays: dict[str, tuple[I64, Any]],
     log_t: dict[str, I64] | None = None,
+    fast: bool = True,
 ) -> dict[str, I64]:
     """Run a screen over whole topics in arrival order (the direct path's pre-pass).
+
+    When every sample would pass (:func:`_clean_topics`: the usual case of a good bag) the
+    result is computed in bulk, with the same end state of the screen (counts, last stamp
+    and value per topic) as the per-sample loop; otherwise (or with ``fast=False``) every
+    sample goes through :meth:`InputScreen.push` in arrival order.  (The loop costs ~2.5 s
+    for the 124,000 samples of the shipped IMEF bag.)
 
     Args:
         screen: the screen (its rejections collect the counts).
         arrays: ``{topic key: (stamps (n,), values (n, ...))}`` in storage order per topic.
         log_t: ``{topic key: log times (n,)}``: the arrival order across topics (default: the
             stamps; ties by topic order gyro, mag, sun, gps).
+        fast: allow the bulk path.
 
     Returns:
         ``{topic key: indices of the accepted samples, ascending}``.
@@ -378,6 +431,26 @@ def screen_arrays(
         InputError: as :meth:`InputScreen.push`.
     """
     keys = [k for k in SCREEN_TOPICS if k in arrays]
+    if fast:
+        arr = {
+            k: (
+                np.asarray(arrays[k][0], dtype=np.int64),
+                np.asarray(arrays[k][1], dtype=np.float64).reshape(len(arrays[k][0]), -1),
+            )
+            for k in keys
+        }
+        if _clean_topics(screen, arr):
+            out: dict[str, I64] = {}
+            for k in keys:
+                t, v = arr[k]
+                screen.received[k] += int(t.size)
+                if t.size:
+                    st = screen._st[k]
+                    st.last_t = int(t[-1])
+                    st.last_v = np.asarray(arrays[k][1][-1], dtype=np.float64)
+                    screen.last_status = "accepted"
+                out[k] = np.arange(t.size, dtype=np.int64)
+            return out
     order_t, which, index = [], [], []
     for j, k in enumerate(keys):
         t = np.asarray(arrays[k][0], dtype=np.int64)

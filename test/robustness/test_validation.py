@@ -213,10 +213,19 @@ def test_array_prepass_equals_streaming_screen(samples: list) -> None:
         log.setdefault(topic, []).append(j)
     s1, r1, _ = make()
     s2, r2, _ = make()
+    s3, r3, _ = make()
     try:
         kept = screen_arrays(s1, arrays, {k: np.array(v) for k, v in log.items()})
     except InputError:
         kept = None
+    try:  # the per-sample loop, never the bulk path
+        slow = screen_arrays(s3, arrays, {k: np.array(v) for k, v in log.items()}, fast=False)
+    except InputError:
+        slow = None
+    assert (kept is None) == (slow is None)
+    if kept is not None and slow is not None:
+        assert r1.counts == r3.counts and s1.received == s3.received and s1.gaps == s3.gaps
+        assert {k: v.tolist() for k, v in kept.items()} == {k: v.tolist() for k, v in slow.items()}
     stream: dict[str, list[int]] = {}
     idx = {k: 0 for k in per}
     try:
@@ -234,6 +243,66 @@ def test_array_prepass_equals_streaming_screen(samples: list) -> None:
     assert kept is not None and r1.counts == r2.counts
     for k in per:
         assert kept[k].tolist() == sorted(stream.get(k, [])), k
+
+
+def _screen_state(s: InputScreen) -> dict[str, object]:
+    return {
+        k: (st.last_t, None if st.last_v is None else np.asarray(st.last_v).tolist(),
+            st.cand, st.n_spike)
+        for k, st in s._st.items()
+    }  # fmt: skip
+
+
+def test_clean_bag_takes_the_bulk_path_with_the_loops_end_state(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A clean flight is screened in bulk; result and end state equal the per-sample loop's."""
+    rng = np.random.default_rng(5)
+    n = 2000
+    tg = T0 + np.arange(n, dtype=np.int64) * DT
+    arrays = {
+        "gyro": (tg, rng.normal(0.0, 0.5, (n, 3))),
+        "mag": (tg[::2] + 7, rng.normal(0.0, 3e4, (n // 2, 3))),
+        "sun": (tg[::50] + 3, rng.uniform(-900.0, 900.0, (n // 50, 1))),
+        "gps": (tg[::20], np.column_stack([np.full(n // 20, 69.3), np.full(n // 20, 16.0),
+                                           np.linspace(0.0, 1e5, n // 20)])),
+    }  # fmt: skip
+    log = {"gyro": tg, "mag": tg[::2] + 7, "sun": tg[::50] + 3, "gps": tg[::20]}
+    slow_s, slow_r, _ = make()
+    slow = screen_arrays(slow_s, arrays, log, fast=False)
+    fast_s, fast_r, _ = make()
+
+    def no_push(*a: object, **k: object) -> None:
+        raise AssertionError("the per-sample screen ran on a clean flight")
+
+    monkeypatch.setattr(fast_s, "push", no_push)
+    fast = screen_arrays(fast_s, arrays, log)
+    assert {k: v.tolist() for k, v in fast.items()} == {k: v.tolist() for k, v in slow.items()}
+    assert all(v.size == arrays[k][0].size for k, v in fast.items())  # everything accepted
+    assert fast_s.received == slow_s.received and fast_r.counts == slow_r.counts
+    assert fast_s.gaps == slow_s.gaps and fast_s.last_status == slow_s.last_status
+    assert _screen_state(fast_s) == _screen_state(slow_s)
+    # each kind of defect sends the flight through the loop (and is caught there)
+    for k, i, bad in (("gyro", 7, np.nan), ("gyro", 9, 1e3), ("sun", 3, 2000.0),
+                      ("gps", 4, 95.0)):  # fmt: skip
+        t, v = arrays[k]
+        v2 = v.copy()
+        v2[i, 0] = bad
+        s, r, _ = make()
+        got = screen_arrays(s, {**arrays, k: (t, v2)}, log)
+        assert i not in got[k].tolist() and r.total() == 1, (k, bad)
+    for k, i in (("mag", 5), ("gyro", 11)):
+        t, v = arrays[k]
+        t2 = t.copy()
+        t2[i] = t2[i - 1]  # duplicate stamp
+        s, r, _ = make()
+        got = screen_arrays(s, {**arrays, k: (t2, v)}, {**log, k: t2})
+        assert got[k].size == t.size - 1 and r.counts[k] == {"duplicate": 1}
+    t, v = arrays["gyro"]
+    t2 = np.concatenate([t[:100], t[100:] + 100 * DT])  # a flagged (not fatal) 0.5 s gap
+    s, r, _ = make()
+    got = screen_arrays(s, {**arrays, "gyro": (t2, v)}, {**log, "gyro": t2})
+    assert s.gaps["count"] == 1 and got["gyro"].size == n
 
 
 def test_streaming_filter_with_validation_counts(capsys: pytest.CaptureFixture[str]) -> None:
