@@ -24,7 +24,7 @@ A nominal mounting ``T0`` (sensor <- body) enters as ``T_sb = (I3 - [alpha_s x])
 The filter's prediction uses the small-angle ``T_sb`` *without* renormalising ``s`` (so its
 Jacobian is the exact derivative of the model it predicts with), as MODEL.md 2.3 prescribes;
 the difference from the exact model is second order in ``alpha_s`` (~1.5e-4 for 0.7 deg), but
-the centroid's gain ``(e0+de) |grad_s f|`` grows to ~7,000 px/rad towards the ends of the
+the centroid's gain ``(e0+de) |grad_s f|`` grows to ~8,000 px/rad at the ends of the
 array: measured against the simulator's exact rotation at the true state, the small-angle
 prediction is off by 0.12 px on average on IMEF and by up to 1.1 px (std 0.2-0.3 px) on CAPER
 and RICH, against 1.5 px of noise.  The exact rotation in the filter (tried, with exact
