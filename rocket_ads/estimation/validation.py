@@ -432,13 +432,11 @@ def screen_arrays(
     """
     keys = [k for k in SCREEN_TOPICS if k in arrays]
     if fast:
-        arr = {
-            k: (
-                np.asarray(arrays[k][0], dtype=np.int64),
-                np.asarray(arrays[k][1], dtype=np.float64).reshape(len(arrays[k][0]), -1),
-            )
-            for k in keys
-        }
+        arr: dict[str, tuple[I64, F64]] = {}
+        for k in keys:
+            t = np.asarray(arrays[k][0], dtype=np.int64).reshape(-1)
+            v = np.asarray(arrays[k][1], dtype=np.float64)
+            arr[k] = (t, v.reshape(t.size, -1) if t.size else np.zeros((0, 1)))
         if _clean_topics(screen, arr):
             out: dict[str, I64] = {}
             for k in keys:

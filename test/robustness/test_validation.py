@@ -298,6 +298,12 @@ def test_clean_bag_takes_the_bulk_path_with_the_loops_end_state(
         s, r, _ = make()
         got = screen_arrays(s, {**arrays, k: (t2, v)}, {**log, k: t2})
         assert got[k].size == t.size - 1 and r.counts[k] == {"duplicate": 1}
+    # a topic without samples (e.g. every message undecodable) is screened like the others
+    empty = {**arrays, "sun": (np.zeros(0, np.int64), np.zeros((0, 1)))}
+    for fast_path in (True, False):
+        s, r, _ = make()
+        got = screen_arrays(s, empty, {**log, "sun": np.zeros(0, np.int64)}, fast=fast_path)
+        assert got["sun"].size == 0 and got["gyro"].size == n and r.total() == 0
     t, v = arrays["gyro"]
     t2 = np.concatenate([t[:100], t[100:] + 100 * DT])  # a flagged (not fatal) 0.5 s gap
     s, r, _ = make()
