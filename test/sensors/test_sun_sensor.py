@@ -143,6 +143,25 @@ def _random_dss_states(n, with_T0):
     return np.array(qs), np.array(Ss), np.array(ms), np.array(T0s)
 
 
+def _fd_row(predict, q, S, m_s, T0, step):
+    """Central-difference row of ``predict(q, S, m_s, T0)`` in the 29-state error.
+
+    The attitude error enters as ``q = dq(da) (x) q_bar`` (MODEL.md section 1), ``m_s`` as
+    ``m_s + dx[MS]``; every other state has no effect (a zero column).
+    """
+
+    def h(dx):
+        qq = quat_product(small_angle_quat(dx[DA]), q)
+        return predict(qq, S, m_s + dx[MS], T0)
+
+    out = np.zeros(N_STATE)
+    for j in range(N_STATE):
+        dx = np.zeros(N_STATE)
+        dx[j] = step[j]
+        out[j] = (h(dx) - h(-dx)) / (2 * step[j])
+    return out
+
+
 @pytest.mark.parametrize("with_T0", [False, True])
 def test_jacobian_matches_central_differences(with_T0):
     q, S, m_s, T0 = _random_dss_states(8, with_T0)
@@ -150,17 +169,8 @@ def test_jacobian_matches_central_differences(with_T0):
     assert H.shape == (8, N_STATE)
     step = np.full(N_STATE, 1e-6)
     step[MS.start + 3:MS.stop] = 1e-3
-
-    def h(k, dx):
-        qq = quat_product(small_angle_quat(dx[DA]), q[k])
-        return dss_predict(qq, S[k], m_s[k] + dx[MS], T0[k])
-
     for k in range(8):
-        H_fd = np.zeros(N_STATE)
-        for j in range(N_STATE):
-            dx = np.zeros(N_STATE)
-            dx[j] = step[j]
-            H_fd[j] = (h(k, dx) - h(k, -dx)) / (2 * step[j])
+        H_fd = _fd_row(dss_predict, q[k], S[k], m_s[k], T0[k], step)
         scale = np.abs(H_fd).max()
         np.testing.assert_allclose(H[k], H_fd, rtol=1e-6, atol=1e-7 * scale)
         for sl in (BETA, MG, MM, B):
@@ -198,16 +208,8 @@ def test_plane_jacobian_matches_central_differences(with_T0):
         plane_predict(q, S, m_s, T0), sun_in_sensor(q, S, m_s[:, :3], T0)[:, 1], rtol=1e-14
     )
 
-    def h(k, dx):
-        qq = quat_product(small_angle_quat(dx[DA]), q[k])
-        return plane_predict(qq, S[k], m_s[k] + dx[MS], T0[k])
-
     for k in range(8):
-        H_fd = np.zeros(N_STATE)
-        for j in range(N_STATE):
-            dx = np.zeros(N_STATE)
-            dx[j] = 1e-6
-            H_fd[j] = (h(k, dx) - h(k, -dx)) / 2e-6
+        H_fd = _fd_row(plane_predict, q[k], S[k], m_s[k], T0[k], np.full(N_STATE, 1e-6))
         np.testing.assert_allclose(H[k], H_fd, rtol=1e-6, atol=1e-9)
         assert np.all(H[k][MS.start + 3 :] == 0.0) and np.all(H[k][BETA] == 0.0)
 
