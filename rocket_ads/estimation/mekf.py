@@ -639,11 +639,13 @@ def _att_matrix(q: F64, A: F64) -> None:  # pragma: no cover - numba
 
 @numba.njit(cache=True)
 def _update(
-    P: F64, H: F64, nu: F64, r: float, m: int, dx: F64, S_out: F64, act: F64
+    P: F64, H: F64, nu: F64, r: float, m: int, dx: F64, S_out: F64, act: F64, gate: float
 ) -> float:  # pragma: no cover - numba
     """Joint update with ``m`` (1 or 3) rows ``H[:m]``, innovation ``nu[:m]``, ``R = r I``.
 
     ``dx += K nu``; ``P <- P - K U^T - U K^T + K S K^T``; returns the NIS (``S_out`` gets S).
+    With ``gate > 0`` a reading whose NIS exceeds ``gate`` is rejected: ``P`` and ``dx`` are
+    left untouched (the NIS and ``S`` are still returned).
     """
     n = P.shape[0]
     U = np.zeros((n, 3))
@@ -692,6 +694,8 @@ def _update(
     for a in range(m):
         for b in range(m):
             nis += nu[a] * Si[a, b] * nu[b]
+    if gate > 0.0 and nis > gate:
+        return nis
     K = np.zeros((n, 3))
     KS = np.zeros((n, 3))
     for i in range(n):
@@ -824,20 +828,8 @@ def _kernel(
                     acc += H[a, c] * dx[c]
                 nu[a] = mag[j, a] - h[a] - acc
                 tam_nu[j, a] = nu[a]
-            if tam_gate > 0.0:
-                # gate on the NIS before updating (P untouched if rejected)
-                Pc = P.copy()
-                dxc = dx.copy()
-                nis = _update(Pc, H, nu, r_tam, 3, dxc, Sm, act)
-                if nis > tam_gate:
-                    used = False
-                else:
-                    used = True
-                    P[:, :] = Pc
-                    dx[:] = dxc
-            else:
-                nis = _update(P, H, nu, r_tam, 3, dx, Sm, act)
-                used = True
+            nis = _update(P, H, nu, r_tam, 3, dx, Sm, act, tam_gate)
+            used = not (tam_gate > 0.0 and nis > tam_gate)
             for a in range(3):
                 for b in range(3):
                     tam_S[j, a, b] = Sm[a, b]
@@ -869,19 +861,8 @@ def _kernel(
                 acc += Hrow[c] * dx[c]
             nu[0] = sun[j] - h1 - acc
             dss_nu[j] = nu[0]
-            if dss_gate > 0.0:
-                Pc = P.copy()
-                dxc = dx.copy()
-                nis = _update(Pc, H, nu, r_dss, 1, dxc, Sm, act)
-                if nis > dss_gate:
-                    used = False
-                else:
-                    used = True
-                    P[:, :] = Pc
-                    dx[:] = dxc
-            else:
-                nis = _update(P, H, nu, r_dss, 1, dx, Sm, act)
-                used = True
+            nis = _update(P, H, nu, r_dss, 1, dx, Sm, act, dss_gate)
+            used = not (dss_gate > 0.0 and nis > dss_gate)
             dss_S[j] = Sm[0, 0]
             dss_nis[j] = nis
             dss_used[j] = used
@@ -899,7 +880,7 @@ def _kernel(
                 for c in range(n):
                     acc += Hrow[c] * dx[c]
                 nu[0] = -sy - acc
-                _update(P, H, nu, r_pl, 1, dx, Sm, act)
+                _update(P, H, nu, r_pl, 1, dx, Sm, act, 0.0)
         step_nis[k] = nis_tot if dof > 0 else np.nan
         step_dof[k] = dof
         # ---- fold in

@@ -198,12 +198,20 @@ def test_fast_kernel_equals_numpy_reference(flight: tuple) -> None:
     mt[150] += 3_000_000
     mt[200] += 7_000_000
     inputs = replace(inputs, mag_t_ns=mt)
-    for mode, plane in (("raw", 0.0), ("neighbors", 0.0), ("raw", 1.0)):
-        cfg = _config(gyro_regressor=mode, tam_gate=30.0, dss_plane_window=plane)
+    cases = (("raw", 0.0, 30.0, 0.0), ("neighbors", 0.0, 30.0, 0.0), ("raw", 1.0, 30.0, 0.0),
+             ("raw", 1.0, 4.0, 0.5))  # fmt: skip
+    for mode, plane, tam_gate, dss_gate in cases:
+        cfg = _config(gyro_regressor=mode, tam_gate=tam_gate, dss_plane_window=plane,
+                      dss_gate=dss_gate)  # fmt: skip
         fast = mekf.run_filter(inputs, cfg)
         ref = mekf.run_filter(inputs, cfg, reference=True)
         assert fast.t_ns.size == ref.t_ns.size > 400
         assert np.count_nonzero(fast.dss_used) >= 6
+        if dss_gate > 0.0:
+            # the tight gates reject readings of both sensors (the rejected-reading path)
+            finite_dss = np.isfinite(fast.dss_nis)
+            assert np.count_nonzero(~fast.tam_used) >= 5
+            assert np.count_nonzero(~fast.dss_used & finite_dss) >= 2
         for name in ("q_minus", "q_plus", "w_hat"):
             np.testing.assert_allclose(getattr(fast, name), getattr(ref, name), rtol=0, atol=1e-10)
         for name in ("cal_plus", "dx_plus", "phi_top", "q_top", "q_diag", "P_plus", "tam_nu",
