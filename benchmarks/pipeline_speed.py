@@ -30,7 +30,7 @@ def main() -> None:
 
     from rocket_ads import bag_io, pipeline, record
     from rocket_ads.estimation import mekf
-    from rocket_ads.estimation.streaming import StreamingFilter
+    from rocket_ads.estimation.streaming import StreamingFilter, arrival_order, feed
     from rocket_ads.simulation import load_scenario, simulate
 
     # ---------------------------------------------------------------- batch filter
@@ -54,24 +54,11 @@ def main() -> None:
     del res
 
     # ---------------------------------------------------------------- streaming filter
-    ev = sorted(
-        [(int(t), 0, i) for i, t in enumerate(inp.gyro_t_ns)]
-        + [(int(t), 1, i) for i, t in enumerate(inp.mag_t_ns)]
-        + [(int(t), 2, i) for i, t in enumerate(inp.sun_t_ns)]
-    )
+    ev = arrival_order(inp)
     n_steps = [0]
     sf = StreamingFilter(cfg, on_steps=lambda c: n_steps.__setitem__(0, n_steps[0] + c.size))
     t0 = time.perf_counter()
-    for n, (_, k, i) in enumerate(ev):
-        if k == 0:
-            sf.add_gyro(int(inp.gyro_t_ns[i]), inp.gyro[i])
-        elif k == 1:
-            sf.add_mag(int(inp.mag_t_ns[i]), inp.mag[i], inp.B_eci[i])
-        else:
-            sf.add_sun(int(inp.sun_t_ns[i]), inp.sun[i], inp.S_eci[i], bool(inp.sun_ok[i]))
-        if n % 64 == 0:
-            sf.advance(sf.latest_t_ns - 50_000_000)
-    sf.finish()
+    feed(sf, inp, ev, advance_every=64, window_ns=50_000_000)
     dt = time.perf_counter() - t0
     print(
         f"streaming filter: {n_steps[0]} steps in {dt:.2f} s = {n_steps[0] / dt:,.0f} steps/s "

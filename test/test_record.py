@@ -12,7 +12,7 @@ import pytest
 from rocket_ads import bag_io, record
 from rocket_ads.estimation import mekf
 from rocket_ads.estimation.discretization import discretize
-from rocket_ads.estimation.streaming import StreamingFilter
+from rocket_ads.estimation.streaming import StreamingFilter, feed
 from rocket_ads.simulation import load_scenario, simulate
 
 CFG = mekf.FilterConfig(reinit_check_s=5.0)
@@ -37,29 +37,18 @@ def write_record(
 ) -> record.RecordWriter:
     """Stream the flight through the filter into a record (optionally copy it mid-run, as a
     killed process leaves it, or raise mid-run)."""
-    ev = sorted(
-        [(int(t), 0, i) for i, t in enumerate(inp.gyro_t_ns)]
-        + [(int(t), 1, i) for i, t in enumerate(inp.mag_t_ns)]
-        + [(int(t), 2, i) for i, t in enumerate(inp.sun_t_ns)]
-    )
     w = record.RecordWriter(path, storage=storage, flush_steps=100)
+
+    def hook(n: int, total: int) -> None:
+        if snapshot_at is not None and snapshot is not None and n == int(snapshot_at * total):
+            shutil.copytree(path, snapshot)
+        if fail_at is not None and n == int(fail_at * total):
+            raise RuntimeError("simulated failure")
+
     with w:
         w.write_meta(int(inp.gyro_t_ns[0]), {"kind": "open", "config": record.config_to_dict(CFG)})
         sf = StreamingFilter(CFG, on_steps=w.write_chunk)
-        for n, (_, k, i) in enumerate(ev):
-            if k == 0:
-                sf.add_gyro(int(inp.gyro_t_ns[i]), inp.gyro[i])
-            elif k == 1:
-                sf.add_mag(int(inp.mag_t_ns[i]), inp.mag[i], inp.B_eci[i])
-            else:
-                sf.add_sun(int(inp.sun_t_ns[i]), inp.sun[i], inp.S_eci[i], bool(inp.sun_ok[i]))
-            if n % 50 == 0:
-                sf.advance(sf.latest_t_ns - 20_000_000)
-            if snapshot_at is not None and snapshot is not None and n == int(snapshot_at * len(ev)):
-                shutil.copytree(path, snapshot)
-            if fail_at is not None and n == int(fail_at * len(ev)):
-                raise RuntimeError("simulated failure")
-        sf.finish()
+        feed(sf, inp, advance_every=50, window_ns=20_000_000, on_sample=hook)
         w.write_meta(
             int(sf.latest_t_ns),
             {"kind": "end", "complete": True, "config": record.config_to_dict(CFG), **sf.summary()},

@@ -10,7 +10,7 @@ import pytest
 
 from rocket_ads import bag_io, record
 from rocket_ads.estimation import mekf
-from rocket_ads.estimation.streaming import StreamingFilter
+from rocket_ads.estimation.streaming import StreamingFilter, feed
 from rocket_ads.simulation import load_scenario, simulate
 
 CFG = mekf.FilterConfig(reinit_check_s=5.0)
@@ -171,28 +171,10 @@ def rec_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
             w.write_msg("/truth/attitude", int(f.truth.t_ns[k]), msg,
                         "geometry_msgs/msg/QuaternionStamped")  # fmt: skip
         sf = StreamingFilter(CFG, on_steps=w.write_chunk)
-        _feed(sf, inp)
+        feed(sf, inp, advance_every=500, window_ns=20_000_000)
         w.write_meta(int(f.gyro_t_ns[-1]), {"kind": "end", "complete": True,
                                              "config": record.config_to_dict(CFG)})  # fmt: skip
     return path
-
-
-def _feed(sf: Any, inp: mekf.FilterInputs) -> None:
-    ev = sorted(
-        [(int(t), 0, i) for i, t in enumerate(inp.gyro_t_ns)]
-        + [(int(t), 1, i) for i, t in enumerate(inp.mag_t_ns)]
-        + [(int(t), 2, i) for i, t in enumerate(inp.sun_t_ns)]
-    )
-    for n, (_, k, i) in enumerate(ev):
-        if k == 0:
-            sf.add_gyro(int(inp.gyro_t_ns[i]), inp.gyro[i])
-        elif k == 1:
-            sf.add_mag(int(inp.mag_t_ns[i]), inp.mag[i], inp.B_eci[i])
-        else:
-            sf.add_sun(int(inp.sun_t_ns[i]), inp.sun[i], inp.S_eci[i], bool(inp.sun_ok[i]))
-        if n % 500 == 0:
-            sf.advance(sf.latest_t_ns - 20_000_000)
-    sf.finish()
 
 
 def test_fast_reader_equals_rosbags_reader(rec_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -99,7 +99,9 @@ __all__ = [
     "StepChunk",
     "StreamingFilter",
     "StreamingReference",
+    "arrival_order",
     "concat_chunks",
+    "feed",
     "TOPICS",
 ]
 
@@ -1379,6 +1381,73 @@ class StreamingFilter:
         self._t_next = _FOREVER if last else int(steps[n_run])
         self._hold.append(chunk)
         return True
+
+
+# ============================================================================ array feed
+
+
+def arrival_order(inputs: mekf.FilterInputs) -> list[tuple[int, int, int]]:
+    """All samples of ``inputs`` as ``(stamp_ns, kind, index)``, sorted (stamp, then kind).
+
+    ``kind`` is ``0`` gyro, ``1`` TAM, ``2`` DSS; ``index`` is the sample's row in its arrays.
+    This is the order in which a bag recorded in stamp order plays the three topics.
+    """
+    ev = [(int(t), 0, i) for i, t in enumerate(inputs.gyro_t_ns)]
+    ev += [(int(t), 1, i) for i, t in enumerate(inputs.mag_t_ns)]
+    ev += [(int(t), 2, i) for i, t in enumerate(inputs.sun_t_ns)]
+    ev.sort()
+    return ev
+
+
+def feed(
+    sf: StreamingFilter,
+    inputs: mekf.FilterInputs,
+    order: list[tuple[int, int, int]] | None = None,
+    *,
+    advance_every: int = 64,
+    window_ns: int = 20_000_000,
+    on_sample: Callable[[int, int], None] | None = None,
+    finish: bool = True,
+) -> list[StepChunk]:
+    """Push the samples of ``inputs`` into ``sf`` one at a time, as a live node would.
+
+    After every ``advance_every``-th sample ``sf.advance(latest stamp - window_ns)`` declares
+    the older stamps final; at the end ``sf.finish()`` (unless ``finish=False``).
+
+    Args:
+        sf: the streaming filter.
+        inputs: the flight's arrays (``sun_ok`` ``None``: each reading's ``ok`` is not given).
+        order: ``(stamp, kind, index)`` items (default :func:`arrival_order`); any order, e.g.
+            a shuffled one, to exercise the reorder window and the rejections.
+        advance_every: samples between two ``advance`` calls (>= 1).
+        window_ns: the reorder window [ns].
+        on_sample: called as ``on_sample(n, total)`` after the ``n``-th sample (0-based).
+        finish: call ``sf.finish()`` at the end.
+
+    Returns:
+        The chunks emitted (also passed to ``sf``'s ``on_steps``).
+    """
+    if advance_every < 1:
+        raise ValueError(f"advance_every must be >= 1, got {advance_every}")
+    ev = arrival_order(inputs) if order is None else order
+    sun_ok = inputs.sun_ok
+    out: list[StepChunk] = []
+    total = len(ev)
+    for n, (_, k, i) in enumerate(ev):
+        if k == 0:
+            sf.add_gyro(int(inputs.gyro_t_ns[i]), inputs.gyro[i])
+        elif k == 1:
+            sf.add_mag(int(inputs.mag_t_ns[i]), inputs.mag[i], inputs.B_eci[i])
+        else:
+            ok = None if sun_ok is None else bool(sun_ok[i])
+            sf.add_sun(int(inputs.sun_t_ns[i]), inputs.sun[i], inputs.S_eci[i], ok)
+        if n % advance_every == 0:
+            out += sf.advance(sf.latest_t_ns - window_ns)
+        if on_sample is not None:
+            on_sample(n, total)
+    if finish:
+        out += sf.finish()
+    return out
 
 
 def _count_le(items: list[tuple[Any, ...]], until: int) -> int:

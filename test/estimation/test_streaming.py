@@ -16,7 +16,9 @@ from rocket_ads.estimation.streaming import (
     Rejections,
     StreamingFilter,
     StreamingReference,
+    arrival_order,
     concat_chunks,
+    feed,
 )
 from rocket_ads.reference import ReferenceModel
 from rocket_ads.simulation import load_scenario, simulate
@@ -38,35 +40,6 @@ def inputs(flight: object) -> mekf.FilterInputs:
     return mekf.prepare_inputs(flight)  # type: ignore[arg-type]
 
 
-def events(inp: mekf.FilterInputs) -> list[tuple[int, int, int]]:
-    ev = [(int(t), 0, i) for i, t in enumerate(inp.gyro_t_ns)]
-    ev += [(int(t), 1, i) for i, t in enumerate(inp.mag_t_ns)]
-    ev += [(int(t), 2, i) for i, t in enumerate(inp.sun_t_ns)]
-    ev.sort()
-    return ev
-
-
-def feed(
-    sf: StreamingFilter,
-    inp: mekf.FilterInputs,
-    order: list[tuple[int, int, int]],
-    window_ns: int,
-    every: int = 37,
-) -> list:
-    out = []
-    for n, (_, k, i) in enumerate(order):
-        if k == 0:
-            sf.add_gyro(int(inp.gyro_t_ns[i]), inp.gyro[i])
-        elif k == 1:
-            sf.add_mag(int(inp.mag_t_ns[i]), inp.mag[i], inp.B_eci[i])
-        else:
-            sf.add_sun(int(inp.sun_t_ns[i]), inp.sun[i], inp.S_eci[i], bool(inp.sun_ok[i]))
-        if n % every == 0:
-            out += sf.advance(sf.latest_t_ns - window_ns)
-    out += sf.finish()
-    return out
-
-
 def assert_same(a: mekf.FilterResult, b: mekf.FilterResult) -> None:
     for name in ARRAYS:
         x, y = getattr(a, name), getattr(b, name)
@@ -84,7 +57,7 @@ def test_in_order_equals_batch_bitwise(inputs: mekf.FilterInputs, plane: float) 
     cfg = mekf.FilterConfig(dss_plane_window=plane)
     ref = mekf.run_filter(inputs, cfg)
     sf = StreamingFilter(cfg)
-    chunks = feed(sf, inputs, events(inputs), 50_000_000)
+    chunks = feed(sf, inputs, advance_every=37, window_ns=50_000_000)
     res = concat_chunks(chunks, cfg, sf.attempts)
     assert_same(res, ref)
     # the same kernel on the same numbers: identical to the last bit
@@ -108,7 +81,7 @@ def test_shuffled_arrival_within_window_and_bad_samples_rejected(
         a = np.maximum.accumulate(t + delay)
         arr += [(int(a[i]), k, i) for i in range(t.size)]
     arr.sort()
-    assert [e[1] for e in arr] != [e[1] for e in events(inputs)]  # really shuffled
+    assert [e[1] for e in arr] != [e[1] for e in arrival_order(inputs)]  # really shuffled
     logs: list[str] = []
     sf = StreamingFilter(cfg, log=logs.append)
     out = []
@@ -150,7 +123,7 @@ def test_reinitialisation_identical_and_bad_start_never_emitted(
     assert [a.outcome for a in ref.attempts][-1] == "accepted" and ref.n_reinit >= 2
     emitted: list = []
     sf = StreamingFilter(cfg, on_steps=emitted.append)
-    feed(sf, inputs, events(inputs), 20_000_000)
+    feed(sf, inputs, advance_every=37, window_ns=20_000_000)
     res = concat_chunks(emitted, cfg, sf.attempts)
     assert_same(res, ref)
     assert sf.n_reinit == ref.n_reinit
@@ -164,7 +137,7 @@ def test_hold_back_latency(inputs: mekf.FilterInputs) -> None:
     sf = StreamingFilter(cfg)
     t_start = int(inputs.sun_t_ns[inputs.sun_ok][0])
     got = []
-    for t, k, i in events(inputs):
+    for t, k, i in arrival_order(inputs):
         if k == 0:
             sf.add_gyro(t, inputs.gyro[i])
         elif k == 1:
@@ -187,7 +160,7 @@ def test_gyro_regressor_modes(inputs: mekf.FilterInputs, mode: str) -> None:
     cfg = mekf.FilterConfig(gyro_regressor=mode, reinit_check_s=0.0)
     ref = mekf.run_filter(inputs, cfg)
     sf = StreamingFilter(cfg)
-    chunks = feed(sf, inputs, events(inputs), 10_000_000)
+    chunks = feed(sf, inputs, advance_every=37, window_ns=10_000_000)
     assert_same(concat_chunks(chunks, cfg, sf.attempts), ref)
 
 
@@ -284,7 +257,7 @@ def test_explicit_start_equals_batch_init(inputs: mekf.FilterInputs, offset_ns: 
     ref = mekf.run_filter(inputs, cfg, init=(t0, q0))
     assert ref.t_ns[0] >= t0 and (offset_ns == 0) == (ref.t_ns[0] == t0)
     sf = StreamingFilter(cfg, start=(t0, q0))
-    res = concat_chunks(feed(sf, inputs, events(inputs), 50_000_000), cfg, sf.attempts)
+    res = concat_chunks(feed(sf, inputs, advance_every=37, window_ns=50_000_000), cfg, sf.attempts)
     assert_same(res, ref)
     assert sf.n_reinit == 0 and sf.init_t_ns == int(ref.t_ns[0])
     np.testing.assert_allclose(res.q_minus[0], q0 / np.linalg.norm(q0), rtol=0, atol=1e-15)
