@@ -27,10 +27,12 @@ def test_example_imports_to_the_simulated_flight(tmp_path: Path) -> None:
                  (got.sun_t_ns, ref.sun_t_ns), (got.pos_t_ns, ref.pos_t_ns)):  # fmt: skip
         assert np.array_equal(a, b)  # exact to the nanosecond (MET + launch)
     np.testing.assert_allclose(got.gyro, ref.gyro, rtol=1e-14, atol=1e-15)  # deg/s -> rad/s
-    np.testing.assert_allclose(got.mag, ref.mag, rtol=1e-14)  # gauss -> nT (via tesla)
+    # gauss -> nT (via tesla); to rounding of |B|: the reference field, simulated again on
+    # another CPU, differs in the last bits (measured 2.6e-11 nT on a 40,000 nT field)
+    np.testing.assert_allclose(got.mag, ref.mag, rtol=1e-14, atol=1e-14 * np.abs(ref.mag).max())
     np.testing.assert_allclose(got.sun, ref.sun, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(got.lat_deg, ref.lat_deg, rtol=1e-15)
-    np.testing.assert_allclose(got.alt_m, ref.alt_m, rtol=1e-15)
+    np.testing.assert_allclose(got.lat_deg, ref.lat_deg, rtol=1e-13)  # (same: 2e-15 rel.)
+    np.testing.assert_allclose(got.alt_m, ref.alt_m, rtol=1e-13)
     assert got.truth is None
 
 
