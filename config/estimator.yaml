@@ -13,6 +13,11 @@ estimator:
     # gyro rate white noise per axis [rad/sqrt(s)]: 1.4, 0.3, 0.3 deg/sqrt(s) (MODEL.md 10;
     # CAPER-like flights: 0.2 deg/sqrt(s) on each axis)
     s_v: [0.024434609527920613, 0.005235987755982988, 0.005235987755982988]
+    # true: an IMU that declares its per-sample noise variance on the diagonal of
+    # imu/data_raw angular_velocity_covariance (REP-145; the simulator does) sets s_v =
+    # sqrt(variance * dT) instead of the line above; false: always s_v above.  A zero
+    # (unknown) covariance falls back to s_v.  The choice is logged and in summary.json.
+    use_imu_covariance: true
     # gyro-bias random walk [rad/s/sqrt(s)] (near zero: a random constant)
     s_u: [1.0e-7, 1.0e-7, 1.0e-7]
     # gyro m_g = [ex, ey, ez, lgx, lgy, lgz] random walk [rad/sqrt(s) x3, 1/sqrt(s) x3]
@@ -102,7 +107,7 @@ estimator:
     sun_max_px: 1024.0     # a centroid beyond +-this is "off_array" [px]; 0 = off
     # keys above that are not FilterConfig fields (for FilterConfig.from_params on this file)
     ignore: [gyro_range, gyro_spike, spike_reset, gap_s, max_gap_s, field_tolerance_nT,
-             sun_max_px]
+             sun_max_px, use_imu_covariance]
 
     # ---- start and re-initialisation (MODEL.md section 8, paper section V) -----------------
     reinit_check_s: 20.0   # watch the NIS this long after a start [s]; 0 = never re-initialise

@@ -216,12 +216,27 @@ def imu_gyro_variance(msg: Any) -> F64 | None:
 
     Returns:
         ``(3,)`` variances [rad^2/s^2], or ``None`` when the covariance is unknown (all zero
-        per REP-145) or marked absent (``[0] = -1``).
+        per REP-145), marked absent (``[0] = -1``), or its diagonal is not finite and positive
+        on every axis (a partial declaration is not used).
     """
     c = np.asarray(msg.angular_velocity_covariance, dtype=np.float64).reshape(9)
-    if c[0] < 0 or not np.any(c):
+    d = np.array([c[0], c[4], c[8]])
+    if c[0] < 0 or not np.all(np.isfinite(d)) or not np.all(d > 0.0):
         return None
-    return np.array([c[0], c[4], c[8]])
+    return d
+
+
+def _declared_gyro_variance(
+    r: BagReader, info: TopicInfo, logs: list[int], raws: list[bytes]
+) -> F64 | None:
+    """:func:`imu_gyro_variance` of the first decodable IMU message (``None`` if none)."""
+    for t, raw in list(zip(logs, raws))[:10]:
+        try:
+            msg = r.deserialize(raw, info.msgtype, info.name, t)
+        except BagError:
+            continue
+        return imu_gyro_variance(msg)
+    return None
 
 
 def mag_to_array(msg: Any) -> tuple[int, F64]:
@@ -1010,7 +1025,8 @@ def encode_flight(
     both therefore carry identical bytes.  One message per sample, ``header.stamp`` = its UTC
     stamp.  ``imu/data_raw`` carries ``orientation = (0, 0, 0, 1)`` with
     ``orientation_covariance[0] = -1`` (no orientation), ``linear_acceleration_covariance[0] =
-    -1`` (no accelerometer) and a zero ``angular_velocity_covariance`` (unknown); ``imu/mag``
+    -1`` (no accelerometer) and ``angular_velocity_covariance`` = ``diag(flight.gyro_variance)``
+    (zero = unknown, REP-145, when the flight declares none); ``imu/mag``
     carries ``B_nT / 1e9`` tesla with zero covariance; ``sun_sensor/centroid`` the centroid in
     ``point.x``; ``gps/fix`` status FIX/GPS, covariance type UNKNOWN.  With ``flight.truth`` (and
     ``truth=True``), ``truth/attitude`` (frame ``eci``) and ``truth/rate`` (frame ``body``) at
@@ -1056,6 +1072,11 @@ def encode_flight(
     imu_block[:, 3] = 1.0  # orientation w
     imu_block[:, 4:13] = absent
     imu_block[:, 13:16] = f64(flight.gyro, 3)
+    if flight.gyro_variance is not None:
+        gv = np.asarray(flight.gyro_variance, dtype=np.float64).reshape(3)
+        if not (np.all(np.isfinite(gv)) and np.all(gv >= 0.0)):
+            raise BagError(f"gyro_variance must be finite and >= 0, got {gv}")
+        imu_block[:, [16, 20, 24]] = gv  # angular_velocity_covariance diagonal
     imu_block[:, 28:37] = absent
     mag_block = np.zeros((len(m_t), 12))
     mag_block[:, 0:3] = f64(flight.mag, 3) / NT_PER_TESLA
@@ -1235,7 +1256,9 @@ def read_flight(
 
     Returns:
         The flight; ``meta`` holds the writer's ``rocket_ads.meta`` (if any), ``source_bag``,
-        and ``stamp_backsteps`` (per topic, count of stamps going backwards in storage order).
+        and ``stamp_backsteps`` (per topic, count of stamps going backwards in storage order);
+        ``gyro_variance`` is the diagonal of the first decodable IMU message's
+        ``angular_velocity_covariance`` (``None`` when it is zero or marked absent).
 
     Raises:
         BagError: unreadable/truncated bag, missing required topic, wrong message type,
@@ -1291,6 +1314,10 @@ def read_flight(
             return got[present[key][0]]
 
         g_t, g = opt("imu", 3)
+        gyro_var = None
+        if "imu" in present:
+            info = r.require(present["imu"][0])
+            gyro_var = _declared_gyro_variance(r, info, *buckets[info.name])
         m_t, m = opt("mag", 3)
         s_t, s = opt("sun", 0)
         p_t, p = opt("gps", 3)
@@ -1337,6 +1364,7 @@ def read_flight(
         alt_m=p[:, 2].copy(),
         truth=truth,
         meta=meta,
+        gyro_variance=gyro_var,
     )
 
 

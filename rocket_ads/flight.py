@@ -50,6 +50,9 @@ class FlightData:
             ``alt_m`` (ellipsoidal) ``(L,)``.
         truth: :class:`Truth` when the flight is simulated, else ``None``.
         meta: free-form facts (scenario name, seed, source bag, ...), JSON-serialisable.
+        gyro_variance: the gyro's declared per-sample noise variance per axis [rad^2/s^2]
+            (the diagonal of ``sensor_msgs/Imu.angular_velocity_covariance``,
+            :func:`rocket_ads.sensors.gyro.sample_variance`), ``(3,)``; ``None`` = not declared.
     """
 
     gyro_t_ns: I64
@@ -64,6 +67,7 @@ class FlightData:
     alt_m: F64
     truth: Truth | None = None
     meta: dict[str, object] = field(default_factory=dict)
+    gyro_variance: F64 | None = None
 
     @property
     def t0_ns(self) -> int:

@@ -67,11 +67,12 @@ def _parameters(values: Mapping[str, Any]) -> list[Any]:
     return out
 
 
-def pilot_inputs(bag: str | os.PathLike[str], topics: Mapping[str, str]) -> Any:
-    """Filter inputs for the two-pass start's pilot (:mod:`rocket_ads.estimation.pilot`).
+def pilot_flight(bag: str | os.PathLike[str], topics: Mapping[str, str]) -> Any:
+    """The flight for the two-pass start's pilot (:mod:`rocket_ads.estimation.pilot`).
 
-    The bag's sensor topics as :class:`mekf.FilterInputs`, non-finite samples dropped (the
-    pilot only has to find a good start attitude; the run itself screens every sample).
+    The bag's sensor topics as a :class:`rocket_ads.flight.FlightData` (with the IMU's
+    declared ``gyro_variance``), non-finite samples dropped (the pilot only has to find a
+    good start attitude; the run itself screens every sample).
 
     Args:
         bag: input bag.
@@ -80,7 +81,6 @@ def pilot_inputs(bag: str | os.PathLike[str], topics: Mapping[str, str]) -> Any:
     import numpy as np
 
     from rocket_ads.bag_io import read_flight
-    from rocket_ads.estimation.mekf import prepare_inputs
     from rocket_ads.flight import FlightData
 
     fl = read_flight(
@@ -107,8 +107,9 @@ def pilot_inputs(bag: str | os.PathLike[str], topics: Mapping[str, str]) -> Any:
         lat_deg=fl.lat_deg[p],
         lon_deg=fl.lon_deg[p],
         alt_m=fl.alt_m[p],
+        gyro_variance=fl.gyro_variance,
     )
-    return prepare_inputs(clean)
+    return clean
 
 
 def estimate(
@@ -152,6 +153,7 @@ def estimate(
     from rclpy.parameter import Parameter
 
     from rocket_ads.bag_io import MSGTYPES, BagError, BagReader, normalize_topic
+    from rocket_ads.estimation.mekf import prepare_inputs
     from rocket_ads.nodes.estimator import EstimatorNode
 
     bag = Path(bag)
@@ -203,7 +205,8 @@ def estimate(
             total = sum(names[normalize_topic(t)].count for t in play)
             if est.config.pilot_window_s > 0 and est.start_info["method"] == "initializer":
                 try:
-                    pilot_in = pilot_inputs(bag, est.topics)
+                    pilot_fl = pilot_flight(bag, est.topics)
+                    pilot_in = prepare_inputs(pilot_fl)
                 except Exception as exc:  # noqa: BLE001 - the run itself reports bad input
                     est.get_logger().warning(
                         f"two-pass start: cannot read the pilot's inputs from {bag} ({exc}); "
@@ -211,6 +214,10 @@ def estimate(
                     )
                     est.start_info = {"method": "initializer", "pilot_error": str(exc)}
                 else:
+                    # the pilot runs with the run's configuration: the IMU's declared gyro
+                    # noise is applied first (the node would apply it from the first messages)
+                    est.apply_gyro_noise(pilot_fl.gyro_variance, pilot_fl.gyro_t_ns,
+                                         est.topics["imu"])  # fmt: skip
                     est.use_pilot_start(pilot_in)
             player = BagPlayer(
                 context=ctx,

@@ -111,6 +111,33 @@ def test_round_trip_without_truth_and_with_renamed_topics(tmp_path: Path) -> Non
     assert g.truth is None
 
 
+def test_gyro_variance_round_trip(tmp_path: Path) -> None:
+    """A declared gyro noise is the angular_velocity_covariance diagonal; zero = unknown."""
+    f = make_flight(n=60, truth=False)
+    assert bag_io.read_flight(write(f, tmp_path / "none")).gyro_variance is None  # not declared
+    f.gyro_variance = np.array([2.4e-4, 1.1e-5, 3.3e-3])
+    bag = write(f, tmp_path / "declared")
+    g = bag_io.read_flight(bag)
+    assert g.gyro_variance is not None and g.gyro_variance.tolist() == f.gyro_variance.tolist()
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(bag) as r:
+        conn = [c for c in r.connections if c.topic == "/imu/data_raw"]
+        msgs = [ts.deserialize_cdr(raw, c.msgtype) for c, _, raw in r.messages(conn)]
+    expected = np.diag(f.gyro_variance).reshape(9).tolist()
+    assert all(m.angular_velocity_covariance.tolist() == expected for m in msgs)  # type: ignore[attr-defined]
+    f.gyro_variance = np.zeros(3)  # a quiet simulation declares zero: read back as unknown
+    assert bag_io.read_flight(write(f, tmp_path / "zero")).gyro_variance is None
+    f.gyro_variance = np.array([1e-4, -1e-4, 1e-4])
+    with pytest.raises(BagError, match="gyro_variance"):
+        bag_io.write_flight(f, tmp_path / "bad")
+    assert not (tmp_path / "bad").exists()
+
+
+def write(f: FlightData, bag: Path) -> Path:
+    bag_io.write_flight(f, bag)
+    return bag
+
+
 def test_wire_conventions_with_independent_reader(tmp_path: Path) -> None:
     """Check the bag with plain rosbags (not bag_io): types, units, frames, stamps = log time."""
     f = make_flight(n=120)
@@ -230,7 +257,11 @@ def test_decoders_accept_rclpy_messages() -> None:
     assert t == 1_714_000_000_999_999_999 and w.tolist() == [0.1, -0.2, 36.0]
     assert bag_io.imu_gyro_variance(imu) is None  # all-zero covariance = unknown
     imu.angular_velocity_covariance[0], imu.angular_velocity_covariance[8] = 1e-6, 3e-6
-    assert bag_io.imu_gyro_variance(imu).tolist() == [1e-6, 0.0, 3e-6]  # type: ignore[union-attr]
+    assert bag_io.imu_gyro_variance(imu) is None  # a partial declaration is not used
+    imu.angular_velocity_covariance[4] = 2e-6
+    assert bag_io.imu_gyro_variance(imu).tolist() == [1e-6, 2e-6, 3e-6]  # type: ignore[union-attr]
+    imu.angular_velocity_covariance[0] = -1.0  # marked absent
+    assert bag_io.imu_gyro_variance(imu) is None
     mag = MagneticField()
     mag.magnetic_field.x = 2.5e-5
     assert bag_io.mag_to_array(mag)[1][0] == pytest.approx(25_000.0, rel=1e-15)

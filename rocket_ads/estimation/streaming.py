@@ -1047,6 +1047,21 @@ class StreamingFilter:
             raise ValueError(f"explicit start: q0 must be a unit quaternion, got {q}")
         self._start = (int(t_ns), q / np.linalg.norm(q))
 
+    def set_config(self, config: FilterConfig) -> None:
+        """Replace the filter configuration; only before the filter has tried a start.
+
+        The estimator node uses it to apply a gyro noise declared by the IMU messages
+        (``angular_velocity_covariance``) once the sample interval is known.
+
+        Raises:
+            RuntimeError: a start was already tried.
+        """
+        if self.phase != "wait" or self.attempts:
+            raise RuntimeError("set_config: the filter has already started")
+        self.cfg = config
+        self._ca = mekf.kernel_constants(config, 0.0)
+        self._check_ns = int(config.reinit_check_s * 1e9)
+
     def _try_explicit_start(self) -> bool:
         """Start at the explicit ``(t_ns, q0)`` once the first step is known."""
         assert self._start is not None

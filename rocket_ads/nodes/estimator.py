@@ -58,6 +58,15 @@ samples and starts from its smoothed attitude; a pilot that fails is logged and 
 initializer is used.  The live topic path cannot look ahead and ignores ``pilot_window_s``.
 How the run started is in the summary and the record's ``end`` meta (``start``).
 
+Gyro noise.  A ``sensor_msgs/Imu`` driver may declare the per-sample gyro noise variance on
+the diagonal of ``angular_velocity_covariance`` (REP-145; INTERFACES.md; the simulator does,
+from its scenario).  With ``use_imu_covariance`` (default true) the filter's noise density
+``s_v`` is then taken from the first IMU message that carries one, ``s_v = sqrt(var dT)``
+with ``dT`` the median gyro interval (:func:`rocket_ads.sensors.gyro.noise_density`), and
+the ``s_v`` parameter is used only when the messages declare none (a zero covariance means
+unknown).  The choice is made before the start and is logged, and it appears in the summary
+and the record (``gyro_noise``).
+
 QoS (``qos``): ``replay`` = RELIABLE / KEEP_ALL / VOLATILE (:func:`ros_util.replay_qos`,
 lossless with the player), ``sensor`` = BEST_EFFORT / KEEP_LAST(10) for live sensors.
 """
@@ -223,6 +232,18 @@ class EstimatorNode(Node):
         except ValueError as exc:
             raise EstimatorError(f"estimator parameters: {exc}") from exc
         self.mode = str(mode)
+        self.use_imu_covariance = bool(
+            declare(
+                self,
+                "use_imu_covariance",
+                True,
+                "take the gyro noise s_v from imu/data_raw angular_velocity_covariance when the "
+                "messages declare one (REP-145); false: always the s_v parameter",
+            )
+        )
+        #: how ``s_v`` was chosen (``summary["gyro_noise"]``); ``None`` until decided
+        self.gyro_noise: dict[str, Any] | None = None
+        self._imu_first: tuple[int, Any] | None = None  # (stamp, declared variance or None)
         self.topics = {
             "imu": declare(self, "imu_topic", "imu/data_raw", "gyro input (sensor_msgs/Imu)"),
             "mag": declare(self, "mag_topic", "imu/mag", "TAM input (sensor_msgs/MagneticField)"),
@@ -563,6 +584,9 @@ class EstimatorNode(Node):
             else:
                 items = self._decode_each(kind, raws, cls, dec, deserialize_message)
             if kind == "imu":
+                if self.gyro_noise is None:
+                    items = list(items)
+                    self._note_imu_noise(raws, [t for t, _ in items])
                 for t, w in items:
                     self._note_stamp(t)
                     self.filter.add_gyro(t, w)
@@ -860,6 +884,7 @@ class EstimatorNode(Node):
             "wall_s": time.monotonic() - self._t_wall0,
             **sf.summary(),
         }
+        meta["gyro_noise"] = self.gyro_noise
         if kind != "open":
             meta["gyro_reg0"] = None if sf.gyro_reg0 is None else sf.gyro_reg0.tolist()
         meta.update(extra)
@@ -901,6 +926,7 @@ class EstimatorNode(Node):
         summ.update(sf.summary())
         summ["status"] = status
         summ["start"] = dict(self.start_info)
+        summ["gyro_noise"] = None if self.gyro_noise is None else dict(self.gyro_noise)
         summ["complete"] = status == "ok" and sf.started
         summ["wall_s"] = time.monotonic() - self._t_wall0
         if not sf.started and status == "ok":
@@ -971,6 +997,91 @@ class EstimatorNode(Node):
             f"start: {method} at stamp {int(t_ns)} ns"
             + "".join(f", {k} {v}" for k, v in info.items() if not isinstance(v, (list, dict)))
         )
+
+    def apply_gyro_noise(self, variance: Any, gyro_t_ns: Any, source: str) -> bool:
+        """Choose the gyro noise density once, before the start (see the module doc).
+
+        Args:
+            variance: the IMU messages' declared per-sample variance per axis [rad^2/s^2]
+                (``(3,)``) or ``None`` (not declared).
+            gyro_t_ns: gyro stamps seen so far (the median positive interval is ``dT``).
+            source: where ``variance`` came from (for the log and the summary).
+
+        Returns:
+            True once decided (now or before); False while ``dT`` is not known yet.
+        """
+        from rocket_ads.sensors.gyro import noise_density
+
+        if self.gyro_noise is not None:
+            return True
+        deg = 180.0 / math.pi
+        old = [float(x) * deg for x in self.config.s_v]
+        if not self.use_imu_covariance or variance is None:
+            why = "use_imu_covariance is false" if variance is not None else "none declared"
+            self.gyro_noise = {
+                "source": "parameter",
+                "reason": why,
+                "s_v_deg_rt_s": old,
+            }
+            self.get_logger().info(
+                f"gyro noise: the s_v parameter, {', '.join(f'{x:.4g}' for x in old)} "
+                f"deg/sqrt(s) ({source}: {why})"
+            )
+            return True
+        t = np.sort(np.asarray(gyro_t_ns, dtype=np.int64))
+        d = np.diff(t)
+        d = d[d > 0]
+        if d.size == 0:
+            return False
+        dt = float(np.median(d)) * 1e-9
+        try:
+            s_v = noise_density(variance, dt)
+        except ValueError as exc:
+            self.get_logger().warning(f"{source}: {exc}; using the s_v parameter")
+            self.gyro_noise = {"source": "parameter", "reason": str(exc), "s_v_deg_rt_s": old}
+            return True
+        try:
+            cfg = self.config.with_changes(s_v=s_v)
+            self.filter.set_config(cfg)
+        except (ValueError, RuntimeError) as exc:
+            self.get_logger().warning(
+                f"{source}: gyro noise {np.round(s_v * deg, 4).tolist()} deg/sqrt(s) not "
+                f"applied ({exc}); using the s_v parameter"
+            )
+            self.gyro_noise = {"source": "parameter", "reason": str(exc), "s_v_deg_rt_s": old}
+            return True
+        self.config = cfg
+        new = [float(x) * deg for x in s_v]
+        self.gyro_noise = {
+            "source": "imu_covariance",
+            "topic": source,
+            "variance": [float(x) for x in np.asarray(variance).reshape(-1)],
+            "dt_s": dt,
+            "s_v_deg_rt_s": new,
+            "parameter_s_v_deg_rt_s": old,
+        }
+        self.get_logger().info(
+            f"gyro noise from {source} angular_velocity_covariance: s_v = "
+            f"{', '.join(f'{x:.4g}' for x in new)} deg/sqrt(s) (dT {dt * 1e3:.4g} ms; the s_v "
+            f"parameter, {', '.join(f'{x:.4g}' for x in old)}, is not used)"
+        )
+        return True
+
+    def _note_imu_noise(self, raws: list[bytes], stamps: Any) -> None:
+        """Topic path: the first IMU message's declared variance, applied once ``dT`` is known."""
+        if self.gyro_noise is not None or not raws or len(stamps) == 0:
+            return
+        if self._imu_first is None:
+            from rclpy.serialization import deserialize_message
+            from sensor_msgs.msg import Imu
+
+            try:
+                var = bag_io.imu_gyro_variance(deserialize_message(raws[0], Imu))
+            except Exception:  # noqa: BLE001 - the decoder reports bad messages
+                var = None
+            self._imu_first = (int(stamps[0]), var)
+        t = np.concatenate([[self._imu_first[0]], np.asarray(stamps, dtype=np.int64)])
+        self.apply_gyro_noise(self._imu_first[1], t, self.topics["imu"])
 
     def use_pilot_start(self, flight_inputs: Any) -> bool:
         """Two-pass start (``pilot_window_s > 0``, no explicit start): run the pilot filter +
@@ -1113,6 +1224,7 @@ class EstimatorNode(Node):
                 f"|B~| - |B_igrf| = {d:.0f} nT beyond field_tolerance_nT {tol:g} nT",
             )
         good_f = ~bad_f
+        self.apply_gyro_noise(flight.gyro_variance, clean.gyro_t_ns, t["imu"])
         self.use_pilot_start(
             replace(
                 inp,

@@ -33,6 +33,8 @@ __all__ = [
     "mg_matrix",
     "corrected_rate",
     "raw_rate",
+    "sample_variance",
+    "noise_density",
     "gamma_g_1",
     "corrected_rate_1",
 ]
@@ -40,6 +42,37 @@ __all__ = [
 
 def _f(a: ArrayLike) -> Array:
     return np.asarray(a, dtype=np.float64)
+
+
+def sample_variance(s_v: ArrayLike, dt_s: float) -> Array:
+    """Per-sample variance of the gyro white noise [rad^2/s^2]: ``s_v^2 / dT``.
+
+    MODEL.md 3: ``eta_v`` has spectral density ``s_v^2`` [rad^2/s], so one sample averaged over
+    the interval ``dT`` has variance ``s_v^2 / dT``.  This is what a driver puts on the diagonal
+    of ``sensor_msgs/Imu.angular_velocity_covariance`` (REP-145, INTERFACES.md).
+
+    Args:
+        s_v: noise density per axis [rad/sqrt(s)], ``(..., 3)``.
+        dt_s: sample interval [s], > 0.
+    """
+    if not dt_s > 0.0:
+        raise ValueError(f"gyro sample interval must be > 0 s, got {dt_s}")
+    return _f(s_v) ** 2 / float(dt_s)
+
+
+def noise_density(variance: ArrayLike, dt_s: float) -> Array:
+    """Inverse of :func:`sample_variance`: ``s_v = sqrt(variance dT)`` [rad/sqrt(s)].
+
+    Args:
+        variance: per-sample noise variance per axis [rad^2/s^2], ``(..., 3)``, >= 0.
+        dt_s: sample interval [s], > 0.
+    """
+    if not dt_s > 0.0:
+        raise ValueError(f"gyro sample interval must be > 0 s, got {dt_s}")
+    v = _f(variance)
+    if np.any(~np.isfinite(v)) or np.any(v < 0.0):
+        raise ValueError(f"gyro noise variance must be finite and >= 0, got {v}")
+    return np.sqrt(v * float(dt_s))
 
 
 def gamma_g(w_meas: ArrayLike) -> Array:

@@ -21,7 +21,9 @@
    ``n = 1`` is the paper's method) with :func:`rocket_ads.attitude.propagation_matrix` and a
    sequential numba loop.
 4. **Gyro**: ``w~_k = gyro.raw_rate(w_k, m_g, beta, eta_k)``, ``eta_k ~ N(0, s_v^2 / dT)``
-   (``s_v`` spectral density [rad/sqrt(s)]).
+   (``s_v`` spectral density [rad/sqrt(s)]); the flight declares that per-sample variance
+   (``FlightData.gyro_variance``, written to ``angular_velocity_covariance``) as an IMU
+   driver declares its datasheet noise.
 5. **TAM**: ``B~ = Sm (A(q) B_true + b) + v``, ``v ~ N(0, s_TAM^2 I3)`` through
    ``magnetometer.tam_predict``; ``B_true = IGRF_eci + bias + x_k`` (truth-only error, MODEL.md
    10: ``x_{k+1} = exp(-dT/tau) x_k + w_k``, ``std(w_k) = 0.4 nT``, at the gyro rate, ``x_0 = 0``).
@@ -515,6 +517,7 @@ def simulate_with_details(
         alt_m=np.asarray(alt, dtype=np.float64),
         truth=Truth(t_ns=gyro_t.copy(), q=q_true, w=w_true, calibration=cal),
         meta=meta,
+        gyro_variance=gyro_model.sample_variance(s_v, dt),
     )
     details = SimDetails(
         trajectory=traj,

@@ -266,3 +266,16 @@ def test_explicit_start_equals_batch_init(inputs: mekf.FilterInputs, offset_ns: 
 def test_explicit_start_rejects_a_non_quaternion() -> None:
     with pytest.raises(ValueError, match="unit quaternion"):
         StreamingFilter(mekf.FilterConfig(), start=(0, [0.0, 0.0, 0.0, 0.0]))
+
+
+def test_set_config_before_the_start_only(inputs: mekf.FilterInputs) -> None:
+    """A configuration set before any start attempt is the run's; after one it is refused."""
+    cfg = mekf.FilterConfig(s_v=2.0 * mekf.FilterConfig().s_v)
+    ref = mekf.run_filter(inputs, cfg)
+    sf = StreamingFilter(mekf.FilterConfig())
+    sf.set_config(cfg)
+    res = concat_chunks(feed(sf, inputs, advance_every=37), cfg, sf.attempts)
+    assert_same(res, ref)
+    with pytest.raises(RuntimeError, match="already started"):
+        sf.set_config(mekf.FilterConfig())
+    assert sf.cfg is cfg

@@ -230,6 +230,75 @@ def test_pipeline_two_pass_start_through_topics(tmp_path: Path, flight_bag: tupl
     assert d["q"] < 1e-12 and d["cal_sigma"] < 1e-9, d
 
 
+@pytest.fixture(scope="module")
+def declared_bag(
+    tmp_path_factory: pytest.TempPathFactory, flight_bag: tuple
+) -> tuple[Path, Any, Path]:
+    """The fixture flight with its IMU declaring twice the default gyro noise density, and
+    with no declared noise (the simulator declares its own, which is the default's)."""
+    from rocket_ads.sensors.gyro import sample_variance
+
+    fl = bag_io.read_flight(flight_bag[0])
+    assert fl.gyro_variance is not None
+    s_v = 2.0 * mekf.FilterConfig().s_v
+    fl.gyro_variance = sample_variance(s_v, float(np.median(np.diff(fl.gyro_t_ns))) * 1e-9)
+    bag = tmp_path_factory.mktemp("declared") / "flight"
+    bag_io.write_flight(fl, bag)
+    fl.gyro_variance = None
+    bag_none = tmp_path_factory.mktemp("declared_none") / "flight"
+    bag_io.write_flight(fl, bag_none)
+    return bag, s_v, bag_none
+
+
+@pytest.mark.parametrize("use_topics", [False, True])
+def test_gyro_noise_from_the_imu_covariance(
+    tmp_path: Path, flight_bag: tuple, declared_bag: tuple, use_topics: bool
+) -> None:
+    """Declared angular_velocity_covariance -> s_v = sqrt(var dT) (both paths); the s_v
+    parameter when use_imu_covariance is false or the messages declare none."""
+    bag, s_v, bag_none = declared_bag
+    ovr = {**OVR, "pilot_window_s": 0.0}
+    s = pipeline.estimate(
+        bag, tmp_path / "rec", use_topics=use_topics, overrides=ovr, progress=lambda f: None
+    )
+    g = s["gyro_noise"]
+    assert g["source"] == "imu_covariance" and g["topic"] == "imu/data_raw"
+    np.testing.assert_allclose(np.radians(g["s_v_deg_rt_s"]), s_v, rtol=1e-12)
+    np.testing.assert_allclose(np.radians(g["parameter_s_v_deg_rt_s"]), s_v / 2, rtol=1e-12)
+    assert g["dt_s"] == pytest.approx(1.0 / 200.0, rel=1e-9)
+    inp = mekf.prepare_inputs(bag_io.read_flight(bag))
+    ref = mekf.run_filter(inp, mekf.FilterConfig(reinit_check_s=5.0, s_v=s_v))
+    rec = record.read_record(tmp_path / "rec")
+    assert rec.size == ref.t_ns.size and closeness(rec, ref)["q"] < 1e-12
+    assert rec.meta["gyro_noise"]["source"] == "imu_covariance"
+    # the parameter: refused covariance, and a bag that declares none
+    s = pipeline.estimate(
+        bag,
+        tmp_path / "rec_param",
+        use_topics=use_topics,
+        overrides={**ovr, "use_imu_covariance": False},
+        progress=lambda f: None,
+    )
+    assert s["gyro_noise"]["source"] == "parameter"
+    assert "use_imu_covariance" in s["gyro_noise"]["reason"]
+    ref_param = mekf.run_filter(inp, mekf.FilterConfig(reinit_check_s=5.0))
+    rec = record.read_record(tmp_path / "rec_param")
+    assert rec.size == ref_param.t_ns.size and closeness(rec, ref_param)["q"] < 1e-12
+    assert closeness(rec, ref)["q"] > 1e-6  # the two noise levels give different estimates
+    s = pipeline.estimate(
+        bag_none,
+        tmp_path / "rec_none",
+        use_topics=use_topics,
+        overrides=ovr,
+        progress=lambda f: None,
+    )
+    assert s["gyro_noise"] == {
+        "source": "parameter",
+        "reason": "none declared",
+        "s_v_deg_rt_s": np.degrees(mekf.FilterConfig().s_v).tolist(),
+    }
+
+
 def test_explicit_start_parameters(tmp_path: Path, flight_bag: tuple) -> None:
     bag, _ = flight_bag
     fl = bag_io.read_flight(bag)

@@ -12,7 +12,9 @@ from rocket_ads.sensors.gyro import (
     gamma_g,
     gamma_g_1,
     mg_matrix,
+    noise_density,
     raw_rate,
+    sample_variance,
 )
 
 RNG = np.random.default_rng(20240611)
@@ -82,3 +84,24 @@ def test_njit_kernels_equal_vectorised():
         np.testing.assert_array_equal(out, gamma_g(w))
         np.testing.assert_allclose(corrected_rate_1(w, m, beta), corrected_rate(w, m, beta),
                                    rtol=1e-15, atol=1e-15)
+
+
+def test_sample_variance_and_noise_density():
+    # caper: 0.2 deg/sqrt(s) at 20 Hz is (0.2 deg)^2 * 20 per sample
+    s_v = np.radians([0.2, 0.3, 1.4])
+    var = sample_variance(s_v, 0.05)
+    np.testing.assert_allclose(var, np.radians([0.2, 0.3, 1.4]) ** 2 * 20.0, rtol=1e-15)
+    np.testing.assert_allclose(noise_density(var, 0.05), s_v, rtol=1e-15)
+    # white noise of density s_v averaged over dT has that variance
+    dt, n = 1e-3, 400_000
+    fine = RNG.normal(size=(n, 3)) * (s_v / np.sqrt(dt))
+    avg = fine.reshape(-1, 10, 3).mean(axis=1)  # samples at 10 dt
+    np.testing.assert_allclose(avg.var(axis=0) / sample_variance(s_v, 10 * dt), 1.0, atol=0.03)
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="interval"):
+            sample_variance(s_v, bad)
+        with pytest.raises(ValueError, match="interval"):
+            noise_density(var, bad)
+    for bad_var in ([1e-4, -1e-4, 1e-4], [1e-4, float("inf"), 1e-4]):
+        with pytest.raises(ValueError, match="finite"):
+            noise_density(bad_var, 0.05)

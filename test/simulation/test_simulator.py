@@ -85,7 +85,7 @@ def test_gyro_errors_recovered_by_least_squares(rich_pair) -> None:
 
 
 def test_gyro_noise_level_and_whiteness(rich_pair) -> None:
-    f, _, _, _ = rich_pair
+    f, _, f0, _ = rich_pair
     cal = f.truth.calibration
     eta = f.gyro @ (np.eye(3) + _mg(cal)).T - cal[0:3] - f.truth.w
     dt = 1.0 / 200.0
@@ -97,6 +97,9 @@ def test_gyro_noise_level_and_whiteness(rich_pair) -> None:
     lag1 = np.mean(z[1:] * z[:-1], axis=0)
     assert np.all(np.abs(lag1) < 4 / np.sqrt(n))
     assert abs(np.mean(z[:, 0] * z[:, 1])) < 4 / np.sqrt(n)
+    # the variance the IMU messages declare (angular_velocity_covariance) is the noise's own
+    np.testing.assert_allclose(f.gyro_variance / eta.var(axis=0), 1.0, atol=2 * _chi_tol(n))
+    assert f0.gyro_variance is not None and not np.any(f0.gyro_variance)  # QUIET: no noise
 
 
 # ---------------------------------------------------------------------------------------------
