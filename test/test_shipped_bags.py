@@ -43,12 +43,18 @@ def test_regenerated_bag_equals_committed(name: str, tmp_path: Path) -> None:
     make_bags.build(SAMPLES[name], fresh_path)
     a = bag_io.read_flight(_shipped(name))
     b = bag_io.read_flight(fresh_path)
-    for field in ("gyro_t_ns", "gyro", "mag_t_ns", "mag", "sun_t_ns", "sun", "pos_t_ns",
-                  "lat_deg", "lon_deg", "alt_m"):  # fmt: skip
+    # stamps exactly; values to rounding: the same code on another CPU (numpy's SIMD paths)
+    # differs in the last bits (measured: 3e-10 nT in the TAM, 3e-9 m in the altitude)
+    for field in ("gyro_t_ns", "mag_t_ns", "sun_t_ns", "pos_t_ns"):
         np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
+    for field in ("gyro", "mag", "sun", "lat_deg", "lon_deg", "alt_m"):
+        x, y = getattr(a, field), getattr(b, field)
+        np.testing.assert_allclose(x, y, rtol=1e-11, atol=1e-9 * np.abs(x).max(), err_msg=field)
+    assert a.gyro_variance is not None and b.gyro_variance is not None  # declared (REP-145)
+    np.testing.assert_allclose(a.gyro_variance, b.gyro_variance, rtol=1e-14)
     assert a.truth is not None and b.truth is not None
-    np.testing.assert_array_equal(a.truth.q, b.truth.q)
-    np.testing.assert_array_equal(a.truth.w, b.truth.w)
+    np.testing.assert_allclose(a.truth.q, b.truth.q, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(a.truth.w, b.truth.w, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(a.truth.calibration, b.truth.calibration)
 
 

@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   custom_data:
-    rocket_ads.digest: '{"/imu/data_raw": {"count": 20801, "sum": "44607c0436859b26aa5a81a8b5da8d0a7bb444a786c68a0d21461fc6f31fb08f"},
-      "/imu/mag": {"count": 20801, "sum": "d369785626e35c14c7c1bfd6749791237b0dba60b122d5015d96eaa5ff2d311b"},
+    rocket_ads.digest: '{"/imu/data_raw": {"count": 20801, "sum": "5611c2fb29344627a0ce0ff648d0e109f69b1df1a372e77f1c53e8d91f4bc89f"},
+      "/imu/mag": {"count": 20801, "sum": "f417f2d2915056b64634597c574b6f4f86d5b5860205970614e675e3b0e0dbf3"},
       "/sun_sensor/centroid": {"count": 738, "sum": "90aed6338a9dfecf52ce247efbcad6f3f94f0689ee879f702f05fe5f7e4624fc"},
-      "/gps/fix": {"count": 10401, "sum": "e1714fb2d6172b212b853f74b54c2969e384710f8ef63b544dcaefb27395e9bd"},
+      "/gps/fix": {"count": 10401, "sum": "b5bf06c3605d725570063d121e751cd3830df52063afbc6238dffca2c109427b"},
       "/truth/attitude": {"count": 20801, "sum": "399cc8b3f35d07b6f4942927c6c39d5e5d8af7fd6e8ebbdde42503e26b795b7d"},
       "/truth/rate": {"count": 20801, "sum": "e83e2410519e4c5c5d015d6a301ca8a907661187c94b1ec1a2766433c3da3306"},
       "/truth/calibration": {"count": 1, "sum": "fa4bf9b45bf59b7d34e6bb0eb7e97a35ef8f21dff11657beb3f18e819327dbd5"}}'
@@ -21,19 +21,20 @@ rosbag2_bagfile_information:
       "rev_s": [1.0, 0.5]}, "coning": {"law": "linear", "t_s": [0.0, 1040.0], "deg_s":
       [2.0, 30.0], "phase_deg": 0.0}}, "truth": {"substeps": 1, "field_interp_hz":
       10.0}, "gyro": {"bias_deg_s": [1.0, 0.5, 0.7], "misalignment_deg": [0.4, 0.6,
-      -0.6], "scale_e3": [17.5, 8.7, 12.2], "noise_deg_rt_s": [0.2, 0.2, 0.2]}, "tam":
-      {"misalignment_deg": [1.0, 1.3, 1.5, 0.8, 1.0, 1.2], "scale_e3": [3.0, 2.5,
-      3.5], "bias_nT": [100.0, 130.0, 150.0], "noise_nT": 190.0}, "field_error": {"enabled":
-      true, "bias_nT": [50.0, 50.0, 50.0], "gm_tau_s": 500.0, "gm_std_nT": 0.4}, "dss":
-      {"misalignment_deg": [0.7, -0.7, 0.5], "bias_px": 3.0, "scale_error_px": -28.6,
-      "noise_px": 1.5, "mount_euler_deg": [0.0, 0.0, 0.0], "sun_from_s": 0.0, "plane_margin_deg":
-      0.1}, "source": "/work/main/config/scenarios/caper.yaml"}, "counts": {"gyro":
-      20801, "mag": 20801, "sun": 738, "pos": 10401}, "launch_ns": 916899210000000000,
-      "first_stamp_ns": 916899391000000000, "duration_s": 1040.0, "truncated": false,
-      "initial_roll_deg": 251.65243707726083, "rail_speed_mps": 4710.7403696456795,
-      "apogee_m": 1360000.0000000345, "apogee_s_after_launch": 619.245766938676, "first_sun_s":
-      1.0, "first_sun_t_ns": 916899392000000000, "random_streams": {"roll": 0, "gyro":
-      1, "tam": 2, "field": 3, "dss": 4}, "simulator_elapsed_s": 3.045611140000119}'
+      -0.6], "scale_e3": [17.5, 8.7, 12.2], "noise_deg_rt_s": [0.2, 0.2, 0.2], "noise_form":
+      "sensor"}, "tam": {"misalignment_deg": [1.0, 1.3, 1.5, 0.8, 1.0, 1.2], "scale_e3":
+      [3.0, 2.5, 3.5], "bias_nT": [100.0, 130.0, 150.0], "noise_nT": 190.0}, "field_error":
+      {"enabled": true, "bias_nT": [50.0, 50.0, 50.0], "gm_tau_s": 500.0, "gm_std_nT":
+      0.4}, "dss": {"misalignment_deg": [0.7, -0.7, 0.5], "bias_px": 3.0, "scale_error_px":
+      -28.6, "noise_px": 1.5, "mount_euler_deg": [0.0, 0.0, 0.0], "sun_from_s": 0.0,
+      "plane_margin_deg": 0.1}, "source": "/work/main/config/scenarios/caper.yaml"},
+      "counts": {"gyro": 20801, "mag": 20801, "sun": 738, "pos": 10401}, "launch_ns":
+      916899210000000000, "first_stamp_ns": 916899391000000000, "duration_s": 1040.0,
+      "truncated": false, "initial_roll_deg": 251.65243707726083, "rail_speed_mps":
+      4710.740369645683, "apogee_m": 1360000.0000000363, "apogee_s_after_launch":
+      619.245766938671, "first_sun_s": 1.0, "first_sun_t_ns": 916899392000000000,
+      "random_streams": {"roll": 0, "gyro": 1, "tam": 2, "field": 3, "dss": 4}, "simulator_elapsed_s":
+      0.5073682729999973}'
   duration:
     nanoseconds: 1040000000000
   files:

@@ -2,12 +2,12 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   custom_data:
-    rocket_ads.digest: '{"/imu/data_raw": {"count": 60001, "sum": "d2eb07339c9e1950e81fea3584120ff5be8e1130efb0d33f572edd8ccaa54c5f"},
-      "/imu/mag": {"count": 60001, "sum": "538597c00c2070a38d7f4af6c33026b88300fd0fb6c0561a5cd43d7311357203"},
-      "/sun_sensor/centroid": {"count": 1340, "sum": "41a9bbddf66ccc0139e39ce519113541850aebcf40bee0b360eb278f616c7b33"},
-      "/gps/fix": {"count": 3001, "sum": "cab0dcf0b24ccc7c15bda52cd3187ec326776c3b2991d3da4ac5a13b816f1ebf"},
-      "/truth/attitude": {"count": 60001, "sum": "d0443ec0ca4660ccce3fdcd9a93a7a6db1d1d22d80d4dac51582ccf1193cb789"},
-      "/truth/rate": {"count": 60001, "sum": "4fef6626416b433b438b606d63612b2f92ca19e7c55456c4c2b8f7e1324ab2b3"},
+    rocket_ads.digest: '{"/imu/data_raw": {"count": 60001, "sum": "16e5baae2122b3a72135c86e445f74e064c44f9374b7ecb050e7a9c9ead2835d"},
+      "/imu/mag": {"count": 60001, "sum": "d8d28f765599d740e3d75a4297045306452013dfb923488b336093bd8851f25b"},
+      "/sun_sensor/centroid": {"count": 1340, "sum": "bff1cd8bbdc9a8da687fd6b0626c86e87b211f786f110d595acf3288fb17d690"},
+      "/gps/fix": {"count": 3001, "sum": "cb72a99edc2106c4ad116526dc51fe80295167e5aba34881721565b1cfd8df02"},
+      "/truth/attitude": {"count": 60001, "sum": "547910b652b004e1a8019623309b1d05289691b5cee6b80dc9141dc93fd576f0"},
+      "/truth/rate": {"count": 60001, "sum": "8767dbb8cb8d3097f7abb46b6a5cb71508d318a4b854017c97b822d9adeb51ad"},
       "/truth/calibration": {"count": 1, "sum": "b6e16a3e57d1c3a40060fb7f47116c6bed29005cae01e828039e21bad6a4742f"}}'
     rocket_ads.meta: '{"scenario": "imef", "seed": 1, "scenario_dict": {"name": "imef",
       "description": "paper test case 2 (IMEF-like): 6 rev/s spin, spin-down and coning
@@ -22,19 +22,19 @@ rosbag2_bagfile_information:
       300.0], "deg_s": [2.0, 2.0, 80.0], "phase_deg": 0.0}}, "truth": {"substeps":
       1, "field_interp_hz": 10.0}, "gyro": {"bias_deg_s": [1.0, 0.5, 0.7], "misalignment_deg":
       [0.4, 0.6, -0.6], "scale_e3": [17.5, 8.7, 12.2], "noise_deg_rt_s": [1.4, 0.3,
-      0.3]}, "tam": {"misalignment_deg": [1.0, 1.3, 1.5, 0.8, 1.0, 1.2], "scale_e3":
-      [3.0, 2.5, 3.5], "bias_nT": [100.0, 130.0, 150.0], "noise_nT": 190.0}, "field_error":
-      {"enabled": true, "bias_nT": [50.0, 50.0, 50.0], "gm_tau_s": 500.0, "gm_std_nT":
-      0.4}, "dss": {"misalignment_deg": [0.7, -0.7, 0.5], "bias_px": 3.0, "scale_error_px":
-      -28.6, "noise_px": 1.5, "mount_euler_deg": [0.0, 0.0, 0.0], "sun_from_s": 65.0,
-      "plane_margin_deg": 0.1}, "source": "/work/main/config/scenarios/imef.yaml"},
+      0.3], "noise_form": "sensor"}, "tam": {"misalignment_deg": [1.0, 1.3, 1.5, 0.8,
+      1.0, 1.2], "scale_e3": [3.0, 2.5, 3.5], "bias_nT": [100.0, 130.0, 150.0], "noise_nT":
+      190.0}, "field_error": {"enabled": true, "bias_nT": [50.0, 50.0, 50.0], "gm_tau_s":
+      500.0, "gm_std_nT": 0.4}, "dss": {"misalignment_deg": [0.7, -0.7, 0.5], "bias_px":
+      3.0, "scale_error_px": -28.6, "noise_px": 1.5, "mount_euler_deg": [0.0, 0.0,
+      0.0], "sun_from_s": 65.0, "plane_margin_deg": 0.1}, "source": "/work/main/config/scenarios/imef.yaml"},
       "counts": {"gyro": 60001, "mag": 60001, "sun": 1340, "pos": 3001}, "launch_ns":
       1120996800000000000, "first_stamp_ns": 1120996800000000000, "duration_s": 300.0,
       "truncated": false, "initial_roll_deg": 251.65243707726083, "rail_speed_mps":
-      1465.0203705833167, "apogee_m": 109999.99969289359, "apogee_s_after_launch":
-      151.60802401464272, "first_sun_s": 65.125, "first_sun_t_ns": 1120996865125000000,
+      1465.0203705833178, "apogee_m": 109999.99969289359, "apogee_s_after_launch":
+      151.60802401464616, "first_sun_s": 65.125, "first_sun_t_ns": 1120996865125000000,
       "random_streams": {"roll": 0, "gyro": 1, "tam": 2, "field": 3, "dss": 4}, "simulator_elapsed_s":
-      1.9651990780000688}'
+      0.4725451479999947}'
   duration:
     nanoseconds: 300000000000
   files:

@@ -2,10 +2,10 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   custom_data:
-    rocket_ads.digest: '{"/imu/data_raw": {"count": 60001, "sum": "3289cf36975853b911b02f2ef6caa511526a92d7b4d0c4aed35669ec430f9ec5"},
-      "/imu/mag": {"count": 60001, "sum": "b7ac4aa7790e7e1d72a0f5199dc92a120d2e558ad995f0c64d1801a2e8d9071b"},
+    rocket_ads.digest: '{"/imu/data_raw": {"count": 60001, "sum": "0464e9585304960b38fe398d92242c106a05c59a90cb4fd38b958bbef2c1647b"},
+      "/imu/mag": {"count": 60001, "sum": "aebc8984d413fcc708fa688cfdd8679f0e944d9dbe49f041b75347cbcc3c165a"},
       "/sun_sensor/centroid": {"count": 329, "sum": "c5f74e70c5cfdd8a42b0dd72909551fa31565e8d5d3f9a5573824282846d49ff"},
-      "/gps/fix": {"count": 3001, "sum": "cab0dcf0b24ccc7c15bda52cd3187ec326776c3b2991d3da4ac5a13b816f1ebf"},
+      "/gps/fix": {"count": 3001, "sum": "cb72a99edc2106c4ad116526dc51fe80295167e5aba34881721565b1cfd8df02"},
       "/truth/attitude": {"count": 60001, "sum": "5f397e55fab34066e585bf8f73fd023a40c46221062812fa8ee7043fa7212790"},
       "/truth/rate": {"count": 60001, "sum": "33ac209948afcf8a78c82e36fa606a9a3f4241bb861cd6b63b625e939a6e92c5"},
       "/truth/calibration": {"count": 1, "sum": "b6e16a3e57d1c3a40060fb7f47116c6bed29005cae01e828039e21bad6a4742f"}}'
@@ -20,20 +20,20 @@ rosbag2_bagfile_information:
       {"t_s": [0.0], "rev_s": [6.0]}, "coning": {"law": "constant", "t_s": [0.0],
       "deg_s": [2.0], "phase_deg": 0.0}}, "truth": {"substeps": 1, "field_interp_hz":
       10.0}, "gyro": {"bias_deg_s": [1.0, 0.5, 0.7], "misalignment_deg": [0.4, 0.6,
-      -0.6], "scale_e3": [17.5, 8.7, 12.2], "noise_deg_rt_s": [1.4, 0.3, 0.3]}, "tam":
-      {"misalignment_deg": [1.0, 1.3, 1.5, 0.8, 1.0, 1.2], "scale_e3": [3.0, 2.5,
-      3.5], "bias_nT": [100.0, 130.0, 150.0], "noise_nT": 190.0}, "field_error": {"enabled":
-      true, "bias_nT": [50.0, 50.0, 50.0], "gm_tau_s": 500.0, "gm_std_nT": 0.4}, "dss":
-      {"misalignment_deg": [0.7, -0.7, 0.5], "bias_px": 3.0, "scale_error_px": -28.6,
-      "noise_px": 1.5, "mount_euler_deg": [0.0, 0.0, 0.0], "sun_from_s": 65.0, "plane_margin_deg":
-      0.1}, "source": "/work/main/config/scenarios/rich.yaml"}, "counts": {"gyro":
-      60001, "mag": 60001, "sun": 329, "pos": 3001}, "launch_ns": 1120996800000000000,
-      "first_stamp_ns": 1120996800000000000, "duration_s": 300.0, "truncated": false,
-      "initial_roll_deg": 251.65243707726083, "rail_speed_mps": 1465.0203705833167,
-      "apogee_m": 109999.99969289359, "apogee_s_after_launch": 151.60802401464272,
-      "first_sun_s": 65.83500000000001, "first_sun_t_ns": 1120996865835000000, "random_streams":
-      {"roll": 0, "gyro": 1, "tam": 2, "field": 3, "dss": 4}, "simulator_elapsed_s":
-      1.063680593000072}'
+      -0.6], "scale_e3": [17.5, 8.7, 12.2], "noise_deg_rt_s": [1.4, 0.3, 0.3], "noise_form":
+      "sensor"}, "tam": {"misalignment_deg": [1.0, 1.3, 1.5, 0.8, 1.0, 1.2], "scale_e3":
+      [3.0, 2.5, 3.5], "bias_nT": [100.0, 130.0, 150.0], "noise_nT": 190.0}, "field_error":
+      {"enabled": true, "bias_nT": [50.0, 50.0, 50.0], "gm_tau_s": 500.0, "gm_std_nT":
+      0.4}, "dss": {"misalignment_deg": [0.7, -0.7, 0.5], "bias_px": 3.0, "scale_error_px":
+      -28.6, "noise_px": 1.5, "mount_euler_deg": [0.0, 0.0, 0.0], "sun_from_s": 65.0,
+      "plane_margin_deg": 0.1}, "source": "/work/main/config/scenarios/rich.yaml"},
+      "counts": {"gyro": 60001, "mag": 60001, "sun": 329, "pos": 3001}, "launch_ns":
+      1120996800000000000, "first_stamp_ns": 1120996800000000000, "duration_s": 300.0,
+      "truncated": false, "initial_roll_deg": 251.65243707726083, "rail_speed_mps":
+      1465.0203705833178, "apogee_m": 109999.99969289359, "apogee_s_after_launch":
+      151.60802401464616, "first_sun_s": 65.83500000000001, "first_sun_t_ns": 1120996865835000000,
+      "random_streams": {"roll": 0, "gyro": 1, "tam": 2, "field": 3, "dss": 4}, "simulator_elapsed_s":
+      0.16744665099997746}'
   duration:
     nanoseconds: 300000000000
   files:
