@@ -78,7 +78,7 @@ import math
 import signal
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -498,7 +498,7 @@ class EstimatorNode(Node):
             (Imu, t["imu"], self._raw_cb("imu")),
             (MagneticField, t["mag"], self._raw_cb("mag")),
             (PointStamped, t["sun"], self._raw_cb("sun")),
-            (NavSatFix, t["gps"], self._on_gps),
+            (NavSatFix, t["gps"], self._draining("gps", self._on_gps)),
         ]
         if self.passthrough:
             subs += [
@@ -527,15 +527,29 @@ class EstimatorNode(Node):
         return self._n_in
 
     def _raw_cb(self, kind: str) -> Any:
-        raw_lists = self._raw
+        """Sensor callback: buffer the raw CDR bytes (decoded in bulk by :meth:`_advance`)."""
+        raw_lists = self._raw  # its lists are swapped out by _decode_raw: look up each time
+
+        def one(raw: bytes) -> None:
+            raw_lists[kind].append(raw)
+
+        return self._draining(kind, one)
+
+    def _draining(self, kind: str, one: Callable[[bytes], None]) -> Any:
+        """A subscription callback that handles its message with ``one(raw)`` and then every
+        other message already queued on the same subscription (``self._sub_of[kind]``).
+
+        An executor takes one message per subscription and wait cycle, while the player (and a
+        burst of live telemetry) delivers many per cycle on every topic: a callback that took
+        one would let its queue grow until the reader's history limit, where the reliable
+        replay stalls (seen on caper's 10 Hz ``gps/fix`` beside a 20 Hz gyro).  ``drain``
+        false takes one per cycle.
+        """
         subs = self._sub_of
 
         def cb(raw: bytes) -> None:
-            lst = raw_lists[kind]
-            lst.append(raw)
+            one(raw)
             n = 1
-            # drain what else is queued on this subscription (an executor takes one message
-            # per subscription and wait cycle; the callback is cheap, so take them all)
             sub = subs.get(kind)
             if sub is not None and self.drain:
                 try:
@@ -544,7 +558,7 @@ class EstimatorNode(Node):
                             got = sub.handle.take_message(sub.msg_type, True)
                             if got is None:
                                 break
-                            lst.append(got[0])
+                            one(got[0])
                             n += 1
                 except Exception:  # noqa: BLE001, S110 - destroyed handle: nothing to drain
                     pass
@@ -623,6 +637,7 @@ class EstimatorNode(Node):
             self.filter.received[key] += 1
 
     def _on_gps(self, raw: bytes) -> None:
+        """One ``gps/fix`` message (see :meth:`_draining`): to the filter and the record."""
         from rclpy.serialization import deserialize_message
         from sensor_msgs.msg import NavSatFix
 
@@ -631,7 +646,6 @@ class EstimatorNode(Node):
             t, llh = bag_io.gps_to_array(msg)
         except Exception as exc:  # noqa: BLE001 - bad input, counted
             self._undecodable("gps", raw, exc)
-            self._tick()
             return
         if int(msg.status.status) < 0:
             if self.filter.screen is not None:
@@ -642,14 +656,14 @@ class EstimatorNode(Node):
         else:
             self.filter.add_position(t, float(llh[0]), float(llh[1]), float(llh[2]))
         self._record_raw(self.topics["gps"], "sensor_msgs/msg/NavSatFix", t, raw)
-        self._tick()
 
     def _pass(self, topic: str, msgtype: str) -> Any:
-        def cb(raw: bytes) -> None:
-            self._record_raw(topic, msgtype, _imu_raw_stamp(raw), raw)
-            self._tick()
+        """Pass-through callback: the raw message into the record at its header stamp."""
 
-        return cb
+        def one(raw: bytes) -> None:
+            self._record_raw(topic, msgtype, _imu_raw_stamp(raw), raw)
+
+        return self._draining(topic, one)
 
     def _on_truth_cal(self, raw: bytes) -> None:
         t = self._first_stamp if self._first_stamp is not None else self.filter.latest_t_ns

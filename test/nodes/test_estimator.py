@@ -170,6 +170,61 @@ def test_player_to_estimator_equals_batch(
     ex.shutdown()
 
 
+@pytest.mark.parametrize("drain", [True, False])
+def test_callbacks_take_every_queued_message(ros_context: Any, drain: bool) -> None:
+    """A burst on gps/fix and truth/rate is taken in one callback per topic (``drain``): an
+    executor serves one message per subscription and cycle, so a callback that took one
+    let caper's 10 Hz positions pile up behind its 20 Hz gyro until the replay stalled."""
+    from geometry_msgs.msg import Vector3Stamped
+    from sensor_msgs.msg import NavSatFix
+
+    ex = SingleThreadedExecutor(context=ros_context)
+    est = EstimatorNode(
+        context=ros_context,
+        parameter_overrides=[Parameter("drain", value=drain), Parameter("qos", value="replay")],
+    )
+    src = Node("burst", context=ros_context, start_parameter_services=False)
+    pubs = [src.create_publisher(NavSatFix, "gps/fix", replay_qos()),
+            src.create_publisher(Vector3Stamped, "truth/rate", replay_qos())]  # fmt: skip
+    for n in (est, src):
+        ex.add_node(n)
+    assert spin_until(ex, lambda: all(p.get_subscription_count() == 1 for p in pubs), 5.0)
+    n = 200
+    for k in range(n):
+        fix = NavSatFix()
+        fix.header.stamp.sec, fix.latitude, fix.longitude, fix.altitude = 1000 + k, 69.3, 16.0, 1e5
+        fix.status.status = 0  # STATUS_FIX
+        rate = Vector3Stamped()
+        rate.header.stamp.sec = 1000 + k
+        pubs[0].publish(fix)
+        pubs[1].publish(rate)
+    end = time.monotonic() + 5.0
+    while not all(p.wait_for_all_acked(rclpy_duration(0.1)) for p in pubs):
+        assert time.monotonic() < end
+    for _ in range(6):  # a few executor cycles: one callback each
+        ex.spin_once(timeout_sec=0.05)
+    if drain:
+        assert est.received == 2 * n and est.filter.received_counts["gps"] == n
+    else:
+        assert 0 < est.received <= 6
+    for node in (est, src):
+        node.destroy_node()
+    ex.shutdown()
+
+
+def rclpy_duration(s: float) -> Any:
+    from rclpy.duration import Duration
+
+    return Duration(nanoseconds=int(s * 1e9))
+
+
+def test_player_batch_spans_less_than_the_reorder_window() -> None:
+    assert pipeline.player_batch_for(200.0, 0.2) == 16  # imef: 16 samples = 0.08 s
+    assert pipeline.player_batch_for(20.0, 0.2) == 2  # caper: 0.1 s per cycle (16 was 0.8 s)
+    assert pipeline.player_batch_for(1.0, 0.2) == 1
+    assert pipeline.player_batch_for(0.0, 0.2) == 16
+
+
 def test_pipeline_input_bag_is_the_batch_filter(tmp_path: Path, flight_bag: tuple) -> None:
     bag, ref = flight_bag
     rec_path = tmp_path / "rec"
