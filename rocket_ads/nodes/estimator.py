@@ -65,7 +65,8 @@ from its scenario).  With ``use_imu_covariance`` (default true) the filter's noi
 with ``dT`` the median gyro interval (:func:`rocket_ads.sensors.gyro.noise_density`), and
 the ``s_v`` parameter is used only when the messages declare none (a zero covariance means
 unknown).  The choice is made before the start and is logged, and it appears in the summary
-and the record (``gyro_noise``).
+and the record (``gyro_noise``); a declared noise more than 10x from the parameter on some
+axis (a driver writing deg^2/s^2, say) is used but warned about (``gyro_noise["warning"]``).
 
 QoS (``qos``): ``replay`` = RELIABLE / KEEP_ALL / VOLATILE (:func:`ros_util.replay_qos`,
 lossless with the player), ``sensor`` = BEST_EFFORT / KEEP_LAST(10) for live sensors.
@@ -1074,6 +1075,16 @@ class EstimatorNode(Node):
             "s_v_deg_rt_s": new,
             "parameter_s_v_deg_rt_s": old,
         }
+        ratio = np.asarray(new) / np.maximum(np.asarray(old), 1e-300)
+        if np.any(ratio > 10.0) or np.any(ratio < 0.1):
+            # e.g. a driver that fills the covariance in deg^2/s^2 (57x in s_v)
+            self.get_logger().warning(
+                f"{source}: the declared gyro noise differs from the s_v parameter by more "
+                f"than 10x on some axis ({', '.join(f'{x:.3g}' for x in ratio)}x); check the "
+                "driver's angular_velocity_covariance units (rad^2/s^2) or set "
+                "use_imu_covariance:=false"
+            )
+            self.gyro_noise["warning"] = "declared noise differs from the parameter by > 10x"
         self.get_logger().info(
             f"gyro noise from {source} angular_velocity_covariance: s_v = "
             f"{', '.join(f'{x:.4g}' for x in new)} deg/sqrt(s) (dT {dt * 1e3:.4g} ms; the s_v "

@@ -320,7 +320,7 @@ def test_gyro_noise_from_the_imu_covariance(
     assert g["source"] == "imu_covariance" and g["topic"] == "imu/data_raw"
     np.testing.assert_allclose(np.radians(g["s_v_deg_rt_s"]), s_v, rtol=1e-12)
     np.testing.assert_allclose(np.radians(g["parameter_s_v_deg_rt_s"]), s_v / 2, rtol=1e-12)
-    assert g["dt_s"] == pytest.approx(1.0 / 200.0, rel=1e-9)
+    assert g["dt_s"] == pytest.approx(1.0 / 200.0, rel=1e-9) and "warning" not in g
     inp = mekf.prepare_inputs(bag_io.read_flight(bag))
     ref = mekf.run_filter(inp, mekf.FilterConfig(reinit_check_s=5.0, s_v=s_v))
     rec = record.read_record(tmp_path / "rec")
@@ -352,6 +352,25 @@ def test_gyro_noise_from_the_imu_covariance(
         "reason": "none declared",
         "s_v_deg_rt_s": np.degrees(mekf.FilterConfig().s_v).tolist(),
     }
+
+
+def test_gyro_noise_in_wrong_units_is_warned(tmp_path: Path, flight_bag: tuple) -> None:
+    """A covariance filled in deg^2/s^2 (s_v 57x too large) is used but flagged."""
+    from rocket_ads.sensors.gyro import sample_variance
+
+    fl = bag_io.read_flight(flight_bag[0])
+    fl.gyro_variance = sample_variance(np.degrees(mekf.FilterConfig().s_v), 1.0 / 200.0)
+    bag_io.write_flight(fl, tmp_path / "deg")
+    s = pipeline.estimate(
+        tmp_path / "deg",
+        tmp_path / "rec",
+        use_topics=False,
+        overrides={**OVR, "pilot_window_s": 0.0},
+        progress=lambda f: None,
+    )
+    g = s["gyro_noise"]
+    assert g["source"] == "imu_covariance" and "10x" in g["warning"]
+    np.testing.assert_allclose(np.radians(g["s_v_deg_rt_s"]), np.degrees(mekf.FilterConfig().s_v))
 
 
 def test_explicit_start_parameters(tmp_path: Path, flight_bag: tuple) -> None:
