@@ -70,7 +70,7 @@ def main() -> None:
     # ---------------------------------------------------------------- node pipeline
     work = Path(tempfile.mkdtemp(prefix="rocket_ads_bench_"))
     try:
-        flights = (
+        flights: tuple[tuple[str, float, dict[str, Any]], ...] = (
             ("imef", args.duration, {"dss": {"sun_from_s": 5.0}}),
             # 20 Hz gyro beside 10 Hz positions: the rate ratio that once stalled the replay
             ("caper", args.caper_duration, {}),

@@ -44,6 +44,7 @@ bags are opened read-only and never modified.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import math
 import os
@@ -230,7 +231,7 @@ def _declared_gyro_variance(
     r: BagReader, info: TopicInfo, logs: list[int], raws: list[bytes]
 ) -> F64 | None:
     """:func:`imu_gyro_variance` of the first decodable IMU message (``None`` if none)."""
-    for t, raw in list(zip(logs, raws))[:10]:
+    for t, raw in itertools.islice(zip(logs, raws), 10):
         try:
             msg = r.deserialize(raw, info.msgtype, info.name, t)
         except BagError:

@@ -92,6 +92,9 @@ def test_gyro_readings_match_independent_model(imef: bag_io.FlightData) -> None:
     dt = np.diff(imef.gyro_t_ns).mean() * 1e-9
     expected = np.array([1.4, 0.3, 0.3]) * DEG / np.sqrt(dt)
     np.testing.assert_allclose(eta.std(axis=0), expected, rtol=0.03)
+    # the IMU declares that per-sample variance (angular_velocity_covariance, REP-145)
+    assert imef.gyro_variance is not None
+    np.testing.assert_allclose(imef.gyro_variance, expected**2, rtol=1e-9)
     assert np.all(np.abs(eta.mean(axis=0)) < 4 * expected / np.sqrt(len(eta)))
 
 

@@ -61,12 +61,15 @@ How the run started is in the summary and the record's ``end`` meta (``start``).
 Gyro noise.  A ``sensor_msgs/Imu`` driver may declare the per-sample gyro noise variance on
 the diagonal of ``angular_velocity_covariance`` (REP-145; INTERFACES.md; the simulator does,
 from its scenario).  With ``use_imu_covariance`` (default true) the filter's noise density
-``s_v`` is then taken from the first IMU message that carries one, ``s_v = sqrt(var dT)``
-with ``dT`` the median gyro interval (:func:`rocket_ads.sensors.gyro.noise_density`), and
-the ``s_v`` parameter is used only when the messages declare none (a zero covariance means
-unknown).  The choice is made before the start and is logged, and it appears in the summary
-and the record (``gyro_noise``); a declared noise more than 10x from the parameter on some
-axis (a driver writing deg^2/s^2, say) is used but warned about (``gyro_noise["warning"]``).
+``s_v`` is then taken from the first IMU message that decodes, ``s_v = sqrt(var dT)`` with
+``dT`` the median gyro interval (the whole flight on the ``input_bag`` path, the first
+:data:`NOISE_MIN_INTERVALS` intervals on the topic path;
+:func:`rocket_ads.sensors.gyro.noise_density`), and the ``s_v`` parameter is used only when
+the messages declare none (a zero covariance means unknown).  The choice is made before the
+start and is logged, and it appears in the summary and the record (``gyro_noise``); a
+declared noise more than 10x from the parameter on some axis (a driver writing deg^2/s^2,
+say) is used but warned about (``gyro_noise["warning"]``).  A start attempted before the
+choice (a sun reading within the first intervals) keeps the parameter, with a warning.
 
 QoS (``qos``): ``replay`` = RELIABLE / KEEP_ALL / VOLATILE (:func:`ros_util.replay_qos`,
 lossless with the player), ``sensor`` = BEST_EFFORT / KEEP_LAST(10) for live sensors.
@@ -179,6 +182,11 @@ NODE_GATES: dict[str, float] = {"tam_gate": 100.0, "dss_gate": 100.0}
 NODE_DEFAULTS: dict[str, float] = {"pilot_window_s": 60.0}
 
 
+#: gyro intervals the topic path waits for before taking ``dT`` (their median) to turn a
+#: declared ``angular_velocity_covariance`` into ``s_v`` (a few intervals can straddle a gap)
+NOISE_MIN_INTERVALS = 16
+
+
 def _filter_defaults() -> dict[str, Any]:
     cfg = FilterConfig()
     out: dict[str, Any] = {}
@@ -244,7 +252,10 @@ class EstimatorNode(Node):
         )
         #: how ``s_v`` was chosen (``summary["gyro_noise"]``); ``None`` until decided
         self.gyro_noise: dict[str, Any] | None = None
-        self._imu_first: tuple[int, Any] | None = None  # (stamp, declared variance or None)
+        # topic path: the first decodable IMU message's declared variance, stamps for dT
+        self._imu_var: Any = None
+        self._imu_var_seen = False
+        self._imu_stamps: list[int] = []
         self.topics = {
             "imu": declare(self, "imu_topic", "imu/data_raw", "gyro input (sensor_msgs/Imu)"),
             "mag": declare(self, "mag_topic", "imu/mag", "TAM input (sensor_msgs/MagneticField)"),
@@ -552,17 +563,16 @@ class EstimatorNode(Node):
             one(raw)
             n = 1
             sub = subs.get(kind)
-            if sub is not None and self.drain:
+            while sub is not None and self.drain and n < 4096:
                 try:
                     with sub.handle:
-                        while n < 4096:
-                            got = sub.handle.take_message(sub.msg_type, True)
-                            if got is None:
-                                break
-                            one(got[0])
-                            n += 1
-                except Exception:  # noqa: BLE001, S110 - destroyed handle: nothing to drain
-                    pass
+                        got = sub.handle.take_message(sub.msg_type, True)
+                except Exception:  # noqa: BLE001 - destroyed handle: nothing to drain
+                    got = None
+                if got is None:
+                    break
+                one(got[0])  # its errors propagate, as for the first message
+                n += 1
             self._tick(n)
 
         cb.kind = kind  # type: ignore[attr-defined]
@@ -929,6 +939,12 @@ class EstimatorNode(Node):
             except Exception as exc:  # noqa: BLE001 - still close the record below
                 err = exc
                 status = f"failed: {type(exc).__name__}: {exc}"
+        if self.gyro_noise is None:  # too few gyro samples (or none) to decide: the parameter
+            self.gyro_noise = {
+                "source": "parameter",
+                "reason": f"fewer than {NOISE_MIN_INTERVALS} gyro intervals to take dT from",
+                "s_v_deg_rt_s": [float(x) * 180.0 / math.pi for x in self.config.s_v],
+            }
         self.done = True
         c = self._last_chunk
         if c is not None and c.size:
@@ -1032,7 +1048,7 @@ class EstimatorNode(Node):
         deg = 180.0 / math.pi
         old = [float(x) * deg for x in self.config.s_v]
         if not self.use_imu_covariance or variance is None:
-            why = "use_imu_covariance is false" if variance is not None else "none declared"
+            why = "none declared" if self.use_imu_covariance else "use_imu_covariance is false"
             self.gyro_noise = {
                 "source": "parameter",
                 "reason": why,
@@ -1093,20 +1109,26 @@ class EstimatorNode(Node):
         return True
 
     def _note_imu_noise(self, raws: list[bytes], stamps: Any) -> None:
-        """Topic path: the first IMU message's declared variance, applied once ``dT`` is known."""
-        if self.gyro_noise is not None or not raws or len(stamps) == 0:
+        """Topic path: the declared variance of the first IMU message that decodes, applied
+        once :data:`NOISE_MIN_INTERVALS` sample intervals give ``dT``."""
+        if self.gyro_noise is not None or not raws:
             return
-        if self._imu_first is None:
+        if not self._imu_var_seen:
             from rclpy.serialization import deserialize_message
             from sensor_msgs.msg import Imu
 
-            try:
-                var = bag_io.imu_gyro_variance(deserialize_message(raws[0], Imu))
-            except Exception:  # noqa: BLE001 - the decoder reports bad messages
-                var = None
-            self._imu_first = (int(stamps[0]), var)
-        t = np.concatenate([[self._imu_first[0]], np.asarray(stamps, dtype=np.int64)])
-        self.apply_gyro_noise(self._imu_first[1], t, self.topics["imu"])
+            for raw in raws:
+                try:
+                    msg = deserialize_message(raw, Imu)
+                except Exception:  # noqa: BLE001, S112 - the decoder reports bad messages
+                    continue
+                self._imu_var = bag_io.imu_gyro_variance(msg)
+                self._imu_var_seen = True
+                break
+        self._imu_stamps.extend(int(t) for t in stamps)
+        if len(self._imu_stamps) > NOISE_MIN_INTERVALS and self._imu_var_seen:
+            self.apply_gyro_noise(self._imu_var, self._imu_stamps, self.topics["imu"])
+            self._imu_stamps = []
 
     def use_pilot_start(self, flight_inputs: Any) -> bool:
         """Two-pass start (``pilot_window_s > 0``, no explicit start): run the pilot filter +

@@ -186,8 +186,8 @@ def test_callbacks_take_every_queued_message(ros_context: Any, drain: bool) -> N
     src = Node("burst", context=ros_context, start_parameter_services=False)
     pubs = [src.create_publisher(NavSatFix, "gps/fix", replay_qos()),
             src.create_publisher(Vector3Stamped, "truth/rate", replay_qos())]  # fmt: skip
-    for n in (est, src):
-        ex.add_node(n)
+    for node in (est, src):
+        ex.add_node(node)
     assert spin_until(ex, lambda: all(p.get_subscription_count() == 1 for p in pubs), 5.0)
     n = 200
     for k in range(n):
@@ -354,7 +354,29 @@ def test_gyro_noise_from_the_imu_covariance(
     }
 
 
-def test_gyro_noise_in_wrong_units_is_warned(tmp_path: Path, flight_bag: tuple) -> None:
+def test_declared_gyro_noise_reaches_the_pilot(tmp_path: Path, declared_bag: tuple) -> None:
+    """Through topics with the two-pass start: the pipeline's pilot runs with the declared
+    noise too (its start is the batch two-pass filter's with that s_v)."""
+    bag, s_v, _ = declared_bag
+    s = pipeline.estimate(
+        bag, tmp_path / "rec", overrides={**OVR, "pilot_window_s": 8.0}, progress=lambda f: None
+    )
+    assert s["gyro_noise"]["source"] == "imu_covariance" and s["start"]["method"] == "pilot"
+    inp = mekf.prepare_inputs(bag_io.read_flight(bag))
+    ref, pilot = filter_flight(
+        inp, mekf.FilterConfig(reinit_check_s=5.0, pilot_window_s=8.0, s_v=s_v)
+    )
+    _, pilot_param = filter_flight(inp, mekf.FilterConfig(reinit_check_s=5.0, pilot_window_s=8.0))
+    assert pilot is not None and pilot_param is not None
+    np.testing.assert_allclose(s["start"]["q"], pilot.q, rtol=0, atol=1e-12)
+    assert np.max(np.abs(np.asarray(pilot_param.q) - pilot.q)) > 1e-9  # s_v matters
+    assert closeness(record.read_record(tmp_path / "rec"), ref)["q"] < 1e-12
+
+
+@pytest.mark.parametrize("use_topics", [False, True])
+def test_gyro_noise_in_wrong_units_is_warned(
+    tmp_path: Path, flight_bag: tuple, use_topics: bool
+) -> None:
     """A covariance filled in deg^2/s^2 (s_v 57x too large) is used but flagged."""
     from rocket_ads.sensors.gyro import sample_variance
 
@@ -364,13 +386,49 @@ def test_gyro_noise_in_wrong_units_is_warned(tmp_path: Path, flight_bag: tuple) 
     s = pipeline.estimate(
         tmp_path / "deg",
         tmp_path / "rec",
-        use_topics=False,
+        use_topics=use_topics,
         overrides={**OVR, "pilot_window_s": 0.0},
         progress=lambda f: None,
     )
     g = s["gyro_noise"]
     assert g["source"] == "imu_covariance" and "10x" in g["warning"]
     np.testing.assert_allclose(np.radians(g["s_v_deg_rt_s"]), np.degrees(mekf.FilterConfig().s_v))
+
+
+def test_gyro_noise_topic_path_skips_bad_messages_and_gaps(ros_context: Any) -> None:
+    """Topic path: the first IMU message that decodes declares the noise, and dT is the
+    median of the first intervals, so a gap after the first sample does not enter it."""
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import Imu
+
+    from rocket_ads.nodes.estimator import NOISE_MIN_INTERVALS
+    from rocket_ads.sensors.gyro import sample_variance
+
+    est = EstimatorNode(context=ros_context)
+    s_v = np.radians([0.2, 0.3, 0.4])
+    msg = Imu()
+    for i, v in enumerate(sample_variance(s_v, 0.005)):
+        msg.angular_velocity_covariance[4 * i] = float(v)
+    good = serialize_message(msg)
+    t0 = 10**18
+    stamps = [t0] + [t0 + 10**9 + 5_000_000 * k for k in range(NOISE_MIN_INTERVALS + 2)]
+    est._note_imu_noise([b"\x00\x01 not an Imu"], stamps[:1])  # undecodable: undecided
+    assert est.gyro_noise is None
+    est._note_imu_noise([good] * 4, stamps[1:5])  # too few intervals yet
+    assert est.gyro_noise is None
+    est._note_imu_noise([good] * (len(stamps) - 5), stamps[5:])
+    g = est.gyro_noise
+    assert g is not None and g["source"] == "imu_covariance" and g["dt_s"] == 0.005
+    np.testing.assert_allclose(est.config.s_v, s_v, rtol=1e-12)
+    np.testing.assert_allclose(est.filter.cfg.s_v, s_v, rtol=1e-12)
+    est.destroy_node()
+
+
+def test_gyro_noise_undecided_is_reported(ros_context: Any) -> None:
+    est = EstimatorNode(context=ros_context)
+    s = est.finish_run()
+    assert s["gyro_noise"]["source"] == "parameter" and "intervals" in s["gyro_noise"]["reason"]
+    est.destroy_node()
 
 
 def test_explicit_start_parameters(tmp_path: Path, flight_bag: tuple) -> None:
