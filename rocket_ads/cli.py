@@ -191,9 +191,25 @@ def run_process(
             use_topics=through_topics,
         )
         return run_smoother(record, out, plots=plots, progress=_progress("smooth"))
+    except BaseException:
+        if not keep and record.exists():
+            # nothing already written is lost: the (closed, "complete": false) record stays
+            kept = _unique(out.parent / f"{out.name}.partial-record")
+            record.rename(kept)
+            print(f"process: the state record written so far is kept in {kept}", file=sys.stderr)
+        raise
     finally:
         if not keep:
             shutil.rmtree(record.parent, ignore_errors=True)
+
+
+def _unique(path: Path) -> Path:
+    """``path``, or ``path.1``, ``path.2`` ... whichever does not exist yet."""
+    k, p = 0, path
+    while p.exists():
+        k += 1
+        p = path.with_name(f"{path.name}.{k}")
+    return p
 
 
 def cmd_process(args: argparse.Namespace) -> int:
@@ -318,6 +334,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (CliError, FileNotFoundError, ValueError, KeyError) as exc:
         print(f"rocket-ads {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except OSError as exc:  # an unwritable output folder, a full disk, ...
+        print(f"rocket-ads {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     except Exception as exc:  # noqa: BLE001 - the user gets one line, not a traceback
         name = type(exc).__name__
         if name.endswith("Error") and type(exc).__module__.startswith("rocket_ads"):

@@ -197,6 +197,33 @@ def test_gap_beyond_the_limit_stops(base: Path, tmp_path: Path, capfd: pytest.Ca
     assert "gap of" in metas[-1]["status"]
 
 
+def test_failed_process_keeps_the_record_written_so_far(
+    base: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """Without --record the state record is temporary, but a failed run keeps it."""
+    bag = tmp_path / "biggap"
+    cx.rewrite_bag(base, bag, drop_range(IMU, 300, 340))
+    rc, err = process(bag, tmp_path / "out", capfd)
+    kept = tmp_path / "out.partial-record"
+    assert rc == 1 and f"kept in {kept}" in err
+    assert not (tmp_path / "out").exists()
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".out")] == []  # no temp
+    with bag_io.open_reader(kept) as r:
+        metas = [json.loads(r.deserialize(raw, "std_msgs/msg/String").data)
+                 for _, _, raw in r.raw_messages(["/ads/record/meta"])]  # fmt: skip
+    assert metas[-1]["kind"] == "end" and metas[-1]["complete"] is False
+    rc, err = process(bag, tmp_path / "out", capfd)  # again: a second name, nothing replaced
+    assert rc == 1 and (tmp_path / "out.partial-record.1").is_dir() and kept.is_dir()
+
+
+def test_unwritable_output_is_a_clear_error(
+    base: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "file").write_text("not a folder")
+    rc, err = process(base, tmp_path / "file" / "out", capfd)
+    assert rc == 1 and "file" in err
+
+
 @pytest.mark.parametrize("topics", [False, True], ids=["direct", "through_topics"])
 def test_fatal_bag_problems(base: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str],
                             topics: bool) -> None:  # fmt: skip
