@@ -408,6 +408,7 @@ class EstimatorNode(Node):
         self._nis_hist: dict[str, list[tuple[float, int]]] = {"tam": [], "dss": []}
         self.published = {"odometry": 0, "calibration": 0, "diagnostics": 0}
         self._first_stamp: int | None = None
+        self._open_meta: dict[str, Any] | None = None  # the "open" meta until a stamp is known
         self._bag_exc: Exception | None = None
         self._raw: dict[str, list[bytes]] = {"imu": [], "mag": [], "sun": []}
         self._sub_of: dict[str, Any] = {}
@@ -684,6 +685,7 @@ class EstimatorNode(Node):
     def _note_stamp(self, t: int) -> None:
         if self._first_stamp is None:
             self._first_stamp = t
+            self._flush_open_meta(t)
 
     def _record_raw(self, topic: str, msgtype: str, t_ns: int, raw: bytes) -> None:
         rec = self.recorder
@@ -916,7 +918,20 @@ class EstimatorNode(Node):
         t = sf.latest_t_ns if sf.latest_t_ns > -(2**62) else 0
         if kind == "started" and sf.init_t_ns is not None:
             t = sf.init_t_ns
+        if kind == "open" and t <= 0:
+            # no stamp yet: written at the first sample's stamp (a message at log time 0 would
+            # make the record bag start in 1970 for ros2 bag info / play)
+            self._open_meta = clean_json(meta)
+            return
+        self._flush_open_meta(int(t))
         rec.write_meta(max(int(t), 0), clean_json(meta))
+
+    def _flush_open_meta(self, t_ns: int) -> None:
+        """Write the deferred ``open`` meta at ``t_ns`` (once)."""
+        meta, self._open_meta = self._open_meta, None
+        rec = self.recorder
+        if meta is not None and rec is not None and not rec.closed:
+            rec.write_meta(max(int(t_ns), 0), meta)
 
     # ------------------------------------------------------------------ the end
     def finish_run(self, status: str = "ok") -> dict[str, Any]:
@@ -1284,6 +1299,7 @@ class EstimatorNode(Node):
         sf.screen = None  # the samples below are screened already
         sf.reference = None
         self._first_stamp = int(min(np.min(inp.gyro_t_ns), np.min(inp.mag_t_ns)))
+        self._flush_open_meta(self._first_stamp)
         self.copy_passthrough(path, gps=True)
         # all samples, in stamp order across topics (each topic in its storage order)
         g_t, s_t = inp.gyro_t_ns, inp.sun_t_ns

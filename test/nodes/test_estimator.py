@@ -252,6 +252,14 @@ def test_pipeline_input_bag_is_the_batch_filter(tmp_path: Path, flight_bag: tupl
         assert np.array_equal(getattr(rec, name), getattr(ref, name), equal_nan=True), name
     assert s["record"]["bytes_per_step"] > record.STEP_BYTES
     assert len(rec.extra["/truth/attitude"][0]) > 0
+    assert_record_spans_the_flight(rec_path, bag)
+
+
+def assert_record_spans_the_flight(rec_path: Path, bag: Path) -> None:
+    """The record bag's log times lie within the flight's (its "open" meta is not at 0,
+    which would make ros2 bag info/play see a bag starting in 1970)."""
+    with bag_io.open_reader(bag) as b, bag_io.open_reader(rec_path) as r:
+        assert b.start_ns <= r.start_ns and r.end_ns <= b.end_ns + 10**9, (r.start_ns, b.start_ns)
 
 
 def test_pipeline_through_topics(tmp_path: Path, flight_bag: tuple) -> None:
@@ -265,6 +273,7 @@ def test_pipeline_through_topics(tmp_path: Path, flight_bag: tuple) -> None:
     d = closeness(rec, ref)
     assert d["q"] < 1e-12 and d["cal_sigma"] < 1e-9, d
     assert len(rec.extra["/truth/rate"][0]) > 0  # copied from the bag (passthrough off)
+    assert_record_spans_the_flight(tmp_path / "rec", bag)
 
 
 def test_pipeline_two_pass_start_through_topics(tmp_path: Path, flight_bag: tuple) -> None:
