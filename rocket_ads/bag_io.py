@@ -294,6 +294,10 @@ _FAST: dict[str, tuple[int, int, int]] = {
 }
 
 
+#: reason of a ``gps/fix`` message left out because its status says no fix (see ``_decode``)
+NO_FIX = "NavSatFix status NO_FIX (no position)"
+
+
 def _fast_decode(kind: str, raws: list[bytes]) -> tuple[I64, F64] | None:
     """Decode equal-layout CDR messages with numpy, or ``None`` when a message does not fit."""
     spec = _FAST.get(kind)
@@ -706,7 +710,9 @@ class BagReader:
 
         With ``bad`` (a list), a message that does not decode is left out and listed there as
         ``(topic, index in the topic, log time, reason)`` instead of raising; the kept
-        messages' log times are then ``logs`` without those entries.
+        messages' log times are then ``logs`` without those entries.  A ``NavSatFix`` whose
+        ``status.status`` is negative (no fix) carries no position: it is always left out, and
+        listed in ``bad`` with the reason :data:`NO_FIX`.
         """
         fast = _fast_decode(kind, raws)
         if fast is not None and kind == "mag":
@@ -728,6 +734,12 @@ class BagReader:
             try:
                 msg = self.deserialize(raw, info.msgtype, info.name, t)
                 t_out[i], v_out[i] = _DECODERS[kind](msg)
+                if kind == "gps" and int(msg.status.status) < 0:
+                    # no position (REP-145 / NavSatStatus STATUS_NO_FIX): not a reading
+                    keep[i] = False
+                    if bad is not None:
+                        bad.append((info.name, i, int(t), NO_FIX))
+                    continue
             except (BagError, ValueError, TypeError, OverflowError, AttributeError) as exc:
                 if bad is None:
                     if isinstance(exc, BagError):

@@ -1212,6 +1212,9 @@ class EstimatorNode(Node):
         for topic, i, lt, why in undecodable:
             key = key_of.get(bag_io.normalize_topic(topic), "gyro")
             screen.received[key] += 1
+            if why == bag_io.NO_FIX:  # as on the topic path
+                rej.add(key, "no_fix", lt, f"message {i} (log time {lt} ns): {why}")
+                continue
             rej.add(
                 key, "undecodable", lt, f"message {i} (log time {lt} ns) does not decode: {why}"
             )

@@ -22,7 +22,7 @@ pytest.importorskip("rclpy")
 from rocket_ads import bag_io, cli  # noqa: E402
 from rocket_ads.estimation.validation import iso_stamp  # noqa: E402
 
-IMU, MAG, SUN = "/imu/data_raw", "/imu/mag", "/sun_sensor/centroid"
+IMU, MAG, SUN, GPS = "/imu/data_raw", "/imu/mag", "/sun_sensor/centroid", "/gps/fix"
 pytestmark = pytest.mark.ros
 
 
@@ -278,11 +278,20 @@ def test_both_paths_count_the_same(base: Path, tmp_path: Path,
         300: lambda raw, mt: cx.set_stamp(raw, cx.get_stamp(raw) + 2**20 * 10**9),
     }
 
+    ts = bag_io.typestore()
+
+    def no_fix(raw: bytes, mt: str) -> bytes:  # a receiver without a fix reports 0/0/0
+        msg = ts.deserialize_cdr(raw, mt)
+        msg.status.status, msg.latitude, msg.longitude, msg.altitude = -1, 0.0, 0.0, 0.0
+        return bytes(ts.serialize_cdr(msg, mt))
+
     def ed(tp: str, mt: str, i: int, raw: bytes) -> list[tuple[int, bytes]] | None:
         if tp == IMU and i in edits:
             return [(cx.get_stamp(raw), edits[i](raw, mt))]
         if tp == MAG and i in (90, 190):
             return [(cx.get_stamp(raw), scaled(1.4)(raw, mt))]
+        if tp == GPS and 40 <= i < 60:
+            return [(cx.get_stamp(raw), no_fix(raw, mt))]
         return None
 
     bag = tmp_path / "mixed"
@@ -297,4 +306,5 @@ def test_both_paths_count_the_same(base: Path, tmp_path: Path,
     assert got[0] == got[1]
     assert got[0][0]["gyro"] == {"non_finite": 1, "out_of_order": 1, "saturated": 1,
                                  "stamp_jump": 1}  # fmt: skip
-    assert got[0][0]["mag"]["field_magnitude"] == 2
+    assert got[0][0]["mag"]["field_magnitude"] == 2  # and none from the no-fix positions
+    assert got[0][0]["gps"] == {"no_fix": 20}
