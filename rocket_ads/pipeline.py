@@ -67,12 +67,17 @@ def _parameters(values: Mapping[str, Any]) -> list[Any]:
     return out
 
 
-def pilot_flight(bag: str | os.PathLike[str], topics: Mapping[str, str]) -> Any:
-    """The flight for the two-pass start's pilot (:mod:`rocket_ads.estimation.pilot`).
+def replay_inputs(bag: str | os.PathLike[str], topics: Mapping[str, str]) -> tuple[Any, float]:
+    """What the through-topics run needs to know of the bag before it plays it.
 
-    The bag's sensor topics as a :class:`rocket_ads.flight.FlightData` (with the IMU's
-    declared ``gyro_variance``), non-finite samples dropped (the pilot only has to find a
-    good start attitude; the run itself screens every sample).
+    Returns:
+        ``(flight, skew_s)``: the bag's sensor topics as a :class:`rocket_ads.flight.FlightData`
+        (with the IMU's declared ``gyro_variance``), non-finite samples dropped -- the flight
+        for the two-pass start's pilot (:mod:`rocket_ads.estimation.pilot`), which only has to
+        find a good start attitude; the run itself screens every sample -- and the spread
+        ``max(log time - stamp) - min(log time - stamp)`` over the four sensor topics [s].
+        The player publishes in log-time order, so a reading can reach the estimator up to
+        ``skew_s`` after a newer stamp on another topic (a bag recorded from a live link).
 
     Args:
         bag: input bag.
@@ -83,6 +88,7 @@ def pilot_flight(bag: str | os.PathLike[str], topics: Mapping[str, str]) -> Any:
     from rocket_ads.bag_io import read_flight
     from rocket_ads.flight import FlightData
 
+    log_t: dict[str, Any] = {}
     fl = read_flight(
         bag,
         imu=topics["imu"],
@@ -91,7 +97,19 @@ def pilot_flight(bag: str | os.PathLike[str], topics: Mapping[str, str]) -> Any:
         gps=topics["gps"],
         required=("imu", "mag", "sun", "gps"),
         undecodable=[],
+        log_times=log_t,
     )
+    lags = [
+        np.asarray(log_t[k], dtype=np.int64) - np.asarray(st, dtype=np.int64)
+        for k, st in (
+            ("imu", fl.gyro_t_ns),
+            ("mag", fl.mag_t_ns),
+            ("sun", fl.sun_t_ns),
+            ("gps", fl.pos_t_ns),
+        )
+        if k in log_t and len(st)
+    ]
+    skew = float(max(a.max() for a in lags) - min(a.min() for a in lags)) * 1e-9 if lags else 0.0
     g = np.all(np.isfinite(fl.gyro), axis=1)
     m = np.all(np.isfinite(fl.mag), axis=1)
     s = np.isfinite(fl.sun)
@@ -109,7 +127,7 @@ def pilot_flight(bag: str | os.PathLike[str], topics: Mapping[str, str]) -> Any:
         alt_m=fl.alt_m[p],
         gyro_variance=fl.gyro_variance,
     )
-    return clean
+    return clean, skew
 
 
 def player_batch_for(max_rate_hz: float, reorder_window_s: float, cap: int = 16) -> int:
@@ -229,10 +247,32 @@ def estimate(
             total = sum(names[normalize_topic(t)].count for t in play)
             if player_batch is None:
                 rate = max(names[normalize_topic(est.topics[k])].count for k in keys[:4]) / span_s
+                # from the configured window (a widened one below keeps this margin)
                 player_batch = player_batch_for(rate, est.window_ns * 1e-9)
+            replay_fl: Any = None
+            try:
+                replay_fl, skew_s = replay_inputs(bag, est.topics)
+            except Exception as exc:  # noqa: BLE001 - the run itself reports bad input
+                replay_err: Exception | None = exc
+            else:
+                replay_err = None
+                if skew_s * 1e9 > 0.5 * est.window_ns:
+                    # log-time order != stamp order across topics: widen the reorder window so
+                    # that no reading arrives behind the processing horizon ("late"); 1 s more,
+                    # as the executor can serve a topic that was published out of stamp order
+                    # several player cycles late (measured 0.6 s with 3 s of skew)
+                    wide = int(skew_s * 1e9) + est.window_ns + 1_000_000_000
+                    est.get_logger().info(
+                        f"bag {bag}: log times lag the stamps unevenly across topics (by up to "
+                        f"{skew_s:.3g} s): reorder window {est.window_ns * 1e-9:.3g} -> "
+                        f"{wide * 1e-9:.3g} s"
+                    )
+                    est.window_ns = wide
             if est.config.pilot_window_s > 0 and est.start_info["method"] == "initializer":
                 try:
-                    pilot_fl = pilot_flight(bag, est.topics)
+                    if replay_err is not None:
+                        raise replay_err
+                    pilot_fl = replay_fl
                     pilot_in = prepare_inputs(pilot_fl)
                 except Exception as exc:  # noqa: BLE001 - the run itself reports bad input
                     est.get_logger().warning(

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import corruption as cx
+import numpy as np
 import pytest
 
 pytest.importorskip("rclpy")
@@ -265,6 +266,30 @@ def test_truncated_and_corrupted_storage(base: Path, tmp_path: Path,
     rc, err = process(bag, tmp_path / "o2", capfd)
     assert rc == 1 and str(bag) in err and "corrupt" in err
     assert not (tmp_path / "o2").exists()
+
+
+def test_log_times_behind_the_stamps(base: Path, tmp_path: Path,
+                                     capfd: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    """Sun readings logged 3 s after their stamps (a bag recorded from a slow link): the
+    player replays in log-time order, the estimator goes by stamps -- the topic path widens
+    its reorder window and gives the direct path's result, with nothing rejected as late."""
+
+    def ed(tp: str, mt: str, i: int, raw: bytes) -> list[tuple[int, bytes]] | None:
+        return [(cx.get_stamp(raw) + 3 * 10**9, raw)] if tp == SUN else None
+
+    bag = tmp_path / "late"
+    cx.rewrite_bag(base, bag, ed)
+    got = []
+    for extra in ([], ["--through-topics"]):
+        out = tmp_path / f"out{len(extra)}"
+        rc, err = process(bag, out, capfd, *extra)
+        assert rc == 0
+        end = end_meta(json.loads((out / "summary.json").read_text()))
+        assert end["rejected"] == {}, end["rejected"]
+        got.append(np.loadtxt(out / "attitude.csv", delimiter=",", skiprows=1))
+    assert "reorder window 0.2 -> 4.2 s" in err
+    assert got[0].shape == got[1].shape
+    np.testing.assert_allclose(got[0], got[1], rtol=0, atol=1e-9)  # the same to rounding
 
 
 def test_both_paths_count_the_same(base: Path, tmp_path: Path,
