@@ -18,6 +18,9 @@ estimator:
     # sqrt(variance * dT) instead of the line above; false: always s_v above.  A zero
     # (unknown) covariance falls back to s_v.  The choice is logged and in summary.json.
     use_imu_covariance: true
+    # positions from a CSV file (columns t [UTC epoch s or ISO 8601], lat_deg, lon_deg,
+    # alt_m) instead of the gps/fix topic; "" = the topic.  rocket-ads: --trajectory FILE
+    trajectory_file: ""
     # gyro-bias random walk [rad/s/sqrt(s)] (near zero: a random constant)
     s_u: [1.0e-7, 1.0e-7, 1.0e-7]
     # gyro m_g = [ex, ey, ez, lgx, lgy, lgz] random walk [rad/sqrt(s) x3, 1/sqrt(s) x3]
@@ -107,7 +110,7 @@ estimator:
     sun_max_px: 1024.0     # a centroid beyond +-this is "off_array" [px]; 0 = off
     # keys above that are not FilterConfig fields (for FilterConfig.from_params on this file)
     ignore: [gyro_range, gyro_spike, spike_reset, gap_s, max_gap_s, field_tolerance_nT,
-             sun_max_px, use_imu_covariance]
+             sun_max_px, use_imu_covariance, trajectory_file]
 
     # ---- start and re-initialisation (MODEL.md section 8, paper section V) -----------------
     reinit_check_s: 20.0   # watch the NIS this long after a start [s]; 0 = never re-initialise

@@ -59,7 +59,7 @@ from types import TracebackType
 from typing import Any, NamedTuple
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from rocket_ads.estimation.state import CAL_NAMES, CAL_UNITS, N_CAL
 from rocket_ads.flight import FlightData, Truth
@@ -1021,6 +1021,40 @@ class FlightStream(NamedTuple):
     raws: list[bytes]
 
 
+def encode_positions(
+    t_ns: ArrayLike, lat_deg: ArrayLike, lon_deg: ArrayLike, alt_m: ArrayLike, frame: str = "gps"
+) -> list[bytes]:
+    """``sensor_msgs/NavSatFix`` CDR bytes, one per position: ``header.stamp`` = its stamp,
+    status FIX / service GPS, covariance type UNKNOWN (zero covariance).
+
+    Args:
+        t_ns: stamps ``(L,)``; ``lat_deg``, ``lon_deg`` (WGS-84 geodetic), ``alt_m``
+            (ellipsoidal) ``(L,)``.
+        frame: ``header.frame_id``.
+    """
+    store = typestore()
+    T = store.types
+    Header, Time = T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"]
+    Fix, Status = T["sensor_msgs/msg/NavSatFix"], T["sensor_msgs/msg/NavSatStatus"]
+    zero9 = np.zeros(9)
+    t = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+    lat, lon, alt = (np.asarray(a, dtype=np.float64).reshape(-1) for a in (lat_deg, lon_deg, alt_m))
+    out = []
+    for i in range(t.size):
+        s, ns = split_stamp(int(t[i]))
+        msg = Fix(
+            header=Header(stamp=Time(sec=s, nanosec=ns), frame_id=frame),
+            status=Status(status=0, service=1),
+            latitude=float(lat[i]),
+            longitude=float(lon[i]),
+            altitude=float(alt[i]),
+            position_covariance=zero9,
+            position_covariance_type=0,
+        )
+        out.append(bytes(store.serialize_cdr(msg, MSGTYPES["gps"])))
+    return out
+
+
 def encode_flight(
     flight: FlightData,
     *,
@@ -1096,27 +1130,7 @@ def encode_flight(
     sun_block = np.zeros((len(s_t), 3))
     sun_block[:, 0] = np.asarray(flight.sun, dtype=np.float64).reshape(-1)
 
-    Time = T["builtin_interfaces/msg/Time"]
-    Header = T["std_msgs/msg/Header"]
-    Fix = T["sensor_msgs/msg/NavSatFix"]
-    Status = T["sensor_msgs/msg/NavSatStatus"]
-    zero9 = np.zeros(9)
-    lat = np.asarray(flight.lat_deg, dtype=np.float64)
-    lon = np.asarray(flight.lon_deg, dtype=np.float64)
-    alt = np.asarray(flight.alt_m, dtype=np.float64)
-    gps_raw = []
-    for i in range(len(p_t)):
-        s, ns = split_stamp(int(p_t[i]))
-        msg = Fix(
-            header=Header(stamp=Time(sec=s, nanosec=ns), frame_id=gps_frame),
-            status=Status(status=0, service=1),
-            latitude=float(lat[i]),
-            longitude=float(lon[i]),
-            altitude=float(alt[i]),
-            position_covariance=zero9,
-            position_covariance_type=0,
-        )
-        gps_raw.append(bytes(store.serialize_cdr(msg, MSGTYPES["gps"])))
+    gps_raw = encode_positions(p_t, flight.lat_deg, flight.lon_deg, flight.alt_m, gps_frame)
 
     streams = [
         FlightStream(names.imu, MSGTYPES["imu"], g_t, _fast_encode(g_t, imu_block, imu_frame)),

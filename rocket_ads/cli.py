@@ -137,6 +137,14 @@ def format_report(summary: dict[str, Any], out_dir: Path, wall_s: float) -> str:
     return "\n".join(lines)
 
 
+TRAJECTORY_HELP = "positions from this CSV (t, lat_deg, lon_deg, alt_m) instead of gps/fix"
+
+
+def _trajectory_override(path: str | None) -> dict[str, Any] | None:
+    """``--trajectory FILE`` -> the estimator parameter ``trajectory_file``."""
+    return None if path is None else {"trajectory_file": str(Path(path))}
+
+
 def cmd_estimate(args: argparse.Namespace) -> int:
     from rocket_ads import pipeline
 
@@ -146,6 +154,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         params_file=None if args.params_file is None else Path(args.params_file),
         progress=_progress("estimate"),
         use_topics=not args.direct,
+        overrides=_trajectory_override(args.trajectory),
     )
     print(f"estimate: record written to {args.record}")
     for key in ("steps", "init_t_ns", "n_reinit", "rejected"):
@@ -173,8 +182,13 @@ def run_process(
     record: Path | None = None,
     through_topics: bool = False,
     plots: bool = True,
+    trajectory: Path | None = None,
 ) -> dict[str, Any]:
-    """Estimate + smooth one bag into ``out`` (the main job); returns the summary."""
+    """Estimate + smooth one bag into ``out`` (the main job); returns the summary.
+
+    ``trajectory``: a trajectory file (:func:`rocket_ads.telemetry.read_trajectory`) with
+    the positions, instead of the bag's ``gps/fix``.
+    """
     from rocket_ads import pipeline
     from rocket_ads.nodes.smoother import run_smoother
 
@@ -189,6 +203,7 @@ def run_process(
             params_file=params_file,
             progress=_progress("estimate"),
             use_topics=through_topics,
+            overrides=_trajectory_override(None if trajectory is None else str(trajectory)),
         )
         return run_smoother(record, out, plots=plots, progress=_progress("smooth"))
     except BaseException:
@@ -222,6 +237,7 @@ def cmd_process(args: argparse.Namespace) -> int:
         record=None if args.record is None else Path(args.record),
         through_topics=args.through_topics,
         plots=not args.no_plots,
+        trajectory=None if args.trajectory is None else Path(args.trajectory),
     )
     print(format_report(summary, out, time.monotonic() - t0))
     return EXIT_OK
@@ -260,6 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--record", required=True, help="state record bag to write")
     e.add_argument("--params-file", help="estimator ROS params file (config/estimator.yaml)")
     e.add_argument("--direct", action="store_true", help="estimator reads the bag itself")
+    e.add_argument("--trajectory", help=TRAJECTORY_HELP)
     e.set_defaults(func=cmd_estimate)
 
     m = sub.add_parser("smooth", help="smoother node over a state record: postflight products")
@@ -274,6 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--params-file", help="estimator ROS params file")
     r.add_argument("--record", help="keep the state record here (default: temporary)")
     r.add_argument("--through-topics", action="store_true", help="feed through the player")
+    r.add_argument("--trajectory", help=TRAJECTORY_HELP)
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     r.set_defaults(func=cmd_process)
 

@@ -67,7 +67,9 @@ def _parameters(values: Mapping[str, Any]) -> list[Any]:
     return out
 
 
-def replay_inputs(bag: str | os.PathLike[str], topics: Mapping[str, str]) -> tuple[Any, float]:
+def replay_inputs(
+    bag: str | os.PathLike[str], topics: Mapping[str, str], trajectory: Any = None
+) -> tuple[Any, float]:
     """What the through-topics run needs to know of the bag before it plays it.
 
     Returns:
@@ -82,6 +84,8 @@ def replay_inputs(bag: str | os.PathLike[str], topics: Mapping[str, str]) -> tup
     Args:
         bag: input bag.
         topics: the estimator's topic names (``imu``, ``mag``, ``sun``, ``gps``).
+        trajectory: ``(t_ns, [lat, lon, alt] rows)`` of a trajectory file, used instead of
+            the gps topic (which is then not read).
     """
     import numpy as np
 
@@ -95,10 +99,16 @@ def replay_inputs(bag: str | os.PathLike[str], topics: Mapping[str, str]) -> tup
         mag=topics["mag"],
         sun=topics["sun"],
         gps=topics["gps"],
-        required=("imu", "mag", "sun", "gps"),
+        required=("imu", "mag", "sun") + (("gps",) if trajectory is None else ()),
         undecodable=[],
         log_times=log_t,
     )
+    if trajectory is not None:
+        from dataclasses import replace
+
+        tt, llh = trajectory
+        fl = replace(fl, pos_t_ns=tt, lat_deg=llh[:, 0], lon_deg=llh[:, 1], alt_m=llh[:, 2])
+        log_t.pop("gps", None)
     lags = [
         np.asarray(log_t[k], dtype=np.int64) - np.asarray(st, dtype=np.int64)
         for k, st in (
@@ -231,14 +241,16 @@ def estimate(
                 span_s = max(r.end_ns - r.start_ns, 1) * 1e-9
                 # a required topic missing or of another type is fatal (the subscription
                 # would never receive it)
-                for key, kind in (("imu", "imu"), ("mag", "mag"), ("sun", "sun"), ("gps", "gps")):
-                    r.require(est.topics[key], MSGTYPES[kind])
-            keys = ["imu", "mag", "sun", "gps"]
+                # (with a trajectory file the positions come from it: gps/fix is not played)
+                sensors = ["imu", "mag", "sun"] + ([] if est.trajectory else ["gps"])
+                for key in sensors:
+                    r.require(est.topics[key], MSGTYPES[key])
+            keys = list(sensors)
             if est.passthrough:
                 keys += ["truth_attitude", "truth_rate", "truth_calibration"]
             wanted = [est.topics[k] for k in keys]
             play = [names[normalize_topic(t)].name for t in wanted if normalize_topic(t) in names]
-            for key in ("imu", "mag", "sun", "gps"):
+            for key in sensors:
                 if normalize_topic(est.topics[key]) not in names:
                     raise BagError(
                         f"bag {bag}: required topic {est.topics[key]!r} missing "
@@ -246,12 +258,12 @@ def estimate(
                     )
             total = sum(names[normalize_topic(t)].count for t in play)
             if player_batch is None:
-                rate = max(names[normalize_topic(est.topics[k])].count for k in keys[:4]) / span_s
+                rate = max(names[normalize_topic(est.topics[k])].count for k in sensors) / span_s
                 # from the configured window (a widened one below keeps this margin)
                 player_batch = player_batch_for(rate, est.window_ns * 1e-9)
             replay_fl: Any = None
             try:
-                replay_fl, skew_s = replay_inputs(bag, est.topics)
+                replay_fl, skew_s = replay_inputs(bag, est.topics, est.trajectory)
             except Exception as exc:  # noqa: BLE001 - the run itself reports bad input
                 replay_err: Exception | None = exc
             else:

@@ -203,7 +203,58 @@ def read_telemetry(csv_path: str | os.PathLike[str], tmap: TelemetryMap) -> Flig
     Raises:
         TelemetryError: see the module docstring.
     """
-    where = f"telemetry {csv_path}"
+    out = _read_topics(csv_path, tmap, f"telemetry {csv_path}")
+    g_t, g = out["imu"]
+    m_t, m = out["mag"]
+    s_t, s = out["sun"]
+    p_t, p = out["gps"]
+    return FlightData(
+        gyro_t_ns=g_t, gyro=g, mag_t_ns=m_t, mag=m, sun_t_ns=s_t, sun=s[:, 0].copy(),
+        pos_t_ns=p_t, lat_deg=p[:, 0].copy(), lon_deg=p[:, 1].copy(), alt_m=p[:, 2].copy(),
+        meta={"source": "telemetry import", "telemetry": str(csv_path)},
+    )  # fmt: skip
+
+
+#: the columns of a trajectory file (:func:`read_trajectory`)
+TRAJECTORY_COLUMNS = ("t", "lat_deg", "lon_deg", "alt_m")
+
+
+def read_trajectory(path: str | os.PathLike[str]) -> tuple[I64, F64]:
+    """A trajectory file: the alternative to ``gps/fix`` (INTERFACES.md, estimator parameter
+    ``trajectory_file``).
+
+    A CSV file with a header row naming at least the columns ``t`` (UTC: seconds since the
+    Unix epoch, decimal, parsed exactly to the nanosecond, or ISO 8601), ``lat_deg``,
+    ``lon_deg`` (WGS-84 geodetic, degrees) and ``alt_m`` (ellipsoidal altitude, metres), one
+    row per position, any order (sorted here); ``#`` lines are comments.  Example::
+
+        t,lat_deg,lon_deg,alt_m
+        1120996800.0,69.2942,16.0205,20.0
+        1120996800.1,69.2943,16.0206,85.4
+
+    Returns:
+        ``(t_ns, llh)``: stamps ``(L,)`` and ``[lat_deg, lon_deg, alt_m]`` rows ``(L, 3)``.
+
+    Raises:
+        TelemetryError: unreadable file, a missing column, an unparsable value (row and
+            column named), fewer than two rows, or a repeated stamp.
+    """
+    gps = TopicMap("gps", list(TRAJECTORY_COLUMNS[1:]), [1.0, 1.0, 1.0], "t")
+    tmap = TelemetryMap("t", "utc", "s", None, {"gps": gps}, {})
+    where = f"trajectory file {path}"
+    t, v = _read_topics(path, tmap, where)["gps"]
+    if t.size < 2:
+        raise TelemetryError(f"{where}: {t.size} position row(s); at least two are needed")
+    dup = np.flatnonzero(np.diff(t) == 0)
+    if dup.size:
+        raise TelemetryError(f"{where}: stamp {int(t[dup[0]])} ns appears more than once")
+    return t, v
+
+
+def _read_topics(
+    csv_path: str | os.PathLike[str], tmap: TelemetryMap, where: str
+) -> dict[str, tuple[I64, F64]]:
+    """The mapped topics of a CSV file as ``{key: (t_ns sorted, values (n, columns))}``."""
     try:
         with open(csv_path, newline="", encoding="utf-8") as fh:
             rows = list(csv.reader(row for row in fh if not row.lstrip().startswith("#")))
@@ -256,15 +307,7 @@ def read_telemetry(csv_path: str | os.PathLike[str], tmap: TelemetryMap) -> Flig
         out[key] = (t_arr[order], v_arr[order])
         if t_arr.size == 0:
             raise TelemetryError(f"{where}: no rows with values for topic {key} ({tp.columns})")
-    g_t, g = out["imu"]
-    m_t, m = out["mag"]
-    s_t, s = out["sun"]
-    p_t, p = out["gps"]
-    return FlightData(
-        gyro_t_ns=g_t, gyro=g, mag_t_ns=m_t, mag=m, sun_t_ns=s_t, sun=s[:, 0].copy(),
-        pos_t_ns=p_t, lat_deg=p[:, 0].copy(), lon_deg=p[:, 1].copy(), alt_m=p[:, 2].copy(),
-        meta={"source": "telemetry import", "telemetry": str(csv_path)},
-    )  # fmt: skip
+    return out
 
 
 def import_telemetry(

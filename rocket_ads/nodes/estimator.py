@@ -14,9 +14,12 @@ reorder_window_s``.  The TAM/DSS reference vectors need the position at their st
 filter waits until ``gps/fix`` covers a stamp with ``position_lookahead`` samples beyond it
 (:class:`streaming.StreamingReference`; at 10 Hz that is 2.4 s), so the output latency is
 the reorder window plus that look-ahead, and ``reinit_check_s`` more for the first steps
-after the start (they are held back until the start is accepted).  A sample that arrives
-after its stamp became final is rejected (``late``).  Every input sample first passes the
-screen of :mod:`rocket_ads.estimation.validation` (non-finite, saturated, spike, off-array,
+after the start (they are held back until the start is accepted).  With ``trajectory_file`` (a
+CSV of ``t, lat_deg, lon_deg, alt_m``, :func:`rocket_ads.telemetry.read_trajectory`) the
+positions come from the file instead (INTERFACES.md): ``gps/fix`` is neither subscribed nor
+required, and the file's positions go into the record as ``gps/fix`` messages.  A sample that
+arrives after its stamp became final is rejected (``late``).  Every input sample first passes
+the screen of :mod:`rocket_ads.estimation.validation` (non-finite, saturated, spike, off-array,
 out-of-range, duplicate, out-of-order, stamp jump, scalar field check; gyro gaps flagged, and
 fatal beyond ``max_gap_s``), on both the topic and the ``input_bag`` path with the same
 decisions; messages that do not decode are rejected (``undecodable``), readings the NIS gates
@@ -291,6 +294,24 @@ class EstimatorNode(Node):
                 self, "diagnostics_topic", "diagnostics", "health (diagnostic_msgs/DiagnosticArray)"
             ),
         }
+        self.trajectory_file = str(
+            declare(
+                self,
+                "trajectory_file",
+                "",
+                "positions from this CSV file (columns t [UTC s], lat_deg, lon_deg, alt_m; "
+                "rocket_ads.telemetry.read_trajectory) instead of the gps_topic; empty = topic",
+            )
+        )
+        #: ``(t_ns, [lat, lon, alt] rows)`` of ``trajectory_file``, or ``None``
+        self.trajectory: tuple[Any, Any] | None = None
+        if self.trajectory_file:
+            from rocket_ads.telemetry import TelemetryError, read_trajectory
+
+            try:
+                self.trajectory = read_trajectory(self.trajectory_file)
+            except TelemetryError as exc:
+                raise EstimatorError(f"estimator parameter trajectory_file: {exc}") from exc
         self.qos_name = str(declare(self, "qos", "replay", "replay (lossless) or sensor (live)"))
         if self.qos_name not in ("replay", "sensor"):
             raise EstimatorError(
@@ -494,6 +515,11 @@ class EstimatorNode(Node):
         if self.input_bag:
             self._bag_timer = self.create_timer(0.0, self._run_bag_once)
         else:
+            if self.trajectory is not None:
+                tt, llh = self.trajectory
+                for k in range(tt.size):
+                    self.filter.add_position(int(tt[k]), *(float(x) for x in llh[k]))
+                self._record_trajectory()
             self._subscribe()
             self._adv_timer = self.create_timer(adv_period, self._advance)
         self._diag_timer = self.create_timer(diag_period, self._publish_diagnostics)
@@ -511,8 +537,9 @@ class EstimatorNode(Node):
             (Imu, t["imu"], self._raw_cb("imu")),
             (MagneticField, t["mag"], self._raw_cb("mag")),
             (PointStamped, t["sun"], self._raw_cb("sun")),
-            (NavSatFix, t["gps"], self._draining("gps", self._on_gps)),
         ]
+        if self.trajectory is None:
+            subs.append((NavSatFix, t["gps"], self._draining("gps", self._on_gps)))
         if self.passthrough:
             subs += [
                 (
@@ -686,6 +713,16 @@ class EstimatorNode(Node):
         if self._first_stamp is None:
             self._first_stamp = t
             self._flush_open_meta(t)
+
+    def _record_trajectory(self) -> None:
+        """The trajectory file's positions into the record, as ``gps/fix`` messages (the
+        smoother takes the positions of its products from there)."""
+        if self.trajectory is None:
+            return
+        tt, llh = self.trajectory
+        raws = bag_io.encode_positions(tt, llh[:, 0], llh[:, 1], llh[:, 2])
+        for k, raw in enumerate(raws):
+            self._record_raw(self.topics["gps"], bag_io.MSGTYPES["gps"], int(tt[k]), raw)
 
     def _record_raw(self, topic: str, msgtype: str, t_ns: int, raw: bytes) -> None:
         rec = self.recorder
@@ -1200,10 +1237,19 @@ class EstimatorNode(Node):
             truth_attitude=t["truth_attitude"],
             truth_rate=t["truth_rate"],
             truth_calibration=t["truth_calibration"],
-            required=("imu", "mag", "sun", "gps"),
+            required=("imu", "mag", "sun") + (() if self.trajectory else ("gps",)),
             log_times=log_t,
             undecodable=undecodable,
         )
+        if self.trajectory is not None:  # the file's positions, not the bag's gps topic
+            tt, llh = self.trajectory
+            undecodable = [u for u in undecodable if bag_io.normalize_topic(u[0]) !=
+                           bag_io.normalize_topic(t["gps"])]  # fmt: skip
+            flight = replace(flight, pos_t_ns=tt, lat_deg=llh[:, 0], lon_deg=llh[:, 1],
+                             alt_m=llh[:, 2])  # fmt: skip
+            log_t["gps"] = tt.copy()
+        pos_name = f"trajectory file {self.trajectory_file}" if self.trajectory else (
+            f"topic {t['gps']!r}")  # fmt: skip
         sf = self.filter
         rej = sf.rejections
         screen: InputScreen = sf.screen
@@ -1232,7 +1278,7 @@ class EstimatorNode(Node):
         g_i, m_i, s_i, p_i = kept["gyro"], kept["mag"], kept["sun"], kept["gps"]
         if p_i.size < 2:
             raise BagError(
-                f"bag {path}: topic {t['gps']!r}: {p_i.size} valid position samples "
+                f"bag {path}: {pos_name}: {p_i.size} valid position samples "
                 f"(of {flight.pos_t_ns.size}); at least two are needed"
             )
         p_t = flight.pos_t_ns[p_i]
@@ -1241,7 +1287,7 @@ class EstimatorNode(Node):
                 p_t, flight.lat_deg[p_i], flight.lon_deg[p_i], flight.alt_m[p_i]
             )
         except ValueError as exc:
-            raise BagError(f"bag {path}: topic {t['gps']!r}: {exc}") from exc
+            raise BagError(f"bag {path}: {pos_name}: {exc}") from exc
         lo = int(p_t[0]) - EXTRAPOLATION_TOLERANCE_NS
         hi = int(p_t[-1]) + EXTRAPOLATION_TOLERANCE_NS
 
@@ -1303,7 +1349,8 @@ class EstimatorNode(Node):
         sf.reference = None
         self._first_stamp = int(min(np.min(inp.gyro_t_ns), np.min(inp.mag_t_ns)))
         self._flush_open_meta(self._first_stamp)
-        self.copy_passthrough(path, gps=True)
+        self.copy_passthrough(path, gps=self.trajectory is None)
+        self._record_trajectory()
         # all samples, in stamp order across topics (each topic in its storage order)
         g_t, s_t = inp.gyro_t_ns, inp.sun_t_ns
         m_t, m_v, m_ref = inp.mag_t_ns[good_f], inp.mag[good_f], inp.B_eci[good_f]

@@ -96,3 +96,25 @@ def test_bad_value_names_row_and_column(tmp_path: Path) -> None:
                 "1,nan,2,3,1,0,2,4,1,1,16,1\n")  # fmt: skip
     f = read_telemetry(csv, tm)
     assert math.isnan(f.gyro[0, 0])
+
+
+def test_trajectory_file(tmp_path: Path) -> None:
+    from rocket_ads.telemetry import TelemetryError, read_trajectory
+
+    good = write(tmp_path / "t.csv", "t,lat_deg,lon_deg,alt_m,extra\n"
+                 "2005-07-10T12:00:01.5,69.3,16.0,1200.5,x\n"
+                 "1120996800.000000001,69.2,16.1,1000.0,y\n")  # fmt: skip
+    t, llh = read_trajectory(good)  # sorted; ISO 8601 and decimal epoch seconds, exact
+    assert t.tolist() == [1120996800_000000001, 1120996801_500000000]
+    assert llh.tolist() == [[69.2, 16.1, 1000.0], [69.3, 16.0, 1200.5]]
+    cases = {
+        "t,lat_deg,lon_deg\n1,2,3\n4,5,6\n": "column 'alt_m'",
+        "t,lat_deg,lon_deg,alt_m\n1,2,3,4\n": "at least two",
+        "t,lat_deg,lon_deg,alt_m\n1,2,3,4\n1,2,3,5\n": "more than once",
+        "t,lat_deg,lon_deg,alt_m\n1,2,3,4\n2,north,3,5\n": "row 3",
+    }
+    for k, (text, what) in enumerate(cases.items()):
+        path = write(tmp_path / f"bad{k}.csv", text)
+        with pytest.raises(TelemetryError, match=what) as ei:
+            read_trajectory(path)
+        assert str(path) in str(ei.value)
