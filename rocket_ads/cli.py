@@ -137,6 +137,7 @@ def format_report(summary: dict[str, Any], out_dir: Path, wall_s: float) -> str:
     return "\n".join(lines)
 
 
+PUBLISH_HELP = "the smoother also publishes the solution on its topics (ads/*)"
 TRAJECTORY_HELP = "positions from this CSV (t, lat_deg, lon_deg, alt_m) instead of gps/fix"
 
 
@@ -155,6 +156,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         progress=_progress("estimate"),
         use_topics=not args.direct,
         overrides=_trajectory_override(args.trajectory),
+        ros_args=args.ros_args,
     )
     print(f"estimate: record written to {args.record}")
     for key in ("steps", "init_t_ns", "n_reinit", "rejected"):
@@ -168,7 +170,12 @@ def cmd_smooth(args: argparse.Namespace) -> int:
 
     t0 = time.monotonic()
     summary = run_smoother(
-        Path(args.record), Path(args.out), plots=not args.no_plots, progress=_progress("smooth")
+        Path(args.record),
+        Path(args.out),
+        plots=not args.no_plots,
+        progress=_progress("smooth"),
+        publish=args.publish,
+        ros_args=args.ros_args,
     )
     print(format_report(summary, Path(args.out), time.monotonic() - t0))
     return EXIT_OK
@@ -183,11 +190,14 @@ def run_process(
     through_topics: bool = False,
     plots: bool = True,
     trajectory: Path | None = None,
+    publish: bool = False,
+    ros_args: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Estimate + smooth one bag into ``out`` (the main job); returns the summary.
 
     ``trajectory``: a trajectory file (:func:`rocket_ads.telemetry.read_trajectory`) with
-    the positions, instead of the bag's ``gps/fix``.
+    the positions, instead of the bag's ``gps/fix``; ``publish``: the smoother also publishes
+    the solution on its topics; ``ros_args``: ``--ros-args ...`` for the nodes.
     """
     from rocket_ads import pipeline
     from rocket_ads.nodes.smoother import run_smoother
@@ -204,8 +214,16 @@ def run_process(
             progress=_progress("estimate"),
             use_topics=through_topics,
             overrides=_trajectory_override(None if trajectory is None else str(trajectory)),
+            ros_args=ros_args,
         )
-        return run_smoother(record, out, plots=plots, progress=_progress("smooth"))
+        return run_smoother(
+            record,
+            out,
+            plots=plots,
+            progress=_progress("smooth"),
+            publish=publish,
+            ros_args=ros_args,
+        )
     except BaseException:
         if not keep and record.exists():
             # nothing already written is lost: the (closed, "complete": false) record stays
@@ -238,6 +256,8 @@ def cmd_process(args: argparse.Namespace) -> int:
         through_topics=args.through_topics,
         plots=not args.no_plots,
         trajectory=None if args.trajectory is None else Path(args.trajectory),
+        publish=args.publish,
+        ros_args=args.ros_args,
     )
     print(format_report(summary, out, time.monotonic() - t0))
     return EXIT_OK
@@ -259,6 +279,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="rocket-ads",
         description="Attitude reconstruction and in-flight calibration for spinning sounding "
         "rockets (29-state MEKF + RTS smoother).",
+        epilog="estimate, smooth and process take ROS arguments last: --ros-args -r "
+        "imu/data_raw:=/rocket/gyro -p name:=value ...",
     )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -283,6 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("record", help="state record bag written by `estimate`")
     m.add_argument("--out", required=True, help="output folder (written atomically)")
     m.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    m.add_argument("--publish", action="store_true", help=PUBLISH_HELP)
     m.set_defaults(func=cmd_smooth)
 
     r = sub.add_parser("process", help="estimate + smooth: the postflight solution of a bag")
@@ -293,6 +316,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--through-topics", action="store_true", help="feed through the player")
     r.add_argument("--trajectory", help=TRAJECTORY_HELP)
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    r.add_argument("--publish", action="store_true", help=PUBLISH_HELP)
     r.set_defaults(func=cmd_process)
 
     d = sub.add_parser("demo", help="process the shipped sample flight and print the table")
@@ -341,9 +365,21 @@ def _default_bag() -> Path:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``rocket-ads`` console script."""
+    """Entry point of the ``rocket-ads`` console script.
+
+    Everything from ``--ros-args`` on goes to the ROS nodes of ``estimate``, ``smooth`` and
+    ``process`` (``-r imu/data_raw:=/rocket/gyro``, ``-p name:=value``, ``--params-file``).
+    """
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ros_args: list[str] = []
+    if "--ros-args" in argv:
+        i = argv.index("--ros-args")
+        argv, ros_args = argv[:i], argv[i:]
     args = parser.parse_args(argv)
+    args.ros_args = ros_args
+    if ros_args and args.command not in ("estimate", "smooth", "process"):
+        parser.error(f"--ros-args applies to estimate, smooth and process, not {args.command}")
     try:
         return int(args.func(args))
     except KeyboardInterrupt:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -171,6 +171,7 @@ def estimate(
     overrides: Mapping[str, Any] | None = None,
     timeout_s: float = 60.0,
     player_batch: int | None = None,
+    ros_args: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Player + estimator over ``bag``; writes the state record ``record``.
 
@@ -187,6 +188,9 @@ def estimate(
             callbacks drain their queues, so it keeps pace: measured lossless, see the
             benchmark).  ``None``: :func:`player_batch_for` of the bag's fastest sensor topic
             and the estimator's reorder window.
+        ros_args: ROS arguments for the nodes' context (``["--ros-args", "-r",
+            "imu/data_raw:=/rocket/gyro", ...]``): remapped input topics are read from the bag
+            under their remapped names.
 
     Returns:
         The estimator's run summary (counts, rejections, start, record size, ``wall_s``,
@@ -224,7 +228,7 @@ def estimate(
         raise BagError(f"bag {bag}: does not exist")
     t0 = time.monotonic()
     ctx = rclpy.Context()
-    rclpy.init(context=ctx, args=[])
+    rclpy.init(context=ctx, args=["rocket-ads", *ros_args] if ros_args else [])
     ex = SingleThreadedExecutor(context=ctx)
     est: EstimatorNode | None = None
     player: Any = None
@@ -244,26 +248,27 @@ def estimate(
                 # (with a trajectory file the positions come from it: gps/fix is not played)
                 sensors = ["imu", "mag", "sun"] + ([] if est.trajectory else ["gps"])
                 for key in sensors:
-                    r.require(est.topics[key], MSGTYPES[key])
+                    r.require(est.bag_topics[key], MSGTYPES[key])
             keys = list(sensors)
             if est.passthrough:
                 keys += ["truth_attitude", "truth_rate", "truth_calibration"]
-            wanted = [est.topics[k] for k in keys]
+            wanted = [est.bag_topics[k] for k in keys]  # as remapped (--ros-args -r)
             play = [names[normalize_topic(t)].name for t in wanted if normalize_topic(t) in names]
             for key in sensors:
-                if normalize_topic(est.topics[key]) not in names:
+                if normalize_topic(est.bag_topics[key]) not in names:
                     raise BagError(
-                        f"bag {bag}: required topic {est.topics[key]!r} missing "
+                        f"bag {bag}: required topic {est.bag_topics[key]!r} missing "
                         f"(has: {', '.join(sorted(names))})"
                     )
             total = sum(names[normalize_topic(t)].count for t in play)
             if player_batch is None:
-                rate = max(names[normalize_topic(est.topics[k])].count for k in sensors) / span_s
+                most = max(names[normalize_topic(est.bag_topics[k])].count for k in sensors)
+                rate = most / span_s
                 # from the configured window (a widened one below keeps this margin)
                 player_batch = player_batch_for(rate, est.window_ns * 1e-9)
             replay_fl: Any = None
             try:
-                replay_fl, skew_s = replay_inputs(bag, est.topics, est.trajectory)
+                replay_fl, skew_s = replay_inputs(bag, est.bag_topics, est.trajectory)
             except Exception as exc:  # noqa: BLE001 - the run itself reports bad input
                 replay_err: Exception | None = exc
             else:
@@ -296,7 +301,7 @@ def estimate(
                     # the pilot runs with the run's configuration: the IMU's declared gyro
                     # noise is applied first (the node would apply it from the first messages)
                     est.apply_gyro_noise(pilot_fl.gyro_variance, pilot_fl.gyro_t_ns,
-                                         est.topics["imu"])  # fmt: skip
+                                         est.bag_topics["imu"])  # fmt: skip
                     est.use_pilot_start(pilot_in)
             player = BagPlayer(
                 context=ctx,

@@ -185,6 +185,9 @@ NODE_GATES: dict[str, float] = {"tam_gate": 100.0, "dss_gate": 100.0}
 NODE_DEFAULTS: dict[str, float] = {"pilot_window_s": 60.0}
 
 
+#: the input topics (keys of ``EstimatorNode.topics``) that are read from bags
+INPUT_TOPICS = ("imu", "mag", "sun", "gps", "truth_attitude", "truth_rate", "truth_calibration")
+
 #: gyro intervals the topic path waits for before taking ``dT`` (their median) to turn a
 #: declared ``angular_velocity_covariance`` into ``s_v`` (a few intervals can straddle a gap)
 NOISE_MIN_INTERVALS = 16
@@ -294,6 +297,13 @@ class EstimatorNode(Node):
                 self, "diagnostics_topic", "diagnostics", "health (diagnostic_msgs/DiagnosticArray)"
             ),
         }
+        #: the input topics as remapped by ``--ros-args -r`` (the names to read from a bag or
+        #: to name in messages); a topic that is not remapped keeps its parameter spelling
+        self.bag_topics = dict(self.topics)
+        for key in INPUT_TOPICS:
+            resolved = self.resolve_topic_name(self.topics[key])
+            if bag_io.normalize_topic(resolved) != bag_io.normalize_topic(self.topics[key]):
+                self.bag_topics[key] = resolved
         self.trajectory_file = str(
             declare(
                 self,
@@ -442,10 +452,10 @@ class EstimatorNode(Node):
 
         self.reference: Any = None if self.input_bag else StreamingReference(lookahead)
         names = {
-            "gyro": self.topics["imu"],
-            "mag": self.topics["mag"],
-            "sun": self.topics["sun"],
-            "gps": self.topics["gps"],
+            "gyro": self.bag_topics["imu"],
+            "mag": self.bag_topics["mag"],
+            "sun": self.bag_topics["sun"],
+            "gps": self.bag_topics["gps"],
         }
         self.filter = StreamingFilter(
             self.config,
@@ -1225,7 +1235,7 @@ class EstimatorNode(Node):
         from rocket_ads.reference import EXTRAPOLATION_TOLERANCE_NS, ReferenceModel
 
         path = self.input_bag
-        t = self.topics
+        t = self.bag_topics  # remapped names (--ros-args -r) of the bag's topics
         log_t: dict[str, np.ndarray] = {}
         undecodable: list[tuple[str, int, int, str]] = []
         flight = bag_io.read_flight(
@@ -1396,11 +1406,11 @@ class EstimatorNode(Node):
         with bag_io.open_reader(path) as r:
             want = {}
             for key in keys:
-                info = r.find_topic(self.topics[key])
+                info = r.find_topic(self.bag_topics[key])
                 if info is not None:
-                    want[info.name] = info
+                    want[info.name] = self.topics[key]  # recorded under the canonical name
             for info, log_t, raw in r.raw_messages(list(want)):
-                self._record_raw(info.name, info.msgtype, log_t, raw)
+                self._record_raw(want[info.name], info.msgtype, log_t, raw)
                 counts[info.name] = counts.get(info.name, 0) + 1
         return counts
 

@@ -368,6 +368,7 @@ def run_smoother(
     context: Any = None,
     bag_storage: str = "mcap",
     in_place: bool = True,
+    ros_args: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Smooth a state record and write the products, through an in-process executor.
 
@@ -385,6 +386,7 @@ def run_smoother(
             shut down at the end.
         bag_storage: storage of ``DIR/solution``.
         in_place: let the smoother overwrite the record's ``P_plus`` (memory saving).
+        ros_args: ROS arguments for a new context (``["--ros-args", "-r", ...]``).
 
     Returns:
         The content of ``summary.json``.
@@ -403,7 +405,7 @@ def run_smoother(
     own = context is None
     ctx = rclpy.Context() if own else context
     if own:
-        rclpy.init(args=[], context=ctx)
+        rclpy.init(args=["rocket-ads", *ros_args] if ros_args else [], context=ctx)
     node: SmootherNode | None = None
     executor = SingleThreadedExecutor(context=ctx)
     try:
