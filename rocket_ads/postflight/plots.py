@@ -1,9 +1,10 @@
 """PNG plots of a postflight solution (matplotlib, Agg canvas, no display, no pyplot state).
 
-* ``attitude_error.png`` — with truth: per-axis attitude error (body axes, deg) of the filter
-  and the smoother with their ±3-sigma bounds, and the total attitude error; without truth:
-  right ascension / declination of the spin (body x) axis with its ±3-sigma pointing band, the
+* ``attitude.png`` — the attitude: right ascension / declination of the spin (body x) axis in
+  ECI (J2000) with its ±3-sigma pointing band (filter and smoother; the truth where known), the
   1-sigma attitude errors and the calibrated body rate.
+* ``attitude_error.png`` (flights with truth only) — per-axis attitude error (body axes, deg)
+  of the filter and the smoother with their ±3-sigma bounds, and the total attitude error.
 * ``calibration.png`` — the 26 calibration parameters grouped by sensor: filter history with
   ±3-sigma band, smoothed value with ±3-sigma, truth where known.
 * ``innovations.png`` — TAM innovations (nT) and DSS innovations (px) with ±3 sqrt(S), and the
@@ -30,7 +31,9 @@ from rocket_ads.postflight.solution import PostflightSolution, nis_bounds, windo
 
 __all__ = [
     "write_plots",
+    "plot_files",
     "plot_attitude",
+    "plot_attitude_error",
     "plot_calibration",
     "plot_innovations",
     "decimation_index",
@@ -38,7 +41,8 @@ __all__ = [
 ]
 
 F64 = NDArray[np.float64]
-PLOT_FILES = ("attitude_error.png", "calibration.png", "innovations.png")
+#: every plot (``attitude_error.png`` is drawn only for flights with truth: :func:`plot_files`)
+PLOT_FILES = ("attitude.png", "attitude_error.png", "calibration.png", "innovations.png")
 _DEG = 180.0 / np.pi
 _NBINS = 800
 _DPI = 90
@@ -182,6 +186,13 @@ def _attitude_error_axes(fig: Figure, s: PostflightSolution) -> None:
     fig.suptitle("Attitude error against truth (body axes), filter and smoother with ±3σ")
 
 
+def _break_wraps(ra: F64) -> F64:
+    """RA [deg] with NaN where it wraps through 0/360 (no line drawn across the plot)."""
+    out = np.array(ra, dtype=np.float64)
+    out[1:][np.abs(np.diff(out)) > 180.0] = np.nan
+    return out
+
+
 def _spin_axis_radec(q: F64) -> tuple[F64, F64]:
     """RA and Dec [deg] of the body x (spin) axis in ECI: the first row of ``A(q)``."""
     x_eci = attitude_matrix(q)[:, 0, :]
@@ -190,7 +201,7 @@ def _spin_axis_radec(q: F64) -> tuple[F64, F64]:
     return ra, dec
 
 
-def _attitude_no_truth_axes(fig: Figure, s: PostflightSolution) -> None:
+def _attitude_axes(fig: Figure, s: PostflightSolution) -> None:
     axes = fig.subplots(5, 1, sharex=True)
     t = s.seconds()
     idx = decimation_index(np.concatenate([s.sigma_filt, s.sigma_smooth], axis=1), 300)
@@ -199,6 +210,7 @@ def _attitude_no_truth_axes(fig: Figure, s: PostflightSolution) -> None:
         ("smoother", s.q_smooth, s.sigma_smooth, C_SMOOTH),
     ):
         ra, dec = _spin_axis_radec(q[idx])
+        ra = _break_wraps(ra)
         # pointing error of the spin axis: rotations about body y and z tilt it
         perp = 3.0 * np.hypot(sig[idx, 1], sig[idx, 2]) * _DEG
         cosd = np.maximum(np.cos(np.radians(dec)), 1e-3)
@@ -208,12 +220,23 @@ def _attitude_no_truth_axes(fig: Figure, s: PostflightSolution) -> None:
         for k, ls in enumerate(("-", "--", ":")):
             axes[2].semilogy(t[idx], sig[idx, k] * _DEG, color=c, ls=ls, lw=0.8,
                              label=f"{which} σ_{'xyz'[k]}")  # fmt: skip
+    if _has_truth(s):
+        i_sol, i_tru = s.truth_match()
+        sel = np.unique(np.linspace(0, i_sol.size - 1, min(i_sol.size, 600)).astype(np.int64))
+        assert s.truth_q is not None
+        ra_t, dec_t = _spin_axis_radec(s.truth_q[i_tru[sel]])
+        ra_t = _break_wraps(ra_t)
+        for ax, v in ((axes[0], ra_t), (axes[1], dec_t)):
+            ax.plot(t[i_sol[sel]], v, color=C_TRUTH, lw=0.8, ls="--", label="truth")
     ra_s, dec_s = _spin_axis_radec(s.q_smooth[idx])
     st = _settled(s, s.t_ns[idx])
     for ax, v in ((axes[0], ra_s), (axes[1], dec_s)):
         vs = v[st]
         span = max(float(np.ptp(vs)), 0.5)
-        ax.set_ylim(float(np.min(vs)) - 0.3 * span, float(np.max(vs)) + 0.3 * span)
+        lo, hi = float(np.min(vs)) - 0.3 * span, float(np.max(vs)) + 0.3 * span
+        if ax is axes[0] and span > 180.0:  # RA going round: the whole circle
+            lo, hi = 0.0, 360.0
+        ax.set_ylim(lo, hi)
     axes[0].set_ylabel("spin axis RA [deg]")
     axes[1].set_ylabel("spin axis Dec [deg]")
     axes[2].set_ylabel("1σ attitude [deg]")
@@ -229,16 +252,36 @@ def _attitude_no_truth_axes(fig: Figure, s: PostflightSolution) -> None:
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=7, ncol=3)
         _mark_events(ax, s)
-    fig.suptitle("Attitude (no truth): spin axis in ECI (J2000) with ±3σ, 1σ errors, body rate")
+    fig.suptitle("Attitude: spin axis in ECI (J2000) with ±3σ, 1σ errors, body rate")
+
+
+def _has_truth(s: PostflightSolution) -> bool:
+    return bool(s.has_truth and s.truth_match()[0].size)
+
+
+def plot_files(s: PostflightSolution) -> tuple[str, ...]:
+    """The plots drawn for ``s``: :data:`PLOT_FILES`, without ``attitude_error.png`` when the
+    solution has no truth."""
+    return tuple(n for n in PLOT_FILES if n != "attitude_error.png" or _has_truth(s))
 
 
 def plot_attitude(s: PostflightSolution, path: Path) -> Path:
-    """``attitude_error.png``: errors against truth, or the attitude itself without truth."""
+    """``attitude.png``: the attitude with its ±3-sigma bounds (truth overlaid where known)."""
     fig = _new_figure(12, 12)
-    if s.has_truth and s.truth_match()[0].size:
-        _attitude_error_axes(fig, s)
-    else:
-        _attitude_no_truth_axes(fig, s)
+    _attitude_axes(fig, s)
+    return _save(fig, path)
+
+
+def plot_attitude_error(s: PostflightSolution, path: Path) -> Path:
+    """``attitude_error.png``: the attitude errors against the truth with ±3-sigma bounds.
+
+    Raises:
+        ValueError: the solution has no truth at its steps.
+    """
+    if not _has_truth(s):
+        raise ValueError("plot_attitude_error: the solution has no truth")
+    fig = _new_figure(12, 12)
+    _attitude_error_axes(fig, s)
     return _save(fig, path)
 
 
@@ -400,11 +443,14 @@ def write_plots(
     s: PostflightSolution,
     out_dir: Path,
     progress: Callable[[float], None] | None = None,
-    which: Sequence[str] = PLOT_FILES,
+    which: Sequence[str] | None = None,
 ) -> list[Path]:
-    """Render the plots into ``out_dir``; returns the written paths (``PLOT_FILES`` order)."""
+    """Render the plots (default :func:`plot_files`) into ``out_dir``; returns the paths."""
+    if which is None:
+        which = plot_files(s)
     makers = {
-        "attitude_error.png": plot_attitude,
+        "attitude.png": plot_attitude,
+        "attitude_error.png": plot_attitude_error,
         "calibration.png": plot_calibration,
         "innovations.png": plot_innovations,
     }

@@ -7,7 +7,7 @@
     DIR/summary.json        run facts, NIS figures, error statistics against the truth
     DIR/solution/           rosbag2 (MCAP): ads/filtered/odometry, ads/smoothed/odometry,
                             ads/calibration (rocket_ads/msg/Calibration, definition embedded)
-    DIR/attitude_error.png, calibration.png, innovations.png
+    DIR/attitude.png, attitude_error.png (with truth), calibration.png, innovations.png
 
 Everything is built in a hidden sibling folder ``.DIR.tmp-XXXX`` and renamed into place only
 when every product has been written; an existing ``DIR`` is replaced only then (moved aside,

@@ -128,7 +128,7 @@ def test_node_writes_every_product(case: dict[str, Any], ros_context: Any) -> No
     assert fracs and fracs[-1] == 1.0 and np.all(np.diff(fracs) >= 0)
     names = {p.name for p in out.iterdir()}
     assert {"attitude.csv", "calibration.csv", "summary.json", "solution"} <= names
-    assert {"attitude_error.png", "calibration.png", "innovations.png"} <= names
+    assert {"attitude.png", "attitude_error.png", "calibration.png", "innovations.png"} <= names
 
     # attitude.csv: one row per gyro sample, the documented columns, the smoothed solution
     with open(out / "attitude.csv", newline="") as fh:
@@ -224,7 +224,7 @@ def test_run_smoother_function(case: dict[str, Any]) -> None:
     assert summary == json.loads((out / "summary.json").read_text())
     assert summary["samples"]["n_gyro"] == case["direct"].n
     assert seen[-1] == 1.0
-    assert not (out / "attitude_error.png").exists()
+    assert not list(out.glob("*.png"))
 
 
 def test_bad_records_fail_cleanly(case: dict[str, Any], ros_context: Any) -> None:

@@ -16,10 +16,12 @@ def test_write_plots_without_truth(tmp_path: Path, solution_factory: Any, check_
     s = solution_factory(400, truth=False)
     seen: list[float] = []
     paths = plots.write_plots(s, tmp_path, progress=seen.append)
-    assert [p.name for p in paths] == list(plots.PLOT_FILES)
+    assert [p.name for p in paths] == ["attitude.png", "calibration.png", "innovations.png"]
     assert seen == pytest.approx([1 / 3, 2 / 3, 1.0])
     for p in paths:
         check_png(p)
+    with pytest.raises(ValueError, match="no truth"):  # nothing to draw the error against
+        plots.plot_attitude_error(s, tmp_path / "attitude_error.png")
 
 
 def test_plots_without_innovations_or_history(

@@ -52,7 +52,8 @@ def _stamp_ns(text: str) -> int:
 def test_every_product_present(made: dict[str, Any], truth: bool, check_png: Any) -> None:
     _, d, seen = made[truth]
     names = {p.name for p in d.iterdir()}
-    pngs = {"attitude_error.png", "calibration.png", "innovations.png"} if truth else set()
+    pngs = {"attitude.png", "attitude_error.png", "calibration.png", "innovations.png"}
+    pngs = pngs if truth else set()
     assert names == {"attitude.csv", "calibration.csv", "summary.json", "solution"} | pngs
     for p in pngs:
         check_png(d / p)
@@ -300,7 +301,7 @@ def test_failure_leaves_nothing(
         raise RuntimeError(f"injected failure in {where}")
 
     target = {
-        "plots": (plotting, "plot_calibration"),  # after attitude_error.png was written
+        "plots": (plotting, "plot_calibration"),  # after the attitude plots were written
         "bag": (products, "odometry_cdr_batch"),
         "summary": (products, "write_summary"),
     }[where]

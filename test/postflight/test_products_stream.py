@@ -86,6 +86,7 @@ def test_parallel_plots_write_the_same_files(tmp_path: Path, solution_factory: A
     s = solution_factory(400)
     a = products.write_products(s, tmp_path / "par", parallel_plots=True)
     b = products.write_products(s, tmp_path / "ser", parallel_plots=False)
+    assert plotting.plot_files(s) == plotting.PLOT_FILES  # (with truth: all of them)
     for name in plotting.PLOT_FILES:
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
     import json
