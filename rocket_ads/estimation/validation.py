@@ -62,6 +62,7 @@ __all__ = [
     "VALIDATION_PARAMS",
     "field_magnitude_bad",
     "iso_stamp",
+    "position_plausible",
     "screen_arrays",
     "stamp_text",
 ]
@@ -174,6 +175,14 @@ class _TopicState:
 Released = tuple[str, int, Any, Any]
 
 
+def position_plausible(lat_deg: ArrayLike, lon_deg: ArrayLike, alt_m: ArrayLike) -> Any:
+    """Finite, ``|lat| <= 90 deg``, ``|lon| <= 360 deg``, ``-12 km <= alt <= 50,000 km``
+    (elementwise; the screen's ``out_of_range`` test, also used for the smoother's positions)."""
+    lat, lon, alt = (np.asarray(a, dtype=np.float64) for a in (lat_deg, lon_deg, alt_m))
+    with np.errstate(invalid="ignore"):
+        return (np.abs(lat) <= 90.0) & (np.abs(lon) <= 360.0) & (alt >= -12e3) & (alt <= 5e7)
+
+
 class InputScreen:
     """The per-topic screen of the module docstring, one sample at a time.
 
@@ -231,7 +240,7 @@ class InputScreen:
                 )
         elif topic == "gps":
             lat, lon, alt = (float(x) for x in v.reshape(3))
-            if abs(lat) > 90.0 or abs(lon) > 360.0 or not -12e3 <= alt <= 5e7:
+            if not bool(position_plausible(lat, lon, alt)):
                 return "out_of_range", f"lat {lat:.6g} deg, lon {lon:.6g} deg, alt {alt:.6g} m"
         return None
 

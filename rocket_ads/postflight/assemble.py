@@ -462,6 +462,34 @@ def build_solution(
 
 
 # ---------------------------------------------------------------------------- state record
+def _usable_positions(raws: list[bytes], topic: str) -> tuple[I64, F64] | None:
+    """The record's ``gps/fix`` positions the estimator would accept: a fix (``status >= 0``),
+    plausible values (:func:`validation.position_plausible`), stamps increasing; ``None`` when
+    fewer than two remain.  (The record keeps every input message, bad ones included.)"""
+    from rocket_ads import bag_io
+    from rocket_ads.estimation.validation import position_plausible
+
+    store = bag_io.typestore()
+    n = len(raws)
+    t, llh, fix = np.empty(n, np.int64), np.empty((n, 3)), np.empty(n, bool)
+    for i, raw in enumerate(raws):
+        try:
+            msg = store.deserialize_cdr(raw, bag_io.MSGTYPES["gps"])
+            t[i], llh[i] = bag_io.gps_to_array(msg)
+        except Exception as exc:  # noqa: BLE001 - name the topic and message
+            raise bag_io.BagError(
+                f"record topic {topic!r}: message {i} is not a valid NavSatFix ({exc})"
+            ) from exc
+        fix[i] = int(msg.status.status) >= 0
+    keep = fix & position_plausible(llh[:, 0], llh[:, 1], llh[:, 2])
+    t, llh = t[keep], llh[keep]
+    order = np.argsort(t, kind="stable")
+    t, llh = t[order], llh[order]
+    first = np.concatenate([[True], np.diff(t) > 0])  # a repeated stamp: the first one
+    t, llh = t[first], llh[first]
+    return (t, llh) if t.size >= 2 else None
+
+
 def _decode_passthrough(raws: list[bytes], msgtype: str, kind: str, topic: str) -> tuple[I64, F64]:
     """Stamps and values of raw CDR messages of one pass-through topic (``bag_io`` decoders)."""
     from rocket_ads import bag_io
@@ -547,7 +575,7 @@ def record_inputs(rec: Any) -> dict[str, Any]:
     positions = None
     fix = raws("gps/fix")
     if fix is not None and len(fix[1]) >= 2:
-        positions = _decode_passthrough(fix[1], "sensor_msgs/msg/NavSatFix", "gps", fix[0])
+        positions = _usable_positions(fix[1], fix[0])
     metas = list(getattr(rec, "metas", None) or [])
     est: dict[str, Any] = {}
     for m in metas:

@@ -328,6 +328,12 @@ def test_both_paths_count_the_same(base: Path, tmp_path: Path,
         assert rc == 0
         end = end_meta(json.loads((out / "summary.json").read_text()))
         got.append((end["rejected"], end["received"], end["accepted"]))
+        # the no-fix 0/0/0 positions are not in the solution's ECI positions either
+        with bag_io.open_reader(out / "solution") as r:
+            pos = np.array([[p.x, p.y, p.z] for p in (
+                r.deserialize(raw, info.msgtype).pose.pose.position
+                for info, _, raw in r.raw_messages(["/ads/smoothed/odometry"]))])  # fmt: skip
+        assert np.max(np.linalg.norm(np.diff(pos, axis=0), axis=1)) < 5e3  # m per step
     assert got[0] == got[1]
     assert got[0][0]["gyro"] == {"non_finite": 1, "out_of_order": 1, "saturated": 1,
                                  "stamp_jump": 1}  # fmt: skip
