@@ -195,6 +195,15 @@ def normalize_topic(topic: str) -> str:
     return topic.lstrip("/")
 
 
+def raw_header_stamp(raw: bytes) -> int:
+    """``header.stamp`` [ns] of a header-first CDR message (``sec`` int32 @4, ``nanosec`` @8
+    after the 4-byte encapsulation), without deserialising it; 0 for a too-short message."""
+    if len(raw) < 12:
+        return 0
+    sec = int.from_bytes(raw[4:8], "little", signed=True)
+    return sec * _NS + int.from_bytes(raw[8:12], "little", signed=False)
+
+
 def stamp_ns(header: Any) -> int:
     """``header.stamp`` (``sec``, ``nanosec``) as int64 nanoseconds: ``sec * 1e9 + nanosec``."""
     return int(header.stamp.sec) * _NS + int(header.stamp.nanosec)

@@ -69,21 +69,16 @@ def _parameters(values: Mapping[str, Any]) -> list[Any]:
 
 def replay_inputs(
     bag: str | os.PathLike[str], topics: Mapping[str, str], trajectory: Any = None
-) -> tuple[Any, float]:
-    """What the through-topics run needs to know of the bag before it plays it.
+) -> Any:
+    """The flight for the two-pass start's pilot (:mod:`rocket_ads.estimation.pilot`).
 
-    Returns:
-        ``(flight, skew_s)``: the bag's sensor topics as a :class:`rocket_ads.flight.FlightData`
-        (with the IMU's declared ``gyro_variance``), non-finite samples dropped -- the flight
-        for the two-pass start's pilot (:mod:`rocket_ads.estimation.pilot`), which only has to
-        find a good start attitude; the run itself screens every sample -- and the spread
-        ``max(log time - stamp) - min(log time - stamp)`` over the four sensor topics [s].
-        The player publishes in log-time order, so a reading can reach the estimator up to
-        ``skew_s`` after a newer stamp on another topic (a bag recorded from a live link).
+    The bag's sensor topics as a :class:`rocket_ads.flight.FlightData` (with the IMU's
+    declared ``gyro_variance``), non-finite samples dropped: the pilot only has to find a good
+    start attitude; the run itself screens every sample.
 
     Args:
         bag: input bag.
-        topics: the estimator's topic names (``imu``, ``mag``, ``sun``, ``gps``).
+        topics: the estimator's topic names (``imu``, ``mag``, ``sun``, ``gps``) as remapped.
         trajectory: ``(t_ns, [lat, lon, alt] rows)`` of a trajectory file, used instead of
             the gps topic (which is then not read).
     """
@@ -92,39 +87,25 @@ def replay_inputs(
     from rocket_ads.bag_io import read_flight
     from rocket_ads.flight import FlightData
 
-    log_t: dict[str, Any] = {}
     fl = read_flight(
         bag,
         imu=topics["imu"],
         mag=topics["mag"],
         sun=topics["sun"],
-        gps=topics["gps"],
+        gps=topics["gps"] if trajectory is None else "",
         required=("imu", "mag", "sun") + (("gps",) if trajectory is None else ()),
         undecodable=[],
-        log_times=log_t,
     )
     if trajectory is not None:
         from dataclasses import replace
 
         tt, llh = trajectory
         fl = replace(fl, pos_t_ns=tt, lat_deg=llh[:, 0], lon_deg=llh[:, 1], alt_m=llh[:, 2])
-        log_t.pop("gps", None)
-    lags = [
-        np.asarray(log_t[k], dtype=np.int64) - np.asarray(st, dtype=np.int64)
-        for k, st in (
-            ("imu", fl.gyro_t_ns),
-            ("mag", fl.mag_t_ns),
-            ("sun", fl.sun_t_ns),
-            ("gps", fl.pos_t_ns),
-        )
-        if k in log_t and len(st)
-    ]
-    skew = float(max(a.max() for a in lags) - min(a.min() for a in lags)) * 1e-9 if lags else 0.0
     g = np.all(np.isfinite(fl.gyro), axis=1)
     m = np.all(np.isfinite(fl.mag), axis=1)
     s = np.isfinite(fl.sun)
     p = np.isfinite(fl.lat_deg) & np.isfinite(fl.lon_deg) & np.isfinite(fl.alt_m)
-    clean = FlightData(
+    return FlightData(
         gyro_t_ns=fl.gyro_t_ns[g],
         gyro=fl.gyro[g],
         mag_t_ns=fl.mag_t_ns[m],
@@ -137,7 +118,54 @@ def replay_inputs(
         alt_m=fl.alt_m[p],
         gyro_variance=fl.gyro_variance,
     )
-    return clean, skew
+
+
+class DeliveryHorizon:
+    """The stamp up to which every played sensor message has reached the estimator.
+
+    The player publishes each topic in log-time order and a topic's messages arrive in that
+    order, so once ``n`` messages of a topic have been delivered, the undelivered ones have
+    stamps ``>= suffix_min[n]``.  The minimum of that over the topics, less one, is a horizon
+    no later message can fall behind: driving the estimator's ``advance`` by it (instead of
+    ``latest stamp - reorder_window_s``) makes a replay lossless whatever the bag's log times
+    (recorded from a slow link, topics logged seconds apart) and however late the executor
+    serves a topic.
+
+    Args:
+        bag: the bag.
+        topics: ``{key: topic}`` of the played sensor topics (key as in
+            ``EstimatorNode.delivered``).
+    """
+
+    def __init__(self, bag: str | os.PathLike[str], topics: Mapping[str, str]) -> None:
+        import numpy as np
+
+        from rocket_ads.bag_io import open_reader, raw_header_stamp
+
+        with open_reader(bag) as r:
+            infos = {k: r.require(t) for k, t in topics.items()}
+            by_name = {info.name: k for k, info in infos.items()}
+            stamps: dict[str, list[int]] = {k: [] for k in topics}
+            for info, _, raw in r.raw_messages(list(by_name)):
+                stamps[by_name[info.name]].append(raw_header_stamp(raw))
+        self.suffix_min: dict[str, Any] = {}
+        for k, st in stamps.items():
+            a = np.asarray(st, dtype=np.int64)
+            smin = np.empty(a.size + 1, dtype=np.int64)
+            smin[-1] = np.iinfo(np.int64).max
+            if a.size:
+                smin[:-1] = np.minimum.accumulate(a[::-1])[::-1]
+            self.suffix_min[k] = smin
+
+    def until(self, delivered: Mapping[str, int]) -> int:
+        """The horizon [ns] for the per-topic delivered counts (``int64`` max when all are)."""
+        import numpy as np
+
+        h = np.iinfo(np.int64).max
+        for k, smin in self.suffix_min.items():
+            n = min(int(delivered.get(k, 0)), smin.size - 1)
+            h = min(h, int(smin[n]))
+        return h if h == np.iinfo(np.int64).max else h - 1
 
 
 def player_batch_for(max_rate_hz: float, reorder_window_s: float, cap: int = 16) -> int:
@@ -264,32 +292,13 @@ def estimate(
             if player_batch is None:
                 most = max(names[normalize_topic(est.bag_topics[k])].count for k in sensors)
                 rate = most / span_s
-                # from the configured window (a widened one below keeps this margin)
                 player_batch = player_batch_for(rate, est.window_ns * 1e-9)
-            replay_fl: Any = None
-            try:
-                replay_fl, skew_s = replay_inputs(bag, est.bag_topics, est.trajectory)
-            except Exception as exc:  # noqa: BLE001 - the run itself reports bad input
-                replay_err: Exception | None = exc
-            else:
-                replay_err = None
-                if skew_s * 1e9 > 0.5 * est.window_ns:
-                    # log-time order != stamp order across topics: widen the reorder window so
-                    # that no reading arrives behind the processing horizon ("late"); 1 s more,
-                    # as the executor can serve a topic that was published out of stamp order
-                    # several player cycles late (measured 0.6 s with 3 s of skew)
-                    wide = int(skew_s * 1e9) + est.window_ns + 1_000_000_000
-                    est.get_logger().info(
-                        f"bag {bag}: log times lag the stamps unevenly across topics (by up to "
-                        f"{skew_s:.3g} s): reorder window {est.window_ns * 1e-9:.3g} -> "
-                        f"{wide * 1e-9:.3g} s"
-                    )
-                    est.window_ns = wide
+            # the estimator finalises what every topic has delivered (see DeliveryHorizon)
+            horizon = DeliveryHorizon(bag, {k: est.bag_topics[k] for k in sensors})
+            est.external_horizon = True
             if est.config.pilot_window_s > 0 and est.start_info["method"] == "initializer":
                 try:
-                    if replay_err is not None:
-                        raise replay_err
-                    pilot_fl = replay_fl
+                    pilot_fl = replay_inputs(bag, est.bag_topics, est.trajectory)
                     pilot_in = prepare_inputs(pilot_fl)
                 except Exception as exc:  # noqa: BLE001 - the run itself reports bad input
                     est.get_logger().warning(
@@ -317,10 +326,16 @@ def estimate(
             ex.add_node(player)
             if not est.passthrough:
                 est.copy_passthrough(bag)
-            last_n, last_t = -1, time.monotonic()
+            last_n, last_t, last_h, n_adv = -1, time.monotonic(), -(2**63), 0
             while True:
                 ex.spin_once(timeout_sec=0.02)
                 n = est.received
+                if n - n_adv >= est.advance_every or (player.done and n != n_adv):
+                    n_adv = n
+                    h = horizon.until(est.delivered)
+                    if h > last_h:
+                        est.advance_to(h)
+                        last_h = h
                 if player.done and n >= total:
                     break
                 now = time.monotonic()

@@ -279,8 +279,12 @@ class InputScreen:
             if t < last:
                 self.rej.add(topic, "out_of_order", t, f"previous stamp {stamp_text(last)}")
                 return out
-            if t - last > self._max_gap_ns:
-                st.cand = (t, v, payload)  # held until confirmed
+            g_last = self._st["gyro"].last_t
+            if t - last > self._max_gap_ns and (topic == "gyro" or g_last is None or t > g_last):
+                # held until confirmed; a non-gyro stamp the gyro has already reached is
+                # confirmed now (as the next gyro sample would; a reading that arrives late,
+                # e.g. logged seconds after its stamp, must not wait behind the horizon)
+                st.cand = (t, v, payload)
                 self.last_status = "held"
                 return out
         rel = self._release(topic, t, v, payload)

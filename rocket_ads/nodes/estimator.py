@@ -207,13 +207,6 @@ def _filter_defaults() -> dict[str, Any]:
     return out
 
 
-def _imu_raw_stamp(raw: bytes) -> int:
-    """Header stamp of a header-first CDR message (``sec`` int32 @4, ``nanosec`` @8)."""
-    sec = int.from_bytes(raw[4:8], "little", signed=True)
-    nsec = int.from_bytes(raw[8:12], "little", signed=False)
-    return sec * _NS + nsec
-
-
 class EstimatorNode(Node):
     """The estimator node; parameters in the module docstring and :data:`FILTER_PARAMS`.
 
@@ -442,6 +435,13 @@ class EstimatorNode(Node):
         self._open_meta: dict[str, Any] | None = None  # the "open" meta until a stamp is known
         self._bag_exc: Exception | None = None
         self._raw: dict[str, list[bytes]] = {"imu": [], "mag": [], "sun": []}
+        #: messages taken per subscription (``imu``, ``mag``, ``sun``, ``gps``, pass-through
+        #: topic names), in arrival order
+        self.delivered: dict[str, int] = {}
+        #: True: the filter is advanced only by :meth:`advance_to` (a replay driver that knows
+        #: what has been delivered, :class:`rocket_ads.pipeline.DeliveryHorizon`), not by
+        #: ``latest stamp - reorder_window_s``
+        self.external_horizon = False
         self._sub_of: dict[str, Any] = {}
         self.drain = bool(
             declare(self, "drain", True, "take every queued sensor message in one callback")
@@ -597,6 +597,8 @@ class EstimatorNode(Node):
         """
         subs = self._sub_of
 
+        delivered = self.delivered
+
         def cb(raw: bytes) -> None:
             one(raw)
             n = 1
@@ -611,6 +613,7 @@ class EstimatorNode(Node):
                     break
                 one(got[0])  # its errors propagate, as for the first message
                 n += 1
+            delivered[kind] = delivered.get(kind, 0) + n
             self._tick(n)
 
         cb.kind = kind  # type: ignore[attr-defined]
@@ -676,7 +679,7 @@ class EstimatorNode(Node):
         return out
 
     def _undecodable(self, key: str, raw: bytes, exc: Exception) -> None:
-        t = _imu_raw_stamp(raw) if len(raw) >= 12 else 0
+        t = bag_io.raw_header_stamp(raw)
         self.filter.rejections.add(
             key, "undecodable", t, f"message does not decode ({type(exc).__name__}: {exc})"
         )
@@ -710,7 +713,7 @@ class EstimatorNode(Node):
         """Pass-through callback: the raw message into the record at its header stamp."""
 
         def one(raw: bytes) -> None:
-            self._record_raw(topic, msgtype, _imu_raw_stamp(raw), raw)
+            self._record_raw(topic, msgtype, bag_io.raw_header_stamp(raw), raw)
 
         return self._draining(topic, one)
 
@@ -748,8 +751,16 @@ class EstimatorNode(Node):
             return
         self._decode_raw()
         lat = self.filter.latest_t_ns
-        if lat > -(2**62):
+        if lat > -(2**62) and not self.external_horizon:
             self.filter.advance(lat - self.window_ns)
+
+    def advance_to(self, until_t_ns: int) -> None:
+        """Decode what is buffered and declare the stamps ``<= until_t_ns`` final (with
+        :attr:`external_horizon`: the replay driver knows nothing older is still to come)."""
+        if self.done:
+            return
+        self._decode_raw()
+        self.filter.advance(int(until_t_ns))
 
     def _on_steps(self, c: StepChunk) -> None:
         if c.k0 == 0 and self.recorder is not None:
@@ -1243,7 +1254,7 @@ class EstimatorNode(Node):
             imu=t["imu"],
             mag=t["mag"],
             sun=t["sun"],
-            gps=t["gps"],
+            gps=t["gps"] if self.trajectory is None else "",  # (not read with a trajectory)
             truth_attitude=t["truth_attitude"],
             truth_rate=t["truth_rate"],
             truth_calibration=t["truth_calibration"],

@@ -271,8 +271,9 @@ def test_truncated_and_corrupted_storage(base: Path, tmp_path: Path,
 def test_log_times_behind_the_stamps(base: Path, tmp_path: Path,
                                      capfd: pytest.CaptureFixture[str]) -> None:  # fmt: skip
     """Sun readings logged 3 s after their stamps (a bag recorded from a slow link): the
-    player replays in log-time order, the estimator goes by stamps -- the topic path widens
-    its reorder window and gives the direct path's result, with nothing rejected as late."""
+    player replays in log-time order, the estimator goes by stamps -- through topics the
+    pipeline advances the filter only over what every topic has delivered, so the result is
+    the direct path's, with nothing rejected as late."""
 
     def ed(tp: str, mt: str, i: int, raw: bytes) -> list[tuple[int, bytes]] | None:
         return [(cx.get_stamp(raw) + 3 * 10**9, raw)] if tp == SUN else None
@@ -287,7 +288,6 @@ def test_log_times_behind_the_stamps(base: Path, tmp_path: Path,
         end = end_meta(json.loads((out / "summary.json").read_text()))
         assert end["rejected"] == {}, end["rejected"]
         got.append(np.loadtxt(out / "attitude.csv", delimiter=",", skiprows=1))
-    assert "reorder window 0.2 -> 4.2 s" in err
     assert got[0].shape == got[1].shape
     np.testing.assert_allclose(got[0], got[1], rtol=0, atol=1e-9)  # the same to rounding
 

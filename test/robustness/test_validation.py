@@ -332,3 +332,23 @@ def test_streaming_filter_with_validation_counts(capsys: pytest.CaptureFixture[s
     assert summ["rejected"]["mag"] == {"field_magnitude": 1}
     ex = summ["rejection_examples"]["gyro"]["saturated"][0]
     assert "imu/data_raw" in ex and str(T0 + 2 * DT) in ex
+
+
+def test_late_reading_behind_the_gyro_is_confirmed_at_once() -> None:
+    """A sun reading more than max_gap_s after the previous one is held until the gyro
+    confirms its stamp -- at once when the gyro is already past it (a reading logged late),
+    still held when its stamp is ahead of the gyro (it may be a wrong future stamp)."""
+    s, rej, _ = make(max_gap_s=1.0)
+    w = np.array([1.0, 0.0, 0.0])
+    for k in range(0, 801):  # gyro to T0 + 4 s
+        s.push("gyro", T0 + k * DT, w)
+    assert [r[1] for r in s.push("sun", T0, [10.0])] == [T0]  # the first reading
+    got = s.push("sun", T0 + 2 * 10**9, [12.0])  # 2 s later, behind the gyro: confirmed now
+    assert [r[1] for r in got] == [T0 + 2 * 10**9] and s.last_status == "accepted"
+    got = s.push("sun", T0 + 9 * 10**9, [13.0])  # 7 s later, ahead of the gyro: held
+    assert got == [] and s.last_status == "held"
+    rel = []
+    for k in range(801, 1801):  # the gyro on to T0 + 9 s: reaching the reading confirms it
+        rel += [(r[0], r[1]) for r in s.push("gyro", T0 + k * DT, w) if r[0] == "sun"]
+    assert rel == [("sun", T0 + 9 * 10**9)]
+    assert rej.total() == 0
