@@ -225,15 +225,37 @@ def run_process(
             ros_args=ros_args,
         )
     except BaseException:
-        if not keep and record.exists():
+        if not keep and _worth_keeping(record):
             # nothing already written is lost: the (closed, "complete": false) record stays
             kept = _unique(out.parent / f"{out.name}.partial-record")
-            record.rename(kept)
-            print(f"process: the state record written so far is kept in {kept}", file=sys.stderr)
+            try:
+                record.rename(kept)
+                print(f"process: the state record written so far is kept in {kept}",
+                      file=sys.stderr)  # fmt: skip
+            except OSError as exc:
+                print(f"process: could not keep the partial state record ({exc})",
+                      file=sys.stderr)  # fmt: skip
         raise
     finally:
         if not keep:
             shutil.rmtree(record.parent, ignore_errors=True)
+
+
+def _worth_keeping(record: Path) -> bool:
+    """Whether a failed run's state record holds anything of the flight: filter steps, or
+    messages at real stamps (its metas alone sit at log time 0 when no sample arrived, as
+    when a required topic is missing)."""
+    from rocket_ads import bag_io
+    from rocket_ads.record import TOPIC_STEP
+
+    if not record.exists():
+        return False
+    try:
+        with bag_io.open_reader(record) as r:
+            info = r.find_topic(TOPIC_STEP)
+            return (info is not None and info.count > 0) or r.end_ns > 1
+    except Exception:  # noqa: BLE001 - an unreadable record is worth keeping for a look
+        return True
 
 
 def _unique(path: Path) -> Path:
@@ -280,7 +302,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Attitude reconstruction and in-flight calibration for spinning sounding "
         "rockets (29-state MEKF + RTS smoother).",
         epilog="estimate, smooth and process take ROS arguments last: --ros-args -r "
-        "imu/data_raw:=/rocket/gyro -p name:=value ...",
+        "imu/data_raw:=/rocket/gyro -p name:=value ... (a -p value is overridden by "
+        "--params-file and by the command's own options)",
     )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 

@@ -256,7 +256,10 @@ def estimate(
         raise BagError(f"bag {bag}: does not exist")
     t0 = time.monotonic()
     ctx = rclpy.Context()
-    rclpy.init(context=ctx, args=["rocket-ads", *ros_args] if ros_args else [])
+    try:
+        rclpy.init(context=ctx, args=["rocket-ads", *ros_args] if ros_args else [])
+    except Exception as exc:  # UnknownROSArgsError, RCLError on a bad remap rule, ...
+        raise PipelineError(f"ROS arguments {' '.join(ros_args)!r}: {exc}") from exc
     ex = SingleThreadedExecutor(context=ctx)
     est: EstimatorNode | None = None
     player: Any = None

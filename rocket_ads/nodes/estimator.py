@@ -725,7 +725,8 @@ class EstimatorNode(Node):
     def _note_stamp(self, t: int) -> None:
         if self._first_stamp is None:
             self._first_stamp = t
-            self._flush_open_meta(t)
+            if t > 0:  # (a bogus zero stamp would put the record's start back in 1970)
+                self._flush_open_meta(t)
 
     def _record_trajectory(self) -> None:
         """The trajectory file's positions into the record, as ``gps/fix`` messages (the
@@ -973,7 +974,7 @@ class EstimatorNode(Node):
         if kind != "open":
             meta["gyro_reg0"] = None if sf.gyro_reg0 is None else sf.gyro_reg0.tolist()
         meta.update(extra)
-        t = sf.latest_t_ns if sf.latest_t_ns > -(2**62) else 0
+        t = sf.latest_t_ns if sf.latest_t_ns > -(2**62) else (self._first_stamp or 0)
         if kind == "started" and sf.init_t_ns is not None:
             t = sf.init_t_ns
         if kind == "open" and t <= 0:
@@ -1262,6 +1263,10 @@ class EstimatorNode(Node):
             log_times=log_t,
             undecodable=undecodable,
         )
+        stamps0 = [int(a[0]) for a in (flight.gyro_t_ns, flight.mag_t_ns) if a.size]
+        if stamps0 and min(stamps0) > 0:  # the record starts with the flight (also if the
+            self._first_stamp = min(stamps0)  # screen below stops the run)
+            self._flush_open_meta(self._first_stamp)
         if self.trajectory is not None:  # the file's positions, not the bag's gps topic
             tt, llh = self.trajectory
             undecodable = [u for u in undecodable if bag_io.normalize_topic(u[0]) !=
@@ -1368,7 +1373,8 @@ class EstimatorNode(Node):
         self.reference = reference
         sf.screen = None  # the samples below are screened already
         sf.reference = None
-        self._first_stamp = int(min(np.min(inp.gyro_t_ns), np.min(inp.mag_t_ns)))
+        if self._first_stamp is None:
+            self._first_stamp = int(min(np.min(inp.gyro_t_ns), np.min(inp.mag_t_ns)))
         self._flush_open_meta(self._first_stamp)
         self.copy_passthrough(path, gps=self.trajectory is None)
         self._record_trajectory()

@@ -405,7 +405,10 @@ def run_smoother(
     own = context is None
     ctx = rclpy.Context() if own else context
     if own:
-        rclpy.init(args=["rocket-ads", *ros_args] if ros_args else [], context=ctx)
+        try:
+            rclpy.init(args=["rocket-ads", *ros_args] if ros_args else [], context=ctx)
+        except Exception as exc:  # UnknownROSArgsError, RCLError on a bad remap rule, ...
+            raise SmoothingError(f"ROS arguments {' '.join(ros_args)!r}: {exc}") from exc
     node: SmootherNode | None = None
     executor = SingleThreadedExecutor(context=ctx)
     try:

@@ -58,3 +58,13 @@ def test_remapped_inputs(tmp_path: Path, bags: tuple, topics: list[str],
 def test_ros_args_only_for_ros_commands(tmp_path: Path) -> None:
     with pytest.raises(SystemExit):
         cli.main(["simulate", "caper", "--out", str(tmp_path / "b"), *REMAP])
+
+
+@pytest.mark.parametrize("bad", [["--bogus-option"], ["-r", "no_rule_here"]])
+def test_bad_ros_args_are_a_clear_error(tmp_path: Path, bags: tuple, bad: list[str],
+                                        capfd: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    plain, _ = bags
+    rc = cli.main(["process", str(plain), "--out", str(tmp_path / "o"), "--ros-args", *bad])
+    err = capfd.readouterr().err
+    assert rc == 1 and "ROS arguments" in err and bad[-1] in err and "Traceback" not in err
+    assert not (tmp_path / "o").exists() and list(tmp_path.iterdir()) == []

@@ -235,6 +235,7 @@ def test_fatal_bag_problems(base: Path, tmp_path: Path, capfd: pytest.CaptureFix
     rc, err = process(bag, tmp_path / "o1", capfd, *extra)
     assert rc == 1 and "sun_sensor/centroid" in err and "missing" in err
     assert not (tmp_path / "o1").exists()
+    assert not list(tmp_path.glob("o1.partial-record*"))  # a record without steps: not kept
     # an unknown message type on a required topic (same bytes, another declared type)
     bag = tmp_path / "retyped"
     cx.rewrite_bag(base, bag, retype={SUN: "geometry_msgs/msg/Vector3Stamped"})
