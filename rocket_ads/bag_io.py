@@ -714,6 +714,7 @@ class BagReader:
         logs: list[int],
         raws: list[bytes],
         bad: list[tuple[str, int, int, str]] | None = None,
+        no_fix: list[int] | None = None,
     ) -> tuple[I64, F64]:
         """Decode one topic's raw messages (see :meth:`arrays`).
 
@@ -721,7 +722,7 @@ class BagReader:
         ``(topic, index in the topic, log time, reason)`` instead of raising; the kept
         messages' log times are then ``logs`` without those entries.  A ``NavSatFix`` whose
         ``status.status`` is negative (no fix) carries no position: it is always left out, and
-        listed in ``bad`` with the reason :data:`NO_FIX`.
+        listed in ``bad`` with the reason :data:`NO_FIX` (and its index in ``no_fix``).
         """
         fast = _fast_decode(kind, raws)
         if fast is not None and kind == "mag":
@@ -748,6 +749,8 @@ class BagReader:
                     keep[i] = False
                     if bad is not None:
                         bad.append((info.name, i, int(t), NO_FIX))
+                    if no_fix is not None:
+                        no_fix.append(i)
                     continue
             except (BagError, ValueError, TypeError, OverflowError, AttributeError) as exc:
                 if bad is None:
@@ -1335,11 +1338,12 @@ def read_flight(
             logs, raws = buckets[info.name]
             tolerant = undecodable if key in ("imu", "mag", "sun", "gps") else None
             n_bad = 0 if tolerant is None else len(tolerant)
-            got[topic] = r._decode(info, kind, logs, raws, tolerant)
+            no_fix: list[int] = []
+            got[topic] = r._decode(info, kind, logs, raws, tolerant, no_fix)
             if log_times is not None and key in ("imu", "mag", "sun", "gps"):
                 lt = np.asarray(logs, dtype=np.int64)
-                if tolerant is not None and len(tolerant) > n_bad:
-                    drop = [b[1] for b in tolerant[n_bad:]]
+                drop = no_fix if tolerant is None else [b[1] for b in tolerant[n_bad:]]
+                if drop:
                     lt = np.delete(lt, drop)
                 log_times[key] = lt
 
