@@ -279,8 +279,7 @@ class InputScreen:
             if t < last:
                 self.rej.add(topic, "out_of_order", t, f"previous stamp {stamp_text(last)}")
                 return out
-            g_last = self._st["gyro"].last_t
-            if t - last > self._max_gap_ns and (topic == "gyro" or g_last is None or t > g_last):
+            if t - last > self._max_gap_ns and (topic == "gyro" or self._ahead_of_gyro(t)):
                 # held until confirmed; a non-gyro stamp the gyro has already reached is
                 # confirmed now (as the next gyro sample would; a reading that arrives late,
                 # e.g. logged seconds after its stamp, must not wait behind the horizon)
@@ -291,6 +290,10 @@ class InputScreen:
         if rel and rel[0][0] == topic and rel[0][1] == t:
             self.last_status = "accepted"
         return out + rel
+
+    def _ahead_of_gyro(self, t: int) -> bool:
+        g_last = self._st["gyro"].last_t
+        return g_last is None or t > g_last
 
     def _reject_jump(self, topic: str, t: int, why: str) -> None:
         last = self._st[topic].last_t
