@@ -269,6 +269,18 @@ def test_truncated_and_corrupted_storage(base: Path, tmp_path: Path,
     assert not (tmp_path / "o2").exists()
 
 
+def both_paths(bag: Path, tmp_path: Path,
+               capfd: pytest.CaptureFixture[str]) -> list[tuple[Path, dict[str, Any]]]:  # fmt: skip
+    """``process`` on the direct and on the topic path: ``(out dir, end meta)`` of each."""
+    runs = []
+    for extra in ([], ["--through-topics"]):
+        out = tmp_path / f"out{len(extra)}"
+        rc, _ = process(bag, out, capfd, *extra)
+        assert rc == 0
+        runs.append((out, end_meta(json.loads((out / "summary.json").read_text()))))
+    return runs
+
+
 def test_log_times_behind_the_stamps(base: Path, tmp_path: Path,
                                      capfd: pytest.CaptureFixture[str]) -> None:  # fmt: skip
     """Sun readings logged 3 s after their stamps (a bag recorded from a slow link): the
@@ -282,11 +294,7 @@ def test_log_times_behind_the_stamps(base: Path, tmp_path: Path,
     bag = tmp_path / "late"
     cx.rewrite_bag(base, bag, ed)
     got = []
-    for extra in ([], ["--through-topics"]):
-        out = tmp_path / f"out{len(extra)}"
-        rc, err = process(bag, out, capfd, *extra)
-        assert rc == 0
-        end = end_meta(json.loads((out / "summary.json").read_text()))
+    for out, end in both_paths(bag, tmp_path, capfd):
         assert end["rejected"] == {}, end["rejected"]
         got.append(np.loadtxt(out / "attitude.csv", delimiter=",", skiprows=1))
     assert got[0].shape == got[1].shape
@@ -323,11 +331,7 @@ def test_both_paths_count_the_same(base: Path, tmp_path: Path,
     bag = tmp_path / "mixed"
     cx.rewrite_bag(base, bag, ed)
     got = []
-    for extra in ([], ["--through-topics"]):
-        out = tmp_path / f"out{len(extra)}"
-        rc, _ = process(bag, out, capfd, *extra)
-        assert rc == 0
-        end = end_meta(json.loads((out / "summary.json").read_text()))
+    for out, end in both_paths(bag, tmp_path, capfd):
         got.append((end["rejected"], end["received"], end["accepted"]))
         # the no-fix 0/0/0 positions are not in the solution's ECI positions either
         with bag_io.open_reader(out / "solution") as r:
