@@ -37,7 +37,9 @@ What is taken from where (``S`` filter steps, ``N`` of them gyro samples, ``g`` 
   match) and the true calibration when all 26 values are known;
 * **ECI positions** (when ``gps/fix`` positions are given): ``ReferenceModel.position_eci`` at
   the gyro stamps (cubic spline of the ECEF track, rotated to J2000); samples more than 1 s
-  outside the position span get NaN and are counted in ``meta["positions"]``;
+  outside the position span get NaN and are counted in ``meta["positions"]``; their 1-sigma
+  per ECI axis from the fixes' ``position_covariance`` where declared
+  (:func:`position_sigma_eci`);
 * **meta**: the caller's ``meta`` plus the filter's start facts (``first_sun_t_ns``,
   ``init_t_ns``, the initializer residual, re-initialisations and every attempt), counts
   (steps, gyro steps, innovations used/rejected) and the calibration constancy.  Error and
@@ -73,6 +75,7 @@ __all__ = [
     "rate_sigma",
     "decimation_indices",
     "positions_eci",
+    "position_sigma_eci",
     "record_inputs",
 ]
 
@@ -153,6 +156,36 @@ def positions_eci(positions: Any, t_ns: I64) -> tuple[F64, int]:
     if inside.any():
         out[inside] = ref.position_eci(t[inside])
     return out, int(np.count_nonzero(~inside))
+
+
+def position_sigma_eci(positions: Any, t_ns: I64) -> F64 | None:
+    """1-sigma of the ECI position per axis [m] at the stamps, from the fixes' covariance.
+
+    ``positions`` is a mapping with ``t_ns``, ``llh`` and ``cov_enu`` (:func:`_usable_positions`):
+    the ENU covariance is interpolated linearly in time between the fixes, rotated to ECEF at
+    the interpolated latitude/longitude (:func:`frames.enu_to_ecef_matrix`) and to ECI at the
+    stamp (:func:`frames.ecef_to_eci_matrix`), ``C_eci = M E C_enu E^T M^T``; the result is
+    ``sqrt(diag C_eci)``.  NaN where a neighbouring fix declares no covariance or the stamp is
+    outside the fixes' span; ``None`` when the positions carry no covariance at all.
+    """
+    from rocket_ads.reference.frames import ecef_to_eci_matrix, enu_to_ecef_matrix
+
+    cov = positions.get("cov_enu") if isinstance(positions, Mapping) else None
+    if cov is None:
+        return None
+    pt = np.asarray(positions["t_ns"], dtype=np.int64)
+    llh = np.asarray(positions["llh"], dtype=np.float64)
+    t = np.asarray(t_ns, dtype=np.int64)
+    x = (t - pt[0]).astype(np.float64)
+    xp = (pt - pt[0]).astype(np.float64)
+    c = np.asarray(cov, dtype=np.float64).reshape(-1, 9)
+    ci = np.stack([np.interp(x, xp, c[:, k], left=np.nan, right=np.nan) for k in range(9)], -1)
+    lat = np.interp(x, xp, llh[:, 0])
+    lon = np.degrees(np.interp(x, xp, np.unwrap(np.radians(llh[:, 1]))))
+    m = ecef_to_eci_matrix(t) @ enu_to_ecef_matrix(lat, lon)
+    c_eci = m @ ci.reshape(-1, 3, 3) @ np.swapaxes(m, -1, -2)
+    with np.errstate(invalid="ignore"):
+        return np.sqrt(np.maximum(np.diagonal(c_eci, axis1=1, axis2=2), 0.0))
 
 
 def _llh(positions: Any) -> tuple[I64, F64, F64, F64]:
@@ -381,11 +414,13 @@ def build_solution(
         tt, tq = tt[keep], tq[keep]
         sel = np.isin(tt, t_ns)
         tt, tq = (tt[sel], tq[sel]) if sel.any() else (None, None)
-    pos = None
+    pos = pos_sig = None
     pos_meta: dict[str, Any] = {"available": False}
     if positions is not None:
         pos, n_out = positions_eci(positions, t_ns)
-        pos_meta = {"available": True, "n_outside_span": n_out}
+        pos_sig = position_sigma_eci(positions, t_ns)
+        pos_meta = {"available": True, "n_outside_span": n_out,
+                    "covariance": pos_sig is not None}  # fmt: skip
 
     # innovations
     tam_used = np.asarray(filt.tam_used, dtype=bool)
@@ -444,7 +479,7 @@ def build_solution(
         sigma_w_filt=ex.sigma_w,
         sigma_w_smooth=sig_w_s,
         pos_eci=pos,
-        pos_sigma=None,
+        pos_sigma=pos_sig,
         cal_constancy=constancy,
         tam_t_ns=np.asarray(filt.tam_t_ns, dtype=np.int64),
         tam_nu=np.asarray(filt.tam_nu, dtype=np.float64).reshape(-1, 3),
@@ -462,16 +497,23 @@ def build_solution(
 
 
 # ---------------------------------------------------------------------------- state record
-def _usable_positions(raws: list[bytes], topic: str) -> tuple[I64, F64] | None:
+def _usable_positions(raws: list[bytes], topic: str) -> dict[str, Any] | None:
     """The record's ``gps/fix`` positions the estimator would accept: a fix (``status >= 0``),
     plausible values (:func:`validation.position_plausible`), stamps increasing; ``None`` when
-    fewer than two remain.  (The record keeps every input message, bad ones included.)"""
+    fewer than two remain.  (The record keeps every input message, bad ones included.)
+
+    Returns:
+        ``{"t_ns", "llh", "cov_enu"}``: ``cov_enu`` is the ``position_covariance`` (ENU
+        [m^2], REP-145 / NavSatFix) ``(L, 3, 3)`` with NaN where its type is UNKNOWN, or
+        ``None`` when no message declares one.
+    """
     from rocket_ads import bag_io
     from rocket_ads.estimation.validation import position_plausible
 
     store = bag_io.typestore()
     n = len(raws)
     t, llh, fix = np.empty(n, np.int64), np.empty((n, 3)), np.empty(n, bool)
+    cov = np.full((n, 3, 3), np.nan)
     for i, raw in enumerate(raws):
         try:
             msg = store.deserialize_cdr(raw, bag_io.MSGTYPES["gps"])
@@ -481,13 +523,18 @@ def _usable_positions(raws: list[bytes], topic: str) -> tuple[I64, F64] | None:
                 f"record topic {topic!r}: message {i} is not a valid NavSatFix ({exc})"
             ) from exc
         fix[i] = int(msg.status.status) >= 0
+        if int(msg.position_covariance_type) != 0:  # not COVARIANCE_TYPE_UNKNOWN
+            cov[i] = np.asarray(msg.position_covariance, dtype=np.float64).reshape(3, 3)
     keep = fix & position_plausible(llh[:, 0], llh[:, 1], llh[:, 2])
-    t, llh = t[keep], llh[keep]
+    t, llh, cov = t[keep], llh[keep], cov[keep]
     order = np.argsort(t, kind="stable")
-    t, llh = t[order], llh[order]
+    t, llh, cov = t[order], llh[order], cov[order]
     first = np.concatenate([[True], np.diff(t) > 0])  # a repeated stamp: the first one
-    t, llh = t[first], llh[first]
-    return (t, llh) if t.size >= 2 else None
+    t, llh, cov = t[first], llh[first], cov[first]
+    if t.size < 2:
+        return None
+    known = np.all(np.isfinite(cov), axis=(1, 2))
+    return {"t_ns": t, "llh": llh, "cov_enu": cov if known.any() else None}
 
 
 def _decode_passthrough(raws: list[bytes], msgtype: str, kind: str, topic: str) -> tuple[I64, F64]:

@@ -17,7 +17,8 @@ and an existing ``DIR`` is left as it was.
 Odometry layout (both topics): ``header.frame_id = "eci"``, ``child_frame_id = "body"``,
 ``pose.pose.orientation`` = attitude ``(x, y, z, w) = (q1, q2, q3, q4)``, ``pose.pose.position``
 = ECI position [m] (zeros when unknown).  ``pose.covariance`` is 6x6 row-major over
-``(x, y, z, rot_x, rot_y, rot_z)``: the position block is ``diag(pos_sigma^2)``, or
+``(x, y, z, rot_x, rot_y, rot_z)``: the position block is ``diag(pos_sigma^2)`` (the fixes'
+``position_covariance`` rotated to ECI, :func:`assemble.position_sigma_eci`), or
 ``covariance[0] = -1`` when the position or its variance is unknown; the rotational block is
 the attitude-error covariance **in ECI axes**, ``A(q)^T P_att A(q)`` (``P_att`` in body axes,
 ``A(q)`` ECI -> body, since ``da_eci = A^T da_body``).  ``twist.twist.angular`` = calibrated
@@ -300,7 +301,9 @@ def odometry_covariances(
     if pos_sigma is None:
         pose[:, 0, 0] = -1.0
     else:
-        pose[:, idx, idx] = pos_sigma * pos_sigma
+        known = np.all(np.isfinite(pos_sigma), axis=1)
+        pose[:, idx, idx] = np.where(known[:, None], pos_sigma * pos_sigma, 0.0)
+        pose[~known, 0, 0] = -1.0  # no covariance at these stamps
     pose[:, 3:, 3:] = p_eci
     twist = np.zeros((n, 6, 6))
     twist[:, 0, 0] = -1.0

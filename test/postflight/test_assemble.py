@@ -198,7 +198,7 @@ def test_positions_eci_norm_matches_wgs84(run: dict[str, Any]) -> None:
     p, n_out = positions_eci((fl.pos_t_ns, llh), t)
     assert n_out == 1 and np.isnan(p[-1]).all()
     np.testing.assert_allclose(p[:3], sol.pos_eci[:3], rtol=1e-12)
-    assert sol.meta["positions"] == {"available": True, "n_outside_span": 0}
+    assert sol.meta["positions"] == {"available": True, "n_outside_span": 0, "covariance": False}
 
 
 def test_truth_matching_by_stamp(run: dict[str, Any]) -> None:
@@ -255,3 +255,45 @@ def test_decimation_indices() -> None:
     np.testing.assert_array_equal(idx, expect)
     np.testing.assert_array_equal(decimation_indices(t[:5], 0.0), np.arange(5))
     assert decimation_indices(t[:1], 10.0).tolist() == [0]
+
+
+def _fixes(cov_type: int, cov_enu: Any) -> list[bytes]:
+    """NavSatFix CDR bytes of a short track at Andøya with the given covariance."""
+    from rocket_ads import bag_io
+
+    ts = bag_io.typestore()
+    T = ts.types
+    out = []
+    for k in range(5):
+        msg = T["sensor_msgs/msg/NavSatFix"](
+            header=T["std_msgs/msg/Header"](
+                stamp=T["builtin_interfaces/msg/Time"](sec=1_120_996_800 + k, nanosec=0),
+                frame_id="gps",
+            ),
+            status=T["sensor_msgs/msg/NavSatStatus"](status=0, service=1),
+            latitude=69.29 + 0.01 * k, longitude=16.02, altitude=1e4 * (k + 1),
+            position_covariance=np.asarray(cov_enu, dtype=np.float64).reshape(9),
+            position_covariance_type=cov_type,
+        )  # fmt: skip
+        out.append(bytes(ts.serialize_cdr(msg, "sensor_msgs/msg/NavSatFix")))
+    return out
+
+
+def test_position_sigma_from_the_fix_covariance() -> None:
+    """The fixes' ENU position_covariance rotated to ECI: the trace is kept, and an up-only
+    variance lies along the local vertical (oracle: SciPy-free geometry, the ECI position)."""
+    from rocket_ads.postflight.assemble import _usable_positions, position_sigma_eci
+
+    assert _usable_positions(_fixes(0, np.zeros(9)), "gps/fix")["cov_enu"] is None  # type: ignore[index]
+    pos = _usable_positions(_fixes(2, np.diag([4.0, 9.0, 16.0])), "gps/fix")
+    assert pos is not None
+    t = pos["t_ns"][0] + np.array([0, 500_000_000, 2_000_000_000, 3_999_999_999])
+    sig = position_sigma_eci(pos, t)
+    assert sig is not None
+    np.testing.assert_allclose(np.sum(sig**2, axis=1), 29.0, rtol=1e-12)  # trace kept
+    up = _usable_positions(_fixes(1, np.diag([0.0, 0.0, 25.0])), "gps/fix")
+    sig_up = position_sigma_eci(up, t)
+    r, _ = positions_eci(up, t)
+    u = r / np.linalg.norm(r, axis=1, keepdims=True)  # geocentric up: within 0.2 deg of it
+    np.testing.assert_allclose(sig_up, 5.0 * np.abs(u), atol=5.0 * np.radians(0.25))
+    assert np.all(np.isnan(position_sigma_eci(pos, pos["t_ns"][-1:] + 10**9)))  # outside

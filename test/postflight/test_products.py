@@ -345,3 +345,13 @@ def test_out_dir_is_a_file(tmp_path: Path, solution_factory: Any) -> None:
     with pytest.raises(NotADirectoryError):
         write_products(solution_factory(5), f, plots=False)
     assert f.read_text() == "keep me"
+
+
+def test_position_variance_known_and_unknown_rows(solution_factory: Any) -> None:
+    sig = np.full((4, 3), 2.0)
+    sig[2] = np.nan  # no covariance at this stamp
+    s = solution_factory(4, pos_eci=np.full((4, 3), 1.5), pos_sigma=sig)
+    pose, _ = products.odometry_covariances(s.q_smooth, s.P_att("smoother"), None, s.pos_sigma)
+    for k in (0, 1, 3):
+        np.testing.assert_array_equal(pose[k, :3, :3], np.diag([4.0, 4.0, 4.0]))
+    assert pose[2, 0, 0] == -1.0 and not np.any(pose[2, 1:3, :3]) and np.all(np.isfinite(pose))
