@@ -1269,8 +1269,6 @@ class EstimatorNode(Node):
             self._flush_open_meta(self._first_stamp)
         if self.trajectory is not None:  # the file's positions, not the bag's gps topic
             tt, llh = self.trajectory
-            undecodable = [u for u in undecodable if bag_io.normalize_topic(u[0]) !=
-                           bag_io.normalize_topic(t["gps"])]  # fmt: skip
             flight = replace(flight, pos_t_ns=tt, lat_deg=llh[:, 0], lon_deg=llh[:, 1],
                              alt_m=llh[:, 2])  # fmt: skip
             log_t["gps"] = tt.copy()
