@@ -153,6 +153,10 @@ class _Stages:
 def write_attitude_csv(solution: PostflightSolution, path: Path) -> None:
     """``attitude.csv``: one row per gyro sample of the **smoothed** solution.
 
+    The solution starts at the filter's start (the first usable sun reading: the attitude is
+    not observable before it) and holds the gyro samples the estimator accepted; the gyro
+    samples before the start and rejected ones have no row.
+
     Columns ``t,qx,qy,qz,qw,sigma_x,sigma_y,sigma_z,wx,wy,wz``: ``t`` UTC epoch seconds printed
     exactly from the int64 stamp (``sec.nnnnnnnnn``), the attitude (paper ``q1..q4`` = ROS
     ``x,y,z,w``), the 1-sigma attitude error about the body axes [rad] and the calibrated body
