@@ -67,7 +67,7 @@ def _parameters(values: Mapping[str, Any]) -> list[Any]:
     return out
 
 
-def replay_inputs(
+def pilot_flight(
     bag: str | os.PathLike[str], topics: Mapping[str, str], trajectory: Any = None
 ) -> Any:
     """The flight for the two-pass start's pilot (:mod:`rocket_ads.estimation.pilot`).
@@ -168,28 +168,6 @@ class DeliveryHorizon:
         return h if h == np.iinfo(np.int64).max else h - 1
 
 
-def player_batch_for(max_rate_hz: float, reorder_window_s: float, cap: int = 16) -> int:
-    """The player's per-topic batch for a replay into the estimator, lossless and in order.
-
-    The player publishes up to ``batch`` messages per topic per executor cycle, in stamp
-    order, so one cycle spans about ``batch / max_rate_hz`` seconds of the flight.  The
-    estimator's subscriptions are served one after the other, and a reading that arrives
-    after the horizon (latest stamp - reorder window) has moved past it is rejected as
-    ``late``: so one cycle must span less than the window (half of it, for margin).  Seen on
-    caper (20 Hz gyro, 0.2 s window): batch 16 spans 0.8 s and five sun readings came late.
-
-    Args:
-        max_rate_hz: rate of the fastest played sensor topic [Hz].
-        reorder_window_s: the estimator's ``reorder_window_s`` [s].
-        cap: the largest batch (16 keeps every reader far below its history limit).
-
-    Returns:
-        ``clamp(floor(0.5 * reorder_window_s * max_rate_hz), 1, cap)``.
-    """
-    n = int(0.5 * reorder_window_s * max_rate_hz) if max_rate_hz > 0 else cap
-    return max(1, min(cap, n))
-
-
 def estimate(
     bag: str | os.PathLike[str],
     record: str | os.PathLike[str],
@@ -198,7 +176,7 @@ def estimate(
     use_topics: bool = True,
     overrides: Mapping[str, Any] | None = None,
     timeout_s: float = 60.0,
-    player_batch: int | None = None,
+    player_batch: int = 16,
     ros_args: Sequence[str] = (),
 ) -> dict[str, Any]:
     """Player + estimator over ``bag``; writes the state record ``record``.
@@ -212,10 +190,9 @@ def estimate(
             estimator reads the bag itself (``input_bag``).
         overrides: extra estimator parameters (win over the params file).
         timeout_s: fail if no message arrives for this long while the player still sends.
-        player_batch: the player's messages per topic per executor cycle (the estimator's
-            callbacks drain their queues, so it keeps pace: measured lossless, see the
-            benchmark).  ``None``: :func:`player_batch_for` of the bag's fastest sensor topic
-            and the estimator's reorder window.
+        player_batch: the player's messages per topic per executor cycle; the estimator's
+            callbacks drain their queues, so it keeps pace (measured lossless, see the
+            benchmark), and :class:`DeliveryHorizon` keeps the replay independent of it.
         ros_args: ROS arguments for the nodes' context (``["--ros-args", "-r",
             "imu/data_raw:=/rocket/gyro", ...]``): remapped input topics are read from the bag
             under their remapped names.
@@ -273,7 +250,6 @@ def estimate(
 
             with BagReader(bag) as r:
                 names = {normalize_topic(n): info for n, info in r.topics.items()}
-                span_s = max(r.end_ns - r.start_ns, 1) * 1e-9
                 # a required topic missing or of another type is fatal (the subscription
                 # would never receive it)
                 # (with a trajectory file the positions come from it: gps/fix is not played)
@@ -292,16 +268,12 @@ def estimate(
                         f"(has: {', '.join(sorted(names))})"
                     )
             total = sum(names[normalize_topic(t)].count for t in play)
-            if player_batch is None:
-                most = max(names[normalize_topic(est.bag_topics[k])].count for k in sensors)
-                rate = most / span_s
-                player_batch = player_batch_for(rate, est.window_ns * 1e-9)
             # the estimator finalises what every topic has delivered (see DeliveryHorizon)
             horizon = DeliveryHorizon(bag, {k: est.bag_topics[k] for k in sensors})
             est.external_horizon = True
             if est.config.pilot_window_s > 0 and est.start_info["method"] == "initializer":
                 try:
-                    pilot_fl = replay_inputs(bag, est.bag_topics, est.trajectory)
+                    pilot_fl = pilot_flight(bag, est.bag_topics, est.trajectory)
                     pilot_in = prepare_inputs(pilot_fl)
                 except Exception as exc:  # noqa: BLE001 - the run itself reports bad input
                     est.get_logger().warning(

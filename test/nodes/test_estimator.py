@@ -218,13 +218,6 @@ def rclpy_duration(s: float) -> Any:
     return Duration(nanoseconds=int(s * 1e9))
 
 
-def test_player_batch_spans_less_than_the_reorder_window() -> None:
-    assert pipeline.player_batch_for(200.0, 0.2) == 16  # imef: 16 samples = 0.08 s
-    assert pipeline.player_batch_for(20.0, 0.2) == 2  # caper: 0.1 s per cycle (16 was 0.8 s)
-    assert pipeline.player_batch_for(1.0, 0.2) == 1
-    assert pipeline.player_batch_for(0.0, 0.2) == 16
-
-
 def test_pipeline_input_bag_is_the_batch_filter(tmp_path: Path, flight_bag: tuple) -> None:
     bag, ref = flight_bag
     rec_path = tmp_path / "rec"
