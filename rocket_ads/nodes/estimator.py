@@ -1014,11 +1014,9 @@ class EstimatorNode(Node):
                 err = exc
                 status = f"failed: {type(exc).__name__}: {exc}"
         if self.gyro_noise is None:  # too few gyro samples (or none) to decide: the parameter
-            self.gyro_noise = {
-                "source": "parameter",
-                "reason": f"fewer than {NOISE_MIN_INTERVALS} gyro intervals to take dT from",
-                "s_v_deg_rt_s": [float(x) * 180.0 / math.pi for x in self.config.s_v],
-            }
+            self._noise_from_parameter(
+                f"fewer than {NOISE_MIN_INTERVALS} gyro intervals to take dT from"
+            )
         self.done = True
         c = self._last_chunk
         if c is not None and c.size:
@@ -1123,11 +1121,7 @@ class EstimatorNode(Node):
         old = [float(x) * deg for x in self.config.s_v]
         if not self.use_imu_covariance or variance is None:
             why = "none declared" if self.use_imu_covariance else "use_imu_covariance is false"
-            self.gyro_noise = {
-                "source": "parameter",
-                "reason": why,
-                "s_v_deg_rt_s": old,
-            }
+            self._noise_from_parameter(why)
             self.get_logger().info(
                 f"gyro noise: the s_v parameter, {', '.join(f'{x:.4g}' for x in old)} "
                 f"deg/sqrt(s) ({source}: {why})"
@@ -1143,7 +1137,7 @@ class EstimatorNode(Node):
             s_v = noise_density(variance, dt)
         except ValueError as exc:
             self.get_logger().warning(f"{source}: {exc}; using the s_v parameter")
-            self.gyro_noise = {"source": "parameter", "reason": str(exc), "s_v_deg_rt_s": old}
+            self._noise_from_parameter(str(exc))
             return True
         try:
             cfg = self.config.with_changes(s_v=s_v)
@@ -1153,7 +1147,7 @@ class EstimatorNode(Node):
                 f"{source}: gyro noise {np.round(s_v * deg, 4).tolist()} deg/sqrt(s) not "
                 f"applied ({exc}); using the s_v parameter"
             )
-            self.gyro_noise = {"source": "parameter", "reason": str(exc), "s_v_deg_rt_s": old}
+            self._noise_from_parameter(str(exc))
             return True
         self.config = cfg
         new = [float(x) * deg for x in s_v]
@@ -1182,6 +1176,14 @@ class EstimatorNode(Node):
         )
         return True
 
+    def _noise_from_parameter(self, reason: str) -> None:
+        """Record that ``s_v`` is the parameter's (``gyro_noise``), and why."""
+        self.gyro_noise = {
+            "source": "parameter",
+            "reason": reason,
+            "s_v_deg_rt_s": [float(x) * 180.0 / math.pi for x in self.config.s_v],
+        }
+
     def _note_imu_noise(self, raws: list[bytes], stamps: Any) -> None:
         """Topic path: the declared variance of the first IMU message that decodes, applied
         once :data:`NOISE_MIN_INTERVALS` sample intervals give ``dT``."""
@@ -1201,7 +1203,7 @@ class EstimatorNode(Node):
                 break
         self._imu_stamps.extend(int(t) for t in stamps)
         if len(self._imu_stamps) > NOISE_MIN_INTERVALS and self._imu_var_seen:
-            self.apply_gyro_noise(self._imu_var, self._imu_stamps, self.topics["imu"])
+            self.apply_gyro_noise(self._imu_var, self._imu_stamps, self.bag_topics["imu"])
             self._imu_stamps = []
 
     def use_pilot_start(self, flight_inputs: Any) -> bool:
