@@ -18,31 +18,50 @@ first-order expansion reproduces the paper's small-angle matrix (P-16):
 
     T_sb = T_bs^T ~ I3 - [alpha_s x],      alpha_s = [phi_s, theta_s, psi_s]
 
-A nominal mounting ``T0`` (sensor <- body) enters as ``T_sb = (I3 - [alpha_s x]) T0``
-(filter model, :func:`t_sb`) or ``T_bs^T T0`` (truth model, :func:`t_sb_exact`).
+A nominal mounting ``T0`` (sensor <- body) enters as ``T_sb = T_bs^T T0`` (:func:`t_sb_exact`,
+the model of the filter and of the simulator alike); :func:`t_sb` is its first-order form
+``(I3 - [alpha_s x]) T0``, which only fixes the signs of ``alpha_s``.
 
-The filter's prediction uses the small-angle ``T_sb`` *without* renormalising ``s`` (so its
-Jacobian is the exact derivative of the model it predicts with), as MODEL.md 2.3 prescribes;
-the difference from the exact model is second order in ``alpha_s`` (~1.5e-4 for 0.7 deg), but
-the centroid's gain ``(e0+de) |grad_s f|`` grows to ~8,000 px/rad at the ends of the
-array: measured against the simulator's exact rotation at the true state, the small-angle
-prediction is off by 0.12 px on average on IMEF and by up to 1.1 px (std 0.2-0.3 px) on CAPER
-and RICH, against 1.5 px of noise.  The exact rotation in the filter (tried, with exact
-Jacobians) lowered the matched-model smoother NEES on CAPER (30.8 -> 28.7) and RICH
-(30.6 -> 27.9), raised it on IMEF (34.8 -> 36.7) and left the smoother's accuracy unchanged
-(IMEF filter 0.97 -> 1.01 deg over seeds 1-9), so the MODEL.md form stays.
+Why the exact rotation in the filter: the small-angle matrix is off by second order in
+``alpha_s``, and the centroid's gain ``(e0+de) |grad_s f|`` grows to ~8,000 px/rad at the ends
+of the array.  At the 0.7 deg of MODEL.md 10 (~1.5e-4 rad) the small-angle prediction is off
+the truth model by 0.12 px on average on IMEF and by up to 1.1 px (std 0.2-0.3 px) on CAPER
+and RICH, against 1.5 px of noise.  The shipped prior is 1 deg (1-sigma) per angle, and with
+each angle at +-2 deg (+-3 deg) the small-angle centroid is off by 2.0 (4.6) px on average
+and up to 14 (35) px over the array (sun directions uniform in elevation within +-60 deg): a
+systematic error that the filter pulls into ``bs``, ``de`` and ``theta_s`` and then trusts.  Measured (matched-model
+Monte Carlo, 25 runs, mean NEES against 29, small-angle -> exact,
+:mod:`rocket_ads.analysis.montecarlo`):
+
+* every calibration drawn from the filter's prior (filter / smoother, share of the steps
+  inside the 95 % band): RICH 51.0 / 75.1 (8 % / 0 %) -> 29.5 / 29.6 (96 % / 100 %), CAPER
+  42.7 / 58.2 (14 % / 0 %) -> 30.1 / 29.5 (89 % / 100 %), IMEF 79.0 / 104.6 -> 64.8 / 65.9;
+* IMEF with only the DSS calibration drawn: 51.3 / 81.9 -> 33.8 / 38.8;
+* the fixed MODEL.md 10 calibration, smoother: IMEF 34.8 -> 36.7, CAPER 30.8 -> 28.7, RICH
+  30.6 -> 27.9 (IMEF's excess is not a DSS-model effect).
+
+The attitude accuracy is unchanged within the seeds' spread: the shipped flights, seeds 1-9,
+filter / smoother mean error IMEF 0.97 / 0.518 -> 1.01 / 0.515 deg, RICH 0.733 / 0.490 (both),
+CAPER 0.435 / 0.287 -> 0.436 / 0.289 deg; IMEF with the DSS calibration drawn from the prior
+0.85 / 0.439 -> 0.83 / 0.433 deg; RICH and CAPER with every calibration drawn 0.695 / 0.421
+-> 0.694 / 0.419 and 0.461 / 0.218 -> 0.461 / 0.217 deg.
 
 Jacobian (29-state error, ``u_s = A(q_bar) S_eci``, ``s = T_sb u_s``,
 ``grad_s f = [sp (1+sa^2)/(1-sa^2)^2, 0, -sa/(1-sa^2)]``):
 
     dh/dda      = (e0+de) grad_s f . T_sb [u_s x]
-    dh/dalpha_s = (e0+de) grad_s f . [(T0 u_s) x]
-    dh/dbs = 1,  dh/dde = f,  zeros elsewhere.
+    dh/dalpha_s = (e0+de) grad_s f . (dT_bs^T/dalpha_s) T0 u_s
+    dh/dbs = 1,  dh/dde = f,  zeros elsewhere,
+
+with ``dT_bs^T/dphi_s = R1'^T R2^T R3^T`` etc. (:func:`t_sb_exact_partials`); at
+``alpha_s = 0`` the middle row is MODEL.md's ``(e0+de) grad_s f . [(T0 u_s) x]``.
 
 ``m_s = [phi_s, theta_s, psi_s, bs, de]`` (rad, rad, rad, px, px).
 """
 
 from __future__ import annotations
+
+import math
 
 import numba
 import numpy as np
@@ -61,6 +80,7 @@ __all__ = [
     "HALF_ARRAY_PX",
     "t_sb",
     "t_sb_exact",
+    "t_sb_exact_partials",
     "centroid_from_sensor",
     "centroid_gradient",
     "sun_in_sensor",
@@ -102,7 +122,9 @@ def _mv(M: Array, v: Array) -> Array:
 
 
 def t_sb(alpha_s: ArrayLike, T0: ArrayLike | None = None) -> Array:
-    """Small-angle body -> sensor matrix of the filter (P-16): ``(I3 - [alpha_s x]) T0``.
+    """First-order body -> sensor matrix (P-16): ``(I3 - [alpha_s x]) T0``.
+
+    It fixes the signs of ``alpha_s``; the model itself uses :func:`t_sb_exact`.
 
     Args:
         alpha_s: misalignment ``[phi_s, theta_s, psi_s]`` [rad], shape ``(..., 3)``.
@@ -144,6 +166,43 @@ def t_sb_exact(alpha_s: ArrayLike, T0: ArrayLike | None = None) -> Array:
     a = _f(alpha_s)
     t_bs = _elementary(2, a[..., 2]) @ _elementary(1, a[..., 1]) @ _elementary(0, a[..., 0])
     return np.swapaxes(t_bs, -1, -2) @ _t0(T0)
+
+
+def _elementary_d(axis: int, ang: Array) -> Array:
+    """Derivative of :func:`_elementary` with respect to the angle."""
+    c, s = np.cos(ang), np.sin(ang)
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    out = np.zeros(ang.shape + (3, 3))
+    out[..., i, i] = -s
+    out[..., j, j] = -s
+    out[..., i, j] = -c
+    out[..., j, i] = c
+    return out
+
+
+def t_sb_exact_partials(alpha_s: ArrayLike, T0: ArrayLike | None = None) -> Array:
+    """Partial derivatives of :func:`t_sb_exact` with respect to ``phi_s, theta_s, psi_s``.
+
+    ``T_sb = R1^T R2^T R3^T T0``, so ``dT_sb/dphi_s = R1'^T R2^T R3^T T0``,
+    ``dT_sb/dtheta_s = R1^T R2'^T R3^T T0``, ``dT_sb/dpsi_s = R1^T R2^T R3'^T T0``.
+
+    Args:
+        alpha_s: ``[phi_s, theta_s, psi_s]`` [rad], shape ``(..., 3)``.
+        T0: nominal mounting or ``None``.
+
+    Returns:
+        Shape ``(..., 3, 3, 3)``: ``[..., i]`` is the derivative with respect to angle ``i``.
+    """
+    a = _f(alpha_s)
+    r = [np.swapaxes(_elementary(k, a[..., k]), -1, -2) for k in range(3)]
+    d = [np.swapaxes(_elementary_d(k, a[..., k]), -1, -2) for k in range(3)]
+    T0m = _t0(T0)
+    parts = [
+        d[0] @ r[1] @ r[2] @ T0m,
+        r[0] @ d[1] @ r[2] @ T0m,
+        r[0] @ r[1] @ d[2] @ T0m,
+    ]
+    return np.stack(parts, axis=-3)
 
 
 def centroid_from_sensor(
@@ -188,7 +247,7 @@ def sun_in_sensor(
     S_eci: ArrayLike,
     alpha_s: ArrayLike,
     T0: ArrayLike | None = None,
-    exact: bool = False,
+    exact: bool = True,
 ) -> Array:
     """Sun vector in sensor axes ``s = T_sb A(q) S_eci``.
 
@@ -197,7 +256,8 @@ def sun_in_sensor(
         S_eci: sun unit vectors (ECI), shape ``(..., 3)``.
         alpha_s: misalignment [rad], shape ``(..., 3)``.
         T0: nominal mounting, ``(..., 3, 3)`` or ``None``.
-        exact: use :func:`t_sb_exact` (truth) instead of the small-angle :func:`t_sb`.
+        exact: :func:`t_sb_exact` (the model); ``False``: the small-angle :func:`t_sb`
+            (for comparisons only).
 
     Returns:
         Shape ``(..., 3)`` (unit when ``exact``).
@@ -240,14 +300,15 @@ def dss_jacobian(
     m = _f(m_s)
     T0m = _t0(T0)
     u = _mv(attitude_matrix(q), _f(S_eci))
-    T = t_sb(m[..., :3], T0m)
+    T = t_sb_exact(m[..., :3], T0m)
     s = _mv(T, u)
     g = centroid_gradient(s) * (E0_PX + m[..., 4])[..., None]
     f = centroid_from_sensor(s)  # e0 * f
     lead = np.broadcast_shapes(g.shape[:-1], m.shape[:-1])
     H = np.zeros(lead + (N_STATE,))
     H[..., DA] = np.einsum("...i,...ij->...j", g, T @ skew(u))
-    H[..., _MS0 : _MS0 + 3] = np.einsum("...i,...ij->...j", g, skew(_mv(T0m, u)))
+    ds = np.einsum("...kij,...j->...ik", t_sb_exact_partials(m[..., :3], T0m), u)
+    H[..., _MS0 : _MS0 + 3] = np.einsum("...i,...ik->...k", g, ds)
     H[..., _MS0 + 3] = 1.0
     H[..., _MS0 + 4] = f / E0_PX
     return H
@@ -280,16 +341,18 @@ def plane_jacobian(
 ) -> Array:
     """Row of ``H`` of :func:`plane_predict` (29-element error state).
 
-    ``d s_y / d da = e_y^T T_sb [u x]``, ``d s_y / d alpha_s = e_y^T [(T0 u) x]``
-    (``u = A(q) S_eci``), zero elsewhere.  Shape ``(..., 29)``.
+    ``d s_y / d da = e_y^T T_sb [u x]``, ``d s_y / d alpha_s = e_y^T (dT_sb/dalpha_s) u``
+    (``u = A(q) S_eci``; at ``alpha_s = 0`` the latter is ``e_y^T [(T0 u) x]``), zero
+    elsewhere.  Shape ``(..., 29)``.
     """
     m = _f(m_s)
     T0m = _t0(T0)
     u = _mv(attitude_matrix(q), _f(S_eci))
-    T = t_sb(m[..., :3], T0m)
+    T = t_sb_exact(m[..., :3], T0m)
     H = np.zeros(np.broadcast_shapes(u.shape[:-1], m.shape[:-1]) + (N_STATE,))
     H[..., DA] = (T @ skew(u))[..., 1, :]
-    H[..., _MS0 : _MS0 + 3] = skew(_mv(T0m, u))[..., 1, :]
+    ds = np.einsum("...kij,...j->...ik", t_sb_exact_partials(m[..., :3], T0m), u)
+    H[..., _MS0 : _MS0 + 3] = ds[..., 1, :]
     return H
 
 
@@ -365,6 +428,55 @@ def _body_and_mount(A: Array, S_eci: Array, T0: Array) -> tuple[Array, Array]:  
 
 
 @numba.njit(cache=True)
+def _mv3(M: Array, v: Array) -> Array:  # pragma: no cover - numba
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = M[i, 0] * v[0] + M[i, 1] * v[1] + M[i, 2] * v[2]
+    return out
+
+
+@numba.njit(cache=True)
+def _exact_mount(m_s: Array, w: Array) -> tuple[Array, Array, Array]:  # pragma: no cover
+    """``s = R1^T R2^T R3^T w`` (``w = T0 u``), ``ds[:, i] = ds/dalpha_i`` and the rows.
+
+    Returns ``(s, ds, M)`` with ``M = R3 R2 R1`` (so ``T_sb^T g = T0^T (M g)``).
+    """
+    c1, s1 = math.cos(m_s[0]), math.sin(m_s[0])
+    c2, s2 = math.cos(m_s[1]), math.sin(m_s[1])
+    c3, s3 = math.cos(m_s[2]), math.sin(m_s[2])
+    # transposed active elementary rotations and their derivatives
+    R1t = np.array([[1.0, 0.0, 0.0], [0.0, c1, s1], [0.0, -s1, c1]])
+    R2t = np.array([[c2, 0.0, -s2], [0.0, 1.0, 0.0], [s2, 0.0, c2]])
+    R3t = np.array([[c3, s3, 0.0], [-s3, c3, 0.0], [0.0, 0.0, 1.0]])
+    D1t = np.array([[0.0, 0.0, 0.0], [0.0, -s1, c1], [0.0, -c1, -s1]])
+    D2t = np.array([[-s2, 0.0, -c2], [0.0, 0.0, 0.0], [c2, 0.0, -s2]])
+    D3t = np.array([[-s3, c3, 0.0], [-c3, -s3, 0.0], [0.0, 0.0, 0.0]])
+    v3 = _mv3(R3t, w)
+    v2 = _mv3(R2t, v3)
+    s = _mv3(R1t, v2)
+    ds = np.empty((3, 3))
+    ds[:, 0] = _mv3(D1t, v2)
+    ds[:, 1] = _mv3(R1t, _mv3(D2t, v3))
+    ds[:, 2] = _mv3(R1t, _mv3(R2t, _mv3(D3t, w)))
+    # M = R3 R2 R1 = (R1t R2t R3t)^T
+    P = np.zeros((3, 3))
+    for i in range(3):
+        for j in range(3):
+            acc = 0.0
+            for k in range(3):
+                acc += R2t[i, k] * R3t[k, j]
+            P[i, j] = acc
+    M = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            acc = 0.0
+            for k in range(3):
+                acc += R1t[j, k] * P[k, i]
+            M[i, j] = acc
+    return s, ds, M
+
+
+@numba.njit(cache=True)
 def dss_predict_jac_1(
     A: Array, S_eci: Array, m_s: Array, T0: Array, H_out: Array
 ) -> float:  # pragma: no cover - numba
@@ -379,12 +491,9 @@ def dss_predict_jac_1(
         ``h1`` [px].
     """
     u, w = _body_and_mount(A, S_eci, T0)
-    ph, th, ps = m_s[0], m_s[1], m_s[2]
-    # T_sb = (I - [alpha x]) T0  -> s = w - alpha x w
-    s0 = w[0] - (th * w[2] - ps * w[1])
-    s2 = w[2] - (ph * w[1] - th * w[0])
-    sa = s0
-    sp = -s2
+    s, ds, M = _exact_mount(m_s, w)
+    sa = s[0]
+    sp = -s[2]
     d = 1.0 - sa * sa
     f = sa * sp / d
     k = E0_PX + m_s[4]
@@ -392,22 +501,18 @@ def dss_predict_jac_1(
     g2 = -k * sa / d
     for j in range(H_out.shape[0]):
         H_out[j] = 0.0
-    # row vector r = g . T_sb, with T_sb = (I - [alpha x]) T0;  g has no y-component.
-    # g . (I - [alpha x]) = g + alpha x g  (since -g^T [alpha x] = (alpha x g)^T)
-    r0 = g0 + th * g2
-    r1 = ps * g0 - ph * g2
-    r2 = g2 - th * g0
-    rt = np.empty(3)  # r^T T0
+    # rt = T_sb^T g = T0^T (M g), g = [g0, 0, g2];  then g^T T_sb [u x] = (rt x u)^T
+    r = np.empty(3)
+    for i in range(3):
+        r[i] = M[i, 0] * g0 + M[i, 2] * g2
+    rt = np.empty(3)
     for j in range(3):
-        rt[j] = r0 * T0[0, j] + r1 * T0[1, j] + r2 * T0[2, j]
-    # rt^T [u x] = (rt x u)^T
+        rt[j] = r[0] * T0[0, j] + r[1] * T0[1, j] + r[2] * T0[2, j]
     H_out[_DA0 + 0] = rt[1] * u[2] - rt[2] * u[1]
     H_out[_DA0 + 1] = rt[2] * u[0] - rt[0] * u[2]
     H_out[_DA0 + 2] = rt[0] * u[1] - rt[1] * u[0]
-    # g^T [w x] = (g x w)^T, g = [g0, 0, g2]
-    H_out[_MS0 + 0] = -g2 * w[1]
-    H_out[_MS0 + 1] = g2 * w[0] - g0 * w[2]
-    H_out[_MS0 + 2] = g0 * w[1]
+    for i in range(3):
+        H_out[_MS0 + i] = g0 * ds[0, i] + g2 * ds[2, i]
     H_out[_MS0 + 3] = 1.0
     H_out[_MS0 + 4] = f
     return k * f + m_s[3]
@@ -435,11 +540,8 @@ def plane_predict_jac_1(
         ``(s_y, variance)``.
     """
     u, w = _body_and_mount(A, S_eci, T0)
-    ph, th, ps = m_s[0], m_s[1], m_s[2]
-    # s = (I - [alpha x]) w
-    sx = w[0] - (th * w[2] - ps * w[1])
-    sy = w[1] - (ps * w[0] - ph * w[2])
-    sz = w[2] - (ph * w[1] - th * w[0])
+    s, ds, M = _exact_mount(m_s, w)
+    sx, sy, sz = s[0], s[1], s[2]
     om = np.empty(3)
     for i in range(3):
         om[i] = T0[i, 0] * omega_body[0] + T0[i, 1] * omega_body[1] + T0[i, 2] * omega_body[2]
@@ -447,14 +549,13 @@ def plane_predict_jac_1(
     var = half * half / 3.0 + floor_rad * floor_rad
     for j in range(H_out.shape[0]):
         H_out[j] = 0.0
-    # e_y^T T_sb = (e_y + alpha x e_y)^T T0 = [-psi, 1, phi] T0;  then rt^T [u x] = (rt x u)^T
+    # rt = T_sb^T e_y = T0^T (M e_y);  then e_y^T T_sb [u x] = (rt x u)^T
     rt = np.empty(3)
     for c in range(3):
-        rt[c] = -ps * T0[0, c] + T0[1, c] + ph * T0[2, c]
+        rt[c] = M[0, 1] * T0[0, c] + M[1, 1] * T0[1, c] + M[2, 1] * T0[2, c]
     H_out[_DA0 + 0] = rt[1] * u[2] - rt[2] * u[1]
     H_out[_DA0 + 1] = rt[2] * u[0] - rt[0] * u[2]
     H_out[_DA0 + 2] = rt[0] * u[1] - rt[1] * u[0]
-    # e_y^T [w x] = (e_y x w)^T = [w_z, 0, -w_x]
-    H_out[_MS0 + 0] = w[2]
-    H_out[_MS0 + 2] = -w[0]
+    for i in range(3):
+        H_out[_MS0 + i] = ds[1, i]
     return sy, var

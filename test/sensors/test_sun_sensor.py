@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from rocket_ads.attitude import attitude_matrix, quat_product, small_angle_quat
+from rocket_ads.attitude import attitude_matrix, quat_product, skew, small_angle_quat
 from rocket_ads.estimation.state import BETA, DA, MG, MM, MS, N_STATE, B
 from rocket_ads.sensors.sun_sensor import (
     E0_PX,
@@ -14,6 +14,7 @@ from rocket_ads.sensors.sun_sensor import (
     PINHOLE_HEIGHT_M,
     PIXEL_PITCH_M,
     centroid_from_sensor,
+    centroid_gradient,
     dss_jacobian,
     dss_predict,
     dss_predict_jac_1,
@@ -24,6 +25,7 @@ from rocket_ads.sensors.sun_sensor import (
     sun_in_sensor,
     t_sb,
     t_sb_exact,
+    t_sb_exact_partials,
     visible,
 )
 
@@ -98,12 +100,50 @@ def test_sun_in_sensor_convention():
     exact = sun_in_sensor(q, S, alpha, exact=True)
     np.testing.assert_allclose(exact, body @ t_sb_exact(alpha).T, atol=1e-14)
     np.testing.assert_allclose(np.linalg.norm(exact, axis=-1), 1.0, atol=1e-14)
-    np.testing.assert_allclose(sun_in_sensor(q, S, alpha), body @ t_sb(alpha).T, atol=1e-14)
-    # small-angle vs exact model differ only at second order (~1e-4) in the reading
+    np.testing.assert_allclose(sun_in_sensor(q, S, alpha), exact, atol=0)  # the model's default
+    small = sun_in_sensor(q, S, alpha, exact=False)
+    np.testing.assert_allclose(small, body @ t_sb(alpha).T, atol=1e-14)
+    # the filter's prediction is the exact (truth) model ...
     m_s = np.concatenate([alpha, [3.0, -28.6]])
     xs_exact = centroid_from_sensor(exact, -28.6, 3.0)
     ok = np.abs(exact[:, 0]) < 0.8
-    np.testing.assert_allclose(dss_predict(q, S, m_s)[ok], xs_exact[ok], atol=0.5)
+    np.testing.assert_allclose(dss_predict(q, S, m_s)[ok], xs_exact[ok], rtol=1e-13, atol=1e-10)
+    # ... which the small-angle matrix misses by second-order terms, amplified to a
+    # measurable fraction of the 1.5 px noise away from the boresight
+    diff = np.abs(centroid_from_sensor(small, -28.6, 3.0) - xs_exact)[ok]
+    assert np.all(diff < 0.5) and diff.max() > 1e-3
+
+
+def test_t_sb_exact_partials_match_central_differences():
+    a = RNG.normal(scale=0.3, size=(5, 3))
+    T0 = Rotation.random(5, random_state=4).as_matrix()
+    D = t_sb_exact_partials(a, T0)
+    assert D.shape == (5, 3, 3, 3)
+    h = 1e-6
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = h
+        fd = (t_sb_exact(a + e, T0) - t_sb_exact(a - e, T0)) / (2 * h)
+        np.testing.assert_allclose(D[:, i], fd, atol=1e-9)
+    # at alpha = 0 the partials are MODEL.md's small-angle ones: d/dalpha_i (-[alpha x]) T0
+    D0 = t_sb_exact_partials(np.zeros(3), T0[0])
+    for i in range(3):
+        e = np.zeros(3)
+        e[i] = 1.0
+        np.testing.assert_allclose(D0[i], -skew(e) @ T0[0], atol=1e-15)
+
+
+def test_dss_jacobian_at_zero_misalignment_is_model_md_form():
+    """At alpha_s = 0: dh/dalpha_s = (e0+de) grad_s f . [(T0 u) x] (MODEL.md section 5)."""
+    q, S, m_s, T0 = _random_dss_states(6, True)
+    m_s[:, :3] = 0.0
+    H = dss_jacobian(q, S, m_s, T0)
+    for k in range(6):
+        u = attitude_matrix(q[k]) @ S[k]
+        s = T0[k] @ u
+        g = centroid_gradient(s) * (E0_PX + m_s[k, 4])
+        np.testing.assert_allclose(H[k, MS.start:MS.start + 3], g @ skew(T0[k] @ u),
+                                   rtol=1e-12, atol=1e-9)
 
 
 def test_visible():
@@ -185,6 +225,32 @@ def test_predict_with_zero_calibration_matches_geometry():
         if body[k, 2] > 0:  # closest-point construction needs the sun in front
             assert dss_predict(q[k], S[k], np.zeros(5)) == pytest.approx(
                 _closest_point_on_array(body[k]), rel=1e-9)
+
+
+def test_filter_prediction_is_the_simulators_model_at_large_misalignment():
+    """At a 3-sigma (3 deg) misalignment the filter predicts exactly what the simulator reads.
+
+    The small-angle matrix would be off by many pixels there (module docstring); the filter
+    uses the exact 1-2-3 rotation, so with the true calibration the prediction is the
+    simulator's noise-free centroid (``simulation/simulator.py``) to rounding.
+    """
+    q, S, m_s, T0 = _random_dss_states(40, True)
+    m_s[:, :3] = np.radians(3.0) * np.sign(m_s[:, :3])
+    m_s[:, 4] = 80.0  # de, 2 sigma
+    truth = centroid_from_sensor(
+        sun_in_sensor(q, S, m_s[:, :3], T0, exact=True), m_s[:, 4], m_s[:, 3]
+    )
+    np.testing.assert_allclose(dss_predict(q, S, m_s, T0), truth, rtol=0, atol=1e-9)
+    approx = centroid_from_sensor(
+        sun_in_sensor(q, S, m_s[:, :3], T0, exact=False), m_s[:, 4], m_s[:, 3]
+    )
+    assert np.max(np.abs(approx - truth)) > 1.5  # the small-angle form: > 1 sigma of noise
+    H = np.zeros(29)
+    for k in range(len(q)):
+        h1 = dss_predict_jac_1(
+            np.ascontiguousarray(attitude_matrix(q[k])), S[k], m_s[k], T0[k], H
+        )
+        assert h1 == pytest.approx(truth[k], abs=1e-9)
 
 
 @pytest.mark.parametrize("with_T0", [False, True])
