@@ -30,19 +30,41 @@ real TAM noise ``s_tam = 190 nT`` (the shipped ``config/estimator.yaml`` inflate
 to cover that field error, MODEL.md section 11) and without the TAM-bias random walk (the truth
 bias is constant; the walk is, like the inflated ``R``, an allowance for the field error).
 
-Known limit (measured, 25 runs, seeds 101-125).  On IMEF the matched-model smoother NEES is
-about 35 against 29 (its band 26.1-32.1): the filter ends ~20 % overconfident in a few
-well-determined calibration combinations (TAM ``b_y`` with ``rho_yx`` and gyro ``beta_y``,
-``b_z`` with ``rho_zx``, DSS ``theta_s`` with ``de`` and ``bs``), and the smoother holds that
-calibration over the flight.  Ruled out: numerics (two runs redone in uT and in mT agree with
-nT to three decimals); the small-angle DSS misalignment (the exact rotation in the filter
-gives 36.7, :mod:`rocket_ads.sensors.sun_sensor`); the fixed truth calibration inside the
-prior (its predicted effect is -1, not +6); the 1.4 deg/sqrt(s) roll-gyro noise (0.3 on every
-axis: 34.6).  Linearisation about the estimated calibration is part of it: relinearising
-every reading about the *true* calibration lowers it to 31.8 and about a first pass's final
-calibration to 31.5, but that second pass is less accurate on the shipped flights (IMEF seed
-5 smoother 0.68 -> 0.76 deg), so it is not used.  An iterated DSS update made it worse
-(filter 47, smoother 46).
+Truth calibration.  By default every run flies the fixed calibration of MODEL.md 10, which lies
+0.3-0.9 sigma from the filter's ``cal0`` on every state (sum of ``z^2`` 8.7 against the 26 a
+draw from the prior has on average).  ``prior=True`` (:class:`RunSpec`, :func:`monte_carlo`)
+draws each run's truth calibration from the filter's prior instead
+(:func:`prior_calibration`, a random stream of its own per seed), the textbook form of the
+test (the truth is a draw from ``N(x_hat_0, P_0)``) and the test of a flight whose sensors are
+as far off as the prior allows.
+
+Known limit (measured, 25 runs, seeds 101-125, exact DSS misalignment model). IMEF is
+overconfident: fixed calibration, filter / smoother mean NEES 31.8 / 36.7 against 29 (band
+26.1-32.1); calibration drawn from the prior 64.8 / 65.9, with a heavy tail of runs (per-run
+mean up to 240). With the drawn calibration RICH passes (filter 96 %, smoother 100 % of the
+steps inside) and CAPER nearly (filter 89 %, smoother 100 %). What IMEF has that the others do
+not: its field is near the spin axis, so the common roll of the attitude, the TAM roll ``(ryz -
+rzy)/2`` and the DSS roll ``phi_s`` is seen only through the small coning rates (2 deg/s before
+240 s) -- a nearly unobservable direction, along which the states farthest off lie
+(``ryz``/``rzy`` at +-2.5-4 sigma with opposite signs at the end of the worst runs, ``da_x``,
+``phi_s``). An EKF linearised at its moving estimate gains information along such a direction
+that the data do not hold (the known EKF inconsistency of SLAM-like problems; first-estimate or
+observability-constrained Jacobians are the known remedies, not implemented here). Holding
+``ryz``, ``rzy``, ``phi_s`` at MODEL.md's values while drawing the rest lowers the drawn case's
+smoother NEES from 65.9 to 42.2.
+
+Tried and not kept (drawn calibration unless said, smoother NEES): a second-order (Gaussian
+second-order filter) TAM covariance term from the attitude, ``m_m`` and ``b`` uncertainty
+(68.7: no help); the pilot's smoothed calibration as the second pass's ``cal0`` (100.6);
+the sun-plane pseudo-measurement off (75.9, and 1.23 deg filter error); a TAM ``R`` inflated
+3x at the start and relaxed linearly to 1x over 120 s (41.1, filter error 0.93 -> 0.84 deg, but
+RICH then falls below its band: filter 21 % inside); a small calibration random walk sized on
+IMEF's final sigmas (IMEF inside, filter 92 % / smoother 99 %, but CAPER and RICH then fall
+below their bands: filter 3 % / 0 %), so no single setting serves all three.  Earlier, on the
+fixed calibration: numerics (runs redone in uT and mT agree with nT to three decimals), the
+1.4 deg/sqrt(s) roll-gyro noise (0.3 on every axis: the same), relinearising every reading
+about a first pass's final calibration (31.5, but less accurate on the shipped flights), an
+iterated DSS update (worse).
 
 Parallelism.  :class:`Runner` maps a picklable top-level function over work items: in the
 calling process (``workers=1``), in ``concurrent.futures.ProcessPoolExecutor`` worker processes
@@ -101,6 +123,8 @@ __all__ = [
     "chunked_nees",
     "matched_model",
     "monte_carlo",
+    "prior_calibration",
+    "prior_calibration_overrides",
     "parallel_map",
     "run_nees",
     "shipped_config",
@@ -190,6 +214,46 @@ def matched_model(
     ov = MATCHED_OVERRIDES if gyro_noise == "process" else FIELD_ERROR_OFF
     return dict(ov), cfg
 
+
+
+#: ``numpy.random.default_rng([seed, PRIOR_STREAM])`` draws a run's truth calibration: a stream
+#: of its own, so the draw does not change the flight's noise (drawn from ``seed`` alone).
+PRIOR_STREAM = 0xCA1
+
+
+def prior_calibration(cfg: FilterConfig, seed: int) -> F64:
+    """A truth calibration drawn from the filter's prior, ``N(cal0, diag(p0_cal))``, (26,).
+
+    The NEES test assumes the truth is a draw from the filter's prior (MODEL.md 9): a fixed
+    calibration (MODEL.md 10, 0.3-0.9 sigma of the prior on every state, sum of ``z^2`` 8.7
+    against 26 expected) makes the weakly observed states look better known than the filter
+    says, so the NEES sits below its band where they dominate.  Inactive states keep ``cal0``.
+    """
+    rng = np.random.default_rng([int(seed), PRIOR_STREAM])
+    z = rng.standard_normal(26)
+    return np.asarray(cfg.cal_init() + np.sqrt(cfg.p0_cal()) * z, dtype=np.float64)
+
+
+def prior_calibration_overrides(cfg: FilterConfig, seed: int) -> dict[str, object]:
+    """Scenario overrides that set the truth calibration to :func:`prior_calibration`.
+
+    The inverse of :func:`rocket_ads.simulation.simulator.truth_calibration` (internal units
+    rad, rad/s, nT, px -> the scenario's deg, deg/s, 1e-3, nT, px).
+    """
+    c = prior_calibration(cfg, seed)
+    d = np.degrees
+    mm = c[9:18]  # rxy rxz ryz lmx lmy lmz ryx rzx rzy
+    return {
+        "gyro.bias_deg_s": d(c[0:3]).tolist(),
+        "gyro.misalignment_deg": d(c[3:6]).tolist(),
+        "gyro.scale_e3": (c[6:9] * 1e3).tolist(),
+        "tam.misalignment_deg": d(mm[[0, 1, 2, 6, 7, 8]]).tolist(),
+        "tam.scale_e3": (mm[3:6] * 1e3).tolist(),
+        "tam.bias_nT": c[18:21].tolist(),
+        "dss.misalignment_deg": d(c[21:24]).tolist(),
+        "dss.bias_px": float(c[24]),
+        "dss.scale_error_px": float(c[25]),
+    }
 
 
 # ============================================================================ parallel map
@@ -325,6 +389,8 @@ class RunSpec:
         overrides: dotted-key scenario overrides (e.g. :data:`MATCHED_OVERRIDES`).
         config: filter configuration (default :func:`shipped_config` of the scenario).
         smoother: also run the smoother.
+        prior: draw the truth calibration from the filter's prior
+            (:func:`prior_calibration_overrides`, on top of ``overrides``).
     """
 
     scenario: str
@@ -332,6 +398,7 @@ class RunSpec:
     overrides: dict[str, object] = field(default_factory=dict)
     config: FilterConfig | None = None
     smoother: bool = True
+    prior: bool = False
 
 
 @dataclass
@@ -492,6 +559,8 @@ def run_nees(spec: RunSpec) -> RunNEES:
     cfg = spec.config
     if cfg is None:
         cfg = shipped_config(load_scenario(spec.scenario, ov))
+    if spec.prior:
+        ov.update(prior_calibration_overrides(cfg, spec.seed))
     sc = load_scenario(spec.scenario, ov)
     fl = simulate(sc, seed=spec.seed)
     inp = prepare_inputs(fl)
@@ -717,6 +786,7 @@ def monte_carlo(
     overrides: dict[str, object] | None = None,
     config: FilterConfig | None = None,
     smoother: bool = True,
+    prior: bool = False,
     workers: int | None = None,
     scheduler: str | None = None,
     runner: Runner | None = None,
@@ -733,6 +803,8 @@ def monte_carlo(
         config: filter configuration (default :func:`shipped_config`); see
             :func:`matched_model` for the matched-model pair.
         smoother: also test the smoother.
+        prior: draw each run's truth calibration from the filter's prior
+            (:func:`prior_calibration_overrides`; ``config`` or the shipped one).
         workers: local worker processes (default: the number of cores).
         scheduler: Dask scheduler address; the runs go to that cluster.
         runner: an existing :class:`Runner` (its pool is reused; ``workers``/``scheduler``
@@ -751,7 +823,7 @@ def monte_carlo(
         raise MonteCarloError("monte_carlo needs at least one seed")
     t0 = time.perf_counter()
     ov = dict(overrides or {})
-    specs = [RunSpec(str(scenario), int(s), ov, config, smoother) for s in seeds]
+    specs = [RunSpec(str(scenario), int(s), ov, config, smoother, prior) for s in seeds]
     labels = [f"{scenario} Monte Carlo seed {s}" for s in seeds]
     own = runner is None
     r = runner if runner is not None else Runner(workers, scheduler, progress)

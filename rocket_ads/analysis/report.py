@@ -149,6 +149,8 @@ class ReportPlan:
         quick: the CI form.
         sensor_noise_mc: also run the Monte Carlo with only the field error off (the physical
             gyro: noise in the reading; full form).
+        prior_mc: also run the matched-model Monte Carlo with each run's truth calibration
+            drawn from the filter's prior (:func:`.montecarlo.prior_calibration`).
     """
 
     scenarios: tuple[str, ...] = SCENARIOS
@@ -158,6 +160,7 @@ class ReportPlan:
     overrides: dict[str, dict[str, object]] = field(default_factory=dict)
     quick: bool = False
     sensor_noise_mc: bool = True
+    prior_mc: bool = True
 
     @classmethod
     def full(cls) -> ReportPlan:
@@ -193,6 +196,7 @@ class ReportPlan:
             "overrides": {k: dict(v) for k, v in self.overrides.items()},
             "quick": bool(self.quick),
             "sensor_noise_mc": bool(self.sensor_noise_mc),
+            "prior_mc": bool(self.prior_mc),
         }
 
 
@@ -504,16 +508,19 @@ def run_report(
             labels.append(f"{name} seed {seed}: filter, smoother, baselines, bound, Gramian")
     for name in plan.scenarios:
         ov = dict(plan.overrides.get(name, {}))
-        forms = ("process", "sensor") if plan.sensor_noise_mc else ("process",)
+        forms = ["process"] + (["prior"] if plan.prior_mc else [])
+        forms += ["sensor"] if plan.sensor_noise_mc else []
         for form in forms:
-            m_ov, _ = matched_model(name, gyro_noise=form)
+            g_form = "sensor" if form == "sensor" else "process"
+            m_ov, _ = matched_model(name, gyro_noise=g_form)
             ov_all = {**ov, **m_ov}
-            key = name if form == "process" else f"{name}/sensor"
+            key = name if form == "process" else f"{name}/{form}"
             mc_over[key] = ov_all
-            _, m_cfg = matched_model(load_scenario(name, ov_all), gyro_noise=form)
+            _, m_cfg = matched_model(load_scenario(name, ov_all), gyro_noise=g_form)
             for i in range(plan.mc_runs):
                 seed = plan.mc_first_seed + i
-                items.append((f"mc:{key}", RunSpec(name, seed, ov_all, m_cfg, True)))
+                spec = RunSpec(name, seed, ov_all, m_cfg, True, prior=form == "prior")
+                items.append((f"mc:{key}", spec))
                 labels.append(
                     f"{key} Monte Carlo run {i + 1}/{plan.mc_runs} (seed {seed})"
                 )
@@ -528,6 +535,7 @@ def run_report(
     mcs: dict[str, MonteCarloResult] = {}
     mc_dicts: dict[str, Any] = {}
     mc_sensor: dict[str, Any] = {}
+    mc_prior: dict[str, Any] = {}
     for key, runs in mc_runs.items():
         if not runs:
             continue
@@ -543,6 +551,8 @@ def run_report(
         if key == name:
             mcs[name] = mc
             mc_dicts[name] = d
+        elif key.endswith("/prior"):
+            mc_prior[name] = d
         else:
             mc_sensor[name] = d
     wall = time.perf_counter() - t_start
@@ -553,12 +563,14 @@ def run_report(
         "flights": flights,
         "monte_carlo": mc_dicts,
         "monte_carlo_sensor_noise": mc_sensor,
+        "monte_carlo_prior": mc_prior,
         "_mc": mcs,
         "wall_s": wall,
         "cpu_s": float(
             sum(f["elapsed_s"] for f in flights)
             + sum(d["cpu_s"] for d in mc_dicts.values())
             + sum(d["cpu_s"] for d in mc_sensor.values())
+            + sum(d["cpu_s"] for d in mc_prior.values())
         ),
         "created_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M:%S"),
         "commit": _git_commit(),
@@ -871,15 +883,19 @@ def _reasons(data: dict[str, Any], rows: Sequence[Row]) -> list[str]:
                 extra = (
                     " The attitude block is inside (table); the excess is in the calibration, "
                     "which the smoother holds constant at the filter's final value, so its "
-                    "NEES is off for the whole flight. IMEF's field is near the spin axis: the "
-                    "attitude about it, the TAM roll (ryz - rzy) and the gyro bias across the "
-                    "spin axis are fixed only by the sun sensor, whose centroid sees the spin "
-                    "phase to second order, and the first-order EKF is overconfident along "
-                    "those directions in some runs (per-run mean NEES up to 2-3x the rest). "
-                    "What was fixed: the gyro noise in the regressor (errors-in-variables; the "
-                    "physical-gyro table below), the start (two-pass start, "
-                    "estimation/pilot.py: the initializer is up to 19 deg off on IMEF), and "
-                    "the spin phase (the sun-plane pseudo-measurement, sensors/sun_sensor.py)."
+                    "NEES is off for the whole flight. IMEF's field is near the spin axis, so "
+                    "the common roll of the attitude, the TAM roll (ryz - rzy)/2 and the DSS "
+                    "roll phi_s is seen only through the small coning rates before 240 s: a "
+                    "nearly unobservable direction, and the states farthest off lie along it "
+                    "(ryz, rzy several sigma off with opposite signs in the worst runs). An EKF "
+                    "linearised at its moving estimate gains information along such a direction "
+                    "that the data do not hold (the known EKF inconsistency of SLAM-like "
+                    "problems; first-estimate or observability-constrained Jacobians are the "
+                    "known remedies, not implemented here). Tried without success: a "
+                    "second-order TAM covariance term, an annealed TAM noise, a calibration "
+                    "random walk (inside on IMEF, but then RICH and CAPER fall below their "
+                    "bands), the pilot's calibration as the start (analysis/montecarlo.py "
+                    "lists the figures)."
                 )
             elif n == "caper":
                 extra = (
@@ -887,6 +903,16 @@ def _reasons(data: dict[str, Any], rows: Sequence[Row]) -> list[str]:
                     "(conservative): the true calibration (MODEL.md 10) lies well inside the "
                     "prior on the weakly observed states, and the start is better than its "
                     "10 deg prior; the smoother, which has the whole flight, is inside."
+                )
+            dp = data.get("monte_carlo_prior", {}).get(n)
+            if dp:
+                sp = dp.get("smoother") or {}
+                extra += (
+                    " With each run's calibration drawn from the filter's prior (the textbook "
+                    f"form, table below): filter {dp['filter']['mean_of_mean_nees']:.1f}, "
+                    f"{100 * dp['filter']['fraction_within']:.0f} % inside; smoother "
+                    f"{sp.get('mean_of_mean_nees', float('nan')):.1f}, "
+                    f"{100 * sp.get('fraction_within', float('nan')):.0f} % inside."
                 )
             out.append(
                 f"**Monte Carlo NEES, {n} ({r.ours} of the steps inside; >= 90 % wanted).** "
@@ -1042,6 +1068,45 @@ def render_report(data: dict[str, Any], figures: dict[str, Path], out: Path) -> 
             f"{100 * d['nis_dss_inside_fraction']:.0f} % | "
             f"{'pass' if ok else 'FAIL'} (>= 90 % of steps) |"
         )
+    mp = data.get("monte_carlo_prior", {})
+    if mp:
+        L.append("")
+        L.append(
+            "The same matched model with each run's truth calibration drawn from the filter's "
+            "prior, `N(cal0, P0)` (its own random stream per seed; "
+            "`montecarlo.prior_calibration`), instead of the fixed MODEL.md 10 values. This is "
+            "the textbook form of the test, which assumes the truth is a draw from the "
+            "filter's prior: the fixed values lie 0.3-0.9 sigma from `cal0` on every state "
+            "(sum of squares 8.7 against 26 expected), so with them the weakly observed states "
+            "look better known than the filter says and the NEES sits low where they dominate. "
+            "It is also the test of a flight whose sensors are as far off as the prior allows:"
+        )
+        L.append("")
+        L.append(
+            "| scenario | runs | filter: mean NEES, inside | smoother: mean NEES, inside | "
+            "attitude block filter / smoother inside | filter states farthest off | "
+            "smoother mean error | verdict |"
+        )
+        L.append("| --- | --- | --- | --- | --- | --- | --- | --- |")
+        for name, d in mp.items():
+            f, s = d["filter"], d["smoother"]
+            af, as_ = d["attitude_filter"], d["attitude_smoother"]
+            ok = f["inside"] and s is not None and s["inside"]
+            ws = ", ".join(
+                f"{w['state']} {w['median_rms_z']:.1f}" for w in d.get("worst_states", [])[:3]
+            )
+            err = d.get("mean_error_smoother_deg")
+            L.append(
+                f"| {name} | {d['n_runs']} | {f['mean_of_mean_nees']:.1f}, "
+                f"{100 * f['fraction_within']:.0f} % | "
+                + (f"{s['mean_of_mean_nees']:.1f}, {100 * s['fraction_within']:.0f} % | " if s
+                   else "n/a | ")
+                + f"{100 * af['fraction_within']:.0f} % / "
+                + (f"{100 * as_['fraction_within']:.0f} %" if as_ else "n/a")
+                + f" | {ws} | "
+                + (f"{err:.2f} deg" if err is not None else "n/a")
+                + f" | {'pass' if ok else 'FAIL'} (>= 90 % of steps) |"
+            )  # fmt: skip
     ms = data.get("monte_carlo_sensor_noise", {})
     if ms:
         L.append("")

@@ -29,8 +29,8 @@ the truth model by 0.12 px on average on IMEF and by up to 1.1 px (std 0.2-0.3 p
 and RICH, against 1.5 px of noise.  The shipped prior is 1 deg (1-sigma) per angle, and with
 each angle at +-2 deg (+-3 deg) the small-angle centroid is off by 2.0 (4.6) px on average
 and up to 14 (35) px over the array (sun directions uniform in elevation within +-60 deg): a
-systematic error that the filter pulls into ``bs``, ``de`` and ``theta_s`` and then trusts.  Measured (matched-model
-Monte Carlo, 25 runs, mean NEES against 29, small-angle -> exact,
+systematic error that the filter pulls into ``bs``, ``de`` and ``theta_s`` and then trusts.
+Measured (matched-model Monte Carlo, 25 runs, mean NEES against 29, small-angle -> exact,
 :mod:`rocket_ads.analysis.montecarlo`):
 
 * every calibration drawn from the filter's prior (filter / smoother, share of the steps

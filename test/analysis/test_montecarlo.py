@@ -123,6 +123,38 @@ def test_matched_model_config() -> None:
     assert shipped.s_tam == 300.0 and np.all(shipped.s_b == 5.0)
 
 
+def test_prior_calibration_overrides_set_the_drawn_truth() -> None:
+    """The overrides give the simulator exactly the drawn calibration (units, TAM order)."""
+    from rocket_ads.simulation.simulator import truth_calibration
+
+    _, cfg = mc.matched_model("imef")
+    for seed in (101, 7):
+        cal = mc.prior_calibration(cfg, seed)
+        sc = load_scenario("imef", mc.prior_calibration_overrides(cfg, seed))
+        np.testing.assert_allclose(truth_calibration(sc), cal, rtol=1e-12, atol=1e-15)
+    # independent of the flight's noise stream, reproducible, different per seed
+    np.testing.assert_array_equal(mc.prior_calibration(cfg, 3), mc.prior_calibration(cfg, 3))
+    assert not np.allclose(mc.prior_calibration(cfg, 3), mc.prior_calibration(cfg, 4))
+
+
+def test_prior_calibration_is_a_draw_from_the_prior() -> None:
+    """Over 400 seeds the normalised draws have zero mean, unit variance, no correlation."""
+    _, cfg = mc.matched_model("caper")
+    sig = np.sqrt(cfg.p0_cal())
+    z = np.array([(mc.prior_calibration(cfg, s) - cfg.cal0) / sig for s in range(400)])
+    assert np.all(np.abs(z.mean(axis=0)) < 4.0 / np.sqrt(400))
+    # chi-square(399) / 399 per state: 99.9 % interval about [0.79, 1.24]
+    var = z.var(axis=0, ddof=1)
+    assert np.all((var > 0.75) & (var < 1.27)), var
+    c = np.corrcoef(z.T)[np.triu_indices(26, 1)]
+    assert np.max(np.abs(c)) < 0.25
+    # the fixed MODEL.md 10 calibration, by contrast, is well inside the prior
+    from rocket_ads.simulation.simulator import truth_calibration
+
+    z_fixed = (truth_calibration(load_scenario("caper")) - cfg.cal0) / sig
+    assert float(np.sum(z_fixed**2)) < 10.0
+
+
 def test_truth_at_steps_between_samples_propagates() -> None:
     fl = simulate(load_scenario("caper", {"duration_s": 3.0}), seed=1)
     tr = fl.truth

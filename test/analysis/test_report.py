@@ -112,6 +112,13 @@ def test_quick_report_end_to_end(tmp_path: Path, monkeypatch, capsys) -> None:
     assert {f["scenario"] for f in data["flights"]} == {"rich", "imef", "caper"}
     assert set(data["monte_carlo"]) == {"rich", "imef", "caper"}
     assert all(d["n_runs"] == 4 for d in data["monte_carlo"].values())
+    # the textbook form: the same matched model with the calibration drawn from the prior
+    assert set(data["monte_carlo_prior"]) == {"rich", "imef", "caper"}
+    assert all(d["n_runs"] == 4 for d in data["monte_carlo_prior"].values())
+    assert "drawn from the filter's prior" in text
+    for name, d in data["monte_carlo_prior"].items():
+        row = f"| {name} | 4 | {d['filter']['mean_of_mean_nees']:.1f}, "
+        assert row in text, row
     # the 29-state filter beats the gyro-only baseline on every flight
     for f in data["flights"]:
         assert f["gyro_only"]["mean"] > 3 * f["filter"]["mean"]
