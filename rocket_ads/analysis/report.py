@@ -739,15 +739,23 @@ def paper_rows(data: dict[str, Any]) -> list[Row]:
         f, s = d["filter"], d["smoother"]
         af, as_ = d["attitude_filter"], d["attitude_smoother"]
         ok = f["fraction_within"] >= 0.9 and s is not None and s["fraction_within"] >= 0.9
-        rows.append(Row(
-            _CASE[name],
-            f"Monte Carlo NEES, {name}, matched model ({d['n_runs']} runs): share of steps "
-            "inside the 95 % bounds, filter / smoother (attitude block)",
-            PAPER["nees"],
+        ours = (
             f"{100 * f['fraction_within']:.0f} % / "
             f"{100 * s['fraction_within']:.0f} % ({100 * af['fraction_within']:.0f} % / "
-            f"{100 * as_['fraction_within']:.0f} %)" if s and as_ else "n/a",
-            not ok, f"nees_{name}"))  # fmt: skip
+            f"{100 * as_['fraction_within']:.0f} %)" if s and as_ else "n/a"
+        )  # fmt: skip
+        dp = data.get("monte_carlo_prior", {}).get(name)
+        quantity = (
+            f"Monte Carlo NEES, {name}, matched model ({d['n_runs']} runs): share of steps "
+            "inside the 95 % bounds, filter / smoother (attitude block)"
+        )
+        if dp and dp.get("smoother"):
+            quantity += "; the same with the calibration drawn from the prior"
+            ours += (
+                f"; prior-drawn {100 * dp['filter']['fraction_within']:.0f} % / "
+                f"{100 * dp['smoother']['fraction_within']:.0f} %"
+            )
+        rows.append(Row(_CASE[name], quantity, PAPER["nees"], ours, not ok, f"nees_{name}"))
     parts = []
     for name in SCENARIOS:
         fl = _by(data, name)
