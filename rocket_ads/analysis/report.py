@@ -889,7 +889,8 @@ def _reasons(data: dict[str, Any], rows: Sequence[Row]) -> list[str]:
             extra = ""
             if n == "imef":
                 extra = (
-                    " The attitude block is inside (table); the excess is in the calibration, "
+                    " With the fixed calibration the attitude block is inside (table) and the "
+                    "excess is in the calibration, "
                     "which the smoother holds constant at the filter's final value, so its "
                     "NEES is off for the whole flight. IMEF's field is near the spin axis, so "
                     "the common roll of the attitude, the TAM roll (ryz - rzy)/2 and the DSS "
@@ -915,12 +916,15 @@ def _reasons(data: dict[str, Any], rows: Sequence[Row]) -> list[str]:
             dp = data.get("monte_carlo_prior", {}).get(n)
             if dp:
                 sp = dp.get("smoother") or {}
+                a_sm = (dp.get("attitude_smoother") or {}).get("fraction_within", float("nan"))
                 extra += (
                     " With each run's calibration drawn from the filter's prior (the textbook "
                     f"form, table below): filter {dp['filter']['mean_of_mean_nees']:.1f}, "
                     f"{100 * dp['filter']['fraction_within']:.0f} % inside; smoother "
                     f"{sp.get('mean_of_mean_nees', float('nan')):.1f}, "
-                    f"{100 * sp.get('fraction_within', float('nan')):.0f} % inside."
+                    f"{100 * sp.get('fraction_within', float('nan')):.0f} % inside; attitude "
+                    f"block {100 * dp['attitude_filter']['fraction_within']:.0f} % / "
+                    f"{100 * a_sm:.0f} %."
                 )
             out.append(
                 f"**Monte Carlo NEES, {n} ({r.ours} of the steps inside; >= 90 % wanted).** "
