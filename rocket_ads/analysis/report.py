@@ -948,6 +948,23 @@ def _fmt_t(d: dict[str, float]) -> str:
     return ", ".join(f"{k} {v:.1f}" for k, v in d.items())
 
 
+def _mc_compare_row(name: str, d: dict[str, Any]) -> str:
+    """Table row start of a comparison Monte Carlo: runs, NEES and shares, attitude block,
+    the states farthest off (ends with ``|``)."""
+    f, s = d["filter"], d["smoother"]
+    af, as_ = d["attitude_filter"], d["attitude_smoother"]
+    ws = ", ".join(f"{w['state']} {w['median_rms_z']:.1f}" for w in d.get("worst_states", [])[:3])
+    return (
+        f"| {name} | {d['n_runs']} | {f['mean_of_mean_nees']:.1f}, "
+        f"{100 * f['fraction_within']:.0f} % | "
+        + (f"{s['mean_of_mean_nees']:.1f}, {100 * s['fraction_within']:.0f} % | " if s
+           else "n/a | ")
+        + f"{100 * af['fraction_within']:.0f} % / "
+        + (f"{100 * as_['fraction_within']:.0f} %" if as_ else "n/a")
+        + f" | {ws} |"
+    )  # fmt: skip
+
+
 def render_report(data: dict[str, Any], figures: dict[str, Path], out: Path) -> str:
     """``REPORT.md`` text from :func:`run_report` data and the written figures."""
     from rocket_ads.analysis.figures import FIGURES
@@ -1101,24 +1118,14 @@ def render_report(data: dict[str, Any], figures: dict[str, Path], out: Path) -> 
         )
         L.append("| --- | --- | --- | --- | --- | --- | --- | --- |")
         for name, d in mp.items():
-            f, s = d["filter"], d["smoother"]
-            af, as_ = d["attitude_filter"], d["attitude_smoother"]
-            ok = f["inside"] and s is not None and s["inside"]
-            ws = ", ".join(
-                f"{w['state']} {w['median_rms_z']:.1f}" for w in d.get("worst_states", [])[:3]
-            )
+            s = d["smoother"]
+            ok = d["filter"]["inside"] and s is not None and s["inside"]
             err = d.get("mean_error_smoother_deg")
             L.append(
-                f"| {name} | {d['n_runs']} | {f['mean_of_mean_nees']:.1f}, "
-                f"{100 * f['fraction_within']:.0f} % | "
-                + (f"{s['mean_of_mean_nees']:.1f}, {100 * s['fraction_within']:.0f} % | " if s
-                   else "n/a | ")
-                + f"{100 * af['fraction_within']:.0f} % / "
-                + (f"{100 * as_['fraction_within']:.0f} %" if as_ else "n/a")
-                + f" | {ws} | "
-                + (f"{err:.2f} deg" if err is not None else "n/a")
-                + f" | {'pass' if ok else 'FAIL'} (>= 90 % of steps) |"
-            )  # fmt: skip
+                _mc_compare_row(name, d)
+                + (f" {err:.2f} deg |" if err is not None else " n/a |")
+                + f" {'pass' if ok else 'FAIL'} (>= 90 % of steps) |"
+            )
     ms = data.get("monte_carlo_sensor_noise", {})
     if ms:
         L.append("")
@@ -1133,20 +1140,7 @@ def render_report(data: dict[str, Any], figures: dict[str, Path], out: Path) -> 
         )
         L.append("| --- | --- | --- | --- | --- | --- |")
         for name, d in ms.items():
-            f, s = d["filter"], d["smoother"]
-            af, as_ = d["attitude_filter"], d["attitude_smoother"]
-            ws = ", ".join(
-                f"{w['state']} {w['median_rms_z']:.1f}" for w in d.get("worst_states", [])[:3]
-            )
-            L.append(
-                f"| {name} | {d['n_runs']} | {f['mean_of_mean_nees']:.1f}, "
-                f"{100 * f['fraction_within']:.0f} % | "
-                + (f"{s['mean_of_mean_nees']:.1f}, {100 * s['fraction_within']:.0f} % | " if s
-                   else "n/a | ")
-                + f"{100 * af['fraction_within']:.0f} % / "
-                + (f"{100 * as_['fraction_within']:.0f} %" if as_ else "n/a")
-                + f" | {ws} |"
-            )  # fmt: skip
+            L.append(_mc_compare_row(name, d))
     L.append("")
     L.append("## Observability Gramian (P-48), whole flight from the start, first seed")
     L.append("")

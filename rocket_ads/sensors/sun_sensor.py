@@ -436,6 +436,16 @@ def _mv3(M: Array, v: Array) -> Array:  # pragma: no cover - numba
 
 
 @numba.njit(cache=True)
+def _mm3(A: Array, B: Array) -> Array:  # pragma: no cover - numba
+    """``A B`` of two 3x3 matrices."""
+    out = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+    return out
+
+
+@numba.njit(cache=True)
 def _exact_mount(m_s: Array, w: Array) -> tuple[Array, Array, Array]:  # pragma: no cover
     """``s = R1^T R2^T R3^T w`` (``w = T0 u``), ``ds[:, i] = ds/dalpha_i`` and the rows.
 
@@ -459,20 +469,7 @@ def _exact_mount(m_s: Array, w: Array) -> tuple[Array, Array, Array]:  # pragma:
     ds[:, 1] = _mv3(R1t, _mv3(D2t, v3))
     ds[:, 2] = _mv3(R1t, _mv3(R2t, _mv3(D3t, w)))
     # M = R3 R2 R1 = (R1t R2t R3t)^T
-    P = np.zeros((3, 3))
-    for i in range(3):
-        for j in range(3):
-            acc = 0.0
-            for k in range(3):
-                acc += R2t[i, k] * R3t[k, j]
-            P[i, j] = acc
-    M = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            acc = 0.0
-            for k in range(3):
-                acc += R1t[j, k] * P[k, i]
-            M[i, j] = acc
+    M = np.ascontiguousarray(_mm3(R1t, _mm3(R2t, R3t)).T)
     return s, ds, M
 
 
