@@ -58,9 +58,10 @@ second-order filter) TAM covariance term from the attitude, ``m_m`` and ``b`` un
 (68.7: no help); the pilot's smoothed calibration as the second pass's ``cal0`` (100.6);
 the sun-plane pseudo-measurement off (75.9, and 1.23 deg filter error); a TAM ``R`` inflated
 3x at the start and relaxed linearly to 1x over 120 s (41.1, filter error 0.93 -> 0.84 deg, but
-RICH then falls below its band: filter 21 % inside); a small calibration random walk sized on
-IMEF's final sigmas (IMEF inside, filter 92 % / smoother 99 %, but CAPER and RICH then fall
-below their bands: filter 3 % / 0 %), so no single setting serves all three.  Earlier, on the
+RICH then falls below its band: filter 21 % inside); that annealing plus a small calibration
+random walk sized on IMEF's final sigmas (IMEF inside, filter 92 % / smoother 99 %, but CAPER
+and RICH then fall below their bands: filter 3 % / 0 %); a walk on ``ryz``, ``rzy`` alone
+(1e-4, 3e-4: 65.6, 64.9).  No single setting serves all three.  Earlier, on the
 fixed calibration: numerics (runs redone in uT and mT agree with nT to three decimals), the
 1.4 deg/sqrt(s) roll-gyro noise (0.3 on every axis: the same), relinearising every reading
 about a first pass's final calibration (31.5, but less accurate on the shipped flights), an

@@ -901,10 +901,10 @@ def _reasons(data: dict[str, Any], rows: Sequence[Row]) -> list[str]:
                     "that the data do not hold (the known EKF inconsistency of SLAM-like "
                     "problems; first-estimate or observability-constrained Jacobians are the "
                     "known remedies, not implemented here). Tried without success: a "
-                    "second-order TAM covariance term, an annealed TAM noise, a calibration "
-                    "random walk (inside on IMEF, but then RICH and CAPER fall below their "
-                    "bands), the pilot's calibration as the start (analysis/montecarlo.py "
-                    "lists the figures)."
+                    "second-order TAM covariance term, an annealed TAM noise, that annealing "
+                    "with a calibration random walk (inside on IMEF, but then RICH and CAPER "
+                    "fall below their bands), the pilot's calibration as the start "
+                    "(analysis/montecarlo.py lists the figures)."
                 )
             elif n == "caper":
                 extra = (
