@@ -106,7 +106,7 @@ from rocket_ads.estimation.smoother import rts_smooth
 from rocket_ads.flight import FlightData
 from rocket_ads.resources import config_path
 from rocket_ads.simulation.scenario import Scenario, load_scenario
-from rocket_ads.simulation.simulator import simulate
+from rocket_ads.simulation.simulator import calibration_overrides, simulate
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -236,25 +236,9 @@ def prior_calibration(cfg: FilterConfig, seed: int) -> F64:
 
 
 def prior_calibration_overrides(cfg: FilterConfig, seed: int) -> dict[str, object]:
-    """Scenario overrides that set the truth calibration to :func:`prior_calibration`.
-
-    The inverse of :func:`rocket_ads.simulation.simulator.truth_calibration` (internal units
-    rad, rad/s, nT, px -> the scenario's deg, deg/s, 1e-3, nT, px).
-    """
-    c = prior_calibration(cfg, seed)
-    d = np.degrees
-    mm = c[9:18]  # rxy rxz ryz lmx lmy lmz ryx rzx rzy
-    return {
-        "gyro.bias_deg_s": d(c[0:3]).tolist(),
-        "gyro.misalignment_deg": d(c[3:6]).tolist(),
-        "gyro.scale_e3": (c[6:9] * 1e3).tolist(),
-        "tam.misalignment_deg": d(mm[[0, 1, 2, 6, 7, 8]]).tolist(),
-        "tam.scale_e3": (mm[3:6] * 1e3).tolist(),
-        "tam.bias_nT": c[18:21].tolist(),
-        "dss.misalignment_deg": d(c[21:24]).tolist(),
-        "dss.bias_px": float(c[24]),
-        "dss.scale_error_px": float(c[25]),
-    }
+    """Scenario overrides that set the truth calibration to :func:`prior_calibration`
+    (:func:`rocket_ads.simulation.simulator.calibration_overrides` of the draw)."""
+    return calibration_overrides(prior_calibration(cfg, seed))
 
 
 # ============================================================================ parallel map

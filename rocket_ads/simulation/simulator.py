@@ -53,7 +53,7 @@ from typing import Any
 
 import numba
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import CubicSpline
 from scipy.signal import lfilter
 from scipy.spatial.transform import Rotation
@@ -84,6 +84,7 @@ __all__ = [
     "SimDetails",
     "body_rates",
     "truth_calibration",
+    "calibration_overrides",
     "dss_mounting",
     "initial_attitude",
     "propagate_truth",
@@ -199,6 +200,37 @@ def truth_calibration(sc: Scenario) -> F64:
     d = sc.dss
     cal[CAL_MS] = [*(np.asarray(d.misalignment_deg) * _DEG), d.bias_px, d.scale_error_px]
     return cal
+
+
+def calibration_overrides(cal: ArrayLike) -> dict[str, object]:
+    """Scenario overrides that make :func:`truth_calibration` return ``cal`` (its inverse).
+
+    Args:
+        cal: the 26 calibration parameters in state order and internal units (rad, rad/s, 1,
+            nT, px).
+
+    Returns:
+        Dotted-key overrides for :func:`~rocket_ads.simulation.scenario.load_scenario` in the
+        scenario's units (deg, deg/s, 1e-3, nT, px; TAM misalignment in the file's
+        ``rxy, rxz, ryz, ryx, rzx, rzy`` order).
+    """
+    c = np.asarray(cal, dtype=np.float64)
+    if c.shape != (N_CAL,):
+        raise ValueError(f"calibration must have {N_CAL} elements, got {c.shape}")
+    d = np.degrees
+    mm = c[CAL_MM]  # rxy rxz ryz lmx lmy lmz ryx rzx rzy
+    ms = c[CAL_MS]
+    return {
+        "gyro.bias_deg_s": d(c[CAL_BETA]).tolist(),
+        "gyro.misalignment_deg": d(c[CAL_MG][:3]).tolist(),
+        "gyro.scale_e3": (c[CAL_MG][3:] * 1e3).tolist(),
+        "tam.misalignment_deg": d(mm[[0, 1, 2, 6, 7, 8]]).tolist(),
+        "tam.scale_e3": (mm[3:6] * 1e3).tolist(),
+        "tam.bias_nT": c[CAL_B].tolist(),
+        "dss.misalignment_deg": d(ms[:3]).tolist(),
+        "dss.bias_px": float(ms[3]),
+        "dss.scale_error_px": float(ms[4]),
+    }
 
 
 def dss_mounting(sc: Scenario) -> F64:

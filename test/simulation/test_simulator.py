@@ -84,6 +84,21 @@ def test_gyro_errors_recovered_by_least_squares(rich_pair) -> None:
     np.testing.assert_allclose(cal, paper_truth_calibration())
 
 
+def test_calibration_overrides_invert_truth_calibration() -> None:
+    """Every parameter lands in its own state slot with its unit (distinct values per slot)."""
+    from rocket_ads.simulation.simulator import calibration_overrides, truth_calibration
+
+    cal = np.arange(1, 27) * np.array([1e-3] * 18 + [10.0] * 3 + [1e-3] * 3 + [0.5] * 2)
+    sc = load_scenario("imef", calibration_overrides(cal))
+    np.testing.assert_allclose(truth_calibration(sc), cal, rtol=1e-12)
+    # and it reproduces the file's own calibration from its truth_calibration
+    base = load_scenario("caper")
+    assert calibration_overrides(truth_calibration(base))["tam.misalignment_deg"] == \
+        pytest.approx(base.tam.misalignment_deg, rel=1e-12)
+    with pytest.raises(ValueError, match="26 elements"):
+        calibration_overrides(np.zeros(25))
+
+
 def test_gyro_noise_level_and_whiteness(rich_pair) -> None:
     f, _, f0, _ = rich_pair
     cal = f.truth.calibration
