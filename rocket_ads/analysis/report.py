@@ -83,7 +83,7 @@ from rocket_ads.estimation.pilot import filter_flight
 from rocket_ads.estimation.smoother import rts_smooth
 from rocket_ads.estimation.state import STATE_NAMES
 from rocket_ads.simulation.scenario import first_sample_ns, load_scenario
-from rocket_ads.simulation.simulator import simulate
+from rocket_ads.simulation.simulator import simulate, truth_calibration
 
 __all__ = [
     "MARK_END",
@@ -501,6 +501,7 @@ def run_report(
     items: list[tuple[str, Any]] = []
     labels: list[str] = []
     mc_over: dict[str, dict[str, object]] = {}
+    fixed_z: dict[str, list[float]] = {}
     for name in plan.scenarios:
         ov = dict(plan.overrides.get(name, {}))
         for i, seed in enumerate(plan.seeds):
@@ -517,6 +518,11 @@ def run_report(
             key = name if form == "process" else f"{name}/{form}"
             mc_over[key] = ov_all
             _, m_cfg = matched_model(load_scenario(name, ov_all), gyro_noise=g_form)
+            if form == "prior":
+                # where the fixed MODEL.md 10 calibration lies in the prior the draws come from
+                sig = np.sqrt(m_cfg.p0_cal())
+                cal = truth_calibration(load_scenario(name, ov_all)) - m_cfg.cal_init()
+                fixed_z[name] = [float(z) for z in cal[sig > 0] / sig[sig > 0]]
             for i in range(plan.mc_runs):
                 seed = plan.mc_first_seed + i
                 spec = RunSpec(name, seed, ov_all, m_cfg, True, prior=form == "prior")
@@ -552,6 +558,7 @@ def run_report(
             mcs[name] = mc
             mc_dicts[name] = d
         elif key.endswith("/prior"):
+            d["fixed_calibration_z"] = fixed_z.get(name, [])
             mc_prior[name] = d
         else:
             mc_sensor[name] = d
@@ -1099,14 +1106,23 @@ def render_report(data: dict[str, Any], figures: dict[str, Path], out: Path) -> 
         )
     mp = data.get("monte_carlo_prior", {})
     if mp:
+        zs = [np.abs(np.asarray(d.get("fixed_calibration_z", []))) for d in mp.values()]
+        zs = [z for z in zs if z.size]
+        where = (
+            f"the fixed values lie {min(z.min() for z in zs):.1f}-"
+            f"{max(z.max() for z in zs):.1f} sigma from `cal0` (sum of squares "
+            f"{' / '.join(sorted({f'{float(np.sum(z**2)):.1f}' for z in zs}))} against "
+            f"{zs[0].size} expected), so with them"
+            if zs
+            else "with the fixed values"
+        )
         L.append("")
         L.append(
             "The same matched model with each run's truth calibration drawn from the filter's "
             "prior, `N(cal0, P0)` (its own random stream per seed; "
             "`montecarlo.prior_calibration`), instead of the fixed MODEL.md 10 values. This is "
             "the textbook form of the test, which assumes the truth is a draw from the "
-            "filter's prior: the fixed values lie 0.3-0.9 sigma from `cal0` on every state "
-            "(sum of squares 8.7 against 26 expected), so with them the weakly observed states "
+            f"filter's prior: {where} the weakly observed states "
             "look better known than the filter says and the NEES sits low where they dominate. "
             "It is also the test of a flight whose sensors are as far off as the prior allows:"
         )

@@ -8,6 +8,7 @@ import shutil
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from rocket_ads.analysis import report
@@ -116,6 +117,9 @@ def test_quick_report_end_to_end(tmp_path: Path, monkeypatch, capsys) -> None:
     assert set(data["monte_carlo_prior"]) == {"rich", "imef", "caper"}
     assert all(d["n_runs"] == 4 for d in data["monte_carlo_prior"].values())
     assert "drawn from the filter's prior" in text
+    z = np.abs(np.asarray(data["monte_carlo_prior"]["caper"]["fixed_calibration_z"]))
+    assert z.size == 26  # the fixed calibration's place in the prior, computed in the run
+    assert f"sum of squares {np.sum(z**2):.1f} against 26 expected" in text
     for name, d in data["monte_carlo_prior"].items():
         row = f"| {name} | 4 | {d['filter']['mean_of_mean_nees']:.1f}, "
         assert row in text, row
