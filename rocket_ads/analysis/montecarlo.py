@@ -61,11 +61,21 @@ the sun-plane pseudo-measurement off (75.9, and 1.23 deg filter error); a TAM ``
 RICH then falls below its band: filter 21 % inside); that annealing plus a small calibration
 random walk sized on IMEF's final sigmas (IMEF inside, filter 92 % / smoother 99 %, but CAPER
 and RICH then fall below their bands: filter 3 % / 0 %); a walk on ``ryz``, ``rzy`` alone
-(1e-4, 3e-4: 65.6, 64.9).  No single setting serves all three.  Earlier, on the
-fixed calibration: numerics (runs redone in uT and mT agree with nT to three decimals), the
-1.4 deg/sqrt(s) roll-gyro noise (0.3 on every axis: the same), relinearising every reading
-about a first pass's final calibration (31.5, but less accurate on the shipped flights), an
-iterated DSS update (worse).
+(1e-4, 3e-4: 65.6, 64.9).  No single setting serves all three.  Jacobians relinearised
+about a first pass (filter + smoother over the whole flight, then a second filter pass whose
+measurement Jacobians take the calibration from the first pass's smoothed solution, the
+attitude and the propagation staying at the moving estimate; Jacobians at the first pass's
+attitude diverge, at ``cal0`` they are far worse, 101 / 132 on the fixed calibration): IMEF
+fixed calibration 31.8 / 36.7 -> 27.6 / 33.3 (filter 70 %, smoother 0 % inside), drawn 64.8 /
+65.9 -> 38.6 / 37.7, the filter error 0.85 -> 0.75 deg; the truth calibration in the
+Jacobians gives the same figures, so the rest is in the attitude; RICH and CAPER unchanged
+within the scatter of 25 runs, CAPER's shipped seeds 1-29 smoother 0.2869 -> 0.2843 deg.
+Not kept: with the physical gyro (noise in the reading, whose first pass is itself
+overconfident, NEES ~320) it is worse -- IMEF shipped seeds 1-9 filter 1.01 -> 1.41 deg,
+smoother 0.515 -> 0.553 deg, and with the field error off one of nine flights diverged.
+Earlier, on the fixed calibration: numerics (runs redone in uT and mT agree with nT to three
+decimals), the 1.4 deg/sqrt(s) roll-gyro noise (0.3 on every axis: the same), an iterated DSS
+update (worse).
 
 Parallelism.  :class:`Runner` maps a picklable top-level function over work items: in the
 calling process (``workers=1``), in ``concurrent.futures.ProcessPoolExecutor`` worker processes

@@ -910,7 +910,10 @@ def _reasons(data: dict[str, Any], rows: Sequence[Row]) -> list[str]:
                     "known remedies, not implemented here). Tried without success: a "
                     "second-order TAM covariance term, an annealed TAM noise, that annealing "
                     "with a calibration random walk (inside on IMEF, but then RICH and CAPER "
-                    "fall below their bands), the pilot's calibration as the start "
+                    "fall below their bands), the pilot's calibration as the start, the "
+                    "measurement Jacobians' calibration taken from a first pass's smoothed "
+                    "solution (closer to the band but not inside, and less accurate with the "
+                    "physical gyro, whose first pass is itself overconfident) "
                     "(analysis/montecarlo.py lists the figures)."
                 )
             elif n == "caper":
