@@ -23,6 +23,11 @@
   prior and these noise levels) has a smaller attitude covariance.  Use the sensors' *true*
   noise (``s_tam = 190 nT``) for "what the sensors allow"; the same inputs give the
   observability Gramian (P-48, :func:`gramian`).
+* **Final covariance bound** (:func:`final_covariance_bound`): the whole-state covariance of
+  that truth-linearised system's filter at the last step, the covariance a filter with exact
+  Jacobians would end with.  The Monte Carlo compares the NEES of the filter's final error
+  against it and against the filter's own ``P+``: the difference is the part of an excess
+  due to the covariance, the rest is due to the estimate.
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ from rocket_ads.analysis.observability import (
     GramianResult,
     LowerBound,
     MeasurementRows,
+    forward_covariance_end,
     information_lower_bound,
     measurement_rows,
     observability_gramian,
@@ -57,6 +63,7 @@ I64 = NDArray[np.int64]
 
 __all__ = [
     "TruthLinearisation",
+    "final_covariance_bound",
     "gramian",
     "gyro_only",
     "lower_bound",
@@ -255,6 +262,22 @@ def lower_bound(lin: TruthLinearisation) -> LowerBound:
         P0 = P0 * np.outer(act, act)
         H = H * act[None, :]
     return information_lower_bound(lin.phi_top, qt, qd, H, lin.rows.step, lin.rows.R_diag, P0)
+
+
+def final_covariance_bound(lin: TruthLinearisation) -> F64:
+    """Whole-state filter covariance of the truth-linearised system at its last step.
+
+    :func:`rocket_ads.analysis.observability.forward_covariance_end` on ``lin`` (inactive
+    states as in :func:`lower_bound`: no noise, no prior, no sensitivity), ``(29, 29)``.
+    """
+    act = lin.active
+    qt, qd, P0, H = lin.q_top, lin.q_diag, lin.P0, lin.rows.H
+    if not act.all():
+        qt = qt * act[None, None, :]
+        qd = qd * act[None, 3:]
+        P0 = P0 * np.outer(act, act)
+        H = H * act[None, :]
+    return forward_covariance_end(lin.phi_top, qt, qd, H, lin.rows.step, lin.rows.R_diag, P0)
 
 
 def gramian(

@@ -47,11 +47,20 @@ not: its field is near the spin axis, so the common roll of the attitude, the TA
 rzy)/2`` and the DSS roll ``phi_s`` is seen only through the small coning rates (2 deg/s before
 240 s) -- a nearly unobservable direction, along which the states farthest off lie
 (``ryz``/``rzy`` at +-2.5-4 sigma with opposite signs at the end of the worst runs, ``da_x``,
-``phi_s``). An EKF linearised at its moving estimate gains information along such a direction
-that the data do not hold (the known EKF inconsistency of SLAM-like problems; first-estimate or
-observability-constrained Jacobians are the known remedies, not implemented here). Holding
-``ryz``, ``rzy``, ``phi_s`` at MODEL.md's values while drawing the rest lowers the drawn case's
-smoother NEES from 65.9 to 42.2.
+``phi_s``). Holding ``ryz``, ``rzy``, ``phi_s`` at MODEL.md's values while drawing the rest
+lowers the drawn case's smoother NEES from 65.9 to 42.2.
+
+Where the excess lies (:meth:`MonteCarloResult.final_step`: the NEES of the filter's error at
+its last step against its own ``P+`` and against the covariance of its linearised system
+rebuilt on the true trajectory, :func:`rocket_ads.analysis.baselines.final_covariance_bound`):
+IMEF fixed calibration 36.5 / 36.1, drawn 65.6 / 50.8 (RICH 27.2 / 27.0 and 28.6 / 28.6, CAPER
+28.5 / 28.4 and 29.3 / 29.2). So on the fixed calibration the filter's covariance is the one
+exact Jacobians give and the excess is in the estimate; drawn, about 15 of the 37 are the
+covariance (the EKF's spurious information, the known inconsistency of SLAM-like problems) and
+22 the estimate. The estimate's largest normalised errors lie along well-determined
+combinations (``b_y`` with ``rho_yx``, ``b_z`` with ``rho_zx``: the axial field through the
+transverse axes; ``theta_s`` with ``de`` and ``b_s``), about 1.5-1.7 times their sigma:
+linearisation errors of the mean, not of the covariance.
 
 Tried and not kept (drawn calibration unless said, smoother NEES): a second-order (Gaussian
 second-order filter) TAM covariance term from the attitude, ``m_m`` and ``b`` uncertainty
@@ -61,21 +70,32 @@ the sun-plane pseudo-measurement off (75.9, and 1.23 deg filter error); a TAM ``
 RICH then falls below its band: filter 21 % inside); that annealing plus a small calibration
 random walk sized on IMEF's final sigmas (IMEF inside, filter 92 % / smoother 99 %, but CAPER
 and RICH then fall below their bands: filter 3 % / 0 %); a walk on ``ryz``, ``rzy`` alone
-(1e-4, 3e-4: 65.6, 64.9).  No single setting serves all three.  Jacobians relinearised
-about a first pass (filter + smoother over the whole flight, then a second filter pass whose
-measurement Jacobians take the calibration from the first pass's smoothed solution, the
-attitude and the propagation staying at the moving estimate; Jacobians at the first pass's
-attitude diverge, at ``cal0`` they are far worse, 101 / 132 on the fixed calibration): IMEF
-fixed calibration 31.8 / 36.7 -> 27.6 / 33.3 (filter 70 %, smoother 0 % inside), drawn 64.8 /
-65.9 -> 38.6 / 37.7, the filter error 0.85 -> 0.75 deg; the truth calibration in the
-Jacobians gives the same figures, so the rest is in the attitude; RICH and CAPER unchanged
-within the scatter of 25 runs, CAPER's shipped seeds 1-29 smoother 0.2869 -> 0.2843 deg.
-Not kept: with the physical gyro (noise in the reading, whose first pass is itself
-overconfident, NEES ~320) it is worse -- IMEF shipped seeds 1-9 filter 1.01 -> 1.41 deg,
-smoother 0.515 -> 0.553 deg, and with the field error off one of nine flights diverged.
-Earlier, on the fixed calibration: numerics (runs redone in uT and mT agree with nT to three
-decimals), the 1.4 deg/sqrt(s) roll-gyro noise (0.3 on every axis: the same), an iterated DSS
-update (worse).
+(1e-4, 3e-4: 65.6, 64.9).  No single setting serves all three.
+
+Promising, not yet built (measured with an experimental kernel, not in this code): the
+measurement Jacobians relinearised about a first pass. The first pass is the filter +
+smoother over the whole flight; a second filter pass then takes the *calibration* inside its
+TAM, DSS and sun-plane Jacobians from the first pass's smoothed solution at each step, while
+the residuals, the attitude in the Jacobians and the propagation stay at its moving estimate
+(the smoother needs no change: its transition is rebuilt from the estimate as before). Matched
+model, 25 runs: IMEF fixed calibration 31.8 / 36.7 -> 27.6 / 33.3 (filter 70 %, smoother 0 %
+inside), drawn 64.8 / 65.9 -> 38.6 / 37.7, filter error 0.85 -> 0.75 deg (drawn 0.95 -> 0.87,
+smoother 0.48 -> 0.46); the truth calibration in place of the first pass's gives the same
+figures. RICH fixed 28.4 / 28.1 (96 / 100 %), drawn 30.2 / 30.0 (88 / 100 %); CAPER fixed 27.5
+/ 28.9 (81 / 100 %), drawn 29.7 / 29.3 (94 / 100 %). Shipped flights neutral: CAPER seeds 1-29
+smoother 0.2869 -> 0.2864 deg (the same three above 0.32), IMEF seeds 1-9 filter 1.011 -> 1.039
+(+-0.029), smoother 0.515 -> 0.519 (+-0.008) deg, RICH unchanged; physical gyro with the field
+error off, IMEF seeds 1-9: filter 1.15 -> 1.04, smoother 0.420 -> 0.415 deg. Building it means a
+per-step linearisation calibration through ``run_filter``, the numpy reference loop, the
+streaming filter and the estimator node (a file parameter) and a second pass in
+``pipeline.estimate``; the postflight time roughly doubles for the filter. Variants that fail:
+the attitude of the first pass in the Jacobians as well (diverges: the error state is relative
+to the moving estimate, so the rows must be too), ``cal0`` in them (101 / 132 on the fixed
+calibration: first-order wrong).
+
+Also tried earlier, on the fixed calibration: numerics (runs redone in uT and mT agree with nT
+to three decimals), the 1.4 deg/sqrt(s) roll-gyro noise (0.3 on every axis: the same), an
+iterated DSS update (worse).
 
 Parallelism.  :class:`Runner` maps a picklable top-level function over work items: in the
 calling process (``workers=1``), in ``concurrent.futures.ProcessPoolExecutor`` worker processes
@@ -110,7 +130,7 @@ from rocket_ads.analysis.consistency import (
     time_averaged_nis,
 )
 from rocket_ads.attitude import error_angle
-from rocket_ads.estimation.mekf import FilterConfig, FilterResult, prepare_inputs
+from rocket_ads.estimation.mekf import FilterConfig, FilterInputs, FilterResult, prepare_inputs
 from rocket_ads.estimation.pilot import filter_flight
 from rocket_ads.estimation.smoother import rts_smooth
 from rocket_ads.flight import FlightData
@@ -415,6 +435,12 @@ class RunNEES:
             after its start on (``(29,)``, ~1 when consistent, 0 for inactive states): names
             the states that go off.
         z_end_filter: per state ``e / sigma`` of the filter at the last step, ``(29,)``.
+        nees_end_filter: NEES of the filter at its last step (its own ``P+``).
+        nees_end_truth_lin: NEES of the same error against the covariance of the filter's
+            linearised system rebuilt on the true trajectory
+            (:func:`rocket_ads.analysis.baselines.final_covariance_bound`): near
+            ``nees_end_filter`` when the filter's covariance is the one exact Jacobians give,
+            so an excess that stays is in the estimate, not in its covariance.
     """
 
     seed: int
@@ -434,6 +460,8 @@ class RunNEES:
     elapsed_s: float
     z_rms_filter: F64 = field(default_factory=lambda: np.zeros(0))
     z_end_filter: F64 = field(default_factory=lambda: np.zeros(0))
+    nees_end_filter: float = math.nan
+    nees_end_truth_lin: float = math.nan
 
 
 def truth_at_steps(flight: FlightData, t_ns: ArrayLike) -> tuple[F64, F64, I64]:
@@ -579,6 +607,7 @@ def run_nees(spec: RunSpec) -> RunNEES:
     z_end = z[-1].copy()
     del sig, z
     nis_t, nis_d = _nis_tests(res)
+    nees_end, nees_end_tl = _final_step_nees(fl, inp, res, cfg)
     ns = as_ = errs = None
     if spec.smoother:
         # in place: the smoothed covariance overwrites P_plus (the filter's NEES is done)
@@ -605,7 +634,30 @@ def run_nees(spec: RunSpec) -> RunNEES:
         elapsed_s=time.perf_counter() - t0,
         z_rms_filter=z_rms,
         z_end_filter=z_end,
+        nees_end_filter=nees_end,
+        nees_end_truth_lin=nees_end_tl,
     )
+
+
+def _final_step_nees(
+    fl: FlightData, inp: FilterInputs, res: FilterResult, cfg: FilterConfig
+) -> tuple[float, float]:
+    """NEES of the filter's error at its last step: with ``P+`` and with the truth-linearised P.
+
+    The second covariance is :func:`rocket_ads.analysis.baselines.final_covariance_bound`
+    (the filter's linearised system rebuilt on the true trajectory, the same prior and
+    noise), the covariance a filter with exact Jacobians carries at that step.
+    """
+    from rocket_ads.analysis.baselines import final_covariance_bound, truth_linearisation
+
+    assert fl.truth is not None
+    k = np.array([res.t_ns.size - 1])
+    q_true, _, _ = truth_at_steps(fl, res.t_ns[k])
+    e = state_error(q_true, fl.truth.calibration, res.q_plus[k], res.cal_plus[k])
+    own = chunked_nees(e, res.P_plus, k, res.active)[0]
+    P_tl = final_covariance_bound(truth_linearisation(fl, inp, res, cfg))
+    tl = chunked_nees(e, P_tl[None], np.array([0]), res.active)[0]
+    return float(own), float(tl)
 
 
 def _nis_tests(res: FilterResult) -> tuple[ChiSquareTest | None, ChiSquareTest | None]:
@@ -661,6 +713,31 @@ class MonteCarloResult:
         tests = [t for t in tests if t is not None]
         return float(np.mean([t.inside for t in tests])) if tests else float("nan")
 
+    def final_step(self, alpha: float = 0.05) -> dict[str, Any] | None:
+        """Run-averaged NEES at the filter's last step, own and truth-linearised covariance.
+
+        ``{"nees_filter", "nees_truth_linearised", "bounds", "n_dof", "n_runs"}`` (the bounds
+        of a mean of ``n_runs`` chi-square ``n_dof`` draws), or ``None`` when the runs do not
+        carry it.  The filter's figure minus the truth-linearised one is the part of the
+        excess due to the covariance; the truth-linearised figure minus ``n_dof`` is the part
+        due to the estimate (or to a model mismatch: the truth-linearised covariance uses the
+        filter's own noise figures, so read it on matched-model runs).
+        """
+        own = np.array([r.nees_end_filter for r in self.runs], dtype=np.float64)
+        tl = np.array([r.nees_end_truth_lin for r in self.runs], dtype=np.float64)
+        ok = np.isfinite(own) & np.isfinite(tl)
+        if not ok.any():
+            return None
+        n = self.runs[0].n_dof
+        b = nees_bounds(int(ok.sum()), n, alpha)
+        return {
+            "nees_filter": float(own[ok].mean()),
+            "nees_truth_linearised": float(tl[ok].mean()),
+            "bounds": [float(b[0]), float(b[1])],
+            "n_dof": int(n),
+            "n_runs": int(ok.sum()),
+        }
+
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly summary (no per-step arrays)."""
 
@@ -687,6 +764,7 @@ class MonteCarloResult:
             "mean_error_smoother_deg": float(np.mean([e.mean() for e in sm_err]))
             if len(sm_err) == len(self.runs)
             else None,
+            "final_step": self.final_step(),
             "n_reinit": [int(r.n_reinit) for r in self.runs],
             "elapsed_s": float(self.elapsed_s),
             "backend": self.backend,

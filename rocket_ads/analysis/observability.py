@@ -88,6 +88,7 @@ __all__ = [
     "LowerBound",
     "MeasurementRows",
     "WeakDirection",
+    "forward_covariance_end",
     "information_lower_bound",
     "measurement_rows",
     "observability_gramian",
@@ -218,8 +219,10 @@ def _forward_kernel(
     every: int,
     ckpt: F64,
     att_plus: F64,
+    P_end: F64,
 ) -> None:  # pragma: no cover - numba
-    """Forward covariance pass; ``P-`` at every ``every``-th step into ``ckpt``."""
+    """Forward covariance pass; ``P-`` at every ``every``-th step into ``ckpt``, the last
+    step's ``P+`` into ``P_end``."""
     S = phi.shape[0]
     P = P0.copy()
     for k in range(S):
@@ -229,6 +232,7 @@ def _forward_kernel(
         att_plus[k] = P[0:3, 0:3]
         if k < S - 1:
             _propagate(P, phi[k], qt[k], qd[k])
+    P_end[:, :] = P
 
 
 @numba.njit(cache=True)
@@ -785,11 +789,15 @@ class LowerBound:
         P_att_smoothed: ``(S, 3, 3)`` fixed-interval smoother covariance (all data).
         P_att_filtered: ``(S, 3, 3)`` a-posteriori filter covariance (data up to ``t_k``).
         checkpoint_every: segment length of the backward pass.
+        P_filtered_end: ``(n, n)`` the whole a-posteriori filter covariance at the last
+            step (every state, in the states' units), e.g. for the NEES of an estimate's
+            final error against the covariance the linearised sensors allow.
     """
 
     P_att_smoothed: F64
     P_att_filtered: F64
     checkpoint_every: int = field(default=0)
+    P_filtered_end: F64 = field(default_factory=lambda: np.zeros((0, 0)))
 
     @property
     def sigma_smoothed(self) -> F64:
@@ -846,6 +854,42 @@ def information_lower_bound(
     Returns:
         :class:`LowerBound` (attitude blocks, in the units of ``phi_top``'s state: rad).
     """
+    sc = _scaled_system(phi_top, q_top, q_diag, H_rows, step_index, R_diag, P0)
+    phi_s, qt_s, qd_s, H_s, r, rptr, P0_s, d = sc
+    S, _, n = phi_s.shape
+    da = d[:3]
+    every = int(checkpoint_every or max(1, math.ceil(math.sqrt(max(S, 1)))))
+    n_ck = (S + every - 1) // every
+    ckpt = np.empty((max(n_ck, 1), n, n))
+    att_f = np.empty((S, 3, 3))
+    att_s = np.empty((S, 3, 3))
+    P_end = np.zeros((n, n))
+    if S:
+        _forward_kernel(phi_s, qt_s, qd_s, H_s, r, rptr, P0_s, every, ckpt, att_f, P_end)
+        buf = np.empty((every, n, n))
+        Ybar = np.zeros((n, n))
+        for c in range(n_ck - 1, -1, -1):
+            k0, k1 = c * every, min(S, (c + 1) * every)
+            _segment_kernel(phi_s, qt_s, qd_s, H_s, r, rptr, ckpt[c], k0, k1, buf)
+            _backward_kernel(phi_s, qt_s, qd_s, H_s, r, rptr, buf, k0, k1, Ybar, att_s)
+    scale = np.outer(da, da)[None]
+    return LowerBound(att_s * scale, att_f * scale, every, P_end * np.outer(d, d))
+
+
+def _scaled_system(
+    phi_top: ArrayLike,
+    q_top: ArrayLike,
+    q_diag: ArrayLike,
+    H_rows: ArrayLike,
+    step_index: ArrayLike,
+    R_diag: ArrayLike,
+    P0: ArrayLike,
+) -> tuple[F64, F64, F64, F64, F64, I64, F64, F64]:
+    """Checked, step-sorted and Jacobi-scaled (``x' = x / d``, ``d = sqrt(diag P0)``) inputs.
+
+    Returns ``(phi, q_top, q_diag, H, R, row_ptr, P0, d)`` in the scaled states; the rows of
+    step ``k`` are ``H[row_ptr[k]:row_ptr[k + 1]]``.
+    """
     phi = _check_phi(phi_top)
     S, _, n = phi.shape
     qt = _f(q_top)
@@ -853,12 +897,13 @@ def information_lower_bound(
     if qt.shape != phi.shape or qd.shape != (S, n - 3):
         raise ValueError("q_top must be (S, 3, n) and q_diag (S, n-3)")
     P0m = _f(P0)
+    if P0m.shape != (n, n):
+        raise ValueError("P0 must be (n, n)")
     H, st, (r,) = _sorted_rows(H_rows, step_index, R_diag)
     if H.shape[0] and (st.min() < 0 or st.max() >= S):
         raise ValueError("step_index outside [0, S)")
     if np.any(~(r > 0.0)):
         raise ValueError("R_diag must be positive")
-    # Jacobi scaling x' = x / d.
     dg = np.sqrt(np.clip(np.diag(P0m), 0.0, None))
     d = np.where(dg > 0.0, dg, 1.0)
     da = d[:3]
@@ -868,19 +913,41 @@ def information_lower_bound(
     H_s = np.ascontiguousarray(H * d[None, :])
     P0_s = np.ascontiguousarray(P0m / np.outer(d, d))
     rptr = np.searchsorted(st, np.arange(S + 1), side="left").astype(np.int64)
+    return phi_s, qt_s, qd_s, H_s, np.ascontiguousarray(r), rptr, P0_s, d
 
-    every = int(checkpoint_every or max(1, math.ceil(math.sqrt(max(S, 1)))))
-    n_ck = (S + every - 1) // every
-    ckpt = np.empty((max(n_ck, 1), n, n))
-    att_f = np.empty((S, 3, 3))
-    att_s = np.empty((S, 3, 3))
+
+def forward_covariance_end(
+    phi_top: ArrayLike,
+    q_top: ArrayLike,
+    q_diag: ArrayLike,
+    H_rows: ArrayLike,
+    step_index: ArrayLike,
+    R_diag: ArrayLike,
+    P0: ArrayLike,
+) -> F64:
+    """A-posteriori covariance of the linear model's Kalman filter at its last step.
+
+    The forward pass of :func:`information_lower_bound` alone (about a third of its cost):
+    ``P-_0 = P0``; at each step ``k`` the scalar updates of its rows, then
+    ``P-_{k+1} = Phi_k P+_k Phi_k^T + Q_k``.  Built on the true trajectory (rows from
+    :func:`measurement_rows` at the truth) it is the covariance a filter with exact
+    Jacobians would carry at the end of the flight; the NEES of an estimate's final error
+    against it, beside the NEES against the estimate's own covariance, separates an
+    overconfident covariance (spurious information) from an estimate that is off by more
+    than the linearised sensors allow (:mod:`rocket_ads.analysis.montecarlo`).
+
+    Args: as :func:`information_lower_bound`.
+
+    Returns:
+        ``P+_{S-1}``, ``(n, n)``, in the units of the inputs' states.
+    """
+    phi_s, qt_s, qd_s, H_s, r, rptr, P0_s, d = _scaled_system(
+        phi_top, q_top, q_diag, H_rows, step_index, R_diag, P0
+    )
+    S, _, n = phi_s.shape
+    P_end = np.zeros((n, n))
     if S:
-        _forward_kernel(phi_s, qt_s, qd_s, H_s, r, rptr, P0_s, every, ckpt, att_f)
-        buf = np.empty((every, n, n))
-        Ybar = np.zeros((n, n))
-        for c in range(n_ck - 1, -1, -1):
-            k0, k1 = c * every, min(S, (c + 1) * every)
-            _segment_kernel(phi_s, qt_s, qd_s, H_s, r, rptr, ckpt[c], k0, k1, buf)
-            _backward_kernel(phi_s, qt_s, qd_s, H_s, r, rptr, buf, k0, k1, Ybar, att_s)
-    scale = np.outer(da, da)[None]
-    return LowerBound(att_s * scale, att_f * scale, every)
+        ckpt = np.empty((1, n, n))
+        att_f = np.empty((S, 3, 3))
+        _forward_kernel(phi_s, qt_s, qd_s, H_s, r, rptr, P0_s, S, ckpt, att_f, P_end)
+    return np.asarray(P_end * np.outer(d, d))

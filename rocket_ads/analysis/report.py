@@ -903,18 +903,19 @@ def _reasons(data: dict[str, Any], rows: Sequence[Row]) -> list[str]:
                     "the common roll of the attitude, the TAM roll (ryz - rzy)/2 and the DSS "
                     "roll phi_s is seen only through the small coning rates before 240 s: a "
                     "nearly unobservable direction, and the states farthest off lie along it "
-                    "(ryz, rzy several sigma off with opposite signs in the worst runs). An EKF "
-                    "linearised at its moving estimate gains information along such a direction "
-                    "that the data do not hold (the known EKF inconsistency of SLAM-like "
-                    "problems; first-estimate or observability-constrained Jacobians are the "
-                    "known remedies, not implemented here). Tried without success: a "
+                    "(ryz, rzy several sigma off with opposite signs in the worst runs). "
+                    "Where the covariance is about the truth-linearised one (the last-step "
+                    "figures below), the excess is not spurious information but an estimate "
+                    "whose error exceeds what exact Jacobians allow: linearisation errors in "
+                    "its mean (the Jacobians take the calibration at its running estimate, far "
+                    "off early in the flight; with a first pass's calibration in them the "
+                    "excess shrinks but stays). Tried without success: a "
                     "second-order TAM covariance term, an annealed TAM noise, that annealing "
                     "with a calibration random walk (inside on IMEF, but then RICH and CAPER "
-                    "fall below their bands), the pilot's calibration as the start, the "
-                    "measurement Jacobians' calibration taken from a first pass's smoothed "
-                    "solution (closer to the band but not inside, and less accurate with the "
-                    "physical gyro, whose first pass is itself overconfident) "
-                    "(analysis/montecarlo.py lists the figures)."
+                    "fall below their bands), the pilot's calibration as the start. Measured "
+                    "with an experimental kernel but not yet built: the measurement Jacobians' "
+                    "calibration taken from a first pass's smoothed solution (closer to the "
+                    "band, not inside; analysis/montecarlo.py lists the figures)."
                 )
             elif n == "caper":
                 extra = (
@@ -923,6 +924,7 @@ def _reasons(data: dict[str, Any], rows: Sequence[Row]) -> list[str]:
                     "prior on the weakly observed states, and the start is better than its "
                     "10 deg prior; the smoother, which has the whole flight, is inside."
                 )
+            extra += final_step_sentence(d.get("final_step"))
             dp = data.get("monte_carlo_prior", {}).get(n)
             if dp:
                 sp = dp.get("smoother") or {}
@@ -935,7 +937,7 @@ def _reasons(data: dict[str, Any], rows: Sequence[Row]) -> list[str]:
                     f"{100 * sp.get('fraction_within', float('nan')):.0f} % inside; attitude "
                     f"block {100 * dp['attitude_filter']['fraction_within']:.0f} % / "
                     f"{100 * a_sm:.0f} %."
-                )
+                ) + final_step_sentence(dp.get("final_step"))
             out.append(
                 f"**Monte Carlo NEES, {n} ({r.ours} of the steps inside; >= 90 % wanted).** "
                 f"Mean NEES filter {f['mean_of_mean_nees']:.1f}, smoother "
@@ -952,6 +954,33 @@ def _reasons(data: dict[str, Any], rows: Sequence[Row]) -> list[str]:
                 "after adding pseudo-noise."
             )
     return out
+
+
+def final_step_sentence(fs: dict[str, Any] | None) -> str:
+    """Where a Monte Carlo's excess NEES lies, from ``MonteCarloResult.final_step()``.
+
+    The filter's last-step NEES with its own covariance ``X`` and with the truth-linearised
+    covariance ``Y`` (``n`` dof): ``X - Y`` is the part of the excess due to the covariance
+    (information the filter's moving linearisation adds, or lacks when negative) and
+    ``Y - n`` the part due to the estimate itself.  Empty when the figures are missing.
+    """
+    if not fs:
+        return ""
+    x, y, n = fs["nees_filter"], fs["nees_truth_linearised"], fs["n_dof"]
+    lo, hi = fs["bounds"]
+    head = (
+        f" At the filter's last step the mean NEES is {x:.1f} with its own covariance and "
+        f"{y:.1f} with the covariance of its linearised system rebuilt on the true trajectory "
+        f"(exact Jacobians; bounds [{lo:.1f}, {hi:.1f}])"
+    )
+    if lo <= x <= hi and lo <= y <= hi:
+        return head + ": both inside."
+    if x > hi:
+        return head + (
+            f": of the excess {x - n:.1f} over {n}, {x - y:.1f} is the covariance and "
+            f"{y - n:.1f} the estimate (an error larger than exact Jacobians allow)."
+        )
+    return head + "."
 
 
 def _fmt_t(d: dict[str, float]) -> str:
@@ -971,8 +1000,16 @@ def _mc_compare_row(name: str, d: dict[str, Any]) -> str:
            else "n/a | ")
         + f"{100 * af['fraction_within']:.0f} % / "
         + (f"{100 * as_['fraction_within']:.0f} %" if as_ else "n/a")
-        + f" | {ws} |"
+        + f" | {_final_cell(d)} | {ws} |"
     )  # fmt: skip
+
+
+def _final_cell(d: dict[str, Any]) -> str:
+    """``own / truth-linearised`` last-step NEES of a Monte Carlo summary (``n/a`` if absent)."""
+    fs = d.get("final_step")
+    if not fs:
+        return "n/a"
+    return f"{fs['nees_filter']:.1f} / {fs['nees_truth_linearised']:.1f}"
 
 
 def render_report(data: dict[str, Any], figures: dict[str, Path], out: Path) -> str:
@@ -1085,9 +1122,10 @@ def render_report(data: dict[str, Any], figures: dict[str, Path], out: Path) -> 
     L.append("")
     L.append(
         "| scenario | runs | steps | filter: mean NEES, inside | smoother: mean NEES, inside | "
-        "attitude block filter / smoother inside | NIS inside (runs) TAM / DSS | verdict |"
+        "attitude block filter / smoother inside | last step: own / truth-linearised P | "
+        "NIS inside (runs) TAM / DSS | verdict |"
     )
-    L.append("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    L.append("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for name, d in data["monte_carlo"].items():
         f, s = d["filter"], d["smoother"]
         af, as_ = d["attitude_filter"], d["attitude_smoother"]
@@ -1103,10 +1141,21 @@ def render_report(data: dict[str, Any], figures: dict[str, Path], out: Path) -> 
             )
             + f"{100 * af['fraction_within']:.0f} % / "
             + (f"{100 * as_['fraction_within']:.0f} %" if as_ else "n/a")
+            + f" | {_final_cell(d)}"
             + f" | {100 * d['nis_tam_inside_fraction']:.0f} % / "
             f"{100 * d['nis_dss_inside_fraction']:.0f} % | "
             f"{'pass' if ok else 'FAIL'} (>= 90 % of steps) |"
         )
+    L.append("")
+    L.append(
+        "*Last step*: the filter's mean NEES at its final step with its own covariance, and "
+        "the same errors against the covariance of its linearised system rebuilt on the true "
+        "trajectory (true attitude, rate and calibration; the same prior and noise: "
+        "`baselines.final_covariance_bound`), the covariance a filter with exact Jacobians "
+        "would carry. The difference is the part of an excess due to the covariance; what "
+        "remains above n is due to the estimate (its error is larger than exact Jacobians "
+        "allow)."
+    )
     mp = data.get("monte_carlo_prior", {})
     if mp:
         zs = [np.abs(np.asarray(d.get("fixed_calibration_z", []))) for d in mp.values()]
@@ -1132,10 +1181,10 @@ def render_report(data: dict[str, Any], figures: dict[str, Path], out: Path) -> 
         L.append("")
         L.append(
             "| scenario | runs | filter: mean NEES, inside | smoother: mean NEES, inside | "
-            "attitude block filter / smoother inside | filter states farthest off | "
-            "smoother mean error | verdict |"
+            "attitude block filter / smoother inside | last step: own / truth-linearised P | "
+            "filter states farthest off | smoother mean error | verdict |"
         )
-        L.append("| --- | --- | --- | --- | --- | --- | --- | --- |")
+        L.append("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
         for name, d in mp.items():
             s = d["smoother"]
             ok = d["filter"]["inside"] and s is not None and s["inside"]
@@ -1155,9 +1204,10 @@ def render_report(data: dict[str, Any], figures: dict[str, Path], out: Path) -> 
         L.append("")
         L.append(
             "| scenario | runs | filter: mean NEES, inside | smoother: mean NEES, inside | "
-            "attitude block filter / smoother inside | filter states farthest off |"
+            "attitude block filter / smoother inside | last step: own / truth-linearised P | "
+            "filter states farthest off |"
         )
-        L.append("| --- | --- | --- | --- | --- | --- |")
+        L.append("| --- | --- | --- | --- | --- | --- | --- |")
         for name, d in ms.items():
             L.append(_mc_compare_row(name, d))
     L.append("")

@@ -195,3 +195,16 @@ def test_monte_carlo_matched_short_flight_within_bounds() -> None:
     d = res.to_dict()
     assert d["filter"]["inside"] and d["smoother"]["inside"]
     assert bad.filter.fraction_within < 0.5
+    # last step: the filter's own covariance and the truth-linearised one (exact Jacobians)
+    # agree on a matched, well-linearised flight, and both NEES are inside
+    fs = d["final_step"]
+    print(f"final step: {fs}; over-confident {bad.final_step()}")
+    assert fs["n_runs"] == 8 and fs["n_dof"] == 29
+    lo, hi = fs["bounds"]
+    assert lo <= fs["nees_filter"] <= hi
+    assert lo <= fs["nees_truth_linearised"] <= hi
+    for r in res.runs:
+        assert r.nees_end_filter == pytest.approx(r.nees_filter[-1], rel=1e-9)
+        assert abs(r.nees_end_truth_lin / r.nees_end_filter - 1.0) < 0.25
+    bfs = bad.final_step()
+    assert bfs is not None and bfs["nees_filter"] > bfs["bounds"][1]

@@ -11,6 +11,7 @@ from scipy.linalg import sqrtm
 from scipy.spatial.transform import Rotation
 
 from rocket_ads.analysis.observability import (
+    forward_covariance_end,
     information_lower_bound,
     measurement_rows,
     observability_gramian,
@@ -296,6 +297,13 @@ def _batch_covariances(phi, qt, qd, H, st, r, P0, last: int | None = None) -> np
     """
     S, _, n = phi.shape
     last = S - 1 if last is None else last
+    C = np.linalg.inv(_batch_information(phi, qt, qd, H, st, r, P0, last))
+    return np.array([C[k * n : k * n + 3, k * n : k * n + 3] for k in range(last + 1)])
+
+
+def _batch_information(phi, qt, qd, H, st, r, P0, last: int) -> np.ndarray:
+    """The stacked information matrix ``J`` of ``x_0 .. x_last`` (see above)."""
+    S, _, n = phi.shape
     N = last + 1
     Phi, Q = assemble(phi, qt, qd) if n == 29 else _assemble_any(phi, qt, qd)
     J = np.zeros((N * n, N * n))
@@ -306,8 +314,7 @@ def _batch_covariances(phi, qt, qd, H, st, r, P0, last: int | None = None) -> np
     for h, k, rr in zip(H, st, r):
         if k <= last:
             J[k * n : (k + 1) * n, k * n : (k + 1) * n] += np.outer(h, h) / rr
-    C = np.linalg.inv(J)
-    return np.array([C[k * n : k * n + 3, k * n : k * n + 3] for k in range(N)])
+    return J
 
 
 def _assemble_any(phi, qt, qd):
@@ -349,6 +356,36 @@ def test_lower_bound_equals_batch_least_squares(every: int | None) -> None:
     np.testing.assert_allclose(
         lb.sigma_total_smoothed**2, np.trace(ref, axis1=1, axis2=2), rtol=1e-8
     )
+
+
+def test_forward_covariance_end_is_the_last_states_batch_marginal() -> None:
+    """The whole ``P+`` at the last step = the marginal of ``x_{S-1}`` given all rows (batch
+    least squares), in mixed units; the lower bound's ``P_filtered_end`` is the same matrix."""
+    rng = np.random.default_rng(8)
+    S, n = 20, 29
+    phi, qt, qd = _random_system(rng, S, n)
+    H, st, r = _random_rows(rng, S, n)
+    s = 10.0 ** rng.uniform(-2, 2, n)
+    L = rng.normal(size=(n, n))
+    P0 = (L @ L.T / n + 0.3 * np.eye(n)) * np.outer(s, s)
+    phi = phi * s[None, :3, None] / s[None, None, :]
+    qt = qt * s[None, :3, None] * s[None, None, :]
+    qd = qd * s[None, 3:] ** 2
+    H = H / s[None, :]
+    P_end = forward_covariance_end(phi, qt, qd, H, st, r, P0)
+    C = np.linalg.inv(_batch_information(phi, qt, qd, H, st, r, P0, S - 1))
+    ref = C[(S - 1) * n :, (S - 1) * n :]
+    # compare as correlations and relative standard deviations (states span 1e-2 .. 1e2)
+    d = np.sqrt(np.diag(ref))
+    np.testing.assert_allclose(np.sqrt(np.diag(P_end)) / d, 1.0, rtol=1e-8)
+    np.testing.assert_allclose(P_end / np.outer(d, d), ref / np.outer(d, d), atol=1e-9)
+    lb = information_lower_bound(phi, qt, qd, H, st, r, P0)
+    np.testing.assert_allclose(lb.P_filtered_end, P_end, rtol=1e-12, atol=0.0)
+    np.testing.assert_allclose(P_end[:3, :3], lb.P_att_filtered[-1], rtol=1e-12)
+    # the rows matter: without the last step's rows the covariance is larger
+    keep = st < S - 1
+    P_less = forward_covariance_end(phi, qt, qd, H[keep], st[keep], r[keep], P0)
+    assert np.trace(P_less / np.outer(d, d)) > np.trace(P_end / np.outer(d, d))
 
 
 def test_lower_bound_without_process_noise_matches_gramian() -> None:

@@ -13,6 +13,7 @@ import pytest
 
 from rocket_ads.analysis import report
 from rocket_ads.analysis.figures import FIGURES
+from rocket_ads.analysis.report import final_step_sentence
 from rocket_ads.cli import main
 
 REPO = Path(__file__).resolve().parents[2]
@@ -69,6 +70,19 @@ def test_report_with_scheduler_but_no_dask_fails_clearly(tmp_path: Path, capsys)
     assert not (tmp_path / "r" / "REPORT.md").exists()
 
 
+def test_final_step_sentence_splits_the_excess() -> None:
+    fs = {"nees_filter": 40.0, "nees_truth_linearised": 33.5, "bounds": [26.1, 32.1],
+          "n_dof": 29, "n_runs": 25}  # fmt: skip
+    text = final_step_sentence(fs)
+    assert "40.0 with its own covariance and 33.5 with" in text
+    assert "of the excess 11.0 over 29, 6.5 is the covariance and 4.5 the estimate" in text
+    inside = final_step_sentence({**fs, "nees_filter": 29.5, "nees_truth_linearised": 30.0})
+    assert inside.endswith(": both inside.")
+    low = final_step_sentence({**fs, "nees_filter": 20.0, "nees_truth_linearised": 21.0})
+    assert "excess" not in low and "inside" not in low
+    assert final_step_sentence(None) == ""
+
+
 def test_plan_from_args() -> None:
     import argparse
 
@@ -123,6 +137,13 @@ def test_quick_report_end_to_end(tmp_path: Path, monkeypatch, capsys) -> None:
     for name, d in data["monte_carlo_prior"].items():
         row = f"| {name} | 4 | {d['filter']['mean_of_mean_nees']:.1f}, "
         assert row in text, row
+    # the last-step NEES with the filter's own and with the truth-linearised covariance
+    for key in ("monte_carlo", "monte_carlo_prior"):
+        for name, d in data[key].items():
+            fs = d["final_step"]
+            assert fs["n_runs"] == 4, (key, name)
+            assert np.isfinite(fs["nees_filter"]) and np.isfinite(fs["nees_truth_linearised"])
+            assert f"{fs['nees_filter']:.1f} / {fs['nees_truth_linearised']:.1f} |" in text
     # the 29-state filter beats the gyro-only baseline on every flight
     for f in data["flights"]:
         assert f["gyro_only"]["mean"] > 3 * f["filter"]["mean"]
