@@ -35,6 +35,7 @@ demo: venv
 
 lint: venv
 	$(VENV)/bin/ruff check rocket_ads test benchmarks tools setup.py
+	$(VENV)/bin/ruff format --check rocket_ads test benchmarks tools setup.py
 
 typecheck: venv
 	$(VENV)/bin/mypy rocket_ads

@@ -246,7 +246,6 @@ def matched_model(
     return dict(ov), cfg
 
 
-
 #: ``numpy.random.default_rng([seed, PRIOR_STREAM])`` draws a run's truth calibration: a stream
 #: of its own, so the draw does not change the flight's noise (drawn from ``seed`` alone).
 PRIOR_STREAM = 0xCA1

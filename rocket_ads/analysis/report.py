@@ -527,9 +527,7 @@ def run_report(
                 seed = plan.mc_first_seed + i
                 spec = RunSpec(name, seed, ov_all, m_cfg, True, prior=form == "prior")
                 items.append((f"mc:{key}", spec))
-                labels.append(
-                    f"{key} Monte Carlo run {i + 1}/{plan.mc_runs} (seed {seed})"
-                )
+                labels.append(f"{key} Monte Carlo run {i + 1}/{plan.mc_runs} (seed {seed})")
     with Runner(workers, scheduler, progress) as runner:
         backend = runner.description
         results = runner.map(_job, items, labels)

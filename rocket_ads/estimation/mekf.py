@@ -1080,9 +1080,7 @@ def _reference_steps(
     st["P"][:] = P
 
 
-def _ref_update(
-    P: F64, H: F64, nu: F64, r: float, act: B8, dx: F64
-) -> tuple[F64, float, F64, F64]:
+def _ref_update(P: F64, H: F64, nu: F64, r: float, act: B8, dx: F64) -> tuple[F64, float, F64, F64]:
     """Dense update with the literal Joseph form; returns ``(dx_new, nis, S, P_new)``."""
     n = P.shape[0]
     H = np.where(act[None, :], H, 0.0)

@@ -408,9 +408,7 @@ def visible(
         xc = centroid_from_sensor(sv, e0=e0)
         elev = np.arcsin(np.clip(sv[..., 1], -1.0, 1.0))
         out: NDArray[np.bool_] = (
-            (sv[..., 2] > 0.0)
-            & (np.abs(xc) <= half_array_px)
-            & (np.abs(elev) <= _f(plane_tol_rad))
+            (sv[..., 2] > 0.0) & (np.abs(xc) <= half_array_px) & (np.abs(elev) <= _f(plane_tol_rad))
         )
     return out
 

@@ -66,8 +66,9 @@ def test_min_quaternion_maps_reference_onto_measured_for_every_phi(case):
         np.testing.assert_allclose(attitude_matrix(qm) @ br, bb, atol=1e-12)
         phi = np.linspace(0.0, 2 * np.pi, 721)
         q = q_of_phi(qm, bb, phi)
-        np.testing.assert_allclose(attitude_matrix(q) @ br, np.broadcast_to(bb, (721, 3)),
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            attitude_matrix(q) @ br, np.broadcast_to(bb, (721, 3)), atol=1e-12
+        )
         if case == "anti":
             # paper's [v; 0] with v perpendicular to bb
             assert qm[3] == pytest.approx(0.0, abs=1e-15)
@@ -179,8 +180,10 @@ def test_good_geometry_is_insensitive_to_a_pixel_error():
     q_true = Rotation.random(random_state=8).as_quat()
     s_body = _sun_body(-30.0, 0.1)
     b_body, B_eci, S_eci, xc = _scenario(q_true, s_body, [0.3, 0.8, -0.5])
-    e = [np.degrees(error_angle(q_true, initialize(b_body, B_eci, S_eci, xc + d, W_SPIN,
-                                                   DT).q)) for d in (-1.5, 1.5)]
+    e = [
+        np.degrees(error_angle(q_true, initialize(b_body, B_eci, S_eci, xc + d, W_SPIN, DT).q))
+        for d in (-1.5, 1.5)
+    ]
     assert max(e) < 0.3
 
 
@@ -206,8 +209,7 @@ def test_with_nominal_mounting():
     s_sensor = _sun_body(20.0, 0.2)
     s_body = T0.T @ s_sensor
     b_body, B_eci, S_eci, _ = _scenario(q_true, s_body, [0.1, 0.4, 0.9])
-    res = initialize(b_body, B_eci, S_eci, float(centroid_from_sensor(s_sensor)), W_SPIN, DT,
-                     T0=T0)
+    res = initialize(b_body, B_eci, S_eci, float(centroid_from_sensor(s_sensor)), W_SPIN, DT, T0=T0)
     assert np.degrees(error_angle(q_true, res.q)) < 0.05
 
 

@@ -82,8 +82,9 @@ def test_njit_kernels_equal_vectorised():
         out = np.full((3, 6), np.nan)
         gamma_g_1(w, out)
         np.testing.assert_array_equal(out, gamma_g(w))
-        np.testing.assert_allclose(corrected_rate_1(w, m, beta), corrected_rate(w, m, beta),
-                                   rtol=1e-15, atol=1e-15)
+        np.testing.assert_allclose(
+            corrected_rate_1(w, m, beta), corrected_rate(w, m, beta), rtol=1e-15, atol=1e-15
+        )
 
 
 def test_sample_variance_and_noise_density():

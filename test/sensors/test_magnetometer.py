@@ -87,11 +87,13 @@ def test_njit_kernel_equals_vectorised():
         H_out = np.full((3, N_STATE), np.nan)
         h = tam_predict_jac_1(attitude_matrix(q[k]), B_eci[k], m_m[k], b[k], H_out)
         np.testing.assert_allclose(h, tam_predict(q[k], B_eci[k], m_m[k], b[k]), rtol=1e-14)
-        np.testing.assert_allclose(H_out, tam_jacobian(q[k], B_eci[k], m_m[k], b[k]),
-                                   rtol=1e-13, atol=1e-9)
+        np.testing.assert_allclose(
+            H_out, tam_jacobian(q[k], B_eci[k], m_m[k], b[k]), rtol=1e-13, atol=1e-9
+        )
     # writes into a view of a larger measurement matrix
     Hbig = np.full((4, N_STATE), np.nan)
     tam_predict_jac_1(attitude_matrix(q[0]), B_eci[0], m_m[0], b[0], Hbig[1:4])
     assert np.all(np.isnan(Hbig[0]))
-    np.testing.assert_allclose(Hbig[1:4], tam_jacobian(q[0], B_eci[0], m_m[0], b[0]),
-                               rtol=1e-13, atol=1e-9)
+    np.testing.assert_allclose(
+        Hbig[1:4], tam_jacobian(q[0], B_eci[0], m_m[0], b[0]), rtol=1e-13, atol=1e-9
+    )

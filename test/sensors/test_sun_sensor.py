@@ -65,8 +65,9 @@ def test_centroid_in_plane_is_pinhole_projection_and_calibration_enters_linearly
     s = np.stack([np.sin(ang), np.zeros_like(ang), np.cos(ang)], axis=-1)
     # the ray through the pinhole hits z = -h at x = -h tan(ang)
     np.testing.assert_allclose(centroid_from_sensor(s), -E0_PX * np.tan(ang), atol=1e-9)
-    np.testing.assert_allclose(centroid_from_sensor(s, de=-28.6, bs=3.0),
-                               -(E0_PX - 28.6) * np.tan(ang) + 3.0, atol=1e-9)
+    np.testing.assert_allclose(
+        centroid_from_sensor(s, de=-28.6, bs=3.0), -(E0_PX - 28.6) * np.tan(ang) + 3.0, atol=1e-9
+    )
 
 
 def test_t_sb_matches_paper_small_angle_matrix():
@@ -142,8 +143,9 @@ def test_dss_jacobian_at_zero_misalignment_is_model_md_form():
         u = attitude_matrix(q[k]) @ S[k]
         s = T0[k] @ u
         g = centroid_gradient(s) * (E0_PX + m_s[k, 4])
-        np.testing.assert_allclose(H[k, MS.start:MS.start + 3], g @ skew(T0[k] @ u),
-                                   rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(
+            H[k, MS.start : MS.start + 3], g @ skew(T0[k] @ u), rtol=1e-12, atol=1e-9
+        )
 
 
 def test_visible():
@@ -172,8 +174,11 @@ def _random_dss_states(n, with_T0):
         S = RNG.normal(size=3)
         S /= np.linalg.norm(S)
         m_s = np.concatenate([RNG.normal(scale=0.02, size=3), RNG.normal(scale=5.0, size=2)])
-        T0 = Rotation.random(random_state=RNG.integers(1 << 31)).as_matrix() if with_T0 \
+        T0 = (
+            Rotation.random(random_state=RNG.integers(1 << 31)).as_matrix()
+            if with_T0
             else np.eye(3)
+        )
         s = sun_in_sensor(q, S, m_s[:3], T0)
         if abs(s[0]) < 0.9:
             qs.append(q)
@@ -208,7 +213,7 @@ def test_jacobian_matches_central_differences(with_T0):
     H = dss_jacobian(q, S, m_s, T0)
     assert H.shape == (8, N_STATE)
     step = np.full(N_STATE, 1e-6)
-    step[MS.start + 3:MS.stop] = 1e-3
+    step[MS.start + 3 : MS.stop] = 1e-3
     for k in range(8):
         H_fd = _fd_row(dss_predict, q[k], S[k], m_s[k], T0[k], step)
         scale = np.abs(H_fd).max()
@@ -224,7 +229,8 @@ def test_predict_with_zero_calibration_matches_geometry():
     for k in range(5):
         if body[k, 2] > 0:  # closest-point construction needs the sun in front
             assert dss_predict(q[k], S[k], np.zeros(5)) == pytest.approx(
-                _closest_point_on_array(body[k]), rel=1e-9)
+                _closest_point_on_array(body[k]), rel=1e-9
+            )
 
 
 def test_filter_prediction_is_the_simulators_model_at_large_misalignment():
@@ -247,9 +253,7 @@ def test_filter_prediction_is_the_simulators_model_at_large_misalignment():
     assert np.max(np.abs(approx - truth)) > 1.5  # the small-angle form: > 1 sigma of noise
     H = np.zeros(29)
     for k in range(len(q)):
-        h1 = dss_predict_jac_1(
-            np.ascontiguousarray(attitude_matrix(q[k])), S[k], m_s[k], T0[k], H
-        )
+        h1 = dss_predict_jac_1(np.ascontiguousarray(attitude_matrix(q[k])), S[k], m_s[k], T0[k], H)
         assert h1 == pytest.approx(truth[k], abs=1e-9)
 
 
@@ -259,8 +263,9 @@ def test_njit_kernel_equals_vectorised(with_T0):
     for k in range(10):
         H_out = np.full(N_STATE, np.nan)
         h = dss_predict_jac_1(attitude_matrix(q[k]), S[k], m_s[k], T0[k], H_out)
-        assert h == pytest.approx(float(dss_predict(q[k], S[k], m_s[k], T0[k])), rel=1e-12,
-                                  abs=1e-9)
+        assert h == pytest.approx(
+            float(dss_predict(q[k], S[k], m_s[k], T0[k])), rel=1e-12, abs=1e-9
+        )
         H = dss_jacobian(q[k], S[k], m_s[k], T0[k])
         np.testing.assert_allclose(H_out, H, rtol=1e-11, atol=1e-9 * np.abs(H).max())
 
@@ -289,13 +294,16 @@ def test_plane_variance_is_the_crossing_rate_over_the_window():
         # attitude after dt of body rate omega: A(t + dt) = exp(-[omega x] dt) A(t)
         q2 = quat_product(small_angle_quat(omega[k] * dt), q[k])
         q1 = quat_product(small_angle_quat(-omega[k] * dt), q[k])
-        rate = (plane_predict(q2, S[k], np.zeros(5), T0[k])
-                - plane_predict(q1, S[k], np.zeros(5), T0[k])) / (2 * dt)
+        rate = (
+            plane_predict(q2, S[k], np.zeros(5), T0[k])
+            - plane_predict(q1, S[k], np.zeros(5), T0[k])
+        ) / (2 * dt)
         s = sun_in_sensor(q[k], S[k], np.zeros(3), T0[k])
         var = plane_variance(s, omega[k], T0[k], 0.005, 0.0)
         assert float(var) == pytest.approx((0.5 * abs(rate) * 0.005) ** 2 / 3.0, rel=1e-4)
         assert float(plane_variance(s, omega[k], T0[k], 0.005, 1e-3)) == pytest.approx(
-            float(var) + 1e-6, rel=1e-12)
+            float(var) + 1e-6, rel=1e-12
+        )
 
 
 @pytest.mark.parametrize("with_T0", [False, True])
@@ -309,7 +317,9 @@ def test_plane_njit_kernel_equals_vectorised(with_T0):
         )
         assert sy == pytest.approx(float(plane_predict(q[k], S[k], m_s[k], T0[k])), abs=1e-14)
         s = sun_in_sensor(q[k], S[k], m_s[k, :3], T0[k])
-        assert var == pytest.approx(float(plane_variance(s, omega[k], T0[k], 0.005, 1e-3)),
-                                    rel=1e-12)
-        np.testing.assert_allclose(H_out, plane_jacobian(q[k], S[k], m_s[k], T0[k]),
-                                   rtol=1e-12, atol=1e-14)
+        assert var == pytest.approx(
+            float(plane_variance(s, omega[k], T0[k], 0.005, 1e-3)), rel=1e-12
+        )
+        np.testing.assert_allclose(
+            H_out, plane_jacobian(q[k], S[k], m_s[k], T0[k]), rtol=1e-12, atol=1e-14
+        )

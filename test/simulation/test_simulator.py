@@ -93,8 +93,9 @@ def test_calibration_overrides_invert_truth_calibration() -> None:
     np.testing.assert_allclose(truth_calibration(sc), cal, rtol=1e-12)
     # and it reproduces the file's own calibration from its truth_calibration
     base = load_scenario("caper")
-    assert calibration_overrides(truth_calibration(base))["tam.misalignment_deg"] == \
-        pytest.approx(base.tam.misalignment_deg, rel=1e-12)
+    assert calibration_overrides(truth_calibration(base))["tam.misalignment_deg"] == pytest.approx(
+        base.tam.misalignment_deg, rel=1e-12
+    )
     with pytest.raises(ValueError, match="26 elements"):
         calibration_overrides(np.zeros(25))
 
