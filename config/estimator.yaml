@@ -128,6 +128,16 @@ estimator:
     # Matched-model IMEF Monte Carlo (12 runs): NEES filter/smoother 49.9/50.3 -> 26.8/31.4
     # (29 expected), mean error 1.22/0.58 -> 0.98/0.46 deg; shipped flights neutral.
     pilot_window_s: 60.0
+    # postflight relinearised pass (FilterConfig.relinearise): a first pass (filter + smoother
+    # over the whole flight, from the same start) gives the calibration at which the TAM, DSS
+    # and sun-plane rows are evaluated; predictions, attitude and propagation stay at the
+    # running estimate.  Rows at the running calibration take it while it is still far off
+    # early in the flight and those linearisation errors stay in the estimate.  Matched-model
+    # Monte Carlo (25 runs, experimental kernel): IMEF NEES filter/smoother 31.8/36.7 ->
+    # 27.6/33.3, with the calibration drawn from the prior 64.8/65.9 -> 38.6/37.7, filter error
+    # 0.85 -> 0.75 deg; shipped flights neutral (CAPER seeds 1-29 smoother 0.2869 -> 0.2864
+    # deg).  Costs one more filter + smoother pass.  Same use as pilot_window_s; false = off.
+    relinearise: true
 
     # ---- gyro regressor (see FilterConfig.gyro_regressor) -----------------------------------
     # rate entering Gamma_g(.) in w_hat and in F: raw (MODEL.md 2.1), previous, neighbors

@@ -271,22 +271,27 @@ def estimate(
             # the estimator finalises what every topic has delivered (see DeliveryHorizon)
             horizon = DeliveryHorizon(bag, {k: est.bag_topics[k] for k in sensors})
             est.external_horizon = True
-            if est.config.pilot_window_s > 0 and est.start_info["method"] == "initializer":
+            want_pilot = est.config.pilot_window_s > 0 and est.start_info["method"] == "initializer"
+            if want_pilot or est.config.relinearise:
                 try:
                     pilot_fl = pilot_flight(bag, est.bag_topics, est.trajectory)
                     pilot_in = prepare_inputs(pilot_fl)
                 except Exception as exc:  # noqa: BLE001 - the run itself reports bad input
                     est.get_logger().warning(
-                        f"two-pass start: cannot read the pilot's inputs from {bag} ({exc}); "
-                        "starting from the initializer"
+                        f"two-pass start / relinearise: cannot read the first pass's inputs "
+                        f"from {bag} ({exc}); starting from the initializer, rows at the "
+                        "estimate"
                     )
                     est.start_info = {"method": "initializer", "pilot_error": str(exc)}
                 else:
-                    # the pilot runs with the run's configuration: the IMU's declared gyro
-                    # noise is applied first (the node would apply it from the first messages)
+                    # the pilot and the first pass run with the run's configuration: the
+                    # IMU's declared gyro noise is applied first (the node would apply it
+                    # from the first messages)
                     est.apply_gyro_noise(pilot_fl.gyro_variance, pilot_fl.gyro_t_ns,
                                          est.bag_topics["imu"])  # fmt: skip
-                    est.use_pilot_start(pilot_in)
+                    if want_pilot:
+                        est.use_pilot_start(pilot_in)
+                    est.use_relinearisation(pilot_in)
             player = BagPlayer(
                 context=ctx,
                 parameter_overrides=[

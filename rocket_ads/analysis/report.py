@@ -905,15 +905,15 @@ def _reasons(data: dict[str, Any], rows: Sequence[Row]) -> list[str]:
                     "Where the covariance is about the truth-linearised one (the last-step "
                     "figures below), the excess is not spurious information but an estimate "
                     "whose error exceeds what exact Jacobians allow: linearisation errors in "
-                    "its mean (the Jacobians take the calibration at its running estimate, far "
-                    "off early in the flight; with a first pass's calibration in them the "
-                    "excess shrinks but stays). Tried without success: a "
+                    "its mean. The shipped configuration evaluates the TAM and DSS rows at a "
+                    "first pass's smoothed calibration (`relinearise`), not at the running one, "
+                    "which early in the flight is still far off; that shrinks the excess "
+                    "(analysis/montecarlo.py has the figures without it) but the attitude in "
+                    "the rows is still the running estimate's. Tried without success: a "
                     "second-order TAM covariance term, an annealed TAM noise, that annealing "
                     "with a calibration random walk (inside on IMEF, but then RICH and CAPER "
-                    "fall below their bands), the pilot's calibration as the start. Measured "
-                    "with an experimental kernel but not yet built: the measurement Jacobians' "
-                    "calibration taken from a first pass's smoothed solution (closer to the "
-                    "band, not inside; analysis/montecarlo.py lists the figures)."
+                    "fall below their bands), the pilot's calibration as the start "
+                    "(analysis/montecarlo.py lists the figures)."
                 )
             elif n == "caper":
                 extra = (
@@ -1113,9 +1113,10 @@ def render_report(data: dict[str, Any], figures: dict[str, Path], out: Path) -> 
         "(`gyro.noise_form: process`): the filter's model (MODEL.md 3) treats the measured rate "
         "as a known input and its noise as independent of it, which a physical gyro violates "
         "(the noise is in `Gamma_g(w~)` as well: errors in variables). The filter is the "
-        "shipped one otherwise (two-pass start, sun-plane pseudo-measurement, gates), with "
-        "`s_tam = 190` nT and no TAM random walks (`s_b = 0`, `s_m = 1e-8`), the allowances "
-        "of the shipped configuration for the field error."
+        "shipped one otherwise (two-pass start, relinearised rows, sun-plane "
+        "pseudo-measurement, gates), with `s_tam = 190` nT and no TAM random walks "
+        "(`s_b = 0`, `s_m = 1e-8`), the allowances of the shipped configuration for the "
+        "field error."
     )
     L.append("")
     L.append(

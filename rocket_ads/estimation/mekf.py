@@ -141,6 +141,7 @@ __all__ = [
     "FilterConfig",
     "FilterInputs",
     "FilterResult",
+    "Linearisation",
     "StepArrays",
     "step_field_names",
     "InitAttempt",
@@ -231,6 +232,14 @@ class FilterConfig:
             gives the start attitude of the run; ``0`` = off (the initializer's start, the
             default here; ``config/estimator.yaml`` sets 60 s for ``rocket-ads estimate`` /
             ``process`` and the node's ``input_bag`` path; the live node ignores it).
+        relinearise: postflight relinearised second pass
+            (:func:`rocket_ads.estimation.pilot.filter_flight`): a first pass (filter + RTS
+            smoother over the whole flight) gives the calibration at which the TAM, DSS and
+            sun-plane rows of the run are evaluated (:class:`Linearisation`); the predictions,
+            the attitude in the rows and the propagation stay at the running estimate.  Off
+            here (a single pass); ``config/estimator.yaml`` and the node switch it on for
+            ``rocket-ads estimate`` / ``process`` and the ``input_bag`` path (the live node
+            cannot look ahead and ignores it).
         dss_plane_window: the sun-plane pseudo-measurement
             (:func:`rocket_ads.sensors.sun_sensor.plane_predict`): after each used sun
             reading, a scalar update with ``0 = s_y + v``, ``v`` uniform over the sun's motion
@@ -275,6 +284,7 @@ class FilterConfig:
     init_grid_deg: float = 0.01
     gyro_regressor: str = "raw"
     pilot_window_s: float = 0.0
+    relinearise: bool = False
     dss_plane_window: float = 1.0
     dss_plane_floor_deg: float = 0.05
 
@@ -308,6 +318,11 @@ class FilterConfig:
         if T0.shape != (3, 3) or not np.allclose(T0 @ T0.T, np.eye(3), atol=1e-9):
             raise ValueError("FilterConfig.T0 must be a 3x3 rotation matrix")
         self.T0 = T0
+        if not isinstance(self.relinearise, (bool, np.bool_)):
+            raise ValueError(
+                f"FilterConfig.relinearise must be true or false, got {self.relinearise!r}"
+            )
+        self.relinearise = bool(self.relinearise)
         for name in ("pilot_window_s", "dss_plane_window", "dss_plane_floor_deg"):
             val = float(getattr(self, name))
             if not (math.isfinite(val) and val >= 0.0):
@@ -490,6 +505,42 @@ def prepare_inputs(flight: FlightData, reference: Any = None) -> FilterInputs:
         S_eci=S,
         sun_ok=ok,
     )
+
+
+@dataclass(frozen=True)
+class Linearisation:
+    """Calibration at which the filter evaluates its measurement rows, per stamp.
+
+    The filter's TAM, DSS and sun-plane Jacobians depend on the calibration; evaluated at the
+    running estimate they take it while it is still far off early in the flight, and those
+    linearisation errors stay in the estimate (Monte Carlo: the NEES of the final error is
+    high against the covariance exact Jacobians give as well,
+    :func:`rocket_ads.analysis.baselines.final_covariance_bound`).  A first pass's smoothed
+    calibration is a better point (the iterated-filter idea, for the calibration only).
+
+    Attributes:
+        t_ns: stamps, increasing ``(L,)``.
+        cal: calibration at each stamp (state order) ``(L, 26)``.
+    """
+
+    t_ns: I64
+    cal: F64
+
+    def __post_init__(self) -> None:
+        t = np.ascontiguousarray(np.asarray(self.t_ns, dtype=np.int64))
+        c = np.ascontiguousarray(np.asarray(self.cal, dtype=np.float64))
+        if t.ndim != 1 or t.size == 0 or c.shape != (t.size, N_CAL):
+            raise ValueError("Linearisation: t_ns (L,) with L > 0 and cal (L, 26) required")
+        if np.any(np.diff(t) < 0) or not np.all(np.isfinite(c)):
+            raise ValueError("Linearisation: stamps must increase and cal be finite")
+        object.__setattr__(self, "t_ns", t)
+        object.__setattr__(self, "cal", c)
+
+    def at(self, t_ns: ArrayLike) -> F64:
+        """The calibration of the latest stamp at or before each of ``t_ns`` (the first
+        before the first stamp), ``(S, 26)``."""
+        i = np.searchsorted(self.t_ns, np.asarray(t_ns, dtype=np.int64), side="right") - 1
+        return np.ascontiguousarray(self.cal[np.clip(i, 0, self.t_ns.size - 1)])
 
 
 @dataclass
@@ -782,9 +833,17 @@ def _kernel(
     dss_S: F64,
     dss_nis: F64,
     dss_used: B8,
+    lin_cal: F64,
 ) -> None:  # pragma: no cover - numba
-    """Run steps ``k0 .. k1-1``; ``q, cal, P, w_meas, held`` carry the a-priori state in/out."""
+    """Run steps ``k0 .. k1-1``; ``q, cal, P, w_meas, held`` carry the a-priori state in/out.
+
+    ``lin_cal`` ``(S, 26)`` (or ``(0, 26)``: off) is the calibration at which the TAM, DSS and
+    sun-plane rows are evaluated (:class:`Linearisation`); predictions use the estimate.
+    """
     n = N_STATE
+    lin = lin_cal.shape[0] > 0
+    HD = np.zeros((3, n))
+    msl = np.empty(5)
     S_last = step_t.shape[0] - 1
     A = np.empty((3, 3))
     H = np.zeros((3, n))
@@ -821,7 +880,11 @@ def _kernel(
                 tam_used[j] = False
                 tam_nis[j] = np.nan
                 continue
-            h = tam_predict_jac_1(A, B_eci[j], cal[9:18], cal[18:21], H)
+            if lin:
+                h = tam_predict_jac_1(A, B_eci[j], cal[9:18], cal[18:21], HD)
+                tam_predict_jac_1(A, B_eci[j], lin_cal[k, 9:18], lin_cal[k, 18:21], H)
+            else:
+                h = tam_predict_jac_1(A, B_eci[j], cal[9:18], cal[18:21], H)
             for a in range(3):
                 acc = 0.0
                 for c in range(n):
@@ -846,6 +909,12 @@ def _kernel(
             ms[4] = cal[25] + de_off
             Hrow = H[0]
             h1 = dss_predict_jac_1(A, S_eci[j], ms, T0, Hrow)
+            if lin:
+                for i in range(3):
+                    msl[i] = lin_cal[k, 21 + i]
+                msl[3] = lin_cal[k, 24]
+                msl[4] = lin_cal[k, 25] + de_off
+                dss_predict_jac_1(A, S_eci[j], msl, T0, Hrow)
             # predicted sun in front of the sensor (nominal mounting) and formula defined
             sz = 0.0
             for i in range(3):
@@ -876,6 +945,8 @@ def _kernel(
                 for i in range(3):
                     om[i] = w_meas[i] - cal[i]
                 sy, r_pl = plane_predict_jac_1(A, S_eci[j], ms, T0, om, plane_dt, plane_floor, Hrow)
+                if lin:
+                    plane_predict_jac_1(A, S_eci[j], msl, T0, om, plane_dt, plane_floor, Hrow)
                 acc = 0.0
                 for c in range(n):
                     acc += Hrow[c] * dx[c]
@@ -995,13 +1066,16 @@ def _reference_steps(
         dx = np.zeros(n)
         nis_tot, dof = 0.0, 0
         m_m, b = cal[CAL_MM], cal[18:21]
+        lc = ev.lin_cal[k] if ev.lin_cal.shape[0] else cal  # rows' calibration
+        ms_l = lc[CAL_MS].copy()
+        ms_l[4] += de_off
         for j in range(ev.mag_lo[k], ev.mag_hi[k]):
             if not (np.all(np.isfinite(ev.mag[j])) and np.all(np.isfinite(ev.B_eci[j]))):
                 out["tam_used"][j] = False
                 out["tam_nis"][j] = np.nan
                 continue
             h = tam_predict(q, ev.B_eci[j], m_m, b)
-            H = tam_jacobian(q, ev.B_eci[j], m_m, b)
+            H = tam_jacobian(q, ev.B_eci[j], lc[CAL_MM], lc[18:21])
             nu = ev.mag[j] - h - H @ dx
             out["tam_nu"][j] = nu
             Pa = P.copy()
@@ -1018,7 +1092,7 @@ def _reference_steps(
             ms = cal[CAL_MS].copy()
             ms[4] += de_off
             h1 = float(dss_predict(q, ev.S_eci[j], ms, T0))
-            Hr = dss_jacobian(q, ev.S_eci[j], ms, T0)[None, :]
+            Hr = dss_jacobian(q, ev.S_eci[j], ms_l, T0)[None, :]
             sz = float((T0 @ attitude_matrix(q) @ ev.S_eci[j])[2])
             if not (np.isfinite(h1) and np.isfinite(ev.sun[j]) and sz > 0.0):
                 out["dss_used"][j] = False
@@ -1047,7 +1121,7 @@ def _reference_steps(
                         cfg_arrays["plane_floor"],
                     )
                 )
-                Hp = plane_jacobian(q, ev.S_eci[j], ms, T0)[None, :]
+                Hp = plane_jacobian(q, ev.S_eci[j], ms_l, T0)[None, :]
                 nu_p = np.array([-float(plane_predict(q, ev.S_eci[j], ms, T0))]) - Hp @ dx
                 dx, _, _, P = _ref_update(P.copy(), Hp, nu_p, r_pl, act, dx)
         out["step_nis"][k] = nis_tot if dof else np.nan
@@ -1118,6 +1192,9 @@ class _Events:
     sun_t: I64
     sun_orig: I64
     sun_step: I64
+    #: per-step linearisation calibration (:class:`Linearisation`), ``(S, 26)``; ``(0, 26)``
+    #: evaluates the rows at the estimate
+    lin_cal: F64 = field(default_factory=lambda: np.zeros((0, N_CAL)))
 
 
 def _sorted(t: I64) -> NDArray[np.intp]:
@@ -1154,7 +1231,12 @@ def gyro_regressor(gyro: ArrayLike, mode: str) -> F64:
     return out
 
 
-def _build_events(inp: FilterInputs, t_from: int, reg_mode: str = "raw") -> _Events:
+def _build_events(
+    inp: FilterInputs,
+    t_from: int,
+    reg_mode: str = "raw",
+    linearisation: Linearisation | None = None,
+) -> _Events:
     """Merge the sensors' stamps from ``t_from`` on into sorted distinct steps."""
     og = _sorted(inp.gyro_t_ns)
     gt = inp.gyro_t_ns[og]
@@ -1200,6 +1282,7 @@ def _build_events(inp: FilterInputs, t_from: int, reg_mode: str = "raw") -> _Eve
         sun_t=st.astype(np.int64),
         sun_orig=os_.astype(np.int64),
         sun_step=np.searchsorted(steps, st).astype(np.int64),
+        lin_cal=np.zeros((0, N_CAL)) if linearisation is None else linearisation.at(steps),
     )
 
 
@@ -1280,7 +1363,7 @@ def _run_steps(
         out["P_plus"], out["phi_top"], out["q_top"], out["q_diag"], out["w_hat"],
         out["gyro_index"], out["step_nis"], out["step_dof"],
         out["tam_nu"], out["tam_S"], out["tam_nis"], out["tam_used"],
-        out["dss_nu"], out["dss_S"], out["dss_nis"], out["dss_used"],
+        out["dss_nu"], out["dss_S"], out["dss_nis"], out["dss_used"], ev.lin_cal,
     )  # fmt: skip
 
 
@@ -1335,6 +1418,7 @@ def run_filter(
     config: FilterConfig | None = None,
     init: tuple[int, ArrayLike] | None = None,
     reference: bool = False,
+    linearisation: Linearisation | None = None,
 ) -> FilterResult:
     """Run the MEKF over a flight (batch API).
 
@@ -1345,6 +1429,9 @@ def run_filter(
             first step at or after it) with attitude ``q0`` instead of the initializer; no
             re-initialisation.
         reference: run the plain numpy reference loop instead of the numba kernel.
+        linearisation: evaluate the measurement rows at this calibration instead of the
+            running estimate (:class:`Linearisation`; ``config.relinearise`` is not read
+            here, :func:`rocket_ads.estimation.pilot.filter_flight` makes the first pass).
 
     Returns:
         :class:`FilterResult`.
@@ -1365,7 +1452,7 @@ def run_filter(
 
     if init is not None:
         t0 = int(init[0])
-        ev = _build_events(inputs, t0, cfg.gyro_regressor)
+        ev = _build_events(inputs, t0, cfg.gyro_regressor, linearisation)
         if ev.step_t.size == 0:
             raise FilterError("run_filter: no data after the given start")
         g = int(np.searchsorted(gt_sorted, ev.step_t[0], side="right")) - 1
@@ -1389,7 +1476,7 @@ def run_filter(
         raise FilterError("run_filter: no valid sun reading to start from")
     t_first = int(np.min(inputs.sun_t_ns[good]))
     inputs_ok = replace(inputs, sun_ok=good)
-    ev = _build_events(inputs_ok, t_first, cfg.gyro_regressor)
+    ev = _build_events(inputs_ok, t_first, cfg.gyro_regressor, linearisation)
     out = _alloc(ev.step_t.size, ev.mag_t.size, ev.sun_t.size)
     S_all = ev.step_t.size
     check_ns = int(cfg.reinit_check_s * 1e9)

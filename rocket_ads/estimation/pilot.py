@@ -43,7 +43,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from rocket_ads.estimation.mekf import FilterConfig, FilterError, FilterInputs, FilterResult
+from rocket_ads.estimation.mekf import (
+    FilterConfig,
+    FilterError,
+    FilterInputs,
+    FilterResult,
+    Linearisation,
+)
 from rocket_ads.estimation.mekf import run_filter as _run_filter
 from rocket_ads.estimation.smoother import SmootherError, rts_smooth
 
@@ -53,6 +59,7 @@ __all__ = [
     "DEFAULT_WINDOW_S",
     "PilotStart",
     "filter_flight",
+    "first_pass_linearisation",
     "pilot_start",
     "run_filter_two_pass",
     "window",
@@ -180,20 +187,53 @@ def run_filter_two_pass(
     return res, pilot
 
 
+def first_pass_linearisation(
+    inputs: FilterInputs,
+    config: FilterConfig,
+    start: tuple[int, F64] | None = None,
+    reference: bool = False,
+) -> Linearisation:
+    """The first pass of the relinearised filter: its smoothed calibration at every step.
+
+    The filter over the whole flight (from ``start``, else the initializer) and the RTS
+    smoother; the smoothed calibration is the point at which the second pass evaluates its
+    measurement rows (:class:`mekf.Linearisation`, ``FilterConfig.relinearise``).
+
+    Raises:
+        FilterError, rocket_ads.estimation.smoother.SmootherError: as the filter and smoother.
+    """
+    res = _run_filter(inputs, config, init=start, reference=reference)
+    sm = rts_smooth(res, in_place=True)  # only the calibration is kept
+    return Linearisation(res.t_ns, sm.cal)
+
+
 def filter_flight(
     inputs: FilterInputs, config: FilterConfig, reference: bool = False
 ) -> tuple[FilterResult, PilotStart | None]:
-    """The postflight filter run as configured: two-pass when ``config.pilot_window_s > 0``.
+    """The postflight filter run as configured: two-pass when ``config.pilot_window_s > 0``,
+    relinearised about a first pass when ``config.relinearise``.
 
     What ``rocket-ads estimate`` / ``process`` compute (the node's ``input_bag`` path and the
-    pipeline feed the streaming filter the same start), and what the report's runs use.
+    pipeline feed the streaming filter the same start and linearisation), and what the
+    report's runs use.  Relinearised: the first pass runs from the same start, and the run is
+    the second pass with its rows at the first pass's smoothed calibration; a first pass
+    whose smoother fails leaves the rows at the estimate.
 
     Returns:
         ``(result, pilot)``; ``pilot`` is ``None`` for a single pass.
     """
+    pilot: PilotStart | None = None
     if config.pilot_window_s > 0.0:
         try:
-            return run_filter_two_pass(inputs, config, config.pilot_window_s, reference)
+            pilot = pilot_start(inputs, config, config.pilot_window_s)
         except SmootherError:
-            pass  # an unusable pilot covariance: the single pass
-    return _run_filter(inputs, config, reference=reference), None
+            pilot = None  # an unusable pilot covariance: the single pass
+    start = None if pilot is None else (pilot.t_ns, pilot.q)
+    lin = None
+    if config.relinearise:
+        try:
+            lin = first_pass_linearisation(inputs, config, start, reference)
+        except SmootherError:
+            lin = None
+    res = _run_filter(inputs, config, init=start, reference=reference, linearisation=lin)
+    return res, pilot

@@ -504,6 +504,9 @@ class StreamingFilter:
             the checks listed in the module docstring (the batch-identical behaviour).
         names: topic key -> topic name for the messages.
         start: explicit start ``(t_ns, q0)`` instead of the initializer (module docstring).
+        linearisation: evaluate the measurement rows at this calibration
+            (:class:`mekf.Linearisation`, as ``run_filter(linearisation=...)``); settable
+            as the attribute of that name until the first step runs.
 
     Attributes:
         rejections: the :class:`Rejections` counter.
@@ -526,8 +529,10 @@ class StreamingFilter:
         validation: Any = None,
         names: dict[str, str] | None = None,
         start: tuple[int, ArrayLike] | None = None,
+        linearisation: mekf.Linearisation | None = None,
     ) -> None:
         self.cfg = FilterConfig() if config is None else config
+        self.linearisation = linearisation
         self._start: tuple[int, F64] | None = None
         self.reference = reference
         self.on_steps = on_steps
@@ -1340,6 +1345,11 @@ class StreamingFilter:
             sun_t=st_t,
             sun_orig=np.zeros(0, dtype=np.int64),
             sun_step=np.zeros(0, dtype=np.int64),
+            lin_cal=(
+                np.zeros((0, mekf.N_CAL))
+                if self.linearisation is None
+                else self.linearisation.at(steps)
+            ),
         )
         outd = mekf._alloc(steps.size, mt.size, st_t.size)
         kst = {

@@ -168,6 +168,11 @@ FILTER_PARAMS: dict[str, tuple[str, str]] = {
         "and rocket-ads estimate/process only; 0 = off [s]",
         "double",
     ),
+    "relinearise": (
+        "evaluate the TAM/DSS rows at the calibration of a first pass (filter + smoother over "
+        "the whole flight), input_bag path and rocket-ads estimate/process only",
+        "bool",
+    ),
 }
 
 
@@ -182,7 +187,7 @@ NODE_GATES: dict[str, float] = {"tam_gate": 100.0, "dss_gate": 100.0}
 #: postflight two-pass start (``estimation/pilot.py``; ``FilterConfig`` keeps the batch
 #: ``run_filter`` a single pass).  Used by the ``input_bag`` path and ``rocket-ads
 #: estimate`` / ``process``; the live topic path ignores it.
-NODE_DEFAULTS: dict[str, float] = {"pilot_window_s": 60.0}
+NODE_DEFAULTS: dict[str, Any] = {"pilot_window_s": 60.0, "relinearise": True}
 
 
 #: the input topics (keys of ``EstimatorNode.topics``) that are read from bags
@@ -1235,6 +1240,42 @@ class EstimatorNode(Node):
         )
         return True
 
+    def use_relinearisation(self, flight_inputs: Any) -> bool:
+        """Relinearised run (``relinearise``, no live use): the first pass on
+        ``flight_inputs`` (:class:`mekf.FilterInputs`) -- the filter from this run's start and
+        the RTS smoother, :func:`rocket_ads.estimation.pilot.first_pass_linearisation` --
+        gives the calibration at which the run evaluates its measurement rows.  Call after
+        the start is chosen.  A first pass that fails is logged and the rows stay at the
+        estimate.  True if used."""
+        from rocket_ads.estimation.pilot import first_pass_linearisation
+
+        if not self.config.relinearise:
+            return False
+        start = None
+        if self.start_info["method"] != "initializer":
+            start = (int(self.start_info["t_ns"]), np.asarray(self.start_info["q"], float))
+        t0 = time.perf_counter()
+        try:
+            lin = first_pass_linearisation(flight_inputs, self.config, start)
+        except Exception as exc:  # noqa: BLE001 - the rows at the estimate still work
+            self.get_logger().warning(
+                f"relinearise: the first pass failed ({exc}); the measurement rows stay at "
+                "the running estimate"
+            )
+            self.start_info["relinearised"] = {"error": str(exc)}
+            return False
+        self.filter.linearisation = lin
+        dt = time.perf_counter() - t0
+        self.start_info["relinearised"] = {
+            "first_pass_steps": int(lin.t_ns.size),
+            "first_pass_s": round(dt, 2),
+        }
+        self.get_logger().info(
+            f"relinearise: first pass over {lin.t_ns.size} steps in {dt:.1f} s; the measurement "
+            "rows take its smoothed calibration"
+        )
+        return True
+
     def process_bag(self, progress: Any = None) -> dict[str, Any]:
         """The ``input_bag`` path: read the whole bag and run the filter (see module doc).
 
@@ -1362,14 +1403,14 @@ class EstimatorNode(Node):
             )
         good_f = ~bad_f
         self.apply_gyro_noise(flight.gyro_variance, clean.gyro_t_ns, t["imu"])
-        self.use_pilot_start(
-            replace(
-                inp,
-                mag_t_ns=inp.mag_t_ns[good_f],
-                mag=inp.mag[good_f],
-                B_eci=inp.B_eci[good_f],
-            )
+        inp_good = replace(
+            inp,
+            mag_t_ns=inp.mag_t_ns[good_f],
+            mag=inp.mag[good_f],
+            B_eci=inp.B_eci[good_f],
         )
+        self.use_pilot_start(inp_good)
+        self.use_relinearisation(inp_good)
         self.reference = reference
         sf.screen = None  # the samples below are screened already
         sf.reference = None

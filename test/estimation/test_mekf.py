@@ -226,6 +226,46 @@ def test_fast_kernel_equals_numpy_reference(flight: tuple) -> None:
             assert not np.allclose(off.P_plus[-1], fast.P_plus[-1], rtol=1e-3, atol=0)
 
 
+def test_linearisation_rows(flight: tuple) -> None:
+    """Rows at a given calibration (``Linearisation``): at the run's own a-priori calibration
+    they are the plain run's; elsewhere the kernel equals the numpy reference and differs."""
+    inputs = _short(flight, 4.0)
+    cfg = _config(dss_plane_window=1.0)
+    plain = mekf.run_filter(inputs, cfg)
+    own = mekf.Linearisation(plain.t_ns, plain.cal_minus)
+    same = mekf.run_filter(inputs, cfg, linearisation=own)
+    for name in ("q_plus", "cal_plus", "P_plus", "tam_nu", "dss_nu"):
+        np.testing.assert_allclose(
+            getattr(same, name), getattr(plain, name), rtol=1e-12, atol=0, err_msg=name
+        )
+    # another point: 1 % of the final calibration off (rows only; predictions unchanged)
+    other = mekf.Linearisation(plain.t_ns[:1], plain.cal_plus[-1:] * 1.01 + 1e-3)
+    fast = mekf.run_filter(inputs, cfg, linearisation=other)
+    ref = mekf.run_filter(inputs, cfg, reference=True, linearisation=other)
+    for name in ("q_plus", "cal_plus", "P_plus", "tam_nu", "dss_nu", "tam_S"):
+        a, b = getattr(fast, name), getattr(ref, name)
+        scale = np.abs(b).max(axis=0) + 1e-300
+        assert np.nanmax(np.abs(a - b) / scale) < 1e-10, name
+    assert not np.allclose(fast.P_plus[-1], plain.P_plus[-1], rtol=1e-6, atol=0)
+    # the innovation of the first TAM reading uses the estimate (identical a-priori state)
+    np.testing.assert_allclose(fast.tam_nu[0], plain.tam_nu[0], rtol=1e-12)
+
+
+def test_linearisation_lookup_and_checks() -> None:
+    cal = np.arange(3 * 26, dtype=float).reshape(3, 26)
+    lin = mekf.Linearisation(np.array([10, 20, 30]), cal)
+    got = lin.at(np.array([5, 10, 19, 20, 31]))
+    np.testing.assert_array_equal(got, cal[[0, 0, 0, 1, 2]])
+    with pytest.raises(ValueError, match="increase"):
+        mekf.Linearisation(np.array([20, 10, 30]), cal)
+    with pytest.raises(ValueError, match=r"\(L, 26\)"):
+        mekf.Linearisation(np.array([10, 20]), cal)
+    with pytest.raises(ValueError, match="finite"):
+        mekf.Linearisation(np.array([10, 20, 30]), np.where(cal == 5.0, np.nan, cal))
+    with pytest.raises(ValueError, match="relinearise"):
+        mekf.FilterConfig(relinearise="yes")  # type: ignore[arg-type]
+
+
 def test_measurement_between_gyro_samples(flight: tuple) -> None:
     inputs = _short(flight, 6.0)
     base = mekf.run_filter(inputs, _config())

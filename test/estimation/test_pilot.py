@@ -8,7 +8,14 @@ import pytest
 
 from rocket_ads.attitude import error_angle
 from rocket_ads.estimation import mekf
-from rocket_ads.estimation.pilot import filter_flight, pilot_start, run_filter_two_pass, window
+from rocket_ads.estimation.pilot import (
+    filter_flight,
+    first_pass_linearisation,
+    pilot_start,
+    run_filter_two_pass,
+    window,
+)
+from rocket_ads.estimation.smoother import rts_smooth
 from rocket_ads.simulation import load_scenario, simulate
 
 
@@ -59,6 +66,27 @@ def test_second_pass_is_the_filter_from_the_pilot_start(inputs: mekf.FilterInput
     res0, p0 = filter_flight(inputs, cfg.with_changes(pilot_window_s=0.0))
     assert p0 is None
     assert np.array_equal(res0.q_plus, mekf.run_filter(inputs, cfg).q_plus)
+
+
+def test_relinearised_flight_is_the_second_pass_about_the_first(
+    inputs: mekf.FilterInputs,
+) -> None:
+    """``relinearise``: the run is the filter from the pilot start with its rows at the first
+    pass's smoothed calibration (the first pass: the filter from the same start)."""
+    cfg = mekf.FilterConfig(pilot_window_s=20.0, relinearise=True)
+    res, p = filter_flight(inputs, cfg)
+    assert p is not None
+    lin = first_pass_linearisation(inputs, cfg, (p.t_ns, p.q))
+    plain = mekf.run_filter(inputs, cfg, init=(p.t_ns, p.q))
+    assert np.array_equal(lin.t_ns, plain.t_ns)
+    ref = mekf.run_filter(inputs, cfg, init=(p.t_ns, p.q), linearisation=lin)
+    for name in ("t_ns", "q_plus", "cal_plus", "P_plus"):
+        assert np.array_equal(getattr(res, name), getattr(ref, name)), name
+    assert not np.array_equal(res.P_plus[-1], plain.P_plus[-1])
+    # the point is the first pass's smoothed calibration at each step
+    sm = rts_smooth(plain)
+    np.testing.assert_array_equal(lin.cal, sm.cal)
+    assert lin.at(res.t_ns).shape == (res.t_ns.size, 26)
 
 
 def test_window_keeps_samples_up_to_the_stamp(inputs: mekf.FilterInputs) -> None:

@@ -67,6 +67,20 @@ def test_in_order_equals_batch_bitwise(inputs: mekf.FilterInputs, plane: float) 
     assert chunks[-1].last and sum(c.size for c in chunks) == ref.t_ns.size
 
 
+def test_linearised_streaming_equals_batch(inputs: mekf.FilterInputs) -> None:
+    """The rows at a first pass's calibration: streaming and batch, the same to the bit."""
+    cfg = mekf.FilterConfig()
+    first = mekf.run_filter(inputs, cfg)
+    lin = mekf.Linearisation(first.t_ns, first.cal_plus[::-1].copy())  # any per-step point
+    ref = mekf.run_filter(inputs, cfg, linearisation=lin)
+    sf = StreamingFilter(cfg, linearisation=lin)
+    res = concat_chunks(feed(sf, inputs, advance_every=37, window_ns=50_000_000), cfg, sf.attempts)
+    assert_same(res, ref)
+    for name in ("q_plus", "P_plus", "cal_plus"):
+        assert np.array_equal(getattr(res, name), getattr(ref, name)), name
+    assert not np.array_equal(ref.P_plus[-1], first.P_plus[-1])
+
+
 def test_shuffled_arrival_within_window_and_bad_samples_rejected(
     inputs: mekf.FilterInputs,
 ) -> None:

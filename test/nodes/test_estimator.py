@@ -24,7 +24,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rocket_ads import bag_io, pipeline, record  # noqa: E402
 from rocket_ads.attitude import attitude_matrix  # noqa: E402
 from rocket_ads.estimation import mekf  # noqa: E402
-from rocket_ads.estimation.pilot import filter_flight  # noqa: E402
+from rocket_ads.estimation.pilot import filter_flight, first_pass_linearisation  # noqa: E402
 from rocket_ads.nodes.estimator import EstimatorNode  # noqa: E402
 from rocket_ads.nodes.player import BagPlayer  # noqa: E402
 from rocket_ads.nodes.ros_util import lean_sub_events, replay_qos  # noqa: E402
@@ -258,9 +258,13 @@ def assert_record_spans_the_flight(rec_path: Path, bag: Path) -> None:
 def test_pipeline_through_topics(tmp_path: Path, flight_bag: tuple) -> None:
     bag, ref = flight_bag
     s = pipeline.estimate(
-        bag, tmp_path / "rec", overrides={**OVR, "pilot_window_s": 0.0}, progress=lambda f: None
+        bag,
+        tmp_path / "rec",
+        overrides={**OVR, "pilot_window_s": 0.0, "relinearise": False},
+        progress=lambda f: None,
     )
-    assert s["start"] == {"method": "initializer"}  # the single pass (node default: pilot)
+    # the single pass (node defaults: pilot and relinearised)
+    assert s["start"] == {"method": "initializer"}
     assert s["status"] == "ok" and s["received"]["gyro"] == s["accepted"]["gyro"]
     rec = record.read_record(tmp_path / "rec")
     d = closeness(rec, ref)
@@ -269,17 +273,27 @@ def test_pipeline_through_topics(tmp_path: Path, flight_bag: tuple) -> None:
     assert_record_spans_the_flight(tmp_path / "rec", bag)
 
 
-def test_pipeline_two_pass_start_through_topics(tmp_path: Path, flight_bag: tuple) -> None:
+@pytest.mark.parametrize("relinearise", [False, True])
+def test_pipeline_two_pass_start_through_topics(
+    tmp_path: Path, flight_bag: tuple, relinearise: bool
+) -> None:
     """The pipeline's pilot (read from the bag) gives the node the start of the batch
-    two-pass filter, and the node's run from it is that filter's second pass."""
+    two-pass filter, and the node's run from it is that filter's second pass; relinearised
+    (the node default), the first pass's smoothed calibration in the rows as well."""
     bag, _ = flight_bag
     s = pipeline.estimate(
-        bag, tmp_path / "rec", overrides={**OVR, "pilot_window_s": 8.0}, progress=lambda f: None
+        bag,
+        tmp_path / "rec",
+        overrides={**OVR, "pilot_window_s": 8.0, "relinearise": relinearise},
+        progress=lambda f: None,
     )
-    cfg = mekf.FilterConfig(reinit_check_s=5.0, pilot_window_s=8.0)
+    cfg = mekf.FilterConfig(reinit_check_s=5.0, pilot_window_s=8.0, relinearise=relinearise)
     ref, pilot = filter_flight(mekf.prepare_inputs(bag_io.read_flight(bag)), cfg)
     assert pilot is not None and pilot.window_s == 8.0 and 0.0 < pilot.sigma_deg < 5.0
     assert s["start"]["method"] == "pilot" and s["start"]["t_ns"] == pilot.t_ns
+    assert ("relinearised" in s["start"]) == relinearise
+    if relinearise:
+        assert s["start"]["relinearised"]["first_pass_steps"] == ref.t_ns.size
     np.testing.assert_allclose(s["start"]["q"], pilot.q, rtol=0, atol=1e-12)
     rec = record.read_record(tmp_path / "rec")
     assert rec.size == ref.t_ns.size and np.array_equal(rec.t_ns, ref.t_ns)
@@ -314,7 +328,7 @@ def test_gyro_noise_from_the_imu_covariance(
     """Declared angular_velocity_covariance -> s_v = sqrt(var dT) (both paths); the s_v
     parameter when use_imu_covariance is false or the messages declare none."""
     bag, s_v, bag_none = declared_bag
-    ovr = {**OVR, "pilot_window_s": 0.0}
+    ovr = {**OVR, "pilot_window_s": 0.0, "relinearise": False}
     s = pipeline.estimate(
         bag, tmp_path / "rec", use_topics=use_topics, overrides=ovr, progress=lambda f: None
     )
@@ -361,7 +375,10 @@ def test_declared_gyro_noise_reaches_the_pilot(tmp_path: Path, declared_bag: tup
     noise too (its start is the batch two-pass filter's with that s_v)."""
     bag, s_v, _ = declared_bag
     s = pipeline.estimate(
-        bag, tmp_path / "rec", overrides={**OVR, "pilot_window_s": 8.0}, progress=lambda f: None
+        bag,
+        tmp_path / "rec",
+        overrides={**OVR, "pilot_window_s": 8.0, "relinearise": False},
+        progress=lambda f: None,
     )
     assert s["gyro_noise"]["source"] == "imu_covariance" and s["start"]["method"] == "pilot"
     inp = mekf.prepare_inputs(bag_io.read_flight(bag))
@@ -446,8 +463,12 @@ def test_explicit_start_parameters(tmp_path: Path, flight_bag: tuple) -> None:
         overrides={**OVR, "start_t_ns": t0, "start_q": q0, "pilot_window_s": 8.0},
         progress=lambda f: None,
     )
+    rel = s["start"].pop("relinearised")  # the node default: first pass from that start
     assert s["start"] == {"method": "explicit", "t_ns": t0, "q": q0}  # no pilot over it
-    ref = mekf.run_filter(mekf.prepare_inputs(fl), mekf.FilterConfig(), init=(t0, q0))
+    inp = mekf.prepare_inputs(fl)
+    lin = first_pass_linearisation(inp, mekf.FilterConfig(), (t0, np.asarray(q0)))
+    assert rel["first_pass_steps"] == lin.t_ns.size
+    ref = mekf.run_filter(inp, mekf.FilterConfig(), init=(t0, q0), linearisation=lin)
     rec = record.read_record(tmp_path / "rec")
     assert np.array_equal(rec.t_ns, ref.t_ns) and closeness(rec, ref)["q"] < 1e-12
     from rocket_ads.nodes.estimator import EstimatorError

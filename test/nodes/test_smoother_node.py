@@ -295,7 +295,8 @@ def test_record_from_the_estimator(case: dict[str, Any]) -> None:
     cfg = case["cfg"]
     pipeline.estimate(
         case["bag"], rec, progress=lambda f: None, use_topics=False,
-        overrides={"s_v": [float(v) for v in cfg.s_v], "pilot_window_s": cfg.pilot_window_s},
+        overrides={"s_v": [float(v) for v in cfg.s_v], "pilot_window_s": cfg.pilot_window_s,
+                   "relinearise": cfg.relinearise},
     )  # fmt: skip
     out = case["tmp"] / "from_estimator"
     s = run_smoother(rec, out, plots=False)
