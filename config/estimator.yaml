@@ -133,10 +133,12 @@ estimator:
     # and sun-plane rows are evaluated; predictions, attitude and propagation stay at the
     # running estimate.  Rows at the running calibration take it while it is still far off
     # early in the flight and those linearisation errors stay in the estimate.  Matched-model
-    # Monte Carlo (25 runs, experimental kernel): IMEF NEES filter/smoother 31.8/36.7 ->
-    # 27.6/33.3, with the calibration drawn from the prior 64.8/65.9 -> 38.6/37.7, filter error
-    # 0.85 -> 0.75 deg; shipped flights neutral (CAPER seeds 1-29 smoother 0.2869 -> 0.2864
-    # deg).  Costs one more filter + smoother pass.  Same use as pilot_window_s; false = off.
+    # Monte Carlo (25 runs): IMEF NEES filter/smoother 31.8/36.7 -> 27.5/33.3, with the
+    # calibration drawn from the prior 64.8/65.9 -> 38.4/37.6 (CAPER drawn: filter 89 -> 94 %
+    # of the steps inside), IMEF filter error 0.85 -> 0.75 deg; shipped flights neutral
+    # (CAPER seeds 1-29 smoother 0.2869 -> 0.2864 deg); make demo filter 1.095 -> 1.003 deg.
+    # Costs one more filter + smoother pass (make demo 13.5 s).  Same use as pilot_window_s;
+    # false = off.
     relinearise: true
 
     # ---- gyro regressor (see FilterConfig.gyro_regressor) -----------------------------------

@@ -38,31 +38,44 @@ draws each run's truth calibration from the filter's prior instead
 test (the truth is a draw from ``N(x_hat_0, P_0)``) and the test of a flight whose sensors are
 as far off as the prior allows.
 
-Known limit (measured, 25 runs, seeds 101-125, exact DSS misalignment model). IMEF is
-overconfident: fixed calibration, filter / smoother mean NEES 31.8 / 36.7 against 29 (band
-26.1-32.1); calibration drawn from the prior 64.8 / 65.9, with a heavy tail of runs (per-run
-mean up to 240). With the drawn calibration RICH passes (filter 96 %, smoother 100 % of the
-steps inside) and CAPER nearly (filter 89 %, smoother 100 %). What IMEF has that the others do
-not: its field is near the spin axis, so the common roll of the attitude, the TAM roll ``(ryz -
-rzy)/2`` and the DSS roll ``phi_s`` is seen only through the small coning rates (2 deg/s before
-240 s) -- a nearly unobservable direction, along which the states farthest off lie
-(``ryz``/``rzy`` at +-2.5-4 sigma with opposite signs at the end of the worst runs, ``da_x``,
-``phi_s``). Holding ``ryz``, ``rzy``, ``phi_s`` at MODEL.md's values while drawing the rest
-lowers the drawn case's smoother NEES from 65.9 to 42.2.
+Known limit (measured, 25 runs, seeds 101-125, exact DSS misalignment model, relinearised
+rows). IMEF's smoother is overconfident: fixed calibration, filter / smoother mean NEES 27.5 /
+33.3 against 29 (band 26.1-32.1; filter 69 %, smoother 0 % of the steps inside); calibration
+drawn from the prior 38.4 / 37.6 (attitude block 89 % / 92 % inside). RICH passes both ways
+(filter 96 % and 94 %, smoother 100 %), CAPER with the drawn calibration (94 % / 100 %); on the
+fixed calibration CAPER's filter is below the band early (81 %: conservative, see the report).
+What IMEF has that the others do not: its field is near the spin axis, so the common roll of
+the attitude, the TAM roll ``(ryz - rzy)/2`` and the DSS roll ``phi_s`` is seen only through
+the small coning rates (2 deg/s before 240 s) -- a nearly unobservable direction.
 
 Where the excess lies (:meth:`MonteCarloResult.final_step`: the NEES of the filter's error at
 its last step against its own ``P+`` and against the covariance of its linearised system
-rebuilt on the true trajectory, :func:`rocket_ads.analysis.baselines.final_covariance_bound`):
-IMEF fixed calibration 36.5 / 36.1, drawn 65.6 / 50.8 (RICH 27.2 / 27.0 and 28.6 / 28.6, CAPER
-28.5 / 28.4 and 29.3 / 29.2). So on the fixed calibration the filter's covariance is the one
-exact Jacobians give and the excess is in the estimate; drawn, about 15 of the 37 are the
-covariance (the EKF's spurious information, the known inconsistency of SLAM-like problems) and
-22 the estimate. The estimate's largest normalised errors lie along well-determined
-combinations (``b_y`` with ``rho_yx``, ``b_z`` with ``rho_zx``: the axial field through the
-transverse axes; ``theta_s`` with ``de`` and ``b_s``), about 1.5-1.7 times their sigma:
-linearisation errors of the mean, not of the covariance.
+rebuilt on the true trajectory, :func:`rocket_ads.analysis.baselines.final_covariance_bound`).
+Rows at the running estimate (``relinearise`` off): IMEF fixed calibration 36.5 / 36.1, drawn
+65.6 / 50.8 (RICH 27.2 / 27.0 and 28.6 / 28.6, CAPER 28.5 / 28.4 and 29.3 / 29.2): on the fixed
+calibration the filter's covariance is the one exact Jacobians give and the excess is in the
+estimate; drawn, about 15 of the 37 were the covariance (the EKF's spurious information, the
+known inconsistency of SLAM-like problems) and 22 the estimate.  The estimate's largest
+normalised errors lay along well-determined combinations (``b_y`` with ``rho_yx``, ``b_z``
+with ``rho_zx``: the axial field through the transverse axes; ``theta_s`` with ``de`` and
+``b_s``), about 1.5-1.7 times their sigma: linearisation errors of the mean.  Relinearised
+rows (the shipped configuration; :func:`rocket_ads.estimation.pilot.first_pass_linearisation`)
+take the calibration of the rows from a first pass's smoothed solution: IMEF fixed 31.8 / 36.7
+-> 27.5 / 33.3, last step 33.1 / 32.9; drawn 64.8 / 65.9 -> 38.4 / 37.6, last step 37.4 /
+38.0 -- the covariance is now the exact-Jacobian one in both, and what is left (4 and 8 over
+29) is in the estimate; the rest of the linearisation is the attitude in the rows, which must
+stay the running estimate's (the error state is relative to it: the first pass's attitude in
+the rows diverges).  Accuracy, 25 runs: IMEF filter 0.85 -> 0.75 deg (drawn 0.95 -> 0.87),
+smoother 0.42 -> 0.43 (drawn 0.48 -> 0.46); RICH and CAPER within the scatter.  Shipped
+flights: CAPER seeds 1-29 smoother 0.2869 -> 0.2864 deg; IMEF seeds 1-9 filter 1.011 -> 1.039
+(+-0.029), smoother 0.515 -> 0.519 (+-0.008) deg; physical gyro, field error off, IMEF seeds
+1-9: filter 1.15 -> 1.04, smoother 0.420 -> 0.415 deg.  ``cal0`` in the rows instead (a true
+first-estimate Jacobian) is far worse (101 / 132 on the fixed calibration: first-order wrong).
+Before any of this, holding ``ryz``, ``rzy``, ``phi_s`` at MODEL.md's values while drawing the
+rest lowered the drawn case's smoother NEES from 65.9 to 42.2.
 
-Tried and not kept (drawn calibration unless said, smoother NEES): a second-order (Gaussian
+Tried and not kept (rows at the running estimate; drawn calibration unless said, smoother
+NEES): a second-order (Gaussian
 second-order filter) TAM covariance term from the attitude, ``m_m`` and ``b`` uncertainty
 (68.7: no help); the pilot's smoothed calibration as the second pass's ``cal0`` (100.6);
 the sun-plane pseudo-measurement off (75.9, and 1.23 deg filter error); a TAM ``R`` inflated
@@ -71,27 +84,6 @@ RICH then falls below its band: filter 21 % inside); that annealing plus a small
 random walk sized on IMEF's final sigmas (IMEF inside, filter 92 % / smoother 99 %, but CAPER
 and RICH then fall below their bands: filter 3 % / 0 %); a walk on ``ryz``, ``rzy`` alone
 (1e-4, 3e-4: 65.6, 64.9).  No single setting serves all three.
-
-Promising, not yet built (measured with an experimental kernel, not in this code): the
-measurement Jacobians relinearised about a first pass. The first pass is the filter +
-smoother over the whole flight; a second filter pass then takes the *calibration* inside its
-TAM, DSS and sun-plane Jacobians from the first pass's smoothed solution at each step, while
-the residuals, the attitude in the Jacobians and the propagation stay at its moving estimate
-(the smoother needs no change: its transition is rebuilt from the estimate as before). Matched
-model, 25 runs: IMEF fixed calibration 31.8 / 36.7 -> 27.6 / 33.3 (filter 70 %, smoother 0 %
-inside), drawn 64.8 / 65.9 -> 38.6 / 37.7, filter error 0.85 -> 0.75 deg (drawn 0.95 -> 0.87,
-smoother 0.48 -> 0.46); the truth calibration in place of the first pass's gives the same
-figures. RICH fixed 28.4 / 28.1 (96 / 100 %), drawn 30.2 / 30.0 (88 / 100 %); CAPER fixed 27.5
-/ 28.9 (81 / 100 %), drawn 29.7 / 29.3 (94 / 100 %). Shipped flights neutral: CAPER seeds 1-29
-smoother 0.2869 -> 0.2864 deg (the same three above 0.32), IMEF seeds 1-9 filter 1.011 -> 1.039
-(+-0.029), smoother 0.515 -> 0.519 (+-0.008) deg, RICH unchanged; physical gyro with the field
-error off, IMEF seeds 1-9: filter 1.15 -> 1.04, smoother 0.420 -> 0.415 deg. Building it means a
-per-step linearisation calibration through ``run_filter``, the numpy reference loop, the
-streaming filter and the estimator node (a file parameter) and a second pass in
-``pipeline.estimate``; the postflight time roughly doubles for the filter. Variants that fail:
-the attitude of the first pass in the Jacobians as well (diverges: the error state is relative
-to the moving estimate, so the rows must be too), ``cal0`` in them (101 / 132 on the fixed
-calibration: first-order wrong).
 
 Also tried earlier, on the fixed calibration: numerics (runs redone in uT and mT agree with nT
 to three decimals), the 1.4 deg/sqrt(s) roll-gyro noise (0.3 on every axis: the same), an

@@ -960,7 +960,8 @@ def final_step_sentence(fs: dict[str, Any] | None) -> str:
     The filter's last-step NEES with its own covariance ``X`` and with the truth-linearised
     covariance ``Y`` (``n`` dof): ``X - Y`` is the part of the excess due to the covariance
     (information the filter's moving linearisation adds, or lacks when negative) and
-    ``Y - n`` the part due to the estimate itself.  Empty when the figures are missing.
+    ``Y - n`` the part due to the estimate itself (said as such when ``X - Y`` is at most a
+    tenth of the excess, negative included).  Empty when the figures are missing.
     """
     if not fs:
         return ""
@@ -974,6 +975,12 @@ def final_step_sentence(fs: dict[str, Any] | None) -> str:
     if lo <= x <= hi and lo <= y <= hi:
         return head + ": both inside."
     if x > hi:
+        if x - y <= 0.1 * (x - n):
+            return head + (
+                ": the filter's covariance is about the one exact Jacobians give, so the "
+                f"excess {x - n:.1f} over {n} is in the estimate (an error larger than exact "
+                "Jacobians allow)."
+            )
         return head + (
             f": of the excess {x - n:.1f} over {n}, {x - y:.1f} is the covariance and "
             f"{y - n:.1f} the estimate (an error larger than exact Jacobians allow)."

@@ -34,6 +34,19 @@ The batch form is :func:`run_filter_two_pass`; the estimator node takes the refi
 through its ``start_t_ns`` / ``start_q`` parameters (``rocket_ads.pipeline.estimate`` computes
 them with :func:`pilot_start`), and the streaming filter's ``start`` argument reproduces
 ``run_filter(init=...)``.
+
+Relinearised rows (``FilterConfig.relinearise``).  The filter's TAM, DSS and sun-plane
+Jacobians depend on the calibration.  At the running estimate they take it while it is still
+far off early in the flight, and those linearisation errors stay in the estimate (the Monte
+Carlo's last-step NEES against the truth-linearised covariance shows the excess in the
+estimate, not in the covariance, :meth:`rocket_ads.analysis.montecarlo.MonteCarloResult.
+final_step`).  Postflight a better point is available: :func:`first_pass_linearisation` runs
+the filter from the same start over the whole flight and the RTS smoother, and the run
+evaluates its rows at the smoothed calibration of each step (:class:`mekf.Linearisation`).
+Only the rows move: the predictions, the attitude in the rows and the propagation stay at the
+running estimate (the error state is relative to it; the first pass's attitude in the rows
+diverges), so the prior and the data are each used once and the smoother is unchanged.  The
+iterated-filter idea, for the calibration only.
 """
 
 from __future__ import annotations

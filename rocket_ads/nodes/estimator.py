@@ -59,7 +59,13 @@ valid sun reading.  ``start_t_ns`` / ``start_q`` give an explicit start instead.
 first runs the two-pass start's pilot (:mod:`rocket_ads.estimation.pilot`) on the screened
 samples and starts from its smoothed attitude; a pilot that fails is logged and the
 initializer is used.  The live topic path cannot look ahead and ignores ``pilot_window_s``.
-How the run started is in the summary and the record's ``end`` meta (``start``).
+With ``relinearise`` (node default true) the same paths then run a first pass from that
+start (filter + smoother over the whole flight, :func:`rocket_ads.estimation.pilot.
+first_pass_linearisation`) and the run evaluates its TAM, DSS and sun-plane rows at the first
+pass's smoothed calibration (:class:`mekf.Linearisation`); a first pass that fails is logged
+and the rows stay at the running estimate.  The live path ignores it too.
+How the run started is in the summary and the record's ``end`` meta (``start``, with
+``relinearised``).
 
 Gyro noise.  A ``sensor_msgs/Imu`` driver may declare the per-sample gyro noise variance on
 the diagonal of ``angular_velocity_covariance`` (REP-145; INTERFACES.md; the simulator does,

@@ -76,6 +76,10 @@ def test_final_step_sentence_splits_the_excess() -> None:
     text = final_step_sentence(fs)
     assert "40.0 with its own covariance and 33.5 with" in text
     assert "of the excess 11.0 over 29, 6.5 is the covariance and 4.5 the estimate" in text
+    for y in (32.9, 38.0):  # the covariance is (about) the exact-Jacobian one
+        est = final_step_sentence({**fs, "nees_filter": 33.1 if y < 33 else 37.4,
+                                   "nees_truth_linearised": y})  # fmt: skip
+        assert "is in the estimate" in est and "is the covariance" not in est
     inside = final_step_sentence({**fs, "nees_filter": 29.5, "nees_truth_linearised": 30.0})
     assert inside.endswith(": both inside.")
     low = final_step_sentence({**fs, "nees_filter": 20.0, "nees_truth_linearised": 21.0})
