@@ -328,21 +328,25 @@ def _assemble_any(phi, qt, qd):
     return Phi, Q
 
 
-@pytest.mark.parametrize("every", [None, 1, 7, 1000])
-def test_lower_bound_equals_batch_least_squares(every: int | None) -> None:
-    rng = np.random.default_rng(5)
-    S, n = 24, 29
+def _mixed_units_system(rng: np.random.Generator, S: int, n: int) -> tuple:
+    """A random system whose states have very different scales (like rad and nT): the
+    system of ``_random_system`` / ``_random_rows`` in units ``x = diag(s) x'``
+    (``Phi = S Phi' S^-1``, ``Q = S Q' S``, ``H = H' S^-1``) and a dense prior."""
     phi, qt, qd = _random_system(rng, S, n)
     H, st, r = _random_rows(rng, S, n)
-    # states with very different scales (like rad and nT)
     s = 10.0 ** rng.uniform(-2, 2, n)
     L = rng.normal(size=(n, n))
     P0 = (L @ L.T / n + 0.3 * np.eye(n)) * np.outer(s, s)
-    # the same system in units x = diag(s) x': Phi = S Phi' S^-1, Q = S Q' S, H = H' S^-1
     phi = phi * s[None, :3, None] / s[None, None, :]
     qt = qt * s[None, :3, None] * s[None, None, :]
     qd = qd * s[None, 3:] ** 2
-    H = H / s[None, :]
+    return phi, qt, qd, H / s[None, :], st, r, P0
+
+
+@pytest.mark.parametrize("every", [None, 1, 7, 1000])
+def test_lower_bound_equals_batch_least_squares(every: int | None) -> None:
+    S = 24
+    phi, qt, qd, H, st, r, P0 = _mixed_units_system(np.random.default_rng(5), S, 29)
     lb = information_lower_bound(phi, qt, qd, H, st, r, P0, checkpoint_every=every)
     ref = _batch_covariances(phi, qt, qd, H, st, r, P0)
     scale = np.abs(ref).max(axis=(1, 2))[:, None, None]
@@ -361,17 +365,8 @@ def test_lower_bound_equals_batch_least_squares(every: int | None) -> None:
 def test_forward_covariance_end_is_the_last_states_batch_marginal() -> None:
     """The whole ``P+`` at the last step = the marginal of ``x_{S-1}`` given all rows (batch
     least squares), in mixed units; the lower bound's ``P_filtered_end`` is the same matrix."""
-    rng = np.random.default_rng(8)
     S, n = 20, 29
-    phi, qt, qd = _random_system(rng, S, n)
-    H, st, r = _random_rows(rng, S, n)
-    s = 10.0 ** rng.uniform(-2, 2, n)
-    L = rng.normal(size=(n, n))
-    P0 = (L @ L.T / n + 0.3 * np.eye(n)) * np.outer(s, s)
-    phi = phi * s[None, :3, None] / s[None, None, :]
-    qt = qt * s[None, :3, None] * s[None, None, :]
-    qd = qd * s[None, 3:] ** 2
-    H = H / s[None, :]
+    phi, qt, qd, H, st, r, P0 = _mixed_units_system(np.random.default_rng(8), S, n)
     P_end = forward_covariance_end(phi, qt, qd, H, st, r, P0)
     C = np.linalg.inv(_batch_information(phi, qt, qd, H, st, r, P0, S - 1))
     ref = C[(S - 1) * n :, (S - 1) * n :]
