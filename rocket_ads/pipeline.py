@@ -278,11 +278,15 @@ def estimate(
                     pilot_in = prepare_inputs(pilot_fl)
                 except Exception as exc:  # noqa: BLE001 - the run itself reports bad input
                     est.get_logger().warning(
-                        f"two-pass start / relinearise: cannot read the first pass's inputs "
-                        f"from {bag} ({exc}); starting from the initializer, rows at the "
-                        "estimate"
+                        f"two-pass start / relinearise: cannot read the bag's samples for "
+                        f"them from {bag} ({exc}); "
+                        + ("starting from the initializer, " if want_pilot else "")
+                        + "measurement rows at the running estimate"
                     )
-                    est.start_info = {"method": "initializer", "pilot_error": str(exc)}
+                    if want_pilot:  # an explicit start stays as it is
+                        est.start_info = {"method": "initializer", "pilot_error": str(exc)}
+                    if est.config.relinearise:
+                        est.start_info["relinearised"] = {"error": str(exc)}
                 else:
                     # the pilot and the first pass run with the run's configuration: the
                     # IMU's declared gyro noise is applied first (the node would apply it

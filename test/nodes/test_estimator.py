@@ -482,6 +482,35 @@ def test_explicit_start_parameters(tmp_path: Path, flight_bag: tuple) -> None:
         )
 
 
+def test_first_pass_that_cannot_read_keeps_the_explicit_start(
+    tmp_path: Path, flight_bag: tuple, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Through topics, the first pass's samples cannot be read: the explicit start stays, the
+    summary says why the rows are at the running estimate, the run is the plain filter."""
+    bag, _ = flight_bag
+    fl = bag_io.read_flight(bag)
+    t0 = int(fl.sun_t_ns[2])
+    assert fl.truth is not None
+    q0 = [float(x) for x in fl.truth.q[int(np.searchsorted(fl.truth.t_ns, t0))]]
+
+    def fail(*a: Any, **k: Any) -> Any:
+        raise RuntimeError("unreadable for the test")
+
+    monkeypatch.setattr(pipeline, "pilot_flight", fail)
+    s = pipeline.estimate(
+        bag,
+        tmp_path / "rec",
+        overrides={**OVR, "start_t_ns": t0, "start_q": q0},
+        progress=lambda f: None,
+    )
+    assert s["status"] == "ok"
+    assert s["start"]["method"] == "explicit" and s["start"]["t_ns"] == t0
+    assert s["start"]["relinearised"] == {"error": "unreadable for the test"}
+    ref = mekf.run_filter(mekf.prepare_inputs(fl), mekf.FilterConfig(), init=(t0, q0))
+    rec = record.read_record(tmp_path / "rec")
+    assert np.array_equal(rec.t_ns, ref.t_ns) and closeness(rec, ref)["q"] < 1e-12
+
+
 def test_pipeline_errors_name_the_problem(tmp_path: Path, flight_bag: tuple) -> None:
     bag, _ = flight_bag
     f = bag_io.read_flight(bag)
