@@ -214,6 +214,7 @@ def estimate(
 
     from rocket_ads.bag_io import MSGTYPES, BagError, BagReader, normalize_topic
     from rocket_ads.estimation.mekf import prepare_inputs
+    from rocket_ads.estimation.pilot import relinearises
     from rocket_ads.nodes.estimator import EstimatorNode
 
     bag = Path(bag)
@@ -272,7 +273,7 @@ def estimate(
             horizon = DeliveryHorizon(bag, {k: est.bag_topics[k] for k in sensors})
             est.external_horizon = True
             want_pilot = est.config.pilot_window_s > 0 and est.start_info["method"] == "initializer"
-            if want_pilot or est.config.relinearise:
+            if want_pilot or relinearises(est.config):
                 try:
                     pilot_fl = pilot_flight(bag, est.bag_topics, est.trajectory)
                     pilot_in = prepare_inputs(pilot_fl)
@@ -285,7 +286,7 @@ def estimate(
                     )
                     if want_pilot:  # an explicit start stays as it is
                         est.start_info = {"method": "initializer", "pilot_error": str(exc)}
-                    if est.config.relinearise:
+                    if relinearises(est.config):
                         est.start_info["relinearised"] = {"error": str(exc)}
                 else:
                     # the pilot and the first pass run with the run's configuration: the

@@ -65,6 +65,7 @@ from rocket_ads.estimation.mekf import (
 )
 from rocket_ads.estimation.mekf import run_filter as _run_filter
 from rocket_ads.estimation.smoother import SmootherError, rts_smooth
+from rocket_ads.estimation.state import CAL_MM
 
 F64 = NDArray[np.float64]
 
@@ -73,6 +74,7 @@ __all__ = [
     "PilotStart",
     "filter_flight",
     "first_pass_linearisation",
+    "relinearises",
     "pilot_start",
     "run_filter_two_pass",
     "window",
@@ -200,6 +202,14 @@ def run_filter_two_pass(
     return res, pilot
 
 
+def relinearises(config: FilterConfig) -> bool:
+    """Whether ``config`` runs the relinearised pass: ``relinearise`` and at least one of the
+    calibration states the TAM, DSS and sun-plane rows depend on (``m_m``, ``b``, ``m_s``) is
+    active.  With none active (the 6-state baseline) those states are held at ``cal0`` in
+    every pass, so the rows would be the same and the first pass wasted."""
+    return bool(config.relinearise) and bool(np.any(config.active[3 + CAL_MM.start :]))
+
+
 def first_pass_linearisation(
     inputs: FilterInputs,
     config: FilterConfig,
@@ -243,7 +253,7 @@ def filter_flight(
             pilot = None  # an unusable pilot covariance: the single pass
     start = None if pilot is None else (pilot.t_ns, pilot.q)
     lin = None
-    if config.relinearise:
+    if relinearises(config):
         try:
             lin = first_pass_linearisation(inputs, config, start, reference)
         except SmootherError:

@@ -1253,9 +1253,9 @@ class EstimatorNode(Node):
         gives the calibration at which the run evaluates its measurement rows.  Call after
         the start is chosen.  A first pass that fails is logged and the rows stay at the
         estimate.  True if used."""
-        from rocket_ads.estimation.pilot import first_pass_linearisation
+        from rocket_ads.estimation.pilot import first_pass_linearisation, relinearises
 
-        if not self.config.relinearise:
+        if not relinearises(self.config):
             return False
         start = None
         if self.start_info["method"] != "initializer":

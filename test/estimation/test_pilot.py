@@ -89,6 +89,29 @@ def test_relinearised_flight_is_the_second_pass_about_the_first(
     assert lin.at(res.t_ns).shape == (res.t_ns.size, 26)
 
 
+def test_no_first_pass_when_no_row_calibration_is_active(
+    inputs: mekf.FilterInputs, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The 6-state baseline holds m_m, b, m_s at cal0 in every pass: ``relinearise`` runs no
+    first pass for it (its rows would be the same), and the result is the single pass's."""
+    from rocket_ads.analysis.baselines import six_state_config
+    from rocket_ads.estimation import pilot as pilot_mod
+
+    cfg = six_state_config(mekf.FilterConfig(pilot_window_s=20.0, relinearise=True))
+    assert not pilot_mod.relinearises(cfg) and pilot_mod.relinearises(
+        mekf.FilterConfig(relinearise=True)
+    )
+    assert not pilot_mod.relinearises(mekf.FilterConfig(relinearise=False))
+
+    def fail(*a: object, **k: object) -> None:
+        raise AssertionError("first pass run")
+
+    monkeypatch.setattr(pilot_mod, "first_pass_linearisation", fail)
+    res, p = filter_flight(inputs, cfg)
+    ref, _ = filter_flight(inputs, cfg.with_changes(relinearise=False))
+    assert p is not None and np.array_equal(res.P_plus, ref.P_plus)
+
+
 def test_window_keeps_samples_up_to_the_stamp(inputs: mekf.FilterInputs) -> None:
     t = int(inputs.sun_t_ns[10])
     w = window(inputs, t)
