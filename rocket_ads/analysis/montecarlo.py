@@ -53,7 +53,7 @@ its last step against its own ``P+`` and against the covariance of its linearise
 rebuilt on the true trajectory, :func:`rocket_ads.analysis.baselines.final_covariance_bound`).
 Rows at the running estimate (``relinearise`` off): IMEF fixed calibration 36.5 / 36.1, drawn
 65.6 / 50.8 (RICH 27.2 / 27.0 and 28.6 / 28.6, CAPER 28.5 / 28.4 and 29.3 / 29.2): on the fixed
-calibration the filter's covariance is the one exact Jacobians give and the excess is in the
+calibration the filter's covariance is the truth-linearised one and the excess is in the
 estimate; drawn, about 15 of the 37 were the covariance (the EKF's spurious information, the
 known inconsistency of SLAM-like problems) and 22 the estimate.  The estimate's largest
 normalised errors lay along well-determined combinations (``b_y`` with ``rho_yx``, ``b_z``
@@ -63,9 +63,22 @@ rows (the shipped configuration; :func:`rocket_ads.estimation.pilot.first_pass_l
 take the calibration of the rows from a first pass's smoothed solution: IMEF fixed 31.8 / 36.7
 -> 27.5 / 33.3, last step 33.1 / 32.9; drawn 64.8 / 65.9 -> 38.4 / 37.6, last step 37.4 /
 38.0 -- the covariance is now the exact-Jacobian one in both, and what is left (4 and 8 over
-29) is in the estimate; the rest of the linearisation is the attitude in the rows, which must
-stay the running estimate's (the error state is relative to it: the first pass's attitude in
-the rows diverges).  Accuracy, 25 runs: IMEF filter 0.85 -> 0.75 deg (drawn 0.95 -> 0.87),
+29) is in the estimate.  Moving the attitude too does not help.  One Gauss-Newton step
+(an iterated-smoother pass: rows, predictions and dynamics all linearised about a reference
+trajectory, the error state relative to it, the numba kernel checked against a numpy twin;
+not kept) made the excess larger: about the first pass's smoothed trajectory IMEF fixed 57.3 /
+45.1, drawn 70.9 / 49.2; about the *true* trajectory and calibration 56.4 / 44.7, with ``lm``
+and ``b_x`` 3-5 sigma off along their weakly separated direction.  On one flight (seed 101,
+120 s after the start) that truth-linearised pass ends at NEES 42 against the EKF's 22, but at
+12.6 (conservative) when the truth's gyro noise is switched off, and the same with fresh TAM
+noise or a noiseless DSS: the reference attitude carries the realised gyro noise (IMEF's
+1.4 deg/sqrt(s) roll), so gains computed there are correlated with the errors, and the joint
+trajectory-and-calibration optimum an iterated smoother converges to is biased for the
+calibration.  The rows at the running estimate are the better choice for the attitude; the
+mixed form (the first pass's attitude in the rows, the error state about the running
+estimate) diverges.  On the test module's independent synthetic flight (2 rev/s, small gyro
+noise) both passes are consistent (8 runs: final NEES 24.8 EKF, 24.3 truth-linearised).
+Accuracy, 25 runs: IMEF filter 0.85 -> 0.75 deg (drawn 0.95 -> 0.87),
 smoother 0.42 -> 0.43 (drawn 0.48 -> 0.46); RICH and CAPER within the scatter.  Shipped
 flights: CAPER seeds 1-29 smoother 0.2869 -> 0.2864 deg; IMEF seeds 1-9 filter 1.011 -> 1.039
 (+-0.029), smoother 0.515 -> 0.519 (+-0.008) deg; physical gyro, field error off, IMEF seeds

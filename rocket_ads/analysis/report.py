@@ -904,12 +904,15 @@ def _reasons(data: dict[str, Any], rows: Sequence[Row]) -> list[str]:
                     "(ryz, rzy several sigma off with opposite signs in the worst runs). "
                     "Where the covariance is about the truth-linearised one (the last-step "
                     "figures below), the excess is not spurious information but an estimate "
-                    "whose error exceeds what exact Jacobians allow: linearisation errors in "
-                    "its mean. The shipped configuration evaluates the TAM and DSS rows at a "
+                    "whose error exceeds that covariance: linearisation errors in its mean. "
+                    "The shipped configuration evaluates the TAM and DSS rows at a "
                     "first pass's smoothed calibration (`relinearise`), not at the running one, "
                     "which early in the flight is still far off; that shrinks the excess "
-                    "(analysis/montecarlo.py has the figures without it) but the attitude in "
-                    "the rows is still the running estimate's. Tried without success: a "
+                    "(analysis/montecarlo.py has the figures without it). Moving the attitude "
+                    "of the rows too (a Gauss-Newton step about the first pass's trajectory, "
+                    "or even about the true one) makes it worse: the reference attitude "
+                    "carries the realised gyro noise, so gains computed there are correlated "
+                    "with the errors (analysis/montecarlo.py). Tried without success: a "
                     "second-order TAM covariance term, an annealed TAM noise, that annealing "
                     "with a calibration random walk (inside on IMEF, but then RICH and CAPER "
                     "fall below their bands), the pilot's calibration as the start "
@@ -978,12 +981,12 @@ def final_step_sentence(fs: dict[str, Any] | None) -> str:
         if x - y <= 0.1 * (x - n):
             return head + (
                 ": the filter's covariance is about the one exact Jacobians give, so the "
-                f"excess {x - n:.1f} over {n} is in the estimate (an error larger than exact "
-                "Jacobians allow)."
+                f"excess {x - n:.1f} over {n} is in the estimate (an error larger than that "
+                "covariance allows)."
             )
         return head + (
             f": of the excess {x - n:.1f} over {n}, {x - y:.1f} is the covariance and "
-            f"{y - n:.1f} the estimate (an error larger than exact Jacobians allow)."
+            f"{y - n:.1f} the estimate (an error larger than that covariance allows)."
         )
     return head + "."
 
@@ -1159,8 +1162,8 @@ def render_report(data: dict[str, Any], figures: dict[str, Path], out: Path) -> 
         "trajectory (true attitude, rate and calibration; the same prior and noise: "
         "`baselines.final_covariance_bound`), the covariance a filter with exact Jacobians "
         "would carry. The difference is the part of an excess due to the covariance; what "
-        "remains above n is due to the estimate (its error is larger than exact Jacobians "
-        "allow)."
+        "remains above n is due to the estimate (its error is larger than that covariance "
+        "allows)."
     )
     mp = data.get("monte_carlo_prior", {})
     if mp:

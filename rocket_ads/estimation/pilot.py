@@ -46,7 +46,8 @@ evaluates its rows at the smoothed calibration of each step (:class:`mekf.Linear
 Only the rows move: the predictions, the attitude in the rows and the propagation stay at the
 running estimate (the error state is relative to it; the first pass's attitude in the rows
 diverges), so the prior and the data are each used once and the smoother is unchanged.  The
-iterated-filter idea, for the calibration only.
+iterated-filter idea, for the calibration only: a full Gauss-Newton step about the first
+pass's trajectory (attitude too) was measured worse (:mod:`rocket_ads.analysis.montecarlo`).
 """
 
 from __future__ import annotations
