@@ -16,7 +16,10 @@ quotes -- no number in ``REPORT.md`` comes from anywhere else:
   noise in the truth rate, filter ``s_tam = 190 nT`` and no TAM random walks;
   :func:`.montecarlo.matched_model`): run-averaged NEES of filter and smoother per step against
   the chi-square 95 % bounds; in the full form also a set with only the field error off (the
-  physical gyro, noise in the reading), to show what the gyro's errors-in-variables does.
+  physical gyro, noise in the reading), to show what the gyro's errors-in-variables does;
+* per scenario, the filter and smoother accuracy alone on further seeds (``ReportPlan.
+  more_seeds``, 4-13; :func:`accuracy_flight`): flights not in the repository, against the
+  smoother targets :data:`SMOOTHER_TARGET_DEG`.
 
 Error statistics use the window from the first sun reading + 5 s to the end (the filter's
 convergence; MODEL.md section 11 uses the same), on the gyro steps.  ``mean``/``peak``/``rms``
@@ -31,7 +34,8 @@ NEES plots).  ``--update-readme`` copies the comparison table into the README be
 markers ``<!-- report-table:start -->`` and ``<!-- report-table:end -->`` (nothing else of the
 file changes; a README without them is an error).
 
-``--quick`` (CI): one seed per scenario, 4 Monte Carlo runs, CAPER shortened to 300 s; about
+``--quick`` (CI): one seed per scenario (and one more for the accuracy alone), 4 Monte Carlo
+runs, CAPER shortened to 300 s; about
 1-2 minutes on 2 cores.  The full report (3 seeds, 25 runs per scenario) takes about 5-10
 minutes on 2 cores.
 """
@@ -99,6 +103,9 @@ __all__ = [
     "run_report",
     "run_report_command",
     "update_readme",
+    "accuracy_flight",
+    "more_flights_section",
+    "SMOOTHER_TARGET_DEG",
 ]
 
 MARK_START = "<!-- report-table:start -->"
@@ -106,6 +113,9 @@ MARK_END = "<!-- report-table:end -->"
 SCENARIOS = ("rich", "imef", "caper")
 _CASE = {"rich": "1 rich", "imef": "2 IMEF", "caper": "3 CAPER"}
 _SETTLE_NS = 5_000_000_000
+
+#: Smoother mean-error targets of the postflight solution (issue 5), deg, from first sun + 5 s.
+SMOOTHER_TARGET_DEG: dict[str, float] = {"imef": 0.8, "rich": 0.7, "caper": 0.32}
 _NPTS = 700  # bins of the drawn series (min and max kept per bin)
 
 #: The paper's results (SCENARIOS.md), as quoted.
@@ -151,6 +161,9 @@ class ReportPlan:
             gyro: noise in the reading; full form).
         prior_mc: also run the matched-model Monte Carlo with each run's truth calibration
             drawn from the filter's prior (:func:`.montecarlo.prior_calibration`).
+        more_seeds: further seeds per scenario for the filter and smoother accuracy alone
+            (:func:`accuracy_flight`): flights not in the repository, against
+            :data:`SMOOTHER_TARGET_DEG`.
     """
 
     scenarios: tuple[str, ...] = SCENARIOS
@@ -161,6 +174,7 @@ class ReportPlan:
     quick: bool = False
     sensor_noise_mc: bool = True
     prior_mc: bool = True
+    more_seeds: tuple[int, ...] = tuple(range(4, 14))
 
     @classmethod
     def full(cls) -> ReportPlan:
@@ -174,6 +188,7 @@ class ReportPlan:
             overrides={"caper": {"duration_s": 300.0}},
             quick=True,
             sensor_noise_mc=False,
+            more_seeds=(2,),
         )
 
     @classmethod
@@ -197,6 +212,7 @@ class ReportPlan:
             "quick": bool(self.quick),
             "sensor_noise_mc": bool(self.sensor_noise_mc),
             "prior_mc": bool(self.prior_mc),
+            "more_seeds": [int(s) for s in self.more_seeds],
         }
 
 
@@ -418,11 +434,40 @@ def evaluate_flight(spec: EvalSpec) -> dict[str, Any]:
     return out
 
 
+def accuracy_flight(spec: EvalSpec) -> dict[str, Any]:
+    """Filter and smoother accuracy alone for one scenario and seed (shipped model and
+    configuration, as :func:`evaluate_flight`): mean total attitude error from first sun + 5 s
+    [deg], sun readings, wall time.  A top-level function (runs in a worker process)."""
+    t_all = time.perf_counter()
+    sc = load_scenario(spec.scenario, dict(spec.overrides))
+    fl = simulate(sc, seed=spec.seed)
+    inp = prepare_inputs(fl)
+    res, _ = filter_flight(inp, shipped_config(sc))
+    sm = rts_smooth(res, in_place=True)  # the filter's covariance is not needed afterwards
+    rows = np.flatnonzero(res.is_gyro)
+    tg = res.t_ns[rows]
+    settled = tg >= int(np.min(fl.sun_t_ns)) + _SETTLE_NS
+    q_true, _, _ = truth_at_steps(fl, tg)
+    err_f = np.degrees(error_angle(q_true, res.q_plus[rows]))[settled]
+    err_s = np.degrees(error_angle(q_true, sm.q[rows]))[settled]
+    return {
+        "scenario": spec.scenario,
+        "seed": int(spec.seed),
+        "n_sun": int(fl.sun_t_ns.size),
+        "filter_mean_deg": float(err_f.mean()) if err_f.size else float("nan"),
+        "smoother_mean_deg": float(err_s.mean()) if err_s.size else float("nan"),
+        "elapsed_s": time.perf_counter() - t_all,
+    }
+
+
 def _job(item: tuple[str, Any]) -> Any:
-    """Worker entry point of the report: ``("eval", EvalSpec)`` or ``("mc[:set]", RunSpec)``."""
+    """Worker entry point of the report: ``("eval", EvalSpec)``, ``("acc", EvalSpec)`` or
+    ``("mc[:set]", RunSpec)``."""
     kind, spec = item
     if kind == "eval":
         return evaluate_flight(spec)
+    if kind == "acc":
+        return accuracy_flight(spec)
     if kind == "mc" or kind.startswith("mc:"):
         return run_nees(spec)
     raise ValueError(f"unknown report job {kind!r}")
@@ -507,6 +552,9 @@ def run_report(
         for i, seed in enumerate(plan.seeds):
             items.append(("eval", EvalSpec(name, int(seed), ov, series=(i == 0))))
             labels.append(f"{name} seed {seed}: filter, smoother, baselines, bound, Gramian")
+        for seed in plan.more_seeds:
+            items.append(("acc", EvalSpec(name, int(seed), ov)))
+            labels.append(f"{name} seed {seed}: filter and smoother accuracy")
     for name in plan.scenarios:
         ov = dict(plan.overrides.get(name, {}))
         forms = ["process"] + (["prior"] if plan.prior_mc else [])
@@ -532,6 +580,7 @@ def run_report(
         backend = runner.description
         results = runner.map(_job, items, labels)
     flights = [r for (k, _), r in zip(items, results) if k == "eval"]
+    more = [r for (k, _), r in zip(items, results) if k == "acc"]
     mc_runs: dict[str, list[RunNEES]] = {k: [] for k in mc_over}
     for (k, _), r in zip(items, results):
         if k.startswith("mc:"):
@@ -566,6 +615,7 @@ def run_report(
         "backend": backend,
         "workers": workers if workers is not None else (os.cpu_count() or 1),
         "flights": flights,
+        "more_flights": more,
         "monte_carlo": mc_dicts,
         "monte_carlo_sensor_noise": mc_sensor,
         "monte_carlo_prior": mc_prior,
@@ -573,6 +623,7 @@ def run_report(
         "wall_s": wall,
         "cpu_s": float(
             sum(f["elapsed_s"] for f in flights)
+            + sum(f["elapsed_s"] for f in more)
             + sum(d["cpu_s"] for d in mc_dicts.values())
             + sum(d["cpu_s"] for d in mc_sensor.values())
             + sum(d["cpu_s"] for d in mc_prior.values())
@@ -957,6 +1008,64 @@ def _reasons(data: dict[str, Any], rows: Sequence[Row]) -> list[str]:
     return out
 
 
+def more_flights_section(data: dict[str, Any]) -> list[str]:
+    """The "accuracy on more flights" section (lines, ending with a blank one) from
+    ``data["more_flights"]`` (:func:`accuracy_flight` dicts); empty when there are none.
+
+    Per scenario: the seeds, the smoother target (:data:`SMOOTHER_TARGET_DEG`), the filter
+    and smoother mean error (mean, range), the worst flight, the flights above the target
+    (named by seed) and whether the smoother beat the filter on every flight.
+    """
+    more = data.get("more_flights") or []
+    if not more:
+        return []
+    seeds = sorted({int(f["seed"]) for f in more})
+    contiguous = seeds == list(range(seeds[0], seeds[-1] + 1))
+    seeds_txt = f"{seeds[0]}-{seeds[-1]}" if contiguous and len(seeds) > 1 else str(seeds)
+    L = ["## Accuracy on more flights", ""]
+    L.append(
+        f"The shipped truth model and configuration on seeds {seeds_txt} (flights not in the "
+        "repository; filter and smoother only): mean total attitude error from first sun + 5 s, "
+        "deg, against the smoother targets of the postflight solution. A flight above its "
+        "target points first at the truth-only reference-field error (50 nT ECI bias + drift, "
+        "MODEL.md 10), which no filter state models, and at its sun geometry (fewer sun "
+        "readings)."
+    )
+    L.append("")
+    L.append(
+        "| scenario | flights | smoother target | filter mean | smoother mean | worst "
+        "smoother | above the target | smoother below the filter |"
+    )
+    L.append("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    names = [n for n in SCENARIOS if any(f["scenario"] == n for f in more)]
+    names += sorted({f["scenario"] for f in more} - set(names))
+    for n in names:
+        fl = [f for f in more if f["scenario"] == n]
+        fm = [float(f["filter_mean_deg"]) for f in fl]
+        sm = [float(f["smoother_mean_deg"]) for f in fl]
+        target = SMOOTHER_TARGET_DEG.get(n)
+        worst = fl[int(np.argmax(sm))]
+        above = [f for f in fl if target is not None and f["smoother_mean_deg"] > target]
+        above_txt = (
+            "n/a"
+            if target is None
+            else "none"
+            if not above
+            else f"{len(above)} of {len(fl)}: "
+            + ", ".join(f"seed {f['seed']} {f['smoother_mean_deg']:.3f}" for f in above)
+        )
+        beat = sum(1 for a, b in zip(fm, sm) if b < a)
+        L.append(
+            f"| {n} | {len(fl)} | {'-' if target is None else f'<= {target:g}'} | "
+            f"{_agg(fm, '{:.3f}')} | {_agg(sm, '{:.3f}')} | "
+            f"{worst['smoother_mean_deg']:.3f} (seed {worst['seed']}, {worst['n_sun']} sun "
+            f"readings) | {above_txt} | "
+            f"{'every flight' if beat == len(fl) else f'{beat} of {len(fl)}'} |"
+        )
+    L.append("")
+    return L
+
+
 def final_step_sentence(fs: dict[str, Any] | None) -> str:
     """Where a Monte Carlo's excess NEES lies, from ``MonteCarloResult.final_step()``.
 
@@ -1108,6 +1217,7 @@ def render_report(data: dict[str, Any], figures: dict[str, Path], out: Path) -> 
         "the mean over the whole flight."
     )
     L.append("")
+    L.extend(more_flights_section(data))
     L.append("## Consistency: Monte Carlo NEES on the matched model")
     L.append("")
     L.append(

@@ -87,11 +87,34 @@ def test_final_step_sentence_splits_the_excess() -> None:
     assert final_step_sentence(None) == ""
 
 
+def test_more_flights_section_names_the_flights_above_their_target() -> None:
+    def fl(name: str, seed: int, f: float, s: float) -> dict:
+        return {"scenario": name, "seed": seed, "n_sun": 100 + seed,
+                "filter_mean_deg": f, "smoother_mean_deg": s}  # fmt: skip
+
+    more = [fl("rich", 4, 0.9, 0.5), fl("rich", 5, 1.0, 0.786), fl("rich", 6, 0.4, 0.45),
+            fl("caper", 4, 0.4, 0.30), fl("caper", 5, 0.5, 0.31)]  # fmt: skip
+    lines = report.more_flights_section({"more_flights": more})
+    text = "\n".join(lines)
+    assert lines[0] == "## Accuracy on more flights" and lines[-1] == ""
+    assert "seeds 4-6" in text
+    rich = next(x for x in lines if x.startswith("| rich |"))
+    caper = next(x for x in lines if x.startswith("| caper |"))
+    assert text.index("| rich |") < text.index("| caper |")  # the standard order
+    assert "| 3 | <= 0.7 |" in rich and "1 of 3: seed 5 0.786" in rich
+    assert "0.786 (seed 5, 105 sun readings)" in rich
+    assert rich.endswith("| 2 of 3 |")  # seed 6: the smoother above the filter
+    assert "| none |" in caper and caper.endswith("| every flight |")
+    assert report.more_flights_section({"more_flights": []}) == []
+    assert report.more_flights_section({}) == []
+
+
 def test_plan_from_args() -> None:
     import argparse
 
     q = report.ReportPlan.from_args(argparse.Namespace(quick=True, seeds=None, mc_runs=None))
     assert q.quick and q.seeds == (1,) and q.overrides["caper"]["duration_s"] == 300.0
+    assert q.more_seeds == (2,) and report.ReportPlan.full().more_seeds == tuple(range(4, 14))
     f = report.ReportPlan.from_args(argparse.Namespace(quick=False, seeds=[4, 5], mc_runs=7))
     assert f.seeds == (4, 5) and f.mc_runs == 7 and not f.overrides
     with pytest.raises(report.ReportError):
@@ -129,6 +152,13 @@ def test_quick_report_end_to_end(tmp_path: Path, monkeypatch, capsys) -> None:
         assert f"figures/{stem}.png" in text
     # every scenario ran in this invocation
     assert {f["scenario"] for f in data["flights"]} == {"rich", "imef", "caper"}
+    # the accuracy on a flight not in the repository (quick: one more seed per scenario)
+    more = data["more_flights"]
+    assert sorted(f["scenario"] for f in more) == ["caper", "imef", "rich"]
+    assert all(f["seed"] == 2 and 0.0 < f["smoother_mean_deg"] < f["filter_mean_deg"] for f in more)
+    assert "## Accuracy on more flights" in text
+    for f in more:
+        assert f"| {f['scenario']} | 1 | <= " in text
     assert set(data["monte_carlo"]) == {"rich", "imef", "caper"}
     assert all(d["n_runs"] == 4 for d in data["monte_carlo"].values())
     # the textbook form: the same matched model with the calibration drawn from the prior
