@@ -70,11 +70,11 @@ not kept) made the excess larger: about the first pass's smoothed trajectory IME
 45.1, drawn 70.9 / 49.2; about the *true* trajectory and calibration 56.4 / 44.7, with ``lm``
 and ``b_x`` 3-5 sigma off along their weakly separated direction.  On one flight (seed 101,
 120 s after the start) that truth-linearised pass ends at NEES 42 against the EKF's 22, but at
-12.6 (conservative) when the truth's gyro noise is switched off, and the same with fresh TAM
-noise or a noiseless DSS: the reference attitude carries the realised gyro noise (IMEF's
-1.4 deg/sqrt(s) roll), so gains computed there are correlated with the errors, and the joint
-trajectory-and-calibration optimum an iterated smoother converges to is biased for the
-calibration.  The rows at the running estimate are the better choice for the attitude; the
+12.6 (conservative) when the truth's gyro noise is switched off, while fresh TAM noise (37)
+or a noiseless DSS (35) leave it high: the reference attitude carries the realised gyro
+noise (IMEF's 1.4 deg/sqrt(s) roll), so gains computed there are correlated with the errors,
+and the joint trajectory-and-calibration optimum an iterated smoother converges to is biased
+for the calibration.  The rows at the running estimate are the better choice for the attitude; the
 mixed form (the first pass's attitude in the rows, the error state about the running
 estimate) diverges.  On the test module's independent synthetic flight (2 rev/s, small gyro
 noise) both passes are consistent (8 runs: final NEES 24.8 EKF, 24.3 truth-linearised).
