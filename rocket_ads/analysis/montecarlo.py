@@ -79,8 +79,9 @@ for the calibration.  The same 25 runs with the truth's gyro noise switched off 
 true calibration and the running attitude 37.3 / 32.2 -- a reference attitude whose errors do
 not carry the flight's noise would cure the excess; none that the data can give does.  The
 rows at the running estimate are the better choice for the attitude; the mixed form (the
-first pass's attitude in the rows, the error state about the running estimate) diverges.  On the test module's independent synthetic flight (2 rev/s, small gyro
-noise) both passes are consistent (8 runs: final NEES 24.8 EKF, 24.3 truth-linearised).
+first pass's attitude in the rows, the error state about the running estimate) diverges.
+On the test module's independent synthetic flight (2 rev/s, small gyro noise) both passes are
+consistent (8 runs: final NEES 24.8 EKF, 24.3 truth-linearised).
 Accuracy, 25 runs: IMEF filter 0.85 -> 0.75 deg (drawn 0.95 -> 0.87),
 smoother 0.42 -> 0.43 (drawn 0.48 -> 0.46); RICH and CAPER within the scatter.  Shipped
 flights: CAPER seeds 1-29 smoother 0.2869 -> 0.2864 deg; IMEF seeds 1-9 filter 1.011 -> 1.039
