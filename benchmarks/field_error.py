@@ -9,8 +9,19 @@ report's job) and prints the smoother's mean total attitude error from first sun
 seed, the means, and the flights above the smoother target
 (``report.SMOOTHER_TARGET_DEG``: caper 0.32, rich 0.7, imef 0.8 deg).
 
+Beside them, per seed of the shipped flight, the truth-linearised smoother bounds the report
+computes (``accuracy_flight``: rms total angle ``sqrt(mean trace P_att)`` over the same window,
+the sensors' true noise): ``bound 29``, the 29 states with a perfect reference field (what the
+targets were set against), and ``+bias``, the field error's ECI bias added as three unknown
+constants of prior sigma 50 nT (``baselines.field_bias_bound``: what an estimator that also
+estimated the bias could reach; the drift only adds noise, so this is still a bound).
+``--walk`` adds ``+walk``: the same with the drift as a random walk of the truth's 0.16 nT^2
+per gyro sample (an approximation, not a bound: the truth's Gauss-Markov drift, 500 s time
+constant, grows more slowly).  The 29-state filter has neither (MODEL.md 3).  A mean error is
+about 0.9 times the rms of the same errors.
+
     .venv/bin/python benchmarks/field_error.py [--scenarios caper] [--seeds 1 2 ... 12]
-        [--workers 2]
+        [--workers 2] [--walk]
 """
 
 from __future__ import annotations
@@ -24,8 +35,23 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 
 import numpy as np  # noqa: E402
 
-from rocket_ads.analysis.montecarlo import Runner  # noqa: E402
-from rocket_ads.analysis.report import SMOOTHER_TARGET_DEG, EvalSpec, accuracy_flight  # noqa: E402
+from rocket_ads.analysis.baselines import field_bias_bound, truth_linearisation  # noqa: E402
+from rocket_ads.analysis.montecarlo import Runner, matched_model, shipped_config  # noqa: E402
+from rocket_ads.analysis.report import (  # noqa: E402
+    FIELD_BIAS_SIGMA_NT,
+    SETTLE_NS,
+    SMOOTHER_TARGET_DEG,
+    EvalSpec,
+    accuracy_flight,
+    bound_rms_deg,
+)
+from rocket_ads.estimation.mekf import prepare_inputs  # noqa: E402
+from rocket_ads.estimation.pilot import filter_flight  # noqa: E402
+from rocket_ads.simulation.scenario import load_scenario  # noqa: E402
+from rocket_ads.simulation.simulator import simulate  # noqa: E402
+
+#: the truth's drift: 0.4 nT per gyro sample (MODEL.md 10) [nT^2 per step]
+DRIFT_NT2 = 0.16
 
 VARIANTS: dict[str, dict[str, object]] = {
     "shipped": {},
@@ -35,11 +61,25 @@ VARIANTS: dict[str, dict[str, object]] = {
 }
 
 
+def walk_bound(spec: EvalSpec) -> float:
+    """``+walk`` [deg] for one shipped flight (module doc; a worker job)."""
+    sc = load_scenario(spec.scenario, dict(spec.overrides))
+    fl = simulate(sc, seed=spec.seed)
+    inp = prepare_inputs(fl)
+    res, _ = filter_flight(inp, shipped_config(sc))
+    rows = np.flatnonzero(res.is_gyro)
+    settled = res.t_ns[rows] >= int(np.min(fl.sun_t_ns)) + SETTLE_NS
+    lin = truth_linearisation(fl, inp, res, matched_model(sc)[1])
+    lb = field_bias_bound(lin, fl, sigma_nT=FIELD_BIAS_SIGMA_NT, drift_nT2=DRIFT_NT2)
+    return bound_rms_deg(lb, rows, settled)
+
+
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", nargs="+", default=["caper"])
     ap.add_argument("--seeds", nargs="+", type=int, default=list(range(1, 13)))
     ap.add_argument("--workers", type=int, default=None, help="worker processes (default: cores)")
+    ap.add_argument("--walk", action="store_true", help="also the +walk column (module doc)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     specs = [
@@ -49,19 +89,31 @@ def main(argv: list[str]) -> int:
         for seed in args.seeds
     ]
     labels = [f"{s.scenario} seed {s.seed} {s.overrides or 'shipped'}" for s in specs]
+    wspecs = [EvalSpec(n, s) for n in args.scenarios for s in args.seeds] if args.walk else []
     with Runner(args.workers) as runner:
         out = runner.map(accuracy_flight, specs, labels)
+        walk = runner.map(walk_bound, wspecs, [f"{s.scenario} seed {s.seed} walk" for s in wspecs])
     err = {
         (s.scenario, str(s.overrides), s.seed): r["smoother_mean_deg"] for s, r in zip(specs, out)
     }
+    shipped = {(s.scenario, s.seed): r for s, r in zip(specs, out) if not s.overrides}
+    walked = {(s.scenario, s.seed): w for s, w in zip(wspecs, walk)}
+    bkeys = {"bound 29": "bound_deg", "+bias": "bound_field_bias_deg"}
+    if args.walk:
+        bkeys["+walk"] = ""
     for name in args.scenarios:
         target = SMOOTHER_TARGET_DEG.get(name, float("inf"))
         print(f"\n{name}: smoother mean total attitude error [deg] (target <= {target:g})")
-        print("  seed " + "".join(f"{v:>10}" for v in VARIANTS))
+        heads = [*VARIANTS, *bkeys]
+        print("  seed " + "".join(f"{v:>10}" for v in heads))
         cols = {v: [err[(name, str(ov), s)] for s in args.seeds] for v, ov in VARIANTS.items()}
+        for b, key in bkeys.items():
+            cols[b] = [
+                walked[(name, s)] if not key else shipped[(name, s)][key] for s in args.seeds
+            ]
         for i, seed in enumerate(args.seeds):
-            print(f"  {seed:4d} " + "".join(f"{cols[v][i]:10.3f}" for v in VARIANTS))
-        print("  mean " + "".join(f"{np.mean(cols[v]):10.3f}" for v in VARIANTS))
+            print(f"  {seed:4d} " + "".join(f"{cols[v][i]:10.3f}" for v in heads))
+        print("  mean " + "".join(f"{np.mean(cols[v]):10.3f}" for v in heads))
         print("  above" + "".join(f"{sum(e > target for e in cols[v]):10d}" for v in VARIANTS))
     print(f"\n{len(specs)} flights in {time.perf_counter() - t0:.0f} s wall")
     return 0

@@ -170,11 +170,8 @@ def via_record(bag: Path, out: Path, plots: bool) -> None:
     the estimator's output (batch filter + ``RecordWriter``, same record format).
     """
     from rocket_ads.nodes.smoother import run_smoother
+    from rocket_ads.pipeline import estimate
 
-    try:
-        from rocket_ads.pipeline import estimate  # type: ignore[import-not-found]
-    except ImportError:
-        estimate = None
     with tempfile.TemporaryDirectory() as tmp:
         rec = Path(tmp) / "record"
         t = time.perf_counter()
@@ -206,7 +203,7 @@ def accuracy(scenarios: list[str], seeds: list[int], matched: bool) -> None:
     for name in scenarios:
         sm_means = []
         for seed in seeds:
-            over = {"field_error.enabled": False} if matched else {}
+            over: dict[str, object] = {"field_error.enabled": False} if matched else {}
             sc = load_scenario(name, over)
             fl = simulate(sc, seed=seed)
             p = dict(base)

@@ -28,6 +28,11 @@
   Jacobians would end with.  The Monte Carlo compares the NEES of the filter's final error
   against it and against the filter's own ``P+``: the difference is the part of an excess
   due to the covariance, the rest is due to the estimate.
+* **Bound with the field bias unknown** (:func:`field_bias_bound`): the same bound with the
+  truth-only reference-field error's ECI bias (MODEL.md 10, not a filter state) appended as
+  three unknown constants -- what an estimator that also estimated that bias could reach,
+  against which the 29-state smoother's error on a flight with the field error is judged
+  (``benchmarks/field_error.py``).
 """
 
 from __future__ import annotations
@@ -49,13 +54,14 @@ from rocket_ads.analysis.observability import (
     measurement_rows,
     observability_gramian,
 )
-from rocket_ads.attitude import propagation_matrix
+from rocket_ads.attitude import attitude_matrix, propagation_matrix
 from rocket_ads.estimation.discretization import discretize
 from rocket_ads.estimation.mekf import FilterConfig, FilterInputs, FilterResult
 from rocket_ads.estimation.pilot import filter_flight
-from rocket_ads.estimation.state import CAL_BETA, CAL_MG, CAL_MS, N_CAL, N_STATE
+from rocket_ads.estimation.state import CAL_BETA, CAL_MG, CAL_MM, CAL_MS, N_CAL, N_STATE
 from rocket_ads.flight import FlightData
 from rocket_ads.sensors.gyro import corrected_rate
+from rocket_ads.sensors.magnetometer import sm_matrix
 from rocket_ads.sensors.sun_sensor import plane_variance, sun_in_sensor
 
 F64 = NDArray[np.float64]
@@ -63,6 +69,8 @@ I64 = NDArray[np.int64]
 
 __all__ = [
     "TruthLinearisation",
+    "field_bias_bound",
+    "field_bias_rows",
     "final_covariance_bound",
     "gramian",
     "gyro_only",
@@ -278,6 +286,96 @@ def final_covariance_bound(lin: TruthLinearisation) -> F64:
         P0 = P0 * np.outer(act, act)
         H = H * act[None, :]
     return forward_covariance_end(lin.phi_top, qt, qd, H, lin.rows.step, lin.rows.R_diag, P0)
+
+
+def field_bias_rows(lin: TruthLinearisation, flight: FlightData) -> F64:
+    """Sensitivity of each row of ``lin.rows`` to an ECI offset ``c`` of the reference field.
+
+    TAM rows (three per reading, x y z): ``dh/dc = Sm A(q_true,k)`` at the true attitude and
+    TAM calibration; DSS and sun-plane rows: zero.  Shape ``(M, 3)`` [nT/nT].
+
+    Raises:
+        ValueError: the flight has no truth, or the TAM rows are not in threes.
+    """
+    tr = flight.truth
+    if tr is None:
+        raise ValueError("field_bias_rows needs a simulated flight (truth)")
+    step, sensor = lin.rows.step, lin.rows.sensor
+    q_true, _, _ = truth_at_steps(flight, lin.t_ns)
+    SA = sm_matrix(tr.calibration[CAL_MM]) @ attitude_matrix(q_true)  # (S, 3, 3)
+    Hc = np.zeros((step.size, 3))
+    it = np.flatnonzero(sensor == 0)
+    if it.size % 3 or np.any(step[it[0::3]] != step[it[2::3]]):
+        raise ValueError("field_bias_rows: TAM rows must come in threes per reading")
+    Hc[it] = SA[step[it], np.arange(it.size) % 3]
+    return Hc
+
+
+def field_bias_bound(
+    lin: TruthLinearisation,
+    flight: FlightData,
+    sigma_nT: float = 50.0,
+    drift_nT2: float = 0.0,
+) -> LowerBound:
+    """:func:`lower_bound` with an unknown reference-field bias in ECI appended to the state.
+
+    The truth model's field is ``B_true = B_igrf + c + x_k`` (MODEL.md 10: ``c`` = 50 nT on each
+    ECI axis, ``x_k`` a Gauss-Markov drift), and no filter state models ``c``.  Here the state
+    is ``[x (29); c (3)]``, ``c`` constant, prior ``N(0, sigma_nT^2 I3)``, independent of the
+    rest, and every TAM reading's three rows gain the columns
+
+        dh/dc = Sm A(q_true,k)          (h = Sm (A(q) (B + c) + b), MODEL.md 2.2)
+
+    (DSS and sun-plane rows: zeros; :func:`field_bias_rows`).  ``Phi`` and ``Q`` keep their
+    structure (rows 3.. of ``Phi`` the identity), so
+    :func:`observability.information_lower_bound` runs on ``n = 32``.
+    With ``drift_nT2 = 0`` this is a bound for any flight whose field error is the bias plus
+    independent zero-mean errors (a drift only adds noise); ``drift_nT2 > 0`` adds a random
+    walk of that variance per step to ``c`` (the truth's 0.16 nT^2 per gyro sample is a
+    Gauss-Markov process with a 500 s time constant, whose variance grows more slowly: an
+    approximation, not a bound).  ``sigma_nT -> 0`` gives :func:`lower_bound` back.
+
+    Args:
+        lin: :func:`truth_linearisation` of a filter run on ``flight``.
+        flight: the simulated flight (its truth gives ``q_true`` and ``Sm``).
+        sigma_nT: prior 1-sigma of each ECI component of the bias [nT], > 0.
+        drift_nT2: random-walk variance per step [nT^2], >= 0.
+
+    Returns:
+        :class:`LowerBound` (attitude blocks [rad^2]; ``P_filtered_end`` is ``(32, 32)``).
+
+    Raises:
+        ValueError: the flight has no truth, or a bad ``sigma_nT`` / ``drift_nT2``.
+    """
+    tr = flight.truth
+    if tr is None:
+        raise ValueError("field_bias_bound needs a simulated flight (truth)")
+    if not (sigma_nT > 0.0 and math.isfinite(sigma_nT)):
+        raise ValueError(f"sigma_nT must be finite and > 0, got {sigma_nT}")
+    if not (drift_nT2 >= 0.0 and math.isfinite(drift_nT2)):
+        raise ValueError(f"drift_nT2 must be finite and >= 0, got {drift_nT2}")
+    act = lin.active
+    qt, qd, P0, H = lin.q_top, lin.q_diag, lin.P0, lin.rows.H
+    if not act.all():  # as lower_bound: inactive states held, no noise, no prior, no rows
+        qt = qt * act[None, None, :]
+        qd = qd * act[None, 3:]
+        P0 = P0 * np.outer(act, act)
+        H = H * act[None, :]
+    S = lin.t_ns.size
+    step = lin.rows.step
+    Hc = field_bias_rows(lin, flight)
+    P0c = np.zeros((N_STATE + 3, N_STATE + 3))
+    P0c[:N_STATE, :N_STATE] = P0
+    P0c[N_STATE:, N_STATE:] = np.eye(3) * float(sigma_nT) ** 2
+    return information_lower_bound(
+        np.concatenate([lin.phi_top, np.zeros((S, 3, 3))], axis=2),
+        np.concatenate([qt, np.zeros((S, 3, 3))], axis=2),
+        np.concatenate([qd, np.full((S, 3), float(drift_nT2))], axis=1),
+        np.hstack([H, Hc]),
+        step,
+        lin.rows.R_diag,
+        P0c,
+    )
 
 
 def gramian(

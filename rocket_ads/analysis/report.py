@@ -56,8 +56,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from rocket_ads.analysis.baselines import (
+    field_bias_bound,
     gramian,
     gyro_only,
     lower_bound,
@@ -81,6 +83,7 @@ from rocket_ads.analysis.montecarlo import (
     summarise_runs,
     truth_at_steps,
 )
+from rocket_ads.analysis.observability import LowerBound
 from rocket_ads.attitude import error_angle
 from rocket_ads.estimation.mekf import prepare_inputs
 from rocket_ads.estimation.pilot import filter_flight
@@ -104,7 +107,10 @@ __all__ = [
     "run_report_command",
     "update_readme",
     "accuracy_flight",
+    "bound_rms_deg",
     "more_flights_section",
+    "FIELD_BIAS_SIGMA_NT",
+    "SETTLE_NS",
     "SMOOTHER_TARGET_DEG",
 ]
 
@@ -112,10 +118,14 @@ MARK_START = "<!-- report-table:start -->"
 MARK_END = "<!-- report-table:end -->"
 SCENARIOS = ("rich", "imef", "caper")
 _CASE = {"rich": "1 rich", "imef": "2 IMEF", "caper": "3 CAPER"}
-_SETTLE_NS = 5_000_000_000
+#: The accuracy window starts this long after the first sun reading (issue 5: "first sun + 5 s").
+SETTLE_NS = 5_000_000_000
 
 #: Smoother mean-error targets of the postflight solution (issue 5), deg, from first sun + 5 s.
 SMOOTHER_TARGET_DEG: dict[str, float] = {"imef": 0.8, "rich": 0.7, "caper": 0.32}
+#: Prior 1-sigma of each ECI component of the field bias in the bias-aware bound [nT]
+#: (:func:`rocket_ads.analysis.baselines.field_bias_bound`; the truth's bias is 50 nT per axis).
+FIELD_BIAS_SIGMA_NT = 50.0
 _NPTS = 700  # bins of the drawn series (min and max kept per bin)
 
 #: The paper's results (SCENARIOS.md), as quoted.
@@ -292,7 +302,7 @@ def evaluate_flight(spec: EvalSpec) -> dict[str, Any]:
     rows = np.flatnonzero(res.is_gyro)
     tg = res.t_ns[rows]
     ts = (tg - t0).astype(np.float64) * 1e-9
-    settled = tg >= first_sun + _SETTLE_NS
+    settled = tg >= first_sun + SETTLE_NS
     q_true, _, _ = truth_at_steps(fl, tg)
     cal_true = tr.calibration
 
@@ -437,16 +447,25 @@ def evaluate_flight(spec: EvalSpec) -> dict[str, Any]:
 def accuracy_flight(spec: EvalSpec) -> dict[str, Any]:
     """Filter and smoother accuracy alone for one scenario and seed (shipped model and
     configuration, as :func:`evaluate_flight`): mean total attitude error from first sun + 5 s
-    [deg], sun readings, wall time.  A top-level function (runs in a worker process)."""
+    [deg], sun readings, the truth-linearised smoother bounds over the same window [deg, rms]
+    (``bound_deg``: the 29 states, as :func:`evaluate_flight`'s; ``bound_field_bias_deg``: with
+    the field bias unknown, :func:`rocket_ads.analysis.baselines.field_bias_bound`), wall time.
+    A top-level function (runs in a worker process)."""
     t_all = time.perf_counter()
     sc = load_scenario(spec.scenario, dict(spec.overrides))
     fl = simulate(sc, seed=spec.seed)
     inp = prepare_inputs(fl)
     res, _ = filter_flight(inp, shipped_config(sc))
-    sm = rts_smooth(res, in_place=True)  # the filter's covariance is not needed afterwards
     rows = np.flatnonzero(res.is_gyro)
     tg = res.t_ns[rows]
-    settled = tg >= int(np.min(fl.sun_t_ns)) + _SETTLE_NS
+    settled = tg >= int(np.min(fl.sun_t_ns)) + SETTLE_NS
+    # the truth-linearised bounds (the sensors' true noise), before the smoother overwrites P
+    _, mcfg = matched_model(sc)
+    lin = truth_linearisation(fl, inp, res, mcfg)
+    bound = bound_rms_deg(lower_bound(lin), rows, settled)
+    bound_fb = bound_rms_deg(field_bias_bound(lin, fl, sigma_nT=FIELD_BIAS_SIGMA_NT), rows, settled)
+    del lin
+    sm = rts_smooth(res, in_place=True)  # the filter's covariance is not needed afterwards
     q_true, _, _ = truth_at_steps(fl, tg)
     err_f = np.degrees(error_angle(q_true, res.q_plus[rows]))[settled]
     err_s = np.degrees(error_angle(q_true, sm.q[rows]))[settled]
@@ -456,8 +475,17 @@ def accuracy_flight(spec: EvalSpec) -> dict[str, Any]:
         "n_sun": int(fl.sun_t_ns.size),
         "filter_mean_deg": float(err_f.mean()) if err_f.size else float("nan"),
         "smoother_mean_deg": float(err_s.mean()) if err_s.size else float("nan"),
+        "bound_deg": bound,
+        "bound_field_bias_deg": bound_fb,
         "elapsed_s": time.perf_counter() - t_all,
     }
+
+
+def bound_rms_deg(lb: LowerBound, rows: NDArray[np.intp], settled: NDArray[np.bool_]) -> float:
+    """``sqrt(mean_k trace P_att,k)`` of a bound's smoothed attitude over the window [deg]."""
+    tr = np.trace(lb.P_att_smoothed, axis1=1, axis2=2)[rows]
+    m = settled if settled.any() else np.ones(rows.size, bool)
+    return float(np.degrees(math.sqrt(max(float(tr[m].mean()), 0.0))))
 
 
 def _job(item: tuple[str, Any]) -> Any:
@@ -660,6 +688,11 @@ def _agg(v: list[float], fmt: str = "{:.2f}") -> str:
     if len(v) == 1:
         return fmt.format(v[0])
     return f"{fmt.format(float(np.mean(v)))} ({fmt.format(min(v))}-{fmt.format(max(v))})"
+
+
+def _num(x: Any, fmt: str = "{:.3f}") -> str:
+    """``x`` formatted, or "n/a" when missing or not finite."""
+    return fmt.format(float(x)) if x is not None and np.isfinite(float(x)) else "n/a"
 
 
 def _mean(v: list[float]) -> float:
@@ -1014,7 +1047,10 @@ def more_flights_section(data: dict[str, Any]) -> list[str]:
 
     Per scenario: the seeds, the smoother target (:data:`SMOOTHER_TARGET_DEG`), the filter
     and smoother mean error (mean, range), the worst flight, the flights above the target
-    (named by seed) and whether the smoother beat the filter on every flight.
+    (named by seed, with their two bounds), whether the smoother beat the filter on every
+    flight, and the mean truth-linearised bounds: the 29-state one (``bound_deg``) and the
+    one with the field bias as unknown states (``bound_field_bias_deg``,
+    :func:`rocket_ads.analysis.baselines.field_bias_bound`); "n/a" where a flight lacks them.
     """
     more = data.get("more_flights") or []
     if not more:
@@ -1029,14 +1065,21 @@ def more_flights_section(data: dict[str, Any]) -> list[str]:
         "deg, against the smoother targets of the postflight solution. A flight above its "
         "target points first at the truth-only reference-field error (50 nT ECI bias + drift, "
         "MODEL.md 10), which no filter state models, and at its sun geometry (fewer sun "
-        "readings)."
+        "readings). The bounds are rms total angles, sqrt(mean trace P_att) over the same "
+        "window, of the smoother covariance linearised about the true trajectory with the "
+        "sensors' true noise: with the 29 states (a perfect reference field, what the targets "
+        "were set against) and with the field error's ECI bias added as three unknown "
+        f"constants of prior sigma {FIELD_BIAS_SIGMA_NT:g} nT (what an estimator that also "
+        "estimated that bias could reach; its drift only adds to it). A mean error is about "
+        "0.9 times the rms of the same errors."
     )
     L.append("")
     L.append(
         "| scenario | flights | smoother target | filter mean | smoother mean | worst "
-        "smoother | above the target | smoother below the filter |"
+        "smoother | above the target (bounds: 29 states / field bias unknown) | smoother "
+        "below the filter | bound, 29 states | bound, field bias unknown |"
     )
-    L.append("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    L.append("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     names = [n for n in SCENARIOS if any(f["scenario"] == n for f in more)]
     names += sorted({f["scenario"] for f in more} - set(names))
     for n in names:
@@ -1052,15 +1095,22 @@ def more_flights_section(data: dict[str, Any]) -> list[str]:
             else "none"
             if not above
             else f"{len(above)} of {len(fl)}: "
-            + ", ".join(f"seed {f['seed']} {f['smoother_mean_deg']:.3f}" for f in above)
+            + ", ".join(
+                f"seed {f['seed']} {f['smoother_mean_deg']:.3f} "
+                f"({_num(f.get('bound_deg'))} / {_num(f.get('bound_field_bias_deg'))})"
+                for f in above
+            )
         )
         beat = sum(1 for a, b in zip(fm, sm) if b < a)
+        b29 = [float(f.get("bound_deg", np.nan)) for f in fl]
+        bfb = [float(f.get("bound_field_bias_deg", np.nan)) for f in fl]
         L.append(
             f"| {n} | {len(fl)} | {'-' if target is None else f'<= {target:g}'} | "
             f"{_agg(fm, '{:.3f}')} | {_agg(sm, '{:.3f}')} | "
             f"{worst['smoother_mean_deg']:.3f} (seed {worst['seed']}, {worst['n_sun']} sun "
             f"readings) | {above_txt} | "
-            f"{'every flight' if beat == len(fl) else f'{beat} of {len(fl)}'} |"
+            f"{'every flight' if beat == len(fl) else f'{beat} of {len(fl)}'} | "
+            f"{_agg(b29, '{:.3f}')} | {_agg(bfb, '{:.3f}')} |"
         )
     L.append("")
     return L

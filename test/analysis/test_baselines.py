@@ -101,3 +101,59 @@ def test_lower_bound_matches_matched_filter_covariance() -> None:
     S = res.t_ns.size
     g_half = bl.gramian(lin, window=(0, S // 2))
     assert np.trace(g.normalised.matrix) > np.trace(g_half.normalised.matrix)  # type: ignore[union-attr]
+
+
+@pytest.fixture(scope="module")
+def caper_matched():
+    ov, cfg = matched_model("caper")
+    ov["duration_s"] = 100.0
+    fl = simulate(load_scenario("caper", ov), seed=1)
+    inp = mekf.prepare_inputs(fl)
+    res = mekf.run_filter(inp, cfg)
+    return fl, bl.truth_linearisation(fl, inp, res, cfg)
+
+
+def test_field_bias_rows_are_the_tam_derivative_wrt_an_eci_field_offset(caper_matched) -> None:
+    """The appended columns against central differences of the TAM model at the truth."""
+    from rocket_ads.estimation.state import CAL_B, CAL_MM
+    from rocket_ads.sensors.magnetometer import tam_predict
+
+    fl, lin = caper_matched
+    Hc = bl.field_bias_rows(lin, fl)
+    sensor, step = lin.rows.sensor, lin.rows.step
+    assert Hc.shape == (lin.rows.H.shape[0], 3)
+    assert np.all(Hc[sensor != 0] == 0.0)
+    it = np.flatnonzero(sensor == 0)
+    q_true, _, _ = truth_at_steps(fl, lin.t_ns)
+    cal = fl.truth.calibration
+    rng = np.random.default_rng(7)
+    B = rng.normal(0.0, 3e4, 3)  # the derivative does not depend on the field
+    for r in rng.choice(it[0::3], 5, replace=False):
+        k = step[r]
+        fd = np.empty((3, 3))
+        for j in range(3):
+            d = np.zeros(3)
+            d[j] = 1.0
+            hp = tam_predict(q_true[k], B + d, cal[CAL_MM], cal[CAL_B])
+            hm = tam_predict(q_true[k], B - d, cal[CAL_MM], cal[CAL_B])
+            fd[:, j] = (hp - hm) / 2.0
+        np.testing.assert_allclose(Hc[r : r + 3], fd, rtol=1e-9, atol=1e-9)
+
+
+def test_field_bias_bound_limits_and_information(caper_matched) -> None:
+    fl, lin = caper_matched
+    lb = bl.lower_bound(lin)
+    tiny = bl.field_bias_bound(lin, fl, sigma_nT=1e-4)
+    np.testing.assert_allclose(tiny.P_att_smoothed, lb.P_att_smoothed, rtol=1e-6, atol=1e-16)
+    b50 = bl.field_bias_bound(lin, fl, sigma_nT=50.0)
+    walk = bl.field_bias_bound(lin, fl, sigma_nT=50.0, drift_nT2=0.16)
+    s0, s50, sw = lb.sigma_total_smoothed, b50.sigma_total_smoothed, walk.sigma_total_smoothed
+    assert np.all(s50 >= s0 * (1 - 1e-9)) and np.all(sw >= s50 * (1 - 1e-9))
+    assert s50.mean() > 1.01 * s0.mean()  # an unknown bias costs attitude accuracy
+    # the flight informs the bias: its final filter variance is below the 50 nT prior
+    assert b50.P_filtered_end.shape == (32, 32)
+    assert np.all(np.diag(b50.P_filtered_end)[29:] < 50.0**2)
+    with pytest.raises(ValueError, match="sigma_nT"):
+        bl.field_bias_bound(lin, fl, sigma_nT=0.0)
+    with pytest.raises(ValueError, match="drift_nT2"):
+        bl.field_bias_bound(lin, fl, drift_nT2=-1.0)

@@ -88,23 +88,29 @@ def test_final_step_sentence_splits_the_excess() -> None:
 
 
 def test_more_flights_section_names_the_flights_above_their_target() -> None:
-    def fl(name: str, seed: int, f: float, s: float) -> dict:
-        return {"scenario": name, "seed": seed, "n_sun": 100 + seed,
-                "filter_mean_deg": f, "smoother_mean_deg": s}  # fmt: skip
+    def fl(name: str, seed: int, f: float, s: float, b: tuple[float, float] | None) -> dict:
+        out = {"scenario": name, "seed": seed, "n_sun": 100 + seed,
+               "filter_mean_deg": f, "smoother_mean_deg": s}  # fmt: skip
+        if b is not None:
+            out.update(bound_deg=b[0], bound_field_bias_deg=b[1])
+        return out
 
-    more = [fl("rich", 4, 0.9, 0.5), fl("rich", 5, 1.0, 0.786), fl("rich", 6, 0.4, 0.45),
-            fl("caper", 4, 0.4, 0.30), fl("caper", 5, 0.5, 0.31)]  # fmt: skip
+    more = [fl("rich", 4, 0.9, 0.5, (0.5, 0.52)), fl("rich", 5, 1.0, 0.786, (0.694, 0.703)),
+            fl("rich", 6, 0.4, 0.45, (0.3, 0.34)),
+            fl("caper", 4, 0.4, 0.30, None), fl("caper", 5, 0.5, 0.31, None)]  # fmt: skip
     lines = report.more_flights_section({"more_flights": more})
     text = "\n".join(lines)
     assert lines[0] == "## Accuracy on more flights" and lines[-1] == ""
-    assert "seeds 4-6" in text
+    assert "seeds 4-6" in text and "prior sigma 50 nT" in text
     rich = next(x for x in lines if x.startswith("| rich |"))
     caper = next(x for x in lines if x.startswith("| caper |"))
     assert text.index("| rich |") < text.index("| caper |")  # the standard order
-    assert "| 3 | <= 0.7 |" in rich and "1 of 3: seed 5 0.786" in rich
+    assert "| 3 | <= 0.7 |" in rich and "1 of 3: seed 5 0.786 (0.694 / 0.703)" in rich
     assert "0.786 (seed 5, 105 sun readings)" in rich
-    assert rich.endswith("| 2 of 3 |")  # seed 6: the smoother above the filter
-    assert "| none |" in caper and caper.endswith("| every flight |")
+    # seed 6: the smoother above the filter; then the mean (range) of the two bounds
+    assert rich.endswith("| 2 of 3 | 0.498 (0.300-0.694) | 0.521 (0.340-0.703) |")
+    assert "| none |" in caper and caper.endswith("| every flight | n/a | n/a |")
+    assert len(rich.split("|")) == len(lines[lines.index(rich) - 2].split("|"))  # the header
     assert report.more_flights_section({"more_flights": []}) == []
     assert report.more_flights_section({}) == []
 
@@ -156,6 +162,10 @@ def test_quick_report_end_to_end(tmp_path: Path, monkeypatch, capsys) -> None:
     more = data["more_flights"]
     assert sorted(f["scenario"] for f in more) == ["caper", "imef", "rich"]
     assert all(f["seed"] == 2 and 0.0 < f["smoother_mean_deg"] < f["filter_mean_deg"] for f in more)
+    # the bias-aware bound of each flight is above its 29-state bound, both in the section
+    assert all(0.0 < f["bound_deg"] < f["bound_field_bias_deg"] for f in more)
+    for f in more:
+        assert f"{f['bound_deg']:.3f} | {f['bound_field_bias_deg']:.3f} |" in text
     assert "## Accuracy on more flights" in text
     for f in more:
         assert f"| {f['scenario']} | 1 | <= " in text
