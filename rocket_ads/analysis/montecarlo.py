@@ -106,6 +106,25 @@ Also tried earlier, on the fixed calibration: numerics (runs redone in uT and mT
 to three decimals), the 1.4 deg/sqrt(s) roll-gyro noise (0.3 on every axis: the same), an
 iterated DSS update (worse).
 
+What the excess depends on (25 IMEF runs, relinearised rows, drawn calibration unless said,
+filter / smoother).  The TAM's precision: with the truth's and the filter's TAM noise both at
+50 / 190 / 600 nT the NEES is 48.3 / 42.4, 38.4 / 37.6 and 32.1 / 31.7 (51 % / 75 % of the
+steps inside), and the filter's error in the first 5 s after its start 2.06, 1.65 and 1.77 deg:
+a better magnetometer makes the early filter *worse* and the excess larger, the mark of the
+TAM model's nonlinearity (bilinear in the attitude and ``Sm``) relative to its noise while the
+calibration is still far off.  The roll gyro's noise does not matter (0.3 deg/sqrt(s) on every
+axis: 38.1 / 38.3).  Not kept: the Gaussian second-order filter's *mean* term in the TAM
+prediction, ``+ 1/2 Sm (P_aa - tr(P_aa) I) u + E[dMm [u x] da] + E[dMm db]`` from the running
+``P`` (fixed calibration 27.5 / 33.3 -> 26.4 / 32.3, smoother 31 % inside; drawn 38.4 / 37.6 ->
+40.0 / 39.3, 40.4 / 39.9 without the cross terms); a sun-plane window of 2 samples (variance
+x4; fixed calibration 28.3 / 34.1, ``b_s`` then the farthest off); the first pass's smoothed
+attitude in the ``m_m`` columns of the TAM rows alone (diverges, as the mixed form above).  On
+the fixed calibration the smoothed errors are consistent state by state (the mean square of
+``e / sigma`` summed over the states 27.8, against a NEES of 33.2 at the same step) and the
+excess is in their correlations: the largest in the ``theta_s, de, b_s`` combination (1.73
+against 1, mean -0.60 sigma over the runs); ``eps_z`` is 0.92 sigma off on average (spread
+0.59 sigma).
+
 Parallelism.  :class:`Runner` maps a picklable top-level function over work items: in the
 calling process (``workers=1``), in ``concurrent.futures.ProcessPoolExecutor`` worker processes
 (``spawn`` start method: no inherited numba/ROS state), or on a Dask cluster when a scheduler
