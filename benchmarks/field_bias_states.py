@@ -19,12 +19,19 @@ prints the shipped postflight smoother's mean total attitude error from first su
 noise alone) and with them, and the estimated bias (the truth's is +50 nT on each axis).
 
 The MODEL.md contract is 29 states (the state record, the nodes and the products carry
-them), so this is an experiment, not a mode of the estimator.  ``--check`` first verifies
-the dense loop: without the extra states and with the shipped configuration it must
-reproduce ``rts_smooth(run_filter(...))`` from the same start.
+them), so this is an experiment, not a mode of the estimator.  It first verifies the dense
+loop (``--skip-check`` to skip): without the extra states and with the shipped configuration
+it must reproduce ``rts_smooth(run_filter(...))`` from the same start.
+
+Measured (2026-12-16, CAPER seeds 1-6, 8, 21; smoother mean [deg]): shipped 0.293, matched
+noise alone 0.283, with the states 0.281 (flights above 0.32: 3 / 2 / 1); bias estimates
+scatter about +-50 nT around zero (truth +50); ``--drift 0`` 0.291 (3 above).  RICH seed 43:
+0.786 / 0.774 / 0.791.  IMEF seed 5: 0.752 / 5.66 (no TAM walks: the field error drives the TAM
+states off, MODEL.md 11) / 0.620.  The truth-linearised bound with the bias unknown promises
+more (CAPER mean about 0.25); linearised at its estimate the filter does not get there.
 
     .venv/bin/python benchmarks/field_bias_states.py [--scenarios caper]
-        [--seeds 1 2 3 4 5 6 8 21] [--drift 0.16] [--sigma-c 50] [--workers 2] [--check]
+        [--seeds 1 2 3 4 5 6 8 21] [--drift 0.16] [--sigma-c 50] [--workers 2] [--skip-check]
 """
 
 from __future__ import annotations
@@ -241,10 +248,10 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--drift", type=float, default=0.16, help="bias walk [nT^2 per step]")
     ap.add_argument("--sigma-c", type=float, default=50.0, help="bias prior sigma [nT]")
     ap.add_argument("--workers", type=int, default=None, help="worker processes (default: cores)")
-    ap.add_argument("--check", action="store_true", help="verify the dense loop first")
+    ap.add_argument("--skip-check", action="store_true", help="do not verify the dense loop")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
-    if args.check:
+    if not args.skip_check:
         d = check()
         print(f"check: dense loop vs rts_smooth(run_filter): max attitude difference {d:.2e} deg")
         if not d < 1e-6:
