@@ -222,7 +222,8 @@ def flight_job(item: tuple[str, int, float, float]) -> dict[str, Any]:
         q_true, _, _ = truth_at_steps(fl, t)
         m = is_g & (t >= int(np.min(fl.sun_t_ns)) + SETTLE_NS)
         out[key] = float(np.degrees(error_angle(q_true, q_s))[m].mean())
-        out["c"] = c_s[0]
+        if fb:
+            out["c"] = c_s[0]
     return out
 
 

@@ -82,8 +82,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--walk", action="store_true", help="also the +walk column (module doc)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
-    specs = [
-        EvalSpec(name, seed, ov)
+    specs = [  # the bounds do not depend on the field error: only the shipped flight's
+        EvalSpec(name, seed, ov, bounds=not ov)
         for name in args.scenarios
         for ov in VARIANTS.values()
         for seed in args.seeds

@@ -260,15 +260,22 @@ def truth_linearisation(
     return TruthLinearisation(t, phi, qt, qd, rows, P0, np.asarray(config.active).copy())
 
 
-def lower_bound(lin: TruthLinearisation) -> LowerBound:
-    """Smoother (and filter) attitude covariance of the truth-linearised system (module doc)."""
+def _masked(lin: TruthLinearisation) -> tuple[F64, F64, F64, F64]:
+    """``(q_top, q_diag, P0, H)`` of ``lin`` with the inactive states held: no process noise,
+    no prior, no sensitivity (the bounds of an inactive state's configuration)."""
     act = lin.active
     qt, qd, P0, H = lin.q_top, lin.q_diag, lin.P0, lin.rows.H
-    if not act.all():  # inactive states: held, no noise, no prior, no sensitivity
+    if not act.all():
         qt = qt * act[None, None, :]
         qd = qd * act[None, 3:]
         P0 = P0 * np.outer(act, act)
         H = H * act[None, :]
+    return qt, qd, P0, H
+
+
+def lower_bound(lin: TruthLinearisation) -> LowerBound:
+    """Smoother (and filter) attitude covariance of the truth-linearised system (module doc)."""
+    qt, qd, P0, H = _masked(lin)
     return information_lower_bound(lin.phi_top, qt, qd, H, lin.rows.step, lin.rows.R_diag, P0)
 
 
@@ -278,13 +285,7 @@ def final_covariance_bound(lin: TruthLinearisation) -> F64:
     :func:`rocket_ads.analysis.observability.forward_covariance_end` on ``lin`` (inactive
     states as in :func:`lower_bound`: no noise, no prior, no sensitivity), ``(29, 29)``.
     """
-    act = lin.active
-    qt, qd, P0, H = lin.q_top, lin.q_diag, lin.P0, lin.rows.H
-    if not act.all():
-        qt = qt * act[None, None, :]
-        qd = qd * act[None, 3:]
-        P0 = P0 * np.outer(act, act)
-        H = H * act[None, :]
+    qt, qd, P0, H = _masked(lin)
     return forward_covariance_end(lin.phi_top, qt, qd, H, lin.rows.step, lin.rows.R_diag, P0)
 
 
@@ -354,13 +355,7 @@ def field_bias_bound(
         raise ValueError(f"sigma_nT must be finite and > 0, got {sigma_nT}")
     if not (drift_nT2 >= 0.0 and math.isfinite(drift_nT2)):
         raise ValueError(f"drift_nT2 must be finite and >= 0, got {drift_nT2}")
-    act = lin.active
-    qt, qd, P0, H = lin.q_top, lin.q_diag, lin.P0, lin.rows.H
-    if not act.all():  # as lower_bound: inactive states held, no noise, no prior, no rows
-        qt = qt * act[None, None, :]
-        qd = qd * act[None, 3:]
-        P0 = P0 * np.outer(act, act)
-        H = H * act[None, :]
+    qt, qd, P0, H = _masked(lin)
     S = lin.t_ns.size
     step = lin.rows.step
     Hc = field_bias_rows(lin, flight)

@@ -231,12 +231,14 @@ class ReportPlan:
 
 @dataclass(frozen=True)
 class EvalSpec:
-    """One accuracy run: scenario, seed, overrides, and whether to keep figure series."""
+    """One accuracy run: scenario, seed, overrides, whether to keep figure series, and whether
+    :func:`accuracy_flight` computes the truth-linearised bounds (``bounds``)."""
 
     scenario: str
     seed: int
     overrides: dict[str, object] = field(default_factory=dict)
     series: bool = False
+    bounds: bool = True
 
 
 def _err_stats(err: np.ndarray, m: np.ndarray) -> dict[str, Any]:
@@ -449,7 +451,8 @@ def accuracy_flight(spec: EvalSpec) -> dict[str, Any]:
     configuration, as :func:`evaluate_flight`): mean total attitude error from first sun + 5 s
     [deg], sun readings, the truth-linearised smoother bounds over the same window [deg, rms]
     (``bound_deg``: the 29 states, as :func:`evaluate_flight`'s; ``bound_field_bias_deg``: with
-    the field bias unknown, :func:`rocket_ads.analysis.baselines.field_bias_bound`), wall time.
+    the field bias unknown, :func:`rocket_ads.analysis.baselines.field_bias_bound`; ``nan``
+    unless ``spec.bounds``), wall time.
     A top-level function (runs in a worker process)."""
     t_all = time.perf_counter()
     sc = load_scenario(spec.scenario, dict(spec.overrides))
@@ -460,11 +463,13 @@ def accuracy_flight(spec: EvalSpec) -> dict[str, Any]:
     tg = res.t_ns[rows]
     settled = tg >= int(np.min(fl.sun_t_ns)) + SETTLE_NS
     # the truth-linearised bounds (the sensors' true noise), before the smoother overwrites P
-    _, mcfg = matched_model(sc)
-    lin = truth_linearisation(fl, inp, res, mcfg)
-    bound = bound_rms_deg(lower_bound(lin), rows, settled)
-    bound_fb = bound_rms_deg(field_bias_bound(lin, fl, sigma_nT=FIELD_BIAS_SIGMA_NT), rows, settled)
-    del lin
+    bound = bound_fb = float("nan")
+    if spec.bounds:
+        lin = truth_linearisation(fl, inp, res, matched_model(sc)[1])
+        bound = bound_rms_deg(lower_bound(lin), rows, settled)
+        lb_fb = field_bias_bound(lin, fl, sigma_nT=FIELD_BIAS_SIGMA_NT)
+        bound_fb = bound_rms_deg(lb_fb, rows, settled)
+        del lin, lb_fb
     sm = rts_smooth(res, in_place=True)  # the filter's covariance is not needed afterwards
     q_true, _, _ = truth_at_steps(fl, tg)
     err_f = np.degrees(error_angle(q_true, res.q_plus[rows]))[settled]

@@ -115,6 +115,18 @@ def test_more_flights_section_names_the_flights_above_their_target() -> None:
     assert report.more_flights_section({}) == []
 
 
+def test_accuracy_flight_bounds_leave_the_solution_alone() -> None:
+    """The bounds are computed from the filter run before the smoother takes its covariance
+    over: with and without them the errors are identical; without them they are nan."""
+    ov = {"duration_s": 120.0}
+    on = report.accuracy_flight(report.EvalSpec("caper", 1, ov))
+    off = report.accuracy_flight(report.EvalSpec("caper", 1, ov, bounds=False))
+    for key in ("filter_mean_deg", "smoother_mean_deg", "n_sun"):
+        assert on[key] == off[key], key
+    assert np.isnan(off["bound_deg"]) and np.isnan(off["bound_field_bias_deg"])
+    assert 0.0 < on["bound_deg"] < on["bound_field_bias_deg"] < 5.0
+
+
 def test_plan_from_args() -> None:
     import argparse
 
