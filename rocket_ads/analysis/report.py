@@ -367,14 +367,11 @@ def evaluate_flight(spec: EvalSpec) -> dict[str, Any]:
     t = tick("lower_bound", t)
     gr = gramian(lin)
     t = tick("gramian", t)
-    tr_s = np.trace(lb.P_att_smoothed, axis1=1, axis2=2)[rows]
-    tr_f = np.trace(lb.P_att_filtered, axis1=1, axis2=2)[rows]
-    m = settled if settled.any() else np.ones(rows.size, bool)
     bound = {
-        "rms_smoothed": float(np.degrees(math.sqrt(max(float(tr_s[m].mean()), 0.0)))),
-        "rms_filtered": float(np.degrees(math.sqrt(max(float(tr_f[m].mean()), 0.0)))),
+        "rms_smoothed": bound_rms_deg(lb, rows, settled),
+        "rms_filtered": bound_rms_deg(lb, rows, settled, filtered=True),
     }
-    lb3_s = 3.0 * np.degrees(np.sqrt(np.maximum(tr_s, 0.0)))
+    lb3_s = 3.0 * np.degrees(lb.sigma_total_smoothed[rows])
     del lin, lb
 
     # smoother (in place: the filter's covariance is no longer needed)
@@ -486,9 +483,14 @@ def accuracy_flight(spec: EvalSpec) -> dict[str, Any]:
     }
 
 
-def bound_rms_deg(lb: LowerBound, rows: NDArray[np.intp], settled: NDArray[np.bool_]) -> float:
-    """``sqrt(mean_k trace P_att,k)`` of a bound's smoothed attitude over the window [deg]."""
-    tr = np.trace(lb.P_att_smoothed, axis1=1, axis2=2)[rows]
+def bound_rms_deg(
+    lb: LowerBound, rows: NDArray[np.intp], settled: NDArray[np.bool_], filtered: bool = False
+) -> float:
+    """``sqrt(mean_k trace P_att,k)`` of a bound's smoothed (``filtered``: filtered) attitude
+    over the window: ``rows`` the gyro steps, ``settled`` (over ``rows``) the window, the
+    whole of ``rows`` when it is empty [deg]."""
+    P = lb.P_att_filtered if filtered else lb.P_att_smoothed
+    tr = np.trace(P, axis1=1, axis2=2)[rows]
     m = settled if settled.any() else np.ones(rows.size, bool)
     return float(np.degrees(math.sqrt(max(float(tr[m].mean()), 0.0))))
 

@@ -127,6 +127,24 @@ def test_accuracy_flight_bounds_leave_the_solution_alone() -> None:
     assert 0.0 < on["bound_deg"] < on["bound_field_bias_deg"] < 5.0
 
 
+def test_bound_rms_deg_window_and_blocks() -> None:
+    from rocket_ads.analysis.observability import LowerBound
+
+    S = 6
+    sm = np.zeros((S, 3, 3))
+    sm[:, [0, 1, 2], [0, 1, 2]] = np.radians([1.0, 2.0, 2.0]) ** 2  # total 3 deg
+    sm[0] *= 100.0  # outside the window below
+    lb = LowerBound(sm, 4.0 * sm)
+    rows = np.arange(1, S)  # step 0 is not a gyro step
+    settled = np.ones(rows.size, bool)
+    assert report.bound_rms_deg(lb, rows, settled) == pytest.approx(3.0)
+    assert report.bound_rms_deg(lb, rows, settled, filtered=True) == pytest.approx(6.0)
+    # an empty window falls back to every row
+    rows0 = np.arange(S)
+    w = np.zeros(S, bool)
+    assert report.bound_rms_deg(lb, rows0, w) == pytest.approx(3.0 * np.sqrt((100 + 5) / 6))
+
+
 def test_plan_from_args() -> None:
     import argparse
 
