@@ -73,7 +73,11 @@ from rocket_ads.estimation.pilot import pilot_start  # noqa: E402
 from rocket_ads.estimation.smoother import rts_smooth  # noqa: E402
 from rocket_ads.estimation.state import CAL_B, CAL_BETA, CAL_MG, CAL_MM, CAL_MS, N_STATE  # noqa: E402
 from rocket_ads.sensors.gyro import corrected_rate  # noqa: E402
-from rocket_ads.sensors.magnetometer import sm_matrix, tam_jacobian, tam_predict  # noqa: E402
+from rocket_ads.sensors.magnetometer import (  # noqa: E402
+    sm_matrix,
+    tam_jacobian_output,
+    tam_predict_output,
+)
 from rocket_ads.sensors.sun_sensor import (  # noqa: E402
     dss_jacobian,
     dss_predict,
@@ -115,9 +119,10 @@ def dense_smoother(
     S = ev.step_t.size
     held = int(np.searchsorted(gt, ev.step_t[0], side="right")) - 1
     w_meas = ev.gyro[held].copy()
-    q, cal, c = normalize(np.asarray(start[1], float)), cfg.cal_init(), np.zeros(3)
+    q, c = normalize(np.asarray(start[1], float)), np.zeros(3)
+    cal, P0 = cfg.internal_prior(None)
     P = np.zeros((n, n))
-    P[:N_STATE, :N_STATE] = cfg.p0(None)
+    P[:N_STATE, :N_STATE] = P0
     P[N_STATE:, N_STATE:] = np.eye(na) * sigma_c**2
     act = np.concatenate([ca["act"] > 0.0, np.ones(na, bool)])
     T0, de_off = ca["T0"], ca["de_off"]
@@ -151,10 +156,10 @@ def dense_smoother(
         for j in range(ev.mag_lo[k], ev.mag_hi[k]):
             B = ev.B_eci[j] + c
             H = np.zeros((3, n))
-            H[:, :N_STATE] = tam_jacobian(q, B, m_m, b)
+            H[:, :N_STATE] = tam_jacobian_output(q, B, m_m, b)  # the filter's c = Sm b
             if field_bias:
                 H[:, N_STATE:] = sm_matrix(m_m) @ attitude_matrix(q)
-            nu = ev.mag[j] - tam_predict(q, B, m_m, b) - H @ dx
+            nu = ev.mag[j] - tam_predict_output(q, B, m_m, b) - H @ dx
             used |= update(H, nu, ca["r_tam"], ca["tam_gate"])
         for j in range(ev.sun_lo[k], ev.sun_hi[k]):
             ms = cal[CAL_MS].copy()

@@ -52,6 +52,7 @@ import yaml  # noqa: E402
 
 from rocket_ads import bag_io  # noqa: E402
 from rocket_ads.estimation import mekf  # noqa: E402
+from rocket_ads.estimation.coordinates import BIAS_COORDINATES  # noqa: E402
 from rocket_ads.estimation.smoother import rts_smooth  # noqa: E402
 from rocket_ads.postflight.assemble import build_solution, extract_filter  # noqa: E402
 from rocket_ads.postflight.products import write_products  # noqa: E402
@@ -151,7 +152,8 @@ def _emulated_estimate(bag: Path, rec: Path) -> None:
     t0, t1 = int(filt.t_ns[0]), int(filt.t_ns[-1])
     with bag_io.open_reader(bag) as src, record.RecordWriter(rec) as w:
         conf = record.config_to_dict(cfg)
-        w.write_meta(t0, {"kind": "open", "config": conf})
+        w.write_meta(t0, {"kind": "open", "config": conf,
+                          "tam_bias_coordinates": BIAS_COORDINATES})  # fmt: skip
         w.write_meta(t0, {"kind": "started", "attempts": att, "n_reinit": filt.n_reinit})
         for info, t, raw in src.raw_messages(
             ["/truth/attitude", "/truth/rate", "/truth/calibration", "/gps/fix"]

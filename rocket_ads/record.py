@@ -1191,6 +1191,9 @@ class RecordResult(StepArrays):
     ``phi_top``, ``q_top``, ``q_diag`` (rebuilt), ``w_hat``, ``step_nis``, ``step_dof``;
     per measurement ``tam_*`` / ``dss_*`` as in FilterResult; ``active``, ``qc``, ``config``;
     ``meta`` (the last meta message: ``end`` when complete), ``metas`` (all of them),
+    ``bias_coordinates`` (what the TAM-bias slots of ``cal_*``, ``dx_plus`` and ``P_plus``
+    hold: ``"output"``, ``c = Sm b``, from the meta's ``tam_bias_coordinates``; ``"model"``,
+    MODEL.md's ``b``, for a record without it, :mod:`rocket_ads.estimation.coordinates`),
     ``complete`` (the writer closed normally after the run ended), ``recovered`` (rebuilt by
     :func:`recover`), ``init_t_ns``, ``init_residual_px``, ``n_reinit``, ``attempts``, and
     the pass-through topics' raw messages in ``extra`` (``{topic: (log times, raws)}``).
@@ -1209,6 +1212,7 @@ class RecordResult(StepArrays):
     n_reinit: int
     attempts: list[InitAttempt] = field(default_factory=list)
     extra: dict[str, tuple[list[int], list[bytes]]] = field(default_factory=dict)
+    bias_coordinates: str = "model"
 
     @property
     def size(self) -> int:
@@ -1361,4 +1365,7 @@ def read_record(
         n_reinit=int((end or started).get("n_reinit", 0)),
         attempts=attempts,
         extra=ext,
+        bias_coordinates=str(
+            opened.get("tam_bias_coordinates", started.get("tam_bias_coordinates", "model"))
+        ),
     )

@@ -120,6 +120,9 @@ def test_round_trip_equals_filter_result(tmp_path: Path, run: tuple) -> None:
     rec = record.read_record(path)
     assert rec.complete and not rec.recovered and rec.size == ref.t_ns.size
     compare_prefix(rec, ref, ref.t_ns.size, full=True)
+    # this writer's meta does not say what the TAM-bias slots hold: read as MODEL.md's b (a
+    # record from before the filter's c = Sm b coordinates); the estimator node says "output"
+    assert rec.bias_coordinates == "model"
     # Phi/Q rebuilt with the filter's kernel: bit-identical; the numpy twin agrees closely
     assert np.array_equal(rec.phi_top, ref.phi_top) and np.array_equal(rec.q_top, ref.q_top)
     dt = np.diff(rec.t_ns) * 1e-9

@@ -38,15 +38,34 @@ draws each run's truth calibration from the filter's prior instead
 test (the truth is a draw from ``N(x_hat_0, P_0)``) and the test of a flight whose sensors are
 as far off as the prior allows.
 
-Known limit (measured, 25 runs, seeds 101-125, exact DSS misalignment model, relinearised
-rows). IMEF's smoother is overconfident: fixed calibration, filter / smoother mean NEES 27.5 /
-33.3 against 29 (band 26.1-32.1; filter 69 %, smoother 0 % of the steps inside); calibration
-drawn from the prior 38.4 / 37.6 (attitude block 89 % / 92 % inside). RICH passes both ways
-(filter 96 % and 94 %, smoother 100 %), CAPER with the drawn calibration (94 % / 100 %); on the
-fixed calibration CAPER's filter is below the band early (81 %: conservative, see the report).
-What IMEF has that the others do not: its field is near the spin axis, so the common roll of
-the attitude, the TAM roll ``(ryz - rzy)/2`` and the DSS roll ``phi_s`` is seen only through
-the small coning rates (2 deg/s before 240 s) -- a nearly unobservable direction.
+Measured (25 runs, seeds 101-125, the shipped filter: relinearised rows, the TAM bias as
+``c = Sm b`` and the DSS predictions affine in ``m_s`` about the first pass,
+:mod:`rocket_ads.estimation.coordinates`, :class:`rocket_ads.estimation.mekf.Linearisation`),
+filter / smoother mean NEES against 29 (band 26.1-32.1) and share of the steps inside, with the
+calibration drawn from the prior: IMEF 31.0 / 30.4 (94 % / 100 %), RICH 29.6 / 29.8 (94 % /
+100 %), CAPER 29.3 / 29.1 (97 % / 100 %); on the fixed calibration: IMEF 23.0 / 28.6 (filter
+10 %, below the band: conservative; smoother 100 %), RICH 28.4 / 28.0 (96 % / 100 %), CAPER
+27.2 / 28.7 (80 %, below early / 100 %).  The fixed values lie well inside the prior on the
+weakly observed states, so the filter is conservative until the data take over.
+
+History (what IMEF showed before those two changes).  With the TAM bias as MODEL.md's ``b``
+and the predictions at the running estimate: fixed 27.5 / 33.3 (69 % / 0 %), drawn 38.4 /
+37.6 (0 % / 0 %).  The excess lay along the spin-mean combinations, ``b_z + rzx (u_x + b_x)``,
+``b_y + ryx (u_x + b_x)`` (the axial field ``u_x`` through the transverse axes) and ``theta_s``
+with ``de`` and ``b_s``, where the true error of the combination includes products of two
+poorly known errors (``drzx db_x`` ~10 nT with the prior; ``d(de) dtheta_s`` ~1 px), which the
+EKF wrote into the estimate early in the flight while the combination itself is known to 2 nT
+and 0.04 px.  The TAM bias in output axes makes the TAM model linear in ``(m_m, c)``: drawn 38.4
+/ 37.6 -> 35.6 / 31.7; the second-order covariance of the conversion to ``b``
+(:func:`rocket_ads.estimation.coordinates.to_model`) -> 31.9 / 31.7 (59 % / 79 %); the affine
+DSS predictions -> 31.0 / 30.4.  The accuracy did not change (shipped flights, seeds 1-12, 21,
+43: mean errors within 0.002 deg for the coordinates, within 0.02 deg per flight for the
+affine predictions, the scenario means within 0.001 deg).  The paragraphs below are the
+measurements made before, with ``b`` and predictions at the running estimate.
+What IMEF has that the others do not: its field is near the spin axis, so
+the common roll of the attitude, the TAM roll ``(ryz - rzy)/2`` and the DSS roll ``phi_s`` is
+seen only through the small coning rates (2 deg/s before 240 s) -- a nearly unobservable
+direction.
 
 Where the excess lies (:meth:`MonteCarloResult.final_step`: the NEES of the filter's error at
 its last step against its own ``P+`` and against the covariance of its linearised system
@@ -158,6 +177,7 @@ from rocket_ads.analysis.consistency import (
     time_averaged_nis,
 )
 from rocket_ads.attitude import error_angle
+from rocket_ads.estimation.coordinates import model_sigma, to_model
 from rocket_ads.estimation.mekf import FilterConfig, FilterInputs, FilterResult, prepare_inputs
 from rocket_ads.estimation.pilot import filter_flight
 from rocket_ads.estimation.smoother import rts_smooth
@@ -185,6 +205,7 @@ __all__ = [
     "prior_calibration",
     "prior_calibration_overrides",
     "parallel_map",
+    "model_nees",
     "run_nees",
     "shipped_config",
     "truth_at_steps",
@@ -599,6 +620,34 @@ def chunked_nees(err: ArrayLike, P: ArrayLike, rows: ArrayLike, active: ArrayLik
     return out
 
 
+def model_nees(
+    err: ArrayLike,
+    cal: ArrayLike,
+    P: ArrayLike,
+    rows: ArrayLike,
+    active: ArrayLike | None,
+    chunk: int = 4096,
+) -> F64:
+    """:func:`chunked_nees` with the covariance converted to MODEL.md's coordinates first.
+
+    ``err`` is the error in MODEL.md's coordinates at ``rows`` (``(R, 29)``); ``cal`` and ``P``
+    are the run's internal calibrations and covariances (``(S, 26)``, ``(S, 29, 29)``), whose
+    rows ``rows`` are converted with :func:`rocket_ads.estimation.coordinates.to_model`
+    (second-order covariance of the TAM bias included) ``chunk`` at a time.
+    """
+    e = np.asarray(err, dtype=np.float64)
+    r = np.asarray(rows, dtype=np.int64)
+    c = np.asarray(cal, dtype=np.float64)
+    Pa = np.asarray(P)
+    out = np.empty(r.size)
+    for a in range(0, r.size, chunk):
+        k = r[a : a + chunk]
+        _, pm = to_model(c[k], Pa[k])
+        assert pm is not None
+        out[a : a + chunk] = chunked_nees(e[a : a + chunk], pm, np.arange(k.size), active)
+    return out
+
+
 def run_nees(spec: RunSpec) -> RunNEES:
     """Simulate, filter and smooth one flight; NEES against the truth (module docstring).
 
@@ -621,13 +670,14 @@ def run_nees(spec: RunSpec) -> RunNEES:
     t = res.t_ns[rows]
     q_true, _, _ = truth_at_steps(fl, t)
     act = res.active
-    ef = state_error(q_true, tr.calibration, res.q_plus[rows], res.cal_plus[rows])
-    nf = chunked_nees(ef, res.P_plus, rows, act)
+    # errors and covariances in MODEL.md's coordinates (the filter's TAM bias is c = Sm b)
+    ef = state_error(q_true, tr.calibration, res.q_plus[rows], to_model(res.cal_plus[rows])[0])
+    nf = model_nees(ef, res.cal_plus, res.P_plus, rows, act)
     att = np.zeros(ef.shape[-1], dtype=bool)
     att[:3] = True
-    af = chunked_nees(ef, res.P_plus, rows, att)
+    af = chunked_nees(ef, res.P_plus, rows, att)  # the attitude block is the same in both
     errf = np.degrees(error_angle(q_true, res.q_plus[rows]))
-    sig = np.sqrt(np.maximum(np.diagonal(res.P_plus, axis1=1, axis2=2)[rows], 0.0))
+    sig = model_sigma(res.cal_plus, res.P_plus, rows)
     z = np.where(sig > 0.0, ef / np.where(sig > 0.0, sig, 1.0), 0.0)
     late = t >= int(res.init_t_ns) + 5_000_000_000
     z_rms = np.sqrt(np.mean(z[late] ** 2, axis=0) if late.any() else np.mean(z**2, axis=0))
@@ -639,8 +689,8 @@ def run_nees(spec: RunSpec) -> RunNEES:
     if spec.smoother:
         # in place: the smoothed covariance overwrites P_plus (the filter's NEES is done)
         sm = rts_smooth(res, fl.gyro[res.gyro_index], in_place=True)
-        es = state_error(q_true, tr.calibration, sm.q[rows], sm.cal[rows])
-        ns = chunked_nees(es, sm.P, rows, act)
+        es = state_error(q_true, tr.calibration, sm.q[rows], to_model(sm.cal[rows])[0])
+        ns = model_nees(es, sm.cal, sm.P, rows, act)
         as_ = chunked_nees(es, sm.P, rows, att)
         errs = np.degrees(error_angle(q_true, sm.q[rows]))
     return RunNEES(
@@ -680,8 +730,8 @@ def _final_step_nees(
     assert fl.truth is not None
     k = np.array([res.t_ns.size - 1])
     q_true, _, _ = truth_at_steps(fl, res.t_ns[k])
-    e = state_error(q_true, fl.truth.calibration, res.q_plus[k], res.cal_plus[k])
-    own = chunked_nees(e, res.P_plus, k, res.active)[0]
+    e = state_error(q_true, fl.truth.calibration, res.q_plus[k], to_model(res.cal_plus[k])[0])
+    own = model_nees(e, res.cal_plus, res.P_plus, k, res.active)[0]
     P_tl = final_covariance_bound(truth_linearisation(fl, inp, res, cfg))
     tl = chunked_nees(e, P_tl[None], np.array([0]), res.active)[0]
     return float(own), float(tl)

@@ -3,6 +3,20 @@
 State (error state, :mod:`rocket_ads.estimation.state`): ``x = [da, beta, m_g, m_m, b, m_s]``;
 the estimate is the attitude quaternion ``q`` plus the 26 calibration parameters ``cal``.
 
+One change of coordinates from MODEL.md (:mod:`rocket_ads.estimation.coordinates`): the three
+TAM-bias slots hold the bias in output axes ``c = Sm b``, so the TAM rows are ``Sm [u x]``,
+``Gamma_m(u)``, ``I3`` (``u = A(q) B_eci``) instead of ``Sm [u x]``, ``Gamma_m(u + b)``, ``Sm``:
+the same measurement model, linear in ``(m_m, c)`` jointly.  In ``b`` the TAM axes' spin means
+(``b_z + rzx (u_x + b_x)`` and the like) are curved in the poorly observed axial bias and
+misalignments, and the EKF wrote those second-order terms into the estimate early in the
+flight: matched-model Monte Carlo (IMEF, 25 runs, calibration drawn from the prior) filter /
+smoother NEES 38.4 / 37.6 in ``b``, 35.6 / 31.7 in ``c`` (31.9 / 31.7 with the second-order
+covariance of the conversion to ``b``), band 26.1-32.1; attitude accuracy unchanged (the
+standard flights' mean errors within 0.002 deg).  The prior ``cal0``, ``P0`` is given in
+MODEL.md's coordinates and converted (:meth:`FilterConfig.internal_prior`); ``FilterResult``
+and the state record hold the internal coordinates, and every reported calibration goes
+through :func:`rocket_ads.estimation.coordinates.to_model`.
+
 Events and steps
 ----------------
 The gyro, TAM and DSS stamps are merged into one sorted list of distinct stamps, the filter
@@ -109,18 +123,24 @@ from rocket_ads.attitude import (
     propagate,
 )
 from rocket_ads.estimation import initializer as _init
+from rocket_ads.estimation.coordinates import to_internal
 from rocket_ads.estimation.discretization import assemble, discretize, discretize_1
 from rocket_ads.estimation.state import (
     CAL_BETA,
     CAL_MG,
     CAL_MM,
     CAL_MS,
+    MS,
     N_CAL,
     N_STATE,
 )
 from rocket_ads.flight import FlightData
 from rocket_ads.sensors.gyro import corrected_rate, corrected_rate_1
-from rocket_ads.sensors.magnetometer import tam_jacobian, tam_predict, tam_predict_jac_1
+from rocket_ads.sensors.magnetometer import (
+    tam_jacobian_output,
+    tam_predict_jac_1,
+    tam_predict_output,
+)
 from rocket_ads.sensors.sun_sensor import (
     E0_PX,
     dss_jacobian,
@@ -136,6 +156,8 @@ from rocket_ads.sensors.sun_sensor import (
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
 B8 = NDArray[np.bool_]
+
+_MS0 = MS.start  # first DSS state (numba-friendly constant)
 
 __all__ = [
     "FilterConfig",
@@ -361,8 +383,17 @@ class FilterConfig:
         return P
 
     def cal_init(self) -> F64:
-        """Initial calibration estimate (26,); inactive states are held at it."""
+        """Initial calibration estimate (26,) in MODEL.md's coordinates; inactive states are
+        held at it."""
         return np.array(self.cal0, dtype=np.float64)
+
+    def internal_prior(self, bb: ArrayLike | None = None) -> tuple[F64, F64]:
+        """``(cal0, P0)`` in the filter's coordinates (TAM bias ``c = Sm b``,
+        :func:`rocket_ads.estimation.coordinates.to_internal` of :meth:`cal_init` and
+        :meth:`p0`): what the filter starts from."""
+        cal, P = to_internal(self.cal_init(), self.p0(bb))
+        assert P is not None
+        return cal, P
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -518,9 +549,20 @@ class Linearisation:
     :func:`rocket_ads.analysis.baselines.final_covariance_bound`).  A first pass's smoothed
     calibration is a better point (the iterated-filter idea, for the calibration only).
 
+    The predictions are made affine in the calibration about the same point: the DSS and
+    sun-plane predictions are ``h(q, m_s_lin) + H_ms (m_s - m_s_lin)`` with the running
+    estimate's ``m_s`` and attitude, so the filter sees a measurement linear in ``m_s`` and
+    the second-order terms of the running estimate's early errors (``de`` times the
+    ``theta_s`` error, ``theta_s`` squared: ~1 px against a spin-mean combination known to
+    0.04 px) are not written into the estimate.  The TAM prediction is affine in
+    ``(m_m, c)`` already (the filter's ``c = Sm b``, :mod:`rocket_ads.estimation.coordinates`).
+    Measured (matched-model Monte Carlo, 25 runs, calibration drawn from the prior): IMEF
+    filter / smoother NEES 31.9 / 31.7 -> 31.0 / 30.4 (94 % / 100 % of the flight inside the
+    band 26.1-32.1); the standard flights' mean errors within 0.02 deg per flight.
+
     Attributes:
         t_ns: stamps, increasing ``(L,)``.
-        cal: calibration at each stamp (state order) ``(L, 26)``.
+        cal: calibration at each stamp (state order, the filter's coordinates) ``(L, 26)``.
     """
 
     t_ns: I64
@@ -914,7 +956,10 @@ def _kernel(
                     msl[i] = lin_cal[k, 21 + i]
                 msl[3] = lin_cal[k, 24]
                 msl[4] = lin_cal[k, 25] + de_off
-                dss_predict_jac_1(A, S_eci[j], msl, T0, Hrow)
+                # affine in m_s about the linearisation point (see Linearisation)
+                h1 = dss_predict_jac_1(A, S_eci[j], msl, T0, Hrow)
+                for i in range(5):
+                    h1 += Hrow[_MS0 + i] * (ms[i] - msl[i])
             # predicted sun in front of the sensor (nominal mounting) and formula defined
             sz = 0.0
             for i in range(3):
@@ -946,7 +991,11 @@ def _kernel(
                     om[i] = w_meas[i] - cal[i]
                 sy, r_pl = plane_predict_jac_1(A, S_eci[j], ms, T0, om, plane_dt, plane_floor, Hrow)
                 if lin:
-                    plane_predict_jac_1(A, S_eci[j], msl, T0, om, plane_dt, plane_floor, Hrow)
+                    sy, _ = plane_predict_jac_1(
+                        A, S_eci[j], msl, T0, om, plane_dt, plane_floor, Hrow
+                    )
+                    for i in range(5):
+                        sy += Hrow[_MS0 + i] * (ms[i] - msl[i])
                 acc = 0.0
                 for c in range(n):
                     acc += Hrow[c] * dx[c]
@@ -1074,8 +1123,8 @@ def _reference_steps(
                 out["tam_used"][j] = False
                 out["tam_nis"][j] = np.nan
                 continue
-            h = tam_predict(q, ev.B_eci[j], m_m, b)
-            H = tam_jacobian(q, ev.B_eci[j], lc[CAL_MM], lc[18:21])
+            h = tam_predict_output(q, ev.B_eci[j], m_m, b)
+            H = tam_jacobian_output(q, ev.B_eci[j], lc[CAL_MM], lc[18:21])
             nu = ev.mag[j] - h - H @ dx
             out["tam_nu"][j] = nu
             Pa = P.copy()
@@ -1091,8 +1140,9 @@ def _reference_steps(
         for j in range(ev.sun_lo[k], ev.sun_hi[k]):
             ms = cal[CAL_MS].copy()
             ms[4] += de_off
-            h1 = float(dss_predict(q, ev.S_eci[j], ms, T0))
             Hr = dss_jacobian(q, ev.S_eci[j], ms_l, T0)[None, :]
+            # affine in m_s about the rows' point (the running estimate without linearisation)
+            h1 = float(dss_predict(q, ev.S_eci[j], ms_l, T0)) + float(Hr[0, MS] @ (ms - ms_l))
             sz = float((T0 @ attitude_matrix(q) @ ev.S_eci[j])[2])
             if not (np.isfinite(h1) and np.isfinite(ev.sun[j]) and sz > 0.0):
                 out["dss_used"][j] = False
@@ -1122,7 +1172,8 @@ def _reference_steps(
                     )
                 )
                 Hp = plane_jacobian(q, ev.S_eci[j], ms_l, T0)[None, :]
-                nu_p = np.array([-float(plane_predict(q, ev.S_eci[j], ms, T0))]) - Hp @ dx
+                sy = float(plane_predict(q, ev.S_eci[j], ms_l, T0)) + float(Hp[0, MS] @ (ms - ms_l))
+                nu_p = np.array([-sy]) - Hp @ dx
                 dx, _, _, P = _ref_update(P.copy(), Hp, nu_p, r_pl, act, dx)
         out["step_nis"][k] = nis_tot if dof else np.nan
         out["step_dof"][k] = dof
@@ -1405,8 +1456,8 @@ def _initial_state(
     )
     st = {
         "q": np.array(res.q, dtype=np.float64),
-        "cal": cfg.cal_init(),
-        "P": cfg.p0(b_body),
+        "cal": cfg.internal_prior(b_body)[0],
+        "P": cfg.internal_prior(b_body)[1],
         "w_meas": np.array(w, dtype=np.float64),
         "held": np.array([g], dtype=np.int64),
     }
@@ -1460,8 +1511,8 @@ def run_filter(
             raise FilterError("run_filter: no gyro sample at or before the given start")
         st = {
             "q": normalize(np.asarray(init[1], dtype=np.float64)),
-            "cal": cfg.cal_init(),
-            "P": cfg.p0(None),
+            "cal": cfg.internal_prior(None)[0],
+            "P": cfg.internal_prior(None)[1],
             "w_meas": ev.gyro[g].copy(),
             "held": np.array([g], dtype=np.int64),
         }

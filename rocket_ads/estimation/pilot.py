@@ -43,9 +43,12 @@ estimate, not in the covariance, :meth:`rocket_ads.analysis.montecarlo.MonteCarl
 final_step`).  Postflight a better point is available: :func:`first_pass_linearisation` runs
 the filter from the same start over the whole flight and the RTS smoother, and the run
 evaluates its rows at the smoothed calibration of each step (:class:`mekf.Linearisation`).
-Only the rows move: the predictions, the attitude in the rows and the propagation stay at the
-running estimate (the error state is relative to it; the first pass's attitude in the rows
-diverges), so the prior and the data are each used once and the smoother is unchanged.  The
+Only the calibration of the rows moves, and the DSS and sun-plane predictions are made affine
+in ``m_s`` about it (``h(q, m_s_lin) + H_ms (m_s - m_s_lin)``, :class:`mekf.Linearisation`;
+the TAM's are affine in ``(m_m, c)`` already); the attitude in the rows and predictions and
+the propagation stay at the running estimate (the error state is relative to it; the first
+pass's attitude in the rows diverges), so the prior and the data are each used once and the
+smoother is unchanged.  The
 iterated-filter idea, for the calibration only: a full Gauss-Newton step about the first
 pass's trajectory (attitude too) was measured worse (:mod:`rocket_ads.analysis.montecarlo`).
 """

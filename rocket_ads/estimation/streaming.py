@@ -1091,8 +1091,8 @@ class StreamingFilter:
         cfg = self.cfg
         self._st = {
             "q": q0.copy(),
-            "cal": cfg.cal_init(),
-            "P": cfg.p0(None),
+            "cal": cfg.internal_prior(None)[0],
+            "P": cfg.internal_prior(None)[1],
             "w_meas": np.array(g.cols["w"][gi], dtype=np.float64),
         }
         self._ca["plane_dt"] = float(cfg.dss_plane_window) * self._dt_gyro()

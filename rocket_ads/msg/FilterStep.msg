@@ -6,6 +6,11 @@
 # are a deterministic function of (w_hat, gyro, dt to the next step's stamp, the record's
 # process-noise densities qc) and are rebuilt bit-identically with
 # rocket_ads.estimation.discretization.discretize (the filter's own function).
+#
+# Coordinates: the filter's.  In cal_*, dx_plus and p_plus the TAM-bias slots (b_x b_y b_z)
+# hold the bias in the sensor's output axes, c = Sm b (rocket_ads.estimation.coordinates,
+# to_model converts to MODEL.md's b); the record's open meta says so with
+# "tam_bias_coordinates": "output" (a record without that key holds b).
 std_msgs/Header header      # stamp = the step's time (UTC); frame_id = "body"
 uint32 step                 # step index, 0 = the accepted start
 bool is_gyro                # a gyro sample has this stamp

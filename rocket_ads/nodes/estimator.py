@@ -103,6 +103,7 @@ from rclpy.task import Future
 
 from rocket_ads import bag_io
 from rocket_ads.bag_io import BagError
+from rocket_ads.estimation.coordinates import BIAS_COORDINATES
 from rocket_ads.estimation.mekf import FilterConfig
 from rocket_ads.estimation.state import CAL_NAMES, CAL_UNITS
 from rocket_ads.estimation.streaming import StepChunk, StreamingFilter, StreamingReference
@@ -847,7 +848,12 @@ class EstimatorNode(Node):
             self._send_calibration(int(c.t_ns[i]), c.cal_plus[i], c.P_plus[i])
 
     def _send_calibration(self, t_ns: int, cal: np.ndarray, P: np.ndarray) -> None:
-        sig = np.sqrt(np.maximum(np.diagonal(P)[3:], 0.0))
+        from rocket_ads.estimation.coordinates import to_model
+
+        # MODEL.md's coordinates (the filter holds the TAM bias as c = Sm b)
+        cal, Pm = to_model(cal, P)
+        assert Pm is not None
+        sig = np.sqrt(np.maximum(np.diagonal(Pm)[3:], 0.0))
         text = json.dumps(
             {
                 "names": list(CAL_NAMES),
@@ -982,6 +988,8 @@ class EstimatorNode(Node):
             **sf.summary(),
         }
         meta["gyro_noise"] = self.gyro_noise
+        # what the record's TAM-bias slots hold (rocket_ads.estimation.coordinates)
+        meta["tam_bias_coordinates"] = BIAS_COORDINATES
         if kind != "open":
             meta["gyro_reg0"] = None if sf.gyro_reg0 is None else sf.gyro_reg0.tolist()
         meta.update(extra)

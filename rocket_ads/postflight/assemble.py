@@ -59,6 +59,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from rocket_ads.estimation.coordinates import bias_coordinates, model_sigma, to_model
 from rocket_ads.estimation.smoother import SmootherResult
 from rocket_ads.estimation.state import N_CAL, N_STATE
 from rocket_ads.postflight.solution import PostflightSolution, calibration_constancy
@@ -322,9 +323,11 @@ def extract_filter(filt: Any, gyro: Any, *, cal_rate_hz: float = 10.0) -> Filter
     P_att = np.array(P[g, 0:3, 0:3], dtype=np.float64)
     sigma_w = rate_sigma(np.asarray(P[g, 3:12, 3:12], dtype=np.float64), w[g])
     ci = decimation_indices(t_ns, cal_rate_hz)
-    d = np.diagonal(P[ci], axis1=1, axis2=2)[:, 3:]
-    cal_sigma = np.sqrt(np.maximum(d, 0.0))
-    sigma_end = np.sqrt(np.maximum(np.diagonal(P[-1]), 0.0))
+    # calibration sigmas in MODEL.md's coordinates (the TAM bias: b = Sm^-1 c)
+    coords = bias_coordinates(filt)
+    cal_plus = np.asarray(filt.cal_plus, dtype=np.float64)
+    cal_sigma = model_sigma(cal_plus, P, ci, coordinates=coords)[:, 3:]
+    sigma_end = model_sigma(cal_plus, P, [S - 1], coordinates=coords)[0]
     return FilterExtract(g, P_att, sigma_w, ci, cal_sigma, sigma_end)
 
 
@@ -394,16 +397,20 @@ def build_solution(
         else corrected_rate(w_raw[g], smooth.cal[g, 3:9], smooth.cal[g, 0:3])
     )
     sig_w_s = rate_sigma(np.asarray(smooth.P[g, 3:12, 3:12], dtype=np.float64), w_raw[g])
-    cal_s = np.array(smooth.cal[0], dtype=np.float64)
-    cal_s_sig = np.array(smooth.sigma[0, 3:], dtype=np.float64)
+    # the calibration in MODEL.md's coordinates (the TAM bias: b = Sm^-1 c)
+    coords = bias_coordinates(filt)
+    cal_sg, _ = to_model(smooth.cal[g], coordinates=coords)
+    cal_s = np.array(cal_sg[0], dtype=np.float64)
+    cal_s_sig = model_sigma(smooth.cal, smooth.P, [0], coordinates=coords)[0, 3:]
     safe = np.where(cal_s_sig > 0.0, cal_s_sig, np.inf)
-    constancy = calibration_constancy(smooth.cal[g], cal_s, safe)
+    constancy = calibration_constancy(cal_sg, cal_s, safe)
     cc = smooth.calibration_constancy()
 
     # filter
     sig_f = np.sqrt(np.maximum(np.diagonal(ex.P_att, axis1=1, axis2=2), 0.0))
     cal_t = t_all[ex.cal_steps]
-    cal_f = np.asarray(filt.cal_plus, dtype=np.float64)[ex.cal_steps]
+    cal_f, _ = to_model(np.asarray(filt.cal_plus, dtype=np.float64)[ex.cal_steps],
+                        coordinates=coords)  # fmt: skip
 
     # truth and positions
     tt, tq, tcal = _truth(truth)

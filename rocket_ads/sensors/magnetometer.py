@@ -21,6 +21,20 @@ error (layout of :mod:`rocket_ads.estimation.state`) has, with ``u = A(q_bar) B_
 
 All of these are exact derivatives of the nonlinear model at ``da = 0`` (the model is linear
 in ``m_m`` and ``b`` separately, bilinear jointly).  Units: nT.
+
+The filter's bias coordinates.  The filter estimates the bias in the sensor's *output* axes,
+
+    c = Sm b,          B~ = Sm A(q) B_eci + c + v_TAM,
+
+the same model, reparameterised so that it is linear in ``(m_m, c)`` jointly (bilinear only in
+the attitude and ``m_m``).  Rows (:func:`tam_jacobian_output`, the numba
+:func:`tam_predict_jac_1`): ``dh/dda = Sm [u x]``, ``dh/dm_m = Gamma_m(u)``, ``dh/dc = I3``.
+Why: in ``b`` the well-observed combinations (the mean of each axis over a spin, e.g.
+``b_z + rzx (u_x + b_x)`` when the field is near the spin axis) are curved, with second-order
+terms ``dMm db`` of the poorly observed axial bias and misalignments (about 10 nT with the
+prior's 300 nT and 2 deg); the EKF writes those into the combination early in the flight and
+never removes them.  In ``c`` the combination is linear.  The results are reported in
+MODEL.md's ``b`` (:func:`model_bias`, :mod:`rocket_ads.estimation.coordinates`).
 """
 
 from __future__ import annotations
@@ -40,6 +54,10 @@ __all__ = [
     "tam_predict",
     "tam_jacobian",
     "tam_predict_jac_1",
+    "tam_predict_output",
+    "tam_jacobian_output",
+    "output_bias",
+    "model_bias",
 ]
 
 _DA0 = DA.start
@@ -143,26 +161,27 @@ def tam_jacobian(q: ArrayLike, B_eci: ArrayLike, m_m: ArrayLike, b: ArrayLike) -
 
 @numba.njit(cache=True)
 def tam_predict_jac_1(
-    A: Array, B_eci: Array, m_m: Array, b: Array, H_out: Array
+    A: Array, B_eci: Array, m_m: Array, c: Array, H_out: Array
 ) -> Array:  # pragma: no cover - numba
-    """Per-sample TAM prediction and Jacobian.
+    """Per-sample TAM prediction and Jacobian in the filter's coordinates (bias ``c = Sm b``).
 
     Args:
         A: attitude matrix ``A(q_bar)`` (ECI -> body), (3, 3).
         B_eci: reference field [nT], (3,).
-        m_m: (9,);  b: (3,) [nT].
+        m_m: (9,);  c: (3,) output-axes bias [nT].
         H_out: (3, 29) output (may be a view of a larger ``H``); every element is written
-            (zeros outside the ``da``, ``m_m`` and ``b`` columns).
+            (zeros outside the ``da``, ``m_m`` and ``c`` columns).
 
     Returns:
-        ``h = Sm (A B_eci + b)``, (3,) [nT].
+        ``h = Sm A B_eci + c``, (3,) [nT]; rows ``Sm [u x]``, ``Gamma_m(u)``, ``I3``
+        (:func:`tam_jacobian_output`).
     """
     u = np.empty(3)
     for i in range(3):
         u[i] = A[i, 0] * B_eci[0] + A[i, 1] * B_eci[1] + A[i, 2] * B_eci[2]
-    vx = u[0] + b[0]
-    vy = u[1] + b[1]
-    vz = u[2] + b[2]
+    vx = u[0]
+    vy = u[1]
+    vz = u[2]
     sm = np.empty((3, 3))
     sm[0, 0] = 1.0 + m_m[3]
     sm[0, 1] = m_m[0]
@@ -175,7 +194,7 @@ def tam_predict_jac_1(
     sm[2, 2] = 1.0 + m_m[5]
     h = np.empty(3)
     for i in range(3):
-        h[i] = sm[i, 0] * vx + sm[i, 1] * vy + sm[i, 2] * vz
+        h[i] = sm[i, 0] * vx + sm[i, 1] * vy + sm[i, 2] * vz + c[i]
         for j in range(H_out.shape[1]):
             H_out[i, j] = 0.0
     # Sm [u x]:  [u x] = [[0,-u3,u2],[u3,0,-u1],[-u2,u1,0]]
@@ -183,8 +202,7 @@ def tam_predict_jac_1(
         H_out[i, _DA0 + 0] = sm[i, 1] * u[2] - sm[i, 2] * u[1]
         H_out[i, _DA0 + 1] = -sm[i, 0] * u[2] + sm[i, 2] * u[0]
         H_out[i, _DA0 + 2] = sm[i, 0] * u[1] - sm[i, 1] * u[0]
-        for j in range(3):
-            H_out[i, _B0 + j] = sm[i, j]
+        H_out[i, _B0 + i] = 1.0
     H_out[0, _MM0 + 0] = vy
     H_out[0, _MM0 + 1] = vz
     H_out[0, _MM0 + 3] = vx
@@ -195,3 +213,40 @@ def tam_predict_jac_1(
     H_out[2, _MM0 + 7] = vx
     H_out[2, _MM0 + 8] = vy
     return h
+
+
+def tam_predict_output(q: ArrayLike, B_eci: ArrayLike, m_m: ArrayLike, c: ArrayLike) -> Array:
+    """Modelled TAM reading in the filter's coordinates, ``Sm A(q) B_eci + c`` [nT].
+
+    Equals :func:`tam_predict` with ``b = Sm^-1 c`` (:func:`model_bias`).  Shapes as
+    :func:`tam_predict` (``c`` in place of ``b``).
+    """
+    u = np.einsum("...ij,...j->...i", attitude_matrix(q), _f(B_eci))
+    return np.einsum("...ij,...j->...i", sm_matrix(m_m), u) + _f(c)
+
+
+def tam_jacobian_output(q: ArrayLike, B_eci: ArrayLike, m_m: ArrayLike, c: ArrayLike) -> Array:
+    """Rows of ``H`` of :func:`tam_predict_output` (the 29-state error, ``c`` in the ``b``
+    slot): ``dh/dda = Sm [u x]``, ``dh/dm_m = Gamma_m(u)``, ``dh/dc = I3``; shape
+    ``(..., 3, 29)``.  ``c`` only sets the broadcast shape (the rows do not depend on it)."""
+    u = np.einsum("...ij,...j->...i", attitude_matrix(q), _f(B_eci))
+    sm = sm_matrix(m_m)
+    u, _ = np.broadcast_arrays(u, _f(c))
+    lead = np.broadcast_shapes(u.shape[:-1], sm.shape[:-2])
+    H = np.zeros(lead + (3, N_STATE))
+    H[..., :, DA] = sm @ skew(u)
+    H[..., :, MM] = gamma_m(u)
+    H[..., :, B] = np.eye(3)
+    return H
+
+
+def output_bias(m_m: ArrayLike, b: ArrayLike) -> Array:
+    """The bias in output axes ``c = Sm b`` [nT], shape ``(..., 3)``."""
+    return np.einsum("...ij,...j->...i", sm_matrix(m_m), _f(b))
+
+
+def model_bias(m_m: ArrayLike, c: ArrayLike) -> Array:
+    """MODEL.md's bias ``b = Sm^-1 c`` [nT] from the output-axes bias, shape ``(..., 3)``."""
+    sm = sm_matrix(m_m)
+    c = np.broadcast_to(_f(c), np.broadcast_shapes(sm.shape[:-2], np.shape(c)[:-1]) + (3,))
+    return np.linalg.solve(np.broadcast_to(sm, c.shape[:-1] + (3, 3)), c[..., None])[..., 0]

@@ -17,6 +17,7 @@ import yaml
 
 from rocket_ads.attitude import attitude_matrix, error_angle, error_vector, propagate
 from rocket_ads.estimation import mekf
+from rocket_ads.estimation.coordinates import to_model
 from rocket_ads.estimation.discretization import assemble
 from rocket_ads.estimation.state import CAL_MG, CAL_MM, CAL_MS, paper_truth_calibration
 from rocket_ads.sensors import gyro as gyro_model
@@ -129,15 +130,18 @@ def test_converges_and_calibrates(flight: tuple, result: mekf.FilterResult) -> N
     assert frac > 0.95, frac
     # calibration moves toward the truth: overall, and for every parameter the flight observes
     # well (final sigma below 30 % of the prior) the error at least halves
-    sig0 = res.sigma_plus[0, 3:]
-    cal_err0 = np.abs(res.cal_minus[0] - cal)
-    cal_err1 = np.abs(res.cal_plus[-1] - cal)
+    # (in MODEL.md's coordinates: the filter holds the TAM bias as c = Sm b)
+    cal_m, P_m = to_model(res.cal_plus[[0, -1]], res.P_plus[[0, -1]])
+    sig_m = np.sqrt(np.diagonal(P_m, axis1=1, axis2=2))[:, 3:]
+    sig0 = sig_m[0]
+    cal_err0 = np.abs(to_model(res.cal_minus[0])[0] - cal)
+    cal_err1 = np.abs(cal_m[1] - cal)
     assert np.sum((cal_err1 / sig0) ** 2) < 0.3 * np.sum((cal_err0 / sig0) ** 2)
-    well = res.sigma_plus[-1, 3:] < 0.3 * sig0
+    well = sig_m[1] < 0.3 * sig0
     assert well.sum() >= 8
     assert np.all(cal_err1[well] < 0.5 * cal_err0[well]), np.flatnonzero(well)
     # and the final calibration errors are mostly within 3 sigma
-    ratio = cal_err1 / res.sigma_plus[-1, 3:]
+    ratio = cal_err1 / sig_m[1]
     assert np.sum(ratio < 3.0) >= 22, ratio
     # NIS near its expectation (3 for the TAM, 1 for the DSS)
     assert 2.0 < np.nanmean(res.tam_nis[res.tam_used]) < 4.5
@@ -249,6 +253,24 @@ def test_linearisation_rows(flight: tuple) -> None:
     assert not np.allclose(fast.P_plus[-1], plain.P_plus[-1], rtol=1e-6, atol=0)
     # the innovation of the first TAM reading uses the estimate (identical a-priori state)
     np.testing.assert_allclose(fast.tam_nu[0], plain.tam_nu[0], rtol=1e-12)
+    # DSS predictions are affine in m_s about the linearisation point: at a sun reading
+    # whose step has no TAM update before it, nu = x~ - h(q-, ms_L) - H_ms (ms- - ms_L)
+    ca = mekf.kernel_constants(cfg, 0.005)
+    assert ca["de_off"] == 0.0
+    keep = ~np.isin(inputs.mag_t_ns, inputs.sun_t_ns)  # no TAM reading at the sun stamps
+    inputs = replace(inputs, mag_t_ns=inputs.mag_t_ns[keep], mag=inputs.mag[keep],
+                     B_eci=inputs.B_eci[keep])  # fmt: skip
+    fast = mekf.run_filter(inputs, cfg, linearisation=other)
+    j = next(i for i in range(fast.dss_step.size) if fast.dss_step[i] not in fast.tam_step)
+    k = int(fast.dss_step[j])
+    q_m, ms_m, ms_l = fast.q_minus[k], fast.cal_minus[k, CAL_MS], other.cal[0, CAL_MS]
+    s_eci = inputs.S_eci[np.searchsorted(inputs.sun_t_ns, fast.t_ns[k])]
+    H_ms = dss_model.dss_jacobian(q_m, s_eci, ms_l, cfg.T0)[24:29]
+    h_aff = float(dss_model.dss_predict(q_m, s_eci, ms_l, cfg.T0)) + H_ms @ (ms_m - ms_l)
+    x_obs = inputs.sun[np.searchsorted(inputs.sun_t_ns, fast.t_ns[k])]
+    np.testing.assert_allclose(fast.dss_nu[j], x_obs - h_aff, rtol=1e-9, atol=1e-9)
+    h_run = float(dss_model.dss_predict(q_m, s_eci, ms_m, cfg.T0))
+    assert abs((x_obs - h_run) - fast.dss_nu[j]) > 1e-6  # not the plain prediction
 
 
 def test_linearisation_lookup_and_checks() -> None:

@@ -24,6 +24,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 from rocket_ads import bag_io, pipeline, record  # noqa: E402
 from rocket_ads.attitude import attitude_matrix  # noqa: E402
 from rocket_ads.estimation import mekf  # noqa: E402
+from rocket_ads.estimation.coordinates import to_model
 from rocket_ads.estimation.pilot import filter_flight, first_pass_linearisation  # noqa: E402
 from rocket_ads.nodes.estimator import EstimatorNode  # noqa: E402
 from rocket_ads.nodes.player import BagPlayer  # noqa: E402
@@ -158,8 +159,12 @@ def test_player_to_estimator_equals_batch(
     cal = json.loads(col.cal[-1].data)
     assert cal["names"][0] == "beta_x" and len(cal["values"]) == 26 and cal["source"] == "filter"
     k = k_of[cal["stamp"]]
-    assert np.array_equal(cal["values"], rec.cal_plus[k])
-    np.testing.assert_allclose(cal["sigmas"], np.sqrt(np.diagonal(rec.P_plus[k])[3:]))
+    # in MODEL.md's coordinates (the record holds the filter's: TAM bias c = Sm b)
+    assert rec.bias_coordinates == "output"
+    cal_m, P_m = to_model(rec.cal_plus[k], rec.P_plus[k])
+    np.testing.assert_allclose(cal["values"], cal_m, rtol=1e-15, atol=0)
+    np.testing.assert_allclose(cal["sigmas"], np.sqrt(np.diagonal(P_m)[3:]))
+    assert np.abs(np.array(cal["values"])[18:21] - rec.cal_plus[k][18:21]).max() > 0
     assert len(rec.extra["/ads/calibration"][0]) == len(col.cal)
     # diagnostics
     keys = {kv.key: kv.value for kv in col.diag[-1].status[0].values}

@@ -29,6 +29,7 @@ from rclpy.parameter import Parameter  # noqa: E402
 
 from rocket_ads import bag_io  # noqa: E402
 from rocket_ads.estimation import mekf  # noqa: E402
+from rocket_ads.estimation.coordinates import BIAS_COORDINATES  # noqa: E402
 from rocket_ads.estimation.smoother import rts_smooth  # noqa: E402
 from rocket_ads.estimation.state import CAL_NAMES  # noqa: E402
 from rocket_ads.estimation.streaming import StepChunk  # noqa: E402
@@ -58,7 +59,8 @@ def _write_record(filt: mekf.FilterResult, gyro: np.ndarray, cfg: mekf.FilterCon
     t0 = int(filt.t_ns[0])
     with bag_io.open_reader(flight_bag) as src, record.RecordWriter(path) as w:
         w.write_meta(t0, {"kind": "open", "config": record.config_to_dict(cfg),
-                          "inputs": {"bag": str(flight_bag)}})  # fmt: skip
+                          "inputs": {"bag": str(flight_bag)},
+                          "tam_bias_coordinates": BIAS_COORDINATES})  # fmt: skip
         w.write_meta(t0, {"kind": "started", "attempts": attempts, "n_reinit": filt.n_reinit,
                           "init_residual_px": filt.init_residual_px})  # fmt: skip
         for info, t, raw in src.raw_messages(PASS_THROUGH):

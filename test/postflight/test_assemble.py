@@ -15,6 +15,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from rocket_ads.estimation import mekf
+from rocket_ads.estimation.coordinates import to_model
 from rocket_ads.estimation.smoother import rts_smooth
 from rocket_ads.estimation.state import N_CAL
 from rocket_ads.postflight.assemble import (
@@ -107,12 +108,16 @@ def test_calibration_history_and_constancy(run: dict[str, Any]) -> None:
     filt, smooth, sol = run["filt"], run["smooth"], run["sol"]
     # ~10 Hz, last entry = the filter's final step
     assert sol.cal_filt_t_ns[-1] == filt.t_ns[-1]
-    np.testing.assert_array_equal(sol.cal_filt[-1], filt.cal_plus[-1])
-    np.testing.assert_allclose(sol.cal_filt_sigma[-1], np.sqrt(np.diag(filt.P_plus[-1])[3:]))
+    # reported in MODEL.md's coordinates (the filter holds the TAM bias as c = Sm b)
+    cal_m, P_m = to_model(filt.cal_plus[-1], filt.P_plus[-1])
+    assert P_m is not None
+    np.testing.assert_array_equal(sol.cal_filt[-1], cal_m)
+    np.testing.assert_allclose(sol.cal_filt_sigma[-1], np.sqrt(np.diag(P_m)[3:]))
+    assert np.abs(sol.cal_filt[-1, 18:21] - filt.cal_plus[-1, 18:21]).max() > 0.0
     dt = np.diff(sol.cal_filt_t_ns[:-1]) * 1e-9
     assert np.median(dt) == pytest.approx(0.1, abs=1e-9)
     # smoothed calibration: the first step's value; random constants are constant
-    np.testing.assert_array_equal(sol.cal_smooth, smooth.cal[0])
+    np.testing.assert_array_equal(sol.cal_smooth, to_model(smooth.cal[0])[0])
     cc = sol.meta["calibration_constancy"]
     walk = np.asarray(cc["random_walk"])
     # the states the configuration gives a real random walk (TAM bias 5 nT/sqrt(s), the TAM

@@ -9,10 +9,14 @@ from rocket_ads.attitude import attitude_matrix, quat_product, small_angle_quat
 from rocket_ads.estimation.state import BETA, DA, MG, MM, MS, N_STATE, B
 from rocket_ads.sensors.magnetometer import (
     gamma_m,
+    model_bias,
+    output_bias,
     sm_matrix,
     tam_jacobian,
+    tam_jacobian_output,
     tam_predict,
     tam_predict_jac_1,
+    tam_predict_output,
 )
 
 RNG = np.random.default_rng(7)
@@ -81,19 +85,53 @@ def test_jacobian_broadcasts():
     np.testing.assert_allclose(H[2], tam_jacobian(q[2], B_eci[0], m_m[0], b[0]))
 
 
+def test_output_form_is_the_same_model_and_its_jacobian_matches_central_differences():
+    """The filter's coordinates c = Sm b: same reading, rows Sm [u x], Gamma_m(u), I3."""
+    q, B_eci, m_m, b = _random_state(6)
+    c = output_bias(m_m, b)
+    np.testing.assert_allclose(c, np.einsum("kij,kj->ki", sm_matrix(m_m), b), rtol=1e-14)
+    np.testing.assert_allclose(model_bias(m_m, c), b, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(
+        tam_predict_output(q, B_eci, m_m, c), tam_predict(q, B_eci, m_m, b), rtol=1e-13
+    )
+    H = tam_jacobian_output(q, B_eci, m_m, c)
+    step = np.full(N_STATE, 1e-6)
+    step[B] = 1e-2
+    for k in range(6):
+        H_fd = np.zeros((3, N_STATE))
+        for j in range(N_STATE):
+            dx = np.zeros(N_STATE)
+            dx[j] = step[j]
+            hs = []
+            for sgn in (1.0, -1.0):
+                d = sgn * dx
+                qk = quat_product(small_angle_quat(d[DA]), q[k])
+                hs.append(tam_predict_output(qk, B_eci[k], m_m[k] + d[MM], c[k] + d[B]))
+            H_fd[:, j] = (hs[0] - hs[1]) / (2 * step[j])
+        scale = np.abs(H_fd).max()
+        np.testing.assert_allclose(H[k], H_fd, rtol=1e-6, atol=1e-7 * scale)
+        np.testing.assert_array_equal(H[k][:, B], np.eye(3))
+        # differs from MODEL.md's rows in the m_m and bias columns (unless b = 0)
+        Hb = tam_jacobian(q[k], B_eci[k], m_m[k], b[k])
+        np.testing.assert_allclose(H[k][:, DA], Hb[:, DA], rtol=1e-13)
+        assert np.abs(H[k][:, MM] - Hb[:, MM]).max() > 1.0
+
+
 def test_njit_kernel_equals_vectorised():
+    """The filter's numba kernel is the output-axes form (bias slot = c = Sm b)."""
     q, B_eci, m_m, b = _random_state(8)
+    c = output_bias(m_m, b)
     for k in range(8):
         H_out = np.full((3, N_STATE), np.nan)
-        h = tam_predict_jac_1(attitude_matrix(q[k]), B_eci[k], m_m[k], b[k], H_out)
-        np.testing.assert_allclose(h, tam_predict(q[k], B_eci[k], m_m[k], b[k]), rtol=1e-14)
+        h = tam_predict_jac_1(attitude_matrix(q[k]), B_eci[k], m_m[k], c[k], H_out)
+        np.testing.assert_allclose(h, tam_predict(q[k], B_eci[k], m_m[k], b[k]), rtol=1e-13)
         np.testing.assert_allclose(
-            H_out, tam_jacobian(q[k], B_eci[k], m_m[k], b[k]), rtol=1e-13, atol=1e-9
+            H_out, tam_jacobian_output(q[k], B_eci[k], m_m[k], c[k]), rtol=1e-13, atol=1e-9
         )
     # writes into a view of a larger measurement matrix
     Hbig = np.full((4, N_STATE), np.nan)
-    tam_predict_jac_1(attitude_matrix(q[0]), B_eci[0], m_m[0], b[0], Hbig[1:4])
+    tam_predict_jac_1(attitude_matrix(q[0]), B_eci[0], m_m[0], c[0], Hbig[1:4])
     assert np.all(np.isnan(Hbig[0]))
     np.testing.assert_allclose(
-        Hbig[1:4], tam_jacobian(q[0], B_eci[0], m_m[0], b[0]), rtol=1e-13, atol=1e-9
+        Hbig[1:4], tam_jacobian_output(q[0], B_eci[0], m_m[0], c[0]), rtol=1e-13, atol=1e-9
     )
