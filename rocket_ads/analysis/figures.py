@@ -14,6 +14,7 @@ file                       content
 ``fig8_caper_errors``      Fig. 8: filter and smoother total attitude error, test case 3 (CAPER)
 ``fig9_caper_tam_bias``    Fig. 9: filter errors of the three TAM biases with 3-sigma (CAPER)
 ``nees_<scenario>``        Monte Carlo run-averaged NEES with the chi-square 95 % bounds
+``nees_<scenario>_prior``  the same, each run's truth calibration drawn from the prior
 =========================  ==================================================================
 
 Every figure is drawn from a *series* dict (already reduced for drawing; see
@@ -215,7 +216,10 @@ def fig_nees(nees: Series, path: Path, title: str) -> Path:
 
 
 def write_paper_figures(
-    series: Mapping[str, Series], nees: Mapping[str, Series], out: Path
+    series: Mapping[str, Series],
+    nees: Mapping[str, Series],
+    out: Path,
+    nees_prior: Mapping[str, Series] | None = None,
 ) -> dict[str, Path]:
     """Write every figure whose scenario is present; returns ``{stem: path}``.
 
@@ -223,6 +227,8 @@ def write_paper_figures(
         series: ``{scenario: series}`` of the figure seed of each scenario.
         nees: ``{scenario: nees series}`` of the matched-model Monte Carlo.
         out: output folder (created).
+        nees_prior: the same for the Monte Carlo whose runs draw the truth calibration from
+            the filter's prior (``nees_<scenario>_prior``).
     """
     out.mkdir(parents=True, exist_ok=True)
     done: dict[str, Path] = {}
@@ -267,4 +273,9 @@ def write_paper_figures(
     for name, n in nees.items():
         stem = f"nees_{name}"
         done[stem] = fig_nees(n, p(stem), f"Monte Carlo NEES, {name} (matched model)")
+    for name, n in (nees_prior or {}).items():
+        stem = f"nees_{name}_prior"
+        done[stem] = fig_nees(
+            n, p(stem), f"Monte Carlo NEES, {name} (matched model, calibration from the prior)"
+        )
     return done

@@ -576,8 +576,8 @@ def run_report(
 
     The returned dict holds ``"flights"`` (one :func:`evaluate_flight` dict per scenario and
     seed, figure series of the first seed), ``"monte_carlo"`` (``{scenario:
-    MonteCarloResult.to_dict() + worst states}``), ``"_mc"`` (the :class:`MonteCarloResult`
-    objects, for figures), timings and facts.
+    MonteCarloResult.to_dict() + worst states}``), ``"_mc"``, ``"_mc_prior"`` (the
+    :class:`MonteCarloResult` objects, for figures), timings and facts.
     """
     t_start = time.perf_counter()
     items: list[tuple[str, Any]] = []
@@ -626,6 +626,7 @@ def run_report(
     mc_dicts: dict[str, Any] = {}
     mc_sensor: dict[str, Any] = {}
     mc_prior: dict[str, Any] = {}
+    mcs_prior: dict[str, MonteCarloResult] = {}
     for key, runs in mc_runs.items():
         if not runs:
             continue
@@ -644,6 +645,7 @@ def run_report(
         elif key.endswith("/prior"):
             d["fixed_calibration_z"] = fixed_z.get(name, [])
             mc_prior[name] = d
+            mcs_prior[name] = mc
         else:
             mc_sensor[name] = d
     wall = time.perf_counter() - t_start
@@ -657,6 +659,7 @@ def run_report(
         "monte_carlo_sensor_noise": mc_sensor,
         "monte_carlo_prior": mc_prior,
         "_mc": mcs,
+        "_mc_prior": mcs_prior,
         "wall_s": wall,
         "cpu_s": float(
             sum(f["elapsed_s"] for f in flights)
@@ -1432,7 +1435,9 @@ def render_report(data: dict[str, Any], figures: dict[str, Path], out: Path) -> 
             L.append("")
     for stem, p in figures.items():
         if stem.startswith("nees_"):
-            L.append(f"**Monte Carlo NEES, {stem[5:]}** (matched model):")
+            name, prior = stem[5:].removesuffix("_prior"), stem.endswith("_prior")
+            how = "matched model, calibration drawn from the prior" if prior else "matched model"
+            L.append(f"**Monte Carlo NEES, {name}** ({how}):")
             L.append("")
             L.append(f"![{stem}]({p.relative_to(out).as_posix()})")
             L.append("")
@@ -1487,7 +1492,8 @@ def write_report(data: dict[str, Any], out: Path) -> dict[str, Path]:
         if "series" in f and f["scenario"] not in series:
             series[f["scenario"]] = f["series"]
     nees = {name: _nees_series(mc) for name, mc in data.get("_mc", {}).items()}
-    figs = write_paper_figures(series, nees, out / "figures")
+    prior = {name: _nees_series(mc) for name, mc in data.get("_mc_prior", {}).items()}
+    figs = write_paper_figures(series, nees, out / "figures", prior)
     text = render_report(data, figs, out)
     _write_atomic(out / "REPORT.md", text)
     slim = dict(data)
