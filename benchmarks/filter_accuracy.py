@@ -30,6 +30,7 @@ import yaml
 
 from rocket_ads.attitude import error_angle
 from rocket_ads.estimation import mekf
+from rocket_ads.estimation.coordinates import to_model
 from rocket_ads.estimation.pilot import filter_flight
 from rocket_ads.estimation.state import CAL_NAMES
 from rocket_ads.flight import FlightData
@@ -76,8 +77,11 @@ def evaluate(fl: FlightData, cfg: mekf.FilterConfig) -> dict[str, Any]:
     err = np.degrees(error_angle(tr.q[idx], res.q_plus))
     first_sun = int(np.min(fl.sun_t_ns))
     m = at_truth & (res.t_ns >= first_sun + 5_000_000_000)
-    sig = res.sigma_plus[-1, 3:]
-    cal_err = res.cal_plus[-1] - tr.calibration
+    # in MODEL.md's coordinates (the filter holds the TAM bias as c = Sm b)
+    cal_end, P_end = to_model(res.cal_plus[-1], res.P_plus[-1])
+    assert P_end is not None
+    sig = np.sqrt(np.maximum(np.diagonal(P_end)[3:], 0.0))
+    cal_err = cal_end - tr.calibration
     act = res.active[3:]
     ratio = np.where(act & (sig > 0), cal_err / np.where(sig > 0, sig, 1.0), 0.0)
     return {

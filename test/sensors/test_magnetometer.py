@@ -52,25 +52,28 @@ def test_predict_uses_body_field_from_scipy_convention():
     np.testing.assert_allclose(tam_predict(q, B_eci, m_m, b), expect, rtol=1e-12)
 
 
-def _h_of_state(q_hat, B_eci, m_m, b, dx):
-    q = quat_product(small_angle_quat(dx[DA]), q_hat)
-    return tam_predict(q, B_eci, m_m + dx[MM], b + dx[B])
+def _fd_jacobian(predict, q_hat, B_eci, m_m, bias):
+    """Central differences of ``predict(q, B, m_m, bias)`` in the 29-state error."""
+    step = np.full(N_STATE, 1e-6)
+    step[B] = 1e-2
+    H_fd = np.zeros((3, N_STATE))
+    for j in range(N_STATE):
+        hs = []
+        for sgn in (1.0, -1.0):
+            d = np.zeros(N_STATE)
+            d[j] = sgn * step[j]
+            q = quat_product(small_angle_quat(d[DA]), q_hat)
+            hs.append(predict(q, B_eci, m_m + d[MM], bias + d[B]))
+        H_fd[:, j] = (hs[0] - hs[1]) / (2 * step[j])
+    return H_fd
 
 
 def test_jacobian_matches_central_differences():
     q, B_eci, m_m, b = _random_state(6)
     H = tam_jacobian(q, B_eci, m_m, b)
     assert H.shape == (6, 3, N_STATE)
-    step = np.full(N_STATE, 1e-6)
-    step[B] = 1e-2
     for k in range(6):
-        H_fd = np.zeros((3, N_STATE))
-        for j in range(N_STATE):
-            dx = np.zeros(N_STATE)
-            dx[j] = step[j]
-            hp = _h_of_state(q[k], B_eci[k], m_m[k], b[k], dx)
-            hm = _h_of_state(q[k], B_eci[k], m_m[k], b[k], -dx)
-            H_fd[:, j] = (hp - hm) / (2 * step[j])
+        H_fd = _fd_jacobian(tam_predict, q[k], B_eci[k], m_m[k], b[k])
         scale = np.abs(H_fd).max()
         np.testing.assert_allclose(H[k], H_fd, rtol=1e-6, atol=1e-7 * scale)
         # columns of states the TAM does not see are exactly zero
@@ -95,19 +98,8 @@ def test_output_form_is_the_same_model_and_its_jacobian_matches_central_differen
         tam_predict_output(q, B_eci, m_m, c), tam_predict(q, B_eci, m_m, b), rtol=1e-13
     )
     H = tam_jacobian_output(q, B_eci, m_m, c)
-    step = np.full(N_STATE, 1e-6)
-    step[B] = 1e-2
     for k in range(6):
-        H_fd = np.zeros((3, N_STATE))
-        for j in range(N_STATE):
-            dx = np.zeros(N_STATE)
-            dx[j] = step[j]
-            hs = []
-            for sgn in (1.0, -1.0):
-                d = sgn * dx
-                qk = quat_product(small_angle_quat(d[DA]), q[k])
-                hs.append(tam_predict_output(qk, B_eci[k], m_m[k] + d[MM], c[k] + d[B]))
-            H_fd[:, j] = (hs[0] - hs[1]) / (2 * step[j])
+        H_fd = _fd_jacobian(tam_predict_output, q[k], B_eci[k], m_m[k], c[k])
         scale = np.abs(H_fd).max()
         np.testing.assert_allclose(H[k], H_fd, rtol=1e-6, atol=1e-7 * scale)
         np.testing.assert_array_equal(H[k][:, B], np.eye(3))
