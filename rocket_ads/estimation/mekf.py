@@ -1454,10 +1454,11 @@ def _initial_state(
         grid_deg=cfg.init_grid_deg,
         margin_deg=cfg.init_margin_deg,
     )
+    cal0, P0 = cfg.internal_prior(b_body)
     st = {
         "q": np.array(res.q, dtype=np.float64),
-        "cal": cfg.internal_prior(b_body)[0],
-        "P": cfg.internal_prior(b_body)[1],
+        "cal": cal0,
+        "P": P0,
         "w_meas": np.array(w, dtype=np.float64),
         "held": np.array([g], dtype=np.int64),
     }
@@ -1509,10 +1510,11 @@ def run_filter(
         g = int(np.searchsorted(gt_sorted, ev.step_t[0], side="right")) - 1
         if g < 0:
             raise FilterError("run_filter: no gyro sample at or before the given start")
+        cal0, P0 = cfg.internal_prior(None)
         st = {
             "q": normalize(np.asarray(init[1], dtype=np.float64)),
-            "cal": cfg.internal_prior(None)[0],
-            "P": cfg.internal_prior(None)[1],
+            "cal": cal0,
+            "P": P0,
             "w_meas": ev.gyro[g].copy(),
             "held": np.array([g], dtype=np.int64),
         }

@@ -1089,10 +1089,11 @@ class StreamingFilter:
                 f"explicit start at stamp {t0} ns: no gyro sample at or before the first step"
             )
         cfg = self.cfg
+        cal0, P0 = cfg.internal_prior(None)
         self._st = {
             "q": q0.copy(),
-            "cal": cfg.internal_prior(None)[0],
-            "P": cfg.internal_prior(None)[1],
+            "cal": cal0,
+            "P": P0,
             "w_meas": np.array(g.cols["w"][gi], dtype=np.float64),
         }
         self._ca["plane_dt"] = float(cfg.dss_plane_window) * self._dt_gyro()
