@@ -177,7 +177,7 @@ from rocket_ads.analysis.consistency import (
     time_averaged_nis,
 )
 from rocket_ads.attitude import error_angle
-from rocket_ads.estimation.coordinates import model_sigma, to_model
+from rocket_ads.estimation.coordinates import to_model
 from rocket_ads.estimation.mekf import FilterConfig, FilterInputs, FilterResult, prepare_inputs
 from rocket_ads.estimation.pilot import filter_flight
 from rocket_ads.estimation.smoother import rts_smooth
@@ -627,25 +627,31 @@ def model_nees(
     rows: ArrayLike,
     active: ArrayLike | None,
     chunk: int = 4096,
-) -> F64:
-    """:func:`chunked_nees` with the covariance converted to MODEL.md's coordinates first.
+) -> tuple[F64, F64]:
+    """:func:`chunked_nees` with the covariance converted to MODEL.md's coordinates first,
+    and the 1-sigma of the 29 states from the same conversion.
 
     ``err`` is the error in MODEL.md's coordinates at ``rows`` (``(R, 29)``); ``cal`` and ``P``
     are the run's internal calibrations and covariances (``(S, 26)``, ``(S, 29, 29)``), whose
     rows ``rows`` are converted with :func:`rocket_ads.estimation.coordinates.to_model`
     (second-order covariance of the TAM bias included) ``chunk`` at a time.
+
+    Returns:
+        ``(nees (R,), sigma (R, 29))``.
     """
     e = np.asarray(err, dtype=np.float64)
     r = np.asarray(rows, dtype=np.int64)
     c = np.asarray(cal, dtype=np.float64)
     Pa = np.asarray(P)
     out = np.empty(r.size)
+    sig = np.empty((r.size, Pa.shape[-1]))
     for a in range(0, r.size, chunk):
         k = r[a : a + chunk]
         _, pm = to_model(c[k], Pa[k])
         assert pm is not None
         out[a : a + chunk] = chunked_nees(e[a : a + chunk], pm, np.arange(k.size), active)
-    return out
+        sig[a : a + chunk] = np.sqrt(np.maximum(np.diagonal(pm, axis1=-2, axis2=-1), 0.0))
+    return out, sig
 
 
 def run_nees(spec: RunSpec) -> RunNEES:
@@ -672,12 +678,11 @@ def run_nees(spec: RunSpec) -> RunNEES:
     act = res.active
     # errors and covariances in MODEL.md's coordinates (the filter's TAM bias is c = Sm b)
     ef = state_error(q_true, tr.calibration, res.q_plus[rows], to_model(res.cal_plus[rows])[0])
-    nf = model_nees(ef, res.cal_plus, res.P_plus, rows, act)
+    nf, sig = model_nees(ef, res.cal_plus, res.P_plus, rows, act)
     att = np.zeros(ef.shape[-1], dtype=bool)
     att[:3] = True
     af = chunked_nees(ef, res.P_plus, rows, att)  # the attitude block is the same in both
     errf = np.degrees(error_angle(q_true, res.q_plus[rows]))
-    sig = model_sigma(res.cal_plus, res.P_plus, rows)
     z = np.where(sig > 0.0, ef / np.where(sig > 0.0, sig, 1.0), 0.0)
     late = t >= int(res.init_t_ns) + 5_000_000_000
     z_rms = np.sqrt(np.mean(z[late] ** 2, axis=0) if late.any() else np.mean(z**2, axis=0))
@@ -690,7 +695,7 @@ def run_nees(spec: RunSpec) -> RunNEES:
         # in place: the smoothed covariance overwrites P_plus (the filter's NEES is done)
         sm = rts_smooth(res, fl.gyro[res.gyro_index], in_place=True)
         es = state_error(q_true, tr.calibration, sm.q[rows], to_model(sm.cal[rows])[0])
-        ns = model_nees(es, sm.cal, sm.P, rows, act)
+        ns, _ = model_nees(es, sm.cal, sm.P, rows, act)
         as_ = chunked_nees(es, sm.P, rows, att)
         errs = np.degrees(error_angle(q_true, sm.q[rows]))
     return RunNEES(
@@ -731,7 +736,7 @@ def _final_step_nees(
     k = np.array([res.t_ns.size - 1])
     q_true, _, _ = truth_at_steps(fl, res.t_ns[k])
     e = state_error(q_true, fl.truth.calibration, res.q_plus[k], to_model(res.cal_plus[k])[0])
-    own = model_nees(e, res.cal_plus, res.P_plus, k, res.active)[0]
+    own = model_nees(e, res.cal_plus, res.P_plus, k, res.active)[0][0]
     P_tl = final_covariance_bound(truth_linearisation(fl, inp, res, cfg))
     tl = chunked_nees(e, P_tl[None], np.array([0]), res.active)[0]
     return float(own), float(tl)

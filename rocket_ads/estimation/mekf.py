@@ -950,7 +950,6 @@ def _kernel(
             ms[3] = cal[24]
             ms[4] = cal[25] + de_off
             Hrow = H[0]
-            h1 = dss_predict_jac_1(A, S_eci[j], ms, T0, Hrow)
             if lin:
                 for i in range(3):
                     msl[i] = lin_cal[k, 21 + i]
@@ -960,6 +959,8 @@ def _kernel(
                 h1 = dss_predict_jac_1(A, S_eci[j], msl, T0, Hrow)
                 for i in range(5):
                     h1 += Hrow[_MS0 + i] * (ms[i] - msl[i])
+            else:
+                h1 = dss_predict_jac_1(A, S_eci[j], ms, T0, Hrow)
             # predicted sun in front of the sensor (nominal mounting) and formula defined
             sz = 0.0
             for i in range(3):
