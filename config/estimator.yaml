@@ -142,5 +142,12 @@ estimator:
     relinearise: true
 
     # ---- gyro regressor (see FilterConfig.gyro_regressor) -----------------------------------
-    # rate entering Gamma_g(.) in w_hat and in F: raw (MODEL.md 2.1), previous, neighbors
+    # rate entering Gamma_g(.) in w_hat and in F: raw (MODEL.md 2.1), previous, neighbors.
+    # smoothed: the relinearised pass's regressor from the first pass's smoothed attitude,
+    # blended with the raw reading by its reliability (rocket_ads/estimation/pilot.py,
+    # benchmarks/gyro_regressor.py): removes the gyro's errors in variables (MODEL.md 11)
+    # where the noise exceeds the transverse motion (IMEF filter mean error 1.07 -> 0.81 deg,
+    # physical-gyro Monte Carlo filter NEES 341 -> 56) but leaves the smoother as it is.
+    # Python API only (rocket_ads.estimation.pilot.filter_flight): the node's streaming filter
+    # and its state record cannot rebuild that regressor and refuse it.
     gyro_regressor: raw

@@ -38,6 +38,7 @@ __all__ = [
     "small_angle_quat",
     "error_angle",
     "error_vector",
+    "body_rate",
     "to_ros",
     "from_ros",
     "to_rotation",
@@ -213,6 +214,22 @@ def error_vector(q_true: ArrayLike, q_est: ArrayLike) -> Array:
     safe = np.where(vn < 1e-15, 1.0, vn)
     k = np.where(vn < 1e-15, 2.0, ang / safe)
     return k[..., None] * dq[..., :3]
+
+
+def body_rate(q0: ArrayLike, q1: ArrayLike, dt: ArrayLike) -> Array:
+    """The constant body rate that carries ``q0`` into ``q1`` over ``dT``: the inverse of
+    :func:`propagate`, ``error_vector(q1, q0) / dT`` [rad/s].
+
+    Exact for rotations below pi per interval.
+
+    Args:
+        q0, q1: quaternions at the start and end of each interval, shape ``(..., 4)``.
+        dt: intervals [s] (positive), broadcastable to the leading shape.
+
+    Returns:
+        Body rates [rad/s], shape ``(..., 3)``.
+    """
+    return error_vector(q1, q0) / _f(dt)[..., None]
 
 
 def error_angle(q_true: ArrayLike, q_est: ArrayLike) -> Array:

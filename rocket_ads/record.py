@@ -1138,6 +1138,11 @@ def _regressor(gyro: F64, gyro_index: I64, mode: str, reg0: Any, complete: bool)
     """The gyro regressor of each step (FilterConfig.gyro_regressor) from the held samples."""
     if mode == "raw":
         return np.ascontiguousarray(gyro)
+    if mode not in ("previous", "neighbors"):
+        raise BagError(
+            f"gyro_regressor {mode!r}: a state record's transitions can be rebuilt for raw, "
+            f"previous or neighbors only"
+        )
     S = gyro.shape[0]
     # distinct held samples in step order
     change = np.ones(S, dtype=bool)

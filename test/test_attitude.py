@@ -152,3 +152,16 @@ def test_ros_conversion_is_component_identity(rng: np.random.Generator) -> None:
     v_body = rng.normal(size=3)
     v_eci = Rotation.from_quat(xyzw[0]).apply(v_body)
     np.testing.assert_allclose(att.attitude_matrix(q[0]) @ v_eci, v_body, atol=1e-14)
+
+
+def test_body_rate_inverts_propagate(rng: np.random.Generator) -> None:
+    """``body_rate(q, propagate(q, w, dT), dT)`` gives ``w`` back, up to IMEF's spin per
+    sample (0.19 rad) and beyond; the sign is checked independently by
+    ``test_body_rate_rotates_body_frame``."""
+    q = _rand_q(rng, 30)
+    w = rng.normal(size=(30, 3)) * np.array([40.0, 2.0, 2.0])  # rad/s
+    dt = rng.uniform(0.001, 0.02, size=30)  # |w| dT up to ~0.8 rad
+    q1 = att.propagate(q, w, dt)
+    np.testing.assert_allclose(att.body_rate(q, q1, dt), w, rtol=1e-10, atol=1e-10)
+    # the quaternion sign of either end does not matter
+    np.testing.assert_allclose(att.body_rate(-q, q1, dt), w, rtol=1e-10, atol=1e-10)

@@ -232,14 +232,17 @@ class ReportPlan:
 
 @dataclass(frozen=True)
 class EvalSpec:
-    """One accuracy run: scenario, seed, overrides, whether to keep figure series, and whether
-    :func:`accuracy_flight` computes the truth-linearised bounds (``bounds``)."""
+    """One accuracy run: scenario, seed, overrides, whether to keep figure series, whether
+    :func:`accuracy_flight` computes the truth-linearised bounds (``bounds``), and changes to
+    the shipped filter configuration (``config``: :class:`FilterConfig` fields, for
+    benchmarks; the report's runs use none)."""
 
     scenario: str
     seed: int
     overrides: dict[str, object] = field(default_factory=dict)
     series: bool = False
     bounds: bool = True
+    config: dict[str, Any] = field(default_factory=dict)
 
 
 def _err_stats(err: np.ndarray, m: np.ndarray) -> dict[str, Any]:
@@ -295,7 +298,7 @@ def evaluate_flight(spec: EvalSpec) -> dict[str, Any]:
     t = tick("simulate", t)
     inp = prepare_inputs(fl)
     t = tick("reference", t)
-    cfg = shipped_config(sc)
+    cfg = shipped_config(sc, **spec.config)
     res, pilot = filter_flight(inp, cfg)
     t = tick("filter", t)
     tr = fl.truth
@@ -457,7 +460,7 @@ def accuracy_flight(spec: EvalSpec) -> dict[str, Any]:
     sc = load_scenario(spec.scenario, dict(spec.overrides))
     fl = simulate(sc, seed=spec.seed)
     inp = prepare_inputs(fl)
-    res, _ = filter_flight(inp, shipped_config(sc))
+    res, _ = filter_flight(inp, shipped_config(sc, **spec.config))
     rows = np.flatnonzero(res.is_gyro)
     tg = res.t_ns[rows]
     settled = tg >= int(np.min(fl.sun_t_ns)) + SETTLE_NS
@@ -1383,7 +1386,10 @@ def render_report(data: dict[str, Any], figures: dict[str, Path], out: Path) -> 
         L.append("")
         L.append(
             "The same runs with only the field error off (the physical gyro: noise in the "
-            "reading), for comparison:"
+            "reading), for comparison. The errors in variables are the filter's excess here; "
+            "the batch option `gyro_regressor: smoothed` (a regressor from the first pass's "
+            "smoothed attitude, `rocket_ads/estimation/pilot.py`) removes most of it, "
+            "measured side by side in `benchmarks/gyro_regressor.py`:"
         )
         L.append("")
         L.append(

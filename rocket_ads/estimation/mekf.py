@@ -102,8 +102,13 @@ Tuning notes (MODEL.md section 11) -- see :class:`FilterConfig` and ``config/est
   unobservable direction (measured on IMEF seed 1: to -0.19 vs +0.009/+0.012 true, -12 sigma,
   at 240 s; back within 1-3 sigma at 300 s after the coning grows).  The drift vanishes in a
   simulation with small transverse gyro noise and does not go away with a regressor that
-  excludes the sample's own noise (``FilterConfig.gyro_regressor``), so it is not a simple
-  errors-in-variables bias; its effect on the attitude is small (the biases compensate).
+  excludes the sample's own noise (``gyro_regressor`` ``previous`` / ``neighbors``).  It is
+  errors in variables all the same, in the noise's *integral*: the columns carry the noise
+  whose integral is the attitude's random walk.  A regressor from the first pass's smoothed
+  attitude removes most of it (``gyro_regressor: smoothed``, postflight batch:
+  :func:`rocket_ads.estimation.pilot.smoothed_regressor`; physical-gyro IMEF Monte Carlo
+  filter NEES 341 -> 56, ``benchmarks/gyro_regressor.py``); the smoother's attitude was
+  hardly affected by the drift (the biases compensate), and is not improved by it.
 """
 
 from __future__ import annotations
@@ -170,6 +175,7 @@ __all__ = [
     "FilterError",
     "prepare_inputs",
     "run_filter",
+    "GYRO_REGRESSORS",
     "gyro_regressor",
     "kernel_constants",
     "BYTES_PER_STEP",
@@ -188,6 +194,10 @@ class FilterError(RuntimeError):
 def _vec(n: int, *v: float) -> Any:
     arr = np.array(v, dtype=np.float64)
     return field(default_factory=lambda: np.broadcast_to(arr, (n,)).copy())
+
+
+#: the values of :class:`FilterConfig` ``gyro_regressor``
+GYRO_REGRESSORS = ("raw", "previous", "neighbors", "smoothed")
 
 
 @dataclass
@@ -248,7 +258,14 @@ class FilterConfig:
             drift is driven by the realised transverse gyro noise (it vanishes when the
             simulated y/z noise is made small) along a nearly unobservable direction
             (``lg_y w~_y`` vs ``beta_y`` while ``w~_y`` is almost constant), and it is
-            undone once the coning grows.
+            undone once the coning grows.  ``"smoothed"`` (postflight batch, with
+            ``relinearise``): the first pass's clean reading, blended with the raw one by the
+            reading's reliability (:func:`rocket_ads.estimation.pilot.smoothed_regressor`).
+            The clean reading lacks the low-frequency part of the noise that the attitude
+            integrates: the errors in variables are in the noise's integral, not in the
+            sample, which is why ``previous`` / ``neighbors`` do not help.  ``raw`` wherever no
+            first pass supplies it (the pilot, the first pass, a single pass); refused by the
+            streaming filter and the state record.
         pilot_window_s: postflight two-pass start (:mod:`rocket_ads.estimation.pilot`): a
             pilot filter + smoother over this many seconds after the first valid sun reading
             gives the start attitude of the run; ``0`` = off (the initializer's start, the
@@ -331,9 +348,9 @@ class FilterConfig:
         if not act[0:3].all():
             raise ValueError("FilterConfig.active: the attitude states 0-2 must be active")
         self.active = act
-        if self.gyro_regressor not in ("raw", "previous", "neighbors"):
+        if self.gyro_regressor not in GYRO_REGRESSORS:
             raise ValueError(
-                f"FilterConfig.gyro_regressor must be raw, previous or neighbors, "
+                f"FilterConfig.gyro_regressor must be one of {', '.join(GYRO_REGRESSORS)}, "
                 f"got {self.gyro_regressor!r}"
             )
         T0 = np.asarray(self.T0, dtype=np.float64)
@@ -1257,8 +1274,9 @@ def gyro_regressor(gyro: ArrayLike, mode: str) -> F64:
     """The rate ``w_reg`` entering ``Gamma_g`` for each (time-sorted) gyro sample.
 
     ``"raw"``: ``w~_k`` (MODEL.md 2.1 literally); ``"previous"``: ``w~_{k-1}``;
-    ``"neighbors"``: ``(w~_{k-1} + w~_{k+1}) / 2`` (one neighbour at the ends).  See
-    :class:`FilterConfig` ``gyro_regressor`` for why.
+    ``"neighbors"``: ``(w~_{k-1} + w~_{k+1}) / 2`` (one neighbour at the ends);
+    ``"smoothed"``: ``w~_k`` here (the first pass's clean reading comes through
+    ``run_filter(gyro_reg=...)``).  See :class:`FilterConfig` ``gyro_regressor`` for why.
 
     Args:
         gyro: raw rates sorted by stamp, ``(N, 3)``.
@@ -1268,7 +1286,11 @@ def gyro_regressor(gyro: ArrayLike, mode: str) -> F64:
         ``(N, 3)``.
     """
     g = np.asarray(gyro, dtype=np.float64)
-    if mode == "raw" or g.shape[0] < 2:
+    if mode not in GYRO_REGRESSORS:
+        raise ValueError(
+            f"gyro_regressor must be one of {', '.join(GYRO_REGRESSORS)}, got {mode!r}"
+        )
+    if mode in ("raw", "smoothed") or g.shape[0] < 2:
         return np.ascontiguousarray(g.copy())
     out = np.empty_like(g)
     if mode == "previous":
@@ -1278,8 +1300,6 @@ def gyro_regressor(gyro: ArrayLike, mode: str) -> F64:
         out[1:-1] = 0.5 * (g[:-2] + g[2:])
         out[0] = g[1]
         out[-1] = g[-2]
-    else:
-        raise ValueError(f"gyro_regressor must be raw, previous or neighbors, got {mode!r}")
     return out
 
 
@@ -1288,8 +1308,10 @@ def _build_events(
     t_from: int,
     reg_mode: str = "raw",
     linearisation: Linearisation | None = None,
+    gyro_reg: F64 | None = None,
 ) -> _Events:
-    """Merge the sensors' stamps from ``t_from`` on into sorted distinct steps."""
+    """Merge the sensors' stamps from ``t_from`` on into sorted distinct steps (``gyro_reg``:
+    the regressors in the inputs' gyro order, instead of ``reg_mode``'s)."""
     og = _sorted(inp.gyro_t_ns)
     gt = inp.gyro_t_ns[og]
     gyro = inp.gyro[og]
@@ -1320,7 +1342,11 @@ def _build_events(
         step_t=steps.astype(np.int64),
         step_gyro=step_gyro,
         gyro=np.ascontiguousarray(gyro),
-        gyro_reg=gyro_regressor(gyro, reg_mode),
+        gyro_reg=(
+            gyro_regressor(gyro, reg_mode)
+            if gyro_reg is None
+            else np.ascontiguousarray(gyro_reg[og], dtype=np.float64)
+        ),
         gyro_orig=og.astype(np.int64),
         mag_lo=mag_lo,
         mag_hi=mag_hi,
@@ -1472,6 +1498,7 @@ def run_filter(
     init: tuple[int, ArrayLike] | None = None,
     reference: bool = False,
     linearisation: Linearisation | None = None,
+    gyro_reg: ArrayLike | None = None,
 ) -> FilterResult:
     """Run the MEKF over a flight (batch API).
 
@@ -1485,18 +1512,33 @@ def run_filter(
         linearisation: evaluate the measurement rows at this calibration instead of the
             running estimate (:class:`Linearisation`; ``config.relinearise`` is not read
             here, :func:`rocket_ads.estimation.pilot.filter_flight` makes the first pass).
+        gyro_reg: the rate ``w_reg`` inside ``Gamma_g`` (in ``w_hat`` and ``F``) for each gyro
+            sample, in the order of ``inputs.gyro`` ``(N, 3)`` [rad/s], instead of
+            ``config.gyro_regressor``'s (e.g. :func:`rocket_ads.estimation.pilot.
+            clean_gyro_reading`; ``rts_smooth`` takes the transitions from the result, so it
+            needs nothing more).  Batch only: the streaming filter and the state record
+            rebuild the regressor from ``config.gyro_regressor``.
 
     Returns:
         :class:`FilterResult`.
 
     Raises:
         FilterError: no gyro data, or no sun reading gives a usable start.
+        ValueError: ``gyro_reg`` not finite or not of the gyro's shape.
     """
     cfg = FilterConfig() if config is None else config
     if inputs.gyro_t_ns.size < 2:
         raise FilterError("run_filter: need at least two gyro samples")
     if not np.all(np.isfinite(inputs.gyro)):
         raise FilterError("run_filter: non-finite gyro samples (reject them before the filter)")
+    reg: F64 | None = None
+    if gyro_reg is not None:
+        reg = np.asarray(gyro_reg, dtype=np.float64)
+        if reg.shape != inputs.gyro.shape or not np.all(np.isfinite(reg)):
+            raise ValueError(
+                f"run_filter: gyro_reg must be finite with the gyro's shape "
+                f"{inputs.gyro.shape}, got {reg.shape}"
+            )
     gt_sorted = np.sort(inputs.gyro_t_ns)
     dgt = np.diff(gt_sorted)
     dt_gyro = float(np.median(dgt[dgt > 0])) * 1e-9 if np.any(dgt > 0) else 0.0
@@ -1505,7 +1547,7 @@ def run_filter(
 
     if init is not None:
         t0 = int(init[0])
-        ev = _build_events(inputs, t0, cfg.gyro_regressor, linearisation)
+        ev = _build_events(inputs, t0, cfg.gyro_regressor, linearisation, reg)
         if ev.step_t.size == 0:
             raise FilterError("run_filter: no data after the given start")
         g = int(np.searchsorted(gt_sorted, ev.step_t[0], side="right")) - 1
@@ -1530,7 +1572,7 @@ def run_filter(
         raise FilterError("run_filter: no valid sun reading to start from")
     t_first = int(np.min(inputs.sun_t_ns[good]))
     inputs_ok = replace(inputs, sun_ok=good)
-    ev = _build_events(inputs_ok, t_first, cfg.gyro_regressor, linearisation)
+    ev = _build_events(inputs_ok, t_first, cfg.gyro_regressor, linearisation, reg)
     out = _alloc(ev.step_t.size, ev.mag_t.size, ev.sun_t.size)
     S_all = ev.step_t.size
     check_ns = int(cfg.reinit_check_s * 1e9)

@@ -59,7 +59,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.ndimage import uniform_filter1d
 
+from rocket_ads.attitude import body_rate
 from rocket_ads.estimation.mekf import (
     FilterConfig,
     FilterError,
@@ -68,19 +70,24 @@ from rocket_ads.estimation.mekf import (
     Linearisation,
 )
 from rocket_ads.estimation.mekf import run_filter as _run_filter
-from rocket_ads.estimation.smoother import SmootherError, rts_smooth
-from rocket_ads.estimation.state import CAL_MM
+from rocket_ads.estimation.smoother import SmootherError, SmootherResult, rts_smooth
+from rocket_ads.estimation.state import CAL_BETA, CAL_MG, CAL_MM
+from rocket_ads.sensors.gyro import raw_rate
 
 F64 = NDArray[np.float64]
 
 __all__ = [
     "DEFAULT_WINDOW_S",
     "PilotStart",
+    "RELIABILITY_WINDOW_S",
+    "clean_gyro_reading",
     "filter_flight",
     "first_pass_linearisation",
     "relinearises",
     "pilot_start",
+    "gyro_reliability",
     "run_filter_two_pass",
+    "smoothed_regressor",
     "window",
 ]
 
@@ -88,6 +95,10 @@ __all__ = [
 #: ~1 deg by then; a 60 s and a whole-flight pilot gave the same second pass within 0.02 deg
 #: (IMEF seeds 1, 2, 3, 6, 9).
 DEFAULT_WINDOW_S = 60.0
+
+#: Window of :func:`gyro_reliability` [s].  Measured insensitive: 2, 10 and 30 s gave the same
+#: IMEF and CAPER errors within 0.002 deg (seeds 1, 2, 3, 6, 8).
+RELIABILITY_WINDOW_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -229,9 +240,23 @@ def first_pass_linearisation(
     Raises:
         FilterError, rocket_ads.estimation.smoother.SmootherError: as the filter and smoother.
     """
+    return _first_pass(inputs, config, start, reference)[0]
+
+
+def _first_pass(
+    inputs: FilterInputs,
+    config: FilterConfig,
+    start: tuple[int, F64] | None,
+    reference: bool,
+) -> tuple[Linearisation, F64 | None]:
+    """:func:`first_pass_linearisation` and, for ``gyro_regressor="smoothed"``, the first
+    pass's :func:`clean_gyro_reading` (else ``None``)."""
     res = _run_filter(inputs, config, init=start, reference=reference)
-    sm = rts_smooth(res, in_place=True)  # only the calibration is kept
-    return Linearisation(res.t_ns, sm.cal)
+    sm = rts_smooth(res, in_place=True)  # only the calibration and attitude are kept
+    reg = None
+    if config.gyro_regressor == "smoothed":
+        reg = smoothed_regressor(inputs, res, sm, np.asarray(config.s_v, dtype=np.float64))
+    return Linearisation(res.t_ns, sm.cal), reg
 
 
 def filter_flight(
@@ -244,7 +269,8 @@ def filter_flight(
     pipeline feed the streaming filter the same start and linearisation), and what the
     report's runs use.  Relinearised: the first pass runs from the same start, and the run is
     the second pass with its rows at the first pass's smoothed calibration; a first pass
-    whose smoother fails leaves the rows at the estimate.
+    whose smoother fails leaves the rows at the estimate.  With ``gyro_regressor="smoothed"``
+    the run's ``Gamma_g`` regressor is the first pass's :func:`clean_gyro_reading`.
 
     Returns:
         ``(result, pilot)``; ``pilot`` is ``None`` for a single pass.
@@ -256,11 +282,119 @@ def filter_flight(
         except SmootherError:
             pilot = None  # an unusable pilot covariance: the single pass
     start = None if pilot is None else (pilot.t_ns, pilot.q)
-    lin = None
+    lin = reg = None
     if relinearises(config):
         try:
-            lin = first_pass_linearisation(inputs, config, start, reference)
+            lin, reg = _first_pass(inputs, config, start, reference)
         except SmootherError:
-            lin = None
-    res = _run_filter(inputs, config, init=start, reference=reference, linearisation=lin)
+            lin = reg = None
+    res = _run_filter(
+        inputs, config, init=start, reference=reference, linearisation=lin, gyro_reg=reg
+    )
     return res, pilot
+
+
+def clean_gyro_reading(inputs: FilterInputs, result: FilterResult, smoothed: SmootherResult) -> F64:
+    """The gyro reading without its noise, as a smoothed run sees it: for each gyro sample the
+    reading ``(I3 + Mg)^-1 (w + beta)`` of the body rate ``w`` that carries the smoothed
+    attitude at this sample's step to the next sample's
+    (:func:`rocket_ads.attitude.body_rate`), with that step's smoothed ``m_g`` and ``beta``
+    (:func:`rocket_ads.sensors.gyro.raw_rate`).  Samples the run does not cover (before its
+    start, the last one) keep the raw reading.
+
+    What for: a regressor for ``Gamma_g`` (``run_filter(gyro_reg=...)``) that does not
+    contain the low-frequency part of the realised gyro noise.  With the noise in the reading
+    (the physical gyro), the filter's ``Gamma_g(w~)`` columns carry the same noise whose
+    integral is the attitude's random walk, so the scale and misalignment states regress on
+    their own process noise (errors in variables, MODEL.md 11); the smoothed attitude knows
+    that integral to the attitude's accuracy.  Measured: ``benchmarks/gyro_regressor.py``.
+
+    Args:
+        inputs: the flight's inputs (the gyro order of the result's ``gyro_index``).
+        result: the filter run that was smoothed.
+        smoothed: its RTS smoother result.
+
+    Returns:
+        ``(N, 3)`` [rad/s], in the order of ``inputs.gyro``.
+    """
+    out = np.array(inputs.gyro, dtype=np.float64, copy=True)
+    rows = np.flatnonzero(result.is_gyro)
+    if rows.size < 2:
+        return out
+    t = result.t_ns[rows]
+    w = body_rate(smoothed.q[rows[:-1]], smoothed.q[rows[1:]], np.diff(t) * 1e-9)
+    cal = smoothed.cal[rows[:-1]]
+    out[result.gyro_index[rows[:-1]]] = raw_rate(w, cal[:, CAL_MG], cal[:, CAL_BETA])
+    return out
+
+
+def gyro_reliability(
+    gyro_t_ns: NDArray[np.int64],
+    gyro: F64,
+    s_v: F64,
+    window_s: float = RELIABILITY_WINDOW_S,
+) -> F64:
+    """Reliability ratio of each gyro axis's reading as a regressor, per sample:
+    ``lambda = max(0, 1 - sigma_n^2 / var_w(w~))`` with ``var_w`` the reading's variance in a
+    centred moving window of ``window_s`` and ``sigma_n^2 = s_v^2 / dT`` the white noise's
+    per-sample variance (``dT`` the median gyro interval).
+
+    The variation of the reading is what tells a scale or misalignment state from the bias
+    (a constant rate is the bias's, whatever its size), so ``lambda`` is the share of that
+    variation which is signal: about 1 where the motion dominates (RICH, CAPER: 0.99 on the
+    transverse axes), about 0.1 where the noise does (IMEF's transverse axes before the coning
+    grows).  The classical regression-calibration factor of an errors-in-variables model.
+
+    Args:
+        gyro_t_ns: stamps ``(N,)`` (any order); gyro: readings [rad/s] ``(N, 3)``.
+        s_v: noise density per axis [rad/sqrt(s)] ``(3,)``.
+        window_s: moving-window length [s].
+
+    Returns:
+        ``(N, 3)`` in ``[0, 1]``, in the order of the inputs.
+    """
+    t = np.asarray(gyro_t_ns, dtype=np.int64)
+    g = np.asarray(gyro, dtype=np.float64)
+    out = np.ones_like(g)
+    if t.size < 3:
+        return out
+    order = np.argsort(t, kind="stable")
+    d = np.diff(t[order])
+    d = d[d > 0]
+    if d.size == 0:
+        return out
+    dt = float(np.median(d)) * 1e-9
+    n = max(3, int(round(window_s / dt)))
+    gs = g[order]
+    m = uniform_filter1d(gs, n, axis=0, mode="nearest")
+    var = uniform_filter1d(gs * gs, n, axis=0, mode="nearest") - m * m
+    noise = np.asarray(s_v, dtype=np.float64) ** 2 / dt
+    lam = np.clip(1.0 - noise / np.maximum(var, 1e-300), 0.0, 1.0)
+    out[order] = lam
+    return out
+
+
+def smoothed_regressor(
+    inputs: FilterInputs,
+    result: FilterResult,
+    smoothed: SmootherResult,
+    s_v: F64,
+    window_s: float = RELIABILITY_WINDOW_S,
+) -> F64:
+    """The ``Gamma_g`` regressor of ``gyro_regressor="smoothed"``: per sample and axis
+    ``lambda w~ + (1 - lambda) w_clean``, the raw reading where it is reliable and the first
+    pass's clean reading where the noise dominates (:func:`gyro_reliability`,
+    :func:`clean_gyro_reading`).
+
+    Why the blend: the clean reading removes the errors in variables where the noise
+    dominates (IMEF filter mean error 1.07 -> 0.81 deg), but where the motion dominates it
+    only adds the smoothed attitude's errors (CAPER filter +0.007 deg with the clean reading
+    alone; with the blend within 0.001 deg of the raw run).  Measured:
+    ``benchmarks/gyro_regressor.py``.
+
+    Returns:
+        ``(N, 3)`` [rad/s] in the order of ``inputs.gyro``.
+    """
+    lam = gyro_reliability(inputs.gyro_t_ns, inputs.gyro, s_v, window_s)
+    clean = clean_gyro_reading(inputs, result, smoothed)
+    return np.asarray(lam * inputs.gyro + (1.0 - lam) * clean, dtype=np.float64)

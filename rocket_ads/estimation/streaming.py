@@ -532,6 +532,13 @@ class StreamingFilter:
         linearisation: mekf.Linearisation | None = None,
     ) -> None:
         self.cfg = FilterConfig() if config is None else config
+        if self.cfg.gyro_regressor == "smoothed":
+            raise ValueError(
+                "gyro_regressor 'smoothed' is postflight batch only "
+                "(rocket_ads.estimation.pilot.filter_flight: the first pass's clean reading); "
+                "the streaming filter, the estimator node and the state record take raw, "
+                "previous or neighbors"
+            )
         self.linearisation = linearisation
         self._start: tuple[int, F64] | None = None
         self.reference = reference

@@ -163,7 +163,10 @@ FILTER_PARAMS: dict[str, tuple[str, str]] = {
     "max_reinit": ("at most this many re-initialisations [1]", "int"),
     "init_margin_deg": ("initializer's plane-tolerance margin [deg]", "double"),
     "init_grid_deg": ("initializer's phi grid [deg]", "double"),
-    "gyro_regressor": ("rate in Gamma_g: raw, previous or neighbors", "string"),
+    "gyro_regressor": (
+        "rate in Gamma_g: raw, previous or neighbors (smoothed: batch filter_flight only)",
+        "string",
+    ),
     "dss_plane_window": (
         "sun-plane pseudo-measurement: timing window of a reading in gyro intervals "
         "(1 = stamped at the sample nearest the crossing); 0 = off [1]",

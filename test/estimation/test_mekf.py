@@ -400,3 +400,25 @@ def test_memory_per_step(result: mekf.FilterResult) -> None:
     assert result.P_plus[0].nbytes == 6728
     assert 8500 < per_step < 12000
     assert mekf.BYTES_PER_STEP == pytest.approx(9113, abs=200)
+
+
+def test_explicit_gyro_regressor_is_the_configured_one(flight: tuple) -> None:
+    """``run_filter(gyro_reg=...)`` puts the given rates in ``Gamma_g``: passing the
+    ``"previous"`` mode's regressors reproduces that mode bit for bit (and differs from raw);
+    the raw reading itself reproduces the default; bad shapes and values are refused."""
+    inputs = flight[0]
+    prev = mekf.gyro_regressor(inputs.gyro, "previous")
+    ref = mekf.run_filter(inputs, _config(gyro_regressor="previous"))
+    got = mekf.run_filter(inputs, _config(), gyro_reg=prev)
+    raw = mekf.run_filter(inputs, _config(), gyro_reg=inputs.gyro)
+    default = mekf.run_filter(inputs, _config())
+    for name in ("q_plus", "cal_plus", "P_plus", "phi_top"):
+        assert np.array_equal(getattr(got, name), getattr(ref, name)), name
+        assert np.array_equal(getattr(raw, name), getattr(default, name)), name
+    assert not np.array_equal(got.phi_top, default.phi_top)
+    with pytest.raises(ValueError, match="gyro_reg"):
+        mekf.run_filter(inputs, _config(), gyro_reg=inputs.gyro[1:])
+    bad = inputs.gyro.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(ValueError, match="gyro_reg"):
+        mekf.run_filter(inputs, _config(), gyro_reg=bad)
