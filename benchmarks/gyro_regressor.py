@@ -9,7 +9,7 @@ Where the transverse motion is below the per-sample noise (IMEF before the conin
 Excluding the sample's own noise (``gyro_regressor`` ``previous`` / ``neighbors``) does not
 help, because the errors are in the noise's low-frequency part, not in the sample.
 
-``gyro_regressor: smoothed`` (postflight batch, with the relinearised pass) uses the first
+``gyro_regressor: smoothed`` (postflight, with the relinearised pass) uses the first
 pass's clean reading -- the reading of the body rate that carries the smoothed attitude from
 each sample to the next (``pilot.clean_gyro_reading``) -- blended with the raw reading by
 its reliability ratio (``pilot.gyro_reliability``, ``pilot.smoothed_regressor``).
@@ -25,6 +25,7 @@ This script prints, for ``raw`` (shipped) against ``smoothed``:
 
     .venv/bin/python benchmarks/gyro_regressor.py [--scenarios imef rich caper]
         [--runs 25] [--seeds 1 2 ... 12] [--workers 2] [--skip-mc] [--skip-flights]
+        [--process]
 
 Measured (2026-12-17, 2 cores, 676 s wall), raw -> smoothed:
 
@@ -38,7 +39,12 @@ Measured (2026-12-17, 2 cores, 676 s wall), raw -> smoothed:
   (without the blend) cost CAPER 0.007 / 0.003 deg.
 
 So the option makes the filter pass honest and a quarter more accurate where the noise
-dominates the transverse motion, and leaves the smoother as it is.
+dominates the transverse motion, and leaves the smoother as it is.  It models the noise in
+the gyro's output: with ``--process`` the Monte Carlo puts it in the body's rate instead
+(``gyro.noise_form: process``, the report's matched model), for which MODEL.md's raw
+regressor is exact, and ``smoothed`` is then wrong (measured, IMEF 25 runs, calibration drawn
+from the prior: filter / smoother NEES 31.0 / 30.4 -> 354.9 / 53.1) -- why it is off by
+default.
 """
 
 from __future__ import annotations
@@ -58,21 +64,26 @@ from rocket_ads.analysis.report import EvalSpec, accuracy_flight  # noqa: E402
 MODES = ("raw", "smoothed")
 
 
-def monte_carlo_table(scenarios: list[str], runs: int, runner: Runner) -> None:
-    """Part 1 (module doc)."""
-    print("\n1. physical-gyro Monte Carlo (field error off, noise in the reading), "
-          f"{runs} runs from seed 101")  # fmt: skip
+def monte_carlo_table(scenarios: list[str], runs: int, runner: Runner, process: bool) -> None:
+    """Part 1 (module doc); ``process``: the noise in the body's rate, calibration drawn."""
+    if process:
+        print("\n1. matched-model Monte Carlo (field error off, noise in the body's rate), "
+              f"calibration drawn from the prior, {runs} runs from seed 101")  # fmt: skip
+    else:
+        print("\n1. physical-gyro Monte Carlo (field error off, noise in the reading), "
+              f"{runs} runs from seed 101")  # fmt: skip
     print("  scenario  regressor   NEES filter / smoother   inside filter / smoother"
           "   error filter / smoother [deg]")  # fmt: skip
     for name in scenarios:
         for mode in MODES:
-            ov, cfg = matched_model(name, gyro_noise="sensor")
+            ov, cfg = matched_model(name, gyro_noise="process" if process else "sensor")
             res = monte_carlo(
                 name,
                 list(range(101, 101 + runs)),
                 overrides=ov,
                 config=cfg.with_changes(gyro_regressor=mode),
                 runner=runner,
+                prior=process,
             )
             assert res.smoother is not None
             ef = np.mean([np.mean(r.err_filter_deg) for r in res.runs])
@@ -126,11 +137,14 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--workers", type=int, default=None, help="worker processes (default: cores)")
     ap.add_argument("--skip-mc", action="store_true", help="skip part 1")
     ap.add_argument("--skip-flights", action="store_true", help="skip part 2")
+    ap.add_argument(
+        "--process", action="store_true", help="part 1 with the noise in the body's rate instead"
+    )
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     with Runner(args.workers) as runner:
         if not args.skip_mc:
-            monte_carlo_table(args.scenarios, args.runs, runner)
+            monte_carlo_table(args.scenarios, args.runs, runner, args.process)
         if not args.skip_flights:
             flights_table(args.scenarios, args.seeds, runner)
     print(f"\n{time.perf_counter() - t0:.0f} s wall")

@@ -148,6 +148,9 @@ estimator:
     # benchmarks/gyro_regressor.py): removes the gyro's errors in variables (MODEL.md 11)
     # where the noise exceeds the transverse motion (IMEF filter mean error 1.07 -> 0.81 deg,
     # physical-gyro Monte Carlo filter NEES 341 -> 56) but leaves the smoother as it is.
-    # Python API only (rocket_ads.estimation.pilot.filter_flight): the node's streaming filter
-    # and its state record cannot rebuild that regressor and refuse it.
+    # Postflight with relinearise (the first pass supplies it; the state record stores it on
+    # ads/record/gyro_regressor); the live node, without a first pass, uses raw.  Off because
+    # it models white noise in the gyro's output; for rate noise in the body's motion (the
+    # matched-model Monte Carlo's gyro.noise_form: process) raw is exact and smoothed makes
+    # IMEF's NEES 31 -> 355.
     gyro_regressor: raw

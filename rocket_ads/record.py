@@ -116,6 +116,7 @@ __all__ = [
     "TOPIC_STEP",
     "TOPIC_INNOVATION",
     "TOPIC_META",
+    "TOPIC_GYRO_REG",
     "TOPIC_ODOMETRY",
     "TOPIC_CALIBRATION",
     "STEP_MSGTYPE",
@@ -127,6 +128,10 @@ __all__ = [
 TOPIC_STEP = "/ads/record/step"
 TOPIC_INNOVATION = "/ads/record/innovation"
 TOPIC_META = "/ads/record/meta"
+#: the Gamma_g regressor of each step when it is not rebuildable from the step's raw gyro
+#: (``gyro_regressor: smoothed``): one geometry_msgs/Vector3Stamped per step, its stamp
+TOPIC_GYRO_REG = "/ads/record/gyro_regressor"
+VECTOR3_STAMPED_MSGTYPE = "geometry_msgs/msg/Vector3Stamped"
 TOPIC_ODOMETRY = "/ads/filtered/odometry"
 TOPIC_CALIBRATION = "/ads/calibration"
 STEP_MSGTYPE = "rocket_ads/msg/FilterStep"
@@ -565,6 +570,48 @@ def encode_innovations(
     return out
 
 
+# Vector3Stamped little-endian CDR with frame_id "body": encapsulation @0, stamp @4 (sec,
+# nanosec), frame_id @12..20 ("body\0"), padding, x y z float64 @28; 52 bytes.
+_V3S_BYTES = 52
+_V3S_HEAD = np.frombuffer(bytes.fromhex("00010000" + "00" * 8 + "05000000626f647900"), np.uint8)
+
+
+def encode_gyro_reg(t_ns: I64, reg: F64) -> NDArray[np.uint8]:
+    """``TOPIC_GYRO_REG`` messages (Vector3Stamped, frame ``body``) as rows ``(n, 52)``:
+    stamp ``t_ns``, vector the regressor [rad/s]."""
+    t = np.asarray(t_ns, dtype=np.int64)
+    n = t.size
+    out = np.zeros((n, _V3S_BYTES), dtype=np.uint8)
+    out[:, : _V3S_HEAD.size] = _V3S_HEAD
+    out[:, 4:8] = (t // _NS).astype("<u4").view(np.uint8).reshape(n, 4)
+    out[:, 8:12] = (t % _NS).astype("<u4").view(np.uint8).reshape(n, 4)
+    v = np.ascontiguousarray(np.asarray(reg, dtype="<f8").reshape(n, 3))
+    out[:, 28:52] = v.view(np.uint8).reshape(n, 24)
+    return out
+
+
+def _decode_gyro_reg(raws: list[bytes], store: Any) -> tuple[I64, F64]:
+    """Stamps and vectors of ``TOPIC_GYRO_REG`` messages (the fixed layout, else rosbags)."""
+    n = len(raws)
+    t = np.empty(n, dtype=np.int64)
+    v = np.empty((n, 3))
+    for i, raw in enumerate(raws):
+        b = np.frombuffer(raw, dtype=np.uint8)
+        if (
+            b.size == _V3S_BYTES
+            and np.array_equal(b[: _V3S_HEAD.size][12:], _V3S_HEAD[12:])
+            and (b[0] == 0 and b[1] == 1)
+        ):
+            sec, nsec = b[4:12].view("<u4")
+            t[i] = int(sec) * _NS + int(nsec)
+            v[i] = b[28:52].view("<f8")
+        else:
+            m = store.deserialize_cdr(raw, VECTOR3_STAMPED_MSGTYPE)
+            t[i] = int(m.header.stamp.sec) * _NS + int(m.header.stamp.nanosec)
+            v[i] = (m.vector.x, m.vector.y, m.vector.z)
+    return t, v
+
+
 def _decode_innovations(raws: list[bytes], store: Any) -> dict[str, NDArray[Any]]:
     """Split innovation messages into TAM and DSS arrays (as FilterResult's tam_*/dss_*).
 
@@ -835,12 +882,21 @@ class RecordWriter:
             conn_step = self._conns[TOPIC_STEP]
             conn_inn = self._conns[TOPIC_INNOVATION]
             write = self._fast.write if self._fast is not None else self._w.write
+            greg = getattr(chunk, "gyro_reg", None)
+            regs = None
+            if greg is not None:
+                self.add_topic(TOPIC_GYRO_REG, VECTOR3_STAMPED_MSGTYPE)
+                conn_reg = self._conns[TOPIC_GYRO_REG]
+                regs = encode_gyro_reg(chunk.t_ns, greg)
             nbytes = 0
             for i in range(n):
                 t = t_list[i]
                 row = payload[i]
                 write(conn_step, t, row.data)
                 nbytes += STEP_BYTES
+                if regs is not None:
+                    write(conn_reg, t, regs[i].data)
+                    nbytes += _V3S_BYTES
                 k = chunk.k0 + i
                 while ii < n_inn and steps_sorted[ii] == k:
                     j = order[ii]
@@ -850,6 +906,8 @@ class RecordWriter:
                     ii += 1
             self.counts[TOPIC_STEP] += n
             self.counts[TOPIC_INNOVATION] += ii
+            if regs is not None:
+                self.counts[TOPIC_GYRO_REG] += n
             self.nbytes += nbytes
             self.steps += n
             self._since_flush += n
@@ -1136,13 +1194,10 @@ def rebuild_transitions(t_ns: I64, w_hat: F64, gyro_reg: F64, qc: F64) -> tuple[
 
 def _regressor(gyro: F64, gyro_index: I64, mode: str, reg0: Any, complete: bool) -> F64:
     """The gyro regressor of each step (FilterConfig.gyro_regressor) from the held samples."""
-    if mode == "raw":
+    if mode in ("raw", "smoothed"):  # smoothed without the regressor topic: the raw reading
         return np.ascontiguousarray(gyro)
     if mode not in ("previous", "neighbors"):
-        raise BagError(
-            f"gyro_regressor {mode!r}: a state record's transitions can be rebuilt for raw, "
-            f"previous or neighbors only"
-        )
+        raise BagError(f"unknown gyro_regressor {mode!r}")
     S = gyro.shape[0]
     # distinct held samples in step order
     change = np.ones(S, dtype=bool)
@@ -1250,7 +1305,8 @@ def read_record(
         info = r.require(TOPIC_STEP, STEP_MSGTYPE)
         inn_i = r.find_topic(TOPIC_INNOVATION)
         meta_i = r.find_topic(TOPIC_META)
-        want = [info.name] + [i.name for i in (inn_i, meta_i) if i is not None]
+        reg_i = r.find_topic(TOPIC_GYRO_REG)
+        want = [info.name] + [i.name for i in (inn_i, meta_i, reg_i) if i is not None]
         others = [n for n in r.topics if n not in want] if extra else []
         keep = set(want) | set(others)
         store = r.typestore
@@ -1288,6 +1344,7 @@ def read_record(
                     metas.append(json.loads(store.deserialize_cdr(raw, STRING_MSGTYPE).data))
                 except (json.JSONDecodeError, ValueError) as exc:
                     raise BagError(f"record {path}: malformed meta JSON ({exc})") from exc
+        greg = _decode_gyro_reg(_by_time(*lists[reg_i.name])[1], store) if reg_i else None
         ext = {n: _by_time(*lists[n]) for n in others}
         del lists
     S = int(steps["t_ns"].shape[0])
@@ -1310,14 +1367,23 @@ def read_record(
         (end or started or opened).get("config", {}).get("qc", config.qc()), dtype=np.float64
     )
     complete = bool(end is not None and end.get("complete", False))
-    reg0 = started.get("gyro_reg0")
-    reg = _regressor(
-        steps["gyro"],
-        steps["gyro_index"],
-        config.gyro_regressor,
-        None if reg0 is None else np.asarray(reg0, dtype=np.float64),
-        complete,
-    )
+    if greg is not None:
+        # the regressor the filter used, stored per step (gyro_regressor: smoothed)
+        if greg[0].size != S or not np.array_equal(np.sort(greg[0]), steps["t_ns"]):
+            raise BagError(
+                f"record {path}: topic {TOPIC_GYRO_REG!r}: {greg[0].size} messages do not "
+                f"match the {S} steps' stamps"
+            )
+        reg = np.ascontiguousarray(greg[1][np.argsort(greg[0], kind="stable")])
+    else:
+        reg0 = started.get("gyro_reg0")
+        reg = _regressor(
+            steps["gyro"],
+            steps["gyro_index"],
+            config.gyro_regressor,
+            None if reg0 is None else np.asarray(reg0, dtype=np.float64),
+            complete,
+        )
     phi, qt, qd = rebuild_transitions(steps["t_ns"], steps["w_hat"], reg, qc)
     attempts = [
         InitAttempt(

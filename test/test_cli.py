@@ -60,28 +60,6 @@ def test_bag_without_required_topic_names_it(tmp_path: Path) -> None:
     assert not (tmp_path / "out").exists()
 
 
-def test_batch_only_regressor_is_refused_by_the_node_path(tmp_path: Path) -> None:
-    """``gyro_regressor: smoothed`` is the batch filter's (pilot.filter_flight): the
-    estimator the command line runs refuses it with a clear message and writes no record."""
-    from rocket_ads.resources import config_path
-    from rocket_ads.simulation import load_scenario, simulate
-
-    flight = simulate(load_scenario("caper", {"duration_s": 5}), seed=1)
-    bag = tmp_path / "flight"
-    bag_io.write_flight(flight, bag)
-    text = config_path("estimator.yaml").read_text()
-    assert "    gyro_regressor: raw\n" in text
-    params = tmp_path / "estimator.yaml"
-    params.write_text(text.replace("    gyro_regressor: raw\n", "    gyro_regressor: smoothed\n"))
-    rec = tmp_path / "record"
-    res = _run("estimate", str(bag), "--record", str(rec), "--params-file", str(params),
-               cwd=tmp_path)  # fmt: skip
-    assert res.returncode == 2
-    assert "smoothed" in res.stderr and "batch only" in res.stderr
-    assert "Traceback" not in res.stderr
-    assert not rec.exists()
-
-
 @pytest.mark.parametrize("argv", [["--help"], ["process", "--help"], ["demo", "--help"]])
 def test_help(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exc:

@@ -1387,7 +1387,7 @@ def render_report(data: dict[str, Any], figures: dict[str, Path], out: Path) -> 
         L.append(
             "The same runs with only the field error off (the physical gyro: noise in the "
             "reading), for comparison. The errors in variables are the filter's excess here; "
-            "the batch option `gyro_regressor: smoothed` (a regressor from the first pass's "
+            "the option `gyro_regressor: smoothed` (a regressor from the first pass's "
             "smoothed attitude, `rocket_ads/estimation/pilot.py`) removes most of it, "
             "measured side by side in `benchmarks/gyro_regressor.py`:"
         )

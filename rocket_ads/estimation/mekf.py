@@ -105,7 +105,7 @@ Tuning notes (MODEL.md section 11) -- see :class:`FilterConfig` and ``config/est
   excludes the sample's own noise (``gyro_regressor`` ``previous`` / ``neighbors``).  It is
   errors in variables all the same, in the noise's *integral*: the columns carry the noise
   whose integral is the attitude's random walk.  A regressor from the first pass's smoothed
-  attitude removes most of it (``gyro_regressor: smoothed``, postflight batch:
+  attitude removes most of it (``gyro_regressor: smoothed``, postflight:
   :func:`rocket_ads.estimation.pilot.smoothed_regressor`; physical-gyro IMEF Monte Carlo
   filter NEES 341 -> 56, ``benchmarks/gyro_regressor.py``); the smoother's attitude was
   hardly affected by the drift (the biases compensate), and is not improved by it.
@@ -258,14 +258,19 @@ class FilterConfig:
             drift is driven by the realised transverse gyro noise (it vanishes when the
             simulated y/z noise is made small) along a nearly unobservable direction
             (``lg_y w~_y`` vs ``beta_y`` while ``w~_y`` is almost constant), and it is
-            undone once the coning grows.  ``"smoothed"`` (postflight batch, with
+            undone once the coning grows.  ``"smoothed"`` (postflight, with
             ``relinearise``): the first pass's clean reading, blended with the raw one by the
             reading's reliability (:func:`rocket_ads.estimation.pilot.smoothed_regressor`).
             The clean reading lacks the low-frequency part of the noise that the attitude
             integrates: the errors in variables are in the noise's integral, not in the
-            sample, which is why ``previous`` / ``neighbors`` do not help.  ``raw`` wherever no
-            first pass supplies it (the pilot, the first pass, a single pass); refused by the
-            streaming filter and the state record.
+            sample, which is why ``previous`` / ``neighbors`` do not help.  The first pass's
+            :class:`Linearisation` carries it; ``raw`` wherever none supplies it (the pilot,
+            the first pass, a single pass, the live node).  It is the right model for white
+            noise in the gyro's *output* (a physical rate gyro, the simulator's default
+            ``gyro.noise_form: sensor``) and the wrong one for rate noise the body really
+            undergoes (``process``, the matched-model Monte Carlo's), where MODEL.md's raw
+            regressor is exact: IMEF 25 runs, calibration drawn from the prior, filter /
+            smoother NEES 31.0 / 30.4 -> 355 / 53.  Hence off by default.
         pilot_window_s: postflight two-pass start (:mod:`rocket_ads.estimation.pilot`): a
             pilot filter + smoother over this many seconds after the first valid sun reading
             gives the start attitude of the run; ``0`` = off (the initializer's start, the
@@ -577,13 +582,21 @@ class Linearisation:
     filter / smoother NEES 31.9 / 31.7 -> 31.0 / 30.4 (94 % / 100 % of the flight inside the
     band 26.1-32.1); the standard flights' mean errors within 0.02 deg per flight.
 
+    With ``gyro_regressor="smoothed"`` it also carries the first pass's ``Gamma_g`` regressor
+    per gyro sample (:func:`rocket_ads.estimation.pilot.smoothed_regressor`), which the batch
+    and the streaming filter take for the samples it lists.
+
     Attributes:
         t_ns: stamps, increasing ``(L,)``.
         cal: calibration at each stamp (state order, the filter's coordinates) ``(L, 26)``.
+        gyro_t_ns: gyro stamps of the regressor table, increasing ``(G,)``, or ``None``.
+        gyro_reg: the regressor at those stamps [rad/s] ``(G, 3)``, or ``None``.
     """
 
     t_ns: I64
     cal: F64
+    gyro_t_ns: I64 | None = None
+    gyro_reg: F64 | None = None
 
     def __post_init__(self) -> None:
         t = np.ascontiguousarray(np.asarray(self.t_ns, dtype=np.int64))
@@ -594,6 +607,31 @@ class Linearisation:
             raise ValueError("Linearisation: stamps must increase and cal be finite")
         object.__setattr__(self, "t_ns", t)
         object.__setattr__(self, "cal", c)
+        if (self.gyro_t_ns is None) != (self.gyro_reg is None):
+            raise ValueError("Linearisation: gyro_t_ns and gyro_reg go together")
+        if self.gyro_t_ns is not None:
+            gt = np.ascontiguousarray(np.asarray(self.gyro_t_ns, dtype=np.int64))
+            gr = np.ascontiguousarray(np.asarray(self.gyro_reg, dtype=np.float64))
+            if gt.ndim != 1 or gr.shape != (gt.size, 3):
+                raise ValueError("Linearisation: gyro_t_ns (G,) and gyro_reg (G, 3) required")
+            if np.any(np.diff(gt) <= 0) or not np.all(np.isfinite(gr)):
+                raise ValueError(
+                    "Linearisation: gyro stamps must strictly increase, the regressor be finite"
+                )
+            object.__setattr__(self, "gyro_t_ns", gt)
+            object.__setattr__(self, "gyro_reg", gr)
+
+    def regressor_at(self, t_ns: ArrayLike, raw: ArrayLike) -> F64:
+        """The ``Gamma_g`` regressor of gyro samples with stamps ``t_ns`` ``(n,)`` and readings
+        ``raw`` ``(n, 3)``: the table's where it lists the stamp, else ``raw``."""
+        out = np.array(raw, dtype=np.float64, copy=True)
+        if self.gyro_t_ns is None or self.gyro_reg is None or out.shape[0] == 0:
+            return out
+        t = np.asarray(t_ns, dtype=np.int64)
+        i = np.clip(np.searchsorted(self.gyro_t_ns, t), 0, self.gyro_t_ns.size - 1)
+        hit = self.gyro_t_ns[i] == t
+        out[hit] = self.gyro_reg[i[hit]]
+        return out
 
     def at(self, t_ns: ArrayLike) -> F64:
         """The calibration of the latest stamp at or before each of ``t_ns`` (the first
@@ -1310,8 +1348,9 @@ def _build_events(
     linearisation: Linearisation | None = None,
     gyro_reg: F64 | None = None,
 ) -> _Events:
-    """Merge the sensors' stamps from ``t_from`` on into sorted distinct steps (``gyro_reg``:
-    the regressors in the inputs' gyro order, instead of ``reg_mode``'s)."""
+    """Merge the sensors' stamps from ``t_from`` on into sorted distinct steps.  The
+    regressor: ``gyro_reg`` (in the inputs' gyro order), else the linearisation's table, else
+    ``reg_mode``'s."""
     og = _sorted(inp.gyro_t_ns)
     gt = inp.gyro_t_ns[og]
     gyro = inp.gyro[og]
@@ -1343,9 +1382,11 @@ def _build_events(
         step_gyro=step_gyro,
         gyro=np.ascontiguousarray(gyro),
         gyro_reg=(
-            gyro_regressor(gyro, reg_mode)
-            if gyro_reg is None
-            else np.ascontiguousarray(gyro_reg[og], dtype=np.float64)
+            np.ascontiguousarray(gyro_reg[og], dtype=np.float64)
+            if gyro_reg is not None
+            else linearisation.regressor_at(gt, gyro)
+            if linearisation is not None and linearisation.gyro_reg is not None
+            else gyro_regressor(gyro, reg_mode)
         ),
         gyro_orig=og.astype(np.int64),
         mag_lo=mag_lo,
@@ -1513,11 +1554,10 @@ def run_filter(
             running estimate (:class:`Linearisation`; ``config.relinearise`` is not read
             here, :func:`rocket_ads.estimation.pilot.filter_flight` makes the first pass).
         gyro_reg: the rate ``w_reg`` inside ``Gamma_g`` (in ``w_hat`` and ``F``) for each gyro
-            sample, in the order of ``inputs.gyro`` ``(N, 3)`` [rad/s], instead of
-            ``config.gyro_regressor``'s (e.g. :func:`rocket_ads.estimation.pilot.
-            clean_gyro_reading`; ``rts_smooth`` takes the transitions from the result, so it
-            needs nothing more).  Batch only: the streaming filter and the state record
-            rebuild the regressor from ``config.gyro_regressor``.
+            sample, in the order of ``inputs.gyro`` ``(N, 3)`` [rad/s], instead of the
+            linearisation's table (``gyro_regressor="smoothed"``) or
+            ``config.gyro_regressor``'s (``rts_smooth`` takes the transitions from the
+            result, so it needs nothing more).
 
     Returns:
         :class:`FilterResult`.

@@ -235,28 +235,23 @@ def first_pass_linearisation(
 
     The filter over the whole flight (from ``start``, else the initializer) and the RTS
     smoother; the smoothed calibration is the point at which the second pass evaluates its
-    measurement rows (:class:`mekf.Linearisation`, ``FilterConfig.relinearise``).
+    measurement rows (:class:`mekf.Linearisation`, ``FilterConfig.relinearise``).  With
+    ``gyro_regressor="smoothed"`` the linearisation also carries the second pass's
+    ``Gamma_g`` regressor per gyro stamp (:func:`smoothed_regressor`).
 
     Raises:
         FilterError, rocket_ads.estimation.smoother.SmootherError: as the filter and smoother.
     """
-    return _first_pass(inputs, config, start, reference)[0]
-
-
-def _first_pass(
-    inputs: FilterInputs,
-    config: FilterConfig,
-    start: tuple[int, F64] | None,
-    reference: bool,
-) -> tuple[Linearisation, F64 | None]:
-    """:func:`first_pass_linearisation` and, for ``gyro_regressor="smoothed"``, the first
-    pass's :func:`clean_gyro_reading` (else ``None``)."""
     res = _run_filter(inputs, config, init=start, reference=reference)
     sm = rts_smooth(res, in_place=True)  # only the calibration and attitude are kept
-    reg = None
-    if config.gyro_regressor == "smoothed":
-        reg = smoothed_regressor(inputs, res, sm, np.asarray(config.s_v, dtype=np.float64))
-    return Linearisation(res.t_ns, sm.cal), reg
+    if config.gyro_regressor != "smoothed":
+        return Linearisation(res.t_ns, sm.cal)
+    reg = smoothed_regressor(inputs, res, sm, np.asarray(config.s_v, dtype=np.float64))
+    order = np.argsort(inputs.gyro_t_ns, kind="stable")
+    t = inputs.gyro_t_ns[order]
+    keep = np.ones(t.size, dtype=bool)
+    keep[:-1] = t[1:] != t[:-1]  # duplicate stamps: the last sample is the held one
+    return Linearisation(res.t_ns, sm.cal, t[keep], reg[order][keep])
 
 
 def filter_flight(
@@ -270,7 +265,7 @@ def filter_flight(
     report's runs use.  Relinearised: the first pass runs from the same start, and the run is
     the second pass with its rows at the first pass's smoothed calibration; a first pass
     whose smoother fails leaves the rows at the estimate.  With ``gyro_regressor="smoothed"``
-    the run's ``Gamma_g`` regressor is the first pass's :func:`clean_gyro_reading`.
+    the run's ``Gamma_g`` regressor is the first pass's :func:`smoothed_regressor`.
 
     Returns:
         ``(result, pilot)``; ``pilot`` is ``None`` for a single pass.
@@ -282,15 +277,13 @@ def filter_flight(
         except SmootherError:
             pilot = None  # an unusable pilot covariance: the single pass
     start = None if pilot is None else (pilot.t_ns, pilot.q)
-    lin = reg = None
+    lin = None
     if relinearises(config):
         try:
-            lin, reg = _first_pass(inputs, config, start, reference)
+            lin = first_pass_linearisation(inputs, config, start, reference)
         except SmootherError:
-            lin = reg = None
-    res = _run_filter(
-        inputs, config, init=start, reference=reference, linearisation=lin, gyro_reg=reg
-    )
+            lin = None
+    res = _run_filter(inputs, config, init=start, reference=reference, linearisation=lin)
     return res, pilot
 
 

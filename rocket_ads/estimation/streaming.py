@@ -398,11 +398,15 @@ class StepChunk(StepArrays):
     list the measurements processed at these steps (``tam_step`` / ``dss_step`` are absolute
     step indices like ``k0``).  ``last`` marks the final chunk of the run (its last step has
     ``phi_top = [I 0]``, ``q_top = 0``, ``q_diag = 0`` as in the batch result).
+    ``gyro_reg`` is the ``Gamma_g`` regressor of each step's transition when it comes from the
+    linearisation's table (``gyro_regressor="smoothed"``; the state record stores it), else
+    ``None`` (the record rebuilds it from ``gyro``).
     """
 
     k0: int
     gyro: F64
     last: bool = False
+    gyro_reg: F64 | None = None
 
     @property
     def size(self) -> int:
@@ -532,13 +536,6 @@ class StreamingFilter:
         linearisation: mekf.Linearisation | None = None,
     ) -> None:
         self.cfg = FilterConfig() if config is None else config
-        if self.cfg.gyro_regressor == "smoothed":
-            raise ValueError(
-                "gyro_regressor 'smoothed' is postflight batch only "
-                "(rocket_ads.estimation.pilot.filter_flight: the first pass's clean reading); "
-                "the streaming filter, the estimator node and the state record take raw, "
-                "previous or neighbors"
-            )
         self.linearisation = linearisation
         self._start: tuple[int, F64] | None = None
         self.reference = reference
@@ -1267,7 +1264,10 @@ class StreamingFilter:
         w = self._g.cols["w"]
         mode = self.cfg.gyro_regressor
         out = np.ascontiguousarray(w[lo:hi].copy())
-        if mode == "raw":
+        lin = self.linearisation
+        if lin is not None and lin.gyro_reg is not None:  # "smoothed": the first pass's
+            return np.ascontiguousarray(lin.regressor_at(self._g.t[lo:hi], out))
+        if mode in ("raw", "smoothed"):
             return out
         n_all = self._g_total
         if n_all < 2:
@@ -1384,6 +1384,11 @@ class StreamingFilter:
             is_gyro=step_gyro[sl] >= 0,
             gyro_index=g.cols["idx"][grows].astype(np.int64),
             gyro=g.cols["w"][grows].copy(),
+            gyro_reg=(
+                reg[gidx_local].copy()
+                if self.linearisation is not None and self.linearisation.gyro_reg is not None
+                else None
+            ),
             q_minus=outd["q_minus"][sl],
             cal_minus=outd["cal_minus"][sl],
             q_plus=outd["q_plus"][sl],

@@ -5,7 +5,9 @@
 # The transition Phi_k and process noise Q_k from this step to the next are NOT stored: they
 # are a deterministic function of (w_hat, gyro, dt to the next step's stamp, the record's
 # process-noise densities qc) and are rebuilt bit-identically with
-# rocket_ads.estimation.discretization.discretize (the filter's own function).
+# rocket_ads.estimation.discretization.discretize (the filter's own function).  With
+# gyro_regressor "smoothed" the rate in Gamma_g is not the raw gyro: the record then has it
+# per step on ads/record/gyro_regressor (geometry_msgs/Vector3Stamped, the step's stamp).
 #
 # Coordinates: the filter's.  In cal_*, dx_plus and p_plus the TAM-bias slots (b_x b_y b_z)
 # hold the bias in the sensor's output axes, c = Sm b (rocket_ads.estimation.coordinates,

@@ -164,7 +164,7 @@ FILTER_PARAMS: dict[str, tuple[str, str]] = {
     "init_margin_deg": ("initializer's plane-tolerance margin [deg]", "double"),
     "init_grid_deg": ("initializer's phi grid [deg]", "double"),
     "gyro_regressor": (
-        "rate in Gamma_g: raw, previous or neighbors (smoothed: batch filter_flight only)",
+        "rate in Gamma_g: raw, previous, neighbors or smoothed (the first pass's, postflight)",
         "string",
     ),
     "dss_plane_window": (

@@ -115,25 +115,27 @@ def test_smoothed_regressor_is_the_first_pass_clean_reading(inputs: mekf.FilterI
         assert np.array_equal(getattr(res, name), getattr(ref, name)), name
     raw_run, _ = filter_flight(inputs, cfg.with_changes(gyro_regressor="raw"))
     assert not np.array_equal(res.phi_top, raw_run.phi_top)
+    # the first pass's linearisation carries the same regressor, by gyro stamp
+    lin_t = first_pass_linearisation(inputs, cfg, start)
+    assert lin_t.gyro_t_ns is not None and lin_t.gyro_reg is not None
+    assert np.array_equal(lin_t.gyro_t_ns, inputs.gyro_t_ns)  # sorted, distinct here
+    assert np.array_equal(lin_t.gyro_reg, reg)
+    assert (
+        first_pass_linearisation(inputs, cfg.with_changes(gyro_regressor="raw"), start).gyro_reg
+        is None
+    )
+    # a record rebuilds "smoothed" without its regressor topic as raw; unknown modes refused
+    from rocket_ads.record import BagError, _regressor
+
+    g = np.arange(12.0).reshape(4, 3)
+    assert np.array_equal(_regressor(g, np.arange(4), "smoothed", None, True), g)
+    with pytest.raises(BagError, match="filtered"):
+        _regressor(g, np.arange(4), "filtered", None, True)
+    with pytest.raises(ValueError, match="gyro_regressor"):
+        mekf.FilterConfig(gyro_regressor="filtered")
     single, _ = filter_flight(inputs, cfg.with_changes(relinearise=False))
     plain, _ = filter_flight(inputs, cfg.with_changes(relinearise=False, gyro_regressor="raw"))
     assert np.array_equal(single.P_plus, plain.P_plus)
-
-
-def test_smoothed_regressor_is_refused_where_it_cannot_be_rebuilt() -> None:
-    """The streaming filter (the node's) and a state record cannot supply the first pass's
-    clean reading: they say so instead of silently using another regressor."""
-    from rocket_ads.estimation.streaming import StreamingFilter
-    from rocket_ads.record import BagError, _regressor
-
-    cfg = mekf.FilterConfig(gyro_regressor="smoothed")
-    with pytest.raises(ValueError, match="smoothed.*batch only"):
-        StreamingFilter(cfg)
-    g = np.zeros((4, 3))
-    with pytest.raises(BagError, match="smoothed"):
-        _regressor(g, np.arange(4), "smoothed", None, True)
-    with pytest.raises(ValueError, match="gyro_regressor"):
-        mekf.FilterConfig(gyro_regressor="filtered")
 
 
 def test_no_first_pass_when_no_row_calibration_is_active(

@@ -81,6 +81,37 @@ def test_linearised_streaming_equals_batch(inputs: mekf.FilterInputs) -> None:
     assert not np.array_equal(ref.P_plus[-1], first.P_plus[-1])
 
 
+def test_linearisation_regressor_table_streaming_equals_batch(inputs: mekf.FilterInputs) -> None:
+    """A linearisation with a ``Gamma_g`` regressor table (``gyro_regressor="smoothed"``):
+    streaming and batch use it the same, to the bit; the chunks carry it per step (what the
+    state record stores); samples the table does not list keep the raw reading."""
+    cfg = mekf.FilterConfig(gyro_regressor="smoothed")
+    first = mekf.run_filter(inputs, cfg)
+    rng = np.random.default_rng(5)
+    listed = np.sort(rng.choice(inputs.gyro_t_ns.size, inputs.gyro_t_ns.size // 2, replace=False))
+    table = inputs.gyro[listed] * 1.3 + 0.01  # any regressor
+    lin = mekf.Linearisation(first.t_ns, first.cal_plus, inputs.gyro_t_ns[listed], table)
+    ref = mekf.run_filter(inputs, cfg, linearisation=lin)
+    want = inputs.gyro.copy()
+    want[listed] = table
+    explicit = mekf.run_filter(
+        inputs, cfg, linearisation=mekf.Linearisation(first.t_ns, first.cal_plus), gyro_reg=want
+    )
+    plain = mekf.run_filter(
+        inputs, cfg, linearisation=mekf.Linearisation(first.t_ns, first.cal_plus)
+    )
+    sf = StreamingFilter(cfg, linearisation=lin)
+    chunks = feed(sf, inputs, advance_every=37, window_ns=50_000_000)
+    res = concat_chunks(chunks, cfg, sf.attempts)
+    for name in ("q_plus", "P_plus", "cal_plus", "phi_top"):
+        assert np.array_equal(getattr(res, name), getattr(ref, name)), name
+        assert np.array_equal(getattr(explicit, name), getattr(ref, name)), name
+    assert not np.array_equal(plain.phi_top, ref.phi_top)
+    per_step = np.concatenate([c.gyro_reg for c in chunks if c.gyro_reg is not None])
+    assert per_step.shape == (ref.t_ns.size, 3)
+    np.testing.assert_array_equal(per_step, want[ref.gyro_index])
+
+
 def test_shuffled_arrival_within_window_and_bad_samples_rejected(
     inputs: mekf.FilterInputs,
 ) -> None:

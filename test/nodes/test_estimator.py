@@ -278,21 +278,35 @@ def test_pipeline_through_topics(tmp_path: Path, flight_bag: tuple) -> None:
     assert_record_spans_the_flight(tmp_path / "rec", bag)
 
 
-@pytest.mark.parametrize("relinearise", [False, True])
+@pytest.mark.parametrize(
+    ("relinearise", "regressor"), [(False, "raw"), (True, "raw"), (True, "smoothed")]
+)
 def test_pipeline_two_pass_start_through_topics(
-    tmp_path: Path, flight_bag: tuple, relinearise: bool
+    tmp_path: Path, flight_bag: tuple, relinearise: bool, regressor: str
 ) -> None:
     """The pipeline's pilot (read from the bag) gives the node the start of the batch
     two-pass filter, and the node's run from it is that filter's second pass; relinearised
-    (the node default), the first pass's smoothed calibration in the rows as well."""
+    (the node default), the first pass's smoothed calibration in the rows as well, and with
+    ``gyro_regressor: smoothed`` its regressor, which the record stores and the smoother's
+    transitions are rebuilt from."""
     bag, _ = flight_bag
     s = pipeline.estimate(
         bag,
         tmp_path / "rec",
-        overrides={**OVR, "pilot_window_s": 8.0, "relinearise": relinearise},
+        overrides={
+            **OVR,
+            "pilot_window_s": 8.0,
+            "relinearise": relinearise,
+            "gyro_regressor": regressor,
+        },
         progress=lambda f: None,
     )
-    cfg = mekf.FilterConfig(reinit_check_s=5.0, pilot_window_s=8.0, relinearise=relinearise)
+    cfg = mekf.FilterConfig(
+        reinit_check_s=5.0,
+        pilot_window_s=8.0,
+        relinearise=relinearise,
+        gyro_regressor=regressor,
+    )
     ref, pilot = filter_flight(mekf.prepare_inputs(bag_io.read_flight(bag)), cfg)
     assert pilot is not None and pilot.window_s == 8.0 and 0.0 < pilot.sigma_deg < 5.0
     assert s["start"]["method"] == "pilot" and s["start"]["t_ns"] == pilot.t_ns
@@ -304,6 +318,15 @@ def test_pipeline_two_pass_start_through_topics(
     assert rec.size == ref.t_ns.size and np.array_equal(rec.t_ns, ref.t_ns)
     d = closeness(rec, ref)
     assert d["q"] < 1e-12 and d["cal_sigma"] < 1e-9, d
+    with bag_io.open_reader(tmp_path / "rec") as r:
+        has_reg = r.find_topic(record.TOPIC_GYRO_REG) is not None
+    assert has_reg == (regressor == "smoothed")
+    np.testing.assert_allclose(rec.phi_top, ref.phi_top, rtol=0, atol=1e-9)
+    if regressor == "smoothed":
+        raw, _ = filter_flight(
+            mekf.prepare_inputs(bag_io.read_flight(bag)), cfg.with_changes(gyro_regressor="raw")
+        )
+        assert np.max(np.abs(raw.phi_top - ref.phi_top)) > 1e-6  # the regressor mattered
 
 
 @pytest.fixture(scope="module")
