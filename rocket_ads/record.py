@@ -595,6 +595,13 @@ def _decode_gyro_reg(raws: list[bytes], store: Any) -> tuple[I64, F64]:
     n = len(raws)
     t = np.empty(n, dtype=np.int64)
     v = np.empty((n, 3))
+    if n and all(len(raw) == _V3S_BYTES for raw in raws):
+        rows = np.frombuffer(b"".join(bytes(r) for r in raws), np.uint8).reshape(n, _V3S_BYTES)
+        if np.all(rows[:, 12:21] == _V3S_HEAD[12:21]) and np.all(rows[:, :2] == (0, 1)):
+            st = np.ascontiguousarray(rows[:, 4:12]).view("<u4").astype(np.int64)
+            t[:] = st[:, 0] * _NS + st[:, 1]
+            v[:] = np.ascontiguousarray(rows[:, 28:52]).view("<f8")
+            return t, v
     for i, raw in enumerate(raws):
         b = np.frombuffer(raw, dtype=np.uint8)
         if (
@@ -891,12 +898,12 @@ class RecordWriter:
             nbytes = 0
             for i in range(n):
                 t = t_list[i]
+                if regs is not None:  # before its step: a record cut between keeps both or one
+                    write(conn_reg, t, regs[i].data)
+                    nbytes += _V3S_BYTES
                 row = payload[i]
                 write(conn_step, t, row.data)
                 nbytes += STEP_BYTES
-                if regs is not None:
-                    write(conn_reg, t, regs[i].data)
-                    nbytes += _V3S_BYTES
                 k = chunk.k0 + i
                 while ii < n_inn and steps_sorted[ii] == k:
                     j = order[ii]
@@ -1368,13 +1375,17 @@ def read_record(
     )
     complete = bool(end is not None and end.get("complete", False))
     if greg is not None:
-        # the regressor the filter used, stored per step (gyro_regressor: smoothed)
-        if greg[0].size != S or not np.array_equal(np.sort(greg[0]), steps["t_ns"]):
+        # the regressor the filter used, stored per step (gyro_regressor: smoothed), each
+        # written before its step (a recovered record may hold one more)
+        o = np.argsort(greg[0], kind="stable")
+        gt, gv = greg[0][o], greg[1][o]
+        i = np.clip(np.searchsorted(gt, steps["t_ns"]), 0, max(gt.size - 1, 0))
+        if gt.size == 0 or not np.array_equal(gt[i], steps["t_ns"]):
             raise BagError(
-                f"record {path}: topic {TOPIC_GYRO_REG!r}: {greg[0].size} messages do not "
-                f"match the {S} steps' stamps"
+                f"record {path}: topic {TOPIC_GYRO_REG!r}: its {gt.size} messages do not "
+                f"cover the {S} steps' stamps"
             )
-        reg = np.ascontiguousarray(greg[1][np.argsort(greg[0], kind="stable")])
+        reg = np.ascontiguousarray(gv[i])
     else:
         reg0 = started.get("gyro_reg0")
         reg = _regressor(

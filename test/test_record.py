@@ -34,6 +34,8 @@ def write_record(
     snapshot_at: float | None = None,
     snapshot: Path | None = None,
     fail_at: float | None = None,
+    cfg: mekf.FilterConfig = CFG,
+    linearisation: mekf.Linearisation | None = None,
 ) -> record.RecordWriter:
     """Stream the flight through the filter into a record (optionally copy it mid-run, as a
     killed process leaves it, or raise mid-run)."""
@@ -46,12 +48,12 @@ def write_record(
             raise RuntimeError("simulated failure")
 
     with w:
-        w.write_meta(int(inp.gyro_t_ns[0]), {"kind": "open", "config": record.config_to_dict(CFG)})
-        sf = StreamingFilter(CFG, on_steps=w.write_chunk)
+        w.write_meta(int(inp.gyro_t_ns[0]), {"kind": "open", "config": record.config_to_dict(cfg)})
+        sf = StreamingFilter(cfg, on_steps=w.write_chunk, linearisation=linearisation)
         feed(sf, inp, advance_every=50, window_ns=20_000_000, on_sample=hook)
         w.write_meta(
             int(sf.latest_t_ns),
-            {"kind": "end", "complete": True, "config": record.config_to_dict(CFG), **sf.summary()},
+            {"kind": "end", "complete": True, "config": record.config_to_dict(cfg), **sf.summary()},
         )
     return w
 
@@ -209,6 +211,108 @@ def test_hard_truncation_inside_a_chunk(tmp_path: Path, run: tuple) -> None:
     # a cut inside the last chunk keeps more than the chunks before it
     counts = record.recover(tmp_path / f"cut{len(data) - 1}")
     assert counts["/ads/record/step"] >= rec.size
+
+
+def test_gyro_regressor_codec_matches_rosbags() -> None:
+    """``ads/record/gyro_regressor`` rows are rosbags' Vector3Stamped bytes; both decoders
+    (the fixed layout and rosbags for any other frame) give the stamps and vectors back."""
+    rng = np.random.default_rng(1)
+    t = np.array([1_120_996_800_000_000_001 + 5_000_000 * k for k in range(4)], dtype=np.int64)
+    v = rng.normal(size=(4, 3))
+    rows = record.encode_gyro_reg(t, v)
+    ts = bag_io.typestore()
+    T = ts.types
+    for k in range(4):
+        msg = ts.deserialize_cdr(rows[k].tobytes(), record.VECTOR3_STAMPED_MSGTYPE)
+        assert msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec == t[k]
+        assert msg.header.frame_id == "body"
+        assert (msg.vector.x, msg.vector.y, msg.vector.z) == tuple(v[k])
+        assert bytes(ts.serialize_cdr(msg, record.VECTOR3_STAMPED_MSGTYPE)) == rows[k].tobytes()
+    got_t, got_v = record._decode_gyro_reg([r.tobytes() for r in rows], ts)
+    assert np.array_equal(got_t, t) and np.array_equal(got_v, v)
+    other = T[record.VECTOR3_STAMPED_MSGTYPE](
+        header=T["std_msgs/msg/Header"](
+            stamp=T["builtin_interfaces/msg/Time"](sec=5, nanosec=7), frame_id="imu_link"
+        ),
+        vector=T["geometry_msgs/msg/Vector3"](x=1.0, y=-2.0, z=0.5),
+    )
+    raw = bytes(ts.serialize_cdr(other, record.VECTOR3_STAMPED_MSGTYPE))
+    got_t, got_v = record._decode_gyro_reg([rows[0].tobytes(), raw], ts)
+    assert got_t.tolist() == [t[0], 5 * 10**9 + 7]
+    assert np.array_equal(got_v[1], [1.0, -2.0, 0.5]) and np.array_equal(got_v[0], v[0])
+
+
+def test_record_keeps_a_regressor_the_gyro_cannot_give_back(tmp_path: Path, run: tuple) -> None:
+    """``gyro_regressor: smoothed``: the streamed record stores the linearisation's regressor
+    per step, so the transitions it rebuilds are the batch filter's to the bit; a record cut
+    anywhere still reads (each regressor is written before its step)."""
+    inp, _ = run
+    cfg = CFG.with_changes(gyro_regressor="smoothed")
+    first = mekf.run_filter(inp, cfg)
+    lin = mekf.Linearisation(first.t_ns, first.cal_plus, inp.gyro_t_ns, inp.gyro * 0.9 + 1e-3)
+    ref = mekf.run_filter(inp, cfg, linearisation=lin)
+    path, snap = tmp_path / "rec", tmp_path / "killed"
+    w = write_record(path, inp, cfg=cfg, linearisation=lin, snapshot_at=0.9, snapshot=snap)
+    rec = record.read_record(path)
+    assert w.counts[record.TOPIC_GYRO_REG] == rec.size == ref.t_ns.size
+    compare_prefix(rec, ref, ref.t_ns.size, full=True)
+    plain = mekf.run_filter(inp, cfg)
+    assert not np.array_equal(plain.phi_top, ref.phi_top)
+    data = next(snap.glob("*.mcap")).read_bytes()
+    for cut in (len(data) - 1, len(data) - 2000, int(len(data) * 0.6) + 29):
+        work = tmp_path / f"cut{cut}"
+        shutil.copytree(snap, work)
+        next(work.glob("*.mcap")).write_bytes(data[:cut])
+        part = record.read_record(work)
+        assert part.recovered and part.size > 0
+        compare_prefix(part, ref, part.size, full=False)
+
+
+def test_regressor_written_before_its_step_and_checked_on_reading(
+    tmp_path: Path, run: tuple
+) -> None:
+    """Each regressor message goes to the storage before its step (a record cut between the
+    two keeps a regressor too many, never a step without one); reading accepts a spare one
+    and refuses steps without one, naming the topic."""
+    inp, _ = run
+    cfg = CFG.with_changes(gyro_regressor="smoothed")
+    first = mekf.run_filter(inp, cfg)
+    lin = mekf.Linearisation(first.t_ns, first.cal_plus, inp.gyro_t_ns, inp.gyro * 0.9)
+    chunks = feed(StreamingFilter(cfg, linearisation=lin), inp, advance_every=50)
+    meta = {"kind": "open", "config": record.config_to_dict(cfg)}
+
+    def written(path: Path, chunk_list: list[Any], extra_t: int | None = None) -> list[str]:
+        seq: list[str] = []
+        with record.RecordWriter(path) as w:
+            assert w._fast is not None
+            inner = w._fast.write
+
+            def spy(conn: Any, t: int, data: Any) -> None:
+                seq.append(next(k for k, c in w._conns.items() if c is conn))
+                inner(conn, t, data)
+
+            w._fast.write = spy  # type: ignore[method-assign]
+            w.write_meta(int(inp.gyro_t_ns[0]), meta)
+            for c in chunk_list:
+                w.write_chunk(c)
+            if extra_t is not None:
+                w.write_raw(record.TOPIC_GYRO_REG, extra_t, record.encode_gyro_reg(
+                    np.array([extra_t]), np.zeros((1, 3)))[0].data)  # fmt: skip
+        return seq
+
+    seq = written(tmp_path / "a", chunks, extra_t=int(chunks[-1].t_ns[-1]) + 1)
+    steps_regs = [s for s in seq if s in (record.TOPIC_STEP, record.TOPIC_GYRO_REG)]
+    assert steps_regs[:4] == [record.TOPIC_GYRO_REG, record.TOPIC_STEP] * 2
+    assert all(a != b for a, b in zip(steps_regs[:-1:2], steps_regs[1::2]))
+    rec = record.read_record(tmp_path / "a")  # one regressor more than steps: fine
+    assert rec.size == sum(c.size for c in chunks)
+    # a chunk without its regressors after chunks with them: refused
+    from dataclasses import replace
+
+    broken = [*chunks[:-1], replace(chunks[-1], gyro_reg=None)]
+    written(tmp_path / "b", broken)
+    with pytest.raises(bag_io.BagError, match="gyro_regressor.*cover"):
+        record.read_record(tmp_path / "b")
 
 
 def test_config_dict_round_trip() -> None:
