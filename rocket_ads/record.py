@@ -602,6 +602,11 @@ def _decode_gyro_reg(raws: list[bytes], store: Any) -> tuple[I64, F64]:
             t[:] = st[:, 0] * _NS + st[:, 1]
             v[:] = np.ascontiguousarray(rows[:, 28:52]).view("<f8")
             return t, v
+    for i, raw in enumerate(raws):  # another writer's layout: rosbags
+        m = store.deserialize_cdr(raw, VECTOR3_STAMPED_MSGTYPE)
+        t[i] = int(m.header.stamp.sec) * _NS + int(m.header.stamp.nanosec)
+        v[i] = (m.vector.x, m.vector.y, m.vector.z)
+    return t, v
     for i, raw in enumerate(raws):
         b = np.frombuffer(raw, dtype=np.uint8)
         if (

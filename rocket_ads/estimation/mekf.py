@@ -1313,8 +1313,8 @@ def gyro_regressor(gyro: ArrayLike, mode: str) -> F64:
 
     ``"raw"``: ``w~_k`` (MODEL.md 2.1 literally); ``"previous"``: ``w~_{k-1}``;
     ``"neighbors"``: ``(w~_{k-1} + w~_{k+1}) / 2`` (one neighbour at the ends);
-    ``"smoothed"``: ``w~_k`` here (the first pass's clean reading comes through
-    ``run_filter(gyro_reg=...)``).  See :class:`FilterConfig` ``gyro_regressor`` for why.
+    ``"smoothed"``: ``w~_k`` here (the first pass's regressor comes in its
+    :class:`Linearisation`).  See :class:`FilterConfig` ``gyro_regressor`` for why.
 
     Args:
         gyro: raw rates sorted by stamp, ``(N, 3)``.

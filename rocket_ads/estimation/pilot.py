@@ -295,7 +295,7 @@ def clean_gyro_reading(inputs: FilterInputs, result: FilterResult, smoothed: Smo
     (:func:`rocket_ads.sensors.gyro.raw_rate`).  Samples the run does not cover (before its
     start, the last one) keep the raw reading.
 
-    What for: a regressor for ``Gamma_g`` (``run_filter(gyro_reg=...)``) that does not
+    What for: a regressor for ``Gamma_g`` (:func:`smoothed_regressor`) that does not
     contain the low-frequency part of the realised gyro noise.  With the noise in the reading
     (the physical gyro), the filter's ``Gamma_g(w~)`` columns carry the same noise whose
     integral is the attitude's random walk, so the scale and misalignment states regress on

@@ -96,7 +96,7 @@ def test_relinearised_flight_is_the_second_pass_about_the_first(
     assert lin.at(res.t_ns).shape == (res.t_ns.size, 26)
 
 
-def test_smoothed_regressor_is_the_first_pass_clean_reading(inputs: mekf.FilterInputs) -> None:
+def test_smoothed_regressor_is_the_first_pass_regressor(inputs: mekf.FilterInputs) -> None:
     """``gyro_regressor="smoothed"``: the run is the relinearised second pass with the first
     pass's :func:`smoothed_regressor` in ``Gamma_g`` (the first pass itself is the raw one);
     it differs from the raw run; without a first pass (``relinearise`` off) it is raw."""
