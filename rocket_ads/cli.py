@@ -201,7 +201,12 @@ def run_process(
     """
     from rocket_ads import pipeline
     from rocket_ads.nodes.smoother import run_smoother
+    from rocket_ads.postflight.products import OutputDirError, check_out_dir
 
+    try:  # before the run: it would fail only at the end, after the estimate
+        check_out_dir(out, [bag, params_file, trajectory, record])
+    except OutputDirError as exc:
+        raise CliError(str(exc)) from None
     keep = record is not None
     if record is None:
         out.parent.mkdir(parents=True, exist_ok=True)

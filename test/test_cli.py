@@ -60,6 +60,36 @@ def test_bag_without_required_topic_names_it(tmp_path: Path) -> None:
     assert not (tmp_path / "out").exists()
 
 
+def test_out_never_replaces_an_input_or_a_foreign_folder(tmp_path: Path) -> None:
+    from rocket_ads.simulation import load_scenario, simulate
+
+    flight = simulate(load_scenario("caper", {"duration_s": 5}), seed=1)
+    here = tmp_path / "flightdir"
+    bag = here / "bag"
+    bag_io.write_flight(flight, bag)
+    (here / "notes.txt").write_text("mine")
+    before = {str(p): p.read_bytes() for p in here.rglob("*") if p.is_file()}
+    cases = [
+        (("process", str(bag), "--out", str(here)), "contains the input"),
+        (("process", str(bag), "--out", str(bag)), "is the input"),
+        (("process", str(bag), "--out", str(bag / "products")), "lies in the input"),
+        (("smooth", str(bag), "--out", str(here)), "contains the input"),
+    ]
+    for argv, what in cases:
+        res = _run(*argv, cwd=tmp_path)
+        assert res.returncode != 0, argv
+        assert what in res.stderr and "Traceback" not in res.stderr, (argv, res.stderr)
+    # a folder that is not a previous products folder is refused before the run
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "keep.txt").write_text("keep")
+    res = _run("process", str(bag), "--out", str(other), cwd=tmp_path)
+    assert res.returncode == 2 and "is not a products folder (keep.txt)" in res.stderr
+    assert (other / "keep.txt").read_text() == "keep"
+    assert {str(p): p.read_bytes() for p in here.rglob("*") if p.is_file()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["flightdir", "other"]
+
+
 @pytest.mark.parametrize("argv", [["--help"], ["process", "--help"], ["demo", "--help"]])
 def test_help(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exc:

@@ -136,6 +136,13 @@ class SmootherNode(Node):
             problems.append("parameter 'out' (the products folder) is not set")
         if self.bag_storage not in ("mcap", "sqlite3"):
             problems.append(f"bag_storage must be 'mcap' or 'sqlite3', got {self.bag_storage!r}")
+        if self.out_path and self.record_path:
+            from rocket_ads.postflight.products import OutputDirError, check_out_dir
+
+            try:
+                check_out_dir(self.out_path, [self.record_path])
+            except OutputDirError as exc:
+                problems.append(str(exc))
         if problems:
             raise ValueError("smoother: " + "; ".join(problems))
         if self.publish:
@@ -251,6 +258,7 @@ class SmootherNode(Node):
             bag_storage=self.bag_storage,
             plots=self.plots,
             progress=self._stage_progress("write"),
+            inputs=[self.record_path],
         )
         self.out_dir = out
         with open(out / "summary.json", encoding="utf-8") as fh:

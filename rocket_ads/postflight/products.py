@@ -35,7 +35,7 @@ import os
 import shutil
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -53,6 +53,8 @@ __all__ = [
     "TOPIC_FILTERED",
     "TOPIC_SMOOTHED",
     "TOPIC_CALIBRATION",
+    "OutputDirError",
+    "check_out_dir",
     "write_products",
     "write_attitude_csv",
     "write_calibration_csv",
@@ -628,6 +630,69 @@ def _make_tmp_dir(out_dir: Path) -> Path:
     raise FileExistsError(f"could not create a temporary folder next to {out_dir}")
 
 
+class OutputDirError(ValueError):
+    """The products cannot go where asked without removing or writing into something that
+    is not a previous products folder (:func:`check_out_dir`)."""
+
+
+def check_out_dir(
+    out_dir: str | os.PathLike[str], inputs: Iterable[str | os.PathLike[str] | None] = ()
+) -> Path:
+    """Check that writing the products into ``out_dir`` can damage nothing.
+
+    The products folder is replaced as a whole on success, so it may only be a path that
+    does not exist, an empty folder, or a previous products folder: one whose
+    ``summary.json`` lists (``products.files``) every entry in it.  It may neither be, lie
+    inside nor contain one of ``inputs`` (the bag, record, params or trajectory file of the
+    run; ``None`` entries are skipped), which the replacement would delete or write into.
+
+    Args:
+        out_dir: the products folder asked for.
+        inputs: the run's input paths.
+
+    Returns:
+        ``out_dir`` as an absolute path.
+
+    Raises:
+        OutputDirError: naming ``out_dir`` and what it would damage.
+    """
+    out = Path(os.path.abspath(out_dir))  # "a/.." shown as what it names
+    real = out.resolve()
+    for inp in inputs:
+        if inp is None:
+            continue
+        src = Path(inp).resolve()
+        if real == src or src.is_relative_to(real) or real.is_relative_to(src):
+            rel = "is" if real == src else "contains" if src.is_relative_to(real) else "lies in"
+            raise OutputDirError(
+                f"output folder {out} {rel} the input {Path(inp)}: writing the products there "
+                "would delete or change it; choose another --out"
+            )
+    if not out.exists() and not out.is_symlink():
+        return out
+    if not out.is_dir():
+        raise OutputDirError(f"output folder {out} exists and is not a directory")
+    entries = sorted(os.listdir(out))
+    if not entries:
+        return out
+    listed: set[str] = set()
+    try:
+        with open(out / "summary.json", encoding="utf-8") as fh:
+            listed = set(json.load(fh)["products"]["files"])
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    foreign = [e for e in entries if e not in listed]
+    if foreign:
+        what = "is not a products folder" if not listed else "holds more than its products"
+        more = f" and {len(foreign) - 5} more" if len(foreign) > 5 else ""
+        shown = ", ".join(foreign[:5]) + more
+        raise OutputDirError(
+            f"output folder {out} exists and {what} ({shown}); the products replace the whole "
+            "folder, so choose another --out or remove it yourself"
+        )
+    return out
+
+
 def _replace_dir(tmp: Path, out_dir: Path) -> None:
     """Rename ``tmp`` to ``out_dir``; an existing ``out_dir`` is moved aside first and deleted
     only after the new one is in place (restored if the rename fails)."""
@@ -652,29 +717,32 @@ def write_products(
     plots: bool = True,
     progress: Progress | None = None,
     parallel_plots: bool = True,
+    inputs: Iterable[str | os.PathLike[str] | None] = (),
 ) -> Path:
     """Write every postflight product into ``out_dir``, atomically.
 
     Args:
         solution: the processed flight.
-        out_dir: the products folder (created, or replaced as a whole on success).
+        out_dir: the products folder (created, or replaced as a whole on success; it must
+            pass :func:`check_out_dir`).
         bag_storage: ``"mcap"`` (default) or ``"sqlite3"`` for ``solution/``.
         plots: also render the PNG plots (:mod:`rocket_ads.postflight.plots`).
         parallel_plots: render them in a forked process while the CSV files and the bag are
             written (Linux; see :class:`_PlotJob`); same files either way.
         progress: optional callback receiving the completed fraction in ``[0, 1]``.
+        inputs: the run's input paths, which ``out_dir`` must keep clear of.
 
     Returns:
         The products folder.
 
     Raises:
-        NotADirectoryError: ``out_dir`` exists and is not a folder.
+        OutputDirError: ``out_dir`` fails :func:`check_out_dir` (checked before and after
+            the products are built; nothing is written then).
         Exception: whatever failed while writing; ``out_dir`` is then untouched and no
             temporary folder is left behind.
     """
-    out = Path(out_dir).absolute()
-    if out.exists() and not out.is_dir():
-        raise NotADirectoryError(f"{out} exists and is not a directory")
+    inputs = tuple(inputs)
+    out = check_out_dir(out_dir, inputs)
     out.parent.mkdir(parents=True, exist_ok=True)
     stages = _Stages(progress, {"csv": 1.0, "bag": 4.0, "plots": 3.0 if plots else 0.0})
     tmp = _make_tmp_dir(out)
@@ -713,6 +781,7 @@ def write_products(
                 }
             },
         )
+        check_out_dir(out, inputs)  # the folder may have changed during the run
         _replace_dir(tmp, out)
     except BaseException:
         if job is not None:

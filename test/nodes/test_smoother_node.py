@@ -232,8 +232,10 @@ def test_run_smoother_function(case: dict[str, Any]) -> None:
 def test_bad_records_fail_cleanly(case: dict[str, Any], ros_context: Any) -> None:
     tmp = case["tmp"]
     out = tmp / "keep"
-    out.mkdir()
+    out.mkdir()  # a previous products folder (its summary lists what is in it)
     (out / "sentinel.txt").write_text("old products")
+    listed = {"products": {"files": ["sentinel.txt", "summary.json"]}}
+    (out / "summary.json").write_text(json.dumps(listed))
     # 1) the flight bag is not a record: the step topic is missing
     with pytest.raises(SmoothingError) as ei:
         run_smoother(case["bag"], out, plots=False, context=ros_context)
@@ -268,7 +270,8 @@ def test_bad_records_fail_cleanly(case: dict[str, Any], ros_context: Any) -> Non
     assert str(nan_rec) in msg and "SmootherError" in msg
     assert f"t_ns={int(filt.t_ns[k])}" in msg or f"t_ns={int(filt.t_ns[k - 1])}" in msg
     # nothing already written was touched
-    assert sorted(p.name for p in out.iterdir()) == ["sentinel.txt"]
+    assert sorted(p.name for p in out.iterdir()) == ["sentinel.txt", "summary.json"]
+    assert (out / "sentinel.txt").read_text() == "old products"
     assert not list(tmp.glob(".keep.tmp-*"))
     # 5) missing required parameters
     with pytest.raises(ValueError, match="'record'"):

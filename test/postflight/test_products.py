@@ -16,7 +16,12 @@ from scipy.spatial.transform import Rotation
 
 from rocket_ads.postflight import plots as plotting
 from rocket_ads.postflight import products
-from rocket_ads.postflight.products import format_stamp, write_products
+from rocket_ads.postflight.products import (
+    OutputDirError,
+    check_out_dir,
+    format_stamp,
+    write_products,
+)
 from rocket_ads.postflight.solution import PostflightSolution
 
 N = 120
@@ -311,12 +316,11 @@ def test_failure_leaves_nothing(
         write_products(s, tmp_path / "fresh", plots=draw)
     assert list(tmp_path.iterdir()) == []  # neither out_dir nor a temporary
 
-    # an existing out_dir stays exactly as it was
+    # an existing products folder stays exactly as it was
     old = tmp_path / "old"
-    old.mkdir()
-    (old / "attitude.csv").write_text("previous run\n")
-    (old / "sub").mkdir()
-    (old / "sub" / "x.bin").write_bytes(b"\x00\x01")
+    monkeypatch.undo()
+    write_products(solution_factory(12), old, plots=False)
+    monkeypatch.setattr(*target, boom)
     before = _snapshot(old)
     with pytest.raises(RuntimeError, match="injected"):
         write_products(s, old, plots=draw)
@@ -324,14 +328,22 @@ def test_failure_leaves_nothing(
     assert sorted(p.name for p in tmp_path.iterdir()) == ["old"]
 
 
+def _previous_products(out: Path, solution_factory: Any, extra: str) -> None:
+    """A products folder of an earlier run that also wrote the file ``extra``."""
+    write_products(solution_factory(10, truth=False), out, plots=False)
+    (out / extra).write_text("from an earlier run")
+    summary = json.loads((out / "summary.json").read_text())
+    summary["products"]["files"].append(extra)
+    (out / "summary.json").write_text(json.dumps(summary))
+
+
 def test_replaces_existing_folder_on_success(tmp_path: Path, solution_factory: Any) -> None:
     s = solution_factory(15, truth=False)
     out = tmp_path / "run"
-    out.mkdir()
-    (out / "stale.txt").write_text("from an earlier run")
+    _previous_products(out, solution_factory, "attitude.png")
     write_products(s, out, plots=False)
     names = {p.name for p in out.iterdir()}
-    assert "stale.txt" not in names and "attitude.csv" in names
+    assert "attitude.png" not in names and "attitude.csv" in names
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
     # normal permissions (umask), not the 0700 of a mkdtemp folder
     umask = os.umask(0)
@@ -339,10 +351,58 @@ def test_replaces_existing_folder_on_success(tmp_path: Path, solution_factory: A
     assert (out.stat().st_mode & 0o777) == (0o777 & ~umask)
 
 
+def test_out_dir_that_is_not_products_is_refused(tmp_path: Path, solution_factory: Any) -> None:
+    s = solution_factory(8, truth=False)
+    # a folder holding something else (here: a bag) is never replaced
+    bag = tmp_path / "flight"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    before = _snapshot(bag)
+    with pytest.raises(OutputDirError, match=r"is not a products folder \(metadata.yaml\)"):
+        write_products(s, bag, plots=False)
+    assert _snapshot(bag) == before
+    # a products folder the user added a file to is not replaced either
+    out = tmp_path / "run"
+    write_products(s, out, plots=False)
+    (out / "notes.txt").write_text("mine")
+    before = _snapshot(out)
+    with pytest.raises(OutputDirError, match=r"holds more than its products \(notes.txt\)"):
+        write_products(s, out, plots=False)
+    assert _snapshot(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["flight", "run"]  # no temporaries
+    # an empty folder is fine
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert write_products(s, empty, plots=False) == empty
+    assert (empty / "summary.json").is_file()
+
+
+def test_out_dir_must_keep_clear_of_the_inputs(tmp_path: Path) -> None:
+    bag = tmp_path / "flights" / "bag"
+    bag.mkdir(parents=True)
+    params = tmp_path / "params.yaml"
+    params.write_text("x: 1\n")
+    for out, rel in [
+        (bag, "is"),
+        (tmp_path / "flights", "contains"),
+        (bag / "products", "lies in"),
+        (tmp_path, "contains"),
+    ]:
+        with pytest.raises(OutputDirError, match=f"{rel} the input"):
+            check_out_dir(out, [None, bag, params])
+    # a sibling whose name starts like the input's is not inside it
+    assert check_out_dir(tmp_path / "flights" / "bag_out", [bag, params]).name == "bag_out"
+    # through a symbolic link as well
+    link = tmp_path / "link"
+    link.symlink_to(tmp_path / "flights", target_is_directory=True)
+    with pytest.raises(OutputDirError, match="contains the input"):
+        check_out_dir(link, [bag])
+
+
 def test_out_dir_is_a_file(tmp_path: Path, solution_factory: Any) -> None:
     f = tmp_path / "file"
     f.write_text("keep me")
-    with pytest.raises(NotADirectoryError):
+    with pytest.raises(OutputDirError, match="not a directory"):
         write_products(solution_factory(5), f, plots=False)
     assert f.read_text() == "keep me"
 
