@@ -34,8 +34,9 @@ Outputs:
   every step): ``frame_id`` ``eci``, ``child_frame_id`` ``body``, orientation ``q+``, pose
   covariance rotational block ``A(q)^T P_att A(q)`` (ECI axes), position the interpolated
   ECI position with unknown variance (``pose.covariance[0] = -1``), twist angular ``w_hat``
-  with ``diag(J P J^T)``, ``J = [-I3, Gamma_g(w~)]`` on states 3..11 (calibration part; the
-  gyro white noise is not included), linear velocity unknown (``twist.covariance[0] = -1``)
+  with ``diag(J P J^T) + s_v^2 / dT``, ``J = [-I3, Gamma_g(w~)]`` on states 3..11 (the
+  calibration's part and the reading's white noise, :func:`rocket_ads.postflight.assemble.
+  rate_sigma`), linear velocity unknown (``twist.covariance[0] = -1``)
   -- built with :func:`rocket_ads.postflight.products.odometry_covariances`.
 * ``ads/calibration``: live as **std_msgs/String JSON** ``{"names", "values", "sigmas",
   "units", "stamp" (ns), "source": "filter"}`` (an ament_python package cannot provide rclpy
@@ -442,6 +443,7 @@ class EstimatorNode(Node):
         self._n_in = 0
         self._last_gyro_t = -(2**63)
         self._next_odo = -(2**63)
+        self._gyro_noise: np.ndarray | None = None  # per-sample gyro noise variance (3,)
         self._next_cal = -(2**63)
         self._last_chunk: StepChunk | None = None
         self._nis_hist: dict[str, list[tuple[float, int]]] = {"tam": [], "dss": []}
@@ -808,19 +810,18 @@ class EstimatorNode(Node):
         return np.asarray(rows, dtype=np.int64)
 
     def _publish_odometry(self, c: StepChunk) -> None:
+        from rocket_ads.postflight.assemble import gyro_noise_variance, rate_sigma
         from rocket_ads.postflight.products import odometry_cdr_batch, odometry_covariances
-        from rocket_ads.sensors.gyro import gamma_g
 
+        tg = c.t_ns[np.asarray(c.is_gyro, dtype=bool)]
+        if tg.size >= 2:  # the gyro interval of the white noise's per-sample variance
+            self._gyro_noise = gyro_noise_variance(self.config.qc(), tg)
         rows = self._odometry_rows(c)
         if rows.size == 0:
             return
         q = c.q_plus[rows]
         P = c.P_plus[rows]
-        J = np.zeros((rows.size, 3, 9))
-        J[:, :, 0:3] = -np.eye(3)
-        J[:, :, 3:9] = gamma_g(c.gyro[rows])
-        cw = np.einsum("kij,kjl,kml->kim", J, P[:, 3:12, 3:12], J)
-        sig_w = np.sqrt(np.maximum(np.diagonal(cw, axis1=1, axis2=2), 0.0))
+        sig_w = rate_sigma(np.asarray(P[:, 3:12, 3:12]), c.gyro[rows], self._gyro_noise)
         pose, twist = odometry_covariances(q, P[:, 0:3, 0:3], sig_w, None)
         pos = None
         if self.reference is not None and hasattr(self.reference, "position_eci"):

@@ -16,9 +16,11 @@ What is taken from where (``S`` filter steps, ``N`` of them gyro samples, ``g`` 
   - smoothed attitude ``q_smooth = q_{k|N}[g]``, ``P_att_smooth = P_{k|N}[g][0:3, 0:3]``;
   - calibrated rates: filter ``w_hat_k`` (``w~ + Gamma_g(w~) m_g+ - beta+``), smoother
     ``w_{k|N} = w~ + Gamma_g(w~) m_g_{k|N} - beta_{k|N}``, each with the 1-sigma of
-    ``cov(w) = J P[3:12, 3:12] J^T``, ``J = [-I3, Gamma_g(w~)]`` (MODEL.md section 3; the gyro
-    white noise ``eta_v`` is not included -- this is the uncertainty of the *calibrated*
-    rate's systematic part);
+    ``cov(w) = J P[3:12, 3:12] J^T + s_v^2 / dT``, ``J = [-I3, Gamma_g(w~)]`` (MODEL.md
+    section 3): the calibration's part plus the gyro white noise ``eta_v`` the reading
+    carries (per-sample variance ``s_v^2 / dT``, ``s_v`` the filter's rate noise density,
+    ``dT`` the median gyro interval; :func:`gyro_noise_variance`), so the sigma is that of the
+    rate's error against the body's true rate;
 
 * **filter calibration history**: ``cal+_k`` and ``sqrt(diag P+_k[3:, 3:])`` decimated to
   about ``cal_rate_hz`` (default 10 Hz): the first step of every ``1 / cal_rate_hz`` bin of the
@@ -57,13 +59,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from rocket_ads.estimation.coordinates import bias_coordinates, model_sigma, to_model
 from rocket_ads.estimation.smoother import SmootherResult
 from rocket_ads.estimation.state import N_CAL, N_STATE
 from rocket_ads.postflight.solution import PostflightSolution, calibration_constancy
-from rocket_ads.sensors.gyro import corrected_rate, gamma_g
+from rocket_ads.sensors.gyro import corrected_rate, gamma_g, sample_variance
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -74,6 +76,7 @@ __all__ = [
     "extract_filter",
     "build_solution",
     "rate_sigma",
+    "gyro_noise_variance",
     "decimation_indices",
     "positions_eci",
     "position_sigma_eci",
@@ -84,22 +87,45 @@ _NS = 1_000_000_000
 
 
 # ---------------------------------------------------------------------------- helpers
-def rate_sigma(P_rate: F64, gyro: F64) -> F64:
+def rate_sigma(P_rate: F64, gyro: F64, noise_var: ArrayLike | None = None) -> F64:
     """1-sigma of the calibrated rate ``w = w~ + Gamma_g(w~) m_g - beta``, ``(K, 3)`` [rad/s].
 
-    ``cov(w) = J P J^T`` with ``J = [-I3, Gamma_g(w~)]`` over the states ``beta, m_g``
-    (error-state indices 3..11), so ``var(w_i) = sum_jl J_ij P_jl J_il``.
+    ``cov(w) = J P J^T + diag(noise_var)`` with ``J = [-I3, Gamma_g(w~)]`` over the states
+    ``beta, m_g`` (error-state indices 3..11), so ``var(w_i) = sum_jl J_ij P_jl J_il +
+    noise_var_i``: the calibration's part and the reading's white noise.
 
     Args:
         P_rate: covariance block ``P[3:12, 3:12]`` per sample, ``(K, 9, 9)``.
         gyro: raw gyro ``w~`` per sample [rad/s], ``(K, 3)``.
+        noise_var: per-sample variance of the gyro's white noise [rad^2/s^2], ``(3,)``
+            (:func:`gyro_noise_variance`); ``None``: the calibration's part alone.
     """
     K = gyro.shape[0]
     J = np.empty((K, 3, 9))
     J[:, :, 0:3] = -np.eye(3)
     J[:, :, 3:9] = gamma_g(gyro)
     var = np.einsum("kij,kjl,kil->ki", J, P_rate, J)
+    if noise_var is not None:
+        var = var + np.asarray(noise_var, dtype=np.float64).reshape(1, 3)
     return np.asarray(np.sqrt(np.maximum(var, 0.0)), dtype=np.float64)
+
+
+def gyro_noise_variance(qc: ArrayLike, gyro_t_ns: ArrayLike) -> F64:
+    """Per-sample variance of the gyro's white noise, ``s_v^2 / dT`` [rad^2/s^2], ``(3,)``.
+
+    Args:
+        qc: the filter's process-noise densities ``(29,)``; ``qc[0:3] = s_v^2`` [rad^2/s].
+        gyro_t_ns: the gyro stamps [ns] (``dT`` is their median interval); fewer than two
+            give zeros (no interval to take).
+
+    See :func:`rocket_ads.sensors.gyro.sample_variance`.
+    """
+    t = np.asarray(gyro_t_ns, dtype=np.int64)
+    dt = float(np.median(np.diff(t))) * 1e-9 if t.size >= 2 else 0.0
+    if not dt > 0.0:
+        return np.zeros(3)
+    s_v = np.sqrt(np.asarray(qc, dtype=np.float64)[0:3])
+    return np.asarray(sample_variance(s_v, dt), dtype=np.float64)
 
 
 def decimation_indices(t_ns: I64, rate_hz: float) -> I64:
@@ -321,7 +347,9 @@ def extract_filter(filt: Any, gyro: Any, *, cal_rate_hz: float = 10.0) -> Filter
         raise ValueError(f"P_plus must have shape {(S, N_STATE, N_STATE)}, got {P.shape}")
     w = _gyro(gyro, S)
     P_att = np.array(P[g, 0:3, 0:3], dtype=np.float64)
-    sigma_w = rate_sigma(np.asarray(P[g, 3:12, 3:12], dtype=np.float64), w[g])
+    qc = getattr(filt, "qc", None)
+    noise = None if qc is None else gyro_noise_variance(qc, t_ns[g])
+    sigma_w = rate_sigma(np.asarray(P[g, 3:12, 3:12], dtype=np.float64), w[g], noise)
     ci = decimation_indices(t_ns, cal_rate_hz)
     # calibration sigmas in MODEL.md's coordinates (the TAM bias: b = Sm^-1 c)
     coords = bias_coordinates(filt)
@@ -396,7 +424,9 @@ def build_solution(
         if smooth.w is not None
         else corrected_rate(w_raw[g], smooth.cal[g, 3:9], smooth.cal[g, 0:3])
     )
-    sig_w_s = rate_sigma(np.asarray(smooth.P[g, 3:12, 3:12], dtype=np.float64), w_raw[g])
+    qc = getattr(filt, "qc", None)
+    noise = None if qc is None else gyro_noise_variance(qc, t_ns)
+    sig_w_s = rate_sigma(np.asarray(smooth.P[g, 3:12, 3:12], dtype=np.float64), w_raw[g], noise)
     # the calibration in MODEL.md's coordinates (the TAM bias: b = Sm^-1 c)
     coords = bias_coordinates(filt)
     cal_sg, _ = to_model(smooth.cal[g], coordinates=coords)

@@ -22,6 +22,7 @@ from rocket_ads.postflight.assemble import (
     build_solution,
     decimation_indices,
     extract_filter,
+    gyro_noise_variance,
     positions_eci,
     rate_sigma,
 )
@@ -151,18 +152,43 @@ def test_rate_sigma_against_finite_difference_jacobian(run: dict[str, Any]) -> N
         J[:, :, j] = (wp - wm) / (2 * h)
     P = smooth.P[k, 3:12, 3:12]
     var = np.einsum("kij,kjl,kil->ki", J, P, J)
+    # plus the reading's white noise: s_v^2 per second at 20 Hz
+    sc = load_scenario("caper", {})
+    noise = (np.asarray(sc.gyro.noise_deg_rt_s) * _DEG) ** 2 * sc.rates.gyro_hz
     sel = np.searchsorted(sol.t_ns, smooth.t_ns[k])
-    np.testing.assert_allclose(sol.sigma_w_smooth[sel], np.sqrt(var), rtol=1e-6)
-    # and against the smoother's own rate covariance
+    np.testing.assert_allclose(sol.sigma_w_smooth[sel], np.sqrt(var + noise), rtol=1e-6)
+    # and against the smoother's own rate covariance (the calibration's part)
     C = smooth.rate_covariance()[k]
     np.testing.assert_allclose(
-        sol.sigma_w_smooth[sel] ** 2, np.diagonal(C, axis1=1, axis2=2), rtol=1e-9
+        sol.sigma_w_smooth[sel] ** 2 - noise, np.diagonal(C, axis1=1, axis2=2), rtol=1e-6
     )
     np.testing.assert_allclose(rate_sigma(P, gyro[k]) ** 2, var, rtol=1e-6)
+    np.testing.assert_allclose(rate_sigma(P, gyro[k], noise) ** 2, var + noise, rtol=1e-6)
     # smoothed rate = the rate model with the smoothed calibration
     np.testing.assert_allclose(
         sol.w_smooth[sel], corrected_rate(gyro[k], cal[:, 3:9], cal[:, 0:3]), atol=1e-15
     )
+
+
+def test_rate_sigma_is_the_rate_error(run: dict[str, Any]) -> None:
+    """The published rate sigma describes the rate's error against the body's true rate: its
+    sample-to-sample part is the reading's white noise, its flight-long part (one draw of the
+    calibration error on one flight) lies within 3 sigma of the calibration's part."""
+    fl, sol, filt = run["flight"], run["sol"], run["filt"]
+    i = np.searchsorted(fl.truth.t_ns, sol.t_ns)
+    assert np.array_equal(fl.truth.t_ns[i], sol.t_ns)
+    noise = np.var(fl.gyro - fl.truth.w, axis=0)  # the reading's white noise, measured
+    for w, sig in ((sol.w_filt, sol.sigma_w_filt), (sol.w_smooth, sol.sigma_w_smooth)):
+        e = w - fl.truth.w[i]
+        np.testing.assert_allclose(np.var(e, axis=0), noise, rtol=0.15)
+        assert np.all(sig**2 >= 0.95 * noise)
+        cal_part = np.sqrt(np.maximum(np.median(sig**2, axis=0) - noise, 0.0))
+        assert np.all(np.abs(np.mean(e, axis=0)) < 3.0 * cal_part + 0.1 * np.sqrt(noise))
+    # the noise part is what rate_sigma adds: the filter's s_v over the gyro interval
+    np.testing.assert_allclose(
+        gyro_noise_variance(filt.qc, sol.t_ns), filt.qc[0:3] / 0.05, rtol=1e-9
+    )
+    np.testing.assert_allclose(gyro_noise_variance(filt.qc, sol.t_ns), noise, rtol=0.05)
 
 
 def test_in_place_smoothing_needs_the_extract_and_matches(run: dict[str, Any]) -> None:
