@@ -380,7 +380,10 @@ class BagReader:
             self._reader = Reader(self.path)
             self._reader.open()
         except Exception as exc:  # noqa: BLE001 - rosbags raises many kinds; all are "unreadable"
-            raise BagError(f"bag {self.path}: cannot open ({type(exc).__name__}: {exc})") from exc
+            raise BagError(
+                f"bag {self.path}: cannot open: corrupt, truncated or not a rosbag2 "
+                f"({type(exc).__name__}: {exc})"
+            ) from exc
         self._closed = False
         try:
             self._store = self._build_store()
@@ -635,20 +638,69 @@ class BagReader:
         Raises:
             BagError: naming the topic and the mismatch.
         """
-        if len(logs) != info.count:
+        digest = None
+        if info.name in self._digests:
+            digest = sum(map(_message_digest, logs, raws)) % _MOD
+        self._check_topic(info, len(logs), digest)
+
+    def _check_topic(self, info: TopicInfo, count: int, digest: int | None) -> None:
+        """:meth:`verify_topic`'s checks on a topic's message count and digest sum (``None``:
+        not computed, i.e. the bag has no checksum for it)."""
+        if count != info.count:
             raise BagError(
-                f"bag {self.path}: topic {info.name!r}: read {len(logs)} messages, the index "
+                f"bag {self.path}: topic {info.name!r}: read {count} messages, the index "
                 f"lists {info.count} (truncated or corrupt storage)"
             )
         ref = self._digests.get(info.name)
-        if ref is None:
+        if ref is None or digest is None:
             return
-        total = sum(map(_message_digest, logs, raws)) % _MOD
-        if int(ref.get("count", -1)) != len(logs) or f"{total:064x}" != ref.get("sum"):
+        if int(ref.get("count", -1)) != count or f"{digest:064x}" != ref.get("sum"):
             raise BagError(
                 f"bag {self.path}: topic {info.name!r}: message content does not match the "
                 f"checksum written with the bag (corrupt storage)"
             )
+
+    def verify(self, topics: Collection[str] | None = None) -> dict[str, int]:
+        """Read the storage of ``topics`` once, without decoding, and check each topic as
+        :meth:`verify_topic` does (count against the index; the checksum where the bag has
+        one).  Nothing is kept in memory.
+
+        Args:
+            topics: topic names (leading slash optional); ``None`` = every topic.
+
+        Returns:
+            ``{stored name: messages read}``.
+
+        Raises:
+            BagError: a topic is missing, or the storage is truncated or corrupt (naming the
+                topic, or the last good log time).
+        """
+        infos = list(self.topics.values()) if topics is None else [self.require(t) for t in topics]
+        counts = {i.name: 0 for i in infos}
+        sums = {i.name: 0 for i in infos}
+        hashed = {i.name for i in infos if i.name in self._digests}
+        if infos:
+            for batch in self._raw_batches(list(counts)):
+                if batch.which is None or len(batch.infos) == 1:
+                    groups = [(batch.infos[0].name, batch.times, batch.raws)]
+                else:
+                    groups = []
+                    for k, info in enumerate(batch.infos):
+                        sel = np.flatnonzero(batch.which == k).tolist()
+                        if sel:
+                            times, raws = batch.times, batch.raws
+                            groups.append(
+                                (info.name, [times[i] for i in sel], [raws[i] for i in sel])
+                            )
+                for name, times, raws in groups:
+                    counts[name] += len(times)
+                    if name in hashed:
+                        sums[name] += sum(map(_message_digest, times, raws))
+        for info in infos:
+            self._check_topic(
+                info, counts[info.name], sums[info.name] % _MOD if info.name in hashed else None
+            )
+        return counts
 
     def deserialize(
         self, raw: bytes, msgtype: str, topic: str = "?", t_ns: int | None = None

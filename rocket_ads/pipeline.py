@@ -268,6 +268,8 @@ def estimate(
                         f"bag {bag}: required topic {est.bag_topics[key]!r} missing "
                         f"(has: {', '.join(sorted(names))})"
                     )
+            with BagReader(bag) as r:  # truncated or corrupt storage: refused before the run
+                r.verify(play)
             total = sum(names[normalize_topic(t)].count for t in play)
             # the estimator finalises what every topic has delivered (see DeliveryHorizon)
             horizon = DeliveryHorizon(bag, {k: est.bag_topics[k] for k in sensors})
@@ -306,6 +308,7 @@ def estimate(
                     Parameter("wait_topics", value=play),
                     Parameter("wait_timeout", value=10.0),
                     Parameter("batch", value=int(player_batch)),
+                    Parameter("verify", value=False),  # done above
                 ],
             )
             ex.add_node(player)

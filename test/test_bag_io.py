@@ -722,6 +722,12 @@ def test_fast_reader_corrupt_chunk_same_error(tmp_path: Path, compress: bool, da
     assert str(bag) in errors[0]
     with pytest.raises(BagError, match=str(bag)):
         bag_io.read_flight(bag)
+    # verify() (the player's check before playing) refuses it with the same text
+    for use_fast in (False, True):
+        with bag_io.open_reader(bag, fast=use_fast) as r:
+            with pytest.raises(BagError) as info:
+                r.verify()
+        assert str(info.value) == errors[0]
 
 
 def _all_raw_lazy(bag: Path, fast: bool) -> Iterator[tuple[str, int, bytes]]:
@@ -755,6 +761,24 @@ def test_fast_reader_checksum_still_checked(tmp_path: Path) -> None:
     assert msgs[0] == msgs[1]
     with pytest.raises(BagError, match="checksum"):
         bag_io.read_flight(bag)
+    with bag_io.open_reader(bag) as r:
+        with pytest.raises(BagError) as info:
+            r.verify()
+        assert str(info.value) == msgs[0]
+        # the other topics are intact
+        counts = r.verify(["imu/mag", "/sun_sensor/centroid"])
+        assert counts == {n: r.topics[n].count for n in counts} and len(counts) == 2
+
+
+def test_verify_counts_every_topic_without_keeping_them(tmp_path: Path) -> None:
+    bag = tmp_path / "v"
+    bag_io.write_flight(make_flight(n=900, seed=8), bag)
+    with bag_io.open_reader(bag) as r:
+        counts = r.verify()
+        assert counts == {n: i.count for n, i in r.topics.items()}
+        assert counts == {n: len(v[0]) for n, v in r.collect_raw(list(r.topics)).items()}
+        with pytest.raises(BagError, match="no/such"):
+            r.verify(["no/such"])
 
 
 def test_record_uses_bag_io_mcap_helpers() -> None:

@@ -185,14 +185,20 @@ class BagSource:
 
     Args:
         path: bag folder or storage file.
+        verify: before the first pass over a set of topics, read their storage once and
+            check it (:meth:`BagReader.verify`: counts against the index, checksums), so a
+            truncated or corrupt bag is refused before anything is published rather than
+            played with a hole in it.
 
     Raises:
         BagError: the bag does not exist or cannot be opened.
     """
 
-    def __init__(self, path: str) -> None:
+    def __init__(self, path: str, *, verify: bool = True) -> None:
         self.description = f"bag {path}"
         self.reader = BagReader(path)
+        self.verify = bool(verify)
+        self._verified: set[frozenset[str]] = set()
 
     @property
     def topics(self) -> Sequence[TopicInfo]:
@@ -200,9 +206,17 @@ class BagSource:
         return list(self.reader.topics.values())
 
     def messages(self, topics: Collection[str]) -> Iterator[Message]:
-        """Raw messages of ``topics`` in log-time order (see :meth:`BagReader.raw_messages`)."""
+        """Raw messages of ``topics`` in log-time order (see :meth:`BagReader.raw_messages`).
+
+        Raises:
+            BagError: with ``verify``, the storage of ``topics`` is truncated or corrupt.
+        """
         if not topics:
             return iter(())
+        key = frozenset(topics)
+        if self.verify and key not in self._verified:
+            self.reader.verify(list(topics))
+            self._verified.add(key)
         return self.reader.raw_messages(list(topics))
 
     def close(self) -> None:
@@ -635,11 +649,16 @@ class BagPlayer(ReplayNode):
             self, "topics", [], "topics to play; empty = all",
             param_type=Parameter.Type.STRING_ARRAY,
         )  # fmt: skip
+        verify = declare(
+            self, "verify", True,
+            "read the bag once before playing and refuse it if truncated or corrupt "
+            "(message counts against the index, checksums)",
+        )  # fmt: skip
         settings = declare_replay_parameters(self, rate_default=0.0)
         if not self.bag_path:
             raise BagError("player: parameter 'bag' is not set")
         self.rate = settings.rate
-        self.start_replay(BagSource(self.bag_path), settings, topics)
+        self.start_replay(BagSource(self.bag_path, verify=bool(verify)), settings, topics)
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -290,6 +290,33 @@ def test_bad_parameters(ros_context: Any, tmp_path: Path) -> None:
         BagPlayer(context=ros_context)
 
 
+def test_damaged_bag_is_refused_before_playing(ros_context: Any, tmp_path: Path) -> None:
+    """Bytes changed in the storage: the player refuses the bag (naming topic and problem)
+    before it publishes anything; with ``verify`` false it plays and fails at the end."""
+    bag = tmp_path / "damaged"
+    bag_io.write_flight(flight(300), bag)
+    with bag_io.open_reader(bag) as r:
+        first = bytes(next(iter(r.raw_messages(["imu/data_raw"])))[2])
+    (store,) = bag.glob("*.mcap")
+    data = bytearray(store.read_bytes())
+    pos = bytes(data).index(first)
+    data[pos + len(first) - 2] ^= 0x01  # still decodes; only the checksum sees it
+    store.write_bytes(bytes(data))
+    sub = Collector(ros_context, INPUT_TOPICS)
+    with pytest.raises(bag_io.BagError, match="imu/data_raw.*checksum"):
+        player(ros_context, bag)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(sub)
+    spin_until(ex, lambda: False, 0.2)
+    assert sub.total() == 0
+    p = player(ros_context, bag, verify=False)  # played as stored: the damage goes through
+    ex.add_node(p)
+    assert spin_until(ex, lambda: p.done, 30.0)
+    ex.shutdown()
+    p.destroy_node()
+    sub.destroy_node()
+
+
 def test_ros_time_helpers() -> None:
     for t in (0, 1, T0 + 999_999_999, -1):
         st = to_ros_time(t)

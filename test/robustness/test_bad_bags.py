@@ -245,16 +245,21 @@ def test_fatal_bag_problems(base: Path, tmp_path: Path, capfd: pytest.CaptureFix
     assert not (tmp_path / "o2").exists()
 
 
+@pytest.mark.parametrize("topics", [False, True], ids=["direct", "through_topics"])
 def test_truncated_and_corrupted_storage(base: Path, tmp_path: Path,
-                                         capfd: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+                                         capfd: pytest.CaptureFixture[str],
+                                         topics: bool) -> None:  # fmt: skip
+    """Refused on both paths, through topics before anything is played (the player would
+    otherwise publish the readable part and the estimator see a gap)."""
+    extra = ["--through-topics"] if topics else []
     bag = tmp_path / "trunc"
     shutil.copytree(base, bag)
     (mcap,) = bag.glob("*.mcap")
     data = mcap.read_bytes()
     mcap.write_bytes(data[: int(len(data) * 0.6)])
-    rc, err = process(bag, tmp_path / "o1", capfd)
+    rc, err = process(bag, tmp_path / "o1", capfd, *extra)
     assert rc == 1 and str(bag) in err
-    assert any(w in err for w in ("truncated", "corrupt", "cannot open")), err
+    assert "truncated" in err and "corrupt" in err, err
     assert not (tmp_path / "o1").exists()
     # bytes changed in place inside a chunk (the bag's checksum catches it)
     bag = tmp_path / "flipped"
@@ -264,9 +269,11 @@ def test_truncated_and_corrupted_storage(base: Path, tmp_path: Path,
     i = len(buf) // 2
     buf[i : i + 8] = bytes(b ^ 0x5A for b in buf[i : i + 8])
     mcap.write_bytes(bytes(buf))
-    rc, err = process(bag, tmp_path / "o2", capfd)
+    rc, err = process(bag, tmp_path / "o2", capfd, *extra)
     assert rc == 1 and str(bag) in err and "corrupt" in err
+    assert "gap of" not in err and "max_gap_s" not in err, err
     assert not (tmp_path / "o2").exists()
+    assert not list(tmp_path.glob("o2.partial-record*"))  # refused before the run
 
 
 def both_paths(bag: Path, tmp_path: Path,
