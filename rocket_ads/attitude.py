@@ -168,7 +168,7 @@ def propagation_matrix(w: ArrayLike, dt: ArrayLike) -> Array:
     n = np.linalg.norm(w, axis=-1)
     half = 0.5 * n * dt
     c = np.cos(half)
-    small = half < 1e-6
+    small = np.abs(half) < 1e-6  # dT < 0 (backwards) takes the closed form too
     safe_n = np.where(small, 1.0, n)
     s = np.where(small, 0.5 * dt * (1.0 - half * half / 6.0), np.sin(half) / safe_n)
     return c[..., None, None] * np.eye(4) + s[..., None, None] * omega(w)

@@ -104,6 +104,19 @@ def format_report(summary: dict[str, Any], out_dir: Path, wall_s: float) -> str:
             )
     else:
         lines.append("No truth in the bag: attitude error statistics not available.")
+    pre = (summary.get("run") or {}).get("pre_start") or {}
+    if pre.get("rows"):
+        line = (
+            f"Before the start: {pre['rows']} gyro samples, the smoothed start carried back "
+            f"with the gyro (1-sigma up to {pre['sigma_max_deg']:.2f} deg"
+        )
+        ev = pre.get("error_vs_truth")
+        if ev:
+            line += (
+                f"; error mean {ev['mean_deg']:.2f} / max {ev['max_deg']:.2f} deg, "
+                f"{100 * ev['inside_3sigma']:.1f} % in 3-sigma"
+            )
+        lines.append(line + ")")
     cal = summary.get("calibration") or {}
     names = cal.get("names") or []
     truth = cal.get("truth")

@@ -117,6 +117,7 @@ __all__ = [
     "TOPIC_INNOVATION",
     "TOPIC_META",
     "TOPIC_GYRO_REG",
+    "TOPIC_PRE_GYRO",
     "TOPIC_ODOMETRY",
     "TOPIC_CALIBRATION",
     "STEP_MSGTYPE",
@@ -131,6 +132,9 @@ TOPIC_META = "/ads/record/meta"
 #: the Gamma_g regressor of each step when it is not rebuildable from the step's raw gyro
 #: (``gyro_regressor: smoothed``): one geometry_msgs/Vector3Stamped per step, its stamp
 TOPIC_GYRO_REG = "/ads/record/gyro_regressor"
+#: the accepted gyro samples before the first step (raw rates, one geometry_msgs/Vector3Stamped
+#: each, written before step 0): the smoother carries the attitude back over them
+TOPIC_PRE_GYRO = "/ads/record/pre_start_gyro"
 VECTOR3_STAMPED_MSGTYPE = "geometry_msgs/msg/Vector3Stamped"
 TOPIC_ODOMETRY = "/ads/filtered/odometry"
 TOPIC_CALIBRATION = "/ads/calibration"
@@ -607,21 +611,6 @@ def _decode_gyro_reg(raws: list[bytes], store: Any) -> tuple[I64, F64]:
         t[i] = int(m.header.stamp.sec) * _NS + int(m.header.stamp.nanosec)
         v[i] = (m.vector.x, m.vector.y, m.vector.z)
     return t, v
-    for i, raw in enumerate(raws):
-        b = np.frombuffer(raw, dtype=np.uint8)
-        if (
-            b.size == _V3S_BYTES
-            and np.array_equal(b[: _V3S_HEAD.size][12:], _V3S_HEAD[12:])
-            and (b[0] == 0 and b[1] == 1)
-        ):
-            sec, nsec = b[4:12].view("<u4")
-            t[i] = int(sec) * _NS + int(nsec)
-            v[i] = b[28:52].view("<f8")
-        else:
-            m = store.deserialize_cdr(raw, VECTOR3_STAMPED_MSGTYPE)
-            t[i] = int(m.header.stamp.sec) * _NS + int(m.header.stamp.nanosec)
-            v[i] = (m.vector.x, m.vector.y, m.vector.z)
-    return t, v
 
 
 def _decode_innovations(raws: list[bytes], store: Any) -> dict[str, NDArray[Any]]:
@@ -850,8 +839,18 @@ class RecordWriter:
         self.flush()
 
     def write_chunk(self, chunk: Any) -> None:
-        """Write the steps and innovations of a :class:`streaming.StepChunk`."""
+        """Write the steps and innovations of a :class:`streaming.StepChunk` (and, before the
+        first chunk's steps, its pre-start gyro samples on ``TOPIC_PRE_GYRO``)."""
         n = chunk.size
+        pre_t = getattr(chunk, "pre_t_ns", None)
+        if pre_t is not None and len(pre_t):
+            self.add_topic(TOPIC_PRE_GYRO, VECTOR3_STAMPED_MSGTYPE)
+            conn_pre = self._conns[TOPIC_PRE_GYRO]
+            write_pre = self._fast.write if self._fast is not None else self._w.write
+            for t, row in zip(np.asarray(pre_t).tolist(), encode_gyro_reg(pre_t, chunk.pre_gyro)):
+                write_pre(conn_pre, t, row.data)
+            self.counts[TOPIC_PRE_GYRO] += len(pre_t)
+            self.nbytes += _V3S_BYTES * len(pre_t)
         if n:
             payload = encode_steps(
                 chunk.k0,
@@ -1268,7 +1267,9 @@ class RecordResult(StepArrays):
     MODEL.md's ``b``, for a record without it, :mod:`rocket_ads.estimation.coordinates`),
     ``complete`` (the writer closed normally after the run ended), ``recovered`` (rebuilt by
     :func:`recover`), ``init_t_ns``, ``init_residual_px``, ``n_reinit``, ``attempts``, and
-    the pass-through topics' raw messages in ``extra`` (``{topic: (log times, raws)}``).
+    the pass-through topics' raw messages in ``extra`` (``{topic: (log times, raws)}``), and
+    ``pre_t_ns`` / ``pre_gyro``: the accepted gyro samples before the first step
+    (``TOPIC_PRE_GYRO``; empty for a record without them).
     """
 
     gyro: F64
@@ -1285,6 +1286,8 @@ class RecordResult(StepArrays):
     attempts: list[InitAttempt] = field(default_factory=list)
     extra: dict[str, tuple[list[int], list[bytes]]] = field(default_factory=dict)
     bias_coordinates: str = "model"
+    pre_t_ns: I64 = field(default_factory=lambda: np.empty(0, np.int64))
+    pre_gyro: F64 = field(default_factory=lambda: np.empty((0, 3)))
 
     @property
     def size(self) -> int:
@@ -1318,7 +1321,8 @@ def read_record(
         inn_i = r.find_topic(TOPIC_INNOVATION)
         meta_i = r.find_topic(TOPIC_META)
         reg_i = r.find_topic(TOPIC_GYRO_REG)
-        want = [info.name] + [i.name for i in (inn_i, meta_i, reg_i) if i is not None]
+        pre_i = r.find_topic(TOPIC_PRE_GYRO)
+        want = [info.name] + [i.name for i in (inn_i, meta_i, reg_i, pre_i) if i is not None]
         others = [n for n in r.topics if n not in want] if extra else []
         keep = set(want) | set(others)
         store = r.typestore
@@ -1357,6 +1361,7 @@ def read_record(
                 except (json.JSONDecodeError, ValueError) as exc:
                     raise BagError(f"record {path}: malformed meta JSON ({exc})") from exc
         greg = _decode_gyro_reg(_by_time(*lists[reg_i.name])[1], store) if reg_i else None
+        pre = _decode_gyro_reg(_by_time(*lists[pre_i.name])[1], store) if pre_i else None
         ext = {n: _by_time(*lists[n]) for n in others}
         del lists
     S = int(steps["t_ns"].shape[0])
@@ -1401,6 +1406,12 @@ def read_record(
             complete,
         )
     phi, qt, qd = rebuild_transitions(steps["t_ns"], steps["w_hat"], reg, qc)
+    if pre is None:
+        pre = (np.empty(0, np.int64), np.empty((0, 3)))
+    else:
+        keep = pre[0] < steps["t_ns"][0]
+        o = np.argsort(pre[0][keep], kind="stable")
+        pre = (pre[0][keep][o], pre[1][keep][o])
     attempts = [
         InitAttempt(
             int(a["t_ns"]),
@@ -1455,4 +1466,6 @@ def read_record(
         bias_coordinates=str(
             opened.get("tam_bias_coordinates", started.get("tam_bias_coordinates", "model"))
         ),
+        pre_t_ns=pre[0],
+        pre_gyro=pre[1],
     )

@@ -116,9 +116,10 @@ def test_propagation_matrix_is_expm(rng: np.random.Generator) -> None:
     from scipy.linalg import expm
 
     for w in rng.normal(scale=20.0, size=(5, 3)):
-        np.testing.assert_allclose(
-            att.propagation_matrix(w, 0.005), expm(0.5 * att.omega(w) * 0.005), atol=1e-14
-        )
+        for dt in (0.005, -0.005, 1e-9, -1e-9):  # backwards too (dT < 0: carrying back)
+            np.testing.assert_allclose(
+                att.propagation_matrix(w, dt), expm(0.5 * att.omega(w) * dt), atol=1e-14
+            )
 
 
 def test_fold_in_small_angle_matches_multiplicative_error(rng: np.random.Generator) -> None:

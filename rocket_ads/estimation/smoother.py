@@ -66,13 +66,14 @@ import scipy.linalg
 from numba import njit
 from numba import types as numba_types
 from numba.extending import get_cython_function_address
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from rocket_ads.attitude import fold_in
 from rocket_ads.estimation.state import CAL_BETA, CAL_MG, N_CAL, N_STATE
 from rocket_ads.sensors.gyro import corrected_rate, gamma_g
 
 F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
 
 __all__ = [
     "FilterResultLike",
@@ -80,6 +81,8 @@ __all__ = [
     "CalibrationConstancy",
     "SmootherError",
     "rts_smooth",
+    "CarriedBack",
+    "carry_back",
 ]
 
 
@@ -643,3 +646,111 @@ def rts_smooth(
         active=active,
         walk_sigma=walk_sigma,
     )
+
+
+# ----------------------------------------------------------------------------------------------
+# before the start: the smoothed start carried back with the gyro
+
+
+@dataclass
+class CarriedBack:
+    """The attitude before the filter's start (:func:`carry_back`), ``P`` gyro samples.
+
+    Attributes:
+        t_ns: the samples' stamps [int64 ns], ``(P,)``, increasing, all before the start.
+        q: attitude (body in ECI, paper ``[q1..q4]``), ``(P, 4)``.
+        P_att: attitude-error covariance about the body axes [rad^2], ``(P, 3, 3)``.
+        P_rate: covariance of the gyro calibration ``beta, m_g`` (states 3..11), ``(P, 9, 9)``.
+        w: calibrated body rate ``w~ + Gamma_g(w~) m_g - beta`` [rad/s], ``(P, 3)``.
+    """
+
+    t_ns: I64
+    q: F64
+    P_att: F64
+    P_rate: F64
+    w: F64
+
+
+def carry_back(
+    t_ns: ArrayLike,
+    gyro: ArrayLike,
+    t0_ns: int,
+    q0: ArrayLike,
+    cal0: ArrayLike,
+    P0: ArrayLike,
+    qc: ArrayLike,
+) -> CarriedBack:
+    """Carry the smoothed start back over the gyro samples before it (no TAM or DSS there).
+
+    The filter propagates ``q_{k+1} = exp(1/2 Omega(w_k) dT_k) q_k`` with the calibrated rate
+    ``w_k`` of the sample at ``t_k`` over ``dT_k = t_{k+1} - t_k``, and its error state
+    ``x_{k+1} = Phi_k x_k + v_k``, ``v_k ~ N(0, Q_k)`` (:func:`discretization.discretize`,
+    the filter's own ``Phi``, ``Q``).  Backwards from the start ``(q0, cal0, P0)`` at
+    ``t0_ns`` (the smoothed state and covariance of step 0) with the calibration held at
+    ``cal0`` (a constant over the flight):
+
+        q_k = exp(-1/2 Omega(w_k) dT_k) q_{k+1}
+        P_k = Phi_k^-1 (P_{k+1} + Q_k) Phi_k^-T,   Phi^-1 = [[A^-1, -A^-1 B], [0, I]]
+
+    so the covariance grows with the gyro's white noise and with the calibration's
+    uncertainty times the rotation carried.  The magnetometer readings before the start
+    are not used: the result is the post-start data's estimate of the earlier attitude,
+    conservative where the field would have fixed two of its axes.
+
+    Args:
+        t_ns: stamps of the gyro samples before the start [int64 ns], ``(P,)``, increasing,
+            each ``< t0_ns``.
+        gyro: their raw rates ``w~`` [rad/s], ``(P, 3)``.
+        t0_ns: the start's stamp (step 0).
+        q0: smoothed attitude at the start ``(4,)``; ``cal0``: smoothed calibration ``(26,)``
+            (the filter's coordinates; only ``beta``, ``m_g`` are used); ``P0``: smoothed
+            covariance ``(29, 29)``; ``qc``: the filter's process-noise densities ``(29,)``.
+
+    Returns:
+        The :class:`CarriedBack` attitude, covariances and rates.
+
+    Raises:
+        ValueError: inconsistent shapes, or stamps not increasing or not before ``t0_ns``.
+    """
+    from rocket_ads.attitude import normalize, propagate
+    from rocket_ads.estimation.discretization import discretize
+
+    t = np.asarray(t_ns, dtype=np.int64).reshape(-1)
+    g = np.asarray(gyro, dtype=np.float64).reshape(-1, 3)
+    n = t.size
+    if g.shape[0] != n:
+        raise ValueError(f"carry_back: {n} stamps but {g.shape[0]} gyro samples")
+    if n and (np.any(np.diff(t) <= 0) or t[-1] >= int(t0_ns)):
+        raise ValueError("carry_back: stamps must increase and precede the start")
+    cal = np.asarray(cal0, dtype=np.float64).reshape(N_CAL)
+    P = np.array(P0, dtype=np.float64).reshape(N_STATE, N_STATE)
+    w = corrected_rate(g, cal[CAL_MG], cal[CAL_BETA]) if n else np.empty((0, 3))
+    dt = np.diff(np.concatenate([t, [int(t0_ns)]])) * 1e-9
+    if n:
+        phi_top, q_top, q_diag = discretize(w, g, dt, qc)
+    else:
+        phi_top, q_top, q_diag = (
+            np.empty((0, 3, N_STATE)),
+            np.empty((0, 3, N_STATE)),
+            np.empty((0, N_CAL)),
+        )
+    q_out = np.empty((n, 4))
+    P_att = np.empty((n, 3, 3))
+    P_rate = np.empty((n, 9, 9))
+    q = normalize(np.asarray(q0, dtype=np.float64).reshape(4))
+    inv = np.eye(N_STATE)
+    Q = np.zeros((N_STATE, N_STATE))
+    for k in range(n - 1, -1, -1):
+        q = normalize(propagate(q, w[k], -dt[k]))
+        a_inv = np.linalg.inv(phi_top[k][:, 0:3])
+        inv[0:3, 0:3] = a_inv
+        inv[0:3, 3:] = -a_inv @ phi_top[k][:, 3:]
+        Q[0:3, :] = q_top[k]
+        Q[:, 0:3] = q_top[k].T
+        Q[3:, 3:] = np.diag(q_diag[k])
+        P = inv @ (P + Q) @ inv.T
+        P = 0.5 * (P + P.T)
+        q_out[k] = q
+        P_att[k] = P[0:3, 0:3]
+        P_rate[k] = P[3:12, 3:12]
+    return CarriedBack(t, q_out, P_att, P_rate, np.asarray(w, dtype=np.float64))

@@ -400,13 +400,18 @@ class StepChunk(StepArrays):
     ``phi_top = [I 0]``, ``q_top = 0``, ``q_diag = 0`` as in the batch result).
     ``gyro_reg`` is the ``Gamma_g`` regressor of each step's transition when it comes from the
     linearisation's table (``gyro_regressor="smoothed"``; the state record stores it), else
-    ``None`` (the record rebuilds it from ``gyro``).
+    ``None`` (the record rebuilds it from ``gyro``).  The first chunk of a run (``k0 == 0``)
+    carries in ``pre_t_ns`` / ``pre_gyro`` the accepted gyro samples before its first step
+    (stamps and raw rates, ``(P,)`` / ``(P, 3)``; the smoother carries the attitude back over
+    them), the other chunks ``None``.
     """
 
     k0: int
     gyro: F64
     last: bool = False
     gyro_reg: F64 | None = None
+    pre_t_ns: I64 | None = None
+    pre_gyro: F64 | None = None
 
     @property
     def size(self) -> int:
@@ -566,6 +571,9 @@ class StreamingFilter:
         self._m = _Buf({"B": (3,), "Be": (3,)}, {})
         self._s = _Buf({"x": (), "S": (3,), "idx": ()}, {"idx": np.int64})
         self._g_total = 0  # final gyro samples ever (global sorted index of the next one)
+        # every final gyro sample until the first step is emitted (for StepChunk.pre_*)
+        self._pre_t: list[I64] | None = []
+        self._pre_w: list[F64] = []
         self._dt_hist: Counter[int] = Counter()
         self._last_final_gyro_t = _NEVER
         # state machine
@@ -763,6 +771,9 @@ class StreamingFilter:
             d = np.diff(np.concatenate([[prev], t]) if prev != _NEVER else t)
             self._dt_hist.update(int(v) for v in d[d > 0])
             self._g.extend(t, w=w, idx=idx)
+            if self._pre_t is not None:
+                self._pre_t.append(t)
+                self._pre_w.append(w)
             self._g_total += n
             self._last_final_gyro_t = int(t[-1])
         m = self._pend["mag"]
@@ -957,6 +968,12 @@ class StreamingFilter:
     # ------------------------------------------------------------------ state machine
     def _emit(self, chunks: list[StepChunk], out: list[StepChunk]) -> None:
         for c in chunks:
+            if self._pre_t is not None and c.k0 == 0 and c.size:
+                t = np.concatenate(self._pre_t) if self._pre_t else np.empty(0, np.int64)
+                w = np.concatenate(self._pre_w) if self._pre_w else np.empty((0, 3))
+                before = t < c.t_ns[0]
+                c.pre_t_ns, c.pre_gyro = t[before], w[before]
+                self._pre_t, self._pre_w = None, []
             self._count_gated(c)
             self.steps_emitted += c.size
             out.append(c)

@@ -48,6 +48,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.task import Future
@@ -290,6 +291,11 @@ class SmootherNode(Node):
         ):
             pose, twist = odometry_covariances(q, sol.P_att(which), sw, sol.pos_sigma)
             payloads.append(odometry_cdr_batch(ts, sol.t_ns, q, w, sol.pos_eci, pose, twist))
+        pre = sol.pre
+        if pre is not None and pre.n:  # the smoothed topic begins before the start (the bag's)
+            pose, twist = odometry_covariances(pre.q, pre.P_att, pre.sigma_w, pre.pos_sigma)
+            head = odometry_cdr_batch(ts, pre.t_ns, pre.q, pre.w, pre.pos_eci, pose, twist)
+            payloads[1] = np.concatenate([head, payloads[1]])
         self._state.clear()
         self._state["payloads"] = payloads
         self._state["next"] = 0
@@ -308,22 +314,24 @@ class SmootherNode(Node):
             return
         self._state["last_progress"] = now
         payloads = self._state["payloads"]
-        n = payloads[0].shape[0]
+        n = max(pay.shape[0] for pay in payloads)
         i = self._state["next"]
         listeners = any(p.get_subscription_count() > 0 for p in self._pubs)
         batch = self.publish_batch if listeners else 1000
         j = min(n, i + batch)
         for k in range(i, j):
             for pub, pay, name in zip(self._pubs, payloads, self._topics):
-                pub.publish(pay[k].tobytes())
-                self.published[name] += 1
+                if k < pay.shape[0]:
+                    pub.publish(pay[k].tobytes())
+                    self.published[name] += 1
         self._state["next"] = j
         if j >= n:
             self._state["draining"] = True
             if all(p.wait_for_all_acked(_ZERO) for p in self._pubs):
                 self._state.clear()
                 self.get_logger().info(
-                    f"published {n} messages on each of {', '.join(self._topics)}"
+                    "published "
+                    + ", ".join(f"{self.published[t]} messages on {t}" for t in self._topics)
                 )
                 self._finish(0)
 
@@ -332,7 +340,10 @@ class SmootherNode(Node):
         s = self.summary or {}
         st = s.get("error_statistics") or {}
         nis = s.get("nis") or {}
-        parts = [f"{s.get('samples', {}).get('n_gyro', '?')} gyro samples"]
+        samples = s.get("samples", {})
+        parts = [f"{samples.get('n_gyro', '?')} gyro samples"]
+        if samples.get("n_pre_start"):
+            parts[0] += f" (+{samples['n_pre_start']} before the start, carried back)"
         if st:
             f = (st.get("filter") or {}).get("mean_deg")
             m = (st.get("smoother") or {}).get("mean_deg")

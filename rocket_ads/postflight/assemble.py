@@ -61,10 +61,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from rocket_ads.attitude import error_vector
 from rocket_ads.estimation.coordinates import bias_coordinates, model_sigma, to_model
-from rocket_ads.estimation.smoother import SmootherResult
+from rocket_ads.estimation.smoother import SmootherResult, carry_back
 from rocket_ads.estimation.state import N_CAL, N_STATE
-from rocket_ads.postflight.solution import PostflightSolution, calibration_constancy
+from rocket_ads.postflight.solution import PostflightSolution, PreStart, calibration_constancy
 from rocket_ads.sensors.gyro import corrected_rate, gamma_g, sample_variance
 
 F64 = NDArray[np.float64]
@@ -323,6 +324,49 @@ class FilterExtract:
     sigma_end: F64
 
 
+def _pre_start(
+    filt: Any, smooth: SmootherResult, t_all: I64, positions: Any, truth: Any
+) -> tuple[PreStart | None, dict[str, Any]]:
+    """The :class:`PreStart` part of the solution from the record's pre-start gyro samples
+    (``filt.pre_t_ns`` / ``filt.pre_gyro``; none on a batch ``FilterResult``) and its
+    ``summary.json`` facts (with truth: the error statistics of that part)."""
+    pre_t = np.asarray(getattr(filt, "pre_t_ns", np.empty(0)), dtype=np.int64)
+    if pre_t.size == 0:
+        return None, {"rows": 0}
+    pre_g = np.asarray(filt.pre_gyro, dtype=np.float64)
+    cb = carry_back(pre_t, pre_g, int(t_all[0]), smooth.q[0], smooth.cal[0], smooth.P[0], filt.qc)
+    sigma_w = rate_sigma(cb.P_rate, pre_g, gyro_noise_variance(filt.qc, pre_t))
+    pos = pos_sig = None
+    if positions is not None:
+        pos, _ = positions_eci(positions, pre_t)
+        pos_sig = position_sigma_eci(positions, pre_t)
+    pre = PreStart(pre_t, cb.q, cb.P_att, cb.w, sigma_w, pos, pos_sig)
+    sig_deg = np.degrees(pre.sigma)
+    meta: dict[str, Any] = {
+        "rows": pre.n,
+        "first_t_ns": int(pre_t[0]),
+        "method": "the smoothed start carried back with the calibrated gyro (no TAM/DSS)",
+        "sigma_max_deg": float(sig_deg.max()),
+        "sigma_first_deg": [float(x) for x in sig_deg[0]],
+    }
+    tt, tq, _ = _truth(truth)
+    if tt is not None and tq is not None:
+        o = np.argsort(tt, kind="stable")
+        tt, tq = tt[o], tq[o]
+        i = np.searchsorted(tt, pre_t)
+        ok = (i < tt.size) & (tt[np.minimum(i, tt.size - 1)] == pre_t)
+        if ok.any():
+            e = error_vector(tq[i[ok]], pre.q[ok])
+            z = e / np.maximum(pre.sigma[ok], 1e-300)
+            meta["error_vs_truth"] = {
+                "rows": int(ok.sum()),
+                "mean_deg": float(np.degrees(np.linalg.norm(e, axis=1)).mean()),
+                "max_deg": float(np.degrees(np.linalg.norm(e, axis=1)).max()),
+                "inside_3sigma": float(np.mean(np.all(np.abs(z) <= 3.0, axis=1))),
+            }
+    return pre, meta
+
+
 def extract_filter(filt: Any, gyro: Any, *, cal_rate_hz: float = 10.0) -> FilterExtract:
     """Take everything the products need from the filter's ``P_plus`` (see :class:`FilterExtract`).
 
@@ -459,6 +503,9 @@ def build_solution(
         pos_meta = {"available": True, "n_outside_span": n_out,
                     "covariance": pos_sig is not None}  # fmt: skip
 
+    # before the start: the smoothed start carried back with the gyro
+    pre, pre_meta = _pre_start(filt, smooth, t_all, positions, truth)
+
     # innovations
     tam_used = np.asarray(filt.tam_used, dtype=bool)
     dss_used = np.asarray(filt.dss_used, dtype=bool)
@@ -495,6 +542,7 @@ def build_solution(
         },
         "positions": pos_meta,
         "calibration_rate_hz": float(cal_rate_hz),
+        "pre_start": pre_meta,
     }
     facts.update(dict(meta or {}))
 
@@ -517,6 +565,7 @@ def build_solution(
         sigma_w_smooth=sig_w_s,
         pos_eci=pos,
         pos_sigma=pos_sig,
+        pre=pre,
         cal_constancy=constancy,
         tam_t_ns=np.asarray(filt.tam_t_ns, dtype=np.int64),
         tam_nu=np.asarray(filt.tam_nu, dtype=np.float64).reshape(-1, 3),

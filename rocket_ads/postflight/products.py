@@ -155,9 +155,10 @@ class _Stages:
 def write_attitude_csv(solution: PostflightSolution, path: Path) -> None:
     """``attitude.csv``: one row per gyro sample of the **smoothed** solution.
 
-    The solution starts at the filter's start (the first usable sun reading: the attitude is
-    not observable before it) and holds the gyro samples the estimator accepted; the gyro
-    samples before the start and rejected ones have no row.
+    Every gyro sample the estimator accepted has a row (a rejected one has none): from the
+    filter's start (the first usable sun reading) the smoother's solution, before it the
+    smoothed start carried back with the gyro (``solution.pre``, :class:`PreStart`; its sigma
+    grows backwards from the start).
 
     Columns ``t,qx,qy,qz,qw,sigma_x,sigma_y,sigma_z,wx,wy,wz``: ``t`` UTC epoch seconds printed
     exactly from the int64 stamp (``sec.nnnnnnnnn``), the attitude (paper ``q1..q4`` = ROS
@@ -165,19 +166,21 @@ def write_attitude_csv(solution: PostflightSolution, path: Path) -> None:
     rate [rad/s], each ``%.17g`` (round-trips float64 exactly).
     """
     row_fmt = ",".join(["%.17g"] * 10)
-    n = solution.n
+    parts = [(solution.t_ns, solution.q_smooth, solution.sigma_smooth, solution.w_smooth)]
+    pre = solution.pre
+    if pre is not None and pre.n:
+        parts.insert(0, (pre.t_ns, pre.q, pre.sigma, pre.w))
     with open(path, "w", encoding="utf-8", newline="\n") as fh:
         fh.write(",".join(ATTITUDE_COLUMNS) + "\n")
-        for a in range(0, n, _CSV_BLOCK):  # in blocks: the text of a long flight is ~50 MB
-            b = min(n, a + _CSV_BLOCK)
-            vals = np.concatenate(
-                [solution.q_smooth[a:b], solution.sigma_smooth[a:b], solution.w_smooth[a:b]],
-                axis=1,
-            )
-            fh.writelines(
-                format_stamp(t) + "," + (row_fmt % tuple(r)) + "\n"
-                for t, r in zip(solution.t_ns[a:b].tolist(), vals.tolist())
-            )
+        for t_ns, q, sigma, w in parts:
+            n = t_ns.shape[0]
+            for a in range(0, n, _CSV_BLOCK):  # in blocks: a long flight's text is ~50 MB
+                b = min(n, a + _CSV_BLOCK)
+                vals = np.concatenate([q[a:b], sigma[a:b], w[a:b]], axis=1)
+                fh.writelines(
+                    format_stamp(t) + "," + (row_fmt % tuple(r)) + "\n"
+                    for t, r in zip(t_ns[a:b].tolist(), vals.tolist())
+                )
 
 
 def write_calibration_csv(solution: PostflightSolution, path: Path) -> None:
@@ -238,6 +241,7 @@ def build_summary(solution: PostflightSolution) -> dict[str, Any]:
         "run": s.meta,
         "samples": {
             "n_gyro": s.n,
+            "n_pre_start": 0 if s.pre is None else s.pre.n,
             "t_start_ns": t0,
             "t_end_ns": t1,
             "t_start_utc": _iso(t0),
@@ -534,8 +538,9 @@ def write_solution_bag(
     """Write the solution bag (see the module docstring for the message layout).
 
     Topics: ``ads/filtered/odometry`` and ``ads/smoothed/odometry`` (one message per gyro
-    sample), ``ads/calibration`` (the filter history with ``source="filter"`` and one final
-    message with the smoothed values, ``source="smoother"``, stamped at the last sample).
+    sample; the smoothed one also before the start, from ``solution.pre``),
+    ``ads/calibration`` (the filter history with ``source="filter"`` and one final message
+    with the smoothed values, ``source="smoother"``, stamped at the last sample).
     Topics are stored with a leading ``/`` (``/ads/filtered/odometry``, as ``ros2 bag record``
     names them).  Messages are written in stamp order; bag log time = ``header.stamp``.  Written
     through :class:`rocket_ads.bag_io.BagWriter`, which embeds the full message definitions
@@ -552,23 +557,31 @@ def write_solution_bag(
         raise ValueError(f"bag storage must be 'mcap' or 'sqlite3', got {storage!r}")
     s = solution
     ts = solution_typestore()
-    sources = (
-        (s.P_att("filter"), s.q_filt, s.w_filt, s.sigma_w_filt),
-        (s.P_att("smoother"), s.q_smooth, s.w_smooth, s.sigma_w_smooth),
-    )
+    pre = s.pre if s.pre is not None and s.pre.n else None
+    # odometry streams: (stamps, P_att, q, w, sigma_w, pos, pos_sigma); 3 = the smoothed
+    # solution before the start (on the smoothed topic, ahead of stream 1)
+    sources: list[tuple[Any, ...]] = [
+        (s.t_ns, s.P_att("filter"), s.q_filt, s.w_filt, s.sigma_w_filt, s.pos_eci, s.pos_sigma),
+        (s.t_ns, s.P_att("smoother"), s.q_smooth, s.w_smooth, s.sigma_w_smooth, s.pos_eci,
+         s.pos_sigma),
+    ]  # fmt: skip
+    if pre is not None:
+        sources.append((pre.t_ns, pre.P_att, pre.q, pre.w, pre.sigma_w, pre.pos_eci,
+                        pre.pos_sigma))  # fmt: skip
 
     def payload_block(st: int, blk: int) -> NDArray[np.uint8]:
-        """Odometry CDR of samples ``[blk B, (blk + 1) B)`` of stream ``st`` (0: filter)."""
-        P, q, w, sw = sources[st]
-        a, b = blk * BAG_BLOCK, min(s.n, (blk + 1) * BAG_BLOCK)
+        """Odometry CDR of samples ``[blk B, (blk + 1) B)`` of stream ``st`` (0: filter,
+        1: smoother, 3: the smoother before the start)."""
+        t, P, q, w, sw, pe, ps = sources[st if st < 2 else 2]
+        a, b = blk * BAG_BLOCK, min(t.shape[0], (blk + 1) * BAG_BLOCK)
         pose_cov, twist_cov = odometry_covariances(
             q[a:b],
             P[a:b],
             None if sw is None else sw[a:b],
-            None if s.pos_sigma is None else s.pos_sigma[a:b],
+            None if ps is None else ps[a:b],
         )
-        pos = None if s.pos_eci is None else s.pos_eci[a:b]
-        return odometry_cdr_batch(ts, s.t_ns[a:b], q[a:b], w[a:b], pos, pose_cov, twist_cov)
+        pos = None if pe is None else pe[a:b]
+        return odometry_cdr_batch(ts, t[a:b], q[a:b], w[a:b], pos, pose_cov, twist_cov)
 
     cal_msgs = calibration_cdr_batch(ts, s, s.cal_filt_t_ns, s.cal_filt, s.cal_filt_sigma, "filter")
     t_end = int(max(s.t_ns[-1], s.cal_filt_t_ns[-1] if s.cal_filt_t_ns.size else s.t_ns[-1]))
@@ -580,18 +593,25 @@ def write_solution_bag(
     )  # fmt: skip
     cal_t = np.concatenate([s.cal_filt_t_ns, [t_end]]).astype(np.int64)
 
-    # merge the three streams in stamp order (ties: filtered, smoothed, calibration); the
-    # odometry payloads are built block by block as the merge reaches them (each block once)
+    # merge the streams in stamp order (ties: filtered, smoothed, calibration; the pre-start
+    # part precedes everything); the odometry payloads are built block by block as the merge
+    # reaches them (each block once)
     n = s.n
-    stamps = np.concatenate([s.t_ns, s.t_ns, cal_t])
-    stream = np.concatenate([np.zeros(n, np.int8), np.ones(n, np.int8), np.full(cal_t.size, 2)])
-    index = np.concatenate([np.arange(n), np.arange(n), np.arange(cal_t.size)])
+    n_pre = 0 if pre is None else pre.n
+    pre_t = np.empty(0, np.int64) if pre is None else pre.t_ns
+    stamps = np.concatenate([s.t_ns, s.t_ns, cal_t, pre_t])
+    stream = np.concatenate([
+        np.zeros(n, np.int8), np.ones(n, np.int8), np.full(cal_t.size, 2, np.int8),
+        np.full(n_pre, 3, np.int8),
+    ])  # fmt: skip
+    index = np.concatenate([np.arange(n), np.arange(n), np.arange(cal_t.size), np.arange(n_pre)])
     order = np.lexsort((stream, stamps))
     total = order.size
     step = max(1, total // 50)
-    topics = [_stored(TOPIC_FILTERED), _stored(TOPIC_SMOOTHED), _stored(TOPIC_CALIBRATION)]
-    blocks: list[Any] = [None, None]
-    current = [-1, -1]
+    topics = [_stored(TOPIC_FILTERED), _stored(TOPIC_SMOOTHED), _stored(TOPIC_CALIBRATION),
+              _stored(TOPIC_SMOOTHED)]  # fmt: skip
+    blocks: list[Any] = [None, None, None, None]
+    current = [-1, -1, -1, -1]
     with _SolutionBagWriter(path, storage=storage, typestore=ts) as writer:
         writer.add_topic(topics[0], ODOMETRY_MSGTYPE)
         writer.add_topic(topics[1], ODOMETRY_MSGTYPE)
@@ -613,7 +633,7 @@ def write_solution_bag(
                 progress(a / total)
     if progress is not None:
         progress(1.0)
-    return {TOPIC_FILTERED: n, TOPIC_SMOOTHED: n, TOPIC_CALIBRATION: int(cal_t.size)}
+    return {TOPIC_FILTERED: n, TOPIC_SMOOTHED: n + n_pre, TOPIC_CALIBRATION: int(cal_t.size)}
 
 
 # ---------------------------------------------------------------------------- the folder

@@ -27,7 +27,13 @@ F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
 B8 = NDArray[np.bool_]
 
-__all__ = ["PostflightSolution", "calibration_constancy", "windowed_mean", "nis_bounds"]
+__all__ = [
+    "PostflightSolution",
+    "PreStart",
+    "calibration_constancy",
+    "windowed_mean",
+    "nis_bounds",
+]
 
 _RAD2DEG = 180.0 / np.pi
 
@@ -110,6 +116,51 @@ def _none_if_nan(x: float) -> float | None:
 
 
 @dataclass
+class PreStart:
+    """The smoothed solution before the filter's start (``P`` gyro samples), carried back
+    from the start with the gyro (:func:`rocket_ads.estimation.smoother.carry_back`).
+
+    Attributes:
+        t_ns: stamps [int64 ns], ``(P,)``, increasing, all before the solution's ``t_ns[0]``.
+        q: attitude ``(P, 4)``; ``P_att``: its error covariance about the body axes [rad^2]
+            ``(P, 3, 3)``; ``w``: calibrated body rate [rad/s] ``(P, 3)``; ``sigma_w``: its
+            1-sigma ``(P, 3)``; ``pos_eci`` / ``pos_sigma``: ECI position and 1-sigma [m]
+            ``(P, 3)`` or ``None`` (as the solution's).
+    """
+
+    t_ns: I64
+    q: F64
+    P_att: F64
+    w: F64
+    sigma_w: F64
+    pos_eci: F64 | None = None
+    pos_sigma: F64 | None = None
+
+    def __post_init__(self) -> None:
+        self.t_ns = _i64("pre.t_ns", self.t_ns, (None,))
+        n = self.t_ns.shape[0]
+        if n:
+            _check_increasing("pre.t_ns", self.t_ns)
+        self.q = _f64("pre.q", self.q, (n, 4))
+        self.P_att = _f64("pre.P_att", self.P_att, (n, 3, 3))
+        self.w = _f64("pre.w", self.w, (n, 3))
+        self.sigma_w = _f64("pre.sigma_w", self.sigma_w, (n, 3))
+        for name in ("pos_eci", "pos_sigma"):
+            if getattr(self, name) is not None:
+                setattr(self, name, _f64(f"pre.{name}", getattr(self, name), (n, 3)))
+
+    @property
+    def n(self) -> int:
+        """Number of samples ``P``."""
+        return int(self.t_ns.shape[0])
+
+    @property
+    def sigma(self) -> F64:
+        """1-sigma attitude error about the body axes [rad], ``(P, 3)``."""
+        return np.sqrt(np.maximum(np.diagonal(self.P_att, axis1=1, axis2=2), 0.0))
+
+
+@dataclass
 class PostflightSolution:
     """All arrays of one processed flight (filter, smoother, innovations, truth).
 
@@ -151,6 +202,9 @@ class PostflightSolution:
         truth_t_ns: stamps of the truth attitude ``(Nt,)`` (usually ``t_ns``) or ``None``.
         truth_q: true attitude ``(Nt, 4)`` or ``None``.
         truth_cal: true calibration ``(26,)`` or ``None``.
+        pre: the smoothed solution before the start (:class:`PreStart`; the gyro samples the
+            estimator accepted before its first step) or ``None``; ``attitude.csv`` and
+            ``ads/smoothed/odometry`` begin with it.
     """
 
     t_ns: I64
@@ -186,6 +240,7 @@ class PostflightSolution:
     truth_t_ns: I64 | None = None
     truth_q: F64 | None = None
     truth_cal: F64 | None = None
+    pre: PreStart | None = None
 
     def __post_init__(self) -> None:
         self.t_ns = _i64("t_ns", self.t_ns, (None,))
@@ -250,6 +305,8 @@ class PostflightSolution:
             self.truth_q = _f64("truth_q", self.truth_q, (self.truth_t_ns.shape[0], 4))
         if self.truth_cal is not None:
             self.truth_cal = _f64("truth_cal", self.truth_cal, (N_CAL,))
+        if self.pre is not None and self.pre.n and self.pre.t_ns[-1] >= self.t_ns[0]:
+            raise ValueError("pre: its stamps must precede the solution's first stamp")
 
     # ------------------------------------------------------------------ basic facts
     @property

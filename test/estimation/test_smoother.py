@@ -10,6 +10,7 @@ produces the ``FilterResult`` fields in error-state form relative to the a-prior
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import pytest
@@ -563,3 +564,69 @@ def test_smoother_beats_filter_on_simulated_flight() -> None:
     np.testing.assert_allclose(
         sm.w[-1], _rate(flight.gyro[res.gyro_index[-1]], sm.cal[-1]), rtol=1e-12, atol=1e-15
     )
+
+
+def _carry_case(n: int = 400, seed: int = 3) -> dict[str, Any]:
+    from rocket_ads.estimation.mekf import FilterConfig
+
+    rng = np.random.default_rng(seed)
+    dt_ns = 5_000_000
+    t = 10**18 + np.arange(n, dtype=np.int64) * dt_ns
+    t0 = int(t[-1] + dt_ns)
+    gyro = np.column_stack([
+        np.full(n, 30.0), 0.3 * np.sin(np.arange(n) * 0.02), 0.2 * np.cos(np.arange(n) * 0.03)
+    ]) + 0.01 * rng.standard_normal((n, 3))  # fmt: skip
+    cfg = FilterConfig()
+    cal0 = np.concatenate([[0.01, -0.005, 0.002], 1e-3 * rng.standard_normal(23)])
+    A = rng.standard_normal((29, 29)) * 1e-3
+    P0 = A @ A.T + np.diag(np.concatenate([[1e-5] * 3, cfg.p0_cal()]) + 1e-12)
+    q0 = normalize(rng.standard_normal(4))
+    return {"t": t, "t0": t0, "gyro": gyro, "cal0": cal0, "P0": P0, "q0": q0, "qc": cfg.qc()}
+
+
+def test_carry_back_inverts_the_filter_propagation() -> None:
+    """Propagated forward with the filter's own Phi, Q and rate model, every carried-back
+    sample gives the next one (and the last gives the start): the dense oracle of
+    ``P_k = Phi^-1 (P_{k+1} + Q) Phi^-T`` and ``q_k = exp(-1/2 Omega dT) q_{k+1}``."""
+    from rocket_ads.attitude import propagate
+    from rocket_ads.estimation.discretization import assemble, discretize
+    from rocket_ads.estimation.smoother import carry_back
+    from rocket_ads.sensors.gyro import corrected_rate
+
+    c = _carry_case()
+    cb = carry_back(c["t"], c["gyro"], c["t0"], c["q0"], c["cal0"], c["P0"], c["qc"])
+    n = c["t"].size
+    w = corrected_rate(c["gyro"], c["cal0"][3:9], c["cal0"][0:3])
+    np.testing.assert_allclose(cb.w, w, rtol=0, atol=1e-15)
+    dt = np.diff(np.concatenate([c["t"], [c["t0"]]])) * 1e-9
+    phi_top, q_top, q_diag = discretize(w, c["gyro"], dt, c["qc"])
+    q_next = np.vstack([cb.q[1:], c["q0"][None]])
+    fwd = propagate(cb.q, w, dt)
+    fwd *= np.sign(np.sum(fwd * q_next, axis=1))[:, None]
+    np.testing.assert_allclose(fwd, q_next, atol=1e-12)
+    # the covariance against a dense oracle: P_k = Phi^-1 (P_{k+1} + Q) Phi^-T with the dense
+    # Phi and Q of the filter's structured parts, by linear solves
+    P = c["P0"]
+    for k in range(n - 1, -1, -1):
+        Phi, Q = assemble(phi_top[k], q_top[k], q_diag[k])
+        P = np.linalg.solve(Phi, np.linalg.solve(Phi, (P + Q).T).T)
+        P = 0.5 * (P + P.T)
+        if k % 97 == 0 or k == n - 1:
+            np.testing.assert_allclose(cb.P_att[k], P[0:3, 0:3], rtol=1e-8, atol=1e-20)
+            np.testing.assert_allclose(cb.P_rate[k], P[3:12, 3:12], rtol=1e-8, atol=1e-20)
+    # the attitude uncertainty grows backwards from the start
+    tr = np.trace(cb.P_att, axis1=1, axis2=2)
+    assert tr[0] > tr[-1] > np.trace(c["P0"][0:3, 0:3])
+
+
+def test_carry_back_checks_its_inputs() -> None:
+    from rocket_ads.estimation.smoother import carry_back
+
+    c = _carry_case(20)
+    args = (c["q0"], c["cal0"], c["P0"], c["qc"])
+    with pytest.raises(ValueError, match="precede the start"):
+        carry_back(c["t"], c["gyro"], int(c["t"][-1]), *args)
+    with pytest.raises(ValueError, match="stamps"):
+        carry_back(c["t"][:5], c["gyro"], c["t0"], *args)
+    empty = carry_back(c["t"][:0], c["gyro"][:0], c["t0"], *args)
+    assert empty.q.shape == (0, 4) and empty.P_att.shape == (0, 3, 3)

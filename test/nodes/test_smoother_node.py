@@ -313,3 +313,18 @@ def test_record_from_the_estimator(case: dict[str, Any]) -> None:
     assert st["smoother"]["mean_deg"] == pytest.approx(ref["smoother"]["mean_deg"], rel=1e-3)
     assert s["run"]["record_complete"] is True
     assert s["calibration"]["truth"] is not None
+    # the gyro samples before the start travel in the record and get rows of their own
+    fl = case["flight"]
+    n_before = int(np.count_nonzero(fl.gyro_t_ns < s["samples"]["t_start_ns"]))
+    assert n_before > 0 and s["samples"]["n_pre_start"] == n_before
+    r = record.read_record(rec)
+    np.testing.assert_array_equal(r.pre_t_ns, fl.gyro_t_ns[:n_before])
+    np.testing.assert_array_equal(r.pre_gyro, fl.gyro[:n_before])
+    pre = s["run"]["pre_start"]
+    assert pre["rows"] == n_before and pre["error_vs_truth"]["inside_3sigma"] >= 0.9
+    rows = np.loadtxt(out / "attitude.csv", delimiter=",", skiprows=1)
+    assert rows.shape == (fl.gyro_t_ns.size, len(ATTITUDE_COLUMNS))  # one per gyro sample
+    assert np.all(np.diff(rows[:, 0]) > 0)
+    with bag_io.open_reader(out / "solution") as b:
+        assert b.topics["/ads/smoothed/odometry"].count == fl.gyro_t_ns.size
+        assert b.topics["/ads/filtered/odometry"].count == fl.gyro_t_ns.size - n_before

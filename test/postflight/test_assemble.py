@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from rocket_ads.attitude import error_vector
 from rocket_ads.estimation import mekf
 from rocket_ads.estimation.coordinates import to_model
 from rocket_ads.estimation.smoother import rts_smooth
@@ -328,3 +329,37 @@ def test_position_sigma_from_the_fix_covariance() -> None:
     u = r / np.linalg.norm(r, axis=1, keepdims=True)  # geocentric up: within 0.2 deg of it
     np.testing.assert_allclose(sig_up, 5.0 * np.abs(u), atol=5.0 * np.radians(0.25))
     assert np.all(np.isnan(position_sigma_eci(pos, pos["t_ns"][-1:] + 10**9)))  # outside
+
+
+def test_the_start_carried_back_is_honest() -> None:
+    """IMEF, sun from 65 s: the 13,000 gyro samples before the start get the smoothed start
+    carried back with the gyro; against the truth the error stays inside its 3-sigma bound
+    (which grows backwards, mostly about the spin axis: the x gyro's noise over 65 s)."""
+    from types import SimpleNamespace
+
+    from rocket_ads.postflight.assemble import _pre_start
+
+    sc = load_scenario("imef", {"duration_s": 85.0, "field_error.enabled": False})
+    fl = simulate(sc, seed=4)
+    cfg = mekf.FilterConfig(s_tam=190.0, s_v=np.asarray(sc.gyro.noise_deg_rt_s) * _DEG)
+    filt = mekf.run_filter(mekf.prepare_inputs(fl), cfg)
+    gyro = fl.gyro[filt.gyro_index]
+    smooth = rts_smooth(filt, gyro)
+    before = fl.gyro_t_ns < filt.t_ns[0]
+    assert before.sum() > 12_000
+    src = SimpleNamespace(pre_t_ns=fl.gyro_t_ns[before], pre_gyro=fl.gyro[before], qc=filt.qc)
+    pre, meta = _pre_start(src, smooth, filt.t_ns, fl, fl.truth)
+    assert pre is not None and pre.n == before.sum() and meta["rows"] == pre.n
+    i = np.searchsorted(fl.truth.t_ns, pre.t_ns)
+    e = error_vector(fl.truth.q[i], pre.q)
+    z = np.abs(e) / pre.sigma
+    assert np.mean(np.all(z <= 3.0, axis=1)) >= 0.95
+    assert meta["error_vs_truth"]["inside_3sigma"] == pytest.approx(np.mean(np.all(z <= 3, axis=1)))
+    # the bound grows backwards and the error is a few degrees at launch, not a guess
+    assert pre.sigma[0, 0] > pre.sigma[-1, 0]
+    assert 1.0 < np.degrees(pre.sigma[0, 0]) < 30.0
+    # the rate there is the calibrated reading with its sigma
+    np.testing.assert_allclose(
+        pre.w, corrected_rate(fl.gyro[before], smooth.cal[0, 3:9], smooth.cal[0, 0:3]), atol=1e-15
+    )
+    assert np.all(pre.sigma_w**2 >= gyro_noise_variance(filt.qc, pre.t_ns))

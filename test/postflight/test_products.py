@@ -415,3 +415,48 @@ def test_position_variance_known_and_unknown_rows(solution_factory: Any) -> None
     for k in (0, 1, 3):
         np.testing.assert_array_equal(pose[k, :3, :3], np.diag([4.0, 4.0, 4.0]))
     assert pose[2, 0, 0] == -1.0 and not np.any(pose[2, 1:3, :3]) and np.all(np.isfinite(pose))
+
+
+def test_rows_before_the_start(tmp_path: Path, solution_factory: Any) -> None:
+    """With a pre-start part, attitude.csv and the smoothed odometry begin with its rows
+    (stamps, attitude, sigma, rate, covariances as written); the filtered odometry does not."""
+    import dataclasses
+
+    from rocket_ads.attitude import attitude_matrix, normalize
+    from rocket_ads.postflight.solution import PreStart
+
+    s = solution_factory(40, truth=False)
+    rng = np.random.default_rng(9)
+    k = 25
+    dt = int(s.t_ns[1] - s.t_ns[0])
+    t = s.t_ns[0] - dt * np.arange(k, 0, -1)
+    a = rng.standard_normal((k, 3, 3)) * 1e-2
+    pre = PreStart(
+        t, normalize(rng.standard_normal((k, 4))), a @ np.swapaxes(a, 1, 2),
+        rng.standard_normal((k, 3)), np.full((k, 3), 2e-3),
+    )  # fmt: skip
+    s = dataclasses.replace(s, pre=pre)
+    out = write_products(s, tmp_path / "run", plots=False)
+    _, rows = _read_csv(out / "attitude.csv")
+    assert len(rows) == k + s.n
+    stamps = np.array([_stamp_ns(r[0]) for r in rows], dtype=np.int64)
+    np.testing.assert_array_equal(stamps, np.concatenate([t, s.t_ns]))
+    vals = np.array([[float(x) for x in r[1:]] for r in rows])
+    np.testing.assert_array_equal(vals[:k, 0:4], pre.q)
+    np.testing.assert_array_equal(vals[:k, 4:7], pre.sigma)
+    np.testing.assert_array_equal(vals[:k, 7:10], pre.w)
+    np.testing.assert_array_equal(vals[k:, 0:4], s.q_smooth)
+    msgs = _read_bag(out / "solution")
+    sm = msgs["ads/smoothed/odometry"]
+    assert len(sm) == k + s.n and len(msgs["ads/filtered/odometry"]) == s.n
+    np.testing.assert_array_equal([_stamp(m) for _, m in sm], np.concatenate([t, s.t_ns]))
+    m = sm[3][1]
+    o = m.pose.pose.orientation
+    np.testing.assert_array_equal([o.x, o.y, o.z, o.w], pre.q[3])
+    cov = np.reshape(m.pose.covariance, (6, 6))[3:, 3:]
+    A = attitude_matrix(pre.q[3])
+    np.testing.assert_allclose(cov, A.T @ pre.P_att[3] @ A, rtol=1e-12, atol=1e-18)
+    np.testing.assert_allclose(np.diag(np.reshape(m.twist.covariance, (6, 6)))[3:], 4e-6)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["samples"]["n_pre_start"] == k
+    assert summary["products"]["bag_messages"]["ads/smoothed/odometry"] == k + s.n

@@ -37,7 +37,7 @@ def test_one_percent_corruption_within_ten_percent(caper200: Path, tmp_path: Pat
     assert n_bad > 60  # 1 % of ~8200 gyro, TAM and sun messages
     res = {}
     for name, bag in (("clean", caper200), ("bad", bad)):
-        s = cli.run_process(bag, tmp_path / name, plots=False)
+        s = cli.run_process(bag, tmp_path / f"{name}_products", plots=False)
         res[name] = s
     e_clean = res["clean"]["error_statistics"]["smoother"]["mean_deg"]
     e_bad = res["bad"]["error_statistics"]["smoother"]["mean_deg"]
