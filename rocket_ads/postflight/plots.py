@@ -49,6 +49,7 @@ _DPI = 90
 C_FILT = "tab:blue"
 C_SMOOTH = "tab:orange"
 C_TRUTH = "black"
+C_PRE = "tab:gray"
 
 
 def decimation_index(y: Any, nbins: int = _NBINS) -> NDArray[np.int64]:
@@ -220,6 +221,20 @@ def _attitude_axes(fig: Figure, s: PostflightSolution) -> None:
         for k, ls in enumerate(("-", "--", ":")):
             axes[2].semilogy(t[idx], sig[idx, k] * _DEG, color=c, ls=ls, lw=0.8,
                              label=f"{which} σ_{'xyz'[k]}")  # fmt: skip
+    pre = s.pre
+    if pre is not None and pre.n:  # before the start: the smoothed start carried back
+        ip = decimation_index(pre.sigma, 300)
+        tp = s.seconds(pre.t_ns[ip])
+        ra, dec = _spin_axis_radec(pre.q[ip])
+        ra = _break_wraps(ra)
+        perp = 3.0 * np.hypot(pre.sigma[ip, 1], pre.sigma[ip, 2]) * _DEG
+        cosd = np.maximum(np.cos(np.radians(dec)), 1e-3)
+        for ax, v, b in ((axes[0], ra, perp / cosd), (axes[1], dec, perp)):
+            ax.plot(tp, v, color=C_PRE, lw=0.8, label="before the start (carried back)")
+            ax.fill_between(tp, v - b, v + b, color=C_PRE, alpha=0.2, lw=0)
+        for k, ls in enumerate(("-", "--", ":")):
+            axes[2].semilogy(tp, pre.sigma[ip, k] * _DEG, color=C_PRE, ls=ls, lw=0.8,
+                             label=f"carried back σ_{'xyz'[k]}")  # fmt: skip
     if _has_truth(s):
         i_sol, i_tru = s.truth_match()
         sel = np.unique(np.linspace(0, i_sol.size - 1, min(i_sol.size, 600)).astype(np.int64))
@@ -246,6 +261,13 @@ def _attitude_axes(fig: Figure, s: PostflightSolution) -> None:
     for k, c in ((1, "tab:green"), (2, "tab:purple")):
         axes[4].plot(*_thin(t, s.w_smooth[:, k] * _DEG), color=c, lw=0.8,
                      label=f"ω_{'xyz'[k]} (smoother)")  # fmt: skip
+    if pre is not None and pre.n:
+        tp_all = s.seconds(pre.t_ns)
+        axes[3].plot(*_thin(tp_all, pre.w[:, 0] * _DEG), color=C_PRE, lw=0.8,
+                     label="ω_x (before the start)")  # fmt: skip
+        for k in (1, 2):
+            axes[4].plot(*_thin(tp_all, pre.w[:, k] * _DEG), color=C_PRE, lw=0.8,
+                         label="before the start" if k == 1 else None)  # fmt: skip
     axes[4].set_ylabel("transverse rate [deg/s]")
     axes[4].set_xlabel(_t0_label(s))
     for ax in axes:

@@ -58,3 +58,30 @@ def test_decimation_keeps_extremes() -> None:
             assert y[kept, c].min() == y[seg, c].min()
     short = plots.decimation_index(np.arange(10.0), nbins=500)
     np.testing.assert_array_equal(short, np.arange(10))
+
+
+def test_attitude_plot_with_the_part_before_the_start(
+    tmp_path: Path, solution_factory: Any, check_png: Any
+) -> None:
+    """The carried-back part is drawn too (at negative times): the x axis reaches back to it."""
+    import dataclasses
+
+    from matplotlib import pyplot as plt
+
+    from rocket_ads.attitude import normalize
+    from rocket_ads.postflight.solution import PreStart
+
+    s = solution_factory(400, truth=False)
+    k = 300
+    dt = int(s.t_ns[1] - s.t_ns[0])
+    t = s.t_ns[0] - dt * np.arange(k, 0, -1)
+    q = normalize(np.tile(s.q_smooth[0], (k, 1)))
+    P = np.tile(np.diag([1e-3, 1e-4, 1e-4]), (k, 1, 1)) * np.linspace(3, 1, k)[:, None, None]
+    pre = PreStart(t, q, P, np.tile(s.w_smooth[0], (k, 1)), np.full((k, 3), 1e-3))
+    s = dataclasses.replace(s, pre=pre)
+    fig = plots._new_figure(11, 11)
+    plots._attitude_axes(fig, s)
+    lo = min(ax.get_xlim()[0] for ax in fig.axes)
+    plt.close(fig)
+    assert lo <= float(s.seconds(t[0]))
+    check_png(plots.plot_attitude(s, tmp_path / "attitude.png"))
