@@ -66,8 +66,6 @@ def test_attitude_plot_with_the_part_before_the_start(
     """The carried-back part is drawn too (at negative times): the x axis reaches back to it."""
     import dataclasses
 
-    from matplotlib import pyplot as plt
-
     from rocket_ads.attitude import normalize
     from rocket_ads.postflight.solution import PreStart
 
@@ -82,6 +80,5 @@ def test_attitude_plot_with_the_part_before_the_start(
     fig = plots._new_figure(11, 11)
     plots._attitude_axes(fig, s)
     lo = min(ax.get_xlim()[0] for ax in fig.axes)
-    plt.close(fig)
     assert lo <= float(s.seconds(t[0]))
     check_png(plots.plot_attitude(s, tmp_path / "attitude.png"))
