@@ -1353,7 +1353,7 @@ def read_flight(
 
     Raises:
         BagError: unreadable/truncated bag, missing required topic, wrong message type,
-            inconsistent truth topics, malformed calibration JSON.
+            truth topics with different stamps, malformed calibration JSON.
     """
     names = _topic_names(topics, topic_names)
     with open_reader(path) as r:
@@ -1371,10 +1371,7 @@ def read_flight(
             "tw": (names.truth_rate, "vector3"),
         }
         have_q = r.find_topic(names.truth_attitude) is not None
-        if have_q and r.find_topic(names.truth_rate) is None:
-            raise BagError(
-                f"bag {r.path}: {names.truth_attitude!r} present but {names.truth_rate!r} missing"
-            )
+        have_w = r.find_topic(names.truth_rate) is not None
         present = {k: v for k, v in want.items() if r.find_topic(v[0]) is not None}
         for topic, kind in present.values():
             r.require(topic, MSGTYPES[kind])
@@ -1418,6 +1415,8 @@ def read_flight(
         if have_q:
             q_t, q = opt("tq", 4)
             w_t, w = opt("tw", 3)
+            if not have_w:  # a reference attitude without rates: the rate is unknown (NaN)
+                w_t, w = q_t, np.full((q_t.size, 3), np.nan)
             if not np.array_equal(q_t, w_t):
                 raise BagError(
                     f"bag {r.path}: truth topics {names.truth_attitude!r} and "

@@ -27,7 +27,8 @@ class Truth:
     Attributes:
         t_ns: stamps of the truth samples (the gyro samples), shape ``(N,)``.
         q: true attitude (paper order ``[q1, q2, q3, q4]`` = ROS ``x, y, z, w``), ``(N, 4)``.
-        w: true body rate [rad/s], ``(N, 3)``.
+        w: true body rate [rad/s], ``(N, 3)`` (NaN when a bag has ``truth/attitude`` without
+            ``truth/rate``).
         calibration: the 26 true calibration parameters in state order (see
             :mod:`rocket_ads.estimation.state`), internal units, ``(26,)``.
     """

@@ -351,3 +351,21 @@ def test_both_paths_count_the_same(base: Path, tmp_path: Path,
                                  "stamp_jump": 1}  # fmt: skip
     assert got[0][0]["mag"]["field_magnitude"] == 2  # and none from the no-fix positions
     assert got[0][0]["gps"] == {"no_fix": 20}
+
+
+@pytest.mark.parametrize("topics", [False, True], ids=["direct", "through_topics"])
+def test_truth_attitude_without_rate(
+    base: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str], topics: bool
+) -> None:
+    """A reference attitude without rates (another system's truth): processed, and the error
+    statistics are computed against it."""
+    bag = tmp_path / "norate"
+    cx.rewrite_bag(base, bag, drop=("/truth/rate",))
+    with bag_io.open_reader(bag) as r:
+        assert r.find_topic("truth/rate") is None and r.find_topic("truth/attitude") is not None
+    flight = bag_io.read_flight(bag)
+    assert flight.truth is not None and np.isnan(flight.truth.w).all()
+    rc, err = process(bag, tmp_path / "out", capfd, *(["--through-topics"] if topics else []))
+    assert rc == 0, err
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert s["error_statistics"]["smoother"]["mean_deg"] < 1.0
