@@ -21,6 +21,9 @@ estimator:
     # positions from a CSV file (columns t [UTC epoch s or ISO 8601], lat_deg, lon_deg,
     # alt_m) instead of the gps/fix topic; "" = the topic.  rocket-ads: --trajectory FILE
     trajectory_file: ""
+    # gyro before the filter's first step kept in the state record [s]: the smoother carries
+    # its start back over it, so attitude.csv has rows from launch (older pad time dropped)
+    pre_start_s: 120.0
     # gyro-bias random walk [rad/s/sqrt(s)] (near zero: a random constant)
     s_u: [1.0e-7, 1.0e-7, 1.0e-7]
     # gyro m_g = [ex, ey, ez, lgx, lgy, lgz] random walk [rad/sqrt(s) x3, 1/sqrt(s) x3]
@@ -110,7 +113,7 @@ estimator:
     sun_max_px: 1024.0     # a centroid beyond +-this is "off_array" [px]; 0 = off
     # keys above that are not FilterConfig fields (for FilterConfig.from_params on this file)
     ignore: [gyro_range, gyro_spike, spike_reset, gap_s, max_gap_s, field_tolerance_nT,
-             sun_max_px, use_imu_covariance, trajectory_file]
+             sun_max_px, use_imu_covariance, trajectory_file, pre_start_s]
 
     # ---- start and re-initialisation (MODEL.md section 8, paper section V) -----------------
     reinit_check_s: 20.0   # watch the NIS this long after a start [s]; 0 = never re-initialise

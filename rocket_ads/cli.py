@@ -217,7 +217,7 @@ def run_process(
     from rocket_ads.postflight.products import OutputDirError, check_out_dir
 
     try:  # before the run: it would fail only at the end, after the estimate
-        check_out_dir(out, [bag, params_file, trajectory, record])
+        out = check_out_dir(out, [bag, params_file, trajectory, record])  # absolute: "." named
     except OutputDirError as exc:
         raise CliError(str(exc)) from None
     keep = record is not None

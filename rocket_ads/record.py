@@ -1410,8 +1410,8 @@ def read_record(
         pre = (np.empty(0, np.int64), np.empty((0, 3)))
     else:
         keep = pre[0] < steps["t_ns"][0]
-        o = np.argsort(pre[0][keep], kind="stable")
-        pre = (pre[0][keep][o], pre[1][keep][o])
+        t_u, first = np.unique(pre[0][keep], return_index=True)  # sorted; a repeat: the first
+        pre = (t_u, pre[1][keep][first])
     attempts = [
         InitAttempt(
             int(a["t_ns"]),

@@ -695,7 +695,9 @@ def carry_back(
     so the covariance grows with the gyro's white noise and with the calibration's
     uncertainty times the rotation carried.  The magnetometer readings before the start
     are not used: the result is the post-start data's estimate of the earlier attitude,
-    conservative where the field would have fixed two of its axes.
+    conservative where the field would have fixed two of its axes.  The ``Gamma_g``
+    regressor is the raw reading (``gyro_regressor: raw``, the shipped one; a first pass's
+    smoothed regressor does not reach before the start).
 
     Args:
         t_ns: stamps of the gyro samples before the start [int64 ns], ``(P,)``, increasing,

@@ -36,7 +36,9 @@ such inputs the two differ by design).
 
 Start, re-initialisation and latency
 ------------------------------------
-Before the start only the last few gyro samples and TAM readings are kept.  The start is
+Before the start only the last few gyro samples and TAM readings are kept for the filter
+(and, for the products, the gyro of the last ``pre_start_s`` before the first step: the
+first emitted chunk carries it in ``pre_t_ns`` / ``pre_gyro``).  The start is
 tried on each final valid sun reading (initialised by ``mekf._initial_state``, the batch
 function: it needs the TAM reading nearest in time, so it waits until that one is known).
 While the start is watched (the first ``reinit_check_s`` seconds after it, when
@@ -112,6 +114,10 @@ _NEVER = -(2**63)
 _FOREVER = 2**63 - 1
 #: steps per kernel call (bounds the per-call output arrays, ~9 kB per step)
 MAX_CHUNK = 2048
+#: default span of gyro before the first step carried in the first chunk [s] (a sounding
+#: rocket's launch to nose-cone ejection: IMEF's 65 s; the pad time before is not kept)
+PRE_START_S = 120.0
+_PRE_MARGIN_NS = 30_000_000_000  # reorder window, TAM wait of a start (generous)
 
 
 # ============================================================================ rejections
@@ -516,6 +522,9 @@ class StreamingFilter:
         linearisation: evaluate the measurement rows at this calibration
             (:class:`mekf.Linearisation`, as ``run_filter(linearisation=...)``); settable
             as the attribute of that name until the first step runs.
+        pre_start_s: how much of the gyro before the first step the first chunk carries
+            (``StepChunk.pre_*``) [s]; older samples are not kept (a bag that starts long
+            before the launch, a flight that never starts); ``<= 0``: none.
 
     Attributes:
         rejections: the :class:`Rejections` counter.
@@ -539,8 +548,10 @@ class StreamingFilter:
         names: dict[str, str] | None = None,
         start: tuple[int, ArrayLike] | None = None,
         linearisation: mekf.Linearisation | None = None,
+        pre_start_s: float = PRE_START_S,
     ) -> None:
         self.cfg = FilterConfig() if config is None else config
+        self._pre_ns = int(max(float(pre_start_s), 0.0) * 1e9)
         self.linearisation = linearisation
         self._start: tuple[int, F64] | None = None
         self.reference = reference
@@ -571,8 +582,9 @@ class StreamingFilter:
         self._m = _Buf({"B": (3,), "Be": (3,)}, {})
         self._s = _Buf({"x": (), "S": (3,), "idx": ()}, {"idx": np.int64})
         self._g_total = 0  # final gyro samples ever (global sorted index of the next one)
-        # every final gyro sample until the first step is emitted (for StepChunk.pre_*)
-        self._pre_t: list[I64] | None = []
+        # the final gyro samples of the last pre_start_s until the first step is emitted
+        # (for StepChunk.pre_*), in blocks as finalised
+        self._pre_t: list[I64] | None = [] if self._pre_ns > 0 else None
         self._pre_w: list[F64] = []
         self._dt_hist: Counter[int] = Counter()
         self._last_final_gyro_t = _NEVER
@@ -774,6 +786,11 @@ class StreamingFilter:
             if self._pre_t is not None:
                 self._pre_t.append(t)
                 self._pre_w.append(w)
+                # blocks older than any first step can still want: the start is at most the
+                # watch span (reinit_check_s) and a margin behind the newest final sample
+                cut = int(t[-1]) - self._pre_ns - self._check_ns - _PRE_MARGIN_NS
+                while len(self._pre_t) > 1 and int(self._pre_t[0][-1]) < cut:
+                    del self._pre_t[0], self._pre_w[0]
             self._g_total += n
             self._last_final_gyro_t = int(t[-1])
         m = self._pend["mag"]
@@ -971,7 +988,8 @@ class StreamingFilter:
             if self._pre_t is not None and c.k0 == 0 and c.size:
                 t = np.concatenate(self._pre_t) if self._pre_t else np.empty(0, np.int64)
                 w = np.concatenate(self._pre_w) if self._pre_w else np.empty((0, 3))
-                before = t < c.t_ns[0]
+                t0 = int(c.t_ns[0])
+                before = (t < t0) & (t >= t0 - self._pre_ns)
                 c.pre_t_ns, c.pre_gyro = t[before], w[before]
                 self._pre_t, self._pre_w = None, []
             self._count_gated(c)

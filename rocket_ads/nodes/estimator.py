@@ -107,7 +107,12 @@ from rocket_ads.bag_io import BagError
 from rocket_ads.estimation.coordinates import BIAS_COORDINATES
 from rocket_ads.estimation.mekf import FilterConfig
 from rocket_ads.estimation.state import CAL_NAMES, CAL_UNITS
-from rocket_ads.estimation.streaming import StepChunk, StreamingFilter, StreamingReference
+from rocket_ads.estimation.streaming import (
+    PRE_START_S,
+    StepChunk,
+    StreamingFilter,
+    StreamingReference,
+)
 from rocket_ads.estimation.validation import (
     VALIDATION_PARAMS,
     InputScreen,
@@ -474,6 +479,16 @@ class EstimatorNode(Node):
             "sun": self.bag_topics["sun"],
             "gps": self.bag_topics["gps"],
         }
+        pre_start_s = float(
+            declare(
+                self,
+                "pre_start_s",
+                PRE_START_S,
+                "gyro before the first step kept in the record for the products (the smoother "
+                "carries its start back over it; older samples are dropped) [s]; 0 = none",
+                dynamic_typing=True,
+            )
+        )
         self.filter = StreamingFilter(
             self.config,
             self.reference,
@@ -481,6 +496,7 @@ class EstimatorNode(Node):
             log=self.get_logger().info,
             validation=self.validation,
             names=names,
+            pre_start_s=pre_start_s,
         )
         #: how the start was chosen (``summary["start"]``)
         self.start_info: dict[str, Any] = {"method": "initializer"}

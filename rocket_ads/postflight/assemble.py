@@ -335,10 +335,14 @@ def _pre_start(
         return None, {"rows": 0}
     pre_g = np.asarray(filt.pre_gyro, dtype=np.float64)
     cb = carry_back(pre_t, pre_g, int(t_all[0]), smooth.q[0], smooth.cal[0], smooth.P[0], filt.qc)
-    sigma_w = rate_sigma(cb.P_rate, pre_g, gyro_noise_variance(filt.qc, pre_t))
+    # the white noise over the run's gyro interval (the pre part may hold a single sample)
+    g_t = t_all[np.asarray(filt.is_gyro, dtype=bool)]
+    noise = gyro_noise_variance(filt.qc, g_t if g_t.size >= 2 else pre_t)
+    sigma_w = rate_sigma(cb.P_rate, pre_g, noise)
     pos = pos_sig = None
+    n_out = 0
     if positions is not None:
-        pos, _ = positions_eci(positions, pre_t)
+        pos, n_out = positions_eci(positions, pre_t)
         pos_sig = position_sigma_eci(positions, pre_t)
     pre = PreStart(pre_t, cb.q, cb.P_att, cb.w, sigma_w, pos, pos_sig)
     sig_deg = np.degrees(pre.sigma)
@@ -346,6 +350,7 @@ def _pre_start(
         "rows": pre.n,
         "first_t_ns": int(pre_t[0]),
         "method": "the smoothed start carried back with the calibrated gyro (no TAM/DSS)",
+        "positions_outside_span": int(n_out),
         "sigma_max_deg": float(sig_deg.max()),
         "sigma_first_deg": [float(x) for x in sig_deg[0]],
     }

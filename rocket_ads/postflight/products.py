@@ -242,6 +242,7 @@ def build_summary(solution: PostflightSolution) -> dict[str, Any]:
         "samples": {
             "n_gyro": s.n,
             "n_pre_start": 0 if s.pre is None else s.pre.n,
+            "n_attitude_rows": s.n + (0 if s.pre is None else s.pre.n),
             "t_start_ns": t0,
             "t_end_ns": t1,
             "t_start_utc": _iso(t0),
@@ -664,7 +665,9 @@ def check_out_dir(
     does not exist, an empty folder, or a previous products folder: one whose
     ``summary.json`` lists (``products.files``) every entry in it.  It may neither be, lie
     inside nor contain one of ``inputs`` (the bag, record, params or trajectory file of the
-    run; ``None`` entries are skipped), which the replacement would delete or write into.
+    run; a rosbag2 storage file stands for its bag folder; ``None`` entries are skipped),
+    which the replacement would delete or write into, nor the current directory, nor be a
+    symbolic link (the replacement would move the link, not the folder).
 
     Args:
         out_dir: the products folder asked for.
@@ -677,11 +680,23 @@ def check_out_dir(
         OutputDirError: naming ``out_dir`` and what it would damage.
     """
     out = Path(os.path.abspath(out_dir))  # "a/.." shown as what it names
+    if out.is_symlink():
+        raise OutputDirError(
+            f"output folder {out} is a symbolic link; give the folder it points to "
+            f"({out.resolve()}) or another --out"
+        )
     real = out.resolve()
+    if Path.cwd().resolve().is_relative_to(real):
+        raise OutputDirError(
+            f"output folder {out} is or contains the current directory, which the products "
+            "would replace; choose another --out"
+        )
     for inp in inputs:
         if inp is None:
             continue
         src = Path(inp).resolve()
+        if src.is_file() and (src.parent / "metadata.yaml").is_file():
+            src = src.parent  # a rosbag2 storage file: its bag folder is the input
         if real == src or src.is_relative_to(real) or real.is_relative_to(src):
             rel = "is" if real == src else "contains" if src.is_relative_to(real) else "lies in"
             raise OutputDirError(

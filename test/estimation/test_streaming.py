@@ -324,3 +324,54 @@ def test_set_config_before_the_start_only(inputs: mekf.FilterInputs) -> None:
     with pytest.raises(RuntimeError, match="already started"):
         sf.set_config(mekf.FilterConfig())
     assert sf.cfg is cfg
+
+
+@pytest.mark.parametrize("span_s", [120.0, 2.0, 0.0])
+def test_first_chunk_carries_the_gyro_before_the_start(
+    inputs: mekf.FilterInputs, span_s: float
+) -> None:
+    """The run's first chunk carries the accepted gyro samples of the last ``pre_start_s``
+    before its first step (all of them when the span covers the flight's start), no other
+    chunk carries any, and ``pre_start_s = 0`` keeps none."""
+    cfg = mekf.FilterConfig()
+    sf = StreamingFilter(cfg, pre_start_s=span_s)
+    chunks = feed(sf, inputs, advance_every=29, window_ns=30_000_000)
+    first, rest = chunks[0], chunks[1:]
+    assert first.k0 == 0 and all(c.pre_t_ns is None for c in rest)
+    t0 = int(first.t_ns[0])
+    g_t = inputs.gyro_t_ns
+    want = (g_t < t0) & (g_t >= t0 - int(span_s * 1e9))
+    if span_s == 0.0:
+        assert first.pre_t_ns is None
+        return
+    assert first.pre_t_ns is not None and first.pre_gyro is not None
+    np.testing.assert_array_equal(first.pre_t_ns, g_t[want])
+    np.testing.assert_array_equal(first.pre_gyro, inputs.gyro[want])
+    assert want.sum() > (0 if span_s < 5 else 900)  # the sun comes at 5 s (200 Hz)
+    assert sf._pre_t is None  # released once carried
+
+
+def test_gyro_before_the_start_is_bounded() -> None:
+    """IMEF, sun from 65 s: with ``pre_start_s = 2`` the buffer never holds much more than
+    that span plus the watch and the margin (not the whole wait), and the first chunk still
+    carries exactly the 2 s before its first step."""
+    from rocket_ads.estimation.streaming import _PRE_MARGIN_NS
+
+    inp = mekf.prepare_inputs(simulate(load_scenario("imef", {"duration_s": 95}), seed=2))
+    cfg = mekf.FilterConfig()
+    sf = StreamingFilter(cfg, pre_start_s=2.0)
+    held: list[int] = []
+
+    def watch(n: int, total: int) -> None:
+        if sf._pre_t is not None and n % 500 == 0:
+            held.append(sum(int(b.size) for b in sf._pre_t))
+
+    chunks = feed(sf, inp, advance_every=64, window_ns=30_000_000, on_sample=watch)
+    t0 = int(chunks[0].t_ns[0])
+    g_t = inp.gyro_t_ns
+    want = (g_t < t0) & (g_t >= t0 - 2_000_000_000)
+    assert chunks[0].pre_t_ns is not None
+    np.testing.assert_array_equal(chunks[0].pre_t_ns, g_t[want])
+    bound_s = 2.0 + cfg.reinit_check_s + _PRE_MARGIN_NS * 1e-9 + 1.0
+    assert t0 * 1e-9 - g_t[0] * 1e-9 > bound_s  # the wait is longer than what is kept
+    assert max(held) <= bound_s * 200 + 64

@@ -347,7 +347,9 @@ def test_the_start_carried_back_is_honest() -> None:
     smooth = rts_smooth(filt, gyro)
     before = fl.gyro_t_ns < filt.t_ns[0]
     assert before.sum() > 12_000
-    src = SimpleNamespace(pre_t_ns=fl.gyro_t_ns[before], pre_gyro=fl.gyro[before], qc=filt.qc)
+    src = SimpleNamespace(
+        pre_t_ns=fl.gyro_t_ns[before], pre_gyro=fl.gyro[before], qc=filt.qc, is_gyro=filt.is_gyro
+    )
     pre, meta = _pre_start(src, smooth, filt.t_ns, fl, fl.truth)
     assert pre is not None and pre.n == before.sum() and meta["rows"] == pre.n
     i = np.searchsorted(fl.truth.t_ns, pre.t_ns)

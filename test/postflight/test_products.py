@@ -377,7 +377,9 @@ def test_out_dir_that_is_not_products_is_refused(tmp_path: Path, solution_factor
     assert (empty / "summary.json").is_file()
 
 
-def test_out_dir_must_keep_clear_of_the_inputs(tmp_path: Path) -> None:
+def test_out_dir_must_keep_clear_of_the_inputs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     bag = tmp_path / "flights" / "bag"
     bag.mkdir(parents=True)
     params = tmp_path / "params.yaml"
@@ -392,11 +394,23 @@ def test_out_dir_must_keep_clear_of_the_inputs(tmp_path: Path) -> None:
             check_out_dir(out, [None, bag, params])
     # a sibling whose name starts like the input's is not inside it
     assert check_out_dir(tmp_path / "flights" / "bag_out", [bag, params]).name == "bag_out"
-    # through a symbolic link as well
+    # a symbolic link is refused (the replacement would move the link, not the folder)
     link = tmp_path / "link"
     link.symlink_to(tmp_path / "flights", target_is_directory=True)
-    with pytest.raises(OutputDirError, match="contains the input"):
-        check_out_dir(link, [bag])
+    with pytest.raises(OutputDirError, match="symbolic link"):
+        check_out_dir(link, [])
+    # a rosbag2 storage file given as the input stands for its bag folder
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    (bag / "bag_0.mcap").write_bytes(b"")
+    with pytest.raises(OutputDirError, match="lies in the input"):
+        check_out_dir(bag / "products", [bag / "bag_0.mcap"])
+    # the current directory (or a folder holding it) would be replaced under the process
+    (tmp_path / "work").mkdir()
+    monkeypatch.chdir(tmp_path / "work")
+    for out in (Path("."), Path(".."), tmp_path / "work"):
+        with pytest.raises(OutputDirError, match="current directory"):
+            check_out_dir(out, [])
+    assert check_out_dir("sub", []) == tmp_path / "work" / "sub"
 
 
 def test_out_dir_is_a_file(tmp_path: Path, solution_factory: Any) -> None:
