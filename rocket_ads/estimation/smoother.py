@@ -714,7 +714,7 @@ def carry_back(
     Raises:
         ValueError: inconsistent shapes, or stamps not increasing or not before ``t0_ns``.
     """
-    from rocket_ads.attitude import normalize, propagate
+    from rocket_ads.attitude import normalize, propagation_matrix
     from rocket_ads.estimation.discretization import discretize
 
     t = np.asarray(t_ns, dtype=np.int64).reshape(-1)
@@ -739,20 +739,66 @@ def carry_back(
     q_out = np.empty((n, 4))
     P_att = np.empty((n, 3, 3))
     P_rate = np.empty((n, 9, 9))
-    q = normalize(np.asarray(q0, dtype=np.float64).reshape(4))
-    inv = np.eye(N_STATE)
-    Q = np.zeros((N_STATE, N_STATE))
-    for k in range(n - 1, -1, -1):
-        q = normalize(propagate(q, w[k], -dt[k]))
-        a_inv = np.linalg.inv(phi_top[k][:, 0:3])
-        inv[0:3, 0:3] = a_inv
-        inv[0:3, 3:] = -a_inv @ phi_top[k][:, 3:]
-        Q[0:3, :] = q_top[k]
-        Q[:, 0:3] = q_top[k].T
-        Q[3:, 3:] = np.diag(q_diag[k])
-        P = inv @ (P + Q) @ inv.T
-        P = 0.5 * (P + P.T)
+    if n:
+        a_inv = np.linalg.inv(phi_top[:, :, 0:3])
+        T = np.concatenate([a_inv, -a_inv @ phi_top[:, :, 3:]], axis=2)  # rows 0-2 of Phi^-1
+        _carry_back_kernel(
+            np.ascontiguousarray(T),
+            np.ascontiguousarray(q_top),
+            np.ascontiguousarray(q_diag),
+            np.ascontiguousarray(propagation_matrix(w, -dt)),
+            normalize(np.asarray(q0, dtype=np.float64).reshape(4)),
+            P,
+            q_out,
+            P_att,
+            P_rate,
+        )
+    return CarriedBack(t, q_out, P_att, P_rate, np.asarray(w, dtype=np.float64))
+
+
+@njit(cache=True)
+def _carry_back_kernel(  # pragma: no cover - numba
+    T: F64, q_top: F64, q_diag: F64, Mq: F64, q: F64, P: F64, q_out: F64, P_att: F64, P_rate: F64
+) -> None:
+    """The backward loop of :func:`carry_back` (``P`` is overwritten).
+
+    ``Phi^-1`` differs from the identity in rows 0-2 only (``T_k``), so with ``M = P + Q``:
+    ``X = T M`` (3 x n), ``P[0:3, 0:3] = X T^T``, ``P[0:3, 3:] = X[:, 3:]`` (and its
+    transpose), ``P[3:, 3:] = M[3:, 3:]``.
+    """
+    n_steps = T.shape[0]
+    ns = P.shape[0]
+    X = np.empty((3, ns))
+    for k in range(n_steps - 1, -1, -1):
+        qn = Mq[k] @ q
+        q = qn / np.sqrt(np.sum(qn * qn))
+        for i in range(3):  # M = P + Q (rows/columns 0-2 from q_top, diagonal below)
+            for j in range(ns):
+                P[i, j] += q_top[k, i, j]
+                if j >= 3:
+                    P[j, i] += q_top[k, i, j]
+        for j in range(3, ns):
+            P[j, j] += q_diag[k, j - 3]
+        for i in range(3):
+            for j in range(ns):
+                acc = 0.0
+                for m in range(ns):
+                    acc += T[k, i, m] * P[m, j]
+                X[i, j] = acc
+        for i in range(3):
+            for j in range(3):
+                acc = 0.0
+                for m in range(ns):
+                    acc += X[i, m] * T[k, j, m]
+                P[i, j] = acc
+        for i in range(3):
+            for j in range(i + 1, 3):
+                v = 0.5 * (P[i, j] + P[j, i])
+                P[i, j] = v
+                P[j, i] = v
+            for j in range(3, ns):
+                P[i, j] = X[i, j]
+                P[j, i] = X[i, j]
         q_out[k] = q
         P_att[k] = P[0:3, 0:3]
         P_rate[k] = P[3:12, 3:12]
-    return CarriedBack(t, q_out, P_att, P_rate, np.asarray(w, dtype=np.float64))
