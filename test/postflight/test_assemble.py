@@ -33,14 +33,20 @@ from rocket_ads.simulation import load_scenario, simulate
 _DEG = np.pi / 180.0
 
 
-@pytest.fixture(scope="module")
-def run() -> dict[str, Any]:
-    sc = load_scenario("caper", {"duration_s": 150.0, "field_error.enabled": False})
-    fl = simulate(sc, seed=1)
+def _matched_run(scenario: str, duration_s: float, seed: int) -> tuple[Any, ...]:
+    """A flight without the field error, its filter (the truth's noise) and smoother:
+    ``(flight, filter, held gyro, smoother)``."""
+    sc = load_scenario(scenario, {"duration_s": duration_s, "field_error.enabled": False})
+    fl = simulate(sc, seed=seed)
     cfg = mekf.FilterConfig(s_tam=190.0, s_v=np.asarray(sc.gyro.noise_deg_rt_s) * _DEG)
     filt = mekf.run_filter(mekf.prepare_inputs(fl), cfg)
     gyro = fl.gyro[filt.gyro_index]
-    smooth = rts_smooth(filt, gyro)
+    return fl, filt, gyro, rts_smooth(filt, gyro)
+
+
+@pytest.fixture(scope="module")
+def run() -> dict[str, Any]:
+    fl, filt, gyro, smooth = _matched_run("caper", 150.0, 1)
     sol = build_solution(
         filt, smooth, gyro=gyro, truth=fl.truth, positions=fl, meta={"source": "test"}
     )
@@ -339,12 +345,7 @@ def test_the_start_carried_back_is_honest() -> None:
 
     from rocket_ads.postflight.assemble import _pre_start
 
-    sc = load_scenario("imef", {"duration_s": 85.0, "field_error.enabled": False})
-    fl = simulate(sc, seed=4)
-    cfg = mekf.FilterConfig(s_tam=190.0, s_v=np.asarray(sc.gyro.noise_deg_rt_s) * _DEG)
-    filt = mekf.run_filter(mekf.prepare_inputs(fl), cfg)
-    gyro = fl.gyro[filt.gyro_index]
-    smooth = rts_smooth(filt, gyro)
+    fl, filt, _, smooth = _matched_run("imef", 85.0, 4)
     before = fl.gyro_t_ns < filt.t_ns[0]
     assert before.sum() > 12_000
     src = SimpleNamespace(
