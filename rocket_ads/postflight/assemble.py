@@ -325,19 +325,22 @@ class FilterExtract:
 
 
 def _pre_start(
-    filt: Any, smooth: SmootherResult, t_all: I64, positions: Any, truth: Any
+    filt: Any,
+    smooth: SmootherResult,
+    t_all: I64,
+    positions: Any,
+    truth: Any,
+    noise: ArrayLike | None,
 ) -> tuple[PreStart | None, dict[str, Any]]:
     """The :class:`PreStart` part of the solution from the record's pre-start gyro samples
     (``filt.pre_t_ns`` / ``filt.pre_gyro``; none on a batch ``FilterResult``) and its
-    ``summary.json`` facts (with truth: the error statistics of that part)."""
+    ``summary.json`` facts (with truth: the error statistics of that part); ``noise``: the
+    gyro's per-sample white-noise variance over the run's interval (:func:`rate_sigma`)."""
     pre_t = np.asarray(getattr(filt, "pre_t_ns", np.empty(0)), dtype=np.int64)
     if pre_t.size == 0:
         return None, {"rows": 0}
     pre_g = np.asarray(filt.pre_gyro, dtype=np.float64)
     cb = carry_back(pre_t, pre_g, int(t_all[0]), smooth.q[0], smooth.cal[0], smooth.P[0], filt.qc)
-    # the white noise over the run's gyro interval (the pre part may hold a single sample)
-    g_t = t_all[np.asarray(filt.is_gyro, dtype=bool)]
-    noise = gyro_noise_variance(filt.qc, g_t if g_t.size >= 2 else pre_t)
     sigma_w = rate_sigma(cb.P_rate, pre_g, noise)
     pos = pos_sig = None
     n_out = 0
@@ -509,7 +512,7 @@ def build_solution(
                     "covariance": pos_sig is not None}  # fmt: skip
 
     # before the start: the smoothed start carried back with the gyro
-    pre, pre_meta = _pre_start(filt, smooth, t_all, positions, truth)
+    pre, pre_meta = _pre_start(filt, smooth, t_all, positions, truth, noise)
 
     # innovations
     tam_used = np.asarray(filt.tam_used, dtype=bool)

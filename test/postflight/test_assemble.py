@@ -348,10 +348,9 @@ def test_the_start_carried_back_is_honest() -> None:
     fl, filt, _, smooth = _matched_run("imef", 85.0, 4)
     before = fl.gyro_t_ns < filt.t_ns[0]
     assert before.sum() > 12_000
-    src = SimpleNamespace(
-        pre_t_ns=fl.gyro_t_ns[before], pre_gyro=fl.gyro[before], qc=filt.qc, is_gyro=filt.is_gyro
-    )
-    pre, meta = _pre_start(src, smooth, filt.t_ns, fl, fl.truth)
+    src = SimpleNamespace(pre_t_ns=fl.gyro_t_ns[before], pre_gyro=fl.gyro[before], qc=filt.qc)
+    noise = gyro_noise_variance(filt.qc, filt.t_ns[filt.is_gyro])
+    pre, meta = _pre_start(src, smooth, filt.t_ns, fl, fl.truth, noise)
     assert pre is not None and pre.n == before.sum() and meta["rows"] == pre.n
     i = np.searchsorted(fl.truth.t_ns, pre.t_ns)
     e = error_vector(fl.truth.q[i], pre.q)
@@ -365,4 +364,4 @@ def test_the_start_carried_back_is_honest() -> None:
     np.testing.assert_allclose(
         pre.w, corrected_rate(fl.gyro[before], smooth.cal[0, 3:9], smooth.cal[0, 0:3]), atol=1e-15
     )
-    assert np.all(pre.sigma_w**2 >= gyro_noise_variance(filt.qc, pre.t_ns))
+    assert np.all(pre.sigma_w**2 >= noise)
