@@ -121,6 +121,18 @@ def _message_digest(t_ns: int, raw: bytes | memoryview) -> int:
     return int.from_bytes(hashlib.blake2b(data, digest_size=32).digest(), "little")
 
 
+def _by_topic(batch: Any) -> Iterator[tuple[str, Sequence[int], Sequence[Any]]]:
+    """The messages of one :class:`_RawBatch` per topic: ``(stored name, log times, raws)``."""
+    if batch.which is None or len(batch.infos) == 1:
+        yield batch.infos[0].name, batch.times, batch.raws
+        return
+    times, raws = batch.times, batch.raws
+    for k, info in enumerate(batch.infos):
+        sel = np.flatnonzero(batch.which == k).tolist()
+        if sel:
+            yield info.name, [times[i] for i in sel], [raws[i] for i in sel]
+
+
 class BagError(Exception):
     """A bag cannot be read or written; the message names the path, topic, stamp and problem."""
 
@@ -611,18 +623,10 @@ class BagReader:
         buckets: dict[str, tuple[list[int], list[bytes]]] = {i.name: ([], []) for i in infos}
         if buckets:
             for batch in self._raw_batches(list(buckets)):
-                if batch.which is None or len(batch.infos) == 1:
-                    b = buckets[batch.infos[0].name]
-                    b[0].extend(batch.times)
-                    b[1].extend(batch.raws)
-                    continue
-                for k, info in enumerate(batch.infos):
-                    sel = np.flatnonzero(batch.which == k).tolist()
-                    if sel:
-                        b = buckets[info.name]
-                        times, raws = batch.times, batch.raws
-                        b[0].extend([times[i] for i in sel])
-                        b[1].extend([raws[i] for i in sel])
+                for name, times, raws in _by_topic(batch):
+                    b = buckets[name]
+                    b[0].extend(times)
+                    b[1].extend(raws)
         for info in infos:
             self.verify_topic(info, *buckets[info.name])
         return buckets
@@ -681,18 +685,7 @@ class BagReader:
         hashed = {i.name for i in infos if i.name in self._digests}
         if infos:
             for batch in self._raw_batches(list(counts)):
-                if batch.which is None or len(batch.infos) == 1:
-                    groups = [(batch.infos[0].name, batch.times, batch.raws)]
-                else:
-                    groups = []
-                    for k, info in enumerate(batch.infos):
-                        sel = np.flatnonzero(batch.which == k).tolist()
-                        if sel:
-                            times, raws = batch.times, batch.raws
-                            groups.append(
-                                (info.name, [times[i] for i in sel], [raws[i] for i in sel])
-                            )
-                for name, times, raws in groups:
+                for name, times, raws in _by_topic(batch):
                     counts[name] += len(times)
                     if name in hashed:
                         sums[name] += sum(map(_message_digest, times, raws))

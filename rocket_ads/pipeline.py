@@ -257,19 +257,20 @@ def estimate(
                 sensors = ["imu", "mag", "sun"] + ([] if est.trajectory else ["gps"])
                 for key in sensors:
                     r.require(est.bag_topics[key], MSGTYPES[key])
-            keys = list(sensors)
-            if est.passthrough:
-                keys += ["truth_attitude", "truth_rate", "truth_calibration"]
-            wanted = [est.bag_topics[k] for k in keys]  # as remapped (--ros-args -r)
-            play = [names[normalize_topic(t)].name for t in wanted if normalize_topic(t) in names]
-            for key in sensors:
-                if normalize_topic(est.bag_topics[key]) not in names:
-                    raise BagError(
-                        f"bag {bag}: required topic {est.bag_topics[key]!r} missing "
-                        f"(has: {', '.join(sorted(names))})"
-                    )
-            with BagReader(bag) as r:  # truncated or corrupt storage: refused before the run
-                r.verify(play)
+                keys = list(sensors)
+                if est.passthrough:
+                    keys += ["truth_attitude", "truth_rate", "truth_calibration"]
+                wanted = [est.bag_topics[k] for k in keys]  # as remapped (--ros-args -r)
+                play = [
+                    names[normalize_topic(t)].name for t in wanted if normalize_topic(t) in names
+                ]
+                for key in sensors:
+                    if normalize_topic(est.bag_topics[key]) not in names:
+                        raise BagError(
+                            f"bag {bag}: required topic {est.bag_topics[key]!r} missing "
+                            f"(has: {', '.join(sorted(names))})"
+                        )
+                r.verify(play)  # truncated or corrupt storage: refused before the run
             total = sum(names[normalize_topic(t)].count for t in play)
             # the estimator finalises what every topic has delivered (see DeliveryHorizon)
             horizon = DeliveryHorizon(bag, {k: est.bag_topics[k] for k in sensors})

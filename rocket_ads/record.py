@@ -842,13 +842,13 @@ class RecordWriter:
         """Write the steps and innovations of a :class:`streaming.StepChunk` (and, before the
         first chunk's steps, its pre-start gyro samples on ``TOPIC_PRE_GYRO``)."""
         n = chunk.size
+        write = self._fast.write if self._fast is not None else self._w.write
         pre_t = getattr(chunk, "pre_t_ns", None)
         if pre_t is not None and len(pre_t):
             self.add_topic(TOPIC_PRE_GYRO, VECTOR3_STAMPED_MSGTYPE)
             conn_pre = self._conns[TOPIC_PRE_GYRO]
-            write_pre = self._fast.write if self._fast is not None else self._w.write
             for t, row in zip(np.asarray(pre_t).tolist(), encode_gyro_reg(pre_t, chunk.pre_gyro)):
-                write_pre(conn_pre, t, row.data)
+                write(conn_pre, t, row.data)
             self.counts[TOPIC_PRE_GYRO] += len(pre_t)
             self.nbytes += _V3S_BYTES * len(pre_t)
         if n:
@@ -892,7 +892,6 @@ class RecordWriter:
             t_list = chunk.t_ns.tolist()
             conn_step = self._conns[TOPIC_STEP]
             conn_inn = self._conns[TOPIC_INNOVATION]
-            write = self._fast.write if self._fast is not None else self._w.write
             greg = getattr(chunk, "gyro_reg", None)
             regs = None
             if greg is not None:
