@@ -111,9 +111,6 @@ estimator:
     field_tolerance_nT: 6000.0  # scalar check: | |B~| - |B_igrf| | above this is rejected
                                 # ("field_magnitude") [nT]; 0 = off
     sun_max_px: 1024.0     # a centroid beyond +-this is "off_array" [px]; 0 = off
-    # keys above that are not FilterConfig fields (for FilterConfig.from_params on this file)
-    ignore: [gyro_range, gyro_spike, spike_reset, gap_s, max_gap_s, field_tolerance_nT,
-             sun_max_px, use_imu_covariance, trajectory_file, pre_start_s]
 
     # ---- start and re-initialisation (MODEL.md section 8, paper section V) -----------------
     reinit_check_s: 20.0   # watch the NIS this long after a start [s]; 0 = never re-initialise

@@ -10,6 +10,7 @@ estimates).
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -243,6 +244,16 @@ def estimate(
     player: Any = None
     try:
         est = EstimatorNode(context=ctx, parameter_overrides=_parameters(params))
+        # rclpy would drop an undeclared name silently and run on the default
+        unknown = [k for k in params if not est.has_parameter(k)]
+        if unknown:  # nothing was read yet: no record is left behind either
+            est.finish_run(status="failed: unknown parameters")
+            shutil.rmtree(record, ignore_errors=True)
+            raise PipelineError(
+                f"estimator parameter(s) {', '.join(map(repr, unknown))} (params file or "
+                "option): not parameters of the estimator node (misspelt? the names are those "
+                "of config/estimator.yaml)"
+            )
         ex.add_node(est)
         if not use_topics:
             summary = est.process_bag(progress=progress)

@@ -139,6 +139,7 @@ from rocket_ads.estimation.state import (
     N_CAL,
     N_STATE,
 )
+from rocket_ads.estimation.validation import VALIDATION_PARAMS
 from rocket_ads.flight import FlightData
 from rocket_ads.sensors.gyro import corrected_rate, corrected_rate_1
 from rocket_ads.sensors.magnetometer import (
@@ -176,6 +177,7 @@ __all__ = [
     "prepare_inputs",
     "run_filter",
     "GYRO_REGRESSORS",
+    "NODE_INPUT_PARAMS",
     "gyro_regressor",
     "kernel_constants",
     "BYTES_PER_STEP",
@@ -198,6 +200,12 @@ def _vec(n: int, *v: float) -> Any:
 
 #: the values of :class:`FilterConfig` ``gyro_regressor``
 GYRO_REGRESSORS = ("raw", "previous", "neighbors", "smoothed")
+
+
+#: estimator node parameters that are neither :class:`FilterConfig` fields nor the input
+#: validation's (``VALIDATION_PARAMS``) but share its params file (``config/estimator.yaml``):
+#: the node's input options.  :meth:`FilterConfig.from_params` skips them.
+NODE_INPUT_PARAMS: tuple[str, ...] = ("use_imu_covariance", "trajectory_file", "pre_start_s")
 
 
 @dataclass
@@ -440,8 +448,9 @@ class FilterConfig:
         29 booleans or 0/1, ``T0`` as 9 numbers (row-major) or 3x3, ``T0_euler_deg`` (1-2-3
         Euler angles ``[phi0, theta0, psi0]`` of the mounting, ``T0 = Rotation.from_euler(
         "xyz", angles, degrees=True).as_matrix().T``).  Unknown keys raise ``ValueError``
-        (keys starting with ``node.`` or belonging to other nodes' interfaces must be
-        filtered out by the caller -- see ``ignore``).
+        except the estimator node's own parameters that share its params file: the input
+        validation (:data:`rocket_ads.estimation.validation.VALIDATION_PARAMS`) and
+        :data:`NODE_INPUT_PARAMS`, which are skipped.
         """
         p: dict[str, Any] = dict(params)
         if len(p) == 1:
@@ -455,10 +464,9 @@ class FilterConfig:
         mode = str(p.pop("mode", "full"))
         if mode not in ("full", "six_state"):
             raise ValueError(f"estimator parameter mode must be 'full' or 'six_state', got {mode}")
-        ignore = set(p.pop("ignore", []) or [])
         euler = p.pop("T0_euler_deg", None)
         for key, val in p.items():
-            if key in ignore:
+            if key in NODE_INPUT_PARAMS or key in VALIDATION_PARAMS:
                 continue
             if key not in names:
                 raise ValueError(f"unknown estimator parameter {key!r}")

@@ -127,6 +127,7 @@ from rocket_ads.nodes.ros_util import (
     replay_qos,
     sensor_qos,
     shutdown_quietly,
+    warn_undeclared,
 )
 
 __all__ = ["EstimatorNode", "EstimatorError", "FILTER_PARAMS", "main"]
@@ -1562,6 +1563,7 @@ def main(args: Sequence[str] | None = None) -> int:
     executor = SingleThreadedExecutor()
     try:
         node = EstimatorNode(start_parameter_services=True)
+        warn_undeclared(node)
         executor.add_node(node)
         if node.input_bag:
             executor.spin_until_future_complete(node.done_future)

@@ -34,6 +34,8 @@ __all__ = [
     "to_ros_time",
     "from_ros_time",
     "declare",
+    "undeclared_overrides",
+    "warn_undeclared",
     "run_node",
 ]
 
@@ -149,6 +151,28 @@ def declare(
     return node.declare_parameter(name, default, desc).value
 
 
+def undeclared_overrides(node: Any) -> list[str]:
+    """Parameters given to ``node`` that it does not declare, sorted.
+
+    They come from a params file (``--params-file``, its ``/**`` and node sections), ``-p
+    name:=value`` or the ``parameter_overrides`` argument; rclpy drops them silently, so a
+    misspelt name would otherwise leave the default in force unnoticed.
+    """
+    given = getattr(node, "_parameter_overrides", None) or {}
+    return sorted(name for name in given if not node.has_parameter(name))
+
+
+def warn_undeclared(node: Any) -> list[str]:
+    """Log a warning for each of :func:`undeclared_overrides` and return them."""
+    names = undeclared_overrides(node)
+    for name in names:
+        node.get_logger().warning(
+            f"parameter {name!r} is not a parameter of node {node.get_name()!r}: ignored "
+            "(misspelt, or meant for another node?)"
+        )
+    return names
+
+
 def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None) -> int:
     """Standard ``main()``: init rclpy, spin one node on a SingleThreadedExecutor, shut down.
 
@@ -180,6 +204,7 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None)
     executor = SingleThreadedExecutor()
     try:
         node = node_factory()
+        warn_undeclared(node)
         executor.add_node(node)
         future = getattr(node, "done_future", None)
         if future is not None:

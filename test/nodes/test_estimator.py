@@ -539,6 +539,31 @@ def test_first_pass_that_cannot_read_keeps_the_explicit_start(
     assert np.array_equal(rec.t_ns, ref.t_ns) and closeness(rec, ref)["q"] < 1e-12
 
 
+def test_every_shipped_parameter_is_declared_and_unknown_ones_are_named(
+    ros_context: Any, tmp_path: Path, flight_bag: tuple
+) -> None:
+    """config/estimator.yaml holds only parameters the node declares (rclpy would drop any
+    other name silently); an unknown one is warned about by the ros2-run entry points and is
+    an error for rocket-ads, before anything is written."""
+    from rocket_ads.nodes.ros_util import undeclared_overrides, warn_undeclared
+
+    shipped = pipeline.load_params("config/estimator.yaml")
+    assert {"s_tam", "gyro_range", "pre_start_s", "use_imu_covariance"} <= set(shipped)
+    est = EstimatorNode(context=ros_context, parameter_overrides=pipeline._parameters(shipped))
+    assert undeclared_overrides(est) == []
+    # the yaml's filter settings
+    want = record.config_to_dict(mekf.FilterConfig.from_params(shipped))
+    assert record.config_to_dict(est.config) == want
+    est.destroy_node()
+    typo = {**shipped, "s_tamm": 250.0}
+    est = EstimatorNode(context=ros_context, parameter_overrides=pipeline._parameters(typo))
+    assert warn_undeclared(est) == ["s_tamm"] and est.config.s_tam == shipped["s_tam"]
+    est.destroy_node()
+    with pytest.raises(pipeline.PipelineError, match="'s_tamm'.*not parameters of the estimator"):
+        pipeline.estimate(bag_path := flight_bag[0], tmp_path / "rec", overrides={"s_tamm": 1.0})
+    assert bag_path.exists() and not (tmp_path / "rec").exists()
+
+
 def test_pipeline_errors_name_the_problem(tmp_path: Path, flight_bag: tuple) -> None:
     bag, _ = flight_bag
     f = bag_io.read_flight(bag)
