@@ -141,6 +141,21 @@ estimator:
     # false = off.
     relinearise: true
 
+    # ---- what a gyro reading stands for (FilterConfig.gyro_sample) --------------------------
+    # hold: the reading's rate is held from its stamp to the next sample (the paper's P-37;
+    # the standard simulated flights propagate their truth that way).  instantaneous: the
+    # reading is the body rate at its stamp (a real rocket's sampled continuous rate); each
+    # interval then holds the two-sample rate (w_k + w_k+1)/2 + dT/12 w_k x w_k+1.  The wrong
+    # choice is invisible in the innovations (the TAM/DSS misalignment states absorb the
+    # half-sample roll lag; imef/caper TAM NIS 1.25 either way) and costs degrees.  Smoother
+    # mean error, seeds 1-3, hold / instantaneous (benchmarks/gyro_sample.py): truth
+    # propagated in 50 sub-steps (continuous motion) imef 2.76 / 0.46, caper 5.99 / 0.28,
+    # rich 2.33 / 0.46 deg; the standard flights (held truth) imef 0.46 / 2.98, caper
+    # 0.28 / 6.08, rich 0.46 / 1.90 deg.  Know your IMU: a reading of the rate at the instant
+    # of its stamp means instantaneous.
+    gyro_sample: hold
+    gyro_sample_max_dt_s: 0.25  # instantaneous: a longer interval is a gap, holds its reading [s]
+
     # ---- gyro regressor (see FilterConfig.gyro_regressor) -----------------------------------
     # rate entering Gamma_g(.) in w_hat and in F: raw (MODEL.md 2.1), previous, neighbors.
     # smoothed: the relinearised pass's regressor from the first pass's smoothed attitude,

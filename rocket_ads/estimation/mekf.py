@@ -141,7 +141,7 @@ from rocket_ads.estimation.state import (
 )
 from rocket_ads.estimation.validation import VALIDATION_PARAMS
 from rocket_ads.flight import FlightData
-from rocket_ads.sensors.gyro import corrected_rate, corrected_rate_1
+from rocket_ads.sensors.gyro import GYRO_SAMPLES, corrected_rate, corrected_rate_1, interval_rates
 from rocket_ads.sensors.magnetometer import (
     tam_jacobian_output,
     tam_predict_jac_1,
@@ -178,6 +178,7 @@ __all__ = [
     "run_filter",
     "GYRO_REGRESSORS",
     "NODE_INPUT_PARAMS",
+    "held_rates",
     "gyro_regressor",
     "kernel_constants",
     "BYTES_PER_STEP",
@@ -279,6 +280,20 @@ class FilterConfig:
             undergoes (``process``, the matched-model Monte Carlo's), where MODEL.md's raw
             regressor is exact: IMEF 25 runs, calibration drawn from the prior, filter /
             smoother NEES 31.0 / 30.4 -> 355 / 53.  Hence off by default.
+        gyro_sample: what a gyro reading stands for (:data:`rocket_ads.sensors.gyro.
+            GYRO_SAMPLES`).  ``"hold"`` (default; the paper's P-37 and the standard simulated
+            flights, whose truth is propagated that way): the reading's rate is held over
+            the interval from its stamp to the next.  ``"instantaneous"``: the reading is the
+            body rate at its stamp (a sampled continuous rate, as a real rocket's); each
+            interval holds the two-sample rate of
+            :func:`rocket_ads.sensors.gyro.interval_rates` instead (the streaming filter
+            takes a sample as final once its successor is).  The wrong choice shows in no
+            innovation statistic (the offset is absorbed by the TAM / DSS misalignment
+            states) but costs degrees: ``benchmarks/gyro_sample.py``.  With it the state
+            record's and products' ``w~`` and rates are the interval rates (the mean over
+            ``[t_k, t_{k+1}]``).  Needs ``gyro_regressor`` ``raw`` or ``smoothed``.
+        gyro_sample_max_dt_s: with ``"instantaneous"``, a gyro interval longer than this is a
+            gap and holds its reading [s].
         pilot_window_s: postflight two-pass start (:mod:`rocket_ads.estimation.pilot`): a
             pilot filter + smoother over this many seconds after the first valid sun reading
             gives the start attitude of the run; ``0`` = off (the initializer's start, the
@@ -335,6 +350,8 @@ class FilterConfig:
     init_margin_deg: float = 3.0
     init_grid_deg: float = 0.01
     gyro_regressor: str = "raw"
+    gyro_sample: str = "hold"
+    gyro_sample_max_dt_s: float = 0.25
     pilot_window_s: float = 0.0
     relinearise: bool = False
     dss_plane_window: float = 1.0
@@ -366,6 +383,21 @@ class FilterConfig:
                 f"FilterConfig.gyro_regressor must be one of {', '.join(GYRO_REGRESSORS)}, "
                 f"got {self.gyro_regressor!r}"
             )
+        if self.gyro_sample not in GYRO_SAMPLES:
+            raise ValueError(
+                f"FilterConfig.gyro_sample must be one of {', '.join(GYRO_SAMPLES)}, "
+                f"got {self.gyro_sample!r}"
+            )
+        if self.gyro_sample == "instantaneous" and self.gyro_regressor not in ("raw", "smoothed"):
+            raise ValueError(
+                "FilterConfig.gyro_sample 'instantaneous' needs gyro_regressor 'raw' or "
+                f"'smoothed', got {self.gyro_regressor!r}"
+            )
+        if not (math.isfinite(float(self.gyro_sample_max_dt_s)) and self.gyro_sample_max_dt_s > 0):
+            raise ValueError(
+                f"FilterConfig.gyro_sample_max_dt_s must be > 0, got {self.gyro_sample_max_dt_s}"
+            )
+        self.gyro_sample_max_dt_s = float(self.gyro_sample_max_dt_s)
         T0 = np.asarray(self.T0, dtype=np.float64)
         if T0.shape != (3, 3) or not np.allclose(T0 @ T0.T, np.eye(3), atol=1e-9):
             raise ValueError("FilterConfig.T0 must be a 3x3 rotation matrix")
@@ -1349,6 +1381,21 @@ def gyro_regressor(gyro: ArrayLike, mode: str) -> F64:
     return out
 
 
+def held_rates(inputs: FilterInputs, config: FilterConfig) -> FilterInputs:
+    """The inputs with each gyro reading replaced by the rate the filter holds from its stamp.
+
+    ``config.gyro_sample == "hold"``: ``inputs`` itself.  ``"instantaneous"``: the two-sample
+    rates of :func:`rocket_ads.sensors.gyro.interval_rates` over the readings in stamp order
+    (the streaming filter computes the same, sample by sample, once each successor is final).
+    """
+    if config.gyro_sample == "hold" or inputs.gyro_t_ns.size < 2:
+        return inputs
+    og = _sorted(inputs.gyro_t_ns)
+    w = np.empty_like(inputs.gyro)
+    w[og] = interval_rates(inputs.gyro_t_ns[og], inputs.gyro[og], config.gyro_sample_max_dt_s)
+    return replace(inputs, gyro=w)
+
+
 def _build_events(
     inp: FilterInputs,
     t_from: int,
@@ -1579,6 +1626,7 @@ def run_filter(
         raise FilterError("run_filter: need at least two gyro samples")
     if not np.all(np.isfinite(inputs.gyro)):
         raise FilterError("run_filter: non-finite gyro samples (reject them before the filter)")
+    inputs = held_rates(inputs, cfg)
     reg: F64 | None = None
     if gyro_reg is not None:
         reg = np.asarray(gyro_reg, dtype=np.float64)

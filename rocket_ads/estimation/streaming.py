@@ -91,6 +91,7 @@ from numpy.typing import ArrayLike, NDArray
 from rocket_ads.estimation import initializer as _init
 from rocket_ads.estimation import mekf
 from rocket_ads.estimation.mekf import FilterConfig, FilterResult, InitAttempt, StepArrays
+from rocket_ads.sensors.gyro import interval_rates
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -602,6 +603,7 @@ class StreamingFilter:
         self._att_resid = float("nan")
         self._st: dict[str, Any] = {}
         self._held_g = -1  # global sorted index of the held gyro sample
+        self._flush_gyro = False  # finish(): finalise the last gyro sample without a successor
         self._t_next = _FOREVER  # stamp of the next (pending) step
         self._k = 0  # steps run in this attempt
         self._hold: list[StepChunk] = []
@@ -774,11 +776,19 @@ class StreamingFilter:
         self.final_until = until
         g = self._pend["gyro"]
         n = _count_le(g, until)
-        if n:
+        instantaneous = self.cfg.gyro_sample == "instantaneous"
+        if instantaneous and n == len(g) and not self._flush_gyro:
+            n -= 1  # the held rate needs the successor: the last sample waits for it
+        if n > 0:
             items, self._pend["gyro"] = g[:n], g[n:]
             t = np.fromiter((it[0] for it in items), dtype=np.int64, count=n)
             w = np.array([it[1] for it in items], dtype=np.float64).reshape(n, 3)
             idx = np.fromiter((it[2] for it in items), dtype=np.int64, count=n)
+            if instantaneous:  # FilterConfig.gyro_sample: mekf.held_rates, sample by sample
+                nxt = self._pend["gyro"][:1]
+                te = np.concatenate([t, np.array([it[0] for it in nxt], dtype=np.int64)])
+                we = np.concatenate([w, np.array([it[1] for it in nxt], np.float64).reshape(-1, 3)])
+                w = interval_rates(te, we, self.cfg.gyro_sample_max_dt_s)[:n]
             prev = self._last_final_gyro_t
             d = np.diff(np.concatenate([[prev], t]) if prev != _NEVER else t)
             self._dt_hist.update(int(v) for v in d[d > 0])
@@ -933,6 +943,7 @@ class StreamingFilter:
         fin = getattr(self.reference, "finish", None)
         if fin is not None:
             fin()
+        self._flush_gyro = True  # the last gyro sample has no successor: it keeps its reading
         self._finalize(_FOREVER - 1)
         self._finishing = True
         out = self._process()

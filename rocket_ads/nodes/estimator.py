@@ -174,6 +174,16 @@ FILTER_PARAMS: dict[str, tuple[str, str]] = {
         "rate in Gamma_g: raw, previous, neighbors or smoothed (the first pass's, postflight)",
         "string",
     ),
+    "gyro_sample": (
+        "what a gyro reading stands for: hold (the paper: its rate is held until the next "
+        "sample; the standard simulations) or instantaneous (the body rate at its stamp, a "
+        "sampled continuous rate: each interval holds the two-sample rate)",
+        "string",
+    ),
+    "gyro_sample_max_dt_s": (
+        "instantaneous gyro: an interval longer than this is a gap and holds its reading [s]",
+        "double",
+    ),
     "dss_plane_window": (
         "sun-plane pseudo-measurement: timing window of a reading in gyro intervals "
         "(1 = stamped at the sample nearest the crossing); 0 = off [1]",

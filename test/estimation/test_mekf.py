@@ -422,3 +422,36 @@ def test_explicit_gyro_regressor_is_the_configured_one(flight: tuple) -> None:
     bad[3, 1] = np.nan
     with pytest.raises(ValueError, match="gyro_reg"):
         mekf.run_filter(inputs, _config(), gyro_reg=bad)
+
+
+def test_gyro_sample_configuration_is_checked() -> None:
+    with pytest.raises(ValueError, match="gyro_sample must be one of"):
+        mekf.FilterConfig(gyro_sample="midpoint")
+    with pytest.raises(ValueError, match="needs gyro_regressor"):
+        mekf.FilterConfig(gyro_sample="instantaneous", gyro_regressor="neighbors")
+    with pytest.raises(ValueError, match="gyro_sample_max_dt_s"):
+        mekf.FilterConfig(gyro_sample_max_dt_s=0.0)
+
+
+@pytest.mark.parametrize("substeps", [1, 20])
+def test_gyro_sample_must_match_what_the_readings_are(substeps: int) -> None:
+    """A CAPER-like spinner (1 rev/s at 20 Hz, 18 deg per sample), 80 s.  With the truth held
+    over each interval (substeps 1, the paper) ``hold`` is the right model; with a truth close
+    to continuous motion (20 sub-steps; the gyro reads the rate at its stamps)
+    ``instantaneous`` is, and holding the readings costs degrees (the half-sample roll lag)."""
+    from rocket_ads.analysis.montecarlo import truth_at_steps
+    from rocket_ads.simulation import load_scenario, simulate
+
+    sc = load_scenario("caper", {"duration_s": 80.0, "truth.substeps": substeps})
+    fl = simulate(sc, seed=4)
+    inp = mekf.prepare_inputs(fl)
+    err = {}
+    for mode in ("hold", "instantaneous"):
+        cfg = mekf.FilterConfig(s_v=np.radians(0.2), gyro_sample=mode, reinit_check_s=0.0)
+        res = mekf.run_filter(inp, cfg)
+        rows = np.flatnonzero(res.is_gyro)
+        late = rows[res.t_ns[rows] >= res.t_ns[0] + 30 * 10**9]
+        q_true, _, _ = truth_at_steps(fl, res.t_ns[late])
+        err[mode] = float(np.degrees(error_angle(q_true, res.q_plus[late])).mean())
+    right, wrong = ("hold", "instantaneous") if substeps == 1 else ("instantaneous", "hold")
+    assert err[right] < 1.0 and err[wrong] > 3.0 * err[right], err

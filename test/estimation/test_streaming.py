@@ -375,3 +375,53 @@ def test_gyro_before_the_start_is_bounded() -> None:
     bound_s = 2.0 + cfg.reinit_check_s + _PRE_MARGIN_NS * 1e-9 + 1.0
     assert t0 * 1e-9 - g_t[0] * 1e-9 > bound_s  # the wait is longer than what is kept
     assert max(held) <= bound_s * 200 + 64
+
+
+INSTANT = {"gyro_sample": "instantaneous"}
+
+
+@pytest.mark.parametrize(("every", "window_ns"), [(37, 50_000_000), (1, 1), (500, 200_000_000)])
+def test_instantaneous_gyro_streaming_equals_batch(
+    inputs: mekf.FilterInputs, every: int, window_ns: int
+) -> None:
+    """``gyro_sample: instantaneous``: each sample is final once its successor is, and the
+    streaming filter holds the same two-sample rates as the batch (to the bit), for any
+    advance pattern; the held rates are mekf.held_rates', not the readings."""
+    cfg = mekf.FilterConfig(**INSTANT)
+    ref = mekf.run_filter(inputs, cfg)
+    sf = StreamingFilter(cfg)
+    chunks = feed(sf, inputs, advance_every=every, window_ns=window_ns)
+    res = concat_chunks(chunks, cfg, sf.attempts)
+    assert_same(res, ref)
+    for name in ("q_plus", "P_plus", "phi_top", "w_hat"):
+        assert np.array_equal(getattr(res, name), getattr(ref, name)), name
+    held = mekf.held_rates(inputs, cfg).gyro
+    gyro = np.concatenate([c.gyro for c in chunks])
+    rows = res.is_gyro
+    assert np.array_equal(gyro[rows], held[res.gyro_index[rows]])
+    assert not np.allclose(gyro[rows], inputs.gyro[res.gyro_index[rows]], rtol=0, atol=1e-6)
+    # the default holds the readings themselves
+    assert mekf.held_rates(inputs, mekf.FilterConfig()) is inputs
+
+
+def test_instantaneous_gyro_with_rejected_samples(inputs: mekf.FilterInputs) -> None:
+    """A rejected gyro sample (spike, NaN) is never anybody's successor: the screened stream
+    gives the batch result of the accepted samples."""
+    from dataclasses import replace
+
+    from rocket_ads.estimation.validation import ValidationConfig
+
+    cfg = mekf.FilterConfig(**INSTANT)
+    bad = inputs.gyro.copy()
+    bad[4000] = [50.0, 0.0, 0.0]  # a spike (gyro_spike 10 rad/s)
+    bad[4500, 1] = np.nan
+    noisy = replace(inputs, gyro=bad)
+    keep = np.ones(inputs.gyro_t_ns.size, bool)
+    keep[[4000, 4500]] = False
+    clean = replace(inputs, gyro_t_ns=inputs.gyro_t_ns[keep], gyro=inputs.gyro[keep])
+    ref = mekf.run_filter(clean, cfg)
+    sf = StreamingFilter(cfg, validation=ValidationConfig())
+    res = concat_chunks(feed(sf, noisy, advance_every=41, window_ns=30_000_000), cfg, sf.attempts)
+    assert sf.rejections.counts["gyro"] == {"spike": 1, "non_finite": 1}
+    for name in ("q_plus", "P_plus", "w_hat"):
+        assert np.array_equal(getattr(res, name), getattr(ref, name)), name

@@ -223,7 +223,10 @@ def rclpy_duration(s: float) -> Any:
     return Duration(nanoseconds=int(s * 1e9))
 
 
-def test_pipeline_input_bag_is_the_batch_filter(tmp_path: Path, flight_bag: tuple) -> None:
+@pytest.mark.parametrize("gyro_sample", ["hold", "instantaneous"])
+def test_pipeline_input_bag_is_the_batch_filter(
+    tmp_path: Path, flight_bag: tuple, gyro_sample: str
+) -> None:
     bag, ref = flight_bag
     rec_path = tmp_path / "rec"
     fracs: list[float] = []
@@ -232,7 +235,7 @@ def test_pipeline_input_bag_is_the_batch_filter(tmp_path: Path, flight_bag: tupl
         rec_path,
         params_file="config/estimator.yaml",
         use_topics=False,
-        overrides=OVR,
+        overrides={**OVR, "gyro_sample": gyro_sample},
         progress=fracs.append,
     )
     assert s["status"] == "ok" and fracs[-1] == 1.0 and s["steps"] == ref.t_ns.size
@@ -241,7 +244,8 @@ def test_pipeline_input_bag_is_the_batch_filter(tmp_path: Path, flight_bag: tupl
     cfg = mekf.FilterConfig.from_params(yaml.safe_load(Path("config/estimator.yaml").read_text()))
     assert cfg.pilot_window_s > 0  # the shipped configuration's two-pass start
     ref, pilot = filter_flight(
-        mekf.prepare_inputs(bag_io.read_flight(bag)), cfg.with_changes(reinit_check_s=5.0)
+        mekf.prepare_inputs(bag_io.read_flight(bag)),
+        cfg.with_changes(reinit_check_s=5.0, gyro_sample=gyro_sample),
     )
     assert pilot is not None and s["start"]["method"] == "pilot"
     assert s["start"]["t_ns"] == pilot.t_ns == ref.t_ns[0]
@@ -260,12 +264,21 @@ def assert_record_spans_the_flight(rec_path: Path, bag: Path) -> None:
         assert b.start_ns <= r.start_ns and r.end_ns <= b.end_ns + 10**9, (r.start_ns, b.start_ns)
 
 
-def test_pipeline_through_topics(tmp_path: Path, flight_bag: tuple) -> None:
+@pytest.mark.parametrize("gyro_sample", ["hold", "instantaneous"])
+def test_pipeline_through_topics(tmp_path: Path, flight_bag: tuple, gyro_sample: str) -> None:
     bag, ref = flight_bag
+    if gyro_sample != "hold":
+        cfg = mekf.FilterConfig(reinit_check_s=5.0, gyro_sample=gyro_sample)
+        ref = mekf.run_filter(mekf.prepare_inputs(bag_io.read_flight(bag)), cfg)
     s = pipeline.estimate(
         bag,
         tmp_path / "rec",
-        overrides={**OVR, "pilot_window_s": 0.0, "relinearise": False},
+        overrides={
+            **OVR,
+            "pilot_window_s": 0.0,
+            "relinearise": False,
+            "gyro_sample": gyro_sample,
+        },  # fmt: skip
         progress=lambda f: None,
     )
     # the single pass (node defaults: pilot and relinearised)

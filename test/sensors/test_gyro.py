@@ -11,6 +11,7 @@ from rocket_ads.sensors.gyro import (
     corrected_rate_1,
     gamma_g,
     gamma_g_1,
+    interval_rates,
     mg_matrix,
     noise_density,
     raw_rate,
@@ -106,3 +107,67 @@ def test_sample_variance_and_noise_density():
     for bad_var in ([1e-4, -1e-4, 1e-4], [1e-4, float("inf"), 1e-4]):
         with pytest.raises(ValueError, match="finite"):
             noise_density(bad_var, 0.05)
+
+
+# --------------------------------------------------------------- instantaneous readings
+
+
+def _coning(t):
+    """A prolate spinner's body rate (SCENARIOS.md): 1 rev/s spin, 30 deg/s coning."""
+    wx, a = 2 * np.pi, np.radians(30.0)
+    lam = 0.95 * wx
+    t = np.asarray(t, dtype=float)
+    return np.stack([np.full_like(t, wx), a * np.cos(lam * t), -a * np.sin(lam * t)], axis=-1)
+
+
+def _one_interval_errors(dt):
+    """Rotation error [rad] over one interval of ``_coning`` from t = 0.3 s: holding the
+    first reading (the paper's P-37), the plain mean of the two readings, the two-sample rate
+    and the two-sample rate with the cross term's sign flipped; the reference is the
+    continuous rate integrated in 4000 midpoint steps."""
+    from rocket_ads.attitude import error_angle, identity, propagate
+
+    t0, n = 0.3, 4000
+    q = identity()
+    for j in range(n):
+        q = propagate(q, _coning(t0 + (j + 0.5) * dt / n), dt / n)
+    w = _coning(t0 + np.array([0.0, dt]))
+    w_int = interval_rates(np.array([0, int(round(dt * 1e9))], dtype=np.int64), w, 1.0)
+    np.testing.assert_array_equal(w_int[1], w[1])  # the last sample keeps its reading
+    mean = 0.5 * (w[0] + w[1])
+    flipped = mean - dt / 12.0 * np.cross(w[0], w[1])
+    return [
+        float(error_angle(q, propagate(identity(), rate, dt)))
+        for rate in (w[0], mean, w_int[0], flipped)
+    ]
+
+
+def test_interval_rates_follow_the_continuous_motion():
+    """Held over one interval, the two-sample rate reproduces the rotation of the continuous
+    rate far better than holding the reading; the cross term's sign is the one of the
+    filter's Omega (flipped it is worse than the plain mean); the hold's error falls as dT^2,
+    the two-sample rate's as dT^3 (20 Hz -> 100 Hz: 25 x and 125 x)."""
+    hold, mean, two, flipped = _one_interval_errors(0.05)
+    assert two < 0.1 * hold and two < 0.6 * mean < flipped
+    hold5, _, two5, _ = _one_interval_errors(0.01)
+    assert 20 < hold / hold5 < 30
+    assert 100 < two / two5 < 150
+
+
+def test_interval_rates_gaps_and_constant_rates():
+    t = np.array([0, 10, 20, 20, 1_000_000_030, 1_000_000_040], dtype=np.int64) * 1000
+    w = RNG.normal(size=(6, 3))
+    out = interval_rates(t, w, max_dt_s=0.25)
+    # a zero-length interval (duplicate stamp), a gap (1 s > 0.25 s) and the last sample
+    # keep their readings; the others hold the two-sample rate
+    for k in (2, 3, 5):
+        np.testing.assert_array_equal(out[k], w[k])
+    dt = 1e-5
+    np.testing.assert_allclose(
+        out[0], 0.5 * (w[0] + w[1]) + dt / 12 * np.cross(w[0], w[1]), rtol=1e-15
+    )
+    assert not np.array_equal(out[4], w[4])
+    const = np.tile([1.0, -2.0, 0.5], (5, 1))
+    np.testing.assert_allclose(
+        interval_rates(np.arange(5, dtype=np.int64) * 5_000_000, const, 0.25), const, rtol=1e-15
+    )
