@@ -8,27 +8,32 @@ that is a roll offset of half a sample's rotation, which the TAM and DSS misalig
 absorb -- the innovations look as good as ever.  ``FilterConfig.gyro_sample: instantaneous``
 holds the two-sample rate of ``rocket_ads.sensors.gyro.interval_rates`` instead.
 
-This script flies each scenario and seed twice -- the standard truth (``truth.substeps 1``)
-and a truth propagated in ``--substeps`` sub-steps per gyro interval (close to continuous
-motion; the gyro still reads the rate at its stamps) -- through the shipped postflight filter
-and smoother (``pilot.filter_flight``, ``config/estimator.yaml``) with ``gyro_sample`` ``hold``
-and ``instantaneous``, and prints per run the filter and smoother mean total attitude error
-from first sun + 5 s and the TAM / DSS mean NIS (clipped at the gate, 100): the model that
-matches the truth wins by degrees while the NIS barely moves.
+A delta-angle IMU reads the mean rate over the interval that ends at the stamp
+(``gyro_sample: mean``).
+
+This script flies each scenario and seed three times -- the standard truth
+(``truth.substeps 1``), a truth propagated in ``--substeps`` sub-steps per gyro interval
+(close to continuous motion) read at the stamps, and the same read as interval means
+(``gyro.sampling: mean``) -- through the shipped postflight filter and smoother
+(``pilot.filter_flight``, ``config/estimator.yaml``) with each ``gyro_sample``, and prints per
+run the smoother and filter mean total attitude error from first sun + 5 s and the TAM mean
+NIS (clipped at the gate, 100): the model that matches the readings wins by degrees while
+the NIS barely moves.
 
     .venv/bin/python benchmarks/gyro_sample.py [--scenarios imef caper rich] [--seeds 1 2 3]
         [--substeps 50] [--workers 2]
 
-Measured (2026-12-17, seeds 1-3, 2 cores, 69 s wall), smoother mean error [deg] and TAM mean
-NIS, ``hold`` vs ``instantaneous``:
+Measured (2026-12-17, seeds 1-3, 2 cores, 164 s wall), smoother mean error [deg] with
+``gyro_sample`` hold / instantaneous / mean ("fine": truth in 50 sub-steps):
 
-    truth          imef                  caper                 rich
-    held (1)       0.455 vs 2.984        0.275 vs 6.075        0.462 vs 1.902
-    fine (50)      2.758 vs 0.462        5.991 vs 0.282        2.331 vs 0.455
-    TAM NIS        1.25 either way       1.25-1.27 either way  1.28 matched, 4.2-4.7 not
+    truth                 imef                 caper                 rich
+    held (standard)       0.46 / 2.98 / 5.78   0.28 / 6.08 / 12.06   0.46 / 1.90 / 10.1
+    fine, rate at stamp   2.76 / 0.46 / 3.10   5.99 / 0.28 / 6.18    2.33 / 0.46 / 2.08
+    fine, interval mean   5.65 / 2.83 / 0.45   12.1 / 6.10 / 0.28    66.0 / 2.41 / 0.46
 
-On imef and caper nothing in the innovations tells the two apart: the choice has to come
-from what the IMU's stamps mean.
+The matching model reaches the standard flights' accuracy on every truth.  TAM mean NIS:
+imef and caper 1.25-1.30 whichever model (nothing in the innovations tells them apart; the
+choice has to come from what the IMU's stamps mean), rich 1.28 matched, 4-20 not.
 """
 
 from __future__ import annotations
@@ -52,14 +57,23 @@ from rocket_ads.estimation.smoother import rts_smooth  # noqa: E402
 from rocket_ads.simulation.scenario import load_scenario  # noqa: E402
 from rocket_ads.simulation.simulator import simulate  # noqa: E402
 
-MODES = ("hold", "instantaneous")
+MODES = ("hold", "instantaneous", "mean")
 GATE = 100.0
 
 
-def run(job: tuple[str, int, int, str]) -> dict[str, Any]:
+def truths(substeps: int) -> dict[str, dict[str, Any]]:
+    """The truth variants: label -> scenario overrides."""
+    return {
+        "held": {"truth.substeps": 1},
+        f"fine {substeps}": {"truth.substeps": substeps},
+        f"fine {substeps} mean": {"truth.substeps": substeps, "gyro.sampling": "mean"},
+    }
+
+
+def run(job: tuple[str, int, str, dict[str, Any], str]) -> dict[str, Any]:
     """One flight through the postflight filter and smoother (a worker job)."""
-    name, seed, substeps, mode = job
-    sc = load_scenario(name, {"truth.substeps": substeps})
+    name, seed, _, over, mode = job
+    sc = load_scenario(name, over)
     fl = simulate(sc, seed=seed)
     inp = prepare_inputs(fl)
     res, _ = filter_flight(inp, shipped_config(sc, gyro_sample=mode))
@@ -84,33 +98,32 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--workers", type=int, default=None, help="worker processes (default: cores)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
+    tv = truths(args.substeps)
     jobs = [
-        (name, seed, sub, mode)
+        (name, seed, label, over, mode)
         for name in args.scenarios
-        for sub in (1, args.substeps)
+        for label, over in tv.items()
         for seed in args.seeds
         for mode in MODES
     ]
     with Runner(args.workers) as runner:
-        out = runner.map(run, jobs, [f"{j[0]} seed {j[1]} substeps {j[2]} {j[3]}" for j in jobs])
-    got = dict(zip(jobs, out))
-    print("mean total attitude error from first sun + 5 s [deg] and mean NIS (clipped at 100)")
-    print(f"{'scenario':>8} {'truth':>12} {'seed':>4}   " + "   ".join(
-        f"{m + ': filter smoother NIS tam/dss':>44}" for m in MODES))  # fmt: skip
+        out = runner.map(run, jobs, [f"{j[0]} seed {j[1]} {j[2]} {j[4]}" for j in jobs])
+    got = {(j[0], j[1], j[2], j[4]): r for j, r in zip(jobs, out)}
+    print("smoother mean total attitude error from first sun + 5 s [deg] (filter's in brackets)")
+    print("and TAM mean NIS (clipped at 100), per gyro_sample")
+    print(f"{'scenario':>8} {'truth':>14} {'seed':>4} " + "".join(f"{m:>26}" for m in MODES))
     for name in args.scenarios:
-        for sub in (1, args.substeps):
-            label = "held (1)" if sub == 1 else f"fine ({sub})"
+        for label in tv:
             cells: dict[str, list[float]] = {m: [] for m in MODES}
             for seed in args.seeds:
-                line = f"{name:>8} {label:>12} {seed:4d}   "
+                line = f"{name:>8} {label:>14} {seed:4d} "
                 for m in MODES:
-                    r = got[(name, seed, sub, m)]
+                    r = got[(name, seed, label, m)]
                     cells[m].append(r["smoother"])
-                    line += f"{r['filter']:17.3f} {r['smoother']:8.3f} "
-                    line += f"{r['tam']:8.2f}/{r['dss']:5.2f}   "
+                    line += f"{r['smoother']:10.3f} ({r['filter']:6.3f}) {r['tam']:6.2f}"
                 print(line)
-            means = "   ".join(f"{m}: smoother mean {np.mean(cells[m]):.3f}" for m in MODES)
-            print(f"{name:>8} {label:>12} mean   {means}")
+            print(f"{name:>8} {label:>14} mean " + "".join(
+                f"{np.mean(cells[m]):10.3f}{'':16}" for m in MODES))  # fmt: skip
     print(f"\n{len(jobs)} runs in {time.perf_counter() - t0:.0f} s wall")
     return 0
 

@@ -144,17 +144,20 @@ estimator:
     # ---- what a gyro reading stands for (FilterConfig.gyro_sample) --------------------------
     # hold: the reading's rate is held from its stamp to the next sample (the paper's P-37;
     # the standard simulated flights propagate their truth that way).  instantaneous: the
-    # reading is the body rate at its stamp (a real rocket's sampled continuous rate); each
-    # interval then holds the two-sample rate (w_k + w_k+1)/2 + dT/12 w_k x w_k+1.  The wrong
-    # choice is invisible in the innovations (the TAM/DSS misalignment states absorb the
-    # half-sample roll lag; imef/caper TAM NIS 1.25 either way) and costs degrees.  Smoother
-    # mean error, seeds 1-3, hold / instantaneous (benchmarks/gyro_sample.py): truth
-    # propagated in 50 sub-steps (continuous motion) imef 2.76 / 0.46, caper 5.99 / 0.28,
-    # rich 2.33 / 0.46 deg; the standard flights (held truth) imef 0.46 / 2.98, caper
-    # 0.28 / 6.08, rich 0.46 / 1.90 deg.  Know your IMU: a reading of the rate at the instant
-    # of its stamp means instantaneous.
+    # reading is the body rate at its stamp (a real rocket's sampled continuous rate).  mean:
+    # the mean rate over the interval that ends at its stamp (a delta-angle IMU).  The last
+    # two hold each interval's two-sample rate (sensors/gyro.py interval_rates).  The wrong
+    # choice is invisible in the innovations (the TAM/DSS misalignment states absorb the roll
+    # lag of half or a whole sample; imef/caper TAM NIS 1.25 whichever) and costs degrees.
+    # Smoother mean error [deg], seeds 1-3, gyro_sample hold / instantaneous / mean
+    # (benchmarks/gyro_sample.py; "fine" = truth in 50 sub-steps, i.e. continuous motion):
+    #   truth                imef               caper              rich
+    #   held (standard)      0.46 / 2.98 / 5.8  0.28 / 6.08 / 12   0.46 / 1.90 / 10
+    #   fine, rate at stamp  2.76 / 0.46 / 3.1  5.99 / 0.28 / 6.2  2.33 / 0.46 / 2.1
+    #   fine, interval mean  5.65 / 2.83 / 0.45 12.1 / 6.10 / 0.28 66.0 / 2.41 / 0.46
+    # Know your IMU's stamps.
     gyro_sample: hold
-    gyro_sample_max_dt_s: 0.25  # instantaneous: a longer interval is a gap, holds its reading [s]
+    gyro_sample_max_dt_s: 0.25  # instantaneous/mean: a longer interval is a gap (holds) [s]
 
     # ---- gyro regressor (see FilterConfig.gyro_regressor) -----------------------------------
     # rate entering Gamma_g(.) in w_hat and in F: raw (MODEL.md 2.1), previous, neighbors.

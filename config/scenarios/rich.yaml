@@ -37,6 +37,7 @@ gyro:
   scale_e3: [17.5, 8.7, 12.2]             # lg, x 1e-3
   noise_deg_rt_s: [1.4, 0.3, 0.3]         # spectral density s_v
   noise_form: sensor         # sensor: noise in the reading (physical); process: in the truth rate
+  sampling: instantaneous    # the rate at the stamp; mean: over the interval ending there
 tam:
   misalignment_deg: [1.0, 1.3, 1.5, 0.8, 1.0, 1.2]   # rxy, rxz, ryz, ryx, rzx, rzy
   scale_e3: [3.0, 2.5, 3.5]               # lm, x 1e-3

@@ -284,16 +284,18 @@ class FilterConfig:
             GYRO_SAMPLES`).  ``"hold"`` (default; the paper's P-37 and the standard simulated
             flights, whose truth is propagated that way): the reading's rate is held over
             the interval from its stamp to the next.  ``"instantaneous"``: the reading is the
-            body rate at its stamp (a sampled continuous rate, as a real rocket's); each
-            interval holds the two-sample rate of
-            :func:`rocket_ads.sensors.gyro.interval_rates` instead (the streaming filter
-            takes a sample as final once its successor is).  The wrong choice shows in no
-            innovation statistic (the offset is absorbed by the TAM / DSS misalignment
-            states) but costs degrees: ``benchmarks/gyro_sample.py``.  With it the state
-            record's and products' ``w~`` and rates are the interval rates (the mean over
-            ``[t_k, t_{k+1}]``).  Needs ``gyro_regressor`` ``raw`` or ``smoothed``.
-        gyro_sample_max_dt_s: with ``"instantaneous"``, a gyro interval longer than this is a
-            gap and holds its reading [s].
+            body rate at its stamp (a sampled continuous rate, as a real rocket's);
+            ``"mean"``: the mean rate over the interval that ends at its stamp (a delta-angle
+            or averaging IMU).  Those two hold the two-sample rate of
+            :func:`rocket_ads.sensors.gyro.interval_rates` over each interval instead (the
+            streaming filter takes a sample as final once its successor is).  The wrong
+            choice shows in no innovation statistic on a spinner (the roll lag is absorbed
+            by the TAM / DSS misalignment states) but costs degrees:
+            ``benchmarks/gyro_sample.py``.  With either, the state record's and the
+            products' ``w~`` and rates are the interval rates (the mean over ``[t_k,
+            t_{k+1}]``).  Needs ``gyro_regressor`` ``raw`` or ``smoothed``.
+        gyro_sample_max_dt_s: with ``"instantaneous"`` / ``"mean"``, a gyro interval longer
+            than this is a gap and holds its reading [s].
         pilot_window_s: postflight two-pass start (:mod:`rocket_ads.estimation.pilot`): a
             pilot filter + smoother over this many seconds after the first valid sun reading
             gives the start attitude of the run; ``0`` = off (the initializer's start, the
@@ -388,9 +390,9 @@ class FilterConfig:
                 f"FilterConfig.gyro_sample must be one of {', '.join(GYRO_SAMPLES)}, "
                 f"got {self.gyro_sample!r}"
             )
-        if self.gyro_sample == "instantaneous" and self.gyro_regressor not in ("raw", "smoothed"):
+        if self.gyro_sample != "hold" and self.gyro_regressor not in ("raw", "smoothed"):
             raise ValueError(
-                "FilterConfig.gyro_sample 'instantaneous' needs gyro_regressor 'raw' or "
+                f"FilterConfig.gyro_sample {self.gyro_sample!r} needs gyro_regressor 'raw' or "
                 f"'smoothed', got {self.gyro_regressor!r}"
             )
         if not (math.isfinite(float(self.gyro_sample_max_dt_s)) and self.gyro_sample_max_dt_s > 0):
@@ -1384,15 +1386,18 @@ def gyro_regressor(gyro: ArrayLike, mode: str) -> F64:
 def held_rates(inputs: FilterInputs, config: FilterConfig) -> FilterInputs:
     """The inputs with each gyro reading replaced by the rate the filter holds from its stamp.
 
-    ``config.gyro_sample == "hold"``: ``inputs`` itself.  ``"instantaneous"``: the two-sample
-    rates of :func:`rocket_ads.sensors.gyro.interval_rates` over the readings in stamp order
+    ``config.gyro_sample == "hold"``: ``inputs`` itself.  ``"instantaneous"``, ``"mean"``: the
+    two-sample rates of :func:`rocket_ads.sensors.gyro.interval_rates` over the readings in
+    stamp order
     (the streaming filter computes the same, sample by sample, once each successor is final).
     """
     if config.gyro_sample == "hold" or inputs.gyro_t_ns.size < 2:
         return inputs
     og = _sorted(inputs.gyro_t_ns)
     w = np.empty_like(inputs.gyro)
-    w[og] = interval_rates(inputs.gyro_t_ns[og], inputs.gyro[og], config.gyro_sample_max_dt_s)
+    w[og] = interval_rates(
+        inputs.gyro_t_ns[og], inputs.gyro[og], config.gyro_sample_max_dt_s, config.gyro_sample
+    )
     return replace(inputs, gyro=w)
 
 

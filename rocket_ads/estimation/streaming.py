@@ -776,19 +776,20 @@ class StreamingFilter:
         self.final_until = until
         g = self._pend["gyro"]
         n = _count_le(g, until)
-        instantaneous = self.cfg.gyro_sample == "instantaneous"
-        if instantaneous and n == len(g) and not self._flush_gyro:
+        interval = self.cfg.gyro_sample != "hold"  # the held rate needs the next reading
+        if interval and n == len(g) and not self._flush_gyro:
             n -= 1  # the held rate needs the successor: the last sample waits for it
         if n > 0:
             items, self._pend["gyro"] = g[:n], g[n:]
             t = np.fromiter((it[0] for it in items), dtype=np.int64, count=n)
             w = np.array([it[1] for it in items], dtype=np.float64).reshape(n, 3)
             idx = np.fromiter((it[2] for it in items), dtype=np.int64, count=n)
-            if instantaneous:  # FilterConfig.gyro_sample: mekf.held_rates, sample by sample
+            if interval:  # FilterConfig.gyro_sample: mekf.held_rates, sample by sample
                 nxt = self._pend["gyro"][:1]
                 te = np.concatenate([t, np.array([it[0] for it in nxt], dtype=np.int64)])
                 we = np.concatenate([w, np.array([it[1] for it in nxt], np.float64).reshape(-1, 3)])
-                w = interval_rates(te, we, self.cfg.gyro_sample_max_dt_s)[:n]
+                cfg = self.cfg
+                w = interval_rates(te, we, cfg.gyro_sample_max_dt_s, cfg.gyro_sample)[:n]
             prev = self._last_final_gyro_t
             d = np.diff(np.concatenate([[prev], t]) if prev != _NEVER else t)
             self._dt_hist.update(int(v) for v in d[d > 0])

@@ -176,12 +176,13 @@ FILTER_PARAMS: dict[str, tuple[str, str]] = {
     ),
     "gyro_sample": (
         "what a gyro reading stands for: hold (the paper: its rate is held until the next "
-        "sample; the standard simulations) or instantaneous (the body rate at its stamp, a "
-        "sampled continuous rate: each interval holds the two-sample rate)",
+        "sample; the standard simulations), instantaneous (the body rate at its stamp, a "
+        "sampled continuous rate) or mean (the mean rate over the interval ending at its "
+        "stamp, a delta-angle IMU); the last two hold each interval's two-sample rate",
         "string",
     ),
     "gyro_sample_max_dt_s": (
-        "instantaneous gyro: an interval longer than this is a gap and holds its reading [s]",
+        "gyro_sample instantaneous/mean: a longer interval is a gap and holds its reading [s]",
         "double",
     ),
     "dss_plane_window": (
@@ -508,6 +509,18 @@ class EstimatorNode(Node):
             validation=self.validation,
             names=names,
             pre_start_s=pre_start_s,
+        )
+        self.get_logger().info(
+            f"gyro readings: {self.config.gyro_sample} ("
+            + {
+                "hold": "each held until the next sample, the paper's model; a real IMU "
+                "sampling the rate at its stamps needs gyro_sample:=instantaneous, a "
+                "delta-angle one gyro_sample:=mean",
+                "instantaneous": "the rate at each stamp; intervals hold the two-sample rate",
+                "mean": "the mean rate over the interval ending at each stamp; intervals hold "
+                "the two-sample rate",
+            }[self.config.gyro_sample]
+            + ")"
         )
         #: how the start was chosen (``summary["start"]``)
         self.start_info: dict[str, Any] = {"method": "initializer"}
@@ -1080,6 +1093,7 @@ class EstimatorNode(Node):
         summ["status"] = status
         summ["start"] = dict(self.start_info)
         summ["gyro_noise"] = None if self.gyro_noise is None else dict(self.gyro_noise)
+        summ["gyro_sample"] = self.config.gyro_sample
         summ["complete"] = status == "ok" and sf.started
         summ["wall_s"] = time.monotonic() - self._t_wall0
         if not sf.started and status == "ok":

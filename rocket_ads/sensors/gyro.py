@@ -142,23 +142,30 @@ def corrected_rate(w_meas: ArrayLike, m_g: ArrayLike, beta: ArrayLike) -> Array:
 
 #: what a gyro reading stands for (``FilterConfig.gyro_sample``): ``"hold"``, the rate held
 #: over the interval that starts at its stamp (the paper's propagation, P-37, and the standard
-#: simulations); ``"instantaneous"``, the body rate at its stamp (a sampled continuous rate)
-GYRO_SAMPLES = ("hold", "instantaneous")
+#: simulations); ``"instantaneous"``, the body rate at its stamp (a sampled continuous rate);
+#: ``"mean"``, the mean rate over the interval that ends at its stamp (a delta-angle or
+#: averaging IMU: the increment divided by the interval)
+GYRO_SAMPLES = ("hold", "instantaneous", "mean")
 
 
-def interval_rates(t_ns: ArrayLike, w_meas: ArrayLike, max_dt_s: float) -> Array:
-    """The constant rate over each gyro interval from instantaneous samples (two-sample rule).
+def interval_rates(
+    t_ns: ArrayLike, w_meas: ArrayLike, max_dt_s: float, sample: str = "instantaneous"
+) -> Array:
+    """The constant rate to hold over each gyro interval, from readings that are not held rates.
 
     The filter propagates ``q_{k+1} = exp(1/2 Omega(w) dT_k) q_k`` with one rate per interval
-    ``[t_k, t_{k+1}]`` (MODEL.md 1, P-37).  When the readings are the body rate *at* their
-    stamps, holding ``w_k`` over the interval lags the motion by half a sample: on a spinner a
-    roll offset of half a sample's rotation (9 deg on CAPER's 1 rev/s at 20 Hz), which the
-    TAM and DSS misalignment states absorb, so no innovation shows it.  The rotation vector of
-    a rate linear over the interval (Bortz, to second order in ``dT``) is
+    ``[t_k, t_{k+1}]`` (MODEL.md 1, P-37).  Holding a reading that is the rate *at* its stamp
+    lags the motion by half a sample, one that is the mean over the interval *before* its
+    stamp by a whole sample: on a spinner a roll offset of that much rotation (9 / 18 deg on
+    CAPER's 1 rev/s at 20 Hz), which the TAM and DSS misalignment states absorb, so no
+    innovation shows it.  The interval's rotation vector, to second order in ``dT`` (Bortz;
+    the two-sample coning correction), is
 
-        phi_k = (w_k + w_{k+1}) / 2 dT_k + dT_k^2 / 12  w_k x w_{k+1},
+        instantaneous:  phi_k = (w_k + w_{k+1}) / 2 dT_k + dT_k^2 / 12  w_k x w_{k+1}
+        mean:           phi_k = w_{k+1} dT_k + dT_k^2 / 12  w_k x w_{k+1}
 
-    so the rate to hold is ``phi_k / dT_k``.  The calibration ``w~ + Gamma_g(w~) m_g - beta``
+    (``w_{k+1}`` is then the mean over ``[t_k, t_{k+1}]`` itself, ``w_k`` the one before),
+    and the rate to hold is ``phi_k / dT_k``.  The calibration ``w~ + Gamma_g(w~) m_g - beta``
     is affine in ``w~``, so it commutes with the mean; the cross term is taken on the raw
     readings (the calibration changes it by ~1e-2 of itself).
 
@@ -167,19 +174,24 @@ def interval_rates(t_ns: ArrayLike, w_meas: ArrayLike, max_dt_s: float) -> Array
         w_meas: readings [rad/s], ``(N, 3)``.
         max_dt_s: an interval longer than this (a gap), or of zero length, keeps its reading
             (the rate in between is unknown) [s].
+        sample: ``"instantaneous"`` or ``"mean"`` (:data:`GYRO_SAMPLES`; ``"hold"`` returns
+            the readings).
 
     Returns:
         ``(N, 3)``: the rate to hold from each stamp; the last sample keeps its reading.
     """
+    if sample not in GYRO_SAMPLES:
+        raise ValueError(f"gyro sample must be one of {', '.join(GYRO_SAMPLES)}, got {sample!r}")
     t = np.asarray(t_ns, dtype=np.int64)
     w = _f(w_meas).reshape(-1, 3)
     out = w.copy()
-    if t.size < 2:
+    if t.size < 2 or sample == "hold":
         return out
     dt = np.diff(t).astype(np.float64) * 1e-9
     ok = (dt > 0.0) & (dt <= float(max_dt_s))
     w0, w1 = w[:-1][ok], w[1:][ok]
-    out[:-1][ok] = 0.5 * (w0 + w1) + (dt[ok, None] / 12.0) * np.cross(w0, w1)
+    base = 0.5 * (w0 + w1) if sample == "instantaneous" else w1
+    out[:-1][ok] = base + (dt[ok, None] / 12.0) * np.cross(w0, w1)
     return out
 
 

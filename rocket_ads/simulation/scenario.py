@@ -184,6 +184,12 @@ class GyroErrors:
     #: w_nom - eta_v``: the filter's own model (MODEL.md 3, ``w~`` a known input and ``eta_v``
     #: independent of it), used for matched-model consistency runs.
     noise_form: str = "sensor"
+    #: what the reading measures: ``"instantaneous"`` (the body rate at the stamp, as the paper
+    #: simulates) or ``"mean"`` (the mean body rate over the interval that ends at the stamp,
+    #: a delta-angle IMU; with ``truth.substeps`` n the mean of the truth's n sub-step rates;
+    #: the first sample reads its own rate).  ``FilterConfig.gyro_sample`` is the filter's
+    #: side: ``hold`` matches ``instantaneous`` with ``substeps: 1``.
+    sampling: str = "instantaneous"
 
 
 @dataclass
@@ -450,6 +456,10 @@ def _validate(sc: Scenario) -> None:
         raise bad("motion.coning.deg_s", "exponential law needs positive amplitudes")
     if sc.gyro.noise_form not in ("sensor", "process"):
         raise bad("gyro.noise_form", f"must be 'sensor' or 'process', got {sc.gyro.noise_form!r}")
+    if sc.gyro.sampling not in ("instantaneous", "mean"):
+        raise bad("gyro.sampling", f"must be 'instantaneous' or 'mean', got {sc.gyro.sampling!r}")
+    if sc.gyro.noise_form == "process" and sc.gyro.sampling != "instantaneous":
+        raise bad("gyro.noise_form", "'process' needs gyro.sampling = 'instantaneous'")
     if sc.gyro.noise_form == "process" and sc.truth.substeps != 1:
         raise bad("gyro.noise_form", "'process' needs truth.substeps = 1 (noise per sample)")
     if any(x < 0 for x in sc.gyro.noise_deg_rt_s) or sc.tam.noise_nT < 0 or sc.dss.noise_px < 0:

@@ -88,6 +88,7 @@ __all__ = [
     "dss_mounting",
     "initial_attitude",
     "propagate_truth",
+    "mean_rates",
     "field_error_process",
     "sample_stamps",
     "trajectory_for",
@@ -311,6 +312,28 @@ def propagate_truth(
     return np.asarray(_chain(np.asarray(q0, dtype=np.float64), np.ascontiguousarray(phi)))
 
 
+def mean_rates(motion: Motion, t_s: F64, substeps: int, w: F64) -> F64:
+    """The mean body rate over the interval that ends at each sample (``gyro.sampling:
+    mean``): the mean of the truth's ``substeps`` sub-step rates of that interval (what
+    :func:`propagate_truth` integrates); the first sample reads its own rate ``w[0]``.
+
+    Args:
+        motion: the rate profile; ``t_s``: sample times [s] ``(N,)``; ``substeps``: ``n >= 1``;
+        w: rates at ``t_s`` ``(N, 3)``.
+
+    Returns:
+        ``(N, 3)``.
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    out = np.array(w, dtype=np.float64, copy=True)
+    h = np.diff(t) / substeps
+    acc = np.zeros((t.size - 1, 3))
+    for j in range(substeps):
+        acc += w[:-1] if j == 0 else body_rates(motion, t[:-1] + j * h)
+    out[1:] = acc / substeps
+    return out
+
+
 def field_error_process(n: int, dt: float, fe: FieldError, rng: np.random.Generator) -> F64:
     """Truth-only field error at ``n`` gyro samples [nT], (n, 3): ``bias + x_k`` with
     ``x_0 = 0``, ``x_{k+1} = exp(-dt/tau) x_k + w_k``, ``w_k ~ N(0, std^2)`` per ECI axis.
@@ -474,7 +497,10 @@ def simulate_with_details(
         gyro_raw = gyro_model.raw_rate(w_true, m_g, beta, np.zeros_like(eta))
         w_true = w_true - eta
     else:
-        gyro_raw = gyro_model.raw_rate(w_true, m_g, beta, eta)
+        w_read = w_true
+        if sc.gyro.sampling == "mean":
+            w_read = mean_rates(sc.motion, t_s, sc.truth.substeps, w_true)
+        gyro_raw = gyro_model.raw_rate(w_read, m_g, beta, eta)
     q_true = propagate_truth(q0, sc.motion, t_s, sc.truth.substeps, w=w_true)
 
     # Positions at the gyro samples.

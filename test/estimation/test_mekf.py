@@ -433,25 +433,31 @@ def test_gyro_sample_configuration_is_checked() -> None:
         mekf.FilterConfig(gyro_sample_max_dt_s=0.0)
 
 
-@pytest.mark.parametrize("substeps", [1, 20])
-def test_gyro_sample_must_match_what_the_readings_are(substeps: int) -> None:
+@pytest.mark.parametrize(
+    ("substeps", "sampling", "right"),
+    [(1, "instantaneous", "hold"), (20, "instantaneous", "instantaneous"), (20, "mean", "mean")],
+)
+def test_gyro_sample_must_match_what_the_readings_are(
+    substeps: int, sampling: str, right: str
+) -> None:
     """A CAPER-like spinner (1 rev/s at 20 Hz, 18 deg per sample), 80 s.  With the truth held
     over each interval (substeps 1, the paper) ``hold`` is the right model; with a truth close
-    to continuous motion (20 sub-steps; the gyro reads the rate at its stamps)
-    ``instantaneous`` is, and holding the readings costs degrees (the half-sample roll lag)."""
+    to continuous motion (20 sub-steps) ``instantaneous`` is when the gyro reads the rate at
+    its stamps, ``mean`` when it reads the mean over the interval before them; each wrong
+    model costs degrees (the roll lag of half or a whole sample)."""
     from rocket_ads.analysis.montecarlo import truth_at_steps
     from rocket_ads.simulation import load_scenario, simulate
 
-    sc = load_scenario("caper", {"duration_s": 80.0, "truth.substeps": substeps})
-    fl = simulate(sc, seed=4)
+    over = {"duration_s": 80.0, "truth.substeps": substeps, "gyro.sampling": sampling}
+    fl = simulate(load_scenario("caper", over), seed=4)
     inp = mekf.prepare_inputs(fl)
     err = {}
-    for mode in ("hold", "instantaneous"):
+    for mode in ("hold", "instantaneous", "mean"):
         cfg = mekf.FilterConfig(s_v=np.radians(0.2), gyro_sample=mode, reinit_check_s=0.0)
         res = mekf.run_filter(inp, cfg)
         rows = np.flatnonzero(res.is_gyro)
         late = rows[res.t_ns[rows] >= res.t_ns[0] + 30 * 10**9]
         q_true, _, _ = truth_at_steps(fl, res.t_ns[late])
         err[mode] = float(np.degrees(error_angle(q_true, res.q_plus[late])).mean())
-    right, wrong = ("hold", "instantaneous") if substeps == 1 else ("instantaneous", "hold")
-    assert err[right] < 1.0 and err[wrong] > 3.0 * err[right], err
+    assert err[right] < 1.0, err
+    assert all(e > 3.0 * err[right] for m, e in err.items() if m != right), err

@@ -380,14 +380,22 @@ def test_gyro_before_the_start_is_bounded() -> None:
 INSTANT = {"gyro_sample": "instantaneous"}
 
 
-@pytest.mark.parametrize(("every", "window_ns"), [(37, 50_000_000), (1, 1), (500, 200_000_000)])
-def test_instantaneous_gyro_streaming_equals_batch(
-    inputs: mekf.FilterInputs, every: int, window_ns: int
+@pytest.mark.parametrize(
+    ("every", "window_ns", "sample"),
+    [
+        (37, 50_000_000, "instantaneous"),
+        (1, 1, "instantaneous"),
+        (500, 200_000_000, "instantaneous"),
+        (23, 20_000_000, "mean"),
+    ],
+)
+def test_interval_gyro_streaming_equals_batch(
+    inputs: mekf.FilterInputs, every: int, window_ns: int, sample: str
 ) -> None:
-    """``gyro_sample: instantaneous``: each sample is final once its successor is, and the
-    streaming filter holds the same two-sample rates as the batch (to the bit), for any
-    advance pattern; the held rates are mekf.held_rates', not the readings."""
-    cfg = mekf.FilterConfig(**INSTANT)
+    """``gyro_sample`` ``instantaneous`` / ``mean``: each sample is final once its successor
+    is, and the streaming filter holds the same two-sample rates as the batch (to the bit),
+    for any advance pattern; the held rates are mekf.held_rates', not the readings."""
+    cfg = mekf.FilterConfig(gyro_sample=sample)
     ref = mekf.run_filter(inputs, cfg)
     sf = StreamingFilter(cfg)
     chunks = feed(sf, inputs, advance_every=every, window_ns=window_ns)

@@ -120,38 +120,62 @@ def _coning(t):
     return np.stack([np.full_like(t, wx), a * np.cos(lam * t), -a * np.sin(lam * t)], axis=-1)
 
 
-def _one_interval_errors(dt):
-    """Rotation error [rad] over one interval of ``_coning`` from t = 0.3 s: holding the
-    first reading (the paper's P-37), the plain mean of the two readings, the two-sample rate
-    and the two-sample rate with the cross term's sign flipped; the reference is the
-    continuous rate integrated in 4000 midpoint steps."""
+def _continuous(t0, dt, n=4000):
+    """Rotation over ``[t0, t0 + dt]`` of the continuous ``_coning`` rate (4000 midpoint
+    steps, the slow reference) and the mean rate over it."""
+    from rocket_ads.attitude import identity, propagate
+
+    q = identity()
+    tm = t0 + (np.arange(n) + 0.5) * dt / n
+    for j in range(n):
+        q = propagate(q, _coning(tm[j]), dt / n)
+    return q, _coning(tm).mean(axis=0)
+
+
+def _one_interval_errors(dt, sample="instantaneous"):
+    """Rotation error [rad] over the interval ``[0.3, 0.3 + dt]`` s of ``_coning``: holding
+    the reading at its start (the paper's P-37), the plain estimate of the mean rate (the mean
+    of the two readings, or the successor's reading), the two-sample rate and the two-sample
+    rate with the cross term's sign flipped.  ``instantaneous`` readings are the rates at
+    the stamps; ``mean`` ones the mean rate over the interval ending at the stamp."""
     from rocket_ads.attitude import error_angle, identity, propagate
 
-    t0, n = 0.3, 4000
-    q = identity()
-    for j in range(n):
-        q = propagate(q, _coning(t0 + (j + 0.5) * dt / n), dt / n)
-    w = _coning(t0 + np.array([0.0, dt]))
-    w_int = interval_rates(np.array([0, int(round(dt * 1e9))], dtype=np.int64), w, 1.0)
+    t0 = 0.3
+    q, mean_now = _continuous(t0, dt)
+    if sample == "instantaneous":
+        w = _coning(t0 + np.array([0.0, dt]))
+        plain = 0.5 * (w[0] + w[1])
+    else:
+        w = np.stack([_continuous(t0 - dt, dt)[1], mean_now])
+        plain = w[1]
+    w_int = interval_rates(np.array([0, int(round(dt * 1e9))], dtype=np.int64), w, 1.0, sample)
     np.testing.assert_array_equal(w_int[1], w[1])  # the last sample keeps its reading
-    mean = 0.5 * (w[0] + w[1])
-    flipped = mean - dt / 12.0 * np.cross(w[0], w[1])
+    flipped = plain - dt / 12.0 * np.cross(w[0], w[1])
     return [
         float(error_angle(q, propagate(identity(), rate, dt)))
-        for rate in (w[0], mean, w_int[0], flipped)
+        for rate in (w[0], plain, w_int[0], flipped)
     ]
 
 
-def test_interval_rates_follow_the_continuous_motion():
+@pytest.mark.parametrize("sample", ["instantaneous", "mean"])
+def test_interval_rates_follow_the_continuous_motion(sample):
     """Held over one interval, the two-sample rate reproduces the rotation of the continuous
     rate far better than holding the reading; the cross term's sign is the one of the
-    filter's Omega (flipped it is worse than the plain mean); the hold's error falls as dT^2,
-    the two-sample rate's as dT^3 (20 Hz -> 100 Hz: 25 x and 125 x)."""
-    hold, mean, two, flipped = _one_interval_errors(0.05)
-    assert two < 0.1 * hold and two < 0.6 * mean < flipped
-    hold5, _, two5, _ = _one_interval_errors(0.01)
+    filter's Omega (flipped it is worse than without it); from 20 Hz to 100 Hz the hold's
+    error falls as dT^2 (25 x), the two-sample rate's at least as dT^3 (125 x; mean readings
+    dT^4)."""
+    hold, plain, two, flipped = _one_interval_errors(0.05, sample)
+    assert two < 0.1 * hold and two < 0.6 * plain < flipped
+    hold5, _, two5, _ = _one_interval_errors(0.01, sample)
     assert 20 < hold / hold5 < 30
-    assert 100 < two / two5 < 150
+    assert two / two5 > 100
+
+
+def test_interval_rates_rejects_an_unknown_sample():
+    with pytest.raises(ValueError, match="gyro sample must be one of"):
+        interval_rates(np.array([0, 1]), np.zeros((2, 3)), 1.0, "midpoint")
+    w = RNG.normal(size=(3, 3))
+    np.testing.assert_array_equal(interval_rates(np.array([0, 1, 2]), w, 1.0, "hold"), w)
 
 
 def test_interval_rates_gaps_and_constant_rates():

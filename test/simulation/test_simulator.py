@@ -358,6 +358,27 @@ def test_substeps_change_the_truth_slightly() -> None:
     assert err.max() < 1e-9
 
 
+def test_mean_sampling_reads_the_mean_rate_of_the_interval_before() -> None:
+    """``gyro.sampling: mean`` (a delta-angle IMU): without gyro errors and noise the reading
+    at t_k is the mean of the truth's sub-step rates over [t_{k-1}, t_k] (quadrature written
+    here from body_rates); the first reads its own rate; the truth is unchanged."""
+    errs = {"gyro.bias_deg_s": [0, 0, 0], "gyro.misalignment_deg": [0, 0, 0],
+            "gyro.scale_e3": [0, 0, 0]}  # fmt: skip
+    over = {"duration_s": 3.0, "truth.substeps": 5, **QUIET, **errs}
+    f_inst = simulate(load_scenario("rich", over))
+    f_mean = simulate(load_scenario("rich", {**over, "gyro.sampling": "mean"}))
+    np.testing.assert_array_equal(f_mean.truth.q, f_inst.truth.q)
+    sc = load_scenario("rich", over)
+    t = (f_mean.gyro_t_ns - f_mean.gyro_t_ns[0]) * 1e-9
+    h = np.diff(t) / 5
+    want = np.mean([body_rates(sc.motion, t[:-1] + j * h) for j in range(5)], axis=0)
+    np.testing.assert_allclose(f_mean.gyro[1:], want, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(f_mean.gyro[0], f_inst.gyro[0], rtol=1e-12)
+    np.testing.assert_allclose(f_inst.gyro, body_rates(sc.motion, t), rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="gyro.sampling"):
+        load_scenario("rich", {"gyro.sampling": "sum"})
+
+
 def test_initial_attitude_along_rail_and_roll() -> None:
     sc = load_scenario("imef", {"duration_s": 1.0, "initial_roll_deg": 0.0})
     f0 = simulate(sc)
