@@ -213,7 +213,7 @@ def run_process(
     the solution on its topics; ``ros_args``: ``--ros-args ...`` for the nodes.
     """
     from rocket_ads import pipeline
-    from rocket_ads.nodes.smoother import run_smoother
+    from rocket_ads.nodes.smoother import SMOOTHER_PARAMETERS, run_smoother
     from rocket_ads.postflight.products import OutputDirError, check_out_dir
 
     try:  # before the run: it would fail only at the end, after the estimate
@@ -233,6 +233,7 @@ def run_process(
             use_topics=through_topics,
             overrides=_trajectory_override(None if trajectory is None else str(trajectory)),
             ros_args=ros_args,
+            other_params=SMOOTHER_PARAMETERS,  # -p goes to both nodes
         )
         return run_smoother(
             record,
@@ -241,6 +242,7 @@ def run_process(
             progress=_progress("smooth"),
             publish=publish,
             ros_args=ros_args,
+            other_params=None,  # the estimator checked the -p names against both nodes
         )
     except BaseException:
         if not keep and _worth_keeping(record):

@@ -13,7 +13,7 @@ import os
 import shutil
 import sys
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -179,6 +179,7 @@ def estimate(
     timeout_s: float = 60.0,
     player_batch: int = 16,
     ros_args: Sequence[str] = (),
+    other_params: Collection[str] = (),
 ) -> dict[str, Any]:
     """Player + estimator over ``bag``; writes the state record ``record``.
 
@@ -244,15 +245,22 @@ def estimate(
     player: Any = None
     try:
         est = EstimatorNode(context=ctx, parameter_overrides=_parameters(params))
-        # rclpy would drop an undeclared name silently and run on the default
+        # rclpy would drop an undeclared name silently and run on the default: a name from
+        # the params file or an option, or one of ros_args' -p that no node of the command
+        # declares, stops the run (nothing was read yet: no record is left behind either)
+        from rocket_ads.nodes.ros_util import undeclared_overrides
+
         unknown = [k for k in params if not est.has_parameter(k)]
-        if unknown:  # nothing was read yet: no record is left behind either
+        unknown += [
+            k for k in undeclared_overrides(est) if k not in params and k not in other_params
+        ]
+        if unknown:
             est.finish_run(status="failed: unknown parameters")
             shutil.rmtree(record, ignore_errors=True)
             raise PipelineError(
-                f"estimator parameter(s) {', '.join(map(repr, unknown))} (params file or "
-                "option): not parameters of the estimator node (misspelt? the names are those "
-                "of config/estimator.yaml)"
+                f"estimator parameter(s) {', '.join(map(repr, unknown))} (params file, option "
+                "or --ros-args -p): not parameters of the estimator node (misspelt? the names "
+                "are those of config/estimator.yaml)"
             )
         ex.add_node(est)
         if not use_topics:

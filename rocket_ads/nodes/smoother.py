@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -53,12 +53,24 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.task import Future
 
-from rocket_ads.nodes.ros_util import declare, lean_pub_events, replay_qos, run_node
+from rocket_ads.nodes.ros_util import (
+    declare,
+    lean_pub_events,
+    replay_qos,
+    run_node,
+    undeclared_overrides,
+)
 
-__all__ = ["SmootherNode", "SmoothingError", "run_smoother", "main"]
+__all__ = ["SmootherNode", "SmoothingError", "SMOOTHER_PARAMETERS", "run_smoother", "main"]
 
 Progress = Callable[[float], None]
 _ZERO = Duration(seconds=0)
+
+#: the parameters :class:`SmootherNode` declares (besides rclpy's own, ``use_sim_time``):
+#: ``rocket-ads process`` passes its ``--ros-args -p`` to the estimator and the smoother, so
+#: a name is known if either declares it (test: the node declares exactly these)
+SMOOTHER_PARAMETERS = ("record", "out", "publish", "plots", "bag_storage", "in_place",
+                       "calibration_rate", "publish_batch", "ack_timeout")  # fmt: skip
 
 #: Share of the whole run each stage takes (for the progress fraction; measured on imef).
 _WEIGHTS = {"read": 0.30, "smooth": 0.15, "assemble": 0.10, "write": 0.45}
@@ -388,6 +400,7 @@ def run_smoother(
     bag_storage: str = "mcap",
     in_place: bool = True,
     ros_args: Sequence[str] = (),
+    other_params: Collection[str] | None = (),
 ) -> dict[str, Any]:
     """Smooth a state record and write the products, through an in-process executor.
 
@@ -406,6 +419,9 @@ def run_smoother(
         bag_storage: storage of ``DIR/solution``.
         in_place: let the smoother overwrite the record's ``P_plus`` (memory saving).
         ros_args: ROS arguments for a new context (``["--ros-args", "-r", ...]``).
+        other_params: parameter names of ``ros_args`` (``-p name:=value``) that other nodes
+            of the command declare; any other name the smoother does not declare is an
+            error (rclpy would drop it silently).  ``None``: not checked (the caller did).
 
     Returns:
         The content of ``summary.json``.
@@ -448,6 +464,12 @@ def run_smoother(
             )
         except ValueError as exc:
             raise SmoothingError(str(exc)) from None
+        unknown = [n for n in undeclared_overrides(node) if n not in (other_params or ())]
+        if other_params is not None and unknown:
+            raise SmoothingError(
+                f"parameter(s) {', '.join(map(repr, unknown))} (--ros-args -p): not parameters "
+                f"of the smoother node ({', '.join(SMOOTHER_PARAMETERS)}); misspelt?"
+            )
         executor.add_node(node)
         executor.spin_until_future_complete(node.done_future)
         if node.exit_code != 0 or node.summary is None:

@@ -575,6 +575,15 @@ def test_every_shipped_parameter_is_declared_and_unknown_ones_are_named(
     with pytest.raises(pipeline.PipelineError, match="'s_tamm'.*not parameters of the estimator"):
         pipeline.estimate(bag_path := flight_bag[0], tmp_path / "rec", overrides={"s_tamm": 1.0})
     assert bag_path.exists() and not (tmp_path / "rec").exists()
+    # a --ros-args -p name: refused unless another node of the command declares it
+    with pytest.raises(pipeline.PipelineError, match="'plotz'"):
+        pipeline.estimate(bag_path, tmp_path / "rec", ros_args=["--ros-args", "-p", "plotz:=0"])
+    assert not (tmp_path / "rec").exists()
+    s = pipeline.estimate(
+        bag_path, tmp_path / "rec", use_topics=False, overrides=OVR, progress=lambda f: None,
+        ros_args=["--ros-args", "-p", "plots:=false"], other_params=("plots",),
+    )  # fmt: skip
+    assert s["status"] == "ok" and s["gyro_sample"] == "hold"
 
 
 def test_pipeline_errors_name_the_problem(tmp_path: Path, flight_bag: tuple) -> None:

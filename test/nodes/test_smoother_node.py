@@ -229,6 +229,29 @@ def test_run_smoother_function(case: dict[str, Any]) -> None:
     assert not list(out.glob("*.png"))
 
 
+def test_parameter_names_known_and_typos_refused(case: dict[str, Any], ros_context: Any) -> None:
+    """SMOOTHER_PARAMETERS is what the node declares (beyond a bare rclpy node's own); a
+    ``--ros-args -p`` name no node of the command declares stops run_smoother before it
+    writes anything, one another node declares (``other_params``) does not."""
+    from rocket_ads.nodes.smoother import SMOOTHER_PARAMETERS
+
+    bare = Node("bare", context=ros_context, start_parameter_services=False)
+    base = set(bare._parameters)
+    bare.destroy_node()
+    node = _node(ros_context, record=str(case["record"]), out=str(case["tmp"] / "unused"))
+    assert set(node._parameters) - base == set(SMOOTHER_PARAMETERS)
+    node.destroy_node()
+    out = case["tmp"] / "typo"
+    with pytest.raises(SmoothingError, match="'plotz'.*not parameters of the smoother"):
+        run_smoother(case["record"], out, ros_args=["--ros-args", "-p", "plotz:=false"])
+    assert not out.exists()
+    summary = run_smoother(
+        case["record"], out, plots=False,
+        ros_args=["--ros-args", "-p", "gyro_sample:=hold"], other_params=("gyro_sample",),
+    )  # fmt: skip
+    assert summary["samples"]["n_gyro"] == case["direct"].n
+
+
 def test_bad_records_fail_cleanly(case: dict[str, Any], ros_context: Any) -> None:
     tmp = case["tmp"]
     out = tmp / "keep"
