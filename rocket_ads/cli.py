@@ -225,7 +225,7 @@ def run_process(
         out.parent.mkdir(parents=True, exist_ok=True)
         record = Path(tempfile.mkdtemp(prefix=f".{out.name}.record-", dir=out.parent)) / "record"
     try:
-        pipeline.estimate(
+        est = pipeline.estimate(
             bag,
             record,
             params_file=params_file,
@@ -242,7 +242,7 @@ def run_process(
             progress=_progress("smooth"),
             publish=publish,
             ros_args=ros_args,
-            other_params=None,  # the estimator checked the -p names against both nodes
+            other_params=est["node_parameters"],  # -p goes to both nodes
         )
     except BaseException:
         if not keep and _worth_keeping(record):

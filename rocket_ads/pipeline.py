@@ -248,12 +248,12 @@ def estimate(
         # rclpy would drop an undeclared name silently and run on the default: a name from
         # the params file or an option, or one of ros_args' -p that no node of the command
         # declares, stops the run (nothing was read yet: no record is left behind either)
+        from rocket_ads.nodes.player import PLAYER_PARAMETERS
         from rocket_ads.nodes.ros_util import undeclared_overrides
 
+        known = set(other_params) | (set(PLAYER_PARAMETERS) if use_topics else set())
         unknown = [k for k in params if not est.has_parameter(k)]
-        unknown += [
-            k for k in undeclared_overrides(est) if k not in params and k not in other_params
-        ]
+        unknown += [k for k in undeclared_overrides(est) if k not in params and k not in known]
         if unknown:
             est.finish_run(status="failed: unknown parameters")
             shutil.rmtree(record, ignore_errors=True)
@@ -370,6 +370,11 @@ def estimate(
         if summary.get("status") != "ok":
             raise PipelineError(f"bag {bag}: estimator {summary.get('status')}")
         summary["pipeline_wall_s"] = time.monotonic() - t0
+        #: what the command's estimator (and player) declare: ``run_process`` checks the
+        #: smoother's ``--ros-args -p`` names against them
+        summary["node_parameters"] = sorted(
+            set(est._parameters) | (set(PLAYER_PARAMETERS) if use_topics else set())
+        )
         return summary
     except BaseException as exc:
         if est is not None and not est.done:

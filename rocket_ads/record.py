@@ -132,7 +132,8 @@ TOPIC_META = "/ads/record/meta"
 #: the Gamma_g regressor of each step when it is not rebuildable from the step's raw gyro
 #: (``gyro_regressor: smoothed``): one geometry_msgs/Vector3Stamped per step, its stamp
 TOPIC_GYRO_REG = "/ads/record/gyro_regressor"
-#: the accepted gyro samples before the first step (raw rates, one geometry_msgs/Vector3Stamped
+#: the accepted gyro samples before the first step (the held rates -- the raw readings unless
+#: ``gyro_sample`` says otherwise -- one geometry_msgs/Vector3Stamped
 #: each, written before step 0): the smoother carries the attitude back over them
 TOPIC_PRE_GYRO = "/ads/record/pre_start_gyro"
 VECTOR3_STAMPED_MSGTYPE = "geometry_msgs/msg/Vector3Stamped"

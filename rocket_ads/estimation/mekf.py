@@ -204,9 +204,18 @@ GYRO_REGRESSORS = ("raw", "previous", "neighbors", "smoothed")
 
 
 #: estimator node parameters that are neither :class:`FilterConfig` fields nor the input
-#: validation's (``VALIDATION_PARAMS``) but share its params file (``config/estimator.yaml``):
-#: the node's input options.  :meth:`FilterConfig.from_params` skips them.
-NODE_INPUT_PARAMS: tuple[str, ...] = ("use_imu_covariance", "trajectory_file", "pre_start_s")
+#: validation's (``VALIDATION_PARAMS``) but may share its params file
+#: (``config/estimator.yaml``): the node's inputs, outputs, topics and timing.
+#: :meth:`FilterConfig.from_params` skips them (test: the node declares exactly these more).
+NODE_INPUT_PARAMS: tuple[str, ...] = (
+    "advance_every", "advance_period_s", "calibration_rate_hz", "calibration_topic",
+    "diagnostics_period_s", "diagnostics_topic", "drain", "gps_topic", "imu_topic",
+    "input_bag", "mag_topic", "odometry_rate_hz", "odometry_topic", "output_depth",
+    "passthrough", "position_lookahead", "pre_start_s", "qos", "record", "record_storage",
+    "reorder_window_s", "start_q", "start_t_ns", "sun_topic", "trajectory_file",
+    "truth_attitude_topic", "truth_calibration_topic", "truth_rate_topic",
+    "use_imu_covariance", "use_sim_time",
+)  # fmt: skip
 
 
 @dataclass
@@ -499,8 +508,9 @@ class FilterConfig:
         if mode not in ("full", "six_state"):
             raise ValueError(f"estimator parameter mode must be 'full' or 'six_state', got {mode}")
         euler = p.pop("T0_euler_deg", None)
+        legacy = set(p.pop("ignore", None) or [])  # params files before stop 20 listed them
         for key, val in p.items():
-            if key in NODE_INPUT_PARAMS or key in VALIDATION_PARAMS:
+            if key in NODE_INPUT_PARAMS or key in VALIDATION_PARAMS or key in legacy:
                 continue
             if key not in names:
                 raise ValueError(f"unknown estimator parameter {key!r}")

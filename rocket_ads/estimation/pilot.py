@@ -68,6 +68,7 @@ from rocket_ads.estimation.mekf import (
     FilterInputs,
     FilterResult,
     Linearisation,
+    held_rates,
 )
 from rocket_ads.estimation.mekf import run_filter as _run_filter
 from rocket_ads.estimation.smoother import SmootherError, SmootherResult, rts_smooth
@@ -246,7 +247,9 @@ def first_pass_linearisation(
     sm = rts_smooth(res, in_place=True)  # only the calibration and attitude are kept
     if config.gyro_regressor != "smoothed":
         return Linearisation(res.t_ns, sm.cal)
-    reg = smoothed_regressor(inputs, res, sm, np.asarray(config.s_v, dtype=np.float64))
+    # blended with the rates the filter held (gyro_sample), not the readings
+    held = held_rates(inputs, config)
+    reg = smoothed_regressor(held, res, sm, np.asarray(config.s_v, dtype=np.float64))
     order = np.argsort(inputs.gyro_t_ns, kind="stable")
     t = inputs.gyro_t_ns[order]
     keep = np.ones(t.size, dtype=bool)

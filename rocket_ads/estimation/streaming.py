@@ -47,10 +47,11 @@ are computed but **held back**: if the windowed NIS flags a bad start they are d
 the filter restarts on the next sun reading, exactly as :func:`mekf.run_filter` does, so a bad
 start's steps are never emitted.  The latency of the first emitted step is therefore
 ``reinit_check_s`` (20 s by default) plus the reorder window; once the start is accepted the
-latency is the reorder window plus one step (plus, with a :class:`StreamingReference`, the
-position look-ahead).  ``gyro_index`` of a step counts the gyro samples in arrival order,
-rejected ones included (= the index in the input bag's imu topic when it is played in
-order), unless ``add_gyro`` is given explicit indices.
+latency is the reorder window plus one step (plus one more gyro sample with ``gyro_sample``
+``instantaneous`` / ``mean``, whose held rate needs the next reading; plus, with a
+:class:`StreamingReference`, the position look-ahead).  ``gyro_index`` of a step counts the
+gyro samples in arrival order, rejected ones included (= the index in the input bag's imu
+topic when it is played in order), unless ``add_gyro`` is given explicit indices.
 
 Explicit start: ``start=(t_ns, q0)`` reproduces ``mekf.run_filter(init=(t_ns, q0))``: no
 initializer and no re-initialisation; the first step is the first sample stamp at or after
@@ -401,10 +402,11 @@ class StepChunk(StepArrays):
     """Consecutive filter steps (the rows of a :class:`mekf.FilterResult`) and their innovations.
 
     ``k0`` is the index of the first step counted from the accepted start (step 0).  Per-step
-    arrays have ``S`` rows; ``gyro`` is the raw rate held at each step.  ``tam_*`` / ``dss_*``
-    list the measurements processed at these steps (``tam_step`` / ``dss_step`` are absolute
-    step indices like ``k0``).  ``last`` marks the final chunk of the run (its last step has
-    ``phi_top = [I 0]``, ``q_top = 0``, ``q_diag = 0`` as in the batch result).
+    arrays have ``S`` rows; ``gyro`` is the rate held at each step (the raw reading, or with
+    ``gyro_sample`` ``instantaneous`` / ``mean`` the interval's two-sample rate).  ``tam_*`` /
+    ``dss_*`` list the measurements processed at these steps (``tam_step`` / ``dss_step`` are
+    absolute step indices like ``k0``).  ``last`` marks the final chunk of the run (its last
+    step has ``phi_top = [I 0]``, ``q_top = 0``, ``q_diag = 0`` as in the batch result).
     ``gyro_reg`` is the ``Gamma_g`` regressor of each step's transition when it comes from the
     linearisation's table (``gyro_regressor="smoothed"``; the state record stores it), else
     ``None`` (the record rebuilds it from ``gyro``).  The first chunk of a run (``k0 == 0``)
@@ -772,7 +774,9 @@ class StreamingFilter:
     def _finalize(self, until: int) -> None:
         """Move pending samples with stamps <= until into the final buffers."""
         if until <= self.final_until:
-            return
+            if not (self._flush_gyro and self._pend["gyro"]):
+                return
+            until = self.final_until  # finish(): the held-back gyro sample (gyro_sample)
         self.final_until = until
         g = self._pend["gyro"]
         n = _count_le(g, until)

@@ -855,7 +855,7 @@ class EstimatorNode(Node):
 
         tg = c.t_ns[np.asarray(c.is_gyro, dtype=bool)]
         if tg.size >= 2:  # the gyro interval of the white noise's per-sample variance
-            self._gyro_noise = gyro_noise_variance(self.config.qc(), tg)
+            self._gyro_noise = gyro_noise_variance(self.config.qc(), tg, self.config.gyro_sample)
         rows = self._odometry_rows(c)
         if rows.size == 0:
             return

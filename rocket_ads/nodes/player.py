@@ -104,6 +104,7 @@ from rocket_ads.nodes.ros_util import (
 
 __all__ = [
     "BagPlayer",
+    "PLAYER_PARAMETERS",
     "BagSource",
     "LATCHED_TOPICS",
     "MessageSource",
@@ -294,6 +295,15 @@ class ReplaySettings:
             raise ValueError(f"rate must be >= 0, got {self.rate}")
         self.batch = max(1, int(self.batch))
         self.window = max(1, int(self.window))
+
+
+#: the parameters :class:`BagPlayer` declares (besides rclpy's own): ``rocket-ads estimate``
+#: / ``process`` on the topic path run one in the estimator's context, so ``--ros-args -p``
+#: names of these are known (test: the node declares exactly these)
+PLAYER_PARAMETERS = (
+    "bag", "topics", "verify", "rate", "publish_clock", "wait_for_subscribers", "wait_topics",
+    "wait_timeout", "loop", "batch", "window", "ack_timeout",
+)  # fmt: skip
 
 
 def declare_replay_parameters(

@@ -111,13 +111,15 @@ def rate_sigma(P_rate: F64, gyro: F64, noise_var: ArrayLike | None = None) -> F6
     return np.asarray(np.sqrt(np.maximum(var, 0.0)), dtype=np.float64)
 
 
-def gyro_noise_variance(qc: ArrayLike, gyro_t_ns: ArrayLike) -> F64:
+def gyro_noise_variance(qc: ArrayLike, gyro_t_ns: ArrayLike, gyro_sample: str = "hold") -> F64:
     """Per-sample variance of the gyro's white noise, ``s_v^2 / dT`` [rad^2/s^2], ``(3,)``.
 
     Args:
         qc: the filter's process-noise densities ``(29,)``; ``qc[0:3] = s_v^2`` [rad^2/s].
         gyro_t_ns: the gyro stamps [ns] (``dT`` is their median interval); fewer than two
             give zeros (no interval to take).
+        gyro_sample: the run's ``FilterConfig.gyro_sample``: with ``"instantaneous"`` the
+            held rate is the mean of two readings, whose white noise has half the variance.
 
     See :func:`rocket_ads.sensors.gyro.sample_variance`.
     """
@@ -126,7 +128,13 @@ def gyro_noise_variance(qc: ArrayLike, gyro_t_ns: ArrayLike) -> F64:
     if not dt > 0.0:
         return np.zeros(3)
     s_v = np.sqrt(np.asarray(qc, dtype=np.float64)[0:3])
-    return np.asarray(sample_variance(s_v, dt), dtype=np.float64)
+    var = np.asarray(sample_variance(s_v, dt), dtype=np.float64)
+    return 0.5 * var if gyro_sample == "instantaneous" else var
+
+
+def _gyro_sample(filt: Any) -> str:
+    """The run's ``FilterConfig.gyro_sample`` (``"hold"`` when the run does not say)."""
+    return str(getattr(getattr(filt, "config", None), "gyro_sample", "hold"))
 
 
 def decimation_indices(t_ns: I64, rate_hz: float) -> I64:
@@ -400,7 +408,7 @@ def extract_filter(filt: Any, gyro: Any, *, cal_rate_hz: float = 10.0) -> Filter
     w = _gyro(gyro, S)
     P_att = np.array(P[g, 0:3, 0:3], dtype=np.float64)
     qc = getattr(filt, "qc", None)
-    noise = None if qc is None else gyro_noise_variance(qc, t_ns[g])
+    noise = None if qc is None else gyro_noise_variance(qc, t_ns[g], _gyro_sample(filt))
     sigma_w = rate_sigma(np.asarray(P[g, 3:12, 3:12], dtype=np.float64), w[g], noise)
     ci = decimation_indices(t_ns, cal_rate_hz)
     # calibration sigmas in MODEL.md's coordinates (the TAM bias: b = Sm^-1 c)
@@ -477,7 +485,7 @@ def build_solution(
         else corrected_rate(w_raw[g], smooth.cal[g, 3:9], smooth.cal[g, 0:3])
     )
     qc = getattr(filt, "qc", None)
-    noise = None if qc is None else gyro_noise_variance(qc, t_ns)
+    noise = None if qc is None else gyro_noise_variance(qc, t_ns, _gyro_sample(filt))
     sig_w_s = rate_sigma(np.asarray(smooth.P[g, 3:12, 3:12], dtype=np.float64), w_raw[g], noise)
     # the calibration in MODEL.md's coordinates (the TAM bias: b = Sm^-1 c)
     coords = bias_coordinates(filt)

@@ -433,3 +433,19 @@ def test_instantaneous_gyro_with_rejected_samples(inputs: mekf.FilterInputs) -> 
     assert sf.rejections.counts["gyro"] == {"spike": 1, "non_finite": 1}
     for name in ("q_plus", "P_plus", "w_hat"):
         assert np.array_equal(getattr(res, name), getattr(ref, name)), name
+
+
+def test_interval_gyro_last_sample_released_after_an_open_ended_advance(
+    inputs: mekf.FilterInputs,
+) -> None:
+    """``advance`` to the end of time (a delivery horizon without a reference bound) and then
+    ``finish``: the held-back last gyro sample is still released, as in the batch."""
+    cfg = mekf.FilterConfig(**INSTANT)
+    ref = mekf.run_filter(inputs, cfg)
+    sf = StreamingFilter(cfg)
+    chunks = feed(sf, inputs, advance_every=41, window_ns=30_000_000, finish=False)
+    chunks += sf.advance(2**63 - 2)
+    chunks += sf.finish()
+    res = concat_chunks(chunks, cfg, sf.attempts)
+    assert res.t_ns.size == ref.t_ns.size
+    assert np.array_equal(res.q_plus, ref.q_plus)

@@ -558,12 +558,23 @@ def test_every_shipped_parameter_is_declared_and_unknown_ones_are_named(
     """config/estimator.yaml holds only parameters the node declares (rclpy would drop any
     other name silently); an unknown one is warned about by the ros2-run entry points and is
     an error for rocket-ads, before anything is written."""
+    from rocket_ads.estimation.validation import VALIDATION_PARAMS
+    from rocket_ads.nodes.estimator import FILTER_PARAMS
     from rocket_ads.nodes.ros_util import undeclared_overrides, warn_undeclared
 
     shipped = pipeline.load_params("config/estimator.yaml")
     assert {"s_tam", "gyro_range", "pre_start_s", "use_imu_covariance"} <= set(shipped)
     est = EstimatorNode(context=ros_context, parameter_overrides=pipeline._parameters(shipped))
     assert undeclared_overrides(est) == []
+    # every other parameter of the node is one FilterConfig.from_params knows to skip, so a
+    # params file may hold any of them (and a pre-stop-20 file its 'ignore' list)
+    bare = Node("bare", context=ros_context, start_parameter_services=False)
+    others = set(est._parameters) - set(FILTER_PARAMS) - set(VALIDATION_PARAMS) - {"mode"}
+    assert others - set(bare._parameters) == set(mekf.NODE_INPUT_PARAMS) - {"use_sim_time"}
+    bare.destroy_node()
+    legacy = {"s_tam": 200.0, "imu_topic": "/x", "record": "r", "ignore": ["gap_s"], "gap_s": 0.2}
+    cfg = mekf.FilterConfig.from_params(legacy)
+    assert cfg.s_tam == 200.0
     # the yaml's filter settings
     want = record.config_to_dict(mekf.FilterConfig.from_params(shipped))
     assert record.config_to_dict(est.config) == want
@@ -584,6 +595,21 @@ def test_every_shipped_parameter_is_declared_and_unknown_ones_are_named(
         ros_args=["--ros-args", "-p", "plots:=false"], other_params=("plots",),
     )  # fmt: skip
     assert s["status"] == "ok" and s["gyro_sample"] == "hold"
+    assert {"s_tam", "gyro_sample", "record"} <= set(s["node_parameters"])
+    # the topic path runs a player in the same context: its -p names are known too
+    s = pipeline.estimate(
+        bag_path, tmp_path / "rec_topics", overrides=OVR, progress=lambda f: None,
+        ros_args=["--ros-args", "-p", "publish_clock:=false"],
+    )  # fmt: skip
+    assert s["status"] == "ok" and "publish_clock" in s["node_parameters"]
+    # rocket-ads process: a -p name scoped to the smoother is checked by the smoother
+    from rocket_ads.cli import run_process
+    from rocket_ads.nodes.smoother import SmoothingError
+
+    with pytest.raises(SmoothingError, match="'plotz'"):
+        run_process(bag_path, tmp_path / "out", plots=False,
+                    ros_args=["--ros-args", "-p", "smoother:plotz:=false"])  # fmt: skip
+    assert not (tmp_path / "out").exists()
 
 
 def test_pipeline_errors_name_the_problem(tmp_path: Path, flight_bag: tuple) -> None:

@@ -279,6 +279,23 @@ def test_truth_calibration_latched_for_late_subscribers(ros_context: Any, tmp_pa
         nd.destroy_node()
 
 
+def test_declared_parameters_are_player_parameters(ros_context: Any, tmp_path: Path) -> None:
+    """PLAYER_PARAMETERS (what rocket-ads accepts for the player on the topic path) is what
+    the node declares beyond a bare rclpy node's own."""
+    from rclpy.node import Node
+
+    from rocket_ads.nodes.player import PLAYER_PARAMETERS
+
+    bare = Node("bare", context=ros_context, start_parameter_services=False)
+    base = set(bare._parameters)
+    bare.destroy_node()
+    bag = tmp_path / "flight"
+    bag_io.write_flight(flight(200), bag)
+    p = player(ros_context, bag)
+    assert set(p._parameters) - base == set(PLAYER_PARAMETERS)
+    p.destroy_node()
+
+
 def test_bad_parameters(ros_context: Any, tmp_path: Path) -> None:
     with pytest.raises(bag_io.BagError, match="does not exist"):
         player(ros_context, tmp_path / "missing")

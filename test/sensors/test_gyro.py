@@ -195,3 +195,20 @@ def test_interval_rates_gaps_and_constant_rates():
     np.testing.assert_allclose(
         interval_rates(np.arange(5, dtype=np.int64) * 5_000_000, const, 0.25), const, rtol=1e-15
     )
+
+
+def test_interval_rates_white_noise_variance():
+    """The held rate of instantaneous readings averages two of them: its white noise has half
+    the variance (what assemble.gyro_noise_variance reports for gyro_sample instantaneous);
+    of interval means it is the successor's reading, the full variance."""
+    from rocket_ads.postflight.assemble import gyro_noise_variance
+
+    t = np.arange(200_001, dtype=np.int64) * 5_000_000
+    w = RNG.normal(0.0, 0.01, (t.size, 3))  # noise about a zero rate: the cross term vanishes
+    for sample, ratio in (("instantaneous", 0.5), ("mean", 1.0)):
+        held = interval_rates(t, w, 0.25, sample)[:-1]
+        np.testing.assert_allclose(held.var(axis=0) / w.var(axis=0), ratio, rtol=0.02)
+    qc = np.concatenate([[1e-4, 2e-4, 3e-4], np.zeros(26)])
+    hold = gyro_noise_variance(qc, t[:10])
+    np.testing.assert_allclose(gyro_noise_variance(qc, t[:10], "instantaneous"), 0.5 * hold)
+    np.testing.assert_allclose(gyro_noise_variance(qc, t[:10], "mean"), hold)
