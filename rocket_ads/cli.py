@@ -85,6 +85,20 @@ def _human_value(value: float, unit: str) -> tuple[float, str]:
     return value, unit
 
 
+def _innovation_lines(nis: dict[str, Any]) -> list[str]:
+    """The report's mean-NIS line and, when they do not fit the model, the warning."""
+    from rocket_ads.postflight.solution import nis_warning
+
+    got = [(k, (nis.get(k) or {}).get("mean_nis")) for k in ("tam", "dss")]
+    parts = [
+        f"{k.upper()} {float(v):.2f} ({nis[k].get('dof')} dof)" for k, v in got if v is not None
+    ]
+    if not parts:
+        return []
+    warn = nis_warning(nis)
+    return ["Mean NIS: " + ", ".join(parts)] + ([f"warning: {warn}"] if warn else [])
+
+
 def format_report(summary: dict[str, Any], out_dir: Path, wall_s: float) -> str:
     """The short table ``make demo`` prints: attitude error and calibration against truth."""
     lines: list[str] = []
@@ -104,6 +118,7 @@ def format_report(summary: dict[str, Any], out_dir: Path, wall_s: float) -> str:
             )
     else:
         lines.append("No truth in the bag: attitude error statistics not available.")
+    lines += _innovation_lines(summary.get("nis") or {})
     pre = (summary.get("run") or {}).get("pre_start") or {}
     if pre.get("rows"):
         line = (

@@ -96,3 +96,14 @@ def test_help(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
         cli.main(argv)
     assert exc.value.code == 0
     assert "usage" in capsys.readouterr().out
+
+
+def test_report_shows_the_mean_nis_and_warns_when_it_does_not_fit(tmp_path: Path) -> None:
+    from rocket_ads.cli import format_report
+
+    ok = {"nis": {"tam": {"mean_nis": 1.25, "dof": 3}, "dss": {"mean_nis": 0.94, "dof": 1}}}
+    text = format_report(ok, tmp_path, 1.0)
+    assert "Mean NIS: TAM 1.25 (3 dof), DSS 0.94 (1 dof)" in text and "warning" not in text
+    bad = {"nis": {"tam": {"mean_nis": 4.42, "dof": 3}, "dss": {"mean_nis": 6.27, "dof": 1}}}
+    text = format_report(bad, tmp_path, 1.0)
+    assert "warning: the innovations are larger" in text and "TAM 4.42, DSS 6.27" in text

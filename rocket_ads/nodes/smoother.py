@@ -369,6 +369,11 @@ class SmootherNode(Node):
         self.get_logger().info(
             f"products in {self.out_dir}: " + ", ".join(parts) + f" ({wall:.1f} s)"
         )
+        from rocket_ads.postflight.solution import nis_warning
+
+        warn = nis_warning(nis)
+        if warn:
+            self.get_logger().warning(warn)
 
     def _fail(self, stage: str, exc: BaseException) -> None:
         msg = str(exc) or type(exc).__name__

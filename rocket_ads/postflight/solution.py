@@ -13,6 +13,7 @@ Conventions (docs/ARCHITECTURE.md): stamps are int64 ns UTC; quaternions are the
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -33,6 +34,8 @@ __all__ = [
     "calibration_constancy",
     "windowed_mean",
     "nis_bounds",
+    "NIS_WARN",
+    "nis_warning",
 ]
 
 _RAD2DEG = 180.0 / np.pi
@@ -486,3 +489,27 @@ class PostflightSolution:
                 rec.update(mean_nis=None, bounds=None, inside=None, fraction_inside_single=None)
             out[name] = rec
         return out
+
+
+#: mean NIS above which the products warn that the innovations do not fit the filter's
+#: model: the TAM's 3 dof (the shipped 300 nT ``s_tam`` puts a fitting flight near 1.25)
+#: and twice the DSS's 1 dof (fitting flights 0.8-1.0).  A wrong ``gyro_sample`` on tumbling
+#: motion gives 4-20 on both (``benchmarks/gyro_sample.py``, RICH).
+NIS_WARN: dict[str, float] = {"tam": 3.0, "dss": 2.0}
+
+
+def nis_warning(nis: dict[str, Any]) -> str | None:
+    """The warning for a ``summary.json`` ``nis`` block whose mean NIS exceeds
+    :data:`NIS_WARN` (``None`` when every mean is below it or missing)."""
+    high = []
+    for k, limit in NIS_WARN.items():
+        v = (nis.get(k) or {}).get("mean_nis")
+        if v is not None and math.isfinite(float(v)) and float(v) > limit:
+            high.append(f"{k.upper()} {float(v):.2f}")
+    if not high:
+        return None
+    return (
+        f"the innovations are larger than the filter's noise model allows (mean NIS "
+        f"{', '.join(high)}): check what the gyro readings are (gyro_sample: hold, "
+        "instantaneous or mean), the sensor noise (s_tam, s_dss) and the topics' units"
+    )

@@ -162,3 +162,32 @@ def test_p_att_falls_back_to_diagonal(solution_factory: Any) -> None:
 def test_validation(solution_factory: Any, override: dict[str, Any], match: str) -> None:
     with pytest.raises(ValueError, match=match):
         solution_factory(20, **override)
+
+
+@pytest.mark.parametrize(("gyro_sample", "warns"), [("hold", True), ("instantaneous", False)])
+def test_nis_warning_flags_a_model_that_does_not_fit(gyro_sample: str, warns: bool) -> None:
+    """RICH (tumbling, 100 s, sun from 65 s) with a truth close to continuous motion (20
+    sub-steps): holding the instantaneous readings makes the innovations too large for the
+    filter's noise model and the products say so; the matching gyro_sample does not."""
+    from rocket_ads.analysis.montecarlo import shipped_config
+    from rocket_ads.estimation.mekf import prepare_inputs
+    from rocket_ads.estimation.pilot import filter_flight
+    from rocket_ads.estimation.smoother import rts_smooth
+    from rocket_ads.postflight.assemble import build_solution
+    from rocket_ads.postflight.solution import NIS_WARN, nis_warning
+    from rocket_ads.simulation import load_scenario, simulate
+
+    sc = load_scenario("rich", {"duration_s": 100.0, "truth.substeps": 20})
+    fl = simulate(sc, seed=2)
+    cfg = shipped_config(sc, gyro_sample=gyro_sample, pilot_window_s=0.0, relinearise=False)
+    res, _ = filter_flight(prepare_inputs(fl), cfg)
+    gyro = fl.gyro[res.gyro_index]
+    sol = build_solution(res, rts_smooth(res, gyro), gyro=gyro, truth=fl.truth)
+    nis = sol.nis_stats()
+    warn = nis_warning(nis)
+    assert (warn is not None) == warns, (nis["tam"]["mean_nis"], nis["dss"]["mean_nis"])
+    if warns:
+        assert "gyro_sample" in warn and "TAM" in warn
+    else:
+        assert nis["tam"]["mean_nis"] < 0.6 * NIS_WARN["tam"]
+    assert nis_warning({}) is None and nis_warning({"tam": {"mean_nis": float("nan")}}) is None
