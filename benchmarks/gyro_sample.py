@@ -81,13 +81,11 @@ def run(job: tuple[str, int, str, dict[str, Any], str]) -> dict[str, Any]:
     tg = res.t_ns[rows]
     settled = tg >= int(np.min(fl.sun_t_ns)) + SETTLE_NS
     tam_nis = float(np.mean(np.minimum(res.tam_nis, GATE)))
-    dss_nis = float(np.mean(np.minimum(res.dss_nis, GATE)))
     sm = rts_smooth(res, in_place=True)
     q_true, _, _ = truth_at_steps(fl, tg)
     ef = np.degrees(error_angle(q_true, res.q_plus[rows]))[settled]
     es = np.degrees(error_angle(q_true, sm.q[rows]))[settled]
-    return {"filter": float(ef.mean()), "smoother": float(es.mean()), "tam": tam_nis,
-            "dss": dss_nis}  # fmt: skip
+    return {"filter": float(ef.mean()), "smoother": float(es.mean()), "tam": tam_nis}
 
 
 def main(argv: list[str]) -> int:

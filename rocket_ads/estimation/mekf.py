@@ -1398,8 +1398,8 @@ def held_rates(inputs: FilterInputs, config: FilterConfig) -> FilterInputs:
 
     ``config.gyro_sample == "hold"``: ``inputs`` itself.  ``"instantaneous"``, ``"mean"``: the
     two-sample rates of :func:`rocket_ads.sensors.gyro.interval_rates` over the readings in
-    stamp order
-    (the streaming filter computes the same, sample by sample, once each successor is final).
+    stamp order (the streaming filter computes the same, sample by sample, once each
+    successor is final).
     """
     if config.gyro_sample == "hold" or inputs.gyro_t_ns.size < 2:
         return inputs

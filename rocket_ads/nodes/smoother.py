@@ -405,7 +405,7 @@ def run_smoother(
     bag_storage: str = "mcap",
     in_place: bool = True,
     ros_args: Sequence[str] = (),
-    other_params: Collection[str] | None = (),
+    other_params: Collection[str] = (),
 ) -> dict[str, Any]:
     """Smooth a state record and write the products, through an in-process executor.
 
@@ -426,7 +426,7 @@ def run_smoother(
         ros_args: ROS arguments for a new context (``["--ros-args", "-r", ...]``).
         other_params: parameter names of ``ros_args`` (``-p name:=value``) that other nodes
             of the command declare; any other name the smoother does not declare is an
-            error (rclpy would drop it silently).  ``None``: not checked (the caller did).
+            error (rclpy would drop it silently).
 
     Returns:
         The content of ``summary.json``.
@@ -469,8 +469,8 @@ def run_smoother(
             )
         except ValueError as exc:
             raise SmoothingError(str(exc)) from None
-        unknown = [n for n in undeclared_overrides(node) if n not in (other_params or ())]
-        if other_params is not None and unknown:
+        unknown = [n for n in undeclared_overrides(node) if n not in other_params]
+        if unknown:
             raise SmoothingError(
                 f"parameter(s) {', '.join(map(repr, unknown))} (--ros-args -p): not parameters "
                 f"of the smoother node ({', '.join(SMOOTHER_PARAMETERS)}); misspelt?"
