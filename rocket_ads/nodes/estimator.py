@@ -89,7 +89,6 @@ from __future__ import annotations
 
 import json
 import math
-import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -122,11 +121,14 @@ from rocket_ads.estimation.validation import (
 )
 from rocket_ads.nodes.ros_util import (
     declare,
+    init_ros,
+    interrupt_signals,
     lean_pub_events,
     lean_sub_events,
     replay_qos,
     sensor_qos,
     shutdown_quietly,
+    spin_interruptibly,
     warn_undeclared,
 )
 
@@ -1570,56 +1572,59 @@ def main(args: Sequence[str] | None = None) -> int:
     """``ros2 run rocket_ads estimator [--ros-args ...]``; returns the exit code.
 
     SIGINT/SIGTERM end the run quietly: the record is closed (``status: interrupted``).
+    rclpy's own signal handlers are not installed (``ros_util.init_ros``): the signal is a
+    ``KeyboardInterrupt`` in the main thread, which closes the record and then the context.
     """
     from rocket_ads.ros_env import apply_safe_defaults
 
     apply_safe_defaults()
-    import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-    def _term(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, _term)
-    rclpy.init(args=list(args) if args is not None else sys.argv)
-    node: EstimatorNode | None = None
-    code = 0
-    executor = SingleThreadedExecutor()
-    try:
-        node = EstimatorNode(start_parameter_services=True)
-        warn_undeclared(node)
-        executor.add_node(node)
-        if node.input_bag:
-            executor.spin_until_future_complete(node.done_future)
-            if node._bag_exc is not None:
-                raise node._bag_exc
-        else:
-            executor.spin()
-        code = node.exit_code
-    except KeyboardInterrupt:
-        code = 130
-        if node is not None:
-            node.finish_run(status="interrupted")
-    except ExternalShutdownException:
-        if node is not None:
-            node.finish_run(status="interrupted")
+    with interrupt_signals():
+        try:
+            init_ros(args)
+        except KeyboardInterrupt:
+            return 130
+        except Exception as exc:  # noqa: BLE001 - e.g. malformed --ros-args
+            print(f"estimator: error: cannot initialise ROS: {exc}", file=sys.stderr)
+            return 2
+        node: EstimatorNode | None = None
+        code = 0
+        executor = SingleThreadedExecutor()
+        try:
+            node = EstimatorNode(start_parameter_services=True)
+            warn_undeclared(node)
+            executor.add_node(node)
+            if node.input_bag:
+                spin_interruptibly(executor, node.done_future)
+                if node._bag_exc is not None:
+                    raise node._bag_exc
+            else:
+                spin_interruptibly(executor)
             code = node.exit_code
-    except Exception as exc:  # noqa: BLE001 - one line for the user, no traceback
-        print(f"estimator: error: {exc}", file=sys.stderr)
-        code = 1
-    finally:
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
-        if node is not None:
-            try:
-                if not node.done:
-                    node.finish_run(status="interrupted")
-            except Exception as exc:  # noqa: BLE001
-                print(f"estimator: error: {exc}", file=sys.stderr)
-                code = code or 1
-            if node.error and code == 0:
-                print(f"estimator: error: {node.error}", file=sys.stderr)
-                code = 1
-        shutdown_quietly(executor, node)
+        except KeyboardInterrupt:
+            code = 130
+            if node is not None:
+                node.finish_run(status="interrupted")
+        except ExternalShutdownException:
+            if node is not None:
+                node.finish_run(status="interrupted")
+                code = node.exit_code
+        except Exception as exc:  # noqa: BLE001 - one line for the user, no traceback
+            print(f"estimator: error: {exc}", file=sys.stderr)
+            code = 1
+        finally:
+            if node is not None:
+                try:
+                    if not node.done:
+                        node.finish_run(status="interrupted")
+                except Exception as exc:  # noqa: BLE001
+                    print(f"estimator: error: {exc}", file=sys.stderr)
+                    code = code or 1
+                if node.error and code == 0:
+                    print(f"estimator: error: {node.error}", file=sys.stderr)
+                    code = 1
+            shutdown_quietly(executor, node)
     return code
 
 

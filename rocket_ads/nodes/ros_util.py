@@ -19,8 +19,10 @@ for the numbers):
 
 from __future__ import annotations
 
+import signal
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any
 
 from rocket_ads.bag_io import split_stamp, stamp_ns
@@ -37,6 +39,10 @@ __all__ = [
     "undeclared_overrides",
     "warn_undeclared",
     "run_node",
+    "init_ros",
+    "interrupt_signals",
+    "spin_interruptibly",
+    "shutdown_quietly",
 ]
 
 
@@ -173,13 +179,78 @@ def warn_undeclared(node: Any) -> list[str]:
     return names
 
 
+def init_ros(args: Sequence[str] | None = None) -> None:
+    """``rclpy.init`` of the default context without rclpy's own signal handlers.
+
+    rclpy's SIGINT/SIGTERM handler shuts every context down from its signal thread, while
+    the main thread may be inside a publish or a wait on the same context: rarely (once in
+    a few hundred Ctrl-C here) that race ended the process with SIGSEGV during teardown.
+    Without it, a signal is a Python exception in the main thread (see
+    :func:`interrupt_signals`), and the context is shut down by that thread alone, after
+    spinning stopped (:func:`shutdown_quietly`).
+
+    Args:
+        args: command-line arguments (``--ros-args ...``); default ``sys.argv``.
+    """
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(
+        args=list(args) if args is not None else sys.argv,
+        signal_handler_options=SignalHandlerOptions.NO,
+    )
+
+
+@contextmanager
+def interrupt_signals() -> Iterator[None]:
+    """SIGINT and SIGTERM raise ``KeyboardInterrupt`` in the main thread while inside.
+
+    Python's handler runs between bytecodes, so a callback is interrupted in Python code,
+    never inside an rcl/DDS call.  The previous handlers are restored on exit.
+    """
+
+    def _interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    old = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+
+def spin_interruptibly(executor: Any, future: Any = None, period_s: float = 0.1) -> None:
+    """Spin ``executor`` until ``future`` is done (forever without one) or the context ends.
+
+    Each wait lasts at most ``period_s``, so a signal's Python handler (which only runs when
+    the main thread is back in the interpreter) is seen within that time even when no
+    callback is due.  An external shutdown of the context raises rclpy's
+    ``ExternalShutdownException`` as ``executor.spin()`` would.
+
+    Args:
+        executor: an rclpy executor with its nodes added.
+        future: an ``rclpy.task.Future``, or None to spin until shutdown.
+        period_s: longest single wait [s].
+    """
+    from rclpy.executors import ExternalShutdownException
+
+    context = executor.context
+    while future is None or not future.done():
+        if not context.ok():
+            raise ExternalShutdownException
+        executor.spin_once(timeout_sec=period_s)
+
+
 def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None) -> int:
     """Standard ``main()``: init rclpy, spin one node on a SingleThreadedExecutor, shut down.
 
     The node may expose ``done_future`` (an ``rclpy.task.Future``): spinning stops when it
-    completes.  Its ``exit_code`` attribute (default 0) is returned.  Ctrl-C and an external
-    shutdown end the spin quietly (exit code 130 for Ctrl-C).  Safe ROS defaults
-    (:func:`rocket_ads.ros_env.apply_safe_defaults`) are applied before ``rclpy.init``.
+    completes.  Its ``exit_code`` attribute (default 0) is returned.  Ctrl-C (SIGINT) and
+    SIGTERM end the run quietly with exit code 130 (:func:`interrupt_signals`; rclpy's own
+    handlers are not installed, :func:`init_ros`); so does an external shutdown of an
+    unfinished node.  Safe ROS defaults (:func:`rocket_ads.ros_env.apply_safe_defaults`) are
+    applied before ``rclpy.init``.
 
     Args:
         node_factory: builds the node once rclpy is initialised.
@@ -194,56 +265,54 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None)
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-    try:
-        rclpy.init(args=list(args) if args is not None else sys.argv)
-    except Exception as exc:  # noqa: BLE001 - e.g. malformed --ros-args
-        print(f"error: cannot initialise ROS: {exc}", file=sys.stderr)
-        return 2
-    node = None
-    code = 0
-    executor = SingleThreadedExecutor()
-    try:
-        node = node_factory()
-        warn_undeclared(node)
-        executor.add_node(node)
-        future = getattr(node, "done_future", None)
-        if future is not None:
-            executor.spin_until_future_complete(future)
-        else:
-            executor.spin()
-        code = int(getattr(node, "exit_code", 0))
-    except KeyboardInterrupt:
-        code = 130
-    except ExternalShutdownException:
-        # a signal shut the context down: an unfinished node was interrupted
-        done = node is not None and bool(getattr(node, "done", False))
-        code = int(getattr(node, "exit_code", 0)) if done else 130
-    except Exception as exc:  # noqa: BLE001 - report, do not dump a traceback at users
-        if not rclpy.ok():  # a signal (SIGTERM) shut the context down mid-spin
-            code = int(getattr(node, "exit_code", 0)) if getattr(node, "done", False) else 130
-        else:
-            print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
-            code = 1
-    finally:
-        shutdown_quietly(executor, node)
+    with interrupt_signals():
+        try:
+            init_ros(args)
+        except KeyboardInterrupt:
+            return 130
+        except Exception as exc:  # noqa: BLE001 - e.g. malformed --ros-args
+            print(f"error: cannot initialise ROS: {exc}", file=sys.stderr)
+            return 2
+        node = None
+        code = 0
+        executor = SingleThreadedExecutor()
+        try:
+            node = node_factory()
+            warn_undeclared(node)
+            executor.add_node(node)
+            spin_interruptibly(executor, getattr(node, "done_future", None))
+            code = int(getattr(node, "exit_code", 0))
+        except KeyboardInterrupt:
+            code = 130
+        except ExternalShutdownException:
+            # the context was shut down elsewhere: an unfinished node was interrupted
+            done = node is not None and bool(getattr(node, "done", False))
+            code = int(getattr(node, "exit_code", 0)) if done else 130
+        except Exception as exc:  # noqa: BLE001 - report, do not dump a traceback at users
+            if not rclpy.ok():  # the context went down mid-spin
+                code = int(getattr(node, "exit_code", 0)) if getattr(node, "done", False) else 130
+            else:
+                print(f"error: {type(exc).__name__}: {exc}", file=sys.stderr)
+                code = 1
+        finally:
+            shutdown_quietly(executor, node)
     return code
 
 
 def shutdown_quietly(executor: Any, node: Any) -> None:
     """End of a ``main()``: shut the executor down, destroy the node, shut rclpy down.
 
-    Errors while tearing down are ignored: the run's exit code is already decided.
+    Errors while tearing down are ignored, and so is a second Ctrl-C meanwhile (it would
+    only skip the rest of the teardown): the run's exit code is already decided.
     """
     import rclpy
 
-    try:
-        executor.shutdown(timeout_sec=1.0)
-    except Exception:  # noqa: BLE001, S110
-        pass
+    steps: list[Callable[[], Any]] = [lambda: executor.shutdown(timeout_sec=1.0)]
     if node is not None:
+        steps.append(node.destroy_node)
+    steps.append(rclpy.try_shutdown)  # a no-op on a context already shut down
+    for step in steps:
         try:
-            node.destroy_node()
-        except Exception:  # noqa: BLE001, S110
+            step()
+        except (Exception, KeyboardInterrupt):  # noqa: BLE001, S110
             pass
-    if rclpy.ok():
-        rclpy.try_shutdown()

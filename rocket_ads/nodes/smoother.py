@@ -58,6 +58,7 @@ from rocket_ads.nodes.ros_util import (
     lean_pub_events,
     replay_qos,
     run_node,
+    spin_interruptibly,
     undeclared_overrides,
 )
 
@@ -476,7 +477,7 @@ def run_smoother(
                 f"of the smoother node ({', '.join(SMOOTHER_PARAMETERS)}); misspelt?"
             )
         executor.add_node(node)
-        executor.spin_until_future_complete(node.done_future)
+        spin_interruptibly(executor, node.done_future)  # Ctrl-C seen between callbacks
         if node.exit_code != 0 or node.summary is None:
             raise SmoothingError(node.error or f"record {record}: smoothing failed")
         return node.summary

@@ -303,7 +303,8 @@ def test_main_exit_codes(subprocess_env: dict[str, str]) -> None:
     assert "unknown scenario 'no_such_flight'" in err and "Traceback" not in out + err
 
 
-def test_main_ctrl_c(subprocess_env: dict[str, str]) -> None:
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_main_ctrl_c(subprocess_env: dict[str, str], signum: int) -> None:
     pr = _run_main(["-p", "scenario:=imef", "-p", "overrides:=[duration_s=60]"], subprocess_env)
     assert pr.stderr is not None
     seen = []
@@ -313,8 +314,8 @@ def test_main_ctrl_c(subprocess_env: dict[str, str]) -> None:
             break
     assert pr.poll() is None, seen
     time.sleep(0.5)
-    os.kill(pr.pid, signal.SIGINT)
+    os.kill(pr.pid, signum)
     out, err = pr.communicate(timeout=30)
     err = "".join(seen) + err
     assert "Traceback" not in err, err
-    assert pr.returncode in (0, 130), (pr.returncode, err)
+    assert pr.returncode == 130, (pr.returncode, err)  # interrupted mid-flight
