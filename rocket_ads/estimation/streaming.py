@@ -793,7 +793,9 @@ class StreamingFilter:
                 te = np.concatenate([t, np.array([it[0] for it in nxt], dtype=np.int64)])
                 we = np.concatenate([w, np.array([it[1] for it in nxt], np.float64).reshape(-1, 3)])
                 cfg = self.cfg
-                w = interval_rates(te, we, cfg.gyro_sample_max_dt_s, cfg.gyro_sample)[:n]
+                prev_t = None if self._last_final_gyro_t == _NEVER else self._last_final_gyro_t
+                w = interval_rates(te, we, cfg.gyro_sample_max_dt_s, cfg.gyro_sample,
+                                   prev_t)[:n]  # fmt: skip
             prev = self._last_final_gyro_t
             d = np.diff(np.concatenate([[prev], t]) if prev != _NEVER else t)
             self._dt_hist.update(int(v) for v in d[d > 0])

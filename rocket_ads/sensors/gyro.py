@@ -149,7 +149,11 @@ GYRO_SAMPLES = ("hold", "instantaneous", "mean")
 
 
 def interval_rates(
-    t_ns: ArrayLike, w_meas: ArrayLike, max_dt_s: float, sample: str = "instantaneous"
+    t_ns: ArrayLike,
+    w_meas: ArrayLike,
+    max_dt_s: float,
+    sample: str = "instantaneous",
+    t_prev_ns: int | None = None,
 ) -> Array:
     """The constant rate to hold over each gyro interval, from readings that are not held rates.
 
@@ -162,12 +166,16 @@ def interval_rates(
     the two-sample coning correction), is
 
         instantaneous:  phi_k = (w_k + w_{k+1}) / 2 dT_k + dT_k^2 / 12  w_k x w_{k+1}
-        mean:           phi_k = w_{k+1} dT_k + dT_k^2 / 12  w_k x w_{k+1}
+        mean:           phi_k = w_{k+1} dT_k + dT_k^3 / (6 (dT_{k-1} + dT_k))  w_k x w_{k+1}
 
-    (``w_{k+1}`` is then the mean over ``[t_k, t_{k+1}]`` itself, ``w_k`` the one before),
-    and the rate to hold is ``phi_k / dT_k``.  The calibration ``w~ + Gamma_g(w~) m_g - beta``
-    is affine in ``w~``, so it commutes with the mean; the cross term is taken on the raw
-    readings (the calibration changes it by ~1e-2 of itself).
+    (``w_{k+1}`` is then the mean over ``[t_k, t_{k+1}]`` itself, ``w_k`` the one over the
+    interval before, of length ``dT_{k-1}``; both cross terms are exact for a rate linear in
+    time, and the mean one is ``dT^2 / 12`` for equal intervals), and the rate to hold is
+    ``phi_k / dT_k``.  For mean readings the interval before must be one too (``0 <
+    dT_{k-1} <= max_dt_s``), else the cross term is left out; the first reading's is taken
+    equal to its own unless ``t_prev_ns`` gives the stamp before it.  The calibration ``w~ +
+    Gamma_g(w~) m_g - beta`` is affine in ``w~``, so it commutes with the mean; the cross
+    term is taken on the raw readings (the calibration changes it by ~1e-2 of itself).
 
     Args:
         t_ns: stamps [int64 ns], ``(N,)``, non-decreasing.
@@ -176,6 +184,9 @@ def interval_rates(
             (the rate in between is unknown) [s].
         sample: ``"instantaneous"`` or ``"mean"`` (:data:`GYRO_SAMPLES`; ``"hold"`` returns
             the readings).
+        t_prev_ns: the stamp of the reading before ``t_ns[0]`` (mean readings: the length of
+            the first reading's interval), if there is one; a streaming caller passes its
+            last final stamp so that its chunks give what one call over all readings gives.
 
     Returns:
         ``(N, 3)``: the rate to hold from each stamp; the last sample keeps its reading.
@@ -190,8 +201,18 @@ def interval_rates(
     dt = np.diff(t).astype(np.float64) * 1e-9
     ok = (dt > 0.0) & (dt <= float(max_dt_s))
     w0, w1 = w[:-1][ok], w[1:][ok]
-    base = 0.5 * (w0 + w1) if sample == "instantaneous" else w1
-    out[:-1][ok] = base + (dt[ok, None] / 12.0) * np.cross(w0, w1)
+    if sample == "instantaneous":
+        base = 0.5 * (w0 + w1)
+        coef = dt[ok] / 12.0
+    else:
+        base = w1
+        h1 = np.empty_like(dt)  # the length of the interval each w_k is the mean over
+        h1[1:] = dt[:-1]
+        h1[0] = dt[0] if t_prev_ns is None else (int(t[0]) - int(t_prev_ns)) * 1e-9
+        h1, h2 = h1[ok], dt[ok]
+        prev_ok = (h1 > 0.0) & (h1 <= float(max_dt_s))
+        coef = np.where(prev_ok, h2 * h2 / (6.0 * np.where(prev_ok, h1 + h2, 1.0)), 0.0)
+    out[:-1][ok] = base + coef[:, None] * np.cross(w0, w1)
     return out
 
 

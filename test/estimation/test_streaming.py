@@ -387,6 +387,8 @@ INSTANT = {"gyro_sample": "instantaneous"}
         (1, 1, "instantaneous"),
         (500, 200_000_000, "instantaneous"),
         (23, 20_000_000, "mean"),
+        (1, 1, "mean-jitter"),
+        (37, 50_000_000, "mean-jitter"),
     ],
 )
 def test_interval_gyro_streaming_equals_batch(
@@ -394,15 +396,29 @@ def test_interval_gyro_streaming_equals_batch(
 ) -> None:
     """``gyro_sample`` ``instantaneous`` / ``mean``: each sample is final once its successor
     is, and the streaming filter holds the same two-sample rates as the batch (to the bit),
-    for any advance pattern; the held rates are mekf.held_rates', not the readings."""
+    for any advance pattern; the held rates are mekf.held_rates', not the readings.  With
+    jittered gyro stamps the mean readings' cross term depends on the interval before each
+    reading, which a chunk's first reading only knows from the last final stamp: the held
+    rates are still the batch's to the bit (the filters themselves differ there by design:
+    the streaming start takes the median gyro interval seen so far, the batch the flight's;
+    module docstring)."""
+    from dataclasses import replace
+
+    jittered = sample == "mean-jitter"
+    if jittered:
+        sample = "mean"
+        jitter = np.random.default_rng(5).integers(-1_500_000, 1_500_000, inputs.gyro_t_ns.size)
+        inputs = replace(inputs, gyro_t_ns=inputs.gyro_t_ns + jitter)  # 200 Hz: order kept
+        assert np.all(np.diff(inputs.gyro_t_ns) > 0)
     cfg = mekf.FilterConfig(gyro_sample=sample)
-    ref = mekf.run_filter(inputs, cfg)
     sf = StreamingFilter(cfg)
     chunks = feed(sf, inputs, advance_every=every, window_ns=window_ns)
     res = concat_chunks(chunks, cfg, sf.attempts)
-    assert_same(res, ref)
-    for name in ("q_plus", "P_plus", "phi_top", "w_hat"):
-        assert np.array_equal(getattr(res, name), getattr(ref, name)), name
+    if not jittered:
+        ref = mekf.run_filter(inputs, cfg)
+        assert_same(res, ref)
+        for name in ("q_plus", "P_plus", "phi_top", "w_hat"):
+            assert np.array_equal(getattr(res, name), getattr(ref, name)), name
     held = mekf.held_rates(inputs, cfg).gyro
     gyro = np.concatenate([c.gyro for c in chunks])
     rows = res.is_gyro

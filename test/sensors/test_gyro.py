@@ -171,6 +171,46 @@ def test_interval_rates_follow_the_continuous_motion(sample):
     assert two / two5 > 100
 
 
+def test_interval_rates_mean_readings_of_unequal_intervals():
+    """Mean readings over intervals of different lengths (a jittery IMU clock): the cross
+    term weighs the interval before (``dT^2 / (6 (dT_prev + dT))``), which follows the
+    continuous motion about 3.5 times better than the equal-interval ``dT / 12`` when the
+    lengths differ by a factor 2-2.5 (and is that for equal ones); a gap or a
+    zero-length interval before leaves it out; the stamp before the first reading
+    (``t_prev_ns``) makes a chunk give what one call over all readings gives."""
+    from rocket_ads.attitude import error_angle, identity, propagate
+
+    t0 = 0.3
+    for h1, h2 in ((0.02, 0.05), (0.06, 0.03)):
+        q, mean_now = _continuous(t0, h2)
+        w_prev = _continuous(t0 - h1, h1)[1]
+        w = np.stack([np.zeros(3), w_prev, mean_now])
+        t = np.round(np.array([t0 - h1, t0, t0 + h2]) * 1e9).astype(np.int64)
+        held = interval_rates(t, w, 1.0, "mean")[1]  # the interval [t0, t0 + h2]
+        equal = mean_now + h2 / 12.0 * np.cross(w_prev, mean_now)
+        err = [float(error_angle(q, propagate(identity(), r, h2))) for r in (held, equal)]
+        assert err[0] < 0.4 * err[1], (h1, h2, err)
+    t = np.array([0, 50_000_000, 100_000_000], dtype=np.int64)
+    w = RNG.normal(size=(3, 3))
+    np.testing.assert_allclose(
+        interval_rates(t, w, 1.0, "mean")[1], w[2] + 0.05 / 12 * np.cross(w[1], w[2]), rtol=1e-15
+    )
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.integers(4_000_000, 6_000_000, 50)).astype(np.int64)
+    t[20] = t[19]  # a duplicate stamp
+    t[30:] += 1_000_000_000  # a gap before reading 30
+    w = rng.normal(size=(50, 3))
+    whole = interval_rates(t, w, 0.25, "mean")
+    for k in (1, 7, 21, 31):
+        part = interval_rates(t[k:], w[k:], 0.25, "mean", t_prev_ns=int(t[k - 1]))
+        np.testing.assert_array_equal(part, whole[k:])
+    # after a gap (reading 30's interval) and after a duplicate (reading 20's, zero length)
+    # the next interval's held rate is the reading alone
+    np.testing.assert_array_equal(whole[30], w[31])
+    np.testing.assert_array_equal(whole[20], w[21])
+    assert not np.array_equal(whole[21], w[22])
+
+
 def test_interval_rates_rejects_an_unknown_sample():
     with pytest.raises(ValueError, match="gyro sample must be one of"):
         interval_rates(np.array([0, 1]), np.zeros((2, 3)), 1.0, "midpoint")
