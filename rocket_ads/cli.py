@@ -438,11 +438,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.ros_args = ros_args
     if ros_args and args.command not in ("estimate", "smooth", "process"):
         parser.error(f"--ros-args applies to estimate, smooth and process, not {args.command}")
+    from rocket_ads.nodes.ros_util import interrupt_exit_code, interrupt_signals
+
     try:
-        return int(args.func(args))
-    except KeyboardInterrupt:
+        with interrupt_signals():  # SIGTERM too runs the cleanup (temporary folders)
+            return int(args.func(args))
+    except KeyboardInterrupt as exc:
         print("rocket-ads: interrupted", file=sys.stderr)
-        return 130
+        return interrupt_exit_code(exc)  # 130 Ctrl-C, 143 SIGTERM
     except (CliError, FileNotFoundError, ValueError, KeyError) as exc:
         print(f"rocket-ads {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

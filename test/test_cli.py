@@ -107,3 +107,38 @@ def test_report_shows_the_mean_nis_and_warns_when_it_does_not_fit(tmp_path: Path
     bad = {"nis": {"tam": {"mean_nis": 4.42, "dof": 3}, "dss": {"mean_nis": 6.27, "dof": 1}}}
     text = format_report(bad, tmp_path, 1.0)
     assert "warning: the innovations are larger" in text and "TAM 4.42, DSS 6.27" in text
+
+
+def test_sigterm_mid_process_cleans_up(tmp_path: Path) -> None:
+    """SIGTERM (a scheduler, ``timeout``, ``kill``) ends ``process`` like Ctrl-C: cleanup
+    runs (no temporary folder left, no products), the partial record is kept under its
+    documented name, and the exit status is the shell's 143 (the default action would have
+    skipped the cleanup)."""
+    import signal
+    import time
+
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="OFF", MPLBACKEND="Agg")
+    bag = Path(__file__).resolve().parents[1] / "bags" / "imef"
+    out = tmp_path / "out"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "rocket_ads.cli", "process", str(bag), "--out", str(out)],
+        cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert p.stderr is not None
+        seen = []
+        for line in p.stderr:  # progress lines: the estimator is running
+            seen.append(line)
+            if "estimate:" in line and "%" in line:
+                break
+        time.sleep(0.5)
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    err = "".join(seen) + err
+    assert p.returncode == 143, err
+    assert "rocket-ads: interrupted" in err and "Traceback" not in err, err
+    assert not out.exists()
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["out.partial-record"], err

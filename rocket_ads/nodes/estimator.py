@@ -122,6 +122,7 @@ from rocket_ads.estimation.validation import (
 from rocket_ads.nodes.ros_util import (
     declare,
     init_ros,
+    interrupt_exit_code,
     interrupt_signals,
     lean_pub_events,
     lean_sub_events,
@@ -1583,8 +1584,8 @@ def main(args: Sequence[str] | None = None) -> int:
     with interrupt_signals():
         try:
             init_ros(args)
-        except KeyboardInterrupt:
-            return 130
+        except KeyboardInterrupt as exc:
+            return interrupt_exit_code(exc)
         except Exception as exc:  # noqa: BLE001 - e.g. malformed --ros-args
             print(f"estimator: error: cannot initialise ROS: {exc}", file=sys.stderr)
             return 2
@@ -1602,8 +1603,8 @@ def main(args: Sequence[str] | None = None) -> int:
             else:
                 spin_interruptibly(executor)
             code = node.exit_code
-        except KeyboardInterrupt:
-            code = 130
+        except KeyboardInterrupt as exc:
+            code = interrupt_exit_code(exc)  # 130 Ctrl-C, 143 SIGTERM
             if node is not None:
                 node.finish_run(status="interrupted")
         except ExternalShutdownException:

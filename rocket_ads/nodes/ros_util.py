@@ -41,6 +41,8 @@ __all__ = [
     "run_node",
     "init_ros",
     "interrupt_signals",
+    "Interrupted",
+    "interrupt_exit_code",
     "spin_interruptibly",
     "shutdown_quietly",
 ]
@@ -201,18 +203,44 @@ def init_ros(args: Sequence[str] | None = None) -> None:
     )
 
 
+class Interrupted(KeyboardInterrupt):
+    """A ``KeyboardInterrupt`` raised by :func:`interrupt_signals` for ``signum``.
+
+    Attributes:
+        signum: the signal (SIGINT or SIGTERM).
+    """
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+
+
+def interrupt_exit_code(exc: BaseException) -> int:
+    """The shell's exit status for a run ended by ``exc``: ``128 + signal`` (130 for Ctrl-C
+    and a plain ``KeyboardInterrupt``, 143 for SIGTERM)."""
+    return 128 + int(getattr(exc, "signum", signal.SIGINT))
+
+
 @contextmanager
 def interrupt_signals() -> Iterator[None]:
-    """SIGINT and SIGTERM raise ``KeyboardInterrupt`` in the main thread while inside.
+    """SIGINT and SIGTERM raise :class:`Interrupted` (a ``KeyboardInterrupt``) in the main
+    thread while inside, so ``finally`` blocks and cleanup run (SIGTERM's default would end
+    the process without them).
 
     Python's handler runs between bytecodes, so a callback is interrupted in Python code,
-    never inside an rcl/DDS call.  The previous handlers are restored on exit.
+    never inside an rcl/DDS call.  A signal the process was started ignoring (a background
+    job of a non-interactive shell ignores SIGINT) stays ignored.  The previous handlers are
+    restored on exit.
     """
 
     def _interrupt(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
+        raise Interrupted(signum)
 
-    old = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+    old = {
+        sig: signal.signal(sig, _interrupt)
+        for sig in (signal.SIGINT, signal.SIGTERM)
+        if signal.getsignal(sig) is not signal.SIG_IGN
+    }
     try:
         yield
     finally:
@@ -247,10 +275,10 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None)
 
     The node may expose ``done_future`` (an ``rclpy.task.Future``): spinning stops when it
     completes.  Its ``exit_code`` attribute (default 0) is returned.  Ctrl-C (SIGINT) and
-    SIGTERM end the run quietly with exit code 130 (:func:`interrupt_signals`; rclpy's own
-    handlers are not installed, :func:`init_ros`); so does an external shutdown of an
-    unfinished node.  Safe ROS defaults (:func:`rocket_ads.ros_env.apply_safe_defaults`) are
-    applied before ``rclpy.init``.
+    SIGTERM end the run quietly with the shell's exit status 130 / 143
+    (:func:`interrupt_signals`; rclpy's own handlers are not installed, :func:`init_ros`);
+    an external shutdown of an unfinished node gives 130.  Safe ROS defaults
+    (:func:`rocket_ads.ros_env.apply_safe_defaults`) are applied before ``rclpy.init``.
 
     Args:
         node_factory: builds the node once rclpy is initialised.
@@ -268,8 +296,8 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None)
     with interrupt_signals():
         try:
             init_ros(args)
-        except KeyboardInterrupt:
-            return 130
+        except KeyboardInterrupt as exc:
+            return interrupt_exit_code(exc)
         except Exception as exc:  # noqa: BLE001 - e.g. malformed --ros-args
             print(f"error: cannot initialise ROS: {exc}", file=sys.stderr)
             return 2
@@ -282,8 +310,8 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None)
             executor.add_node(node)
             spin_interruptibly(executor, getattr(node, "done_future", None))
             code = int(getattr(node, "exit_code", 0))
-        except KeyboardInterrupt:
-            code = 130
+        except KeyboardInterrupt as exc:
+            code = interrupt_exit_code(exc)
         except ExternalShutdownException:
             # the context was shut down elsewhere: an unfinished node was interrupted
             done = node is not None and bool(getattr(node, "done", False))

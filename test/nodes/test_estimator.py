@@ -647,7 +647,10 @@ def test_pipeline_errors_name_the_problem(tmp_path: Path, flight_bag: tuple) -> 
         )
 
 
-def test_main_sigint_closes_the_record(tmp_path: Path, subprocess_env: dict[str, str]) -> None:
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_main_sigint_closes_the_record(
+    tmp_path: Path, subprocess_env: dict[str, str], signum: int
+) -> None:
     rec = tmp_path / "rec"
     code = (
         "import sys; from rocket_ads.nodes.estimator import main; "
@@ -664,12 +667,12 @@ def test_main_sigint_closes_the_record(tmp_path: Path, subprocess_env: dict[str,
         while not rec.exists() and time.monotonic() < end and p.poll() is None:
             time.sleep(0.1)
         time.sleep(0.5)
-        os.kill(p.pid, signal.SIGINT)
+        os.kill(p.pid, signum)
         out, err = p.communicate(timeout=20)
     finally:
         if p.poll() is None:
             p.kill()
-    assert p.returncode == 130, err.decode()
+    assert p.returncode == 128 + signum, err.decode()  # the shell's 130 / 143
     assert b"Traceback" not in err
     with bag_io.open_reader(rec) as r:
         metas = [

@@ -14,7 +14,12 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.task import Future
 
-from rocket_ads.nodes.ros_util import interrupt_signals, spin_interruptibly
+from rocket_ads.nodes.ros_util import (
+    Interrupted,
+    interrupt_exit_code,
+    interrupt_signals,
+    spin_interruptibly,
+)
 
 
 @pytest.fixture
@@ -28,11 +33,26 @@ def ctx() -> Iterator[rclpy.Context]:
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_interrupt_signals_raise_and_restore(signum: int) -> None:
     before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    with pytest.raises(KeyboardInterrupt), interrupt_signals():
+    with pytest.raises(KeyboardInterrupt) as info, interrupt_signals():
         os.kill(os.getpid(), signum)
         for _ in range(1000):  # the handler runs between bytecodes of this thread
             pass
+    assert isinstance(info.value, Interrupted) and info.value.signum == signum
+    assert interrupt_exit_code(info.value) == {signal.SIGINT: 130, signal.SIGTERM: 143}[signum]
+    assert interrupt_exit_code(KeyboardInterrupt()) == 130
     assert {s: signal.getsignal(s) for s in before} == before
+
+
+def test_interrupt_signals_leave_an_ignored_signal_ignored() -> None:
+    # a background job of a non-interactive shell starts with SIGINT ignored
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with interrupt_signals():
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+            assert signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 def test_spin_interruptibly_until_future(ctx: rclpy.Context) -> None:

@@ -318,4 +318,4 @@ def test_main_ctrl_c(subprocess_env: dict[str, str], signum: int) -> None:
     out, err = pr.communicate(timeout=30)
     err = "".join(seen) + err
     assert "Traceback" not in err, err
-    assert pr.returncode == 130, (pr.returncode, err)  # interrupted mid-flight
+    assert pr.returncode == 128 + signum, (pr.returncode, err)  # the shell's 130 / 143
