@@ -73,6 +73,7 @@ __all__ = [
     "BagWriter",
     "TopicNames",
     "MSGTYPES",
+    "GPS_HINT",
     "NT_PER_TESLA",
     "make_typestore",
     "typestore",
@@ -109,6 +110,12 @@ MSGTYPES: dict[str, str] = {
     "vector3": "geometry_msgs/msg/Vector3Stamped",
     "string": "std_msgs/msg/String",
 }
+
+#: Appended to the error for a missing position topic: the positions can come from a file.
+GPS_HINT = (
+    "; without a position topic, give the flight's positions as a CSV trajectory file "
+    "(rocket-ads --trajectory FILE, or the estimator's trajectory_file parameter)"
+)
 
 
 _DIGEST_KEY = "rocket_ads.digest"
@@ -519,12 +526,13 @@ class BagReader:
                 return info
         return None
 
-    def require(self, topic: str, msgtype: str | None = None) -> TopicInfo:
-        """The topic's info; :class:`BagError` when it is missing or of another type."""
+    def require(self, topic: str, msgtype: str | None = None, hint: str = "") -> TopicInfo:
+        """The topic's info; :class:`BagError` when it is missing (``hint`` appended to the
+        message) or of another type."""
         info = self.find_topic(topic)
         if info is None:
             have = ", ".join(f"{t} ({i.msgtype})" for t, i in sorted(self.topics.items()))
-            raise BagError(f"bag {self.path}: required topic {topic!r} missing (has: {have})")
+            raise BagError(f"bag {self.path}: required topic {topic!r} missing (has: {have}){hint}")
         if msgtype is not None and info.msgtype != msgtype:
             raise BagError(
                 f"bag {self.path}: topic {info.name!r} has type {info.msgtype}, expected {msgtype}"
@@ -1353,7 +1361,7 @@ def read_flight(
         for key in required:
             if key not in ("imu", "mag", "sun", "gps"):
                 raise ValueError(f"unknown required topic key {key!r}")
-            r.require(getattr(names, key), MSGTYPES[key])
+            r.require(getattr(names, key), MSGTYPES[key], GPS_HINT if key == "gps" else "")
 
         want = {
             "imu": (names.imu, "imu"),

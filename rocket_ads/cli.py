@@ -177,15 +177,25 @@ def _trajectory_override(path: str | None) -> dict[str, Any] | None:
 def cmd_estimate(args: argparse.Namespace) -> int:
     from rocket_ads import pipeline
 
-    summary = pipeline.estimate(
-        Path(args.bag),
-        Path(args.record),
-        params_file=None if args.params_file is None else Path(args.params_file),
-        progress=_progress("estimate"),
-        use_topics=not args.direct,
-        overrides=_trajectory_override(args.trajectory),
-        ros_args=args.ros_args,
-    )
+    record = Path(args.record)
+    existed = record.exists() or record.is_symlink()  # refused by estimate, never removed
+    try:
+        summary = pipeline.estimate(
+            Path(args.bag),
+            record,
+            params_file=None if args.params_file is None else Path(args.params_file),
+            progress=_progress("estimate"),
+            use_topics=not args.direct,
+            overrides=_trajectory_override(args.trajectory),
+            ros_args=args.ros_args,
+        )
+    except BaseException:
+        # a run stopped before any of the flight reached the record (a missing topic, a
+        # damaged bag) leaves no record behind: re-running after the fix is not refused;
+        # one that holds filter steps is kept, closed with "complete": false
+        if not existed and record.is_dir() and not _worth_keeping(record):
+            shutil.rmtree(record, ignore_errors=True)
+        raise
     print(f"estimate: record written to {args.record}")
     for key in ("steps", "init_t_ns", "n_reinit", "rejected"):
         if key in summary:
@@ -258,6 +268,7 @@ def run_process(
             publish=publish,
             ros_args=ros_args,
             other_params=est["node_parameters"],  # -p goes to both nodes
+            record_kept=keep,
         )
     except BaseException:
         if not keep and _worth_keeping(record):

@@ -214,7 +214,7 @@ def estimate(
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
-    from rocket_ads.bag_io import MSGTYPES, BagError, BagReader, normalize_topic
+    from rocket_ads.bag_io import GPS_HINT, MSGTYPES, BagError, BagReader, normalize_topic
     from rocket_ads.estimation.mekf import prepare_inputs
     from rocket_ads.estimation.pilot import relinearises
     from rocket_ads.nodes.estimator import EstimatorNode
@@ -245,6 +245,7 @@ def estimate(
     player: Any = None
     try:
         est = EstimatorNode(context=ctx, parameter_overrides=_parameters(params))
+        est.source_bag = str(bag.resolve())  # in the record's metas (summary.json run facts)
         # rclpy would drop an undeclared name silently and run on the default: a name from
         # the params file or an option, or one of ros_args' -p that no node of the command
         # declares, stops the run (nothing was read yet: no record is left behind either)
@@ -275,7 +276,7 @@ def estimate(
                 # (with a trajectory file the positions come from it: gps/fix is not played)
                 sensors = ["imu", "mag", "sun"] + ([] if est.trajectory else ["gps"])
                 for key in sensors:
-                    r.require(est.bag_topics[key], MSGTYPES[key])
+                    r.require(est.bag_topics[key], MSGTYPES[key], GPS_HINT if key == "gps" else "")
                 keys = list(sensors)
                 if est.passthrough:
                     keys += ["truth_attitude", "truth_rate", "truth_calibration"]
@@ -288,6 +289,7 @@ def estimate(
                         raise BagError(
                             f"bag {bag}: required topic {est.bag_topics[key]!r} missing "
                             f"(has: {', '.join(sorted(names))})"
+                            + (GPS_HINT if key == "gps" else "")
                         )
                 r.verify(play)  # truncated or corrupt storage: refused before the run
             total = sum(names[normalize_topic(t)].count for t in play)

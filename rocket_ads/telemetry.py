@@ -26,7 +26,7 @@ sorted.  The bag is written atomically (:class:`rocket_ads.bag_io.BagWriter`).
 
 Errors (:class:`TelemetryError`, exit 1 from the command, no traceback): unreadable file, a
 missing column (names it and lists those present), a missing or unknown unit (lists the
-allowed ones), an unparsable value (names row and column), a missing required topic.
+allowed ones), an unparsable value (names the file line and column), a missing required topic.
 """
 
 from __future__ import annotations
@@ -236,7 +236,7 @@ def read_trajectory(path: str | os.PathLike[str]) -> tuple[I64, F64]:
         ``(t_ns, llh)``: stamps ``(L,)`` and ``[lat_deg, lon_deg, alt_m]`` rows ``(L, 3)``.
 
     Raises:
-        TelemetryError: unreadable file, a missing column, an unparsable value (row and
+        TelemetryError: unreadable file, a missing column, an unparsable value (file line and
             column named), fewer than two rows, or a repeated stamp.
     """
     gps = TopicMap("gps", list(TRAJECTORY_COLUMNS[1:]), [1.0, 1.0, 1.0], "t")
@@ -257,14 +257,24 @@ def _read_topics(
     """The mapped topics of a CSV file as ``{key: (t_ns sorted, values (n, columns))}``."""
     try:
         with open(csv_path, newline="", encoding="utf-8") as fh:
-            rows = list(csv.reader(row for row in fh if not row.lstrip().startswith("#")))
+            # (file line number, text) of the lines that are not comments: messages name the
+            # line of the file, which an editor shows, not the count of data rows
+            lines = [(n, s) for n, s in enumerate(fh, start=1) if not s.lstrip().startswith("#")]
+            reader = csv.reader(s for _, s in lines)
+            rows: list[list[str]] = []
+            line_of: list[int] = []
+            used = 0  # lines the reader has taken (a quoted cell may span lines)
+            for row in reader:
+                line_of.append(lines[used][0])
+                rows.append(row)
+                used = reader.line_num
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise TelemetryError(f"{where}: cannot read ({exc})") from exc
     if not rows:
         raise TelemetryError(f"{where}: empty file")
     header = [h.strip() for h in rows[0]]
     col = {h: i for i, h in enumerate(header)}
-    body = rows[1:]
+    body = list(zip(line_of[1:], rows[1:]))
     for tp in tmap.topics.values():
         for c in [tp.time_column, *tp.columns]:
             if c not in col:
@@ -279,14 +289,14 @@ def _read_topics(
         ti = col[tp.time_column]
         ts: list[int] = []
         vals: list[list[float]] = []
-        for r, row in enumerate(body, start=2):
+        for r, row in body:
             cells = [row[i].strip() if i < len(row) else "" for i in ci]
             if any(c == "" for c in cells):
                 continue
             tcell = row[ti].strip() if ti < len(row) else ""
             if tcell == "":
-                raise TelemetryError(f"{where}: row {r}: time column {tp.time_column!r} empty")
-            wt = f"{where}: row {r}, column {tp.time_column!r}"
+                raise TelemetryError(f"{where}: line {r}: time column {tp.time_column!r} empty")
+            wt = f"{where}: line {r}, column {tp.time_column!r}"
             if tmap.base == "utc":
                 if any(ch in tcell for ch in "T:") or tcell.count("-") >= 2:
                     t = _parse_iso(tcell, wt)
@@ -298,7 +308,7 @@ def _read_topics(
             try:
                 v = [float(c) * f for c, f in zip(cells, tp.factors)]
             except ValueError as exc:
-                raise TelemetryError(f"{where}: row {r}: {exc} (topic {key})") from exc
+                raise TelemetryError(f"{where}: line {r}: {exc} (topic {key})") from exc
             ts.append(t)
             vals.append(v)
         t_arr = np.asarray(ts, dtype=np.int64)

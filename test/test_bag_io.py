@@ -425,6 +425,14 @@ def test_missing_required_topic(tmp_path: Path) -> None:
     g = bag_io.read_flight(bag, required=("imu", "mag"))
     assert g.sun_t_ns.shape == (0,) and g.sun.shape == (0,) and g.sun_t_ns.dtype == np.int64
     assert np.array_equal(g.gyro, f.gyro)
+    # a missing position topic points to the other way of giving positions
+    bag_io.write_flight(f, tmp_path / "nogps", gps="other/fix")
+    with pytest.raises(BagError, match=r"gps/fix.*missing.*trajectory file") as ei:
+        bag_io.read_flight(tmp_path / "nogps", required=("imu", "mag", "gps"))
+    assert "--trajectory" in str(ei.value)
+    with pytest.raises(BagError) as ei, bag_io.BagReader(bag) as r:
+        r.require("other/nothing")
+    assert "trajectory" not in str(ei.value)
 
 
 def test_wrong_message_type(tmp_path: Path) -> None:

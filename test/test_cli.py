@@ -58,6 +58,15 @@ def test_bag_without_required_topic_names_it(tmp_path: Path) -> None:
     assert "sun_sensor/centroid" in res.stderr
     assert "Traceback" not in res.stderr
     assert not (tmp_path / "out").exists()
+    # estimate: no record is left behind (a re-run after fixing the bag is not refused), on
+    # the topic path and the direct one; a record that was there before is never removed
+    for direct in ([], ["--direct"]):
+        res = _run("estimate", str(bag), "--record", str(tmp_path / "rec"), *direct, cwd=tmp_path)
+        assert res.returncode == 1 and "sun_sensor/centroid" in res.stderr, res.stderr
+        assert not (tmp_path / "rec").exists(), direct
+    (tmp_path / "rec").mkdir()
+    res = _run("estimate", str(bag), "--record", str(tmp_path / "rec"), cwd=tmp_path)
+    assert res.returncode != 0 and (tmp_path / "rec").is_dir()
 
 
 def test_out_never_replaces_an_input_or_a_foreign_folder(tmp_path: Path) -> None:

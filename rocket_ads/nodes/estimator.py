@@ -394,6 +394,8 @@ class EstimatorNode(Node):
         self.cal_period_ns = int(round(1e9 / cal_rate))
         self.record_path = str(declare(self, "record", "", "state record bag folder; empty = none"))
         self.record_storage = str(declare(self, "record_storage", "mcap", "mcap or sqlite3"))
+        #: the flight bag played to this node by rocket-ads (its meta's ``source_bag``)
+        self.source_bag: str | None = None
         self.input_bag = str(
             declare(self, "input_bag", "", "read this bag directly instead of subscribing")
         )
@@ -990,9 +992,19 @@ class EstimatorNode(Node):
         for key, v in st["nis"].items():
             kv.append(KeyValue(key=f"nis_{key}_mean", value=f"{v['mean']:.3f}"))
             kv.append(KeyValue(key=f"nis_{key}_bounds", value=f"{v['lo']:.3f}..{v['hi']:.3f}"))
-            if not v["lo"] <= v["mean"] <= v["hi"]:
+            # above the bounds the innovations exceed what the noise model allows (a wrong
+            # model or an overconfident filter): WARN.  Below them the measurement noise is
+            # set conservatively, as the shipped s_tam is (300 nT for a 190 nT sensor, to
+            # cover the reference-field error, MODEL.md 11): reported, not a fault
+            verdict = "inside"
+            if v["mean"] > v["hi"]:
+                verdict = "above"
+            elif v["mean"] < v["lo"]:
+                verdict = "below"
+            kv.append(KeyValue(key=f"nis_{key}_verdict", value=verdict))
+            if verdict == "above":
                 level = max(level, DiagnosticStatus.WARN)
-                text += f"; {key} NIS outside its 95% bounds"
+                text += f"; {key} NIS above its 95% bounds"
         for topic in st["received"]:
             kv.append(KeyValue(key=f"{topic}_received", value=str(st["received"][topic])))
             kv.append(KeyValue(key=f"{topic}_accepted", value=str(st["accepted"][topic])))
@@ -1024,12 +1036,16 @@ class EstimatorNode(Node):
         if rec is None or rec.closed:
             return
         sf = self.filter
+        # the flight bag this run read (absolute): input_bag, or the bag rocket-ads
+        # estimate/process played to it; None for a live topic source
+        source = str(Path(self.input_bag).resolve()) if self.input_bag else self.source_bag
         meta: dict[str, Any] = {
             "kind": kind,
             "config": config_to_dict(self.config),
             "mode": self.mode,
             "topics": dict(self.topics),
             "input_bag": self.input_bag or None,
+            "source_bag": source,
             "reorder_window_s": self.window_ns * 1e-9,
             "wall_s": time.monotonic() - self._t_wall0,
             **sf.summary(),

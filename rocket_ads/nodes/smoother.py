@@ -104,6 +104,8 @@ class SmootherNode(Node):
     ) -> None:
         super().__init__(node_name, **kwargs)
         self.record_path = str(declare(self, "record", "", "estimator state record bag"))
+        #: False: the record is temporary (rocket-ads process), summary.json names no path
+        self.record_kept = True
         self.out_path = str(declare(self, "out", "", "postflight products folder"))
         self.publish = bool(
             declare(self, "publish", False, "publish the filtered and smoothed odometry")
@@ -243,7 +245,14 @@ class SmootherNode(Node):
         rec = self._state["rec"]
         inputs = self._state.pop("inputs")
         meta = inputs["meta"]
-        meta.setdefault("record", str(self.record_path))
+        if self.record_kept:
+            meta.setdefault("record", str(Path(self.record_path).resolve()))
+        else:  # rocket-ads process without --record: do not point at a deleted folder
+            meta["record"] = None
+            meta["record_note"] = (
+                "temporary state record of rocket-ads process, removed after the run "
+                "(--record DIR keeps it)"
+            )
         meta["smoother"] = {"in_place": self.in_place, "node": self.get_name()}
         meta["run_times_s"] = dict(meta.get("run_times_s") or {})
         meta["run_times_s"].update({f"smoother_{k}": v for k, v in self._times.items()})
@@ -407,6 +416,7 @@ def run_smoother(
     in_place: bool = True,
     ros_args: Sequence[str] = (),
     other_params: Collection[str] = (),
+    record_kept: bool = True,
 ) -> dict[str, Any]:
     """Smooth a state record and write the products, through an in-process executor.
 
@@ -428,6 +438,8 @@ def run_smoother(
         other_params: parameter names of ``ros_args`` (``-p name:=value``) that other nodes
             of the command declare; any other name the smoother does not declare is an
             error (rclpy would drop it silently).
+        record_kept: False when the caller deletes ``record`` afterwards (``rocket-ads
+            process`` without ``--record``): ``summary.json`` then names no record path.
 
     Returns:
         The content of ``summary.json``.
@@ -470,6 +482,7 @@ def run_smoother(
             )
         except ValueError as exc:
             raise SmoothingError(str(exc)) from None
+        node.record_kept = bool(record_kept)
         unknown = [n for n in undeclared_overrides(node) if n not in other_params]
         if unknown:
             raise SmoothingError(

@@ -170,6 +170,17 @@ def test_player_to_estimator_equals_batch(
     keys = {kv.key: kv.value for kv in col.diag[-1].status[0].values}
     assert keys["initialised"] == "True" and int(keys["gyro_accepted"]) == src["/imu/data_raw"]
     assert "nis_tam_mean" in keys and "nis_dss_bounds" in keys
+    for key in ("tam", "dss"):  # only a NIS above its bounds is a warning
+        lo, hi = map(float, keys[f"nis_{key}_bounds"].split(".."))
+        mean = float(keys[f"nis_{key}_mean"])
+        want = "above" if mean > hi else "below" if mean < lo else "inside"
+        assert keys[f"nis_{key}_verdict"] == want
+    assert keys["nis_tam_verdict"] == "below"  # s_tam 300 nT for the 190 nT sensor
+    status = col.diag[-1].status[0]
+    if not any("rejected" in k for k in keys) and keys["gyro_gaps"] == "0":
+        from diagnostic_msgs.msg import DiagnosticStatus
+
+        assert "NIS" not in status.message and status.level == DiagnosticStatus.OK, status
     for node in (player, est, col):
         node.destroy_node()
     ex.shutdown()

@@ -47,6 +47,11 @@ def test_remapped_inputs(tmp_path: Path, bags: tuple, topics: list[str],
         assert e["mean_deg"] == pytest.approx(e_ref["mean_deg"], rel=1e-9), k
     end = got["run"]["estimator"]["end"]
     assert end["accepted"] == ref["run"]["estimator"]["end"]["accepted"]
+    # run facts: the flight bag read, absolute, on either path; process's record was
+    # temporary, so no path to a deleted folder
+    assert end["source_bag"] == str(renamed.resolve())
+    assert ref["run"]["estimator"]["end"]["source_bag"] == str(plain.resolve())
+    assert got["run"]["record"] is None and "--record" in got["run"]["record_note"]
     assert end["accepted"]["gyro"] > 500 and end["accepted"]["gps"] > 200
     # (through topics the run repeats to rounding only: the chunking of the steps varies)
     a, b = (np.loadtxt(tmp_path / d / "attitude.csv", delimiter=",", skiprows=1)

@@ -227,6 +227,7 @@ def test_run_smoother_function(case: dict[str, Any]) -> None:
     assert summary["samples"]["n_gyro"] == case["direct"].n
     assert seen[-1] == 1.0
     assert not list(out.glob("*.png"))
+    assert summary["run"]["record"] == str(Path(case["record"]).resolve())  # absolute
 
 
 def test_parameter_names_known_and_typos_refused(case: dict[str, Any], ros_context: Any) -> None:

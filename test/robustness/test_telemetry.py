@@ -89,7 +89,12 @@ def test_bad_value_names_row_and_column(tmp_path: Path) -> None:
     csv = write(tmp_path / "t.csv", "t,wx,wy,wz,bx,by,bz,x,tg,la,lo,h\n"
                 "1,1,2,3,1,0,2,,1,1,16,1\n2,1,zz,3,1,0,2,,,,,\n")  # fmt: skip
     tm = TelemetryMap.from_dict(__import__("yaml").safe_load(MAP_UTC))
-    with pytest.raises(TelemetryError, match="row 3"):
+    with pytest.raises(TelemetryError, match="line 3"):
+        read_telemetry(csv, tm)
+    # the line of the file, counting comments and blank lines (what an editor shows)
+    csv = write(tmp_path / "c.csv", "# exported 2026-12-18\nt,wx,wy,wz,bx,by,bz,x,tg,la,lo,h\n"
+                "1,1,2,3,1,0,2,,1,1,16,1\n# gap\n\n2,1,zz,3,1,0,2,,,,,\n")  # fmt: skip
+    with pytest.raises(TelemetryError, match="line 6"):
         read_telemetry(csv, tm)
     # nan stays NaN (the estimator rejects it, counted): the import does not clean data
     csv = write(tmp_path / "n.csv", "t,wx,wy,wz,bx,by,bz,x,tg,la,lo,h\n"
@@ -111,7 +116,7 @@ def test_trajectory_file(tmp_path: Path) -> None:
         "t,lat_deg,lon_deg\n1,2,3\n4,5,6\n": "column 'alt_m'",
         "t,lat_deg,lon_deg,alt_m\n1,2,3,4\n": "at least two",
         "t,lat_deg,lon_deg,alt_m\n1,2,3,4\n1,2,3,5\n": "more than once",
-        "t,lat_deg,lon_deg,alt_m\n1,2,3,4\n2,north,3,5\n": "row 3",
+        "t,lat_deg,lon_deg,alt_m\n1,2,3,4\n2,north,3,5\n": "line 3",
     }
     for k, (text, what) in enumerate(cases.items()):
         path = write(tmp_path / f"bad{k}.csv", text)
