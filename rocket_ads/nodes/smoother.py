@@ -15,7 +15,8 @@ Parameters (declared with descriptors):
                                  covariance over the record's ``P_plus``; the filter's
                                  sigmas are taken first (``assemble.extract_filter``)
 ``calibration_rate``   double    rate of the filter calibration history [Hz] (default 10)
-``publish_batch``      int       messages per topic per executor cycle when publishing
+``publish_batch``      int       messages per topic per executor cycle when publishing (50)
+``publish_window``     int       unacknowledged messages per topic at most (1000)
 ``ack_timeout``        double    seconds a reliable subscriber may lag before giving up
 =====================  ========  ===========================================================
 
@@ -36,8 +37,9 @@ The odometry messages are the products' own (``products.odometry_cdr_batch``: th
 as in ``DIR/solution``), published raw.  ``ads/calibration`` is not published: its message
 type (``rocket_ads/msg/Calibration``) is embedded in the bags but not generated as an rclpy
 class by this ament_python package.  Publishing is paced like the player's replay: at most
-``publish_batch`` messages per topic per cycle, and nothing while a reliable subscriber has not
-acknowledged everything (so KEEP_ALL readers never overflow).
+``publish_batch`` messages per topic per cycle, and at most ``publish_window`` of them per
+topic unacknowledged (so KEEP_ALL readers never overflow, and a subscriber in another process,
+whose acknowledgements come late, is not served one message per acknowledgement).
 """
 
 from __future__ import annotations
@@ -71,7 +73,8 @@ _ZERO = Duration(seconds=0)
 #: ``rocket-ads process`` passes its ``--ros-args -p`` to the estimator and the smoother, so
 #: a name is known if either declares it (test: the node declares exactly these)
 SMOOTHER_PARAMETERS = ("record", "out", "publish", "plots", "bag_storage", "in_place",
-                       "calibration_rate", "publish_batch", "ack_timeout")  # fmt: skip
+                       "calibration_rate", "publish_batch", "publish_window",
+                       "ack_timeout")  # fmt: skip
 
 #: Share of the whole run each stage takes (for the progress fraction; measured on imef).
 _WEIGHTS = {"read": 0.30, "smooth": 0.15, "assemble": 0.10, "write": 0.45}
@@ -124,7 +127,19 @@ class SmootherNode(Node):
             declare(self, "calibration_rate", 10.0, "filter calibration history rate [Hz]")
         )
         self.publish_batch = max(
-            1, int(declare(self, "publish_batch", 1, "publish: messages/topic/cycle"))
+            1, int(declare(self, "publish_batch", 50, "publish: messages/topic/cycle"))
+        )
+        self.publish_window = max(
+            1,
+            int(
+                declare(
+                    self,
+                    "publish_window",
+                    1000,
+                    "publish: at most this many unacknowledged messages per topic (the "
+                    "player's window: well under a KEEP_ALL reader's ~5000-sample limit)",
+                )
+            ),
         )
         self.ack_timeout = float(
             declare(self, "ack_timeout", 30.0, "seconds without acknowledgement before failing")
@@ -327,7 +342,15 @@ class SmootherNode(Node):
 
     def _do_publish(self) -> None:
         now = time.monotonic()
-        if not all(p.wait_for_all_acked(_ZERO) for p in self._pubs):
+        inflight = self._state.setdefault("inflight", [0] * len(self._pubs))
+        for k, pub in enumerate(self._pubs):  # acknowledged all: nothing in flight
+            if inflight[k] and pub.wait_for_all_acked(_ZERO):
+                inflight[k] = 0
+        room = self.publish_window - max(inflight)
+        if room <= 0 or (self._state.get("draining") and max(inflight)):
+            # the window is full (across processes acknowledgements come late: waiting for
+            # every one after each message gave 0.3 messages/s), or the end is waiting for
+            # the last acknowledgements
             if now - self._state["last_progress"] > self.ack_timeout:
                 raise TimeoutError(
                     f"subscribers did not acknowledge the odometry for {self.ack_timeout} s; "
@@ -339,13 +362,14 @@ class SmootherNode(Node):
         n = max(pay.shape[0] for pay in payloads)
         i = self._state["next"]
         listeners = any(p.get_subscription_count() > 0 for p in self._pubs)
-        batch = self.publish_batch if listeners else 1000
+        batch = min(self.publish_batch, room) if listeners else 1000
         j = min(n, i + batch)
         for k in range(i, j):
-            for pub, pay, name in zip(self._pubs, payloads, self._topics):
+            for m, (pub, pay, name) in enumerate(zip(self._pubs, payloads, self._topics)):
                 if k < pay.shape[0]:
                     pub.publish(pay[k].tobytes())
                     self.published[name] += 1
+                    inflight[m] += 1
         self._state["next"] = j
         if j >= n:
             self._state["draining"] = True

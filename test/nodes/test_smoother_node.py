@@ -14,6 +14,7 @@ import json
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -199,13 +200,16 @@ def test_run_smoother_publishes_odometry(case: dict[str, Any], ros_context: Any)
     try:
         _spin(node, ros_context, extra=sub_node)
         assert node.exit_code == 0, node.error
-        # drain what is still queued for the listener
+        # drain what is still queued for the listener (acknowledged = in its history; up to
+        # publish_window per topic may still wait there, one callback per spin_once)
         ex = SingleThreadedExecutor(context=ros_context)
         ex.add_node(sub_node)
-        for _ in range(200):
-            if len(got) >= case["direct"].n:
-                break
+        idle_until = time.monotonic() + 2.0
+        while len(got) < case["direct"].n and time.monotonic() < idle_until:
+            n = len(got)
             ex.spin_once(timeout_sec=0.05)
+            if len(got) > n:
+                idle_until = time.monotonic() + 2.0
         ex.shutdown(timeout_sec=1.0)
     finally:
         node.destroy_node()
