@@ -24,6 +24,15 @@ estimator:
     # gyro before the filter's first step kept in the state record [s]: the smoother carries
     # its start back over it, so attitude.csv has rows from launch (older pad time dropped)
     pre_start_s: 120.0
+    # when the position track (gps/fix or the trajectory file) ends before the sensors:
+    # continue it this long on the ballistic arc fitted to its last 20 s, so the later TAM
+    # readings keep their reference field (logged as a warning; wrong under thrust or drag)
+    # [s]; 0 = readings after the track are rejected (no_position)
+    position_extrapolation_s: 600.0
+    # topic path (ros2 run, live telemetry): end the run, complete, once no input arrived for
+    # this long after the first message, e.g. when the player is done [s wall]; 0 = run
+    # until Ctrl-C (which still processes what was received before closing the record)
+    idle_timeout_s: 0.0
     # gyro-bias random walk [rad/s/sqrt(s)] (near zero: a random constant)
     s_u: [1.0e-7, 1.0e-7, 1.0e-7]
     # gyro m_g = [ex, ey, ez, lgx, lgy, lgz] random walk [rad/sqrt(s) x3, 1/sqrt(s) x3]

@@ -300,7 +300,13 @@ def estimate(
             if want_pilot or relinearises(est.config):
                 try:
                     pilot_fl = pilot_flight(bag, est.bag_topics, est.trajectory)
-                    pilot_in = prepare_inputs(pilot_fl)
+                    from rocket_ads.reference import ReferenceModel
+
+                    pilot_ref = ReferenceModel(  # as the estimator's (position_extrapolation_s)
+                        pilot_fl.pos_t_ns, pilot_fl.lat_deg, pilot_fl.lon_deg, pilot_fl.alt_m,
+                        extend_s=est.position_extrapolation_s,
+                    )  # fmt: skip
+                    pilot_in = prepare_inputs(pilot_fl, pilot_ref)
                 except Exception as exc:  # noqa: BLE001 - the run itself reports bad input
                     est.get_logger().warning(
                         f"two-pass start / relinearise: cannot read the bag's samples for "

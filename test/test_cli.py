@@ -151,3 +151,43 @@ def test_sigterm_mid_process_cleans_up(tmp_path: Path) -> None:
     assert "rocket-ads: interrupted" in err and "Traceback" not in err, err
     assert not out.exists()
     assert sorted(x.name for x in tmp_path.iterdir()) == ["out.partial-record"], err
+
+
+def test_position_track_ending_early(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    """A gps/fix track that ends 25 s before the sensors (GPS lost lock): the later TAM
+    readings use the track's ballistic continuation (a warning says so; summary.json's
+    position_track), so nothing is rejected and the smoother is as accurate as with the whole
+    track; with position_extrapolation_s 0 they are rejected (no_position) with a warning."""
+    import json
+    from dataclasses import replace
+
+    from rocket_ads.simulation import load_scenario, simulate
+
+    f = simulate(load_scenario("caper", {"duration_s": 60}), seed=2)
+    keep = f.pos_t_ns <= f.pos_t_ns[0] + 35_000_000_000
+    short = replace(f, pos_t_ns=f.pos_t_ns[keep], lat_deg=f.lat_deg[keep],
+                    lon_deg=f.lon_deg[keep], alt_m=f.alt_m[keep])  # fmt: skip
+    bag_io.write_flight(f, tmp_path / "full")
+    bag_io.write_flight(short, tmp_path / "short")
+    runs = {"full": ["full"], "short": ["short"], "off": ["short"]}
+    summ = {}
+    for name, (bag,) in runs.items():
+        ros = ["--ros-args", "-p", "position_extrapolation_s:=0"] if name == "off" else []
+        rc = cli.main(["process", str(tmp_path / bag), "--out", str(tmp_path / f"o_{name}"),
+                       "--no-plots", *ros])  # fmt: skip
+        err = capfd.readouterr().err
+        assert rc == 0, err
+        summ[name] = json.loads((tmp_path / f"o_{name}" / "summary.json").read_text())
+        track = summ[name]["run"]["estimator"]["end"]["position_track"]
+        if name == "full":
+            assert track["mag_after_end_s"] == 0.0 and "position track ends" not in err
+        else:
+            assert track["mag_after_end_s"] == pytest.approx(25.0, abs=0.1)
+            assert "the position track ends at" in err, err
+    rej = {k: s["run"]["estimator"]["end"]["rejected"] for k, s in summ.items()}
+    assert rej["full"] == {} and rej["short"] == {}
+    # 20 Hz TAM; the second after the last fix is within the models' 1 s tolerance
+    assert rej["off"]["mag"]["no_position"] == 24 * 20
+    err = {k: s["error_statistics"]["smoother"]["mean_deg"] for k, s in summ.items()}
+    assert err["short"] == pytest.approx(err["full"], rel=0.02), err
+    assert err["off"] > 1.15 * err["full"], err  # (measured 1.20 vs 0.95 deg)

@@ -209,9 +209,11 @@ GYRO_REGRESSORS = ("raw", "previous", "neighbors", "smoothed")
 #: :meth:`FilterConfig.from_params` skips them (test: the node declares exactly these more).
 NODE_INPUT_PARAMS: tuple[str, ...] = (
     "advance_every", "advance_period_s", "calibration_rate_hz", "calibration_topic",
-    "diagnostics_period_s", "diagnostics_topic", "drain", "gps_topic", "imu_topic",
+    "diagnostics_period_s", "diagnostics_topic", "drain", "gps_topic", "idle_timeout_s",
+    "imu_topic",
     "input_bag", "mag_topic", "odometry_rate_hz", "odometry_topic", "output_depth",
-    "passthrough", "position_lookahead", "pre_start_s", "qos", "record", "record_storage",
+    "passthrough", "position_extrapolation_s", "position_lookahead", "pre_start_s", "qos",
+    "record", "record_storage",
     "reorder_window_s", "start_q", "start_t_ns", "sun_topic", "trajectory_file",
     "truth_attitude_topic", "truth_calibration_topic", "truth_rate_topic",
     "use_imu_covariance", "use_sim_time",

@@ -119,6 +119,9 @@ MAX_CHUNK = 2048
 #: default span of gyro before the first step carried in the first chunk [s] (a sounding
 #: rocket's launch to nose-cone ejection: IMEF's 65 s; the pad time before is not kept)
 PRE_START_S = 120.0
+#: default continuation of a position track that ends before the sensors [s]
+#: (:class:`StreamingReference` ``extend_s``; the estimator's ``position_extrapolation_s``)
+POSITION_EXTRAPOLATION_S = 600.0
 _PRE_MARGIN_NS = 30_000_000_000  # reorder window, TAM wait of a start (generous)
 
 
@@ -211,6 +214,12 @@ class Rejections:
 # ============================================================================ reference
 
 
+def _split_eval(t: I64, beyond: B8, base: Any, ext: Any, width: int) -> Any:
+    from rocket_ads.reference import split_eval
+
+    return split_eval(t, beyond, base, ext, width)
+
+
 class StreamingReference:
     """The :class:`rocket_ads.reference.ReferenceModel` of a growing position track.
 
@@ -234,10 +243,20 @@ class StreamingReference:
         block: position samples per IGRF evaluation (16: at 10 Hz up to 1.6 s more latency).
     """
 
-    def __init__(self, lookahead: int = 24, epoch: datetime | None = None, block: int = 16) -> None:
+    def __init__(
+        self,
+        lookahead: int = 24,
+        epoch: datetime | None = None,
+        block: int = 16,
+        extend_s: float = 0.0,
+    ) -> None:
         if lookahead < 2:
             raise ValueError("StreamingReference: lookahead must be >= 2")
         self.lookahead = int(lookahead)
+        self.extend_s = float(extend_s)
+        #: the track's ballistic continuation, built by :meth:`finish` (``extend_s > 0``;
+        #: ``ReferenceModel(extend_s=...)``'s, from the same samples)
+        self.extension: Any = None
         self.block = max(1, int(block))
         self._epoch = epoch
         self.epoch: datetime | None = None
@@ -268,8 +287,26 @@ class StreamingReference:
         return None
 
     def finish(self) -> None:
-        """No more positions: the track's end is final."""
+        """No more positions: the track's end is final (and continued on its ballistic arc
+        for ``extend_s``, as ``ReferenceModel(extend_s=...)`` does)."""
+        if not self.finished and self.extend_s > 0 and len(self._t) >= 2:
+            from rocket_ads.reference import extension_model
+            from rocket_ads.reference.field import resolve_epoch
+
+            t = np.asarray(self._t, dtype=np.int64)
+            llh = np.asarray(self._llh, dtype=np.float64)
+            epoch = self.epoch or resolve_epoch(t[:1], self._epoch)
+            self.extension = extension_model(
+                t, llh[:, 0], llh[:, 1], llh[:, 2], self.extend_s, epoch
+            )
         self.finished = True
+
+    def _beyond(self, t: I64) -> B8 | None:
+        from rocket_ads.reference import EXTRAPOLATION_TOLERANCE_NS
+
+        if self.extension is None:
+            return None
+        return np.asarray(t > self._t[-1] + EXTRAPOLATION_TOLERANCE_NS)
 
     def covered_until(self) -> int:
         """Largest stamp whose reference values are final now (``-2**63`` if none)."""
@@ -279,7 +316,8 @@ class StreamingReference:
         if n < 2:
             return _NEVER
         if self.finished:
-            return self._t[-1] + EXTRAPOLATION_TOLERANCE_NS
+            end = self._t[-1] if self.extension is None else self.extension.t1_ns
+            return int(end) + EXTRAPOLATION_TOLERANCE_NS
         n = (n // self.block) * self.block
         if n - 1 - self.lookahead < 0:
             return _NEVER
@@ -341,6 +379,10 @@ class StreamingReference:
         t = np.asarray(t_ns, dtype=np.int64)
         if t.size == 0:
             return np.zeros(t.shape + (3,))
+        beyond = self._beyond(t)
+        if beyond is not None and beyond.any():
+            ext = self.extension
+            return np.asarray(_split_eval(t, beyond, self.field_eci, ext.field_eci, 3))
         _, b_s, _ = self._splines(t)
         return np.asarray(
             np.einsum("...ij,...j->...i", ecef_to_eci_matrix(t), b_s(self._x(t))),
@@ -354,6 +396,10 @@ class StreamingReference:
         t = np.asarray(t_ns, dtype=np.int64)
         if t.size == 0:
             return np.zeros(t.shape + (3,))
+        beyond = self._beyond(t)
+        if beyond is not None and beyond.any():
+            ext = self.extension
+            return np.asarray(_split_eval(t, beyond, self.sun_eci, ext.sun_eci, 3))
         self._splines(t)  # range check as ReferenceModel
         return np.asarray(sun_eci(t), dtype=np.float64)
 
@@ -365,6 +411,10 @@ class StreamingReference:
         t = np.asarray(t_ns, dtype=np.int64)
         if t.size == 0:
             return np.zeros(t.shape, dtype=bool)
+        beyond = self._beyond(t)
+        if beyond is not None and beyond.any():
+            ext = self.extension
+            return np.asarray(_split_eval(t, beyond, self.sun_visible, ext.sun_visible, 0))
         r_s, _, _ = self._splines(t)
         m = ecef_to_eci_matrix(t)
         r = np.einsum("...ij,...j->...i", m, r_s(self._x(t)))
@@ -377,6 +427,10 @@ class StreamingReference:
         t = np.asarray(t_ns, dtype=np.int64)
         if t.size == 0:
             return np.zeros(t.shape + (3,))
+        beyond = self._beyond(t)
+        if beyond is not None and beyond.any():
+            ext = self.extension
+            return np.asarray(_split_eval(t, beyond, self.position_eci, ext.position_eci, 3))
         r_s, _, _ = self._splines(t)
         return np.asarray(
             np.einsum("...ij,...j->...i", ecef_to_eci_matrix(t), r_s(self._x(t))),
@@ -391,7 +445,8 @@ class StreamingReference:
         if len(self._t) < 2:
             return np.zeros(t.shape, dtype=bool)
         tol = EXTRAPOLATION_TOLERANCE_NS
-        return (t >= self._t[0] - tol) & (t <= self._t[-1] + tol)
+        end = self._t[-1] if self.extension is None else int(self.extension.t1_ns)
+        return (t >= self._t[0] - tol) & (t <= end + tol)
 
 
 # ============================================================================ output
@@ -577,6 +632,8 @@ class StreamingFilter:
         self.received: dict[str, int] = {k: 0 for k in TOPICS}
         self.accepted: dict[str, int] = {k: 0 for k in TOPICS}
         self.latest_t_ns: int = _NEVER
+        #: newest stamp of an accepted TAM reading (its position is needed)
+        self.last_mag_t_ns: int = _NEVER
         self.final_until: int = _NEVER
         self._finishing = False
         self.done = False
@@ -712,6 +769,7 @@ class StreamingFilter:
         if not self._accept("mag", int(t_ns), ok):
             return False
         self._pend["mag"].append((int(t_ns), b, be))
+        self.last_mag_t_ns = max(self.last_mag_t_ns, int(t_ns))
         return True
 
     def add_sun(

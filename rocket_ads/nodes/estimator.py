@@ -107,6 +107,7 @@ from rocket_ads.estimation.coordinates import BIAS_COORDINATES
 from rocket_ads.estimation.mekf import FilterConfig
 from rocket_ads.estimation.state import CAL_NAMES, CAL_UNITS
 from rocket_ads.estimation.streaming import (
+    POSITION_EXTRAPOLATION_S,
     PRE_START_S,
     StepChunk,
     StreamingFilter,
@@ -117,6 +118,7 @@ from rocket_ads.estimation.validation import (
     InputScreen,
     ValidationConfig,
     field_magnitude_bad,
+    iso_stamp,
     screen_arrays,
 )
 from rocket_ads.nodes.ros_util import (
@@ -407,6 +409,33 @@ class EstimatorNode(Node):
                 "gps samples beyond a stamp before it is processed [1]",
             )
         )
+        self.idle_timeout_s = float(
+            declare(
+                self,
+                "idle_timeout_s",
+                0.0,
+                "topic path: end the run (complete, as at the end of a bag) once no input "
+                "message arrived for this long after the first one, e.g. when the player is "
+                "done [s wall time]; 0 = run until Ctrl-C (which still processes what was "
+                "received before closing the record)",
+                dynamic_typing=True,
+            )
+        )
+        self._t_last_input = time.monotonic()
+        self.position_extrapolation_s = float(
+            declare(
+                self,
+                "position_extrapolation_s",
+                POSITION_EXTRAPOLATION_S,
+                "when the position track ends before the sensors, continue it this long on the "
+                "ballistic arc of its last 20 s (rocket_ads/reference/extrapolation.py; logged "
+                "as a warning) so the later magnetometer readings keep their reference field "
+                "[s]; 0 = readings after the track are rejected (no_position)",
+                dynamic_typing=True,
+            )
+        )
+        #: the position track's end and its extrapolation (the record's metas)
+        self.position_track: dict[str, Any] | None = None
         self.advance_every = max(
             1,
             int(declare(self, "advance_every", 64, "advance the filter every N input samples [1]")),
@@ -489,7 +518,11 @@ class EstimatorNode(Node):
             declare(self, "passthrough", True, "copy the truth topics into the record")
         )
 
-        self.reference: Any = None if self.input_bag else StreamingReference(lookahead)
+        self.reference: Any = (
+            None
+            if self.input_bag
+            else StreamingReference(lookahead, extend_s=self.position_extrapolation_s)
+        )
         names = {
             "gyro": self.bag_topics["imu"],
             "mag": self.bag_topics["mag"],
@@ -684,6 +717,7 @@ class EstimatorNode(Node):
     def _tick(self, n: int = 1) -> None:
         before = self._n_in
         self._n_in += n
+        self._t_last_input = time.monotonic()
         if self._n_in // self.advance_every != before // self.advance_every:
             self._advance()
 
@@ -811,6 +845,16 @@ class EstimatorNode(Node):
     # ------------------------------------------------------------------ processing
     def _advance(self) -> None:
         if self.done:
+            return
+        idle = time.monotonic() - self._t_last_input
+        if self.idle_timeout_s > 0 and self._n_in > 0 and idle > self.idle_timeout_s:
+            # the source has stopped (a player that is done, the end of a flight's
+            # telemetry): the end of the run, complete
+            self.get_logger().info(
+                f"no input for {idle:.1f} s (idle_timeout_s {self.idle_timeout_s:g}): "
+                "finishing the run"
+            )
+            self.finish_run()
             return
         self._decode_raw()
         lat = self.filter.latest_t_ns
@@ -1029,6 +1073,42 @@ class EstimatorNode(Node):
         self.published["diagnostics"] += 1
 
     # ------------------------------------------------------------------ record meta
+    def _note_track_end(self, source: str, end_ns: int, extension: Any, last_mag_ns: int) -> None:
+        """Log (WARN) and keep for the metas where the magnetometer readings outlast the
+        position track: how much of them the ballistic continuation covers."""
+        from rocket_ads.reference import EXTRAPOLATION_TOLERANCE_NS
+
+        beyond_s = (last_mag_ns - end_ns) * 1e-9
+        ext_end = int(extension.t1_ns) if extension is not None else end_ns
+        self.position_track = {
+            "end_ns": end_ns,
+            "extended_until_ns": ext_end if extension is not None else None,
+            "mag_after_end_s": max(beyond_s, 0.0),
+        }
+        if last_mag_ns <= end_ns + EXTRAPOLATION_TOLERANCE_NS:
+            return
+        at = f"{end_ns} ns ({iso_stamp(end_ns)})"
+        if extension is None:
+            self.get_logger().warning(
+                f"{source}: the position track ends at {at}, {beyond_s:.1f} s before the last "
+                "magnetometer reading; the readings after it have no reference field and are "
+                "rejected (no_position): give positions for the whole flight (a trajectory "
+                "file) or set position_extrapolation_s"
+            )
+            return
+        covered = min(beyond_s, (ext_end - end_ns) * 1e-9)
+        self.get_logger().warning(
+            f"{source}: the position track ends at {at}, {beyond_s:.1f} s before the last "
+            f"magnetometer reading; {covered:.1f} s of it use positions extrapolated on the "
+            "ballistic arc of the track's last 20 s (position_extrapolation_s "
+            f"{self.position_extrapolation_s:g} s; wrong under thrust or drag)"
+            + (
+                "; later readings are rejected (no_position)"
+                if covered < beyond_s - EXTRAPOLATION_TOLERANCE_NS * 1e-9
+                else ""
+            )
+        )
+
     def _write_meta(self, kind: str, **extra: Any) -> None:
         from rocket_ads.record import clean_json, config_to_dict
 
@@ -1046,6 +1126,7 @@ class EstimatorNode(Node):
             "topics": dict(self.topics),
             "input_bag": self.input_bag or None,
             "source_bag": source,
+            "position_track": self.position_track,
             "reorder_window_s": self.window_ns * 1e-9,
             "wall_s": time.monotonic() - self._t_wall0,
             **sf.summary(),
@@ -1088,13 +1169,27 @@ class EstimatorNode(Node):
         if self.done:
             return self.summary
         err: Exception | None = None
-        if status == "ok":
+        # an interrupted run first processes what it has received (the samples still in the
+        # reorder window and waiting for positions): nothing that arrived is lost; its record
+        # still says complete: false (the source may not have ended)
+        if status in ("ok", "interrupted"):
             try:
                 self._decode_raw()
                 self.filter.finish()
+                ref = self.reference
+                if ref is not None and getattr(ref, "count", 0) >= 2:  # the topic path
+                    self._note_track_end(
+                        f"topic {self.bag_topics['gps']!r}",
+                        int(ref._t[-1]),
+                        ref.extension,
+                        int(self.filter.last_mag_t_ns),
+                    )
+            except KeyboardInterrupt:  # a second Ctrl-C: close the record as it is
+                status = "interrupted"
             except Exception as exc:  # noqa: BLE001 - still close the record below
-                err = exc
-                status = f"failed: {type(exc).__name__}: {exc}"
+                if status == "ok":
+                    err = exc
+                    status = f"failed: {type(exc).__name__}: {exc}"
         if self.gyro_noise is None:  # too few gyro samples (or none) to decide: the parameter
             self._noise_from_parameter(
                 f"fewer than {NOISE_MIN_INTERVALS} gyro intervals to take dT from"
@@ -1429,12 +1524,18 @@ class EstimatorNode(Node):
         p_t = flight.pos_t_ns[p_i]
         try:
             reference = ReferenceModel(
-                p_t, flight.lat_deg[p_i], flight.lon_deg[p_i], flight.alt_m[p_i]
+                p_t,
+                flight.lat_deg[p_i],
+                flight.lon_deg[p_i],
+                flight.alt_m[p_i],
+                extend_s=self.position_extrapolation_s,
             )
         except ValueError as exc:
             raise BagError(f"bag {path}: {pos_name}: {exc}") from exc
         lo = int(p_t[0]) - EXTRAPOLATION_TOLERANCE_NS
-        hi = int(p_t[-1]) + EXTRAPOLATION_TOLERANCE_NS
+        hi = int(reference.t1_ns) + EXTRAPOLATION_TOLERANCE_NS  # with the extension
+        last = [int(flight.mag_t_ns[m_i][-1])] if m_i.size else []
+        self._note_track_end(pos_name, int(p_t[-1]), reference.extension, max(last, default=0))
 
         def in_track(key: str, idx: np.ndarray, stamps: np.ndarray) -> np.ndarray:
             ts = stamps[idx]
@@ -1612,12 +1713,9 @@ def main(args: Sequence[str] | None = None) -> int:
             node = EstimatorNode(start_parameter_services=True)
             warn_undeclared(node)
             executor.add_node(node)
-            if node.input_bag:
-                spin_interruptibly(executor, node.done_future)
-                if node._bag_exc is not None:
-                    raise node._bag_exc
-            else:
-                spin_interruptibly(executor)
+            spin_interruptibly(executor, node.done_future)  # idle_timeout_s ends a live run
+            if node._bag_exc is not None:
+                raise node._bag_exc
             code = node.exit_code
         except KeyboardInterrupt as exc:
             code = interrupt_exit_code(exc)  # 130 Ctrl-C, 143 SIGTERM

@@ -12,6 +12,7 @@ vectors the estimator needs at arbitrary stamps.
 from __future__ import annotations
 
 from datetime import datetime
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -25,10 +26,53 @@ from rocket_ads.reference.time import as_stamps, check_range
 
 Array = NDArray[np.float64]
 
-__all__ = ["ReferenceModel", "EXTRAPOLATION_TOLERANCE_NS"]
+__all__ = ["ReferenceModel", "EXTRAPOLATION_TOLERANCE_NS", "extension_model", "split_eval"]
 
 #: How far outside the span of the position samples the model may be evaluated [ns] (1 s).
 EXTRAPOLATION_TOLERANCE_NS = 1_000_000_000
+#: Measured samples at the track's end that anchor the extension's splines.
+_TAIL = 4
+
+
+def extension_model(
+    t_ns: NDArray[np.int64],
+    lat_deg: Array,
+    lon_deg: Array,
+    alt_m: Array,
+    extend_s: float,
+    epoch: datetime | None,
+) -> ReferenceModel | None:
+    """The model of a track's continuation: its last samples and the ballistic arc after
+    them (:func:`rocket_ads.reference.extrapolation.ballistic_extension`, ``extend_s``
+    seconds), or ``None`` (``extend_s <= 0``, too short a track, an arc below ground)."""
+    from rocket_ads.reference.extrapolation import ballistic_extension
+
+    te, la, lo, h = ballistic_extension(t_ns, lat_deg, lon_deg, alt_m, extend_s)
+    if te.size == 0:
+        return None
+    k = min(_TAIL, t_ns.size)
+    return ReferenceModel(
+        np.concatenate([t_ns[-k:], te]),
+        np.concatenate([lat_deg[-k:], la]),
+        np.concatenate([lon_deg[-k:], lo]),
+        np.concatenate([alt_m[-k:], h]),
+        epoch=epoch,
+    )
+
+
+def split_eval(
+    t: NDArray[np.int64], beyond: NDArray[np.bool_] | None, base: Any, ext: Any, width: int
+) -> Any:
+    """``base(t)``, with ``ext(t)`` where ``beyond``: per-stamp values of width ``width``
+    (0: scalars)."""
+    if beyond is None or not beyond.any():
+        return base(t)
+    shape = t.shape + ((width,) if width else ())
+    out = np.empty(shape, dtype=bool if width == 0 else np.float64)
+    out[beyond] = ext(t[beyond])
+    if (~beyond).any():
+        out[~beyond] = base(t[~beyond])
+    return out
 
 
 class ReferenceModel:
@@ -51,6 +95,12 @@ class ReferenceModel:
             on ECEF vectors).
         alt_m: ellipsoidal height [m], shape ``(N,)``.
         epoch: IGRF coefficient epoch (naive ``datetime`` = UTC); default the first stamp.
+        extend_s: continue the track this long after its last sample on the ballistic arc
+            of its last seconds (:mod:`rocket_ads.reference.extrapolation`; for a position
+            track that ends before the sensors do); 0: no continuation.  Stamps up to the
+            tolerance after the last sample use the track's own splines, later ones the
+            arc's: within the measured span nothing changes.  ``track_end_ns`` is the last
+            measured stamp, ``t1_ns`` the end of the usable span.
 
     Raises:
         ValueError: fewer than two distinct stamps, mismatched shapes, non-finite positions,
@@ -64,6 +114,7 @@ class ReferenceModel:
         lon_deg: ArrayLike,
         alt_m: ArrayLike,
         epoch: datetime | None = None,
+        extend_s: float = 0.0,
     ) -> None:
         t = check_range(np.ravel(as_stamps(pos_t_ns)))
         lat = np.ravel(np.asarray(lat_deg, dtype=np.float64))
@@ -92,6 +143,12 @@ class ReferenceModel:
         # IGRF is evaluated on first use of the field (positions alone do not need it)
         self._b_ecef: Array | None = None
         self._b_spline_cache: CubicSpline | None = None
+        self.track_end_ns: int = self.t1_ns
+        self.extension: ReferenceModel | None = (
+            extension_model(t, lat, lon, alt, extend_s, self.epoch) if extend_s > 0 else None
+        )
+        if self.extension is not None:
+            self.t1_ns = max(self.t1_ns, self.extension.t1_ns)
 
     @property
     def b_ecef(self) -> Array:
@@ -117,17 +174,27 @@ class ReferenceModel:
                 f"stamps {int(t.min())}..{int(t.max())} ns reach outside the position span "
                 f"{self.t0_ns}..{self.t1_ns} ns by more than the 1 s tolerance"
             )
-        return t
+        return np.asarray(t, dtype=np.int64)
+
+    def _beyond(self, t: NDArray[np.int64]) -> NDArray[np.bool_] | None:
+        """Stamps for the extension (after the track's end and its tolerance), or None."""
+        if self.extension is None:
+            return None
+        return np.asarray(t > self.track_end_ns + EXTRAPOLATION_TOLERANCE_NS)
 
     def position_ecef(self, t_ns: ArrayLike) -> Array:
         """Interpolated ECEF position [m], shape ``(..., 3)`` for stamps of shape ``(...)``."""
         t = self._check(t_ns)
-        return np.asarray(self._r_spline(self._sec(t)))
+        ext = self.extension.position_ecef if self.extension is not None else None
+        own = lambda u: self._r_spline(self._sec(u))  # noqa: E731
+        return np.asarray(split_eval(t, self._beyond(t), own, ext, 3))
 
     def field_ecef(self, t_ns: ArrayLike) -> Array:
         """Interpolated IGRF field in ECEF components [nT], shape ``(..., 3)``."""
         t = self._check(t_ns)
-        return np.asarray(self._b_spline(self._sec(t)))
+        ext = self.extension.field_ecef if self.extension is not None else None
+        own = lambda u: self._b_spline(self._sec(u))  # noqa: E731
+        return np.asarray(split_eval(t, self._beyond(t), own, ext, 3))
 
     def position_eci(self, t_ns: ArrayLike) -> Array:
         """Position in ``eci`` [m], ``r_eci = M(t) r_ecef(t)``, shape ``(..., 3)``.
@@ -136,7 +203,7 @@ class ReferenceModel:
             ValueError: stamps more than 1 s outside the position span.
         """
         t = self._check(t_ns)
-        return np.einsum("...ij,...j->...i", ecef_to_eci_matrix(t), self._r_spline(self._sec(t)))
+        return np.einsum("...ij,...j->...i", ecef_to_eci_matrix(t), self.position_ecef(t))
 
     def field_eci(self, t_ns: ArrayLike) -> Array:
         """IGRF field in ``eci`` [nT], ``B_eci = M(t) B_ecef(t)``, shape ``(..., 3)``.
@@ -145,7 +212,7 @@ class ReferenceModel:
             ValueError: stamps more than 1 s outside the position span.
         """
         t = self._check(t_ns)
-        return np.einsum("...ij,...j->...i", ecef_to_eci_matrix(t), self._b_spline(self._sec(t)))
+        return np.einsum("...ij,...j->...i", ecef_to_eci_matrix(t), self.field_ecef(t))
 
     def sun_eci(self, t_ns: ArrayLike) -> Array:
         """Unit sun vector in ``eci``, shape ``(..., 3)`` (see :func:`..sun.sun_eci`).
@@ -166,5 +233,5 @@ class ReferenceModel:
         """
         t = self._check(t_ns)
         m = ecef_to_eci_matrix(t)
-        r = np.einsum("...ij,...j->...i", m, self._r_spline(self._sec(t)))
+        r = np.einsum("...ij,...j->...i", m, self.position_ecef(t))
         return sun_visible_direct(r, sun_eci_direct(t), m[..., :, 2])

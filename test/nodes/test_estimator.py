@@ -186,6 +186,73 @@ def test_player_to_estimator_equals_batch(
     ex.shutdown()
 
 
+def test_idle_timeout_ends_a_live_run(ros_context: Any, tmp_path: Path, flight_bag: tuple) -> None:
+    """``idle_timeout_s``: once the player is done and nothing arrived for that long, the
+    live (topic path) run finishes by itself -- complete, the batch's steps, done_future set
+    -- where before only Ctrl-C ended it (an interrupted, incomplete record)."""
+    bag, ref = flight_bag
+    ex = SingleThreadedExecutor(context=ros_context)
+    params = [
+        Parameter("record", value=str(tmp_path / "rec")),
+        Parameter("idle_timeout_s", value=1.0),
+        Parameter("advance_period_s", value=0.1),
+    ]
+    params += [Parameter(k, value=v) for k, v in OVR.items()]
+    est = EstimatorNode(context=ros_context, parameter_overrides=params)
+    player = BagPlayer(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("bag", value=str(bag)),
+            Parameter("wait_for_subscribers", value=1),
+        ],
+    )
+    for n in (est, player):
+        ex.add_node(n)
+    assert spin_until(ex, lambda: est.done_future.done(), 60.0), est.received
+    assert player.done
+    summary = est.done_future.result()
+    assert summary["status"] == "ok" and summary["complete"]
+    rec = record.read_record(tmp_path / "rec")
+    assert rec.complete and rec.size == ref.t_ns.size
+    for node in (player, est):
+        node.destroy_node()
+    ex.shutdown()
+
+
+def test_interrupt_processes_what_was_received(
+    ros_context: Any, tmp_path: Path, flight_bag: tuple
+) -> None:
+    """Ctrl-C on the live path (``finish_run("interrupted")``): the samples still in the
+    reorder window are processed before the record is closed (incomplete), so a run stopped
+    after the source ended holds every step the batch has."""
+    bag, ref = flight_bag
+    with bag_io.open_reader(bag) as r:
+        total = sum(i.count for i in r.topics.values())
+    ex = SingleThreadedExecutor(context=ros_context)
+    params = [Parameter("record", value=str(tmp_path / "rec"))]
+    params += [Parameter(k, value=v) for k, v in OVR.items()]
+    est = EstimatorNode(context=ros_context, parameter_overrides=params)
+    player = BagPlayer(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("bag", value=str(bag)),
+            Parameter("wait_for_subscribers", value=1),
+        ],
+    )
+    for n in (est, player):
+        ex.add_node(n)
+    assert spin_until(ex, lambda: player.done and est.received >= total, 60.0)
+    est._advance()
+    assert est.filter.steps_emitted < ref.t_ns.size  # the reorder window holds samples
+    summary = est.finish_run(status="interrupted")
+    assert summary["status"] == "interrupted" and not summary["complete"]
+    rec = record.read_record(tmp_path / "rec")
+    assert not rec.complete and rec.size == ref.t_ns.size
+    for node in (player, est):
+        node.destroy_node()
+    ex.shutdown()
+
+
 @pytest.mark.parametrize("drain", [True, False])
 def test_callbacks_take_every_queued_message(ros_context: Any, drain: bool) -> None:
     """A burst on gps/fix and truth/rate is taken in one callback per topic (``drain``): an

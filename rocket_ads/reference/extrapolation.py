@@ -1,0 +1,106 @@
+"""Positions after the end of a position track: the ballistic arc of its last seconds.
+
+GPS receivers on spinning rockets lose lock, and telemetry of the position often ends before
+that of the sensors.  Without positions the reference field (and the sun's occultation) is
+unknown, so the estimator had to drop every later magnetometer reading.  Above the dense
+atmosphere a sounding rocket is ballistic, so the track is continued on the arc that fits
+its last ``fit_s`` seconds:
+
+    r(t) = r_e + v_e tau + 1/2 g(r_e) tau^2,   tau = t - t_e <= 0   (least squares, ECI)
+
+(the gravity change over the window is below 0.1 m/s^2 at sounding-rocket speeds: metres over
+20 s), then ``r_e, v_e`` is propagated under inverse-square gravity (``MU``, no J2, no drag)
+and sampled every ``step_s``.  The field's sensitivity to position is about 20 nT/km, so an arc
+a few km off still gives the field well within the filter's TAM noise; J2 alone moves the arc
+by ~1 km over 300 s (~20 nT).  The arc stops at the ground (altitude 0).
+
+Thrust or drag after the track's end (a track ending during the boost, or low in the
+descent) breaks the ballistic assumption: :func:`ballistic_extension` is for the coasting
+part of a flight, and the estimator logs a warning whenever it uses it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.integrate import solve_ivp
+
+from rocket_ads.reference.frames import ecef_to_eci_matrix, ecef_to_geodetic, geodetic_to_ecef
+
+__all__ = ["MU", "FIT_S", "ballistic_extension"]
+
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+
+#: Earth's gravitational parameter [m^3/s^2] (WGS-84).
+MU = 3.986004418e14
+#: Span of the track's end the arc is fitted to [s].
+FIT_S = 20.0
+
+
+def _gravity(r: F64) -> F64:
+    return np.asarray(-MU * r / np.linalg.norm(r, axis=-1, keepdims=True) ** 3)
+
+
+def ballistic_extension(
+    t_ns: ArrayLike,
+    lat_deg: ArrayLike,
+    lon_deg: ArrayLike,
+    alt_m: ArrayLike,
+    horizon_s: float,
+    step_s: float = 1.0,
+    fit_s: float = FIT_S,
+) -> tuple[I64, F64, F64, F64]:
+    """Positions on the ballistic arc after a track's last sample.
+
+    Args:
+        t_ns: stamps of the track [ns UTC], ``(N,)``, increasing.
+        lat_deg: geodetic latitude [deg], ``(N,)``.
+        lon_deg: longitude [deg], ``(N,)``.
+        alt_m: ellipsoidal height [m], ``(N,)``.
+        horizon_s: how far after the last stamp [s]; ``<= 0``: none.
+        step_s: spacing of the returned samples [s].
+        fit_s: the span before the last stamp the arc is fitted to [s] (at least the last
+            three samples are used).
+
+    Returns:
+        ``(t_ns, lat_deg, lon_deg, alt_m)`` of the samples at ``t_e + step_s``, ``t_e + 2
+        step_s``, ... up to ``t_e + horizon_s`` (``t_e`` the last stamp), cut where the arc
+        reaches the ground; empty arrays when ``horizon_s <= 0`` or the track has fewer than
+        three samples.
+    """
+    t = np.asarray(t_ns, dtype=np.int64).ravel()
+    lat = np.asarray(lat_deg, dtype=np.float64).ravel()
+    lon = np.asarray(lon_deg, dtype=np.float64).ravel()
+    alt = np.asarray(alt_m, dtype=np.float64).ravel()
+    empty = (np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0))
+    if horizon_s <= 0 or t.size < 3:
+        return empty
+    t_e = int(t[-1])
+    sel = t >= t_e - int(fit_s * 1e9)
+    if sel.sum() < 3:
+        sel = np.zeros(t.size, bool)
+        sel[-3:] = True
+    m = ecef_to_eci_matrix(t[sel])
+    r = np.einsum("kij,kj->ki", m, geodetic_to_ecef(lat[sel], lon[sel], alt[sel]))
+    tau = (t[sel] - t_e) * 1e-9
+    g_e = _gravity(r[-1])
+    design = np.stack([np.ones_like(tau), tau], axis=1)
+    coef, *_ = np.linalg.lstsq(design, r - 0.5 * tau[:, None] ** 2 * g_e, rcond=None)
+    r_e, v_e = coef[0], coef[1]
+    n = int(np.floor(horizon_s / step_s + 1e-9))
+    if n < 1:
+        return empty
+    ts = step_s * np.arange(1, n + 1)
+
+    def rhs(_t: float, y: F64) -> F64:
+        return np.concatenate([y[3:], _gravity(y[:3])])
+
+    sol = solve_ivp(rhs, (0.0, float(ts[-1])), np.concatenate([r_e, v_e]), method="DOP853",
+                    t_eval=ts, rtol=1e-11, atol=1e-6)  # fmt: skip
+    t_out = t_e + np.round(ts * 1e9).astype(np.int64)
+    r_ecef = np.einsum("kji,kj->ki", ecef_to_eci_matrix(t_out), sol.y[:3].T)  # M^T r_eci
+    la, lo, h = ecef_to_geodetic(r_ecef)
+    above = np.flatnonzero(h < 0.0)
+    k = int(above[0]) if above.size else t_out.size
+    return t_out[:k], np.asarray(la)[:k], np.asarray(lo)[:k], np.asarray(h)[:k]
