@@ -191,3 +191,22 @@ def test_position_track_ending_early(tmp_path: Path, capfd: pytest.CaptureFixtur
     err = {k: s["error_statistics"]["smoother"]["mean_deg"] for k, s in summ.items()}
     assert err["short"] == pytest.approx(err["full"], rel=0.02), err
     assert err["off"] > 1.15 * err["full"], err  # (measured 1.20 vs 0.95 deg)
+
+
+def test_no_start_says_which_readings_were_missing(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """A flight whose magnetometer is in the wrong unit (x 1e6): no start; the error says
+    that every TAM reading was rejected and why, not only "no usable start"."""
+    from dataclasses import replace
+
+    from rocket_ads.simulation import load_scenario, simulate
+
+    f = simulate(load_scenario("caper", {"duration_s": 20}), seed=1)
+    bag_io.write_flight(replace(f, mag=f.mag * 1e6), tmp_path / "bad")
+    rc = cli.main(["process", str(tmp_path / "bad"), "--out", str(tmp_path / "o"), "--no-plots"])
+    err = capfd.readouterr().err
+    assert rc == 1 and "no usable start" in err, err
+    n = f.mag_t_ns.size
+    assert f"imu/mag: {n} received, 0 accepted (rejected: " in err, err
+    assert "sun_sensor/centroid: " in err and "Traceback" not in err

@@ -1213,10 +1213,22 @@ class EstimatorNode(Node):
         if not sf.started and status == "ok":
             n_sun = sf.accepted.get("sun", 0)
             summ["complete"] = False
+            # the start needs a sun reading with the TAM readings around it: say which of
+            # them were missing or rejected, and why (the most frequent reasons)
+            why = []
+            rejected = sf.rejections.counts
+            for key in ("sun", "mag"):
+                got = int(summ.get("received", {}).get(key, 0))
+                top = sorted((rejected.get(key) or {}).items(), key=lambda kv: -kv[1])[:3]
+                why.append(
+                    f"{self.bag_topics[key]}: {got} received, {sf.accepted.get(key, 0)} accepted"
+                    + (" (rejected: " + ", ".join(f"{r} {n}" for r, n in top) + ")" if top else "")
+                )
+            attempts = ", ".join(f"{a.outcome} at {a.t_ns} ns" for a in sf.attempts[:5])
             summ["status"] = status = (
                 f"failed: no usable start ({n_sun} sun readings accepted, "
-                f"{len(sf.attempts)} attempts: "
-                + ", ".join(f"{a.outcome} at {a.t_ns} ns" for a in sf.attempts[:5])
+                f"{len(sf.attempts)} attempts{': ' + attempts if attempts else ''}; "
+                + "; ".join(why)
                 + ")"
             )
         rec = self.recorder
