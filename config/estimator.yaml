@@ -25,8 +25,9 @@ estimator:
     # its start back over it, so attitude.csv has rows from launch (older pad time dropped)
     pre_start_s: 120.0
     # when the position track (gps/fix or the trajectory file) ends before the sensors:
-    # continue it this long on the ballistic arc fitted to its last 20 s, so the later TAM
-    # readings keep their reference field (logged as a warning; wrong under thrust or drag)
+    # continue it this long on the ballistic arc fitted to its last 20 s (only if those are
+    # ballistic: fitted acceleration = gravity within 1 m/s^2), so the later TAM readings keep
+    # their reference field (logged as a warning; wrong under thrust or drag after the end)
     # [s]; 0 = readings after the track are rejected (no_position)
     position_extrapolation_s: 600.0
     # topic path (ros2 run, live telemetry): end the run, complete, once no input arrived for

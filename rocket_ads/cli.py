@@ -176,6 +176,7 @@ def _trajectory_override(path: str | None) -> dict[str, Any] | None:
 
 def cmd_estimate(args: argparse.Namespace) -> int:
     from rocket_ads import pipeline
+    from rocket_ads.nodes.ros_util import signals_ignored
 
     record = Path(args.record)
     existed = record.exists() or record.is_symlink()  # refused by estimate, never removed
@@ -193,8 +194,9 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         # a run stopped before any of the flight reached the record (a missing topic, a
         # damaged bag) leaves no record behind: re-running after the fix is not refused;
         # one that holds filter steps is kept, closed with "complete": false
-        if not existed and record.is_dir() and not _worth_keeping(record):
-            shutil.rmtree(record, ignore_errors=True)
+        with signals_ignored():
+            if not existed and record.is_dir() and not _worth_keeping(record):
+                shutil.rmtree(record, ignore_errors=True)
         raise
     print(f"estimate: record written to {args.record}")
     for key in ("steps", "init_t_ns", "n_reinit", "rejected"):
@@ -238,6 +240,7 @@ def run_process(
     the solution on its topics; ``ros_args``: ``--ros-args ...`` for the nodes.
     """
     from rocket_ads import pipeline
+    from rocket_ads.nodes.ros_util import signals_ignored
     from rocket_ads.nodes.smoother import SMOOTHER_PARAMETERS, run_smoother
     from rocket_ads.postflight.products import OutputDirError, check_out_dir
 
@@ -271,20 +274,22 @@ def run_process(
             record_kept=keep,
         )
     except BaseException:
-        if not keep and _worth_keeping(record):
-            # nothing already written is lost: the (closed, "complete": false) record stays
-            kept = _unique(out.parent / f"{out.name}.partial-record")
-            try:
-                record.rename(kept)
-                print(f"process: the state record written so far is kept in {kept}",
-                      file=sys.stderr)  # fmt: skip
-            except OSError as exc:
-                print(f"process: could not keep the partial state record ({exc})",
-                      file=sys.stderr)  # fmt: skip
+        with signals_ignored():  # a second Ctrl-C must not cut the cleanup short
+            if not keep and _worth_keeping(record):
+                # nothing already written is lost: the (closed, "complete": false) record
+                kept = _unique(out.parent / f"{out.name}.partial-record")
+                try:
+                    record.rename(kept)
+                    print(f"process: the state record written so far is kept in {kept}",
+                          file=sys.stderr)  # fmt: skip
+                except OSError as exc:
+                    print(f"process: could not keep the partial state record ({exc})",
+                          file=sys.stderr)  # fmt: skip
         raise
     finally:
         if not keep:
-            shutil.rmtree(record.parent, ignore_errors=True)
+            with signals_ignored():
+                shutil.rmtree(record.parent, ignore_errors=True)
 
 
 def _worth_keeping(record: Path) -> bool:

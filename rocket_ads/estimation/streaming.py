@@ -632,6 +632,10 @@ class StreamingFilter:
         self.received: dict[str, int] = {k: 0 for k in TOPICS}
         self.accepted: dict[str, int] = {k: 0 for k in TOPICS}
         self.latest_t_ns: int = _NEVER
+        #: an exception (a Ctrl-C's KeyboardInterrupt) left advance/finish mid-step: the
+        #: kernel updates the state in place before the step counters, so running on would
+        #: repeat steps from a moved state; only the chunks already emitted are valid
+        self.dirty = False
         #: newest stamp of an accepted TAM reading (its position is needed)
         self.last_mag_t_ns: int = _NEVER
         self.final_until: int = _NEVER
@@ -991,9 +995,12 @@ class StreamingFilter:
         """
         if self.done or self._finishing:
             return []
+        self.dirty = True  # cleared only on a normal return (see :attr:`dirty`)
         until = self._horizon(int(until_t_ns))
         self._finalize(until)
-        return self._process()
+        out = self._process()
+        self.dirty = False
+        return out
 
     def finish(self) -> list[StepChunk]:
         """No more input: make everything final and run to the end.
@@ -1003,6 +1010,12 @@ class StreamingFilter:
         """
         if self.done:
             return []
+        if self.dirty:
+            raise RuntimeError(
+                "StreamingFilter.finish: an earlier advance/finish was interrupted mid-step "
+                "(the state is partly updated); the steps emitted so far stand, nothing more"
+            )
+        self.dirty = True
         if self.screen is not None:
             self._dispatch(self.screen.finish())
         fin = getattr(self.reference, "finish", None)
@@ -1023,6 +1036,7 @@ class StreamingFilter:
                     )
         self.done = True
         self.phase = "done"
+        self.dirty = False
         return out
 
     @property

@@ -131,6 +131,7 @@ from rocket_ads.nodes.ros_util import (
     replay_qos,
     sensor_qos,
     shutdown_quietly,
+    signals_ignored,
     spin_interruptibly,
     warn_undeclared,
 )
@@ -422,6 +423,7 @@ class EstimatorNode(Node):
             )
         )
         self._t_last_input = time.monotonic()
+        self._idle_checks = 0
         self.position_extrapolation_s = float(
             declare(
                 self,
@@ -720,6 +722,9 @@ class EstimatorNode(Node):
         self._t_last_input = time.monotonic()
         if self._n_in // self.advance_every != before // self.advance_every:
             self._advance()
+            # idle time is time without input, not the node's own processing (a long step,
+            # numba's first compile): while it ran, messages may have queued up
+            self._t_last_input = time.monotonic()
 
     def _decode_raw(self) -> None:
         """Decode the buffered raw sensor messages (vectorised CDR path of bag_io, with the
@@ -849,17 +854,26 @@ class EstimatorNode(Node):
         idle = time.monotonic() - self._t_last_input
         if self.idle_timeout_s > 0 and self._n_in > 0 and idle > self.idle_timeout_s:
             # the source has stopped (a player that is done, the end of a flight's
-            # telemetry): the end of the run, complete
-            self.get_logger().info(
-                f"no input for {idle:.1f} s (idle_timeout_s {self.idle_timeout_s:g}): "
-                "finishing the run"
-            )
-            self.finish_run()
-            return
+            # telemetry): the end of the run, complete.  Only on the second idle check in a
+            # row: the executor serves timers before subscriptions, so a message queued
+            # behind this timer is taken (and resets the clock) before that check
+            self._idle_checks += 1
+            if self._idle_checks >= 2:
+                self.get_logger().info(
+                    f"no input for {idle:.1f} s (idle_timeout_s {self.idle_timeout_s:g}): "
+                    "finishing the run"
+                )
+                self.finish_run()
+                return
+        else:
+            self._idle_checks = 0
+        t0 = time.monotonic()
         self._decode_raw()
         lat = self.filter.latest_t_ns
         if lat > -(2**62) and not self.external_horizon:
             self.filter.advance(lat - self.window_ns)
+        if time.monotonic() - t0 > 0.5:  # long processing is not idle time either
+            self._t_last_input = max(self._t_last_input, time.monotonic())
 
     def advance_to(self, until_t_ns: int) -> None:
         """Decode what is buffered and declare the stamps ``<= until_t_ns`` final (with
@@ -1089,11 +1103,17 @@ class EstimatorNode(Node):
             return
         at = f"{end_ns} ns ({iso_stamp(end_ns)})"
         if extension is None:
+            why = (
+                "position_extrapolation_s is 0"
+                if self.position_extrapolation_s <= 0
+                else "the track's last 20 s are not ballistic (their acceleration is not "
+                "gravity within 1 m/s^2: thrust, drag, a parachute), so it is not continued"
+            )
             self.get_logger().warning(
                 f"{source}: the position track ends at {at}, {beyond_s:.1f} s before the last "
-                "magnetometer reading; the readings after it have no reference field and are "
-                "rejected (no_position): give positions for the whole flight (a trajectory "
-                "file) or set position_extrapolation_s"
+                f"magnetometer reading, and {why}; the readings after it have no reference "
+                "field and are rejected (no_position): give positions for the whole flight "
+                "(a trajectory file)"
             )
             return
         covered = min(beyond_s, (ext_end - end_ns) * 1e-9)
@@ -1172,14 +1192,21 @@ class EstimatorNode(Node):
         # an interrupted run first processes what it has received (the samples still in the
         # reorder window and waiting for positions): nothing that arrived is lost; its record
         # still says complete: false (the source may not have ended)
-        if status in ("ok", "interrupted"):
+        drain = status == "ok" or (status == "interrupted" and not self.filter.dirty)
+        if status == "interrupted" and self.filter.dirty:
+            self.get_logger().info(
+                "interrupted inside the filter: the record keeps the steps emitted so far"
+            )
+        if drain:
             try:
                 self._decode_raw()
                 self.filter.finish()
                 ref = self.reference
                 if ref is not None and getattr(ref, "count", 0) >= 2:  # the topic path
                     self._note_track_end(
-                        f"topic {self.bag_topics['gps']!r}",
+                        f"trajectory file {self.trajectory_file}"
+                        if self.trajectory is not None
+                        else f"topic {self.bag_topics['gps']!r}",
                         int(ref._t[-1]),
                         ref.extension,
                         int(self.filter.last_mag_t_ns),
@@ -1731,27 +1758,27 @@ def main(args: Sequence[str] | None = None) -> int:
             code = node.exit_code
         except KeyboardInterrupt as exc:
             code = interrupt_exit_code(exc)  # 130 Ctrl-C, 143 SIGTERM
-            if node is not None:
-                node.finish_run(status="interrupted")
         except ExternalShutdownException:
             if node is not None:
-                node.finish_run(status="interrupted")
+                with signals_ignored():
+                    node.finish_run(status="interrupted")
                 code = node.exit_code
         except Exception as exc:  # noqa: BLE001 - one line for the user, no traceback
             print(f"estimator: error: {exc}", file=sys.stderr)
             code = 1
         finally:
-            if node is not None:
-                try:
-                    if not node.done:
-                        node.finish_run(status="interrupted")
-                except Exception as exc:  # noqa: BLE001
-                    print(f"estimator: error: {exc}", file=sys.stderr)
-                    code = code or 1
-                if node.error and code == 0:
-                    print(f"estimator: error: {node.error}", file=sys.stderr)
-                    code = 1
-            shutdown_quietly(executor, node)
+            with signals_ignored():  # a second Ctrl-C must not leave the record unclosed
+                if node is not None:
+                    try:
+                        if not node.done:
+                            node.finish_run(status="interrupted")
+                    except Exception as exc:  # noqa: BLE001
+                        print(f"estimator: error: {exc}", file=sys.stderr)
+                        code = code or 1
+                    if node.error and code == 0:
+                        print(f"estimator: error: {node.error}", file=sys.stderr)
+                        code = 1
+                shutdown_quietly(executor, node)
     return code
 
 

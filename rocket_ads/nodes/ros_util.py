@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
@@ -41,6 +42,7 @@ __all__ = [
     "run_node",
     "init_ros",
     "interrupt_signals",
+    "signals_ignored",
     "Interrupted",
     "interrupt_exit_code",
     "spin_interruptibly",
@@ -236,11 +238,31 @@ def interrupt_signals() -> Iterator[None]:
     def _interrupt(signum: int, frame: Any) -> None:
         raise Interrupted(signum)
 
+    if threading.current_thread() is not threading.main_thread():  # signals go to main
+        yield
+        return
     old = {
         sig: signal.signal(sig, _interrupt)
         for sig in (signal.SIGINT, signal.SIGTERM)
         if signal.getsignal(sig) is not signal.SIG_IGN
     }
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+
+@contextmanager
+def signals_ignored() -> Iterator[None]:
+    """SIGINT and SIGTERM are ignored while inside: the cleanup after an interrupt (closing
+    the record, removing or keeping folders) must not be cut short by a second Ctrl-C, which
+    would leave a half-removed folder or an unclosed record.  The handlers are restored on
+    exit.  A no-op outside the main thread."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:

@@ -10,13 +10,18 @@ its last ``fit_s`` seconds:
 
 (the gravity change over the window is below 0.1 m/s^2 at sounding-rocket speeds: metres over
 20 s), then ``r_e, v_e`` is propagated under inverse-square gravity (``MU``, no J2, no drag)
-and sampled every ``step_s``.  The field's sensitivity to position is about 20 nT/km, so an arc
-a few km off still gives the field well within the filter's TAM noise; J2 alone moves the arc
-by ~1 km over 300 s (~20 nT).  The arc stops at the ground (altitude 0).
+and sampled every ``step_s``.  The window must *be* ballistic: a free fit of the acceleration
+over it (``r_e + v_e tau + 1/2 a tau^2``) has to agree with gravity within
+``MAX_ACCEL_MISFIT`` (1 m/s^2; GPS noise of 10 m at 10 Hz gives ~0.05 m/s^2), else there is
+no continuation (thrust in the window -- 20 m/s^2 put the arc 46 km and ~500 nT off --, a
+descent under drag or a parachute, a rocket on the pad).  The field's sensitivity to
+position is about 20 nT/km, so an arc a few km off still gives the field well within the
+filter's TAM noise; J2 alone moves the arc by ~1 km over 300 s (~20 nT).  The arc stops at
+ellipsoidal height 0.
 
-Thrust or drag after the track's end (a track ending during the boost, or low in the
-descent) breaks the ballistic assumption: :func:`ballistic_extension` is for the coasting
-part of a flight, and the estimator logs a warning whenever it uses it.
+Thrust or drag *after* the track's end (a stage firing later, the descent into the dense
+atmosphere) still breaks the arc unseen: it is for the coasting part of a flight, and the
+estimator logs a warning whenever it uses it.
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ from scipy.integrate import solve_ivp
 
 from rocket_ads.reference.frames import ecef_to_eci_matrix, ecef_to_geodetic, geodetic_to_ecef
 
-__all__ = ["MU", "FIT_S", "ballistic_extension"]
+__all__ = ["MU", "FIT_S", "MAX_ACCEL_MISFIT", "ballistic_fit", "ballistic_extension"]
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -36,10 +41,50 @@ I64 = NDArray[np.int64]
 MU = 3.986004418e14
 #: Span of the track's end the arc is fitted to [s].
 FIT_S = 20.0
+#: Largest difference between the window's fitted acceleration and gravity [m/s^2].
+MAX_ACCEL_MISFIT = 1.0
 
 
 def _gravity(r: F64) -> F64:
     return np.asarray(-MU * r / np.linalg.norm(r, axis=-1, keepdims=True) ** 3)
+
+
+def ballistic_fit(
+    t_ns: ArrayLike,
+    lat_deg: ArrayLike,
+    lon_deg: ArrayLike,
+    alt_m: ArrayLike,
+    fit_s: float = FIT_S,
+) -> tuple[F64, F64, float]:
+    """The ballistic state at a track's last stamp, and how ballistic its end is.
+
+    Args:
+        t_ns, lat_deg, lon_deg, alt_m: the track, ``(N,)`` each, ``N >= 3``, increasing.
+        fit_s: the span before the last stamp fitted [s] (at least the last 3 samples).
+
+    Returns:
+        ``(r_e, v_e, misfit)``: ECI position [m] and velocity [m/s] at the last stamp (fit with
+        gravity fixed at ``g(r_e)``), and ``|a - g(r_e)|`` [m/s^2] for ``a`` the acceleration
+        of a free quadratic fit over the same window.
+    """
+    t = np.asarray(t_ns, dtype=np.int64).ravel()
+    lat = np.asarray(lat_deg, dtype=np.float64).ravel()
+    lon = np.asarray(lon_deg, dtype=np.float64).ravel()
+    alt = np.asarray(alt_m, dtype=np.float64).ravel()
+    t_e = int(t[-1])
+    sel = t >= t_e - int(fit_s * 1e9)
+    if sel.sum() < 3:
+        sel = np.zeros(t.size, bool)
+        sel[-3:] = True
+    m = ecef_to_eci_matrix(t[sel])
+    r = np.einsum("kij,kj->ki", m, geodetic_to_ecef(lat[sel], lon[sel], alt[sel]))
+    tau = (t[sel] - t_e) * 1e-9
+    g_e = _gravity(r[-1])
+    design = np.stack([np.ones_like(tau), tau], axis=1)
+    coef, *_ = np.linalg.lstsq(design, r - 0.5 * tau[:, None] ** 2 * g_e, rcond=None)
+    free = np.stack([np.ones_like(tau), tau, 0.5 * tau**2], axis=1)
+    cq, *_ = np.linalg.lstsq(free, r, rcond=None)
+    return coef[0], coef[1], float(np.linalg.norm(cq[2] - g_e))
 
 
 def ballistic_extension(
@@ -50,6 +95,7 @@ def ballistic_extension(
     horizon_s: float,
     step_s: float = 1.0,
     fit_s: float = FIT_S,
+    max_misfit: float = MAX_ACCEL_MISFIT,
 ) -> tuple[I64, F64, F64, F64]:
     """Positions on the ballistic arc after a track's last sample.
 
@@ -62,32 +108,23 @@ def ballistic_extension(
         step_s: spacing of the returned samples [s].
         fit_s: the span before the last stamp the arc is fitted to [s] (at least the last
             three samples are used).
+        max_misfit: the window's fitted acceleration must be gravity within this [m/s^2]
+            (:func:`ballistic_fit`), else there is no continuation.
 
     Returns:
         ``(t_ns, lat_deg, lon_deg, alt_m)`` of the samples at ``t_e + step_s``, ``t_e + 2
         step_s``, ... up to ``t_e + horizon_s`` (``t_e`` the last stamp), cut where the arc
-        reaches the ground; empty arrays when ``horizon_s <= 0`` or the track has fewer than
-        three samples.
+        reaches the ground; empty arrays when ``horizon_s <= 0``, the track has fewer than
+        three samples or its end is not ballistic.
     """
     t = np.asarray(t_ns, dtype=np.int64).ravel()
-    lat = np.asarray(lat_deg, dtype=np.float64).ravel()
-    lon = np.asarray(lon_deg, dtype=np.float64).ravel()
-    alt = np.asarray(alt_m, dtype=np.float64).ravel()
     empty = (np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0))
     if horizon_s <= 0 or t.size < 3:
         return empty
     t_e = int(t[-1])
-    sel = t >= t_e - int(fit_s * 1e9)
-    if sel.sum() < 3:
-        sel = np.zeros(t.size, bool)
-        sel[-3:] = True
-    m = ecef_to_eci_matrix(t[sel])
-    r = np.einsum("kij,kj->ki", m, geodetic_to_ecef(lat[sel], lon[sel], alt[sel]))
-    tau = (t[sel] - t_e) * 1e-9
-    g_e = _gravity(r[-1])
-    design = np.stack([np.ones_like(tau), tau], axis=1)
-    coef, *_ = np.linalg.lstsq(design, r - 0.5 * tau[:, None] ** 2 * g_e, rcond=None)
-    r_e, v_e = coef[0], coef[1]
+    r_e, v_e, misfit = ballistic_fit(t, lat_deg, lon_deg, alt_m, fit_s)
+    if not misfit <= max_misfit:
+        return empty
     n = int(np.floor(horizon_s / step_s + 1e-9))
     if n < 1:
         return empty

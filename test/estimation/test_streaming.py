@@ -465,3 +465,42 @@ def test_interval_gyro_last_sample_released_after_an_open_ended_advance(
     res = concat_chunks(chunks, cfg, sf.attempts)
     assert res.t_ns.size == ref.t_ns.size
     assert np.array_equal(res.q_plus, ref.q_plus)
+
+
+def test_interrupt_inside_a_step_leaves_the_filter_dirty(
+    inputs: mekf.FilterInputs, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A Ctrl-C lands where CPython next runs Python code: right after a kernel call, which
+    has moved the state in place before the step counters follow.  The filter is then
+    ``dirty``: ``finish()`` refuses to run on (it would repeat steps from the moved state:
+    the final attitude was 0.72 off the batch's) and the chunks emitted before stand, each
+    equal to the batch's steps."""
+    cfg = mekf.FilterConfig()
+    ref = mekf.run_filter(inputs, cfg)
+    orig = mekf._run_steps
+    calls = {"n": 0}
+
+    def interrupted(*a: object, **k: object) -> object:
+        out = orig(*a, **k)
+        calls["n"] += 1
+        if calls["n"] == 300:  # (the first chunks wait for the start to be accepted)
+            raise KeyboardInterrupt
+        return out
+
+    monkeypatch.setattr(mekf, "_run_steps", interrupted)
+    got: list = []
+    sf = StreamingFilter(cfg, on_steps=got.append)
+    with pytest.raises(KeyboardInterrupt):
+        feed(sf, inputs, advance_every=37, window_ns=50_000_000)
+    assert sf.dirty
+    with pytest.raises(RuntimeError, match="interrupted mid-step"):
+        sf.finish()
+    t = np.concatenate([c.t_ns for c in got])
+    q = np.concatenate([c.q_plus for c in got])
+    assert 0 < t.size < ref.t_ns.size
+    np.testing.assert_array_equal(t, ref.t_ns[: t.size])
+    np.testing.assert_allclose(q, ref.q_plus[: t.size], rtol=0, atol=1e-12)
+    monkeypatch.setattr(mekf, "_run_steps", orig)
+    clean = StreamingFilter(cfg)
+    feed(clean, inputs, advance_every=37, window_ns=50_000_000)
+    assert not clean.dirty

@@ -186,10 +186,15 @@ def test_player_to_estimator_equals_batch(
     ex.shutdown()
 
 
-def test_idle_timeout_ends_a_live_run(ros_context: Any, tmp_path: Path, flight_bag: tuple) -> None:
+@pytest.mark.parametrize("stall", [False, True])
+def test_idle_timeout_ends_a_live_run(
+    ros_context: Any, tmp_path: Path, flight_bag: tuple, stall: bool
+) -> None:
     """``idle_timeout_s``: once the player is done and nothing arrived for that long, the
     live (topic path) run finishes by itself -- complete, the batch's steps, done_future set
-    -- where before only Ctrl-C ended it (an interrupted, incomplete record)."""
+    -- where before only Ctrl-C ended it (an interrupted, incomplete record).  The node's own
+    processing is not idle time: a 2.5 s stall in the filter (numba's first compile takes
+    ~18 s) while messages queue up does not end the run early."""
     bag, ref = flight_bag
     ex = SingleThreadedExecutor(context=ros_context)
     params = [
@@ -206,6 +211,17 @@ def test_idle_timeout_ends_a_live_run(ros_context: Any, tmp_path: Path, flight_b
             Parameter("wait_for_subscribers", value=1),
         ],
     )
+    if stall:
+        advance = est.filter.advance
+        stalled = []
+
+        def slow(until: int) -> Any:
+            if not stalled and est.received > 2000:
+                stalled.append(1)
+                time.sleep(2.5)
+            return advance(until)
+
+        est.filter.advance = slow  # type: ignore[method-assign]
     for n in (est, player):
         ex.add_node(n)
     assert spin_until(ex, lambda: est.done_future.done(), 60.0), est.received

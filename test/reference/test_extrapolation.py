@@ -89,3 +89,25 @@ def test_streaming_reference_continues_it_alike(imef: Any) -> None:
         off.add_position(int(t[k]), float(la[k]), float(lo[k]), float(h[k]))
     off.finish()
     assert off.extension is None and not off.in_span(after).any()
+
+
+def test_no_continuation_when_the_end_is_not_ballistic(imef: Any) -> None:
+    """Thrust in the fitted window (20 m/s^2 more, along the local vertical, over the last
+    20 s; the arc would be ~46 km and ~500 nT off) or a rocket at rest: the free fit's
+    acceleration is not gravity, so there is no continuation; the coasting end fits within
+    0.1 m/s^2."""
+    from rocket_ads.reference.extrapolation import MAX_ACCEL_MISFIT, ballistic_fit
+    from rocket_ads.reference.frames import ecef_to_geodetic
+
+    t, la, lo, h = _cut(imef, 40.0)
+    assert ballistic_fit(t, la, lo, h)[2] < 0.1
+    r = geodetic_to_ecef(la, lo, h)
+    tau = np.clip((t - (t[-1] - 20 * 10**9)) * 1e-9, 0.0, None)
+    up = r / np.linalg.norm(r, axis=1, keepdims=True)
+    la2, lo2, h2 = ecef_to_geodetic(r + 0.5 * 20.0 * tau[:, None] ** 2 * up)
+    assert ballistic_fit(t, la2, lo2, h2)[2] > 10 * MAX_ACCEL_MISFIT
+    assert ballistic_extension(t, la2, lo2, h2, 600.0)[0].size == 0
+    assert ReferenceModel(t, la2, lo2, h2, extend_s=600.0).extension is None
+    pad = np.arange(50, dtype=np.int64) * 100_000_000 + int(t[0])  # on the launcher
+    still = [np.full(50, v) for v in (69.29, 16.02, 10.0)]
+    assert ballistic_extension(pad, *still, 600.0)[0].size == 0
