@@ -123,7 +123,6 @@ from rocket_ads.estimation.validation import (
 )
 from rocket_ads.nodes.ros_util import (
     declare,
-    init_ros,
     interrupt_exit_code,
     interrupt_signals,
     lean_pub_events,
@@ -133,6 +132,7 @@ from rocket_ads.nodes.ros_util import (
     shutdown_quietly,
     signals_ignored,
     spin_interruptibly,
+    start_ros,
     warn_undeclared,
 )
 
@@ -1738,13 +1738,9 @@ def main(args: Sequence[str] | None = None) -> int:
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     with interrupt_signals():
-        try:
-            init_ros(args)
-        except KeyboardInterrupt as exc:
-            return interrupt_exit_code(exc)
-        except Exception as exc:  # noqa: BLE001 - e.g. malformed --ros-args
-            print(f"estimator: error: cannot initialise ROS: {exc}", file=sys.stderr)
-            return 2
+        failed = start_ros(args, "estimator: ")
+        if failed is not None:
+            return failed
         node: EstimatorNode | None = None
         code = 0
         executor = SingleThreadedExecutor()

@@ -41,6 +41,7 @@ __all__ = [
     "warn_undeclared",
     "run_node",
     "init_ros",
+    "start_ros",
     "interrupt_signals",
     "signals_ignored",
     "Interrupted",
@@ -223,6 +224,20 @@ def interrupt_exit_code(exc: BaseException) -> int:
     return 128 + int(getattr(exc, "signum", signal.SIGINT))
 
 
+def start_ros(args: Sequence[str] | None, prefix: str = "") -> int | None:
+    """:func:`init_ros` for a ``main()``: None once initialised, else its exit code -- the
+    shell's 130 / 143 for a signal meanwhile (inside :func:`interrupt_signals`), 2 for bad
+    ``--ros-args`` (the error printed, after ``prefix``)."""
+    try:
+        init_ros(args)
+    except KeyboardInterrupt as exc:
+        return interrupt_exit_code(exc)
+    except Exception as exc:  # noqa: BLE001 - e.g. malformed --ros-args
+        print(f"{prefix}error: cannot initialise ROS: {exc}", file=sys.stderr)
+        return 2
+    return None
+
+
 @contextmanager
 def interrupt_signals() -> Iterator[None]:
     """SIGINT and SIGTERM raise :class:`Interrupted` (a ``KeyboardInterrupt``) in the main
@@ -316,13 +331,9 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None)
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     with interrupt_signals():
-        try:
-            init_ros(args)
-        except KeyboardInterrupt as exc:
-            return interrupt_exit_code(exc)
-        except Exception as exc:  # noqa: BLE001 - e.g. malformed --ros-args
-            print(f"error: cannot initialise ROS: {exc}", file=sys.stderr)
-            return 2
+        failed = start_ros(args)
+        if failed is not None:
+            return failed
         node = None
         code = 0
         executor = SingleThreadedExecutor()

@@ -186,6 +186,20 @@ def test_player_to_estimator_equals_batch(
     ex.shutdown()
 
 
+def _live_pair(ros_context: Any, rec: Path, bag: Path, **params: Any) -> tuple[Any, Any, Any]:
+    """An executor with an estimator (``OVR`` and ``params``, recording to ``rec``) and a
+    player of ``bag`` that waits for it: the live topic path in one process."""
+    ex = SingleThreadedExecutor(context=ros_context)
+    ps = [Parameter("record", value=str(rec))]
+    ps += [Parameter(k, value=v) for k, v in {**OVR, **params}.items()]
+    est = EstimatorNode(context=ros_context, parameter_overrides=ps)
+    player = BagPlayer(context=ros_context, parameter_overrides=[
+        Parameter("bag", value=str(bag)), Parameter("wait_for_subscribers", value=1)])  # fmt: skip
+    for n in (est, player):
+        ex.add_node(n)
+    return ex, est, player
+
+
 @pytest.mark.parametrize("stall", [False, True])
 def test_idle_timeout_ends_a_live_run(
     ros_context: Any, tmp_path: Path, flight_bag: tuple, stall: bool
@@ -196,21 +210,8 @@ def test_idle_timeout_ends_a_live_run(
     processing is not idle time: a 2.5 s stall in the filter (numba's first compile takes
     ~18 s) while messages queue up does not end the run early."""
     bag, ref = flight_bag
-    ex = SingleThreadedExecutor(context=ros_context)
-    params = [
-        Parameter("record", value=str(tmp_path / "rec")),
-        Parameter("idle_timeout_s", value=1.0),
-        Parameter("advance_period_s", value=0.1),
-    ]
-    params += [Parameter(k, value=v) for k, v in OVR.items()]
-    est = EstimatorNode(context=ros_context, parameter_overrides=params)
-    player = BagPlayer(
-        context=ros_context,
-        parameter_overrides=[
-            Parameter("bag", value=str(bag)),
-            Parameter("wait_for_subscribers", value=1),
-        ],
-    )
+    ex, est, player = _live_pair(ros_context, tmp_path / "rec", bag, idle_timeout_s=1.0,
+                                 advance_period_s=0.1)  # fmt: skip
     if stall:
         advance = est.filter.advance
         stalled = []
@@ -222,8 +223,6 @@ def test_idle_timeout_ends_a_live_run(
             return advance(until)
 
         est.filter.advance = slow  # type: ignore[method-assign]
-    for n in (est, player):
-        ex.add_node(n)
     assert spin_until(ex, lambda: est.done_future.done(), 60.0), est.received
     assert player.done
     summary = est.done_future.result()
@@ -244,19 +243,7 @@ def test_interrupt_processes_what_was_received(
     bag, ref = flight_bag
     with bag_io.open_reader(bag) as r:
         total = sum(i.count for i in r.topics.values())
-    ex = SingleThreadedExecutor(context=ros_context)
-    params = [Parameter("record", value=str(tmp_path / "rec"))]
-    params += [Parameter(k, value=v) for k, v in OVR.items()]
-    est = EstimatorNode(context=ros_context, parameter_overrides=params)
-    player = BagPlayer(
-        context=ros_context,
-        parameter_overrides=[
-            Parameter("bag", value=str(bag)),
-            Parameter("wait_for_subscribers", value=1),
-        ],
-    )
-    for n in (est, player):
-        ex.add_node(n)
+    ex, est, player = _live_pair(ros_context, tmp_path / "rec", bag)
     assert spin_until(ex, lambda: player.done and est.received >= total, 60.0)
     est._advance()
     assert est.filter.steps_emitted < ref.t_ns.size  # the reorder window holds samples
