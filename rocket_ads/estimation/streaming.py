@@ -271,6 +271,11 @@ class StreamingReference:
         """Position samples held."""
         return len(self._t)
 
+    @property
+    def track_end_ns(self) -> int | None:
+        """The last measured position stamp (as ``ReferenceModel.track_end_ns``), if any."""
+        return self._t[-1] if self._t else None
+
     def add_position(self, t_ns: int, lat_deg: float, lon_deg: float, alt_m: float) -> str | None:
         """Append a position sample; returns ``None`` or the rejection reason."""
         t = int(t_ns)

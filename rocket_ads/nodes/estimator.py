@@ -1202,12 +1202,14 @@ class EstimatorNode(Node):
                 self._decode_raw()
                 self.filter.finish()
                 ref = self.reference
-                if ref is not None and getattr(ref, "count", 0) >= 2:  # the topic path
+                # the topic path (process_bag notes the end of its whole-track model itself)
+                end = ref.track_end_ns if isinstance(ref, StreamingReference) else None
+                if end is not None and ref.count >= 2:
                     self._note_track_end(
                         f"trajectory file {self.trajectory_file}"
                         if self.trajectory is not None
                         else f"topic {self.bag_topics['gps']!r}",
-                        int(ref._t[-1]),
+                        end,
                         ref.extension,
                         int(self.filter.last_mag_t_ns),
                     )

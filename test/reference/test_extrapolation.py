@@ -81,6 +81,7 @@ def test_streaming_reference_continues_it_alike(imef: Any) -> None:
     assert not sr.in_span(after).any()
     sr.finish()
     ext = ReferenceModel(t, la, lo, h, extend_s=600.0)
+    assert sr.track_end_ns == ext.track_end_ns == int(t[-1])
     assert sr.in_span(after).all() and sr.covered_until() == ext.t1_ns + EXTRAPOLATION_TOLERANCE_NS
     for name in ("field_eci", "position_eci", "sun_eci", "sun_visible"):
         np.testing.assert_array_equal(getattr(sr, name)(after), getattr(ext, name)(after))
