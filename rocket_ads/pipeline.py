@@ -68,26 +68,53 @@ def _parameters(values: Mapping[str, Any]) -> list[Any]:
     return out
 
 
-def pilot_flight(
-    bag: str | os.PathLike[str], topics: Mapping[str, str], trajectory: Any = None
-) -> Any:
-    """The flight for the two-pass start's pilot (:mod:`rocket_ads.estimation.pilot`).
+def pilot_inputs(
+    bag: str | os.PathLike[str],
+    topics: Mapping[str, str],
+    trajectory: Any = None,
+    extend_s: float = 0.0,
+    validation: Any = None,
+) -> tuple[Any, Any]:
+    """The samples for the two-pass start's pilot and the first pass, on the topic path.
 
-    The bag's sensor topics as a :class:`rocket_ads.flight.FlightData` (with the IMU's
-    declared ``gyro_variance``), non-finite samples dropped: the pilot only has to find a good
-    start attitude; the run itself screens every sample.
+    The bag's sensor topics screened as the direct path screens them before its run
+    (:func:`rocket_ads.estimation.validation.screen_arrays` in log-time order, then
+    :func:`rocket_ads.estimation.validation.track_inputs`: readings outside the position
+    track and failing the scalar field check dropped), so both paths start from the same
+    samples.  Nothing is logged: the run itself screens and reports every sample.
 
     Args:
         bag: input bag.
         topics: the estimator's topic names (``imu``, ``mag``, ``sun``, ``gps``) as remapped.
         trajectory: ``(t_ns, [lat, lon, alt] rows)`` of a trajectory file, used instead of
             the gps topic (which is then not read).
+        extend_s: the reference's ballistic continuation (``position_extrapolation_s``).
+        validation: the run's :class:`rocket_ads.estimation.validation.ValidationConfig`
+            (default thresholds when ``None``).
+
+    Returns:
+        ``(inputs, flight)``: :class:`rocket_ads.estimation.mekf.FilterInputs` and the
+        accepted samples as a :class:`rocket_ads.flight.FlightData` (with the IMU's declared
+        ``gyro_variance``).
+
+    Raises:
+        Exception: whatever the bag, the screen or the reference raise (the caller falls back).
     """
+    from dataclasses import replace
+
     import numpy as np
 
     from rocket_ads.bag_io import read_flight
-    from rocket_ads.flight import FlightData
+    from rocket_ads.estimation.streaming import Rejections
+    from rocket_ads.estimation.validation import (
+        InputScreen,
+        ValidationConfig,
+        screen_arrays,
+        track_inputs,
+    )
+    from rocket_ads.reference import ReferenceModel
 
+    log_t: dict[str, Any] = {}
     fl = read_flight(
         bag,
         imu=topics["imu"],
@@ -95,18 +122,29 @@ def pilot_flight(
         sun=topics["sun"],
         gps=topics["gps"] if trajectory is None else "",
         required=("imu", "mag", "sun") + (("gps",) if trajectory is None else ()),
+        log_times=log_t,
         undecodable=[],
     )
     if trajectory is not None:
-        from dataclasses import replace
-
         tt, llh = trajectory
         fl = replace(fl, pos_t_ns=tt, lat_deg=llh[:, 0], lon_deg=llh[:, 1], alt_m=llh[:, 2])
-    g = np.all(np.isfinite(fl.gyro), axis=1)
-    m = np.all(np.isfinite(fl.mag), axis=1)
-    s = np.isfinite(fl.sun)
-    p = np.isfinite(fl.lat_deg) & np.isfinite(fl.lon_deg) & np.isfinite(fl.alt_m)
-    return FlightData(
+        log_t["gps"] = np.asarray(tt, dtype=np.int64)
+    cfg = validation if validation is not None else ValidationConfig()
+    screen = InputScreen(cfg, Rejections(None))
+    pos = np.stack([fl.lat_deg, fl.lon_deg, fl.alt_m], axis=-1)
+    kept = screen_arrays(
+        screen,
+        {
+            "gyro": (fl.gyro_t_ns, fl.gyro),
+            "mag": (fl.mag_t_ns, fl.mag),
+            "sun": (fl.sun_t_ns, fl.sun.reshape(-1, 1)),
+            "gps": (fl.pos_t_ns, pos),
+        },
+        {"gyro": log_t["imu"], "mag": log_t["mag"], "sun": log_t["sun"], "gps": log_t["gps"]},
+    )
+    g, m, s, p = kept["gyro"], kept["mag"], kept["sun"], kept["gps"]
+    accepted = replace(
+        fl,
         gyro_t_ns=fl.gyro_t_ns[g],
         gyro=fl.gyro[g],
         mag_t_ns=fl.mag_t_ns[m],
@@ -117,8 +155,12 @@ def pilot_flight(
         lat_deg=fl.lat_deg[p],
         lon_deg=fl.lon_deg[p],
         alt_m=fl.alt_m[p],
-        gyro_variance=fl.gyro_variance,
+        truth=None,
     )
+    reference = ReferenceModel(  # as the estimator's (position_extrapolation_s)
+        accepted.pos_t_ns, accepted.lat_deg, accepted.lon_deg, accepted.alt_m, extend_s=extend_s
+    )
+    return track_inputs(accepted, reference, cfg.field_tolerance_nT), accepted
 
 
 class DeliveryHorizon:
@@ -215,7 +257,6 @@ def estimate(
     from rclpy.parameter import Parameter
 
     from rocket_ads.bag_io import GPS_HINT, MSGTYPES, BagError, BagReader, normalize_topic
-    from rocket_ads.estimation.mekf import prepare_inputs
     from rocket_ads.estimation.pilot import relinearises
     from rocket_ads.nodes.estimator import EstimatorNode
 
@@ -299,14 +340,13 @@ def estimate(
             want_pilot = est.config.pilot_window_s > 0 and est.start_info["method"] == "initializer"
             if want_pilot or relinearises(est.config):
                 try:
-                    pilot_fl = pilot_flight(bag, est.bag_topics, est.trajectory)
-                    from rocket_ads.reference import ReferenceModel
-
-                    pilot_ref = ReferenceModel(  # as the estimator's (position_extrapolation_s)
-                        pilot_fl.pos_t_ns, pilot_fl.lat_deg, pilot_fl.lon_deg, pilot_fl.alt_m,
+                    pilot_in, pilot_fl = pilot_inputs(
+                        bag,
+                        est.bag_topics,
+                        est.trajectory,
                         extend_s=est.position_extrapolation_s,
-                    )  # fmt: skip
-                    pilot_in = prepare_inputs(pilot_fl, pilot_ref)
+                        validation=est.validation,
+                    )
                 except Exception as exc:  # noqa: BLE001 - the run itself reports bad input
                     est.get_logger().warning(
                         f"two-pass start / relinearise: cannot read the bag's samples for "

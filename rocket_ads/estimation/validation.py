@@ -27,9 +27,12 @@ out_of_order    stamp below the previous accepted stamp of the topic
 stamp_jump      stamp more than ``max_gap_s`` after the previous accepted one and not
                 confirmed: the next sample of the topic is not after it (or, for mag / sun /
                 gps, the gyro does not reach it first; at the end: nothing confirms it)
+no_position     mag / sun: the stamp lies outside the position track (with its 1 s tolerance
+                and its ballistic continuation): no reference field or sun direction
+                (streaming ``_finalize`` / :func:`track_inputs`)
 field_magnitude mag: ``| |B~| - |B_igrf| | > cfg.field_tolerance_nT`` (scalar check, paper
                 section V; applied where the reference field is known: streaming
-                ``_finalize`` / direct pre-pass)
+                ``_finalize`` / :func:`track_inputs`)
 gap             gyro: an interval above ``gap_s`` is flagged (counted in ``gaps``, the filter
                 propagates through it); above ``max_gap_s`` (confirmed by the next sample)
                 the run **stops** with :class:`InputError`
@@ -65,6 +68,7 @@ __all__ = [
     "position_plausible",
     "screen_arrays",
     "stamp_text",
+    "track_inputs",
 ]
 
 _DEG = math.pi / 180.0
@@ -162,6 +166,68 @@ def field_magnitude_bad(B_nT: ArrayLike, B_ref_nT: ArrayLike, tolerance_nT: floa
         return np.zeros(b.shape[:-1], dtype=bool)
     d = np.abs(np.linalg.norm(b, axis=-1) - np.linalg.norm(r, axis=-1))
     return np.asarray(d > tolerance_nT, dtype=bool)
+
+
+def track_inputs(
+    flight: Any, reference: Any, field_tolerance_nT: float, rejections: Any = None
+) -> Any:
+    """The filter inputs of screened samples: reference at the stamps, two more checks.
+
+    The step after :func:`screen_arrays` on the direct path and for the two-pass start's pilot
+    (the same samples on both estimator paths): magnetometer and sun readings outside the
+    position track are dropped (``no_position``, :meth:`rocket_ads.reference.ReferenceModel.
+    covers`), the reference field and sun direction are evaluated at the rest
+    (:func:`rocket_ads.estimation.mekf.prepare_inputs`), and readings failing the scalar field
+    check (:func:`field_magnitude_bad`) are dropped (``field_magnitude``).
+
+    Args:
+        flight: the accepted samples, a :class:`rocket_ads.flight.FlightData`.
+        reference: the :class:`rocket_ads.reference.ReferenceModel` of the accepted positions.
+        field_tolerance_nT: the scalar check's tolerance (``<= 0`` = off).
+        rejections: a :class:`rocket_ads.estimation.streaming.Rejections` for the dropped
+            readings, or ``None``.
+
+    Returns:
+        :class:`rocket_ads.estimation.mekf.FilterInputs` of the kept samples (the gyro's all).
+
+    Raises:
+        ValueError: from :func:`rocket_ads.estimation.mekf.prepare_inputs`.
+    """
+    from dataclasses import replace
+
+    from rocket_ads.estimation.mekf import prepare_inputs
+
+    def in_track(key: str, stamps: I64) -> B8:
+        inside = np.asarray(reference.covers(stamps), dtype=bool)
+        if rejections is not None:
+            for tt in stamps[~inside].tolist():
+                rejections.add(key, "no_position", int(tt), "stamp outside the position track")
+        return inside
+
+    m_in = in_track("mag", flight.mag_t_ns)
+    s_in = in_track("sun", flight.sun_t_ns)
+    inp = prepare_inputs(
+        replace(
+            flight,
+            mag_t_ns=flight.mag_t_ns[m_in],
+            mag=flight.mag[m_in],
+            sun_t_ns=flight.sun_t_ns[s_in],
+            sun=flight.sun[s_in],
+        ),
+        reference,
+    )
+    bad = field_magnitude_bad(inp.mag, inp.B_eci, field_tolerance_nT)
+    if rejections is not None:
+        for i in np.flatnonzero(bad).tolist():
+            d = float(np.linalg.norm(inp.mag[i]) - np.linalg.norm(inp.B_eci[i]))
+            rejections.add(
+                "mag",
+                "field_magnitude",
+                int(inp.mag_t_ns[i]),
+                f"|B~| - |B_igrf| = {d:.0f} nT beyond field_tolerance_nT {field_tolerance_nT:g} nT",
+            )
+    good = ~bad
+    return replace(inp, mag_t_ns=inp.mag_t_ns[good], mag=inp.mag[good], B_eci=inp.B_eci[good])
 
 
 @dataclass

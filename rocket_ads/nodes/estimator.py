@@ -117,9 +117,9 @@ from rocket_ads.estimation.validation import (
     VALIDATION_PARAMS,
     InputScreen,
     ValidationConfig,
-    field_magnitude_bad,
     iso_stamp,
     screen_arrays,
+    track_inputs,
 )
 from rocket_ads.nodes.ros_util import (
     declare,
@@ -1499,9 +1499,8 @@ class EstimatorNode(Node):
         rejected (``no_position``), the scalar field check is applied, and the accepted samples
         are fed to the streaming filter in stamp order.
         """
-        from rocket_ads.estimation.mekf import prepare_inputs
         from rocket_ads.flight import FlightData
-        from rocket_ads.reference import EXTRAPOLATION_TOLERANCE_NS, ReferenceModel
+        from rocket_ads.reference import ReferenceModel
 
         path = self.input_bag
         t = self.bag_topics  # remapped names (--ros-args -r) of the bag's topics
@@ -1573,20 +1572,8 @@ class EstimatorNode(Node):
             )
         except ValueError as exc:
             raise BagError(f"bag {path}: {pos_name}: {exc}") from exc
-        lo = int(p_t[0]) - EXTRAPOLATION_TOLERANCE_NS
-        hi = int(reference.t1_ns) + EXTRAPOLATION_TOLERANCE_NS  # with the extension
         last = [int(flight.mag_t_ns[m_i][-1])] if m_i.size else []
         self._note_track_end(pos_name, int(p_t[-1]), reference.extension, max(last, default=0))
-
-        def in_track(key: str, idx: np.ndarray, stamps: np.ndarray) -> np.ndarray:
-            ts = stamps[idx]
-            inside = (ts >= lo) & (ts <= hi)
-            for tt in ts[~inside].tolist():
-                rej.add(key, "no_position", int(tt), "stamp outside the position track")
-            return idx[inside]
-
-        m_i = in_track("mag", m_i, flight.mag_t_ns)
-        s_i = in_track("sun", s_i, flight.sun_t_ns)
         clean = FlightData(
             gyro_t_ns=flight.gyro_t_ns[g_i],
             gyro=flight.gyro[g_i],
@@ -1601,47 +1588,30 @@ class EstimatorNode(Node):
             truth=flight.truth,
             meta=flight.meta,
         )
-        if clean.gyro_t_ns.size == 0 or clean.mag_t_ns.size == 0:
+        try:  # readings outside the (continued) track, then the scalar field check
+            inp_good = track_inputs(clean, reference, self.validation.field_tolerance_nT, rej)
+        except ValueError as exc:
+            raise BagError(f"bag {path}: topic {t['gps']!r}: {exc}") from exc
+        if clean.gyro_t_ns.size == 0 or not reference.covers(clean.mag_t_ns).any():
             raise EstimatorError(
                 f"bag {path}: no valid samples on {t['imu']!r} or {t['mag']!r} "
                 f"(rejected: {rej.as_dict()})"
             )
-        try:
-            inp = prepare_inputs(clean, reference)
-        except ValueError as exc:
-            raise BagError(f"bag {path}: topic {t['gps']!r}: {exc}") from exc
-        # scalar field check (the streaming filter does it when the field becomes known)
-        tol = self.validation.field_tolerance_nT
-        bad_f = field_magnitude_bad(inp.mag, inp.B_eci, tol)
-        for i in np.flatnonzero(bad_f).tolist():
-            d = float(np.linalg.norm(inp.mag[i]) - np.linalg.norm(inp.B_eci[i]))
-            rej.add(
-                "mag",
-                "field_magnitude",
-                int(inp.mag_t_ns[i]),
-                f"|B~| - |B_igrf| = {d:.0f} nT beyond field_tolerance_nT {tol:g} nT",
-            )
-        good_f = ~bad_f
         self.apply_gyro_noise(flight.gyro_variance, clean.gyro_t_ns, t["imu"])
-        inp_good = replace(
-            inp,
-            mag_t_ns=inp.mag_t_ns[good_f],
-            mag=inp.mag[good_f],
-            B_eci=inp.B_eci[good_f],
-        )
         self.use_pilot_start(inp_good)
         self.use_relinearisation(inp_good)
         self.reference = reference
         sf.screen = None  # the samples below are screened already
         sf.reference = None
         if self._first_stamp is None:
-            self._first_stamp = int(min(np.min(inp.gyro_t_ns), np.min(inp.mag_t_ns)))
+            self._first_stamp = int(min(np.min(inp_good.gyro_t_ns), np.min(clean.mag_t_ns)))
         self._flush_open_meta(self._first_stamp)
         self.copy_passthrough(path, gps=self.trajectory is None)
         self._record_trajectory()
         # all samples, in stamp order across topics (each topic in its storage order)
+        inp = inp_good
         g_t, s_t = inp.gyro_t_ns, inp.sun_t_ns
-        m_t, m_v, m_ref = inp.mag_t_ns[good_f], inp.mag[good_f], inp.B_eci[good_f]
+        m_t, m_v, m_ref = inp.mag_t_ns, inp.mag, inp.B_eci
         stamps = np.concatenate([g_t, m_t, s_t])
         which = np.concatenate(
             [np.zeros(g_t.size, np.int8), np.ones(m_t.size, np.int8), np.full(s_t.size, 2, np.int8)]

@@ -166,6 +166,13 @@ class ReferenceModel:
     def _sec(self, t: NDArray[np.int64]) -> Array:
         return np.asarray((t - self.t0_ns) * 1e-9, dtype=np.float64)
 
+    def covers(self, t_ns: ArrayLike) -> NDArray[np.bool_]:
+        """Which stamps the model can be evaluated at: within the usable span (the track and
+        its continuation) and the 1 s tolerance (:data:`EXTRAPOLATION_TOLERANCE_NS`)."""
+        t = np.asarray(t_ns, dtype=np.int64)
+        lo, hi = self.t0_ns - EXTRAPOLATION_TOLERANCE_NS, self.t1_ns + EXTRAPOLATION_TOLERANCE_NS
+        return np.asarray((t >= lo) & (t <= hi), dtype=bool)
+
     def _check(self, t_ns: ArrayLike) -> NDArray[np.int64]:
         t = check_range(t_ns)
         lo, hi = self.t0_ns - EXTRAPOLATION_TOLERANCE_NS, self.t1_ns + EXTRAPOLATION_TOLERANCE_NS

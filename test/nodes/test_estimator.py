@@ -423,6 +423,48 @@ def test_pipeline_two_pass_start_through_topics(
         assert np.max(np.abs(raw.phi_top - ref.phi_top)) > 1e-6  # the regressor mattered
 
 
+def test_two_pass_start_screens_as_the_direct_path(tmp_path: Path, flight_bag: tuple) -> None:
+    """The topic path's pilot gets the direct path's screened samples: magnetometer readings
+    before the first fix are dropped (no reference there), not a reason to give up the
+    two-pass start, and a reading failing the scalar field check inside the pilot's window
+    is dropped too.  Both paths then start from the same attitude and give the same record."""
+    from dataclasses import replace
+
+    fl = bag_io.read_flight(flight_bag[0])
+    late = fl.pos_t_ns >= fl.gyro_t_ns[0] + 2_500_000_000  # first fix 2.5 s into the flight
+    mag = fl.mag.copy()
+    k = int(np.searchsorted(fl.mag_t_ns, fl.sun_t_ns[0] + 2_000_000_000))  # in the window
+    mag[k] *= 1.5
+    fl = replace(
+        fl,
+        mag=mag,
+        pos_t_ns=fl.pos_t_ns[late],
+        lat_deg=fl.lat_deg[late],
+        lon_deg=fl.lon_deg[late],
+        alt_m=fl.alt_m[late],
+    )
+    bag = tmp_path / "late_fix"
+    bag_io.write_flight(fl, bag)
+    ovr = {**OVR, "pilot_window_s": 8.0, "relinearise": True}
+    out = {}
+    for use_topics in (False, True):
+        rec = tmp_path / f"rec_{use_topics}"
+        out[use_topics] = s = pipeline.estimate(
+            bag, rec, use_topics=use_topics, overrides=ovr, progress=lambda f: None
+        )
+        assert s["status"] == "ok" and s["start"]["method"] == "pilot", s["start"]
+        assert "error" not in s["start"]["relinearised"]
+        rej = s["rejected"]["mag"]
+        assert rej["no_position"] > 0 and rej["field_magnitude"] == 1, rej
+    a, b = out[False], out[True]
+    assert a["start"]["t_ns"] == b["start"]["t_ns"]
+    np.testing.assert_allclose(a["start"]["q"], b["start"]["q"], rtol=0, atol=1e-12)
+    ra, rb = record.read_record(tmp_path / "rec_False"), record.read_record(tmp_path / "rec_True")
+    assert np.array_equal(ra.t_ns, rb.t_ns)
+    np.testing.assert_allclose(rb.q_plus, ra.q_plus, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(rb.cal_plus, ra.cal_plus, rtol=0, atol=1e-9)
+
+
 @pytest.fixture(scope="module")
 def declared_bag(
     tmp_path_factory: pytest.TempPathFactory, flight_bag: tuple
@@ -618,7 +660,7 @@ def test_first_pass_that_cannot_read_keeps_the_explicit_start(
     def fail(*a: Any, **k: Any) -> Any:
         raise RuntimeError("unreadable for the test")
 
-    monkeypatch.setattr(pipeline, "pilot_flight", fail)
+    monkeypatch.setattr(pipeline, "pilot_inputs", fail)
     s = pipeline.estimate(
         bag,
         tmp_path / "rec",

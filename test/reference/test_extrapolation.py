@@ -63,6 +63,17 @@ def test_reference_model_continues_the_track(imef: Any) -> None:
         plain.field_eci(after)
     d = np.linalg.norm(ext.field_eci(after) - full.field_eci(after), axis=1)
     assert d.max() < 2.0, d.max()
+    # covers: exactly the stamps the model evaluates (the 1 s tolerance at both ends)
+    tol = EXTRAPOLATION_TOLERANCE_NS
+    edges = np.array([t[0] - tol - 1, t[0] - tol, t[-1] + tol, t[-1] + tol + 1], np.int64)
+    assert plain.covers(edges).tolist() == [False, True, True, False]
+    assert ext.covers(after).all() and not ext.covers(np.array([ext.t1_ns + tol + 1])).any()
+    for tt, ok in zip(edges.tolist(), plain.covers(edges).tolist(), strict=True):
+        if ok:
+            plain.field_eci(np.array([tt]))
+        else:
+            with pytest.raises(ValueError, match="outside the position span"):
+                plain.field_eci(np.array([tt]))
     mixed = np.concatenate([inside[::50], after[::50]])
     np.testing.assert_array_equal(
         ext.field_eci(mixed),
