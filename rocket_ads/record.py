@@ -98,6 +98,7 @@ from rocket_ads.bag_io import (
 from rocket_ads.estimation.discretization import discretize_1
 from rocket_ads.estimation.mekf import FilterConfig, InitAttempt, StepArrays
 from rocket_ads.estimation.state import N_CAL, N_STATE
+from rocket_ads.interrupts import deferred_interrupts
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -796,7 +797,8 @@ class RecordWriter:
             return
         self.closed = True
         try:
-            self._w.close()
+            with deferred_interrupts():  # the summary and metadata.yaml are written whole
+                self._w.close()
         except Exception as exc:  # noqa: BLE001
             raise BagError(
                 f"record {self.path}: cannot finish ({type(exc).__name__}: {exc})"
@@ -820,12 +822,13 @@ class RecordWriter:
     def write_raw(self, topic: str, t_ns: int, data: bytes | memoryview) -> None:
         """Write serialized CDR bytes on an added topic at log time ``t_ns``."""
         topic = "/" + topic.lstrip("/")
-        if self._fast is not None:
-            self._fast.write(self._conns[topic], int(t_ns), data)
-        else:
-            self._w.write(self._conns[topic], int(t_ns), data)
-        self.counts[topic] += 1
-        self.nbytes += len(data)
+        with deferred_interrupts():  # a message is written and counted, or not at all
+            if self._fast is not None:
+                self._fast.write(self._conns[topic], int(t_ns), data)
+            else:
+                self._w.write(self._conns[topic], int(t_ns), data)
+            self.counts[topic] += 1
+            self.nbytes += len(data)
 
     def write_msg(self, topic: str, t_ns: int, msg: Any, msgtype: str) -> None:
         """Serialize a rosbags message object and write it."""
@@ -841,7 +844,13 @@ class RecordWriter:
 
     def write_chunk(self, chunk: Any) -> None:
         """Write the steps and innovations of a :class:`streaming.StepChunk` (and, before the
-        first chunk's steps, its pre-start gyro samples on ``TOPIC_PRE_GYRO``)."""
+        first chunk's steps, its pre-start gyro samples on ``TOPIC_PRE_GYRO``).  A signal
+        meanwhile is raised after the chunk (:func:`rocket_ads.interrupts.deferred_interrupts`):
+        a record kept after Ctrl-C has whole chunks, and its index agrees with its file."""
+        with deferred_interrupts():
+            self._write_chunk(chunk)
+
+    def _write_chunk(self, chunk: Any) -> None:
         n = chunk.size
         write = self._fast.write if self._fast is not None else self._w.write
         pre_t = getattr(chunk, "pre_t_ns", None)
@@ -931,6 +940,10 @@ class RecordWriter:
         """Push everything written so far to the file (MCAP: close the chunk; SQLite: commit)."""
         if self._w is None or self.closed:
             return
+        with deferred_interrupts():
+            self._flush()
+
+    def _flush(self) -> None:
         st = self._w.storage
         if self.storage == "mcap":
             chunk = getattr(st, "chunk", None)

@@ -331,3 +331,59 @@ def test_recover_rejects_garbage(tmp_path: Path) -> None:
     (tmp_path / "x" / "x.mcap").write_bytes(b"not an mcap")
     with pytest.raises(bag_io.BagError):
         record.recover(tmp_path / "x")
+
+
+class _SignalAtCount(dict):  # type: ignore[type-arg]
+    """The writer's message counts, sending ``signum`` to this process just before the
+    ``at``-th count of connection ``cid`` is stored (and giving its handler time to run):
+    the moment a signal lands after a message's bytes and before the writer counts it."""
+
+    def __init__(self, base: dict[int, int], cid: int, at: int, signum: int) -> None:
+        super().__init__(base)
+        self.cid, self.at, self.signum, self.sent = cid, at, signum, False
+
+    def __setitem__(self, key: int, value: int) -> None:
+        if key == self.cid and value == self.at and not self.sent:
+            import os
+
+            self.sent = True
+            os.kill(os.getpid(), self.signum)
+            for _ in range(1000):  # the handler runs between bytecodes
+                pass
+        super().__setitem__(key, value)
+
+
+@pytest.mark.parametrize("where", ["step", "meta"])
+def test_interrupt_inside_a_write_keeps_the_record_whole(
+    tmp_path: Path, run: tuple[mekf.FilterInputs, mekf.FilterResult], where: str
+) -> None:
+    """SIGTERM landing inside a record write (rocket-ads process under a scheduler's kill)
+    is raised after the write (``interrupts.deferred_interrupts``): the closed record's
+    index agrees with its file and the smoother's reader takes it.  (Before: one message
+    more in the file than in metadata.yaml, which the reader refused.)"""
+    import signal
+
+    from rocket_ads.interrupts import Interrupted, interrupt_signals
+
+    inp, ref = run
+    path = tmp_path / "rec"
+    w = record.RecordWriter(path, flush_steps=100).open()
+    topic = record.TOPIC_STEP if where == "step" else record.TOPIC_META
+    cid = w._conns[topic].id
+    counts = _SignalAtCount(w._w.counts, cid, 700 if where == "step" else 2, signal.SIGTERM)
+    w._w.counts = counts
+    if w._fast is not None:
+        w._fast._counts = counts
+    sf = StreamingFilter(CFG, on_steps=w.write_chunk)
+    with pytest.raises(Interrupted) as info, interrupt_signals():
+        w.write_meta(int(inp.gyro_t_ns[0]), {"kind": "open", "config": record.config_to_dict(CFG)})
+        feed(sf, inp, advance_every=50, window_ns=20_000_000)
+        w.write_meta(int(sf.latest_t_ns), {"kind": "end", "complete": True})
+    assert counts.sent and info.value.signum == signal.SIGTERM
+    w.close()
+    with bag_io.open_reader(path) as r:
+        n = r.verify()  # the count of every topic against the index
+    assert n["/" + topic.lstrip("/")] == counts[cid] >= (700 if where == "step" else 2)
+    rec = record.read_record(path)
+    assert rec.size == w.steps > 0
+    compare_prefix(rec, ref, rec.size, full=False)

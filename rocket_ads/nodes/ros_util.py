@@ -19,14 +19,17 @@ for the numbers):
 
 from __future__ import annotations
 
-import signal
 import sys
-import threading
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from rocket_ads.bag_io import split_stamp, stamp_ns
+from rocket_ads.interrupts import (
+    Interrupted,
+    interrupt_exit_code,
+    interrupt_signals,
+    signals_ignored,
+)
 
 __all__ = [
     "replay_qos",
@@ -206,24 +209,6 @@ def init_ros(args: Sequence[str] | None = None) -> None:
     )
 
 
-class Interrupted(KeyboardInterrupt):
-    """A ``KeyboardInterrupt`` raised by :func:`interrupt_signals` for ``signum``.
-
-    Attributes:
-        signum: the signal (SIGINT or SIGTERM).
-    """
-
-    def __init__(self, signum: int) -> None:
-        super().__init__(signal.Signals(signum).name)
-        self.signum = int(signum)
-
-
-def interrupt_exit_code(exc: BaseException) -> int:
-    """The shell's exit status for a run ended by ``exc``: ``128 + signal`` (130 for Ctrl-C
-    and a plain ``KeyboardInterrupt``, 143 for SIGTERM)."""
-    return 128 + int(getattr(exc, "signum", signal.SIGINT))
-
-
 def start_ros(args: Sequence[str] | None, prefix: str = "") -> int | None:
     """:func:`init_ros` for a ``main()``: None once initialised, else its exit code -- the
     shell's 130 / 143 for a signal meanwhile (inside :func:`interrupt_signals`), 2 for bad
@@ -236,53 +221,6 @@ def start_ros(args: Sequence[str] | None, prefix: str = "") -> int | None:
         print(f"{prefix}error: cannot initialise ROS: {exc}", file=sys.stderr)
         return 2
     return None
-
-
-@contextmanager
-def interrupt_signals() -> Iterator[None]:
-    """SIGINT and SIGTERM raise :class:`Interrupted` (a ``KeyboardInterrupt``) in the main
-    thread while inside, so ``finally`` blocks and cleanup run (SIGTERM's default would end
-    the process without them).
-
-    Python's handler runs between bytecodes, so a callback is interrupted in Python code,
-    never inside an rcl/DDS call.  A signal the process was started ignoring (a background
-    job of a non-interactive shell ignores SIGINT) stays ignored.  The previous handlers are
-    restored on exit.
-    """
-
-    def _interrupt(signum: int, frame: Any) -> None:
-        raise Interrupted(signum)
-
-    if threading.current_thread() is not threading.main_thread():  # signals go to main
-        yield
-        return
-    old = {
-        sig: signal.signal(sig, _interrupt)
-        for sig in (signal.SIGINT, signal.SIGTERM)
-        if signal.getsignal(sig) is not signal.SIG_IGN
-    }
-    try:
-        yield
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
-
-
-@contextmanager
-def signals_ignored() -> Iterator[None]:
-    """SIGINT and SIGTERM are ignored while inside: the cleanup after an interrupt (closing
-    the record, removing or keeping folders) must not be cut short by a second Ctrl-C, which
-    would leave a half-removed folder or an unclosed record.  The handlers are restored on
-    exit.  A no-op outside the main thread."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
 
 
 def spin_interruptibly(executor: Any, future: Any = None, period_s: float = 0.1) -> None:
