@@ -119,6 +119,9 @@ def format_report(summary: dict[str, Any], out_dir: Path, wall_s: float) -> str:
     else:
         lines.append("No truth in the bag: attitude error statistics not available.")
     lines += _innovation_lines(summary.get("nis") or {})
+    end = ((summary.get("run") or {}).get("estimator") or {}).get("end") or {}
+    for w in end.get("input_warnings") or []:
+        lines.append(f"WARNING (input): {w}")
     pre = (summary.get("run") or {}).get("pre_start") or {}
     if pre.get("rows"):
         line = (
@@ -202,6 +205,8 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     for key in ("steps", "init_t_ns", "n_reinit", "rejected"):
         if key in summary:
             print(f"  {key}: {summary[key]}")
+    for w in summary.get("input_warnings") or []:
+        print(f"  WARNING (input): {w}")
     return EXIT_OK
 
 

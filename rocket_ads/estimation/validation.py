@@ -66,6 +66,7 @@ __all__ = [
     "field_magnitude_bad",
     "iso_stamp",
     "position_plausible",
+    "rejection_warnings",
     "screen_arrays",
     "stamp_text",
     "track_inputs",
@@ -166,6 +167,70 @@ def field_magnitude_bad(B_nT: ArrayLike, B_ref_nT: ArrayLike, tolerance_nT: floa
         return np.zeros(b.shape[:-1], dtype=bool)
     d = np.abs(np.linalg.norm(b, axis=-1) - np.linalg.norm(r, axis=-1))
     return np.asarray(d > tolerance_nT, dtype=bool)
+
+
+#: share of a topic's samples rejected above which the run warns (:func:`rejection_warnings`)
+REJECTED_WARN_SHARE = 0.01
+
+#: what to check when most of a topic's rejections have this reason
+_REJECTION_HINTS = {
+    "out_of_order": (
+        "its stamps go backwards in the bag's order (the order the messages were logged in); "
+        "each topic is taken in that order and a stamp below the previous one is bad input "
+        "(INTERFACES.md): if the stamps are right and only the log times are not, write the "
+        "bag with each message's log time at its stamp"
+    ),
+    "duplicate": "the same stamp repeats: check the driver's time stamping",
+    "field_magnitude": (
+        "|B| disagrees with the IGRF at the positions: check the magnetometer's unit "
+        "(sensor_msgs/MagneticField is in tesla) and the position track"
+    ),
+    "no_position": "the readings lie outside the position track (gps/fix or trajectory file)",
+    "spike": "check gyro_spike against the flight's angular accelerations",
+    "saturated": "check gyro_range against the gyro's range",
+}
+
+
+def rejection_warnings(
+    received: dict[str, int],
+    rejected: dict[str, dict[str, int]],
+    names: dict[str, str] | None = None,
+    first: dict[tuple[str, str], tuple[int, str]] | None = None,
+    share: float = REJECTED_WARN_SHARE,
+) -> list[str]:
+    """One line per topic with more than ``share`` of its samples rejected.
+
+    A few rejected samples are routine (each is logged as it happens); a topic losing a
+    noticeable share of its data degrades the solution without stopping the run, so the run
+    says so at its end, with the reasons, the first stamp and what to check.
+
+    Args:
+        received: samples received per topic key (``gyro``, ``mag``, ``sun``, ``gps``).
+        rejected: ``{topic key: {reason: count}}``.
+        names: topic key -> topic name for the lines.
+        first: ``{(topic key, reason): (t_ns, detail)}`` of the first rejection.
+        share: the threshold (fraction of the received samples).
+
+    Returns:
+        The lines (empty when no topic is above the threshold).
+    """
+    out = []
+    for key, reasons in rejected.items():
+        n_rej = int(sum(reasons.values()))
+        n_recv = int(received.get(key, 0))
+        if n_recv <= 0 or n_rej <= share * n_recv:
+            continue
+        top = sorted(reasons.items(), key=lambda kv: -kv[1])
+        line = (
+            f"{(names or {}).get(key, key)}: {n_rej} of {n_recv} samples rejected "
+            f"({100.0 * n_rej / n_recv:.1f} %): " + ", ".join(f"{r} {n}" for r, n in top)
+        )
+        t_first = (first or {}).get((key, top[0][0]))
+        if t_first is not None:
+            line += f"; the first {top[0][0]} at stamp {stamp_text(int(t_first[0]))}"
+        hint = _REJECTION_HINTS.get(top[0][0])
+        out.append(line + (f"; {hint}" if hint else ""))
+    return out
 
 
 def track_inputs(

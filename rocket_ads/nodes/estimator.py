@@ -118,6 +118,7 @@ from rocket_ads.estimation.validation import (
     InputScreen,
     ValidationConfig,
     iso_stamp,
+    rejection_warnings,
     screen_arrays,
     track_inputs,
 )
@@ -1239,6 +1240,14 @@ class EstimatorNode(Node):
         summ["gyro_sample"] = self.config.gyro_sample
         summ["complete"] = status == "ok" and sf.started
         summ["wall_s"] = time.monotonic() - self._t_wall0
+        # a topic losing a noticeable share of its samples: said at the end, not only in the
+        # INFO line of each rejection (the run goes on; the solution is the worse for it)
+        summ["input_warnings"] = rejection_warnings(
+            summ.get("received", {}), summ.get("rejected", {}), sf.rejections.names,
+            sf.rejections.first,
+        )  # fmt: skip
+        for line in summ["input_warnings"]:
+            self.get_logger().warning(line)
         if not sf.started and status == "ok":
             n_sun = sf.accepted.get("sun", 0)
             summ["complete"] = False
@@ -1270,6 +1279,7 @@ class EstimatorNode(Node):
                     published=dict(self.published),
                     gaps=dict(self.gaps),
                     start=dict(self.start_info),
+                    input_warnings=summ["input_warnings"],
                 )
             finally:
                 rec.close()

@@ -369,3 +369,36 @@ def test_truth_attitude_without_rate(
     assert rc == 0, err
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert s["error_statistics"]["smoother"]["mean_deg"] < 1.0
+
+
+def test_a_topic_losing_many_samples_is_warned_about(
+    base: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """Every 10th IMU message logged 120 ms late (after the next two, at 20 Hz): its stamp goes
+    backwards in the bag's order, so it is rejected (INTERFACES.md), one by one at INFO --
+    and at the end of the run a warning names the topic, the share, the reason and what to
+    check, in the log, summary.json and the printed report."""
+    bag = tmp_path / "late_log"
+
+    def late(tp: str, mt: str, i: int, raw: bytes) -> list[tuple[int, bytes]] | None:
+        return [(cx.get_stamp(raw) + 120_000_000, raw)] if tp == IMU and i % 10 == 5 else None
+
+    cx.rewrite_bag(base, bag, late)
+    out = tmp_path / "out"
+    rc = cli.main(["process", str(bag), "--out", str(out), "--no-plots"])
+    cap = capfd.readouterr()
+    assert rc == 0, cap.err
+    end = end_meta(json.loads((out / "summary.json").read_text()))
+    n = len(stamps(base, IMU))
+    assert end["rejected"]["gyro"] == {"out_of_order": len(range(5, n, 10))}
+    (w,) = end["input_warnings"]
+    assert w.startswith(f"imu/data_raw: {len(range(5, n, 10))} of {n} samples rejected (10.0 %)")
+    assert "out_of_order" in w and "log time at its stamp" in w
+    (logged,) = [ln for ln in cap.err.splitlines() if w in ln]
+    assert logged.startswith("[WARN]") and "[estimator]" in logged
+    assert f"WARNING (input): {w}" in cap.out
+    # the clean flight: no warning
+    rc = cli.main(["process", str(base), "--out", str(tmp_path / "clean"), "--no-plots"])
+    assert rc == 0
+    clean = end_meta(json.loads((tmp_path / "clean" / "summary.json").read_text()))
+    assert clean["input_warnings"] == [] and "WARNING (input)" not in capfd.readouterr().out
