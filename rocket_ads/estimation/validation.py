@@ -187,6 +187,10 @@ _REJECTION_HINTS = {
     ),
     "no_position": "the readings lie outside the position track (gps/fix or trajectory file)",
     "spike": "check gyro_spike against the flight's angular accelerations",
+    "sun_not_usable": (
+        "the Earth hides the sun at these stamps and positions: check that the stamps are UTC "
+        "and the position track is the flight's"
+    ),
     "saturated": "check gyro_range against the gyro's range",
 }
 

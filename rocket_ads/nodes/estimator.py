@@ -224,6 +224,9 @@ NODE_GATES: dict[str, float] = {"tam_gate": 100.0, "dss_gate": 100.0}
 #: estimate`` / ``process``; the live topic path ignores it.
 NODE_DEFAULTS: dict[str, Any] = {"pilot_window_s": 60.0, "relinearise": True}
 
+#: 1990-01-01T00:00:00Z [ns]: a first stamp before it is a clock counting from boot, not UTC
+UTC_FLOOR_NS = 631_152_000 * 1_000_000_000
+
 
 #: the input topics (keys of ``EstimatorNode.topics``) that are read from bags
 INPUT_TOPICS = ("imu", "mag", "sun", "gps", "truth_attitude", "truth_rate", "truth_calibration")
@@ -827,8 +830,22 @@ class EstimatorNode(Node):
     def _note_stamp(self, t: int) -> None:
         if self._first_stamp is None:
             self._first_stamp = t
+            self._warn_epoch(t)
             if t > 0:  # (a bogus zero stamp would put the record's start back in 1970)
                 self._flush_open_meta(t)
+
+    def _warn_epoch(self, t: int) -> None:
+        """WARN when the first stamp is before 1990: a clock counting from boot, not UTC."""
+        if t < UTC_FLOOR_NS:
+            self.get_logger().warning(self._epoch_hint(t))
+
+    @staticmethod
+    def _epoch_hint(t: int) -> str:
+        return (
+            f"the first stamp, {iso_stamp(t)} ({t} ns), is before 1990: header.stamp must be "
+            "the UTC time of sampling (INTERFACES.md), not the time since boot; the IGRF "
+            "epoch and the sun's position are taken from it"
+        )
 
     def _record_trajectory(self) -> None:
         """The trajectory file's positions into the record, as ``gps/fix`` messages (the
@@ -1269,6 +1286,8 @@ class EstimatorNode(Node):
                 + "; ".join(why)
                 + ")"
             )
+            if self._first_stamp is not None and self._first_stamp < UTC_FLOOR_NS:
+                summ["status"] = status = status + "; " + self._epoch_hint(self._first_stamp)
         rec = self.recorder
         if rec is not None and not rec.closed:
             try:
@@ -1533,6 +1552,8 @@ class EstimatorNode(Node):
         if stamps0 and min(stamps0) > 0:  # the record starts with the flight (also if the
             self._first_stamp = min(stamps0)  # screen below stops the run)
             self._flush_open_meta(self._first_stamp)
+        if stamps0:
+            self._warn_epoch(min(stamps0))
         if self.trajectory is not None:  # the file's positions, not the bag's gps topic
             tt, llh = self.trajectory
             flight = replace(flight, pos_t_ns=tt, lat_deg=llh[:, 0], lon_deg=llh[:, 1],

@@ -403,11 +403,23 @@ class SmootherNode(Node):
         self.get_logger().info(
             f"products in {self.out_dir}: " + ", ".join(parts) + f" ({wall:.1f} s)"
         )
-        from rocket_ads.postflight.solution import nis_warning
+        from rocket_ads.postflight.solution import TRUTH_MAX_GAP, nis_warning
 
         warn = nis_warning(nis)
         if warn:
             self.get_logger().warning(warn)
+        tc = samples.get("truth") or {}
+        if samples.get("has_truth") and tc.get("rows_in_truth_span_without", 0) > 0:
+            self.get_logger().warning(
+                f"truth/attitude: {tc['rows_in_truth_span_without']} rows inside the truth's "
+                f"span have no truth (gaps above {TRUTH_MAX_GAP:g} truth intervals); the error "
+                f"statistics are over the {tc['rows_with_truth']} rows with truth"
+            )
+        elif samples.get("has_truth") and not tc.get("rows_with_truth"):
+            self.get_logger().warning(
+                "truth/attitude: the truth's stamps do not overlap the solution's: no error "
+                "statistics"
+            )
 
     def _fail(self, stage: str, exc: BaseException) -> None:
         msg = str(exc) or type(exc).__name__

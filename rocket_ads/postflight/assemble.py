@@ -65,7 +65,12 @@ from rocket_ads.attitude import error_vector
 from rocket_ads.estimation.coordinates import bias_coordinates, model_sigma, to_model
 from rocket_ads.estimation.smoother import SmootherResult, carry_back
 from rocket_ads.estimation.state import N_CAL, N_STATE
-from rocket_ads.postflight.solution import PostflightSolution, PreStart, calibration_constancy
+from rocket_ads.postflight.solution import (
+    PostflightSolution,
+    PreStart,
+    calibration_constancy,
+    truth_at,
+)
 from rocket_ads.sensors.gyro import corrected_rate, gamma_g, sample_variance
 
 F64 = NDArray[np.float64]
@@ -369,13 +374,13 @@ def _pre_start(
     if tt is not None and tq is not None:
         o = np.argsort(tt, kind="stable")
         tt, tq = tt[o], tq[o]
-        i = np.searchsorted(tt, pre_t)
-        ok = (i < tt.size) & (tt[np.minimum(i, tt.size - 1)] == pre_t)
-        if ok.any():
-            e = error_vector(tq[i[ok]], pre.q[ok])
+        keep = np.concatenate([[True], np.diff(tt) > 0])
+        ok, q_true, _ = truth_at(tt[keep], tq[keep], pre_t)
+        if ok.size:
+            e = error_vector(q_true, pre.q[ok])
             z = e / np.maximum(pre.sigma[ok], 1e-300)
             meta["error_vs_truth"] = {
-                "rows": int(ok.sum()),
+                "rows": int(ok.size),
                 "mean_deg": float(np.degrees(np.linalg.norm(e, axis=1)).mean()),
                 "max_deg": float(np.degrees(np.linalg.norm(e, axis=1)).max()),
                 "inside_3sigma": float(np.mean(np.all(np.abs(z) <= 3.0, axis=1))),
@@ -509,8 +514,11 @@ def build_solution(
         tt, tq = tt[order], tq[order]
         keep = np.concatenate([[True], np.diff(tt) > 0])
         tt, tq = tt[keep], tq[keep]
-        sel = np.isin(tt, t_ns)
-        tt, tq = (tt[sel], tq[sel]) if sel.any() else (None, None)
+        # the samples over the solution's span and one on either side: the rows between two
+        # are interpolated (solution.truth_at), so another tool's stamps need not be the gyro's
+        lo = max(int(np.searchsorted(tt, t_ns[0], side="right")) - 1, 0)
+        hi = int(np.searchsorted(tt, t_ns[-1], side="left")) + 1
+        tt, tq = (tt[lo:hi], tq[lo:hi]) if hi > lo else (None, None)
     pos = pos_sig = None
     pos_meta: dict[str, Any] = {"available": False}
     if positions is not None:

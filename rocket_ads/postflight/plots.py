@@ -236,10 +236,9 @@ def _attitude_axes(fig: Figure, s: PostflightSolution) -> None:
             axes[2].semilogy(tp, pre.sigma[ip, k] * _DEG, color=C_PRE, ls=ls, lw=0.8,
                              label=f"carried back σ_{'xyz'[k]}")  # fmt: skip
     if _has_truth(s):
-        i_sol, i_tru = s.truth_match()
+        i_sol, q_true, _ = s.truth_at_solution()
         sel = np.unique(np.linspace(0, i_sol.size - 1, min(i_sol.size, 600)).astype(np.int64))
-        assert s.truth_q is not None
-        ra_t, dec_t = _spin_axis_radec(s.truth_q[i_tru[sel]])
+        ra_t, dec_t = _spin_axis_radec(q_true[sel])
         ra_t = _break_wraps(ra_t)
         for ax, v in ((axes[0], ra_t), (axes[1], dec_t)):
             ax.plot(t[i_sol[sel]], v, color=C_TRUTH, lw=0.8, ls="--", label="truth")
@@ -278,7 +277,7 @@ def _attitude_axes(fig: Figure, s: PostflightSolution) -> None:
 
 
 def _has_truth(s: PostflightSolution) -> bool:
-    return bool(s.has_truth and s.truth_match()[0].size)
+    return bool(s.has_truth and s.truth_at_solution()[0].size)
 
 
 def plot_files(s: PostflightSolution) -> tuple[str, ...]:

@@ -252,6 +252,7 @@ def build_summary(solution: PostflightSolution) -> dict[str, Any]:
             "n_dss_innovations": int(s.dss_t_ns.size),
             "n_calibration_history": int(s.cal_filt_t_ns.size),
             "has_truth": s.has_truth,
+            "truth": s.truth_coverage() if s.has_truth else None,
         },
         "nis": s.nis_stats(),
         "error_statistics": s.error_stats(from_t),

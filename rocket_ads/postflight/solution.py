@@ -39,6 +39,8 @@ __all__ = [
 ]
 
 _RAD2DEG = 180.0 / np.pi
+#: longest truth interval a row is interpolated across, in median truth intervals
+TRUTH_MAX_GAP = 2.0
 
 
 def _f64(name: str, a: Any, shape: tuple[int | None, ...]) -> F64:
@@ -116,6 +118,48 @@ def nis_bounds(n: Any, dof: int, level: float = 0.95) -> tuple[F64, F64]:
 
 def _none_if_nan(x: float) -> float | None:
     return None if not np.isfinite(x) else float(x)
+
+
+def truth_at(truth_t_ns: I64, truth_q: F64, t_ns: I64) -> tuple[I64, F64, int]:
+    """The true attitude at stamps ``t_ns`` (see :meth:`PostflightSolution.truth_at_solution`).
+
+    Args:
+        truth_t_ns: truth stamps, increasing ``(Nt,)``.
+        truth_q: truth attitudes ``(Nt, 4)`` (x, y, z, w).
+        t_ns: the stamps wanted ``(N,)``.
+
+    Returns:
+        ``(i, q, n_interpolated)``: indices into ``t_ns`` with truth ``(K,)``, the true
+        attitude there ``(K, 4)`` (a truth sample at an equal stamp, else the slerp of the two
+        around it when they are at most :data:`TRUTH_MAX_GAP` median intervals apart) and how
+        many of the K were interpolated.
+    """
+    tt, tq, t = truth_t_ns, truth_q, np.asarray(t_ns, dtype=np.int64)
+    if tt.size == 0 or t.size == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 4)), 0
+    j = np.searchsorted(tt, t)  # first truth stamp >= t
+    jc = np.minimum(j, tt.size - 1)
+    exact = tt[jc] == t
+    out_q = np.full((t.size, 4), np.nan)
+    out_q[exact] = tq[jc[exact]]
+    n_interp = 0
+    if tt.size >= 2:
+        dt_med = float(np.median(np.diff(tt)))
+        lo = np.clip(j - 1, 0, tt.size - 2)
+        hi = lo + 1
+        between = ~exact & (j > 0) & (j < tt.size) & (t > tt[lo]) & (t < tt[hi])
+        between &= (tt[hi] - tt[lo]) <= TRUTH_MAX_GAP * dt_med
+        if between.any():
+            from scipy.spatial.transform import Rotation
+
+            a, b = lo[between], hi[between]
+            f = (t[between] - tt[a]) / (tt[b] - tt[a]).astype(np.float64)
+            r0 = Rotation.from_quat(tq[a])
+            rel = (r0.inv() * Rotation.from_quat(tq[b])).as_rotvec()  # the short way
+            out_q[between] = (r0 * Rotation.from_rotvec(f[:, None] * rel)).as_quat()
+        n_interp = int(np.count_nonzero(between))
+    i = np.flatnonzero(np.isfinite(out_q[:, 0])).astype(np.int64)
+    return i, out_q[i], n_interp
 
 
 @dataclass
@@ -349,17 +393,42 @@ class PostflightSolution:
         return getattr(self, a + suffix), getattr(self, b + suffix)
 
     # ------------------------------------------------------------------ truth comparisons
-    def truth_match(self) -> tuple[I64, I64]:
-        """Indices ``(i_sol, i_truth)`` of the samples whose stamps exist in both series."""
-        if self.truth_t_ns is None:
-            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-        _, i_sol, i_tru = np.intersect1d(
-            self.t_ns, self.truth_t_ns, assume_unique=True, return_indices=True
-        )
-        return i_sol.astype(np.int64), i_tru.astype(np.int64)
+    def truth_at_solution(self) -> tuple[I64, F64, int]:
+        """The true attitude at the solution's stamps, where the truth covers them.
+
+        A truth sample at the row's stamp is taken as it is (the simulator's bags: truth at
+        each gyro sample, the same stamps).  A row between two truth samples no more than
+        :data:`TRUTH_MAX_GAP` median truth intervals apart gets their geodesic interpolation
+        (slerp): another tool's truth stamps may differ from the gyro's by rounding (float
+        seconds) or be on their own clock -- matching only equal stamps then compared a
+        fraction of the rows, or none.  Rows outside the truth's span or in its gaps have
+        no truth.
+
+        Returns:
+            ``(i_sol, q_true, n_interpolated)``: solution indices ``(K,)``, the true attitude
+            there ``(K, 4)`` (x, y, z, w), and how many of the K were interpolated.
+        """
+        if self.truth_t_ns is None or self.truth_q is None:
+            return np.zeros(0, dtype=np.int64), np.zeros((0, 4)), 0
+        return truth_at(self.truth_t_ns, self.truth_q, self.t_ns)
+
+    def truth_coverage(self) -> dict[str, Any]:
+        """How the truth met the solution: rows with truth, of them interpolated, and rows
+        inside the truth's time span without it (``summary.json`` ``samples.truth``)."""
+        i_sol, _, n_interp = self.truth_at_solution()
+        tt = self.truth_t_ns
+        inside = 0
+        if tt is not None and tt.size:
+            inside = int(np.count_nonzero((self.t_ns >= tt[0]) & (self.t_ns <= tt[-1])))
+        return {
+            "rows_with_truth": int(i_sol.size),
+            "interpolated": int(n_interp),
+            "rows_in_truth_span_without": int(inside - i_sol.size),
+        }
 
     def attitude_errors(self, which: str) -> tuple[I64, F64, F64]:
-        """Errors of one estimate against the truth, at the matched samples.
+        """Errors of one estimate against the truth, at the rows with truth
+        (:meth:`truth_at_solution`).
 
         Returns:
             ``(i_sol, angle, da)``: solution indices ``(K,)``, total attitude error
@@ -367,11 +436,9 @@ class PostflightSolution:
             vector in body axes ``da`` with ``q_true = dq(da) (x) q_est`` [rad] ``(K, 3)``.
         """
         q_est, _ = self._pick(which, "q", "sigma")
-        i_sol, i_tru = self.truth_match()
-        assert self.truth_q is not None or i_sol.size == 0
+        i_sol, q_true, _ = self.truth_at_solution()
         if i_sol.size == 0:
             return i_sol, np.zeros(0), np.zeros((0, 3))
-        q_true = self.truth_q[i_tru]  # type: ignore[index]
         q = q_est[i_sol]
         return i_sol, error_angle(q_true, q), error_vector(q_true, q)
 

@@ -250,10 +250,10 @@ def test_truth_matching_by_stamp(run: dict[str, Any]) -> None:
     truth = {"truth/attitude": (tr.t_ns[perm], tr.q[perm]), "truth/calibration": cal}
     sol = build_solution(filt, smooth, gyro=gyro, truth=truth)
     assert sol.truth_cal is None  # incomplete calibration truth is dropped
-    i_sol, i_tru = sol.truth_match()
-    assert i_sol.size == sol.n
+    i_sol, q_true, n_interp = sol.truth_at_solution()
+    assert i_sol.size == sol.n and n_interp == 0
     j = np.searchsorted(tr.t_ns, sol.t_ns[i_sol])
-    np.testing.assert_array_equal(sol.truth_q[i_tru], tr.q[j])
+    np.testing.assert_array_equal(q_true, tr.q[j])
     # no truth
     sol0 = build_solution(filt, smooth, gyro=gyro)
     assert not sol0.has_truth and sol0.error_stats() is None and sol0.pos_eci is None

@@ -63,15 +63,60 @@ def test_error_stats_whole_flight_and_truth_subset(solution_factory: Any) -> Non
     s = solution_factory(200)
     full = s.error_stats()
     assert full["n_samples"] == 200 and full["from_t_ns"] is None
-    # truth only on every third sample (other stamps): statistics over the matched ones
+    assert s.truth_coverage() == {
+        "rows_with_truth": 200, "interpolated": 0, "rows_in_truth_span_without": 0,
+    }  # fmt: skip
+    # truth only on every third sample: the rows between get its geodesic interpolation,
+    # exact for this constant-axis spin, so the statistics are the full truth's
     sub = solution_factory(200, truth_t_ns=s.t_ns[::3], truth_q=s.truth_q[::3])
+    i_sol, q_true, n_interp = sub.truth_at_solution()
+    last = (200 - 1) // 3 * 3  # the truth's last stamp: no rows after it
+    np.testing.assert_array_equal(i_sol, np.arange(last + 1))
+    assert n_interp == last + 1 - len(s.t_ns[::3])
+    ang, _ = _rotation_errors(s.truth_q[: last + 1], q_true)
+    assert ang.max() < 1e-9
     got = sub.error_stats()
-    assert got["n_samples"] == len(s.t_ns[::3])
-    ang, _ = _rotation_errors(s.truth_q[::3], s.q_smooth[::3])
-    assert got["smoother"]["max_deg"] == pytest.approx(np.degrees(ang.max()), rel=1e-9)
+    ref = s.error_stats(None)
+    assert got["n_samples"] == last + 1
+    ang_s, _ = _rotation_errors(s.truth_q[: last + 1], s.q_smooth[: last + 1])
+    assert got["smoother"]["max_deg"] == pytest.approx(np.degrees(ang_s.max()), rel=1e-7)
+    assert got["filter"]["mean_deg"] == pytest.approx(ref["filter"]["mean_deg"], rel=2e-2)
     # nothing after the end
     late = s.error_stats(int(s.t_ns[-1]) + 1)
     assert late["n_samples"] == 0 and late["filter"]["mean_deg"] is None
+
+
+def test_truth_on_other_stamps_is_interpolated_not_dropped(solution_factory: Any) -> None:
+    """Another tool's truth: stamps off by float rounding (tens of ns), or on a clock half
+    an interval away, with a gap.  Matching equal stamps only compared a few rows or none;
+    now every row inside the truth's span outside its gaps has truth."""
+    s = solution_factory(300)
+    ref = s.error_stats()
+    rng = np.random.default_rng(5)
+    off = rng.integers(-48, 49, size=300)
+    off[::5] = 0  # some equal, as float seconds give
+    rounded = solution_factory(300, truth_t_ns=s.t_ns + off)
+    got = rounded.error_stats()
+    cov = rounded.truth_coverage()
+    assert got["n_samples"] >= 298 and cov["interpolated"] > 200
+    for which in ("filter", "smoother"):
+        assert got[which]["mean_deg"] == pytest.approx(ref[which]["mean_deg"], abs=1e-5)
+    # half an interval later, with a gap of 20 samples: none inside the gap, the rest
+    half = s.t_ns + 5_000_003
+    keep = np.ones(300, bool)
+    keep[100:120] = False
+    moved = solution_factory(300, truth_t_ns=half[keep], truth_q=s.truth_q[keep])
+    i_sol, q_true, n_interp = moved.truth_at_solution()
+    in_gap = (s.t_ns > half[99]) & (s.t_ns < half[120])
+    assert not np.isin(np.flatnonzero(in_gap), i_sol).any()
+    assert moved.truth_coverage()["rows_in_truth_span_without"] == int(in_gap.sum())
+    assert i_sol.size == 300 - 1 - int(in_gap.sum()) and n_interp == i_sol.size
+    # the interpolated truth, half an interval before each sample, against the exact one
+    from rocket_ads.attitude import error_angle
+
+    # (each row's truth is labelled 5 ms late: the interpolation is 5 ms of the 3 rad/s spin
+    # behind the row's own truth)
+    np.testing.assert_allclose(error_angle(s.truth_q[i_sol], q_true), 3.0 * 5.0e-3, rtol=1e-4)
 
 
 def test_no_truth_gives_no_error_stats(solution_factory: Any) -> None:

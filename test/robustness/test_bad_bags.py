@@ -402,3 +402,28 @@ def test_a_topic_losing_many_samples_is_warned_about(
     assert rc == 0
     clean = end_meta(json.loads((tmp_path / "clean" / "summary.json").read_text()))
     assert clean["input_warnings"] == [] and "WARNING (input)" not in capfd.readouterr().out
+
+
+def test_stamps_counting_from_boot_are_named(
+    base: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """Every stamp moved to 100 s after the epoch (a clock counting from boot): the run
+    cannot start (the Earth hides the sun on 1970-01-01 at these positions), and the messages
+    say that the stamps are the problem, not only which readings were rejected."""
+    t0 = min(stamps(base, IMU))
+    shift = t0 - 100_000_000_000
+
+    def boot(tp: str, mt: str, i: int, raw: bytes) -> list[tuple[int, bytes]] | None:
+        if mt == "std_msgs/msg/String":
+            return [(100_000_000_000, raw)]
+        t = cx.get_stamp(raw) - shift
+        return [(t, cx.set_stamp(raw, t))]
+
+    bag = tmp_path / "boot"
+    cx.rewrite_bag(base, bag, boot)
+    rc, err = process(bag, tmp_path / "out", capfd)
+    assert rc == 1 and not (tmp_path / "out").exists()
+    assert "1970-01-01T00:01:40" in err and "before 1990" in err
+    assert "not the time since boot" in err
+    (last,) = [ln for ln in err.splitlines() if ln.startswith("rocket-ads process: error")]
+    assert "no usable start" in last and "before 1990" in last
