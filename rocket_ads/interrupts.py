@@ -11,8 +11,9 @@ outermost such block ends (:class:`rocket_ads.record.RecordWriter` wraps each wr
 :func:`signals_ignored` is for cleanup after an interrupt, which a second Ctrl-C must not cut
 short.
 
-No ROS here: the estimation core and the record writer use it; :mod:`rocket_ads.nodes.ros_util`
-re-exports it for the nodes.
+No ROS here, so the record writer can use it; :mod:`rocket_ads.nodes.ros_util` re-exports it
+for the nodes.  (Keep cleanup under :func:`signals_ignored` outside deferred blocks: a signal
+held by an enclosing block is raised when that block ends, whatever ran in between.)
 """
 
 from __future__ import annotations

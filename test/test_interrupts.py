@@ -57,21 +57,28 @@ def test_an_error_inside_after_the_signal() -> None:
 
 
 def test_off_the_main_thread_it_is_a_no_op() -> None:
+    """A worker thread inside a block does not hold the main thread's signals (nor raise)."""
+    inside, release = threading.Event(), threading.Event()
     out: list[BaseException] = []
 
     def worker() -> None:
         try:
             with deferred_interrupts():
+                inside.set()
+                release.wait(10.0)
                 raise RuntimeError("raised as usual")
         except RuntimeError as exc:
             out.append(exc)
 
     t = threading.Thread(target=worker)
     t.start()
-    t.join()
-    assert len(out) == 1
-    # and the main thread's blocks are unaffected by the worker's
-    with pytest.raises(Interrupted), interrupt_signals():
-        with deferred_interrupts():
-            os.kill(os.getpid(), signal.SIGINT)
+    assert inside.wait(10.0)
+    try:
+        with pytest.raises(Interrupted), interrupt_signals():
+            os.kill(os.getpid(), signal.SIGINT)  # while the worker is inside its block
             _wait_for_handler()
+            pytest.fail("the signal was held by the worker's block")
+    finally:
+        release.set()
+        t.join()
+    assert len(out) == 1

@@ -206,7 +206,8 @@ def rejection_warnings(
 
     A few rejected samples are routine (each is logged as it happens); a topic losing a
     noticeable share of its data degrades the solution without stopping the run, so the run
-    says so at its end, with the reasons, the first stamp and what to check.
+    says so at its end, with the reasons, the first stamp and what to check.  GPS messages
+    without a fix (``no_fix``) do not count.
 
     Args:
         received: samples received per topic key (``gyro``, ``mag``, ``sun``, ``gps``).
@@ -219,7 +220,9 @@ def rejection_warnings(
         The lines (empty when no topic is above the threshold).
     """
     out = []
-    for key, reasons in rejected.items():
+    for key, all_reasons in rejected.items():
+        # a GPS without lock (before launch, in the boost) is routine, not bad data
+        reasons = {r: n for r, n in all_reasons.items() if r != "no_fix"}
         n_rej = int(sum(reasons.values()))
         n_recv = int(received.get(key, 0))
         if n_recv <= 0 or n_rej <= share * n_recv:

@@ -830,21 +830,19 @@ class EstimatorNode(Node):
     def _note_stamp(self, t: int) -> None:
         if self._first_stamp is None:
             self._first_stamp = t
-            self._warn_epoch(t)
             if t > 0:  # (a bogus zero stamp would put the record's start back in 1970)
                 self._flush_open_meta(t)
 
-    def _warn_epoch(self, t: int) -> None:
-        """WARN when the first stamp is before 1990: a clock counting from boot, not UTC."""
-        if t < UTC_FLOOR_NS:
-            self.get_logger().warning(self._epoch_hint(t))
-
-    @staticmethod
-    def _epoch_hint(t: int) -> str:
+    def _epoch_hint(self) -> str | None:
+        """What to say when every stamp is before 1990 (the latest one the filter took is):
+        a clock counting from boot, not UTC.  One bogus early stamp does not count."""
+        t = int(self.filter.latest_t_ns)
+        if t <= -(2**62) or t >= UTC_FLOOR_NS:
+            return None
         return (
-            f"the first stamp, {iso_stamp(t)} ({t} ns), is before 1990: header.stamp must be "
-            "the UTC time of sampling (INTERFACES.md), not the time since boot; the IGRF "
-            "epoch and the sun's position are taken from it"
+            f"the stamps are before 1990 (the latest, {iso_stamp(t)}, {t} ns): header.stamp "
+            "must be the UTC time of sampling (INTERFACES.md), not the time since boot; the "
+            "IGRF epoch and the sun's position are taken from it"
         )
 
     def _record_trajectory(self) -> None:
@@ -1263,6 +1261,8 @@ class EstimatorNode(Node):
             summ.get("received", {}), summ.get("rejected", {}), sf.rejections.names,
             sf.rejections.first,
         )  # fmt: skip
+        if hint := self._epoch_hint():
+            summ["input_warnings"].insert(0, hint)
         for line in summ["input_warnings"]:
             self.get_logger().warning(line)
         if not sf.started and status == "ok":
@@ -1286,8 +1286,8 @@ class EstimatorNode(Node):
                 + "; ".join(why)
                 + ")"
             )
-            if self._first_stamp is not None and self._first_stamp < UTC_FLOOR_NS:
-                summ["status"] = status = status + "; " + self._epoch_hint(self._first_stamp)
+            if hint := self._epoch_hint():
+                summ["status"] = status = status + "; " + hint
         rec = self.recorder
         if rec is not None and not rec.closed:
             try:
@@ -1552,8 +1552,6 @@ class EstimatorNode(Node):
         if stamps0 and min(stamps0) > 0:  # the record starts with the flight (also if the
             self._first_stamp = min(stamps0)  # screen below stops the run)
             self._flush_open_meta(self._first_stamp)
-        if stamps0:
-            self._warn_epoch(min(stamps0))
         if self.trajectory is not None:  # the file's positions, not the bag's gps topic
             tt, llh = self.trajectory
             flight = replace(flight, pos_t_ns=tt, lat_deg=llh[:, 0], lon_deg=llh[:, 1],
@@ -1635,7 +1633,8 @@ class EstimatorNode(Node):
         sf.screen = None  # the samples below are screened already
         sf.reference = None
         if self._first_stamp is None:
-            self._first_stamp = int(min(np.min(inp_good.gyro_t_ns), np.min(clean.mag_t_ns)))
+            m_in = clean.mag_t_ns[reference.covers(clean.mag_t_ns)]  # (checked non-empty)
+            self._first_stamp = int(min(np.min(inp_good.gyro_t_ns), np.min(m_in)))
         self._flush_open_meta(self._first_stamp)
         self.copy_passthrough(path, gps=self.trajectory is None)
         self._record_trajectory()

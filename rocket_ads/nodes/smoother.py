@@ -412,13 +412,9 @@ class SmootherNode(Node):
         if samples.get("has_truth") and tc.get("rows_in_truth_span_without", 0) > 0:
             self.get_logger().warning(
                 f"truth/attitude: {tc['rows_in_truth_span_without']} rows inside the truth's "
-                f"span have no truth (gaps above {TRUTH_MAX_GAP:g} truth intervals); the error "
-                f"statistics are over the {tc['rows_with_truth']} rows with truth"
-            )
-        elif samples.get("has_truth") and not tc.get("rows_with_truth"):
-            self.get_logger().warning(
-                "truth/attitude: the truth's stamps do not overlap the solution's: no error "
-                "statistics"
+                f"span have no truth (no truth sample at the row's stamp, and the truth "
+                f"samples around it more than {TRUTH_MAX_GAP:g} gyro intervals apart); the "
+                f"error statistics are over the {tc['rows_with_truth']} rows with truth"
             )
 
     def _fail(self, stage: str, exc: BaseException) -> None:

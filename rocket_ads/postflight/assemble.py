@@ -66,6 +66,7 @@ from rocket_ads.estimation.coordinates import bias_coordinates, model_sigma, to_
 from rocket_ads.estimation.smoother import SmootherResult, carry_back
 from rocket_ads.estimation.state import N_CAL, N_STATE
 from rocket_ads.postflight.solution import (
+    TRUTH_MAX_GAP,
     PostflightSolution,
     PreStart,
     calibration_constancy,
@@ -291,6 +292,11 @@ def _truth(truth: Any) -> tuple[I64 | None, F64 | None, F64 | None]:
     t_arr = None if t is None else np.asarray(t, dtype=np.int64).reshape(-1)
     q_arr = None if q is None else np.asarray(q, dtype=np.float64).reshape(-1, 4)
     cal_arr = None if cal is None else np.asarray(cal, dtype=np.float64).reshape(-1)
+    if t_arr is not None and q_arr is not None and t_arr.size == q_arr.shape[0]:
+        # a truth sample that is no attitude (NaN, zero) is left out, not interpolated from
+        n = np.linalg.norm(q_arr, axis=1)
+        good = np.isfinite(n) & (n > 0.5)
+        t_arr, q_arr = t_arr[good], q_arr[good]
     if t_arr is None or q_arr is None or t_arr.size == 0:
         t_arr, q_arr = None, None
     if cal_arr is not None and (cal_arr.shape != (N_CAL,) or not np.all(np.isfinite(cal_arr))):
@@ -375,7 +381,8 @@ def _pre_start(
         o = np.argsort(tt, kind="stable")
         tt, tq = tt[o], tq[o]
         keep = np.concatenate([[True], np.diff(tt) > 0])
-        ok, q_true, _ = truth_at(tt[keep], tq[keep], pre_t)
+        gap = TRUTH_MAX_GAP * float(np.median(np.diff(pre_t))) if pre_t.size >= 2 else 0.0
+        ok, q_true, _ = truth_at(tt[keep], tq[keep], pre_t, gap)
         if ok.size:
             e = error_vector(q_true, pre.q[ok])
             z = e / np.maximum(pre.sigma[ok], 1e-300)
@@ -518,7 +525,9 @@ def build_solution(
         # are interpolated (solution.truth_at), so another tool's stamps need not be the gyro's
         lo = max(int(np.searchsorted(tt, t_ns[0], side="right")) - 1, 0)
         hi = int(np.searchsorted(tt, t_ns[-1], side="left")) + 1
-        tt, tq = (tt[lo:hi], tq[lo:hi]) if hi > lo else (None, None)
+        tt, tq = tt[lo:hi], tq[lo:hi]
+        if tt[-1] < t_ns[0] or tt[0] > t_ns[-1]:  # all before or after the solution
+            tt, tq = None, None
     pos = pos_sig = None
     pos_meta: dict[str, Any] = {"available": False}
     if positions is not None:

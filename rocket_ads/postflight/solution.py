@@ -39,7 +39,7 @@ __all__ = [
 ]
 
 _RAD2DEG = 180.0 / np.pi
-#: longest truth interval a row is interpolated across, in median truth intervals
+#: longest truth interval a row is interpolated across, in median gyro (solution) intervals
 TRUTH_MAX_GAP = 2.0
 
 
@@ -120,19 +120,22 @@ def _none_if_nan(x: float) -> float | None:
     return None if not np.isfinite(x) else float(x)
 
 
-def truth_at(truth_t_ns: I64, truth_q: F64, t_ns: I64) -> tuple[I64, F64, int]:
+def truth_at(
+    truth_t_ns: I64, truth_q: F64, t_ns: I64, max_interval_ns: float
+) -> tuple[I64, F64, int]:
     """The true attitude at stamps ``t_ns`` (see :meth:`PostflightSolution.truth_at_solution`).
 
     Args:
         truth_t_ns: truth stamps, increasing ``(Nt,)``.
         truth_q: truth attitudes ``(Nt, 4)`` (x, y, z, w).
         t_ns: the stamps wanted ``(N,)``.
+        max_interval_ns: the longest truth interval interpolated across [ns].
 
     Returns:
         ``(i, q, n_interpolated)``: indices into ``t_ns`` with truth ``(K,)``, the true
         attitude there ``(K, 4)`` (a truth sample at an equal stamp, else the slerp of the two
-        around it when they are at most :data:`TRUTH_MAX_GAP` median intervals apart) and how
-        many of the K were interpolated.
+        around it when they are at most ``max_interval_ns`` apart) and how many of the K were
+        interpolated.
     """
     tt, tq, t = truth_t_ns, truth_q, np.asarray(t_ns, dtype=np.int64)
     if tt.size == 0 or t.size == 0:
@@ -144,11 +147,10 @@ def truth_at(truth_t_ns: I64, truth_q: F64, t_ns: I64) -> tuple[I64, F64, int]:
     out_q[exact] = tq[jc[exact]]
     n_interp = 0
     if tt.size >= 2:
-        dt_med = float(np.median(np.diff(tt)))
         lo = np.clip(j - 1, 0, tt.size - 2)
         hi = lo + 1
         between = ~exact & (j > 0) & (j < tt.size) & (t > tt[lo]) & (t < tt[hi])
-        between &= (tt[hi] - tt[lo]) <= TRUTH_MAX_GAP * dt_med
+        between &= (tt[hi] - tt[lo]) <= max_interval_ns
         if between.any():
             from scipy.spatial.transform import Rotation
 
@@ -393,16 +395,25 @@ class PostflightSolution:
         return getattr(self, a + suffix), getattr(self, b + suffix)
 
     # ------------------------------------------------------------------ truth comparisons
+    def truth_interval_ns(self) -> float:
+        """The longest truth interval a row is interpolated across: :data:`TRUTH_MAX_GAP`
+        median intervals of the solution's rows (the gyro samples)."""
+        if self.t_ns.size < 2:
+            return 0.0
+        return TRUTH_MAX_GAP * float(np.median(np.diff(self.t_ns)))
+
     def truth_at_solution(self) -> tuple[I64, F64, int]:
         """The true attitude at the solution's stamps, where the truth covers them.
 
         A truth sample at the row's stamp is taken as it is (the simulator's bags: truth at
         each gyro sample, the same stamps).  A row between two truth samples no more than
-        :data:`TRUTH_MAX_GAP` median truth intervals apart gets their geodesic interpolation
-        (slerp): another tool's truth stamps may differ from the gyro's by rounding (float
-        seconds) or be on their own clock -- matching only equal stamps then compared a
-        fraction of the rows, or none.  Rows outside the truth's span or in its gaps have
-        no truth.
+        :data:`TRUTH_MAX_GAP` gyro intervals apart (:meth:`truth_interval_ns`) gets their
+        geodesic interpolation (slerp): another tool's truth stamps may differ from the
+        gyro's by rounding (float seconds) or be on their own clock -- matching only equal
+        stamps then compared a fraction of the rows, or none.  Across longer truth intervals
+        a spinning body turns too far for a geodesic (more than half a turn between 10 Hz
+        samples at 6 rev/s): there only equal stamps are compared.  Rows outside the truth's
+        span or in its gaps have no truth.
 
         Returns:
             ``(i_sol, q_true, n_interpolated)``: solution indices ``(K,)``, the true attitude
@@ -410,7 +421,7 @@ class PostflightSolution:
         """
         if self.truth_t_ns is None or self.truth_q is None:
             return np.zeros(0, dtype=np.int64), np.zeros((0, 4)), 0
-        return truth_at(self.truth_t_ns, self.truth_q, self.t_ns)
+        return truth_at(self.truth_t_ns, self.truth_q, self.t_ns, self.truth_interval_ns())
 
     def truth_coverage(self) -> dict[str, Any]:
         """How the truth met the solution: rows with truth, of them interpolated, and rows
@@ -445,10 +456,11 @@ class PostflightSolution:
     def error_stats(self, from_t_ns: int | None = None) -> dict[str, Any] | None:
         """Attitude error statistics against the truth (``None`` without truth).
 
-        For the filter and the smoother over the matched samples with ``t >= from_t_ns``:
-        mean / max / RMS of the total attitude error [deg] (``attitude.error_angle``) and the
-        fraction of samples whose body-axis error ``da = attitude.error_vector(q_true,
-        q_est)`` lies inside ``|da_i| <= 3 sigma_i`` per axis (and on all three at once).
+        For the filter and the smoother over the rows with truth (:meth:`truth_at_solution`)
+        and ``t >= from_t_ns``: mean / max / RMS of the total attitude error [deg]
+        (``attitude.error_angle``) and the fraction of samples whose body-axis error
+        ``da = attitude.error_vector(q_true, q_est)`` lies inside ``|da_i| <= 3 sigma_i`` per
+        axis (and on all three at once).
 
         Args:
             from_t_ns: first stamp included [int64 ns]; ``None`` = the whole solution.

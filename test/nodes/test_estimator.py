@@ -465,6 +465,27 @@ def test_two_pass_start_screens_as_the_direct_path(tmp_path: Path, flight_bag: t
     np.testing.assert_allclose(rb.cal_plus, ra.cal_plus, rtol=0, atol=1e-9)
 
 
+def test_one_bogus_zero_stamp_moves_neither_the_record_nor_the_clock_check(
+    tmp_path: Path, flight_bag: tuple
+) -> None:
+    """A first magnetometer reading stamped 0 (outside the track, rejected): the record still
+    starts with the flight, and no 'before 1990' warning (the other stamps are UTC)."""
+    from dataclasses import replace
+
+    fl = bag_io.read_flight(flight_bag[0])
+    t = fl.mag_t_ns.copy()
+    t[0] = 0
+    bag = tmp_path / "zero"
+    bag_io.write_flight(replace(fl, mag_t_ns=t), bag)
+    s = pipeline.estimate(
+        bag, tmp_path / "rec", use_topics=False, overrides=OVR, progress=lambda f: None
+    )
+    assert s["status"] == "ok" and s["rejected"]["mag"].get("no_position") == 1, s["rejected"]
+    assert not any("before 1990" in w for w in s["input_warnings"])
+    with bag_io.open_reader(tmp_path / "rec") as r:
+        assert r.start_ns >= int(fl.gyro_t_ns[0])  # not 1970
+
+
 @pytest.fixture(scope="module")
 def declared_bag(
     tmp_path_factory: pytest.TempPathFactory, flight_bag: tuple

@@ -239,7 +239,7 @@ def test_positions_eci_norm_matches_wgs84(run: dict[str, Any]) -> None:
     assert sol.meta["positions"] == {"available": True, "n_outside_span": 0, "covariance": False}
 
 
-def test_truth_matching_by_stamp(run: dict[str, Any]) -> None:
+def test_truth_at_the_solution_stamps(run: dict[str, Any]) -> None:
     fl, filt, smooth, gyro = run["flight"], run["filt"], run["smooth"], run["gyro"]
     tr = fl.truth
     rng = np.random.default_rng(3)
@@ -254,6 +254,23 @@ def test_truth_matching_by_stamp(run: dict[str, Any]) -> None:
     assert i_sol.size == sol.n and n_interp == 0
     j = np.searchsorted(tr.t_ns, sol.t_ns[i_sol])
     np.testing.assert_array_equal(q_true, tr.q[j])
+    # a truth sample that is no attitude (NaN, zero) is left out: its row is interpolated
+    # from the neighbours (one gyro interval each side)
+    q_bad = tr.q.copy()
+    k = int(np.searchsorted(tr.t_ns, sol.t_ns[sol.n // 2]))
+    q_bad[k] = np.nan
+    q_bad[k + 3] = 0.0
+    bad = build_solution(filt, smooth, gyro=gyro, truth={"t_ns": tr.t_ns, "q": q_bad})
+    i_bad, q_b, n_bad = bad.truth_at_solution()
+    assert i_bad.size == sol.n and n_bad == 2
+    from rocket_ads.attitude import error_angle
+
+    gone = np.isin(sol.t_ns, tr.t_ns[[k, k + 3]])
+    assert np.degrees(error_angle(q_b[gone], tr.q[[k, k + 3]])).max() < 0.5
+    assert bad.error_stats()["smoother"]["mean_deg"] is not None
+    # truth entirely after the solution: no truth
+    late = {"t_ns": tr.t_ns + (tr.t_ns[-1] - tr.t_ns[0]) + 10**9, "q": tr.q}
+    assert not build_solution(filt, smooth, gyro=gyro, truth=late).has_truth
     # no truth
     sol0 = build_solution(filt, smooth, gyro=gyro)
     assert not sol0.has_truth and sol0.error_stats() is None and sol0.pos_eci is None

@@ -66,21 +66,24 @@ def test_error_stats_whole_flight_and_truth_subset(solution_factory: Any) -> Non
     assert s.truth_coverage() == {
         "rows_with_truth": 200, "interpolated": 0, "rows_in_truth_span_without": 0,
     }  # fmt: skip
-    # truth only on every third sample: the rows between get its geodesic interpolation,
-    # exact for this constant-axis spin, so the statistics are the full truth's
-    sub = solution_factory(200, truth_t_ns=s.t_ns[::3], truth_q=s.truth_q[::3])
+    # truth on every second sample: the rows between get its geodesic interpolation, exact
+    # for this constant-axis spin, so the statistics are the full truth's
+    sub = solution_factory(200, truth_t_ns=s.t_ns[::2], truth_q=s.truth_q[::2])
     i_sol, q_true, n_interp = sub.truth_at_solution()
-    last = (200 - 1) // 3 * 3  # the truth's last stamp: no rows after it
-    np.testing.assert_array_equal(i_sol, np.arange(last + 1))
-    assert n_interp == last + 1 - len(s.t_ns[::3])
-    ang, _ = _rotation_errors(s.truth_q[: last + 1], q_true)
+    np.testing.assert_array_equal(i_sol, np.arange(199))  # none after the truth's last
+    assert n_interp == 99
+    ang, _ = _rotation_errors(s.truth_q[:199], q_true)
     assert ang.max() < 1e-9
     got = sub.error_stats()
-    ref = s.error_stats(None)
-    assert got["n_samples"] == last + 1
-    ang_s, _ = _rotation_errors(s.truth_q[: last + 1], s.q_smooth[: last + 1])
+    assert got["n_samples"] == 199
+    ang_s, _ = _rotation_errors(s.truth_q[:199], s.q_smooth[:199])
     assert got["smoother"]["max_deg"] == pytest.approx(np.degrees(ang_s.max()), rel=1e-7)
-    assert got["filter"]["mean_deg"] == pytest.approx(ref["filter"]["mean_deg"], rel=2e-2)
+    # on every third (further apart than TRUTH_MAX_GAP gyro intervals): only equal stamps
+    sub3 = solution_factory(200, truth_t_ns=s.t_ns[::3], truth_q=s.truth_q[::3])
+    got3 = sub3.error_stats()
+    assert got3["n_samples"] == len(s.t_ns[::3]) and sub3.truth_at_solution()[2] == 0
+    ang, _ = _rotation_errors(s.truth_q[::3], s.q_smooth[::3])
+    assert got3["smoother"]["max_deg"] == pytest.approx(np.degrees(ang.max()), rel=1e-9)
     # nothing after the end
     late = s.error_stats(int(s.t_ns[-1]) + 1)
     assert late["n_samples"] == 0 and late["filter"]["mean_deg"] is None
@@ -117,6 +120,20 @@ def test_truth_on_other_stamps_is_interpolated_not_dropped(solution_factory: Any
     # (each row's truth is labelled 5 ms late: the interpolation is 5 ms of the 3 rad/s spin
     # behind the row's own truth)
     np.testing.assert_allclose(error_angle(s.truth_q[i_sol], q_true), 3.0 * 5.0e-3, rtol=1e-4)
+
+
+def test_coarse_truth_is_not_interpolated_across_half_a_turn(solution_factory: Any) -> None:
+    """A reference attitude at a tenth of the gyro rate while the body turns 3.6 rad between
+    its samples: the geodesic between them is the wrong way round (the short way), so only
+    equal stamps are compared, as the exact stamps are right."""
+    s = solution_factory(300, dt_ns=60_000_000)  # 3 rad/s: 3.6 rad per 20 samples
+    coarse = solution_factory(300, dt_ns=60_000_000, truth_t_ns=s.t_ns[::20],
+                              truth_q=s.truth_q[::20])  # fmt: skip
+    i_sol, q_true, n_interp = coarse.truth_at_solution()
+    np.testing.assert_array_equal(i_sol, np.arange(0, 300, 20))
+    assert n_interp == 0
+    np.testing.assert_array_equal(q_true, s.truth_q[::20])
+    assert coarse.truth_coverage()["rows_in_truth_span_without"] == 281 - 15
 
 
 def test_no_truth_gives_no_error_stats(solution_factory: Any) -> None:

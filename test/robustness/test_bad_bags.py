@@ -423,7 +423,7 @@ def test_stamps_counting_from_boot_are_named(
     cx.rewrite_bag(base, bag, boot)
     rc, err = process(bag, tmp_path / "out", capfd)
     assert rc == 1 and not (tmp_path / "out").exists()
-    assert "1970-01-01T00:01:40" in err and "before 1990" in err
+    assert "the stamps are before 1990 (the latest, 1970-01-01T00:0" in err
     assert "not the time since boot" in err
     (last,) = [ln for ln in err.splitlines() if ln.startswith("rocket-ads process: error")]
     assert "no usable start" in last and "before 1990" in last

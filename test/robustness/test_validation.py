@@ -352,3 +352,19 @@ def test_late_reading_behind_the_gyro_is_confirmed_at_once() -> None:
         rel += [(r[0], r[1]) for r in s.push("gyro", T0 + k * DT, w) if r[0] == "sun"]
     assert rel == [("sun", T0 + 9 * 10**9)]
     assert rej.total() == 0
+
+
+def test_rejection_warnings_name_a_topic_above_one_percent() -> None:
+    from rocket_ads.estimation.validation import rejection_warnings
+
+    names = {"gyro": "imu/data_raw", "gps": "gps/fix"}
+    first = {("gyro", "spike"): (1_120_996_800_000_000_000, "d")}
+    assert rejection_warnings({"gyro": 1000}, {"gyro": {"spike": 10}}, names, first) == []
+    (w,) = rejection_warnings({"gyro": 1000}, {"gyro": {"spike": 8, "saturated": 3}}, names, first)
+    assert w.startswith("imu/data_raw: 11 of 1000 samples rejected (1.1 %): spike 8, saturated 3")
+    assert "the first spike at stamp 1120996800000000000 ns (2005-07-10T12:00:00" in w
+    assert "gyro_spike" in w  # what to check
+    # a GPS without lock is routine: only its other rejections count
+    assert rejection_warnings({"gps": 100}, {"gps": {"no_fix": 60}}, names) == []
+    (g,) = rejection_warnings({"gps": 100}, {"gps": {"no_fix": 60, "out_of_range": 2}}, names)
+    assert g.startswith("gps/fix: 2 of 100 samples rejected (2.0 %): out_of_range 2")
