@@ -109,7 +109,7 @@ def pilot_inputs(
     from rocket_ads.estimation.validation import (
         InputScreen,
         ValidationConfig,
-        screen_arrays,
+        screen_flight,
         track_inputs,
     )
     from rocket_ads.reference import ReferenceModel
@@ -131,17 +131,7 @@ def pilot_inputs(
         log_t["gps"] = np.asarray(tt, dtype=np.int64)
     cfg = validation if validation is not None else ValidationConfig()
     screen = InputScreen(cfg, Rejections(None))
-    pos = np.stack([fl.lat_deg, fl.lon_deg, fl.alt_m], axis=-1)
-    kept = screen_arrays(
-        screen,
-        {
-            "gyro": (fl.gyro_t_ns, fl.gyro),
-            "mag": (fl.mag_t_ns, fl.mag),
-            "sun": (fl.sun_t_ns, fl.sun.reshape(-1, 1)),
-            "gps": (fl.pos_t_ns, pos),
-        },
-        {"gyro": log_t["imu"], "mag": log_t["mag"], "sun": log_t["sun"], "gps": log_t["gps"]},
-    )
+    kept = screen_flight(screen, fl, log_t)
     g, m, s, p = kept["gyro"], kept["mag"], kept["sun"], kept["gps"]
     accepted = replace(
         fl,

@@ -68,6 +68,7 @@ __all__ = [
     "position_plausible",
     "rejection_warnings",
     "screen_arrays",
+    "screen_flight",
     "stamp_text",
     "track_inputs",
 ]
@@ -167,6 +168,31 @@ def field_magnitude_bad(B_nT: ArrayLike, B_ref_nT: ArrayLike, tolerance_nT: floa
         return np.zeros(b.shape[:-1], dtype=bool)
     d = np.abs(np.linalg.norm(b, axis=-1) - np.linalg.norm(r, axis=-1))
     return np.asarray(d > tolerance_nT, dtype=bool)
+
+
+def screen_flight(screen: InputScreen, flight: Any, log_t: dict[str, I64]) -> dict[str, I64]:
+    """:func:`screen_arrays` over a flight's four sensor topics.
+
+    Args:
+        screen: the screen.
+        flight: a :class:`rocket_ads.flight.FlightData` (the bag's samples, storage order).
+        log_t: the bag's log times per topic, keyed ``imu``, ``mag``, ``sun``, ``gps``
+            (:func:`rocket_ads.bag_io.read_flight` ``log_times``).
+
+    Returns:
+        ``{"gyro", "mag", "sun", "gps": indices of the accepted samples}``.
+    """
+    pos = np.stack([flight.lat_deg, flight.lon_deg, flight.alt_m], axis=-1)
+    return screen_arrays(
+        screen,
+        {
+            "gyro": (flight.gyro_t_ns, flight.gyro),
+            "mag": (flight.mag_t_ns, flight.mag),
+            "sun": (flight.sun_t_ns, flight.sun.reshape(-1, 1)),
+            "gps": (flight.pos_t_ns, pos),
+        },
+        {"gyro": log_t["imu"], "mag": log_t["mag"], "sun": log_t["sun"], "gps": log_t["gps"]},
+    )
 
 
 #: share of a topic's samples rejected above which the run warns (:func:`rejection_warnings`)

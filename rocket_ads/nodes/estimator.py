@@ -119,7 +119,7 @@ from rocket_ads.estimation.validation import (
     ValidationConfig,
     iso_stamp,
     rejection_warnings,
-    screen_arrays,
+    screen_flight,
     track_inputs,
 )
 from rocket_ads.nodes.ros_util import (
@@ -1573,17 +1573,7 @@ class EstimatorNode(Node):
             rej.add(
                 key, "undecodable", lt, f"message {i} (log time {lt} ns) does not decode: {why}"
             )
-        pos = np.stack([flight.lat_deg, flight.lon_deg, flight.alt_m], axis=-1)
-        kept = screen_arrays(
-            screen,
-            {
-                "gyro": (flight.gyro_t_ns, flight.gyro),
-                "mag": (flight.mag_t_ns, flight.mag),
-                "sun": (flight.sun_t_ns, flight.sun.reshape(-1, 1)),
-                "gps": (flight.pos_t_ns, pos),
-            },
-            {"gyro": log_t["imu"], "mag": log_t["mag"], "sun": log_t["sun"], "gps": log_t["gps"]},
-        )
+        kept = screen_flight(screen, flight, log_t)
         g_i, m_i, s_i, p_i = kept["gyro"], kept["mag"], kept["sun"], kept["gps"]
         if p_i.size < 2:
             raise BagError(
