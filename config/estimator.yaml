@@ -76,6 +76,12 @@ estimator:
     # imef Monte Carlo NEES (25 runs) filter 36.0 -> 29.9.
     dss_plane_window: 1.0
     dss_plane_floor_deg: 0.05  # 1-sigma added to it [deg] (modelling margin)
+    # held-reading gyro noise (FilterConfig.held_noise): a reading held over a longer interval
+    # than the nominal (lost telemetry frames) carries its one sample of noise over all of it,
+    # so Q's gyro block grows as the interval squared; identical on regular data.  IMEF with 5 %
+    # of its readings lost in 50 ms bursts: smoother 1.42 deg (74 % in 3-sigma) with false,
+    # 0.55 deg (98 %) with true.  false = MODEL.md section 4 literally.
+    held_noise: true
 
     # ---- initial 1-sigma (diagonal P0; the calibration starts at cal0) --------------------
     sig0_da_field: 0.17453292519943295   # attitude about the measured field [rad] (10 deg)

@@ -96,7 +96,7 @@ from rocket_ads.bag_io import (
     typestore,
 )
 from rocket_ads.estimation.discretization import discretize_1
-from rocket_ads.estimation.mekf import FilterConfig, InitAttempt, StepArrays
+from rocket_ads.estimation.mekf import FilterConfig, InitAttempt, StepArrays, hold_noise_scale
 from rocket_ads.estimation.state import N_CAL, N_STATE
 from rocket_ads.interrupts import deferred_interrupts
 
@@ -1178,13 +1178,26 @@ def _recover_sqlite(path: Path, sfile: Path) -> dict[str, int]:
 
 @numba.njit(cache=True)
 def _rebuild_kernel(
-    t_ns: I64, w_hat: F64, reg: F64, qc: F64, phi_top: F64, q_top: F64, q_diag: F64
+    t_ns: I64,
+    w_hat: F64,
+    reg: F64,
+    qc: F64,
+    phi_top: F64,
+    q_top: F64,
+    q_diag: F64,
+    held_t: I64,
+    hold_dt_ns: float,
 ) -> None:  # pragma: no cover - numba
     S = t_ns.shape[0]
+    qcs = qc.copy()
     for k in range(S):
         if k < S - 1:
             dt = (t_ns[k + 1] - t_ns[k]) * 1e-9
-            discretize_1(w_hat[k], reg[k], dt, qc, phi_top[k], q_top[k], q_diag[k])
+            if hold_dt_ns > 0.0:
+                sc = hold_noise_scale(t_ns[k], t_ns[k + 1], held_t[k], hold_dt_ns)
+                for i in range(3):
+                    qcs[i] = qc[i] * sc
+            discretize_1(w_hat[k], reg[k], dt, qcs, phi_top[k], q_top[k], q_diag[k])
         else:
             for i in range(3):
                 for j in range(N_STATE):
@@ -1194,13 +1207,25 @@ def _rebuild_kernel(
                 q_diag[k, j] = 0.0
 
 
-def rebuild_transitions(t_ns: I64, w_hat: F64, gyro_reg: F64, qc: F64) -> tuple[F64, F64, F64]:
+def rebuild_transitions(
+    t_ns: I64,
+    w_hat: F64,
+    gyro_reg: F64,
+    qc: F64,
+    held_t: I64 | None = None,
+    hold_dt_ns: float = 0.0,
+) -> tuple[F64, F64, F64]:
     """``phi_top (S,3,29)``, ``q_top (S,3,29)``, ``q_diag (S,26)`` of every step -> next.
 
     Uses the filter's kernel :func:`discretization.discretize_1` with
-    ``dt = (t_{k+1} - t_k) 1e-9``; the last step gets ``[I 0]``, 0, 0 (as the filter).
+    ``dt = (t_{k+1} - t_k) 1e-9`` and, with ``held_t`` (the stamp of the gyro reading held
+    at each step) and ``hold_dt_ns > 0``, the filter's held-reading noise scale
+    (:func:`rocket_ads.estimation.mekf.hold_noise_scale`); the last step gets ``[I 0]``, 0, 0
+    (as the filter).
     """
     S = int(t_ns.shape[0])
+    if held_t is None or hold_dt_ns <= 0.0:
+        held_t, hold_dt_ns = np.asarray(t_ns, dtype=np.int64), 0.0
     phi = np.zeros((S, 3, N_STATE))
     qt = np.zeros((S, 3, N_STATE))
     qd = np.zeros((S, N_CAL))
@@ -1212,8 +1237,20 @@ def rebuild_transitions(t_ns: I64, w_hat: F64, gyro_reg: F64, qc: F64) -> tuple[
         phi,
         qt,
         qd,
+        np.ascontiguousarray(held_t, dtype=np.int64),
+        float(hold_dt_ns),
     )
     return phi, qt, qd
+
+
+def held_stamps(t_ns: I64, is_gyro: B8, t_before: int | None) -> I64:
+    """The stamp of the gyro reading held at each step of a record: the last gyro step at or
+    before it; before the first, ``t_before`` (the last pre-start reading) or the step."""
+    t = np.asarray(t_ns, dtype=np.int64)
+    g = np.flatnonzero(np.asarray(is_gyro, dtype=bool))
+    j = np.searchsorted(g, np.arange(t.size), side="right") - 1
+    first = t if t_before is None else np.full(t.size, int(t_before), dtype=np.int64)
+    return np.where(j >= 0, t[g[np.maximum(j, 0)]] if g.size else t, first).astype(np.int64)
 
 
 def _regressor(gyro: F64, gyro_index: I64, mode: str, reg0: Any, complete: bool) -> F64:
@@ -1418,7 +1455,13 @@ def read_record(
             None if reg0 is None else np.asarray(reg0, dtype=np.float64),
             complete,
         )
-    phi, qt, qd = rebuild_transitions(steps["t_ns"], steps["w_hat"], reg, qc)
+    hold_ns = float((end or started).get("hold_dt_ns") or 0.0)  # (0: a record before it)
+    t_pre = int(pre[0][pre[0] < steps["t_ns"][0]].max()) if pre is not None and np.any(
+        pre[0] < steps["t_ns"][0]) else None  # fmt: skip
+    phi, qt, qd = rebuild_transitions(
+        steps["t_ns"], steps["w_hat"], reg, qc,
+        held_stamps(steps["t_ns"], steps["is_gyro"], t_pre), hold_ns,
+    )  # fmt: skip
     if pre is None:
         pre = (np.empty(0, np.int64), np.empty((0, 3)))
     else:

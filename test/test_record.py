@@ -387,3 +387,26 @@ def test_interrupt_inside_a_write_keeps_the_record_whole(
     rec = record.read_record(path)
     assert rec.size == w.steps > 0
     compare_prefix(rec, ref, rec.size, full=False)
+
+
+def test_record_rebuilds_the_held_noise_of_frame_losses(tmp_path: Path, run: tuple) -> None:
+    """Readings lost in bursts: the record's rebuilt transitions are the filter's (the held-
+    reading noise scale from the steps' gyro flags and the meta's hold_dt_ns)."""
+    from dataclasses import replace
+
+    inp, _ = run
+    t = inp.gyro_t_ns
+    keep = np.ones(t.size, bool)
+    for a in range(400, t.size - 20, 700):
+        keep[a : a + 8] = False
+    keep |= np.isin(t, inp.sun_t_ns)
+    km = ~np.isin(inp.mag_t_ns, t[~keep])
+    lossy = replace(inp, gyro_t_ns=t[keep], gyro=inp.gyro[keep], mag_t_ns=inp.mag_t_ns[km],
+                    mag=inp.mag[km], B_eci=inp.B_eci[km])  # fmt: skip
+    ref = mekf.run_filter(lossy, CFG)
+    write_record(tmp_path / "rec", lossy)
+    rec = record.read_record(tmp_path / "rec")
+    assert rec.metas[-1]["hold_dt_ns"] == 5e6
+    assert np.array_equal(rec.phi_top, ref.phi_top) and np.array_equal(rec.q_top, ref.q_top)
+    _, q_plain, _ = record.rebuild_transitions(rec.t_ns, rec.w_hat, rec.gyro, rec.qc)
+    assert not np.array_equal(q_plain, ref.q_top)  # without the scale: other numbers

@@ -320,6 +320,14 @@ class FilterConfig:
             here (a single pass); ``config/estimator.yaml`` and the node switch it on for
             ``rocket-ads estimate`` / ``process`` and the ``input_bag`` path (the live node
             cannot look ahead and ignores it).
+        held_noise: the gyro noise of a held reading over a longer interval than the
+            nominal one (a lost telemetry frame, a dropped sample): the reading's one sample
+            of noise lasts the whole interval, so the gyro block of ``Q`` is the continuous
+            model's times ``(tau1 + tau2) / dT`` (:func:`hold_noise_scale`; exactly 1 at the
+            nominal interval, so regular data gives MODEL.md 4's numbers to the bit).
+            ``False`` = MODEL.md 4 literally, which makes the filter over-confident after
+            losses (IMEF with 5 % of its readings lost in 50 ms bursts: smoother 1.42 deg,
+            74 % in 3-sigma, against 0.55 deg, 98 %).
         dss_plane_window: the sun-plane pseudo-measurement
             (:func:`rocket_ads.sensors.sun_sensor.plane_predict`): after each used sun
             reading, a scalar update with ``0 = s_y + v``, ``v`` uniform over the sun's motion
@@ -369,6 +377,7 @@ class FilterConfig:
     relinearise: bool = False
     dss_plane_window: float = 1.0
     dss_plane_floor_deg: float = 0.05
+    held_noise: bool = True
 
     _SIZES = {
         "s_v": 3, "s_u": 3, "s_g": 6, "s_m": 9, "s_b": 3, "s_s": 5,
@@ -415,11 +424,12 @@ class FilterConfig:
         if T0.shape != (3, 3) or not np.allclose(T0 @ T0.T, np.eye(3), atol=1e-9):
             raise ValueError("FilterConfig.T0 must be a 3x3 rotation matrix")
         self.T0 = T0
-        if not isinstance(self.relinearise, (bool, np.bool_)):
-            raise ValueError(
-                f"FilterConfig.relinearise must be true or false, got {self.relinearise!r}"
-            )
-        self.relinearise = bool(self.relinearise)
+        for name in ("relinearise", "held_noise"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(
+                    f"FilterConfig.{name} must be true or false, got {getattr(self, name)!r}"
+                )
+            setattr(self, name, bool(getattr(self, name)))
         for name in ("pilot_window_s", "dss_plane_window", "dss_plane_floor_deg"):
             val = float(getattr(self, name))
             if not (math.isfinite(val) and val >= 0.0):
@@ -985,6 +995,8 @@ def _kernel(
     dss_nis: F64,
     dss_used: B8,
     lin_cal: F64,
+    step_held_t: I64,
+    hold_dt_ns: float,
 ) -> None:  # pragma: no cover - numba
     """Run steps ``k0 .. k1-1``; ``q, cal, P, w_meas, held`` carry the a-priori state in/out.
 
@@ -1003,6 +1015,8 @@ def _kernel(
     Sm = np.zeros((3, 3))
     ms = np.empty(5)
     om = np.empty(3)
+    qcs = qc.copy()  # qc with the held-reading noise scale on the gyro block
+    scale_noise = hold_dt_ns > 0.0 and step_held_t.shape[0] > 0
     for k in range(k0, k1):
         for i in range(4):
             q_minus[k, i] = q[i]
@@ -1152,7 +1166,11 @@ def _kernel(
             dt = (step_t[k + 1] - step_t[k]) * 1e-9
             pt = phi_top[k]
             qt = q_top[k]
-            discretize_1(wh, gyro_reg[held[0]], dt, qc, pt, qt, q_diag[k])
+            if scale_noise:
+                sc = hold_noise_scale(step_t[k], step_t[k + 1], step_held_t[k], hold_dt_ns)
+                for i in range(3):
+                    qcs[i] = qc[i] * sc
+            discretize_1(wh, gyro_reg[held[0]], dt, qcs, pt, qt, q_diag[k])
             _quat_step(q, wh, dt)
             # T = Phi_top P  (3 x n); Phi_top non-zero in columns 0..11
             T = np.zeros((3, n))
@@ -1300,7 +1318,14 @@ def _reference_steps(
         out["w_hat"][k] = wh
         if k < S_last:
             dt = (int(ev.step_t[k + 1]) - int(ev.step_t[k])) * 1e-9
-            pt, qt, qd = discretize(wh, w_reg, dt, qc)
+            qck = qc
+            if cfg_arrays.get("hold_dt_ns", 0.0) > 0.0 and ev.step_held_t.size:
+                qck = qc.copy()
+                qck[0:3] *= hold_noise_scale(
+                    int(ev.step_t[k]), int(ev.step_t[k + 1]), int(ev.step_held_t[k]),
+                    cfg_arrays["hold_dt_ns"],
+                )  # fmt: skip
+            pt, qt, qd = discretize(wh, w_reg, dt, qck)
             out["phi_top"][k], out["q_top"][k], out["q_diag"][k] = pt, qt, qd
             Phi, Q = assemble(pt, qt, qd)
             q = normalize(propagate(q, wh, dt))
@@ -1356,6 +1381,9 @@ class _Events:
     #: per-step linearisation calibration (:class:`Linearisation`), ``(S, 26)``; ``(0, 26)``
     #: evaluates the rows at the estimate
     lin_cal: F64 = field(default_factory=lambda: np.zeros((0, N_CAL)))
+    #: stamp of the gyro reading held at each step (:func:`hold_noise_scale`), ``(S,)``;
+    #: ``(0,)`` = no scaling
+    step_held_t: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
 
 def _sorted(t: I64) -> NDArray[np.intp]:
@@ -1445,6 +1473,10 @@ def _build_events(
     # duplicate gyro stamps: the last sample with a stamp wins (held rate)
     pos = np.searchsorted(steps, gt[gi])
     step_gyro[pos] = gi
+    # the stamp of the reading held at each step (the last at or before it; the step itself
+    # before the first reading, which the filter never propagates from)
+    hi = np.searchsorted(gt, steps, side="right") - 1
+    step_held_t = np.where(hi >= 0, gt[np.maximum(hi, 0)], steps).astype(np.int64)
     mag_lo = np.searchsorted(mt, steps, side="left").astype(np.int64)
     mag_hi = np.searchsorted(mt, steps, side="right").astype(np.int64)
     sun_lo = np.searchsorted(st, steps, side="left").astype(np.int64)
@@ -1473,6 +1505,7 @@ def _build_events(
         sun_t=st.astype(np.int64),
         sun_orig=os_.astype(np.int64),
         sun_step=np.searchsorted(steps, st).astype(np.int64),
+        step_held_t=step_held_t,
         lin_cal=np.zeros((0, N_CAL)) if linearisation is None else linearisation.at(steps),
     )
 
@@ -1504,19 +1537,43 @@ def _alloc(S: int, M: int, K: int) -> dict[str, Any]:
     }
 
 
-def kernel_constants(cfg: FilterConfig, dt_gyro: float) -> dict[str, Any]:
+@numba.njit(cache=True)
+def hold_noise_scale(t_k: int, t_next: int, t_held: int, hold_dt_ns: float) -> float:
+    """Factor on the gyro white-noise density ``qc[0:3]`` for the step ``t_k -> t_next``.
+
+    A held reading carries one sample of noise, of variance ``s_v^2 / dT`` (``dT`` the
+    nominal interval ``hold_dt_ns``), over the whole interval until the next reading, so the
+    attitude error it leaves after ``tau`` is ``s_v^2 tau^2 / dT``.  The continuous model of
+    MODEL.md 4 gives ``s_v^2 tau``: the same after one nominal interval, but half of it after a
+    lost sample and a tenth after ten.  The step from ``tau1 = t_k - t_held`` to ``tau2 =
+    t_next - t_held`` adds ``s_v^2 (tau2^2 - tau1^2) / dT``, i.e. the continuous model's
+    ``s_v^2 (tau2 - tau1)`` times ``(tau1 + tau2) / dT``, which this returns (exactly 1 for a
+    reading followed by the next at the nominal interval; steps in between, e.g. at a
+    magnetometer reading, add up to the held sample's whole variance).  ``hold_dt_ns <= 0``:
+    1 (no scaling).
+    """
+    if hold_dt_ns <= 0.0:
+        return 1.0
+    return float((t_k - t_held) + (t_next - t_held)) / hold_dt_ns
+
+
+def kernel_constants(cfg: FilterConfig, dt_gyro: float, hold_dt_ns: float = 0.0) -> dict[str, Any]:
     """The configuration as the step kernel takes it (one place for batch and streaming).
 
     Args:
         cfg: the filter configuration.
         dt_gyro: the gyro sample interval [s] (the sun-plane window is
             ``cfg.dss_plane_window * dt_gyro``; the streaming filter passes 0 until it knows it).
+        hold_dt_ns: the same interval in ns, the unit of the held-reading noise scale
+            (:func:`hold_noise_scale`); 0 = no scaling (MODEL.md 4 literally).
 
     Returns:
         ``qc`` (29,), ``r_tam``, ``r_dss`` (variances), ``T0`` (3, 3), ``de_off`` [px],
-        ``tam_gate``, ``dss_gate``, ``plane_dt`` [s], ``plane_floor`` [rad], ``act`` (29,).
+        ``tam_gate``, ``dss_gate``, ``plane_dt`` [s], ``plane_floor`` [rad], ``act`` (29,),
+        ``hold_dt_ns``.
     """
     return {
+        "hold_dt_ns": float(hold_dt_ns) if cfg.held_noise else 0.0,
         "qc": cfg.qc(),
         "r_tam": float(cfg.s_tam) ** 2,
         "r_dss": float(cfg.s_dss) ** 2,
@@ -1555,6 +1612,7 @@ def _run_steps(
         out["gyro_index"], out["step_nis"], out["step_dof"],
         out["tam_nu"], out["tam_S"], out["tam_nis"], out["tam_used"],
         out["dss_nu"], out["dss_S"], out["dss_nis"], out["dss_used"], ev.lin_cal,
+        ev.step_held_t, ca.get("hold_dt_ns", 0.0),
     )  # fmt: skip
 
 
@@ -1654,8 +1712,9 @@ def run_filter(
             )
     gt_sorted = np.sort(inputs.gyro_t_ns)
     dgt = np.diff(gt_sorted)
-    dt_gyro = float(np.median(dgt[dgt > 0])) * 1e-9 if np.any(dgt > 0) else 0.0
-    ca = kernel_constants(cfg, dt_gyro)
+    hold_ns = float(np.median(dgt[dgt > 0])) if np.any(dgt > 0) else 0.0
+    dt_gyro = hold_ns * 1e-9
+    ca = kernel_constants(cfg, dt_gyro, hold_ns)
     attempts: list[InitAttempt] = []
 
     if init is not None:

@@ -1075,6 +1075,9 @@ class StreamingFilter:
             "gaps": None if self.screen is None else dict(self.screen.gaps),
             "steps": self.steps_emitted,
             "final_until_t_ns": self.final_until if self.final_until != _NEVER else None,
+            # the nominal gyro interval of the held-reading noise (mekf.hold_noise_scale); the
+            # record's transitions are rebuilt with it
+            "hold_dt_ns": float(self._ca.get("hold_dt_ns", 0.0)),
         }
 
     # ------------------------------------------------------------------ state machine
@@ -1155,6 +1158,10 @@ class StreamingFilter:
 
     # -- start
     def _dt_gyro(self) -> float:
+        return self._dt_gyro_ns() * 1e-9
+
+    def _dt_gyro_ns(self) -> float:
+        """Median positive gyro interval so far [ns] (0 before two readings)."""
         if not self._dt_hist:
             return 0.0
         keys = sorted(self._dt_hist)
@@ -1169,7 +1176,7 @@ class StreamingFilter:
             med = float(kth(n // 2))
         else:
             med = 0.5 * (kth(n // 2 - 1) + kth(n // 2))
-        return med * 1e-9
+        return med
 
     def set_start(self, t_ns: int, q0: ArrayLike) -> None:
         """Use the explicit start ``(t_ns, q0)`` (as the ``start`` argument); only before the
@@ -1231,6 +1238,7 @@ class StreamingFilter:
             "w_meas": np.array(g.cols["w"][gi], dtype=np.float64),
         }
         self._ca["plane_dt"] = float(cfg.dss_plane_window) * self._dt_gyro()
+        self._ca["hold_dt_ns"] = self._dt_gyro_ns() if cfg.held_noise else 0.0
         self._held_g = g.base + gi
         self._att_t = t1
         self._att_idx = -1
@@ -1293,6 +1301,7 @@ class StreamingFilter:
                 "w_meas": st["w_meas"],
             }
             self._ca["plane_dt"] = float(self.cfg.dss_plane_window) * self._dt_gyro()
+            self._ca["hold_dt_ns"] = self._dt_gyro_ns() if self.cfg.held_noise else 0.0
             self._held_g = self._g.base + int(st["held"][0])
             self._att_t = t_s
             self._att_idx = int(s.cols["idx"][j])
@@ -1459,6 +1468,10 @@ class StreamingFilter:
         step_gyro = np.full(steps.size, -1, dtype=np.int64)
         pos = np.searchsorted(steps, g.t[g_lo:g_hi])
         step_gyro[pos] = np.arange(g_lo, g_hi, dtype=np.int64) - hb
+        # the stamp of the reading held at each step (from the held one on: as the batch's)
+        gt_run = g.t[hb:g_hi]
+        hi = np.searchsorted(gt_run, steps, side="right") - 1
+        step_held_t = np.where(hi >= 0, gt_run[np.maximum(hi, 0)], steps).astype(np.int64)
         mt = m.t[m_lo:m_hi]
         st_t = s.t[s_lo:s_hi]
         mag_lo = np.searchsorted(mt, steps, side="left").astype(np.int64)
@@ -1488,6 +1501,7 @@ class StreamingFilter:
                 if self.linearisation is None
                 else self.linearisation.at(steps)
             ),
+            step_held_t=step_held_t,
         )
         outd = mekf._alloc(steps.size, mt.size, st_t.size)
         kst = {

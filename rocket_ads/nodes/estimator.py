@@ -208,6 +208,11 @@ FILTER_PARAMS: dict[str, tuple[str, str]] = {
         "the whole flight), input_bag path and rocket-ads estimate/process only",
         "bool",
     ),
+    "held_noise": (
+        "gyro noise of a reading held over a longer interval than the nominal (lost samples) "
+        "covers the whole interval; false = MODEL.md 4's continuous form",
+        "bool",
+    ),
 }
 
 

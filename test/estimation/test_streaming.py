@@ -504,3 +504,63 @@ def test_interrupt_inside_a_step_leaves_the_filter_dirty(
     clean = StreamingFilter(cfg)
     feed(clean, inputs, advance_every=37, window_ns=50_000_000)
     assert not clean.dirty
+
+
+def _frame_losses(
+    inp: mekf.FilterInputs, burst: int = 10, share: float = 0.05
+) -> mekf.FilterInputs:
+    """Telemetry frame losses: gyro and TAM readings lost in bursts of ``burst`` samples
+    (about ``share`` of them), the ones at sun readings kept."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(4)
+    t = inp.gyro_t_ns
+    keep = np.ones(t.size, bool)
+    for a in np.flatnonzero(rng.random(t.size) < share / burst):
+        keep[max(a, 6) : a + burst] = False
+    keep |= np.isin(t, inp.sun_t_ns)
+    km = ~np.isin(inp.mag_t_ns, t[~keep])
+    return replace(
+        inp, gyro_t_ns=t[keep], gyro=inp.gyro[keep], mag_t_ns=inp.mag_t_ns[km],
+        mag=inp.mag[km], B_eci=inp.B_eci[km],
+    )  # fmt: skip
+
+
+def test_frame_losses_scale_the_held_noise_alike_on_every_path(inputs: mekf.FilterInputs) -> None:
+    """After lost readings the held one's noise covers the whole interval
+    (mekf.hold_noise_scale): the gyro block of Q is the continuous model's times
+    ``(tau1 + tau2) / dT``, on the kernel, the numpy reference loop and the streaming filter
+    alike; with no losses the factor is exactly 1 (the same numbers as before)."""
+    from rocket_ads.estimation.discretization import discretize
+
+    lossy = _frame_losses(inputs)
+    assert lossy.gyro_t_ns.size < inputs.gyro_t_ns.size - 40
+    cfg = mekf.FilterConfig(reinit_check_s=5.0)
+    ref = mekf.run_filter(lossy, cfg)
+    slow = mekf.run_filter(lossy, cfg, reference=True)
+    for name in ("q_plus", "cal_plus", "P_plus", "q_top"):  # as test_mekf compares them
+        a, b = getattr(slow, name), getattr(ref, name)
+        assert np.nanmax(np.abs(a - b) / (np.abs(b).max(axis=0) + 1e-300)) < 1e-8, name
+    sf = StreamingFilter(cfg)
+    res = concat_chunks(feed(sf, lossy, advance_every=37, window_ns=50_000_000), cfg, sf.attempts)
+    assert_same(res, ref)
+    # Q against the definition, step by step (the held reading's stamp from the input)
+    gt = np.sort(lossy.gyro_t_ns)
+    dT = float(np.median(np.diff(gt)))
+    held = gt[np.searchsorted(gt, ref.t_ns, side="right") - 1]
+    tau1, tau2 = ref.t_ns[:-1] - held[:-1], ref.t_ns[1:] - held[:-1]
+    scale = (tau1 + tau2) / dT
+    assert scale.max() > 5.0 and np.mean(scale == 1.0) > 0.9  # the bursts, and the rest
+    qc = ref.qc * np.ones((scale.size, 1))
+    qc[:, 0:3] *= scale[:, None]
+    reg = lossy.gyro[ref.gyro_index[:-1]]  # gyro_regressor "raw": the held reading
+    _, q_top, _ = discretize(ref.w_hat[:-1], reg, np.diff(ref.t_ns) * 1e-9, qc)
+    np.testing.assert_allclose(q_top[:, :, 0:3], ref.q_top[:-1, :, 0:3], rtol=1e-10, atol=1e-18)
+    # summed over a held interval the steps give the held sample's variance s_v^2 H^2 / dT
+    t_held, sub = 0, np.array([0, 3_000_000, 5_000_000, 12_000_000], np.int64)
+    total = sum(
+        mekf.hold_noise_scale(int(a), int(b), t_held, 5e6) * (b - a)
+        for a, b in zip(sub[:-1], sub[1:], strict=True)
+    )
+    assert total == pytest.approx(12e6**2 / 5e6, rel=1e-12)
+    assert mekf.hold_noise_scale(7, 5_000_007, 7, 5e6) == 1.0
