@@ -1456,8 +1456,11 @@ def read_record(
             complete,
         )
     hold_ns = float((end or started).get("hold_dt_ns") or 0.0)  # (0: a record before it)
-    t_pre = int(pre[0][pre[0] < steps["t_ns"][0]].max()) if pre is not None and np.any(
-        pre[0] < steps["t_ns"][0]) else None  # fmt: skip
+    # the reading held at the first step: the filter's own word for it, else the last
+    # pre-start reading (a record from before held_t0_ns)
+    t_pre = (end or started).get("held_t0_ns")
+    if t_pre is None and pre is not None and np.any(pre[0] < steps["t_ns"][0]):
+        t_pre = int(pre[0][pre[0] < steps["t_ns"][0]].max())
     phi, qt, qd = rebuild_transitions(
         steps["t_ns"], steps["w_hat"], reg, qc,
         held_stamps(steps["t_ns"], steps["is_gyro"], t_pre), hold_ns,

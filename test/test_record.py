@@ -410,3 +410,31 @@ def test_record_rebuilds_the_held_noise_of_frame_losses(tmp_path: Path, run: tup
     assert np.array_equal(rec.phi_top, ref.phi_top) and np.array_equal(rec.q_top, ref.q_top)
     _, q_plain, _ = record.rebuild_transitions(rec.t_ns, rec.w_hat, rec.gyro, rec.qc)
     assert not np.array_equal(q_plain, ref.q_top)  # without the scale: other numbers
+
+
+def test_record_knows_the_reading_held_at_its_first_step(tmp_path: Path, run: tuple) -> None:
+    """The first step a sun reading 1.3 ms after a gyro stamp, the readings after it lost,
+    and no pre-start gyro recorded (pre_start_s 0): the record's rebuilt first transition is
+    still the filter's (the held reading's stamp from the meta's held_t0_ns)."""
+    from dataclasses import replace
+
+    inp, _ = run
+    sun_t = inp.sun_t_ns + 1_300_000
+    t = inp.gyro_t_ns
+    k = int(np.searchsorted(t, sun_t[0]))
+    keep = np.ones(t.size, bool)
+    keep[k : k + 8] = False  # a hole right after the start
+    km = ~np.isin(inp.mag_t_ns, t[~keep])
+    lossy = replace(inp, sun_t_ns=sun_t, gyro_t_ns=t[keep], gyro=inp.gyro[keep],
+                    mag_t_ns=inp.mag_t_ns[km], mag=inp.mag[km], B_eci=inp.B_eci[km])  # fmt: skip
+    ref = mekf.run_filter(lossy, CFG)
+    assert ref.t_ns[0] == sun_t[0] and not ref.is_gyro[0]
+    path = tmp_path / "rec"
+    with record.RecordWriter(path) as w:
+        w.write_meta(int(t[0]), {"kind": "open", "config": record.config_to_dict(CFG)})
+        sf = StreamingFilter(CFG, on_steps=w.write_chunk, pre_start_s=0.0)
+        feed(sf, lossy, advance_every=50, window_ns=20_000_000)
+        w.write_meta(int(sf.latest_t_ns), {"kind": "end", "complete": True, **sf.summary()})
+    rec = record.read_record(path)
+    assert rec.metas[-1]["held_t0_ns"] == int(t[k - 1])
+    assert np.array_equal(rec.q_top[:3], ref.q_top[:3]) and np.array_equal(rec.q_top, ref.q_top)

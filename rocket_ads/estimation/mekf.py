@@ -323,8 +323,9 @@ class FilterConfig:
         held_noise: the gyro noise of a held reading over a longer interval than the
             nominal one (a lost telemetry frame, a dropped sample): the reading's one sample
             of noise lasts the whole interval, so the gyro block of ``Q`` is the continuous
-            model's times ``(tau1 + tau2) / dT`` (:func:`hold_noise_scale`; exactly 1 at the
-            nominal interval, so regular data gives MODEL.md 4's numbers to the bit).
+            model's times the factor of :func:`hold_noise_scale` (exactly 1 unless a reading
+            is held longer than the nominal interval, so regular data gives MODEL.md 4's
+            numbers to the bit).
             ``False`` = MODEL.md 4 literally, which makes the filter over-confident after
             losses (IMEF with 5 % of its readings lost in 50 ms bursts: smoother 1.42 deg,
             74 % in 3-sigma, against 0.55 deg, 98 %).
@@ -1543,18 +1544,24 @@ def hold_noise_scale(t_k: int, t_next: int, t_held: int, hold_dt_ns: float) -> f
 
     A held reading carries one sample of noise, of variance ``s_v^2 / dT`` (``dT`` the
     nominal interval ``hold_dt_ns``), over the whole interval until the next reading, so the
-    attitude error it leaves after ``tau`` is ``s_v^2 tau^2 / dT``.  The continuous model of
-    MODEL.md 4 gives ``s_v^2 tau``: the same after one nominal interval, but half of it after a
-    lost sample and a tenth after ten.  The step from ``tau1 = t_k - t_held`` to ``tau2 =
-    t_next - t_held`` adds ``s_v^2 (tau2^2 - tau1^2) / dT``, i.e. the continuous model's
-    ``s_v^2 (tau2 - tau1)`` times ``(tau1 + tau2) / dT``, which this returns (exactly 1 for a
-    reading followed by the next at the nominal interval; steps in between, e.g. at a
-    magnetometer reading, add up to the held sample's whole variance).  ``hold_dt_ns <= 0``:
-    1 (no scaling).
+    attitude error it leaves after ``tau`` has variance ``s_v^2 tau^2 / dT``.  The continuous
+    model of MODEL.md 4 gives ``s_v^2 tau``: the same after one nominal interval, but half of
+    it after a lost sample and a tenth after ten.  The variance is taken as ``s_v^2 f(tau)``
+    with ``f(tau) = tau`` up to ``dT`` (MODEL.md's model, so a step inside a nominal interval
+    -- a TAM or sun reading between two gyro readings, a jittered stamp -- keeps it exactly)
+    and ``tau^2 / dT`` beyond (the held sample), continuous at ``dT``; the step from ``tau1 =
+    t_k - t_held`` to ``tau2 = t_next - t_held`` gets ``(f(tau2) - f(tau1)) / (tau2 - tau1)``,
+    which this returns: 1 unless the hold outlasts ``dT``, never below 1, and the steps of a
+    held interval ``H`` add up to ``s_v^2 H^2 / dT``.  ``hold_dt_ns <= 0``: 1 (no scaling).
     """
     if hold_dt_ns <= 0.0:
         return 1.0
-    return float((t_k - t_held) + (t_next - t_held)) / hold_dt_ns
+    a = float(t_k - t_held)
+    b = float(t_next - t_held)
+    if b <= hold_dt_ns or b <= a:
+        return 1.0
+    fa = a if a <= hold_dt_ns else a * a / hold_dt_ns
+    return (b * b / hold_dt_ns - fa) / (b - a)
 
 
 def kernel_constants(cfg: FilterConfig, dt_gyro: float, hold_dt_ns: float = 0.0) -> dict[str, Any]:

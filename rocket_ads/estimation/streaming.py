@@ -671,6 +671,7 @@ class StreamingFilter:
         self._att_resid = float("nan")
         self._st: dict[str, Any] = {}
         self._held_g = -1  # global sorted index of the held gyro sample
+        self._held_t0: int | None = None  # its stamp at the start
         self._flush_gyro = False  # finish(): finalise the last gyro sample without a successor
         self._t_next = _FOREVER  # stamp of the next (pending) step
         self._k = 0  # steps run in this attempt
@@ -1078,6 +1079,7 @@ class StreamingFilter:
             # the nominal gyro interval of the held-reading noise (mekf.hold_noise_scale); the
             # record's transitions are rebuilt with it
             "hold_dt_ns": float(self._ca.get("hold_dt_ns", 0.0)),
+            "held_t0_ns": self._held_t0,
         }
 
     # ------------------------------------------------------------------ state machine
@@ -1240,6 +1242,7 @@ class StreamingFilter:
         self._ca["plane_dt"] = float(cfg.dss_plane_window) * self._dt_gyro()
         self._ca["hold_dt_ns"] = self._dt_gyro_ns() if cfg.held_noise else 0.0
         self._held_g = g.base + gi
+        self._held_t0 = int(g.t[gi])  # the held reading's stamp at the start (record meta)
         self._att_t = t1
         self._att_idx = -1
         self._att_resid = float("nan")
@@ -1303,6 +1306,7 @@ class StreamingFilter:
             self._ca["plane_dt"] = float(self.cfg.dss_plane_window) * self._dt_gyro()
             self._ca["hold_dt_ns"] = self._dt_gyro_ns() if self.cfg.held_noise else 0.0
             self._held_g = self._g.base + int(st["held"][0])
+            self._held_t0 = int(self._g.t[self._held_g - self._g.base])
             self._att_t = t_s
             self._att_idx = int(s.cols["idx"][j])
             self._att_resid = resid

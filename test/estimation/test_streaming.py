@@ -529,7 +529,8 @@ def _frame_losses(
 def test_frame_losses_scale_the_held_noise_alike_on_every_path(inputs: mekf.FilterInputs) -> None:
     """After lost readings the held one's noise covers the whole interval
     (mekf.hold_noise_scale): the gyro block of Q is the continuous model's times
-    ``(tau1 + tau2) / dT``, on the kernel, the numpy reference loop and the streaming filter
+    ``(f(tau2) - f(tau1)) / (tau2 - tau1)`` with ``f = tau`` up to the nominal interval and
+    ``tau^2 / dT`` beyond, on the kernel, the numpy reference loop and the streaming filter
     alike; with no losses the factor is exactly 1 (the same numbers as before)."""
     from rocket_ads.estimation.discretization import discretize
 
@@ -549,7 +550,11 @@ def test_frame_losses_scale_the_held_noise_alike_on_every_path(inputs: mekf.Filt
     dT = float(np.median(np.diff(gt)))
     held = gt[np.searchsorted(gt, ref.t_ns, side="right") - 1]
     tau1, tau2 = ref.t_ns[:-1] - held[:-1], ref.t_ns[1:] - held[:-1]
-    scale = (tau1 + tau2) / dT
+
+    def f(tau: np.ndarray) -> np.ndarray:  # the held variance / s_v^2: tau, tau^2/dT beyond dT
+        return np.where(tau <= dT, tau, tau * tau / dT)
+
+    scale = (f(tau2) - f(tau1)) / (tau2 - tau1)
     assert scale.max() > 5.0 and np.mean(scale == 1.0) > 0.9  # the bursts, and the rest
     qc = ref.qc * np.ones((scale.size, 1))
     qc[:, 0:3] *= scale[:, None]
@@ -564,3 +569,18 @@ def test_frame_losses_scale_the_held_noise_alike_on_every_path(inputs: mekf.Filt
     )
     assert total == pytest.approx(12e6**2 / 5e6, rel=1e-12)
     assert mekf.hold_noise_scale(7, 5_000_007, 7, 5e6) == 1.0
+    # inside a nominal interval (a sun reading between two gyro readings, a jittered stamp):
+    # MODEL.md's model exactly; a shorter interval never gets less
+    assert mekf.hold_noise_scale(1_300_000, 5_000_000, 0, 5e6) == 1.0
+    assert mekf.hold_noise_scale(0, 3_000_000, 0, 5e6) == 1.0
+    assert mekf.hold_noise_scale(3_000_000, 6_000_000, 0, 5e6) > 1.0
+
+
+def test_held_noise_leaves_asynchronous_sensors_alone(inputs: mekf.FilterInputs) -> None:
+    """Sun readings 1.3 ms after the gyro's stamps, no losses: held_noise changes nothing."""
+    from dataclasses import replace
+
+    shifted = replace(inputs, sun_t_ns=inputs.sun_t_ns + 1_300_000)
+    a = mekf.run_filter(shifted, mekf.FilterConfig(reinit_check_s=5.0))
+    b = mekf.run_filter(shifted, mekf.FilterConfig(reinit_check_s=5.0, held_noise=False))
+    assert np.array_equal(a.q_top, b.q_top) and np.array_equal(a.P_plus, b.P_plus)
