@@ -1245,7 +1245,8 @@ def rebuild_transitions(
 
 def held_stamps(t_ns: I64, is_gyro: B8, t_before: int | None) -> I64:
     """The stamp of the gyro reading held at each step of a record: the last gyro step at or
-    before it; before the first, ``t_before`` (the last pre-start reading) or the step."""
+    before it; before the first, ``t_before`` (the reading held at the start, the meta's
+    ``held_t0_ns``, or in an older record the last pre-start reading) or else the step."""
     t = np.asarray(t_ns, dtype=np.int64)
     g = np.flatnonzero(np.asarray(is_gyro, dtype=bool))
     j = np.searchsorted(g, np.arange(t.size), side="right") - 1
