@@ -1616,7 +1616,8 @@ class EstimatorNode(Node):
             inp_good = track_inputs(clean, reference, self.validation.field_tolerance_nT, rej)
         except ValueError as exc:
             raise BagError(f"bag {path}: topic {t['gps']!r}: {exc}") from exc
-        if clean.gyro_t_ns.size == 0 or not reference.covers(clean.mag_t_ns).any():
+        m_in = clean.mag_t_ns[reference.covers(clean.mag_t_ns)]  # the readings in the track
+        if clean.gyro_t_ns.size == 0 or m_in.size == 0:
             raise EstimatorError(
                 f"bag {path}: no valid samples on {t['imu']!r} or {t['mag']!r} "
                 f"(rejected: {rej.as_dict()})"
@@ -1628,7 +1629,6 @@ class EstimatorNode(Node):
         sf.screen = None  # the samples below are screened already
         sf.reference = None
         if self._first_stamp is None:
-            m_in = clean.mag_t_ns[reference.covers(clean.mag_t_ns)]  # (checked non-empty)
             self._first_stamp = int(min(np.min(inp_good.gyro_t_ns), np.min(m_in)))
         self._flush_open_meta(self._first_stamp)
         self.copy_passthrough(path, gps=self.trajectory is None)

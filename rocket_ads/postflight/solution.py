@@ -289,6 +289,9 @@ class PostflightSolution:
     truth_t_ns: I64 | None = None
     truth_q: F64 | None = None
     truth_cal: F64 | None = None
+    _truth_cache: tuple[Any, ...] | None = field(
+        default=None, init=False, repr=False, compare=False
+    )
     pre: PreStart | None = None
 
     def __post_init__(self) -> None:
@@ -421,7 +424,14 @@ class PostflightSolution:
         """
         if self.truth_t_ns is None or self.truth_q is None:
             return np.zeros(0, dtype=np.int64), np.zeros((0, 4)), 0
-        return truth_at(self.truth_t_ns, self.truth_q, self.t_ns, self.truth_interval_ns())
+        # the statistics, the coverage and the plots all ask: computed once per set of
+        # arrays (held here, so a replaced array is never mistaken for the old one)
+        c = self._truth_cache
+        if c is not None and c[0] is self.t_ns and c[1] is self.truth_t_ns and c[2] is self.truth_q:
+            return c[3]
+        out = truth_at(self.truth_t_ns, self.truth_q, self.t_ns, self.truth_interval_ns())
+        self._truth_cache = (self.t_ns, self.truth_t_ns, self.truth_q, out)
+        return out
 
     def truth_coverage(self) -> dict[str, Any]:
         """How the truth met the solution: rows with truth, of them interpolated, and rows

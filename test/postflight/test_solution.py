@@ -253,3 +253,13 @@ def test_nis_warning_flags_a_model_that_does_not_fit(gyro_sample: str, warns: bo
     else:
         assert nis["tam"]["mean_nis"] < 0.6 * NIS_WARN["tam"]
     assert nis_warning({}) is None and nis_warning({"tam": {"mean_nis": float("nan")}}) is None
+
+
+def test_truth_at_solution_is_computed_once_per_set_of_arrays(solution_factory: Any) -> None:
+    s = solution_factory(100)
+    first = s.truth_at_solution()
+    assert s.truth_at_solution() is first  # the statistics, coverage and plots share it
+    flipped = -s.truth_q
+    s.truth_q = flipped  # a new array: computed again, from it
+    again = s.truth_at_solution()
+    assert again is not first and np.array_equal(again[1], flipped)
