@@ -1,38 +1,46 @@
-"""Lost telemetry frames: the held-reading gyro noise (``FilterConfig.held_noise``).
+"""Lost telemetry frames: the held-reading gyro noise and the bridged holes.
 
 A sounding rocket's PCM telemetry loses frames; the gyro and magnetometer readings in them
-never reach the bag, and the filter holds the last gyro reading across the hole.  That
-reading carries one sample of noise (variance ``s_v^2 / dT``) over the whole interval, so
-after ``tau`` its attitude error has variance ``s_v^2 tau^2 / dT``; MODEL.md's continuous
-model gives ``s_v^2 tau`` -- the same over one nominal interval, a tenth of it over ten.
-``held_noise: true`` (the shipped configuration) scales the gyro block of ``Q`` accordingly
-(``rocket_ads.estimation.mekf.hold_noise_scale``); ``false`` is MODEL.md literally.
+never reach the bag.  MODEL.md's filter holds the last gyro reading across the hole
+(``hold``).  That reading carries one sample of noise (variance ``s_v^2 / dT``) over the
+whole interval, so after ``tau`` its attitude error has variance ``s_v^2 tau^2 / dT``, where
+MODEL.md's continuous model gives ``s_v^2 tau``: ``held_noise: true`` scales the gyro block
+of ``Q`` accordingly (``rocket_ads.estimation.mekf.hold_noise_scale``).  Holding also misses
+the change of the rate over the hole; ``gyro_bridge_s`` (2 s) holds instead the rate whose
+rotation over the hole equals that of a least-squares cubic through the readings on each
+side (``rocket_ads.sensors.gyro.bridge_rates``).  The shipped configuration has both.
 
 This script removes gyro and TAM readings from simulated flights -- in bursts of ``--burst``
 samples (frame losses) and at random -- keeping those at sun readings (their stamps are the
-gyro's), and runs the shipped postflight filter and smoother (``pilot.filter_flight``,
-``config/estimator.yaml``) with ``held_noise`` true and false side by side.  It prints the
-mean total attitude error from first sun + 5 s and the share of steps inside the smoother's
-3-sigma bounds.
+gyro's), and runs the postflight filter and smoother (``pilot.filter_flight``,
+``config/estimator.yaml``) three ways side by side: ``hold`` (MODEL.md literally: no held
+noise, no bridge), ``held_noise`` (no bridge) and ``shipped``.  It prints the mean total
+attitude error from first sun + 5 s of the filter and the smoother and the share of steps
+inside the smoother's 3-sigma bounds.
 
-    .venv/bin/python benchmarks/frame_losses.py [--scenarios imef caper] [--seeds 1 2]
+    .venv/bin/python benchmarks/frame_losses.py [--scenarios imef caper rich] [--seeds 1 2]
         [--losses 0 0.02 0.05 0.10] [--burst 10]
 
-Measured (2026-12-18, seed 1, 2 cores, 119 s wall; bursts of 10 samples = 50 ms on IMEF's
-200 Hz gyro, 0.5 s on CAPER's 20 Hz), smoother mean [deg] (share of steps in 3-sigma),
-held_noise false -> true:
+Measured (2026-12-18, seed 1, 2 cores, 199 s wall; bursts of 10 samples = 50 ms on the
+200 Hz gyros of IMEF and RICH, 0.5 s on CAPER's 20 Hz), smoother mean [deg], hold /
+held_noise / shipped, and the shipped run's share of steps in 3-sigma:
 
-    loss                 imef                          caper
-    none                 0.468 (0.98) -> identical     0.254 (0.99) -> identical
-    2 %, bursts          0.722 (0.96) -> 0.465 (0.97)  1.658 (0.49) -> 0.932 (0.88)
-    5 %, bursts          1.792 (0.50) -> 0.642 (0.97)  5.89 (0.00)  -> 2.84 (0.54)
-    10 %, bursts         2.199 (0.26) -> 0.849 (0.94)  40 (0.01)    -> 47 (0.29), both lost
-    5 %, independent     0.476 (0.97) -> 0.472 (0.98)  0.728 (0.41) -> 0.675 (0.56)
-    10 %, independent    0.683 (0.97) -> 0.646 (0.98)  1.465 (0.01) -> 1.327 (0.03)
+    loss            imef                     caper                    rich
+    none            0.468, all three (0.98)  0.254, all three (0.99)  0.537, all three (0.96)
+    2 %, bursts     0.722 / 0.465 / 0.477    1.658 / 0.932 / 0.259    28.5 / 13.8 / 0.577
+    5 %, bursts     1.792 / 0.642 / 0.483    5.89 / 2.84 / 0.271      96.2 / 128 / 0.591
+    10 %, bursts    2.199 / 0.849 / 0.488    40.1 / 47.2 / 0.294      101 / 109 / 0.663
+    5 %, at random  0.476 / 0.472 / 0.493    0.728 / 0.675 / 0.265    0.699 / 0.678 / 0.547
+    10 %, at random 0.683 / 0.646 / 0.494    1.465 / 1.327 / 0.269    0.887 / 0.828 / 0.542
+    shipped in 3-sigma with losses: imef 0.98, caper 0.99, rich 0.96-0.97
 
-On IMEF the held noise is what the losses cost; on CAPER, whose 20 Hz gyro holds a reading
-for 0.5 s of coning in a burst, the unknown change of the rate over the hole dominates, and
-no noise scaling recovers it (a limit of holding one rate, not addressed).
+The bridge is what makes losses affordable on moving rates (CAPER's coning, RICH's 4 Hz
+roll oscillation of 1000 deg/s: without it RICH is lost at 2 % in bursts).  IMEF's single
+lost readings at 2-5 % show 0.47 -> 0.49: not the bridge's doing -- the lost readings
+themselves, composed over each hole (an oracle bridge), give 0.481 at 5 %, and the flight
+without losses 0.468; holding there is lucky by as much (IMEF's filter error is the field
+error's, not the gyro's).  Not bridged: holes longer than ``gyro_bridge_s``; RICH with 0.3 s
+holes every 20 s is lost either way (more than a cycle of its roll oscillation).
 """
 
 from __future__ import annotations
@@ -42,6 +50,7 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
@@ -76,9 +85,10 @@ def lose(fl: object, share: float, burst: int, seed: int) -> object:
     )
 
 
-def run(fl: object, truth: object, scenario: str, held: bool) -> tuple[float, float, float]:
-    """``(filter mean, smoother mean [deg], smoother share in 3-sigma)`` from first sun + 5 s."""
-    cfg = shipped_config(scenario, held_noise=held)
+def run(fl: object, truth: object, scenario: str, **changes: Any) -> tuple[float, float, float]:
+    """``(filter mean, smoother mean [deg], smoother share in 3-sigma)`` from first sun + 5 s,
+    with the shipped configuration and ``changes``."""
+    cfg = shipped_config(scenario, **changes)
     res, _ = filter_flight(mekf.prepare_inputs(fl), cfg)  # type: ignore[arg-type]
     sm = rts_smooth(res)
     tt = truth.t_ns  # type: ignore[attr-defined]
@@ -92,6 +102,15 @@ def run(fl: object, truth: object, scenario: str, held: bool) -> tuple[float, fl
     return float(ef), float(es), float(np.mean(np.all(z <= 3.0, axis=1)))
 
 
+#: the settings side by side: MODEL.md literally, the held-reading noise, and the shipped
+#: configuration (held noise and the bridged holes)
+SETTINGS: dict[str, dict[str, Any]] = {
+    "hold": {"held_noise": False, "gyro_bridge_s": 0.0},
+    "held_noise": {"held_noise": True, "gyro_bridge_s": 0.0},
+    "shipped": {},
+}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scenarios", nargs="+", default=["imef", "caper"])
@@ -100,20 +119,18 @@ def main() -> int:
     ap.add_argument("--burst", type=int, default=10, help="samples per lost burst")
     a = ap.parse_args()
     t0 = time.monotonic()
-    print("scenario seed  loss  burst | held_noise false: filter smoother in-3sig"
-          " | true: filter smoother in-3sig")  # fmt: skip
+    print("scenario seed  loss  burst | " + " | ".join(
+        f"{name}: filter smoother in-3sig" for name in SETTINGS))  # fmt: skip
     for sc in a.scenarios:
         for seed in a.seeds:
             fl = simulate(load_scenario(sc), seed=seed)
             for share in a.losses:
                 for burst in [1] if share == 0 else [a.burst, 1]:
                     lossy = lose(fl, share, burst, seed)
-                    off = run(lossy, fl.truth, sc, False)
-                    on = run(lossy, fl.truth, sc, True)
+                    cols = [run(lossy, fl.truth, sc, **kw) for kw in SETTINGS.values()]
                     print(
                         f"{sc:8s} {seed:4d} {share:5.2f} {burst:6d} | "
-                        f"{off[0]:6.3f} {off[1]:6.3f} {off[2]:6.3f} | "
-                        f"{on[0]:6.3f} {on[1]:6.3f} {on[2]:6.3f}",
+                        + " | ".join(f"{c[0]:6.3f} {c[1]:6.3f} {c[2]:6.3f}" for c in cols),
                         flush=True,
                     )
     print(f"wall {time.monotonic() - t0:.0f} s")

@@ -82,6 +82,18 @@ estimator:
     # of its readings lost in 50 ms bursts: smoother 1.42 deg (74 % in 3-sigma) with false,
     # 0.55 deg (98 %) with true.  false = MODEL.md section 4 literally.
     held_noise: true
+    # gyro holes (FilterConfig.gyro_bridge_s, rocket_ads/sensors/gyro.py bridge_rates): over an
+    # interval longer than 1.5 nominal ones (lost frames) and at most this long, hold the rate
+    # of the rotation a least-squares cubic through the 4 readings on each side gives, not the
+    # last reading (which misses the rate's change: degrees per hole on a coning or rolling
+    # rocket).  5 % of the readings lost in 10-sample bursts (benchmarks/frame_losses.py,
+    # smoother mean error): CAPER 2.84 -> 0.27 deg, RICH 128 -> 0.59 deg, IMEF 0.64 -> 0.48 deg
+    # (CAPER 10 %: 47 -> 0.29 deg; with a 1 s limit one 1.05 s hole stayed unbridged and lost
+    # that flight, hence 2 s).  A hole over 20 lost readings is bridged only where the rate's
+    # change is significant against the fit's noise.  Regular data has no hole: identical.
+    # The live path waits for 5 more readings before it takes one as final (25 ms at 200 Hz,
+    # 250 ms at 20 Hz).  [s]; 0 = hold the reading.
+    gyro_bridge_s: 2.0
 
     # ---- initial 1-sigma (diagonal P0; the calibration starts at cal0) --------------------
     sig0_da_field: 0.17453292519943295   # attitude about the measured field [rad] (10 deg)

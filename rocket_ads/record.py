@@ -134,7 +134,7 @@ TOPIC_META = "/ads/record/meta"
 #: (``gyro_regressor: smoothed``): one geometry_msgs/Vector3Stamped per step, its stamp
 TOPIC_GYRO_REG = "/ads/record/gyro_regressor"
 #: the accepted gyro samples before the first step (the held rates -- the raw readings unless
-#: ``gyro_sample`` says otherwise -- one geometry_msgs/Vector3Stamped
+#: ``gyro_sample`` says otherwise or a hole was bridged -- one geometry_msgs/Vector3Stamped
 #: each, written before step 0): the smoother carries the attitude back over them
 TOPIC_PRE_GYRO = "/ads/record/pre_start_gyro"
 VECTOR3_STAMPED_MSGTYPE = "geometry_msgs/msg/Vector3Stamped"
@@ -1308,9 +1308,10 @@ def _by_time(times: list[int], items: list[Any]) -> tuple[list[int], list[Any]]:
 class RecordResult(StepArrays):
     """A state record as arrays: the :class:`mekf.FilterResult` fields the smoother needs.
 
-    Per step (``S``): ``t_ns``, ``is_gyro``, ``gyro_index``, ``gyro`` (raw held rate),
-    ``q_minus``, ``cal_minus``, ``q_plus``, ``cal_plus``, ``dx_plus``, ``P_plus (S,29,29)``,
-    ``phi_top``, ``q_top``, ``q_diag`` (rebuilt), ``w_hat``, ``step_nis``, ``step_dof``;
+    Per step (``S``): ``t_ns``, ``is_gyro``, ``gyro_index``, ``gyro`` (the rate held: the raw
+    reading, or as ``mekf.held_rates``), ``q_minus``, ``cal_minus``, ``q_plus``, ``cal_plus``,
+    ``dx_plus``, ``P_plus (S,29,29)``, ``phi_top``, ``q_top``, ``q_diag`` (rebuilt),
+    ``w_hat``, ``step_nis``, ``step_dof``;
     per measurement ``tam_*`` / ``dss_*`` as in FilterResult; ``active``, ``qc``, ``config``;
     ``meta`` (the last meta message: ``end`` when complete), ``metas`` (all of them),
     ``bias_coordinates`` (what the TAM-bias slots of ``cal_*``, ``dx_plus`` and ``P_plus``

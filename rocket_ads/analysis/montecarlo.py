@@ -178,7 +178,13 @@ from rocket_ads.analysis.consistency import (
 )
 from rocket_ads.attitude import error_angle
 from rocket_ads.estimation.coordinates import to_model
-from rocket_ads.estimation.mekf import FilterConfig, FilterInputs, FilterResult, prepare_inputs
+from rocket_ads.estimation.mekf import (
+    FilterConfig,
+    FilterInputs,
+    FilterResult,
+    held_rates,
+    prepare_inputs,
+)
 from rocket_ads.estimation.pilot import filter_flight
 from rocket_ads.estimation.smoother import rts_smooth
 from rocket_ads.flight import FlightData
@@ -693,7 +699,7 @@ def run_nees(spec: RunSpec) -> RunNEES:
     ns = as_ = errs = None
     if spec.smoother:
         # in place: the smoothed covariance overwrites P_plus (the filter's NEES is done)
-        sm = rts_smooth(res, fl.gyro[res.gyro_index], in_place=True)
+        sm = rts_smooth(res, held_rates(inp, cfg).gyro[res.gyro_index], in_place=True)
         es = state_error(q_true, tr.calibration, sm.q[rows], to_model(sm.cal[rows])[0])
         ns, _ = model_nees(es, sm.cal, sm.P, rows, act)
         as_ = chunked_nees(es, sm.P, rows, att)

@@ -86,7 +86,7 @@ from rocket_ads.analysis.montecarlo import (
 from rocket_ads.analysis.observability import LowerBound
 from rocket_ads.attitude import error_angle
 from rocket_ads.estimation.coordinates import model_sigma, to_model
-from rocket_ads.estimation.mekf import prepare_inputs
+from rocket_ads.estimation.mekf import held_rates, prepare_inputs
 from rocket_ads.estimation.pilot import filter_flight
 from rocket_ads.estimation.smoother import rts_smooth
 from rocket_ads.estimation.state import STATE_NAMES
@@ -380,7 +380,8 @@ def evaluate_flight(spec: EvalSpec) -> dict[str, Any]:
     del lin, lb
 
     # smoother (in place: the filter's covariance is no longer needed)
-    sm = rts_smooth(res, fl.gyro[res.gyro_index], in_place=True)
+    # (the rates the filter held: bridged gyro holes, gyro_sample)
+    sm = rts_smooth(res, held_rates(inp, cfg).gyro[res.gyro_index], in_place=True)
     t = tick("smoother", t)
     err_s = np.degrees(error_angle(q_true, sm.q[rows]))
     smooth = _err_stats(err_s, settled)

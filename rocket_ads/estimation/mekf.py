@@ -141,7 +141,13 @@ from rocket_ads.estimation.state import (
 )
 from rocket_ads.estimation.validation import VALIDATION_PARAMS
 from rocket_ads.flight import FlightData
-from rocket_ads.sensors.gyro import GYRO_SAMPLES, corrected_rate, corrected_rate_1, interval_rates
+from rocket_ads.sensors.gyro import (
+    GYRO_SAMPLES,
+    bridge_rates,
+    corrected_rate,
+    corrected_rate_1,
+    interval_rates,
+)
 from rocket_ads.sensors.magnetometer import (
     tam_jacobian_output,
     tam_predict_jac_1,
@@ -329,6 +335,19 @@ class FilterConfig:
             ``False`` = MODEL.md 4 literally, which makes the filter over-confident after
             losses (IMEF with 5 % of its readings lost in 50 ms bursts: smoother 1.42 deg,
             74 % in 3-sigma, against 0.55 deg, 98 %).
+        gyro_bridge_s: the rate held over a hole in the gyro readings -- an interval longer
+            than 1.5 nominal ones and at most this long [s] (lost telemetry frames) -- is the
+            constant rate of the rotation a least-squares cubic through the readings on both
+            sides gives over it (:func:`rocket_ads.sensors.gyro.bridge_rates`; the state
+            record's and the products' ``w~`` at that step are that rate), instead of the
+            last reading; ``0`` = hold the reading.  Regular data has no hole and gives the
+            same numbers to the bit.  With holes it is what makes losses affordable on
+            moving rates (``benchmarks/frame_losses.py``: CAPER with 5 % of its readings lost
+            in 0.5 s bursts, smoother 2.84 -> 0.27 deg; RICH 128 -> 0.59 deg).  A hole of
+            more than 20 lost readings, where the fit's noise outgrows a held reading's, is
+            bridged only where the rate's change over it is significant.  The streaming
+            filter then takes a gyro reading as final once the next
+            :data:`rocket_ads.sensors.gyro.BRIDGE_NODES` + 1 readings are in.
         dss_plane_window: the sun-plane pseudo-measurement
             (:func:`rocket_ads.sensors.sun_sensor.plane_predict`): after each used sun
             reading, a scalar update with ``0 = s_y + v``, ``v`` uniform over the sun's motion
@@ -379,6 +398,7 @@ class FilterConfig:
     dss_plane_window: float = 1.0
     dss_plane_floor_deg: float = 0.05
     held_noise: bool = True
+    gyro_bridge_s: float = 2.0
 
     _SIZES = {
         "s_v": 3, "s_u": 3, "s_g": 6, "s_m": 9, "s_b": 3, "s_s": 5,
@@ -431,7 +451,7 @@ class FilterConfig:
                     f"FilterConfig.{name} must be true or false, got {getattr(self, name)!r}"
                 )
             setattr(self, name, bool(getattr(self, name)))
-        for name in ("pilot_window_s", "dss_plane_window", "dss_plane_floor_deg"):
+        for name in ("pilot_window_s", "dss_plane_window", "dss_plane_floor_deg", "gyro_bridge_s"):
             val = float(getattr(self, name))
             if not (math.isfinite(val) and val >= 0.0):
                 raise ValueError(f"FilterConfig.{name} must be finite and >= 0")
@@ -1427,19 +1447,27 @@ def gyro_regressor(gyro: ArrayLike, mode: str) -> F64:
 def held_rates(inputs: FilterInputs, config: FilterConfig) -> FilterInputs:
     """The inputs with each gyro reading replaced by the rate the filter holds from its stamp.
 
-    ``config.gyro_sample == "hold"``: ``inputs`` itself.  ``"instantaneous"``, ``"mean"``: the
-    two-sample rates of :func:`rocket_ads.sensors.gyro.interval_rates` over the readings in
-    stamp order (the streaming filter computes the same, sample by sample, once each
-    successor is final).
+    ``config.gyro_sample == "hold"``: the readings (``inputs`` itself unless a hole is
+    bridged, ``config.gyro_bridge_s``: :func:`rocket_ads.sensors.gyro.bridge_rates`).
+    ``"instantaneous"``, ``"mean"``: the two-sample rates of
+    :func:`rocket_ads.sensors.gyro.interval_rates` over the readings in stamp order, holes
+    bridged alike (the streaming filter computes the same, sample by sample, once each
+    successor -- with the bridge, each of the next ``BRIDGE_NODES + 1`` -- is final).
     """
-    if config.gyro_sample == "hold" or inputs.gyro_t_ns.size < 2:
+    bridge = config.gyro_bridge_s > 0.0
+    if (config.gyro_sample == "hold" and not bridge) or inputs.gyro_t_ns.size < 2:
         return inputs
     og = _sorted(inputs.gyro_t_ns)
-    w = np.empty_like(inputs.gyro)
-    w[og] = interval_rates(
-        inputs.gyro_t_ns[og], inputs.gyro[og], config.gyro_sample_max_dt_s, config.gyro_sample
-    )
-    return replace(inputs, gyro=w)
+    t, raw = inputs.gyro_t_ns[og], inputs.gyro[og]
+    w = interval_rates(t, raw, config.gyro_sample_max_dt_s, config.gyro_sample)
+    if bridge:
+        holes, rates = bridge_rates(t, raw, config.gyro_bridge_s, config.gyro_sample)
+        if holes.size == 0 and config.gyro_sample == "hold":
+            return inputs
+        w[holes] = rates
+    out = np.empty_like(inputs.gyro)
+    out[og] = w
+    return replace(inputs, gyro=out)
 
 
 def _build_events(

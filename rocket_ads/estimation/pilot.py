@@ -183,7 +183,7 @@ def pilot_start(
         # pilot runs over the whole flight, as the single pass would
         sub = inputs
         res = _run_filter(sub, config)
-    sm = rts_smooth(res, sub.gyro[res.gyro_index])
+    sm = rts_smooth(res, held_rates(sub, config).gyro[res.gyro_index])
     P0 = np.asarray(sm.P[0], dtype=np.float64)
     sig = float(np.degrees(np.sqrt(max(np.trace(P0[:3, :3]) / 3.0, 0.0))))
     return PilotStart(

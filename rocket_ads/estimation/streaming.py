@@ -92,7 +92,7 @@ from numpy.typing import ArrayLike, NDArray
 from rocket_ads.estimation import initializer as _init
 from rocket_ads.estimation import mekf
 from rocket_ads.estimation.mekf import FilterConfig, FilterResult, InitAttempt, StepArrays
-from rocket_ads.sensors.gyro import interval_rates
+from rocket_ads.sensors.gyro import BRIDGE_NODES, bridge_rates, interval_rates
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -657,6 +657,10 @@ class StreamingFilter:
         self._pre_w: list[F64] = []
         self._dt_hist: Counter[int] = Counter()
         self._last_final_gyro_t = _NEVER
+        #: the gyro holes bridged (FilterConfig.gyro_bridge_s): count, longest [s], first stamp
+        self.bridged: dict[str, Any] = {"count": 0, "max_s": 0.0, "first_t_ns": None}
+        #: the last BRIDGE_NODES final gyro readings as received (bridge_rates' window)
+        self._raw_hist: tuple[I64, F64] = (np.zeros(0, dtype=np.int64), np.zeros((0, 3)))
         # state machine
         self.phase = "wait"  # wait -> watch -> run (-> done)
         self._after = _NEVER  # next start candidate: first valid sun stamp > this
@@ -849,13 +853,28 @@ class StreamingFilter:
         g = self._pend["gyro"]
         n = _count_le(g, until)
         interval = self.cfg.gyro_sample != "hold"  # the held rate needs the next reading
-        if interval and n == len(g) and not self._flush_gyro:
-            n -= 1  # the held rate needs the successor: the last sample waits for it
+        bridge = self.cfg.gyro_bridge_s > 0.0  # a hole's rate needs BRIDGE_NODES + 1 more
+        ahead = BRIDGE_NODES + 1 if bridge else 1 if interval else 0
+        if not self._flush_gyro:
+            n = min(n, len(g) - ahead)  # the last samples wait for their successors
         if n > 0:
             items, self._pend["gyro"] = g[:n], g[n:]
             t = np.fromiter((it[0] for it in items), dtype=np.int64, count=n)
             w = np.array([it[1] for it in items], dtype=np.float64).reshape(n, 3)
             idx = np.fromiter((it[2] for it in items), dtype=np.int64, count=n)
+            if bridge:  # mekf.held_rates: the same window of readings around each interval
+                nxt = self._pend["gyro"][:ahead]
+                ht, hw = self._raw_hist
+                wt = np.concatenate([ht, t, np.array([it[0] for it in nxt], dtype=np.int64)])
+                ww = np.concatenate(
+                    [hw, w, np.array([it[1] for it in nxt], np.float64).reshape(-1, 3)]
+                )
+                holes, rates = bridge_rates(wt, ww, self.cfg.gyro_bridge_s,
+                                            self.cfg.gyro_sample)  # fmt: skip
+                self._raw_hist = (
+                    np.concatenate([ht, t])[-BRIDGE_NODES:],
+                    np.concatenate([hw, w])[-BRIDGE_NODES:],
+                )
             if interval:  # FilterConfig.gyro_sample: mekf.held_rates, sample by sample
                 nxt = self._pend["gyro"][:1]
                 te = np.concatenate([t, np.array([it[0] for it in nxt], dtype=np.int64)])
@@ -864,6 +883,17 @@ class StreamingFilter:
                 prev_t = None if self._last_final_gyro_t == _NEVER else self._last_final_gyro_t
                 w = interval_rates(te, we, cfg.gyro_sample_max_dt_s, cfg.gyro_sample,
                                    prev_t)[:n]  # fmt: skip
+            if bridge:
+                sel = (holes >= ht.size) & (holes < ht.size + n)
+                w = w.copy()  # (the readings stay in the raw history)
+                w[holes[sel] - ht.size] = rates[sel]
+                if sel.any():
+                    b = self.bridged
+                    hs = holes[sel]
+                    b["count"] += int(hs.size)
+                    b["max_s"] = max(b["max_s"], float(np.max(wt[hs + 1] - wt[hs])) * 1e-9)
+                    if b["first_t_ns"] is None:
+                        b["first_t_ns"] = int(wt[hs[0]])
             prev = self._last_final_gyro_t
             d = np.diff(np.concatenate([[prev], t]) if prev != _NEVER else t)
             self._dt_hist.update(int(v) for v in d[d > 0])
@@ -1074,6 +1104,7 @@ class StreamingFilter:
             "rejected": self.rejections.as_dict(),
             "rejection_examples": self.rejections.examples_dict(),
             "gaps": None if self.screen is None else dict(self.screen.gaps),
+            "bridged": dict(self.bridged),
             "steps": self.steps_emitted,
             "final_until_t_ns": self.final_until if self.final_until != _NEVER else None,
             # the nominal gyro interval of the held-reading noise (mekf.hold_noise_scale); the

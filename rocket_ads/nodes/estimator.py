@@ -213,6 +213,12 @@ FILTER_PARAMS: dict[str, tuple[str, str]] = {
         "covers the whole interval; false = MODEL.md 4's continuous form",
         "bool",
     ),
+    "gyro_bridge_s": (
+        "a hole in the gyro readings (an interval over 1.5 nominal ones: lost frames) up to "
+        "this long holds the rate of a cubic through the readings on both sides, not the "
+        "last reading; the live path then waits for 5 more readings; 0 = hold [s]",
+        "double",
+    ),
 }
 
 
@@ -1270,6 +1276,12 @@ class EstimatorNode(Node):
             summ["input_warnings"].insert(0, hint)
         for line in summ["input_warnings"]:
             self.get_logger().warning(line)
+        if (b := sf.bridged)["count"]:
+            self.get_logger().info(
+                f"{self.bag_topics['imu']}: {b['count']} holes in the gyro readings (lost "
+                f"samples) bridged, the longest {b['max_s']:.3f} s, the first at "
+                f"{b['first_t_ns']} ns (gyro_bridge_s {self.config.gyro_bridge_s:g} s)"
+            )
         if not sf.started and status == "ok":
             n_sun = sf.accepted.get("sun", 0)
             summ["complete"] = False

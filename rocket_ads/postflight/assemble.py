@@ -711,7 +711,8 @@ def _truth_calibration(raws: list[bytes], topic: str) -> F64 | None:
 def record_inputs(rec: Any) -> dict[str, Any]:
     """The ``build_solution`` keyword inputs of a state record (``record.read_record``).
 
-    ``gyro`` = the record's raw gyro per step (``FilterStep.gyro``); ``truth`` from the
+    ``gyro`` = the record's held gyro rate per step (``FilterStep.gyro``: the raw reading, or
+    as ``mekf.held_rates``); ``truth`` from the
     pass-through ``truth/attitude`` and ``truth/calibration`` (``None`` when absent);
     ``positions`` = ``(t_ns, [lat, lon, alt])`` from ``gps/fix`` (``None`` when absent);
     ``meta`` = the record's meta messages by kind (``open``, ``started``, ``end``) under

@@ -36,6 +36,8 @@ __all__ = [
     "sample_variance",
     "noise_density",
     "interval_rates",
+    "bridge_rates",
+    "BRIDGE_NODES",
     "GYRO_SAMPLES",
     "gamma_g_1",
     "corrected_rate_1",
@@ -214,6 +216,157 @@ def interval_rates(
         coef = np.where(prev_ok, h2 * h2 / (6.0 * np.where(prev_ok, h1 + h2, 1.0)), 0.0)
     out[:-1][ok] = base + coef[:, None] * np.cross(w0, w1)
     return out
+
+
+#: readings on each side of a hole that :func:`bridge_rates` fits
+BRIDGE_NODES = 4
+#: an interval longer than this many times the local nominal one is a hole
+_HOLE_FACTOR = 1.5
+#: the largest ratio of the bridged rotation's reading noise to a held reading's that
+#: :func:`bridge_rates` takes without a significant change of the rate (20 lost readings)
+_BRIDGE_NOISE_MAX = 2.2
+
+
+def bridge_rates(
+    t_ns: ArrayLike,
+    w_meas: ArrayLike,
+    max_hole_s: float,
+    sample: str = "hold",
+    t_prev_ns: int | None = None,
+) -> tuple[NDArray[np.int64], Array]:
+    """The constant rate to hold over each hole in the gyro readings (lost telemetry frames).
+
+    A hole is an interval ``i`` (from reading ``i`` to ``i + 1``) longer than 1.5 times the
+    local nominal interval ``dT`` (the median of the ``K`` = :data:`BRIDGE_NODES` intervals
+    on each side) and at most ``max_hole_s``.  Holding reading ``i`` over it misses the
+    change of the rate in between: on CAPER's 20 Hz gyro a burst of 10 lost readings is 0.5 s
+    of coning, on RICH's 200 Hz a 50 ms burst a fifth of its 4 Hz roll oscillation (degrees of
+    attitude per hole).  The missing readings on the grid ``t_i + j dT`` (``j = 1 .. m``,
+    ``m = round(H / dT) - 1`` for a hole of length ``H``) are taken from a least-squares cubic
+    in time through the ``K`` readings on each side (``i - K + 1 .. i`` and ``i + 1 .. i +
+    K``; each component apart), and the hole's rate is the one constant rate whose rotation
+    over ``H`` is the product of the sub-intervals' rotations,
+
+        exp(1/2 Omega(w_eq) H) = prod_j exp(1/2 Omega(r_j) h_j),   h_j = dT (the last: the rest)
+
+    with ``r_j`` the sub-interval rates of ``sample`` (``"hold"``: the grid values, reading
+    ``i`` itself first; ``"instantaneous"`` / ``"mean"``: :func:`interval_rates` over the grid
+    with reading ``i + 1`` at its end), and the rotation angle's branch (``+ 2 pi n``) the
+    one nearest the sum of ``r_j h_j`` (a hole can hold more than half a turn).  Exact where
+    the rate is a cubic in time and the lost readings lay on the nominal grid; the attitude
+    at the hole's ends is then right, the path in between is a uniform rotation (a
+    magnetometer reading inside the hole sees that path).  The calibration ``w~ +
+    Gamma_g(w~) m_g - beta`` is applied to ``w_eq`` as to a reading (the rotation of the bias
+    over the hole is taken along the uniform path).  The readings are taken as samples of
+    an IMU that kept sampling on its grid while the frames were lost: a ``"mean"`` reading
+    after a hole is the mean over its own nominal interval (not an increment since the last
+    reading received), and a bridged hole of ``"instantaneous"`` / ``"mean"`` readings
+    takes no account of ``gyro_sample_max_dt_s``.
+
+    The fit's noise grows with the hole: the readings' noise in the bridged rotation is
+    ``|c|^2 / H^2`` times a held reading's (``c`` the readings' weights in ``sum h_j r_j``):
+    0.5 for one lost reading, 0.94 for 10, 2.2 for 20, 32 for 100.  Beyond
+    ``_BRIDGE_NOISE_MAX`` (2.2) the hole is bridged only where the change of the rate the
+    fit sees, ``|sum h_j (r_j - w_i)|``, is more than 3 times the noise it adds (the noise
+    from the cubic's residuals), else the reading is held (and ``FilterConfig.held_noise``
+    covers it).  Holes within ``K`` readings of the ends of the readings are not found (the
+    median there includes the hole).
+
+    The result at interval ``i`` depends on the readings ``i - K .. i + K + 1`` only, so a
+    streaming caller that passes ``K`` readings before its first and ``K + 1`` after its
+    last interval gets what one call over all readings gives.
+
+    Args:
+        t_ns: stamps [int64 ns], ``(N,)``, non-decreasing.
+        w_meas: readings [rad/s], ``(N, 3)`` (as received, not held rates).
+        max_hole_s: longer intervals are left alone (a gap; the filter holds its reading)
+            [s]; ``<= 0`` finds no hole.
+        sample: what a reading stands for (:data:`GYRO_SAMPLES`).
+        t_prev_ns: the stamp before ``t_ns[0]`` (``"mean"``, as :func:`interval_rates`).
+
+    Returns:
+        ``(holes, rates)``: the intervals' indices ``(H,)`` (into ``t_ns``, each the reading
+        at the hole's start) and the rates to hold over them [rad/s] ``(H, 3)``.
+    """
+    if sample not in GYRO_SAMPLES:
+        raise ValueError(f"gyro sample must be one of {', '.join(GYRO_SAMPLES)}, got {sample!r}")
+    from scipy.ndimage import median_filter
+
+    from rocket_ads.attitude import error_vector, identity, propagate
+
+    t = np.asarray(t_ns, dtype=np.int64)
+    w = _f(w_meas).reshape(-1, 3)
+    none = (np.zeros(0, dtype=np.int64), np.zeros((0, 3)))
+    n_all = t.size
+    k = BRIDGE_NODES
+    if n_all < 3 or max_hole_s <= 0.0:
+        return none
+    d = np.diff(t)
+    med = median_filter(d, size=2 * k + 1, mode="nearest")
+    cand = np.flatnonzero((d > _HOLE_FACTOR * med) & (d * 1e-9 <= float(max_hole_s)))
+    holes: list[int] = []
+    rates: list[Array] = []
+    for i in cand:
+        nb = np.concatenate([d[max(0, i - k) : i], d[i + 1 : i + k + 1]])
+        nb = nb[nb > 0]
+        if nb.size == 0:
+            continue
+        dt_ns = float(np.median(nb))
+        if d[i] <= _HOLE_FACTOR * dt_ns:
+            continue
+        nodes = np.r_[max(0, i - k + 1) : i + 1, i + 1 : min(n_all, i + 1 + k)]
+        if nodes.size < 5:  # a cubic needs more than four readings to average noise
+            continue
+        m = int(round(d[i] / dt_ns)) - 1
+        tn = (t[nodes] - t[i]) * 1e-9
+        scale = float(d[i]) * 1e-9
+        tg = np.arange(1, m + 1) * (dt_ns * 1e-9)  # the missing grid, from t_i
+        V = np.vander(tn / scale, 4)
+        pinv = np.linalg.pinv(V)  # coef = pinv @ readings
+        coef = pinv @ w[nodes]
+        L = np.vander(tg / scale, 4) @ pinv  # the lost readings from the nodes, (m, n)
+        grid = np.vstack([w[i], L @ w[nodes], w[i + 1]])
+        h = np.full(m + 1, dt_ns * 1e-9)
+        h[-1] = scale - m * dt_ns * 1e-9
+        # the readings' noise in the bridged rotation against one held reading's, h0 w_i +
+        # sum h_j r_j against H w_i (the held-noise model): grows as the hole outgrows the
+        # nodes (0.5 for one lost reading, 0.94 for 10, 2.2 for 20, 32 for 100)
+        c = h[1:] @ L
+        c[int(np.flatnonzero(nodes == i)[0])] += h[0]
+        amp = float(c @ c) / scale**2
+        if amp > _BRIDGE_NOISE_MAX:
+            # bridge all the same where the rate's change the fit sees is far beyond the
+            # noise it adds (a coning rate over a long hole at 20 Hz), else hold the reading
+            rss = np.sum((w[nodes] - V @ coef) ** 2, axis=0)
+            var = float(np.sum(rss)) / max(nodes.size - 4, 1)  # per-reading noise, 3 axes
+            change = (h[1:, None] * (grid[1:-1] - w[i])).sum(axis=0)
+            if float(change @ change) <= 9.0 * var * scale**2 * (amp - 1.0):
+                continue
+        if sample == "hold":
+            r = grid[:-1]
+        else:
+            tgrid = np.concatenate([[0.0], tg, [scale]])
+            tgrid_ns = int(t[i]) + np.round(tgrid * 1e9).astype(np.int64)
+            tgrid_ns[-1] = int(t[i + 1])
+            prev = int(t[i - 1]) if i > 0 else t_prev_ns
+            r = interval_rates(tgrid_ns, grid, np.inf, sample, prev)[:-1]
+        q = identity()
+        for j in range(m + 1):
+            q = propagate(q, r[j], h[j])
+        th = error_vector(q, identity())
+        ang = float(np.linalg.norm(th))
+        ref = (r * h[:, None]).sum(axis=0)
+        if ang > 1e-12:  # the branch of the angle nearest the integrated rate
+            u = th / ang
+            turns = np.arange(-int(np.linalg.norm(ref) / (2 * np.pi)) - 2,
+                              int(np.linalg.norm(ref) / (2 * np.pi)) + 3)  # fmt: skip
+            cands = (ang + 2.0 * np.pi * turns)[:, None] * u
+            th = cands[np.argmin(np.linalg.norm(cands - ref, axis=1))]
+        holes.append(int(i))
+        rates.append(th / scale)
+    if not holes:
+        return none
+    return np.asarray(holes, dtype=np.int64), np.vstack(rates)
 
 
 def raw_rate(

@@ -21,6 +21,7 @@ from rocket_ads.estimation.streaming import (
     feed,
 )
 from rocket_ads.reference import ReferenceModel
+from rocket_ads.sensors.gyro import BRIDGE_NODES
 from rocket_ads.simulation import load_scenario, simulate
 
 ARRAYS = [
@@ -176,9 +177,11 @@ def test_reinitialisation_identical_and_bad_start_never_emitted(
     assert emitted[0].k0 == 0 and int(emitted[0].t_ns[0]) == ref.init_t_ns
 
 
-def test_hold_back_latency(inputs: mekf.FilterInputs) -> None:
-    """Steps are held back until the start's NIS watch (reinit_check_s) has passed."""
-    cfg = mekf.FilterConfig(reinit_check_s=10.0)
+@pytest.mark.parametrize("bridge_s", [0.0, 1.0])
+def test_hold_back_latency(inputs: mekf.FilterInputs, bridge_s: float) -> None:
+    """Steps are held back until the start's NIS watch (reinit_check_s) has passed; then a
+    gyro reading waits for its successor, with gyro_bridge_s for BRIDGE_NODES + 1 of them."""
+    cfg = mekf.FilterConfig(reinit_check_s=10.0, gyro_bridge_s=bridge_s)
     sf = StreamingFilter(cfg)
     t_start = int(inputs.sun_t_ns[inputs.sun_ok][0])
     got = []
@@ -196,8 +199,11 @@ def test_hold_back_latency(inputs: mekf.FilterInputs) -> None:
             break
     assert got and sf.started and sf.phase == "run" and sf.rejections.total() == 0
     assert int(got[0].t_ns[0]) == t_start
-    # once accepted, the newest step waits only for its successor
-    assert int(got[-1].t_ns[-1]) >= t - 10_000_000
+    # once accepted, the newest step waits only for its successor(s)
+    dt = int(np.median(np.diff(inputs.gyro_t_ns)))
+    ahead = BRIDGE_NODES + 1 if bridge_s > 0 else 1
+    lag = t - int(got[-1].t_ns[-1])
+    assert ahead * dt <= lag <= (ahead + 1) * dt
 
 
 @pytest.mark.parametrize("mode", ["previous", "neighbors"])
@@ -389,6 +395,8 @@ INSTANT = {"gyro_sample": "instantaneous"}
         (23, 20_000_000, "mean"),
         (1, 1, "mean-jitter"),
         (37, 50_000_000, "mean-jitter"),
+        (37, 50_000_000, "instantaneous-losses"),
+        (5, 1, "mean-losses"),
     ],
 )
 def test_interval_gyro_streaming_equals_batch(
@@ -405,6 +413,15 @@ def test_interval_gyro_streaming_equals_batch(
     from dataclasses import replace
 
     jittered = sample == "mean-jitter"
+    losses = sample.endswith("-losses")
+    if losses:  # frame losses: the holes bridged alike (gyro_bridge_s)
+        sample = sample.removesuffix("-losses")
+        inputs = _frame_losses(inputs)
+        bridged = mekf.held_rates(inputs, mekf.FilterConfig(gyro_sample=sample)).gyro
+        plain = mekf.held_rates(
+            inputs, mekf.FilterConfig(gyro_sample=sample, gyro_bridge_s=0.0)
+        ).gyro
+        assert np.count_nonzero(np.any(bridged != plain, axis=1)) >= 5
     if jittered:
         sample = "mean"
         jitter = np.random.default_rng(5).integers(-1_500_000, 1_500_000, inputs.gyro_t_ns.size)
@@ -424,8 +441,10 @@ def test_interval_gyro_streaming_equals_batch(
     rows = res.is_gyro
     assert np.array_equal(gyro[rows], held[res.gyro_index[rows]])
     assert not np.allclose(gyro[rows], inputs.gyro[res.gyro_index[rows]], rtol=0, atol=1e-6)
-    # the default holds the readings themselves
-    assert mekf.held_rates(inputs, mekf.FilterConfig()) is inputs
+    # hold: the readings themselves (the default too, where no interval is a hole)
+    assert mekf.held_rates(inputs, mekf.FilterConfig(gyro_bridge_s=0.0)) is inputs
+    if not (jittered or losses):
+        assert mekf.held_rates(inputs, mekf.FilterConfig()) is inputs
 
 
 def test_instantaneous_gyro_with_rejected_samples(inputs: mekf.FilterInputs) -> None:
@@ -543,8 +562,17 @@ def test_frame_losses_scale_the_held_noise_alike_on_every_path(inputs: mekf.Filt
         a, b = getattr(slow, name), getattr(ref, name)
         assert np.nanmax(np.abs(a - b) / (np.abs(b).max(axis=0) + 1e-300)) < 1e-8, name
     sf = StreamingFilter(cfg)
-    res = concat_chunks(feed(sf, lossy, advance_every=37, window_ns=50_000_000), cfg, sf.attempts)
+    chunks = feed(sf, lossy, advance_every=37, window_ns=50_000_000)
+    res = concat_chunks(chunks, cfg, sf.attempts)
     assert_same(res, ref)
+    # the holes' rates are bridged (gyro_bridge_s) alike: the streaming filter holds the
+    # batch's rates, which differ from the readings at the bursts only
+    held_w = mekf.held_rates(lossy, cfg).gyro
+    bridged = np.any(held_w != lossy.gyro, axis=1)
+    assert 5 <= bridged.sum() <= np.count_nonzero(np.diff(np.sort(lossy.gyro_t_ns)) > 7.5e6)
+    rows = res.is_gyro
+    gyro = np.concatenate([c.gyro for c in chunks])
+    assert np.array_equal(gyro[rows], held_w[res.gyro_index[rows]])
     # Q against the definition, step by step (the held reading's stamp from the input)
     gt = np.sort(lossy.gyro_t_ns)
     dT = float(np.median(np.diff(gt)))
@@ -558,7 +586,7 @@ def test_frame_losses_scale_the_held_noise_alike_on_every_path(inputs: mekf.Filt
     assert scale.max() > 5.0 and np.mean(scale == 1.0) > 0.9  # the bursts, and the rest
     qc = ref.qc * np.ones((scale.size, 1))
     qc[:, 0:3] *= scale[:, None]
-    reg = lossy.gyro[ref.gyro_index[:-1]]  # gyro_regressor "raw": the held reading
+    reg = held_w[ref.gyro_index[:-1]]  # gyro_regressor "raw": the held (bridged) rate
     _, q_top, _ = discretize(ref.w_hat[:-1], reg, np.diff(ref.t_ns) * 1e-9, qc)
     np.testing.assert_allclose(q_top[:, :, 0:3], ref.q_top[:-1, :, 0:3], rtol=1e-10, atol=1e-18)
     # summed over a held interval the steps give the held sample's variance s_v^2 H^2 / dT

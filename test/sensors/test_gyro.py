@@ -5,8 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from rocket_ads.attitude import error_vector, identity, propagate
 from rocket_ads.estimation.state import paper_truth_calibration, split_calibration
 from rocket_ads.sensors.gyro import (
+    BRIDGE_NODES,
+    bridge_rates,
     corrected_rate,
     corrected_rate_1,
     gamma_g,
@@ -252,3 +255,121 @@ def test_interval_rates_white_noise_variance():
     hold = gyro_noise_variance(qc, t[:10])
     np.testing.assert_allclose(gyro_noise_variance(qc, t[:10], "instantaneous"), 0.5 * hold)
     np.testing.assert_allclose(gyro_noise_variance(qc, t[:10], "mean"), hold)
+
+
+def _cubic_rates(t_s: np.ndarray) -> np.ndarray:
+    """A rate cubic in time on every axis: a 6 rev/s spin slowing down, a transverse rate
+    swinging through zero [rad/s]."""
+    return np.stack(
+        [
+            2 * np.pi * 6.0 - 3.0 * t_s + 0.4 * t_s**3,
+            0.3 - 2.0 * t_s + 1.5 * t_s**2,
+            -0.2 + 1.0 * t_s - 0.8 * t_s**3,
+        ],
+        axis=-1,
+    )
+
+
+def _rotation(rates: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """The quaternion of holding ``rates[j]`` over ``h[j]`` in turn, from the identity."""
+    q = identity()
+    for r, dt in zip(rates, h, strict=True):
+        q = propagate(q, r, dt)
+    return q
+
+
+@pytest.mark.parametrize("sample", ["hold", "instantaneous", "mean"])
+def test_bridge_rates_rebuild_the_rotation_over_lost_readings(sample):
+    """Readings of a rate cubic in time, 19 of them lost: the bridged interval's one rate
+    turns the attitude as holding the rates of all the readings did (the fit gives the lost
+    readings back), over 0.6 rev here (past half a turn: the angle's branch)."""
+    dt = 5_000_000
+    t = 1_000_000_000 + dt * np.arange(60, dtype=np.int64)
+    w = _cubic_rates((t - t[0]) * 1e-9)
+    full = interval_rates(t, w, np.inf, sample)  # = w for "hold"
+    keep = np.ones(t.size, bool)
+    keep[25:44] = False
+    holes, rates = bridge_rates(t[keep], w[keep], 1.0, sample)
+    assert holes.tolist() == [24]  # the reading before the hole, in the kept readings
+    got = propagate(identity(), rates[0], (t[44] - t[24]) * 1e-9)
+    want = _rotation(full[24:44], np.full(20, dt * 1e-9))
+    np.testing.assert_allclose(error_vector(got, want), 0.0, atol=1e-10)
+    # the branch: about the spin at about its rate (0.4 rev the other way round would give
+    # the same quaternion)
+    assert abs(rates[0][0] - full[24:44, 0].mean()) < 0.05 * abs(rates[0][0])
+    # holding the reading instead leaves a tenth of a degree and more over the hole
+    held = propagate(identity(), full[24], (t[44] - t[24]) * 1e-9)
+    assert np.degrees(np.linalg.norm(error_vector(held, want))) > 0.1
+
+
+def test_bridge_rates_finds_holes_only():
+    """Regular and jittered stamps (under 1.5 nominal intervals) have no hole; a gap longer
+    than ``max_hole_s`` and a zero ``max_hole_s`` are left alone; a hole's result depends on
+    the readings ``i - K .. i + K + 1`` only (what a streaming caller passes)."""
+    rng = np.random.default_rng(3)
+    dt = 5_000_000
+    t = dt * np.arange(400, dtype=np.int64)
+    w = _cubic_rates(t * 1e-9) + rng.normal(0.0, 0.01, (t.size, 3))
+    assert bridge_rates(t, w, 1.0)[0].size == 0
+    jit = t + rng.integers(-1_000_000, 1_000_000, t.size)  # intervals 3..7 ms
+    assert bridge_rates(jit, w, 1.0)[0].size == 0
+    keep = np.ones(t.size, bool)
+    keep[[50, 51, 52, 200]] = False  # holes of 4 and 2 intervals
+    keep[300:340] = False  # a 0.205 s gap
+    tk, wk = t[keep], w[keep]
+    holes, rates = bridge_rates(tk, wk, 0.1)
+    assert tk[holes].tolist() == [t[49], t[199]]
+    assert bridge_rates(tk, wk, 0.0)[0].size == 0
+    holes_all = bridge_rates(tk, wk, 1.0)[0]
+    assert tk[holes_all].tolist() == [t[49], t[199], t[299]]
+    k = BRIDGE_NODES
+    for i, r in zip(holes, rates, strict=True):
+        part = slice(i - k, i + k + 2)
+        hi, ri = bridge_rates(tk[part], wk[part], 0.1)
+        assert hi.tolist() == [k]
+        np.testing.assert_array_equal(ri[0], r)
+    with pytest.raises(ValueError, match="gyro sample"):
+        bridge_rates(tk, wk, 1.0, "held")
+
+
+def test_bridge_rates_weighs_the_fit_noise_of_a_long_hole():
+    """A hole of 100 lost readings: on a steady noisy spin the cubic through 4 readings on
+    each side would carry about 30 times a held reading's noise, so the reading is held
+    (no result); on a coning rate (4 rad/s turning at 2 rad/s) whose change over the hole
+    is far beyond that noise it is bridged, closer to the truth than holding.  A noisy hole
+    of 9.4 nominal intervals (a remainder step) is bridged closer to the truth than
+    holding."""
+    rng = np.random.default_rng(11)
+    dt = 5_000_000
+    t = dt * np.arange(300, dtype=np.int64)
+    ts = t * 1e-9
+    noise = rng.normal(0.0, 0.02, (t.size, 3))
+    steady = np.column_stack([np.full(t.size, 2 * np.pi * 6.0), np.zeros(t.size), np.zeros(t.size)])
+    keep = np.ones(t.size, bool)
+    keep[100:200] = False
+    assert bridge_rates(t[keep], (steady + noise)[keep], 2.0)[0].size == 0
+    coning = steady.copy()
+    coning[:, 1], coning[:, 2] = 4.0 * np.cos(2.0 * ts), -4.0 * np.sin(2.0 * ts)
+    holes, rates = bridge_rates(t[keep], (coning + noise)[keep], 2.0)
+    assert holes.tolist() == [99]
+    want = _rotation(coning[99:199], np.full(100, dt * 1e-9))
+    held = propagate(identity(), (coning + noise)[99], 0.5)
+    bridged = propagate(identity(), rates[0], 0.5)
+    assert np.linalg.norm(error_vector(bridged, want)) < 0.8 * np.linalg.norm(
+        error_vector(held, want)
+    )
+    # 9.4 intervals: the lost grid has 8 readings and a last step of 1.4 dT
+    tt = t.copy()
+    tt[60:] += 2_000_000
+    keep = np.ones(t.size, bool)
+    keep[52:60] = False
+    w = _cubic_rates((tt - tt[0]) * 1e-9)
+    holes, rates = bridge_rates(tt[keep], (w + noise)[keep], 2.0)
+    i = int(np.flatnonzero(np.flatnonzero(keep) == 51)[0])
+    assert holes.tolist() == [i]
+    h = np.diff(tt[51:61]) * 1e-9
+    want = _rotation(w[51:60], h)  # the truth: each reading held over its own interval
+    H = float(h.sum())
+    err_bridge = np.linalg.norm(error_vector(propagate(identity(), rates[0], H), want))
+    err_hold = np.linalg.norm(error_vector(propagate(identity(), (w + noise)[51], H), want))
+    assert err_bridge < 0.5 * err_hold
