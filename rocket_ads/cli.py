@@ -122,6 +122,12 @@ def format_report(summary: dict[str, Any], out_dir: Path, wall_s: float) -> str:
     end = ((summary.get("run") or {}).get("estimator") or {}).get("end") or {}
     for w in end.get("input_warnings") or []:
         lines.append(f"WARNING (input): {w}")
+    bridged = end.get("bridged") or {}
+    if bridged.get("count"):
+        lines.append(
+            f"Gyro holes (lost readings) bridged: {bridged['count']}, the longest "
+            f"{float(bridged['max_s']):.3f} s (gyro_bridge_s)"
+        )
     pre = (summary.get("run") or {}).get("pre_start") or {}
     if pre.get("rows"):
         line = (

@@ -1340,6 +1340,8 @@ class RecordResult(StepArrays):
     bias_coordinates: str = "model"
     pre_t_ns: I64 = field(default_factory=lambda: np.empty(0, np.int64))
     pre_gyro: F64 = field(default_factory=lambda: np.empty((0, 3)))
+    #: the nominal gyro interval of the held-reading noise (meta ``hold_dt_ns``; 0 = none)
+    hold_dt_ns: float = 0.0
 
     @property
     def size(self) -> int:
@@ -1529,4 +1531,5 @@ def read_record(
         ),
         pre_t_ns=pre[0],
         pre_gyro=pre[1],
+        hold_dt_ns=hold_ns,
     )

@@ -4,12 +4,16 @@
   so nothing is sent off loopback.  Subprocesses the tests start get ``LOCALHOST``.
 * ``ROS_DOMAIN_ID`` is drawn per session (0-101) so parallel runs do not cross-talk.
 * ``ROS_LOG_DIR`` lives under the session's temporary folder.
+* A session started with SIGINT ignored (``nohup``, ``make test &`` from a script) gets
+  Python's own SIGINT handler back, so the Ctrl-C tests -- in this process and in the
+  subprocesses they start, which inherit an ignored signal -- test what a terminal gives.
 """
 
 from __future__ import annotations
 
 import os
 import random
+import signal
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -21,6 +25,8 @@ os.environ.setdefault("ROS_DOMAIN_ID", str(random.SystemRandom().randint(0, 101)
 _LOG = Path(tempfile.mkdtemp(prefix="rocket_ads_test_ros_log_"))
 os.environ["ROS_LOG_DIR"] = str(_LOG)
 os.environ.setdefault("MPLBACKEND", "Agg")
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture

@@ -679,6 +679,7 @@ def carry_back(
     cal0: ArrayLike,
     P0: ArrayLike,
     qc: ArrayLike,
+    hold_dt_ns: float = 0.0,
 ) -> CarriedBack:
     """Carry the smoothed start back over the gyro samples before it (no TAM or DSS there).
 
@@ -697,7 +698,9 @@ def carry_back(
     are not used: the result is the post-start data's estimate of the earlier attitude,
     conservative where the field would have fixed two of its axes.  The ``Gamma_g``
     regressor is the raw reading (``gyro_regressor: raw``, the shipped one; a first pass's
-    smoothed regressor does not reach before the start).
+    smoothed regressor does not reach before the start).  With ``hold_dt_ns > 0`` the gyro
+    noise of an interval longer than it (lost readings) is the filter's held-reading noise
+    (:func:`rocket_ads.estimation.mekf.hold_noise_scale`: each reading held from its stamp).
 
     Args:
         t_ns: stamps of the gyro samples before the start [int64 ns], ``(P,)``, increasing,
@@ -707,6 +710,8 @@ def carry_back(
         q0: smoothed attitude at the start ``(4,)``; ``cal0``: smoothed calibration ``(26,)``
             (the filter's coordinates; only ``beta``, ``m_g`` are used); ``P0``: smoothed
             covariance ``(29, 29)``; ``qc``: the filter's process-noise densities ``(29,)``.
+        hold_dt_ns: the filter's nominal gyro interval of the held-reading noise [ns]
+            (``FilterConfig.held_noise``; the record's ``hold_dt_ns``); 0 = none.
 
     Returns:
         The :class:`CarriedBack` attitude, covariances and rates.
@@ -729,7 +734,17 @@ def carry_back(
     w = corrected_rate(g, cal[CAL_MG], cal[CAL_BETA]) if n else np.empty((0, 3))
     dt = np.diff(np.concatenate([t, [int(t0_ns)]])) * 1e-9
     if n:
-        phi_top, q_top, q_diag = discretize(w, g, dt, qc)
+        qcs = np.asarray(qc, dtype=np.float64)
+        if hold_dt_ns > 0.0:
+            from rocket_ads.estimation.mekf import hold_noise_scale
+
+            t1 = np.concatenate([t[1:], [int(t0_ns)]])
+            scale = np.array([hold_noise_scale(int(a), int(b), int(a), float(hold_dt_ns))
+                              for a, b in zip(t, t1, strict=True)])  # fmt: skip
+            if np.any(scale != 1.0):
+                qcs = np.repeat(qcs.reshape(1, -1), n, axis=0)
+                qcs[:, 0:3] *= scale[:, None]
+        phi_top, q_top, q_diag = discretize(w, g, dt, qcs)
     else:
         phi_top, q_top, q_diag = (
             np.empty((0, 3, N_STATE)),

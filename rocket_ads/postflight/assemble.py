@@ -359,7 +359,8 @@ def _pre_start(
     if pre_t.size == 0:
         return None, {"rows": 0}
     pre_g = np.asarray(filt.pre_gyro, dtype=np.float64)
-    cb = carry_back(pre_t, pre_g, int(t_all[0]), smooth.q[0], smooth.cal[0], smooth.P[0], filt.qc)
+    cb = carry_back(pre_t, pre_g, int(t_all[0]), smooth.q[0], smooth.cal[0], smooth.P[0], filt.qc,
+                    float(getattr(filt, "hold_dt_ns", 0.0)))  # fmt: skip
     sigma_w = rate_sigma(cb.P_rate, pre_g, noise)
     pos = pos_sig = None
     n_out = 0

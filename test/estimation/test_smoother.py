@@ -630,3 +630,39 @@ def test_carry_back_checks_its_inputs() -> None:
         carry_back(c["t"][:5], c["gyro"], c["t0"], *args)
     empty = carry_back(c["t"][:0], c["gyro"][:0], c["t0"], *args)
     assert empty.q.shape == (0, 4) and empty.P_att.shape == (0, 3, 3)
+
+
+def test_carry_back_holds_the_noise_of_lost_readings() -> None:
+    """Readings lost before the start: with the filter's nominal interval (``hold_dt_ns``)
+    the gyro noise of each longer interval is the held reading's (mekf.hold_noise_scale),
+    the dense oracle's ``Q`` with the scaled density; on regular intervals the option
+    changes nothing."""
+    from rocket_ads.estimation.discretization import assemble, discretize
+    from rocket_ads.estimation.mekf import hold_noise_scale
+    from rocket_ads.estimation.smoother import carry_back
+    from rocket_ads.sensors.gyro import corrected_rate
+
+    c = _carry_case(120)
+    args = (c["q0"], c["cal0"], c["P0"], c["qc"])
+    plain = carry_back(c["t"], c["gyro"], c["t0"], *args)
+    same = carry_back(c["t"], c["gyro"], c["t0"], *args, hold_dt_ns=5e6)
+    np.testing.assert_array_equal(same.P_att, plain.P_att)
+    keep = np.ones(c["t"].size, bool)
+    keep[[20, 21, 22, 23, 60, 61, 119]] = False  # two holes, and one before the start
+    t, g = c["t"][keep], c["gyro"][keep]
+    lost = carry_back(t, g, c["t0"], *args)
+    held = carry_back(t, g, c["t0"], *args, hold_dt_ns=5e6)
+    t1 = np.concatenate([t[1:], [c["t0"]]])
+    scale = np.array([hold_noise_scale(int(a), int(b), int(a), 5e6) for a, b in zip(t, t1)])
+    assert sorted(scale[scale != 1.0].round(6).tolist()) == [2.0, 3.0, 5.0]
+    qc = np.repeat(c["qc"][None], t.size, axis=0)
+    qc[:, 0:3] *= scale[:, None]
+    w = corrected_rate(g, c["cal0"][3:9], c["cal0"][0:3])
+    phi_top, q_top, q_diag = discretize(w, g, np.diff(np.concatenate([t, [c["t0"]]])) * 1e-9, qc)
+    P = c["P0"]
+    for k in range(t.size - 1, -1, -1):
+        Phi, Q = assemble(phi_top[k], q_top[k], q_diag[k])
+        P = np.linalg.solve(Phi, np.linalg.solve(Phi, (P + Q).T).T)
+        P = 0.5 * (P + P.T)
+    np.testing.assert_allclose(held.P_att[0], P[0:3, 0:3], rtol=1e-8, atol=1e-20)
+    assert np.trace(held.P_att[0]) > np.trace(lost.P_att[0])

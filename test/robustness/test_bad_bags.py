@@ -427,3 +427,34 @@ def test_stamps_counting_from_boot_are_named(
     assert "not the time since boot" in err
     (last,) = [ln for ln in err.splitlines() if ln.startswith("rocket-ads process: error")]
     assert "no usable start" in last and "before 1990" in last
+
+
+def test_lost_gyro_frames_are_bridged_alike_on_both_paths(
+    base: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """Gyro messages lost in three bursts (10, 6 and 2 readings: telemetry frames): each
+    hole is bridged (gyro_bridge_s), counted with its longest interval in the end meta and
+    printed in the report, the same on the direct and the topic path (the same held rates,
+    the same solution)."""
+    lost = set(range(100, 110)) | set(range(300, 306)) | {450, 451}
+    bag = tmp_path / "frames"
+    cx.rewrite_bag(base, bag, lambda tp, mt, i, raw: [] if tp == IMU and i in lost else None)
+    t = stamps(base, IMU)
+    runs = both_paths(bag, tmp_path, capfd)
+    sols = []
+    for out, end in runs:
+        b = end["bridged"]
+        assert b["count"] == 3 and b["first_t_ns"] == t[99]
+        assert b["max_s"] == pytest.approx((t[110] - t[99]) * 1e-9)
+        s = json.loads((out / "summary.json").read_text())
+        sols.append(s["error_statistics"]["smoother"]["mean_deg"])
+    assert sols[0] == pytest.approx(sols[1], rel=1e-9)
+    rc = cli.main(["process", str(bag), "--out", str(tmp_path / "shown"), "--no-plots"])
+    assert rc == 0
+    assert "Gyro holes (lost readings) bridged: 3, the longest 0.550 s" in capfd.readouterr().out
+    rc = cli.main(["process", str(base), "--out", str(tmp_path / "clean"), "--no-plots"])
+    assert rc == 0 and "bridged" not in capfd.readouterr().out
+    assert (
+        end_meta(json.loads((tmp_path / "clean" / "summary.json").read_text()))["bridged"]["count"]
+        == 0
+    )
