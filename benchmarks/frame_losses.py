@@ -39,8 +39,9 @@ roll oscillation of 1000 deg/s: without it RICH is lost at 2 % in bursts).  IMEF
 lost readings at 2-5 % show 0.47 -> 0.49: not the bridge's doing -- the lost readings
 themselves, composed over each hole (an oracle bridge), give 0.481 at 5 %, and the flight
 without losses 0.468; holding there is lucky by as much (IMEF's filter error is the field
-error's, not the gyro's).  Not bridged: holes longer than ``gyro_bridge_s``; RICH with 0.3 s
-holes every 20 s is lost either way (more than a cycle of its roll oscillation).
+error's, not the gyro's).  Not bridged: holes longer than ``gyro_bridge_s`` or than about 39
+readings (the fit's noise); RICH with 0.3 s holes every 20 s is lost either way (more than a
+cycle of its roll oscillation).
 """
 
 from __future__ import annotations

@@ -89,8 +89,8 @@ estimator:
     # rocket).  5 % of the readings lost in 10-sample bursts (benchmarks/frame_losses.py,
     # smoother mean error): CAPER 2.84 -> 0.27 deg, RICH 128 -> 0.59 deg, IMEF 0.64 -> 0.48 deg
     # (CAPER 10 %: 47 -> 0.29 deg; with a 1 s limit one 1.05 s hole stayed unbridged and lost
-    # that flight, hence 2 s).  A hole over 20 lost readings is bridged only where the rate's
-    # change is significant against the fit's noise.  Regular data has no hole: identical.
+    # that flight, hence 2 s).  A hole over about 39 lost readings (where the fit's noise
+    # would be 6 times a held reading's) holds the reading.  Regular data has no hole: identical.
     # The live path waits for 5 more readings before it takes one as final (25 ms at 200 Hz,
     # 250 ms at 20 Hz).  [s]; 0 = hold the reading.
     gyro_bridge_s: 2.0

@@ -130,7 +130,9 @@ def pilot_inputs(
         fl = replace(fl, pos_t_ns=tt, lat_deg=llh[:, 0], lon_deg=llh[:, 1], alt_m=llh[:, 2])
         log_t["gps"] = np.asarray(tt, dtype=np.int64)
     cfg = validation if validation is not None else ValidationConfig()
-    screen = InputScreen(cfg, Rejections(None))
+    names = {k: topics[t] for k, t in (("gyro", "imu"), ("mag", "mag"), ("sun", "sun"),
+                                       ("gps", "gps")) if t in topics}  # fmt: skip
+    screen = InputScreen(cfg, Rejections(None, names=names), names=names)  # (errors name them)
     kept = screen_flight(screen, fl, log_t)
     g, m, s, p = kept["gyro"], kept["mag"], kept["sun"], kept["gps"]
     accepted = replace(

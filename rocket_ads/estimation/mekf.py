@@ -344,8 +344,8 @@ class FilterConfig:
             same numbers to the bit.  With holes it is what makes losses affordable on
             moving rates (``benchmarks/frame_losses.py``: CAPER with 5 % of its readings lost
             in 0.5 s bursts, smoother 2.84 -> 0.27 deg; RICH 128 -> 0.59 deg).  A hole of
-            more than 20 lost readings, where the fit's noise outgrows a held reading's, is
-            bridged only where the rate's change over it is significant.  The streaming
+            more than about 39 lost readings, where the fit's noise would be 6 times a held
+            reading's, holds the reading.  The streaming
             filter then takes a gyro reading as final once the next
             :data:`rocket_ads.sensors.gyro.BRIDGE_NODES` + 1 readings are in.
         dss_plane_window: the sun-plane pseudo-measurement

@@ -17,8 +17,9 @@ reason          rule (rejected sample, the run continues unless said otherwise)
 non_finite      a NaN or infinite value
 saturated       gyro: some ``|w_i| >= cfg.gyro_range`` [rad/s] (``0`` = off)
 spike           gyro: some ``|w_i - w_prev,i| > cfg.gyro_spike`` [rad/s] against the last
-                accepted sample (not across a gap above ``gap_s``); after ``spike_reset``
-                consecutive spikes the new level is accepted (a real step)
+                accepted sample, times the interval in nominal ones (the median of the last
+                9) where readings were lost in between (not across a gap above ``gap_s``);
+                after ``spike_reset`` consecutive spikes the new level is accepted (a step)
 off_array       sun: ``|x| > cfg.sun_max_px`` [px] (the centroid cannot lie off the array)
 out_of_range    gps: ``|lat| > 90`` deg, ``|lon| > 360`` deg or altitude outside
                 ``[-12 km, 50,000 km]``
@@ -45,8 +46,10 @@ so a wrong stamp in the future never moves the filter's processing horizon.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
+from statistics import median_low
 from typing import Any
 
 import numpy as np
@@ -334,6 +337,10 @@ class _TopicState:
     last_v: Any = None
     cand: tuple[int, Any, Any] | None = None
     n_spike: int = 0
+    #: the last accepted intervals [ns] (gyro: the spike check's nominal interval)
+    recent_d: deque[int] = field(default_factory=lambda: deque(maxlen=9))
+    #: the stamp of the last sample that reached the spike check, accepted or not [ns]
+    seen_t: int | None = None
 
 
 Released = tuple[str, int, Any, Any]
@@ -473,7 +480,13 @@ class InputScreen:
                 d = t - last
                 if cfg.gyro_spike > 0 and d <= self._gap_ns and st.last_v is not None:
                     step = float(np.max(np.abs(v - st.last_v)))
-                    if step > cfg.gyro_spike:
+                    # after lost readings (not after rejected ones) the rate had their time
+                    # to change as well
+                    since = t - (last if st.seen_t is None else max(st.seen_t, last))
+                    nominal = median_low(st.recent_d) if st.recent_d else since
+                    allowed = cfg.gyro_spike * max(1.0, since / max(nominal, 1))
+                    st.seen_t = t
+                    if step > allowed:
                         st.n_spike += 1
                         if st.n_spike < cfg.spike_reset:
                             self.rej.add(
@@ -481,7 +494,12 @@ class InputScreen:
                                 "spike",
                                 t,
                                 f"change {step:.4g} rad/s from the previous sample above "
-                                f"gyro_spike {cfg.gyro_spike:.4g} rad/s",
+                                f"gyro_spike {cfg.gyro_spike:.4g} rad/s"
+                                + (
+                                    f" x {d / nominal:.3g} intervals"
+                                    if allowed > cfg.gyro_spike
+                                    else ""
+                                ),  # fmt: skip
                             )
                             return []
                         if self.log is not None:
@@ -508,6 +526,8 @@ class InputScreen:
                             f"{self._name('gyro')}: gap of {d * 1e-9:.6g} s before "
                             f"{stamp_text(t)} (propagated through)"
                         )
+        if topic == "gyro" and st.last_t is not None and t > st.last_t:
+            st.recent_d.append(t - st.last_t)
         st.last_t = t
         st.last_v = v
         out: list[Released] = [(topic, t, v, payload)]

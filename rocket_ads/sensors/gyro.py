@@ -223,8 +223,8 @@ BRIDGE_NODES = 4
 #: an interval longer than this many times the local nominal one is a hole
 _HOLE_FACTOR = 1.5
 #: the largest ratio of the bridged rotation's reading noise to a held reading's that
-#: :func:`bridge_rates` takes without a significant change of the rate (20 lost readings)
-_BRIDGE_NOISE_MAX = 2.2
+#: :func:`bridge_rates` takes (about 39 lost readings); longer holes hold the reading
+_BRIDGE_NOISE_MAX = 6.0
 
 
 def bridge_rates(
@@ -265,12 +265,16 @@ def bridge_rates(
 
     The fit's noise grows with the hole: the readings' noise in the bridged rotation is
     ``|c|^2 / H^2`` times a held reading's (``c`` the readings' weights in ``sum h_j r_j``):
-    0.5 for one lost reading, 0.94 for 10, 2.2 for 20, 32 for 100.  Beyond
-    ``_BRIDGE_NOISE_MAX`` (2.2) the hole is bridged only where the change of the rate the
-    fit sees, ``|sum h_j (r_j - w_i)|``, is more than 3 times the noise it adds (the noise
-    from the cubic's residuals), else the reading is held (and ``FilterConfig.held_noise``
-    covers it).  Holes within ``K`` readings of the ends of the readings are not found (the
-    median there includes the hole).
+    0.5 for one lost reading, 0.94 for 10, 2.2 for 20, 6 for 39, 32 for 100 -- and a cubic
+    through ``K`` readings a side does not follow a spinner's transverse rate over a long
+    hole either: beyond ``_BRIDGE_NOISE_MAX`` (6, about 39 lost readings) the reading is held
+    (``FilterConfig.held_noise`` covers it).  Measured: IMEF, a 0.3 s hole at 260 s (60
+    lost readings at 6 rev/s, growing coning) bridged 11 deg off, held 0.47; RICH's merged
+    50 ms bursts (up to ~30 readings, 0.15 s of its 4 Hz roll oscillation) need the bridge
+    (5 % lost: 0.59 deg, held 82); a limit of 2.2 lost those; CAPER's 1.55 s hole (30
+    readings) bridged 0.72 against 0.44 held, the cost of 6.  Below the limit the held
+    noise understates the bridged hole's noise by up to that factor.  Holes within ``K``
+    readings of the ends of the readings are not found (the median there includes the hole).
 
     The result at interval ``i`` depends on the readings ``i - K .. i + K + 1`` only, so a
     streaming caller that passes ``K`` readings before its first and ``K + 1`` after its
@@ -321,27 +325,18 @@ def bridge_rates(
         tn = (t[nodes] - t[i]) * 1e-9
         scale = float(d[i]) * 1e-9
         tg = np.arange(1, m + 1) * (dt_ns * 1e-9)  # the missing grid, from t_i
-        V = np.vander(tn / scale, 4)
-        pinv = np.linalg.pinv(V)  # coef = pinv @ readings
-        coef = pinv @ w[nodes]
+        pinv = np.linalg.pinv(np.vander(tn / scale, 4))  # the cubic's coefficients' weights
         L = np.vander(tg / scale, 4) @ pinv  # the lost readings from the nodes, (m, n)
         grid = np.vstack([w[i], L @ w[nodes], w[i + 1]])
         h = np.full(m + 1, dt_ns * 1e-9)
         h[-1] = scale - m * dt_ns * 1e-9
         # the readings' noise in the bridged rotation against one held reading's, h0 w_i +
         # sum h_j r_j against H w_i (the held-noise model): grows as the hole outgrows the
-        # nodes (0.5 for one lost reading, 0.94 for 10, 2.2 for 20, 32 for 100)
+        # nodes (0.5 for one lost reading, 0.94 for 10, 2.2 for 20, 6 for 39, 32 for 100)
         c = h[1:] @ L
         c[int(np.flatnonzero(nodes == i)[0])] += h[0]
-        amp = float(c @ c) / scale**2
-        if amp > _BRIDGE_NOISE_MAX:
-            # bridge all the same where the rate's change the fit sees is far beyond the
-            # noise it adds (a coning rate over a long hole at 20 Hz), else hold the reading
-            rss = np.sum((w[nodes] - V @ coef) ** 2, axis=0)
-            var = float(np.sum(rss)) / max(nodes.size - 4, 1)  # per-reading noise, 3 axes
-            change = (h[1:, None] * (grid[1:-1] - w[i])).sum(axis=0)
-            if float(change @ change) <= 9.0 * var * scale**2 * (amp - 1.0):
-                continue
+        if float(c @ c) / scale**2 > _BRIDGE_NOISE_MAX:
+            continue  # a longer hole than the nodes can bridge: the reading is held
         if sample == "hold":
             r = grid[:-1]
         else:

@@ -189,6 +189,7 @@ def test_gap_beyond_the_limit_stops(base: Path, tmp_path: Path, capfd: pytest.Ca
     assert rc == 1
     assert "imu/data_raw" in err and "gap of 2.05 s" in err and str(t_after) in err
     assert "max_gap_s" in err
+    assert "topic 'gyro'" not in err  # the topic path's first look at the bag names it too
     assert not (tmp_path / "out").exists()
     # the record written so far is kept, closed, and says why it stopped
     with bag_io.open_reader(rec) as r:

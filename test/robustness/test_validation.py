@@ -116,6 +116,26 @@ def test_spike_and_reset() -> None:
     assert any("accepting the new rate level" in m for m in msgs)
 
 
+def test_a_change_across_lost_readings_is_no_spike() -> None:
+    """Ten readings lost (a telemetry frame): the rate had their time to change, so the
+    change allowed grows with the interval in nominal ones (RICH's 1000 deg/s roll
+    oscillation moves 16-21 rad/s over 55 ms: those readings were rejected as spikes, the
+    hole grew and the flight was lost); the same change over one interval is a spike, and a
+    rejected reading does not widen the allowance for the next one."""
+    base = np.array([30.0, 0.5, -0.5])
+    s, rej, _ = make(gyro_spike=10.0, spike_reset=3)
+    seq = [(T0 + k * DT, base) for k in range(12)]
+    seq.append((T0 + 22 * DT, base + [19.0, 0, 0]))  # after 10 lost readings
+    seq.append((T0 + 23 * DT, base + [19.5, 0, 0]))
+    assert accepted(s, "gyro", seq) == [t for t, _ in seq] and rej.total() == 0
+    s, rej, _ = make(gyro_spike=10.0, spike_reset=3)
+    seq = [(T0 + k * DT, base) for k in range(12)] + [(T0 + 12 * DT, base + [19.0, 0, 0])]
+    assert accepted(s, "gyro", seq) == [t for t, _ in seq[:-1]]
+    assert rej.counts["gyro"] == {"spike": 1}
+    seq2 = [(T0 + 13 * DT, base + [19.0, 0, 0])]  # the next, one interval on: still a spike
+    assert accepted(s, "gyro", seq2) == [] and rej.counts["gyro"] == {"spike": 2}
+
+
 def test_other_topics_confirmed_by_the_gyro() -> None:
     s, rej, _ = make(max_gap_s=1.0)
     w = np.zeros(3)

@@ -304,7 +304,8 @@ def test_bridge_rates_rebuild_the_rotation_over_lost_readings(sample):
 
 def test_bridge_rates_finds_holes_only():
     """Regular and jittered stamps (under 1.5 nominal intervals) have no hole; a gap longer
-    than ``max_hole_s`` and a zero ``max_hole_s`` are left alone; a hole's result depends on
+    than ``max_hole_s`` or than 4 nodes a side can bridge and a zero ``max_hole_s`` are left
+    alone; a hole's result depends on
     the readings ``i - K .. i + K + 1`` only (what a streaming caller passes)."""
     rng = np.random.default_rng(3)
     dt = 5_000_000
@@ -320,8 +321,11 @@ def test_bridge_rates_finds_holes_only():
     holes, rates = bridge_rates(tk, wk, 0.1)
     assert tk[holes].tolist() == [t[49], t[199]]
     assert bridge_rates(tk, wk, 0.0)[0].size == 0
+    assert tk[bridge_rates(tk, wk, 0.012)[0]].tolist() == [t[199]]  # 20 ms > 12 ms > 10 ms
+    # a longer limit does not bridge 40 lost readings either (beyond what 4 nodes a side
+    # can bridge: held)
     holes_all = bridge_rates(tk, wk, 1.0)[0]
-    assert tk[holes_all].tolist() == [t[49], t[199], t[299]]
+    assert tk[holes_all].tolist() == [t[49], t[199]]
     k = BRIDGE_NODES
     for i, r in zip(holes, rates, strict=True):
         part = slice(i - k, i + k + 2)
@@ -332,32 +336,27 @@ def test_bridge_rates_finds_holes_only():
         bridge_rates(tk, wk, 1.0, "held")
 
 
-def test_bridge_rates_weighs_the_fit_noise_of_a_long_hole():
-    """A hole of 100 lost readings: on a steady noisy spin the cubic through 4 readings on
-    each side would carry about 30 times a held reading's noise, so the reading is held
-    (no result); on a coning rate (4 rad/s turning at 2 rad/s) whose change over the hole
-    is far beyond that noise it is bridged, closer to the truth than holding.  A noisy hole
-    of 9.4 nominal intervals (a remainder step) is bridged closer to the truth than
-    holding."""
+def test_bridge_rates_holds_a_hole_longer_than_its_nodes_can_bridge():
+    """A hole of 100 lost readings: the cubic through 4 readings on each side would carry
+    about 30 times a held reading's noise (and cannot follow a coning rate that long), so
+    the reading is held (no result), on a steady noisy spin and on a coning one alike; 20
+    lost readings are still bridged.  A noisy hole of 9.4 nominal intervals (a remainder
+    step) is bridged closer to the truth than holding."""
     rng = np.random.default_rng(11)
     dt = 5_000_000
     t = dt * np.arange(300, dtype=np.int64)
     ts = t * 1e-9
     noise = rng.normal(0.0, 0.02, (t.size, 3))
     steady = np.column_stack([np.full(t.size, 2 * np.pi * 6.0), np.zeros(t.size), np.zeros(t.size)])
-    keep = np.ones(t.size, bool)
-    keep[100:200] = False
-    assert bridge_rates(t[keep], (steady + noise)[keep], 2.0)[0].size == 0
     coning = steady.copy()
     coning[:, 1], coning[:, 2] = 4.0 * np.cos(2.0 * ts), -4.0 * np.sin(2.0 * ts)
-    holes, rates = bridge_rates(t[keep], (coning + noise)[keep], 2.0)
-    assert holes.tolist() == [99]
-    want = _rotation(coning[99:199], np.full(100, dt * 1e-9))
-    held = propagate(identity(), (coning + noise)[99], 0.5)
-    bridged = propagate(identity(), rates[0], 0.5)
-    assert np.linalg.norm(error_vector(bridged, want)) < 0.8 * np.linalg.norm(
-        error_vector(held, want)
-    )
+    keep = np.ones(t.size, bool)
+    keep[100:200] = False
+    for w in (steady, coning):
+        assert bridge_rates(t[keep], (w + noise)[keep], 2.0)[0].size == 0
+    keep = np.ones(t.size, bool)
+    keep[100:120] = False
+    assert bridge_rates(t[keep], (coning + noise)[keep], 2.0)[0].tolist() == [99]
     # 9.4 intervals: the lost grid has 8 readings and a last step of 1.4 dT
     tt = t.copy()
     tt[60:] += 2_000_000
