@@ -496,7 +496,7 @@ class InputScreen:
                                 f"change {step:.4g} rad/s from the previous sample above "
                                 f"gyro_spike {cfg.gyro_spike:.4g} rad/s"
                                 + (
-                                    f" x {d / nominal:.3g} intervals"
+                                    f" x {since / nominal:.3g} intervals"
                                     if allowed > cfg.gyro_spike
                                     else ""
                                 ),  # fmt: skip
