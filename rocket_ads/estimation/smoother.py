@@ -736,11 +736,10 @@ def carry_back(
     if n:
         qcs = np.asarray(qc, dtype=np.float64)
         if hold_dt_ns > 0.0:
-            from rocket_ads.estimation.mekf import hold_noise_scale
-
-            t1 = np.concatenate([t[1:], [int(t0_ns)]])
-            scale = np.array([hold_noise_scale(int(a), int(b), int(a), float(hold_dt_ns))
-                              for a, b in zip(t, t1, strict=True)])  # fmt: skip
+            # mekf.hold_noise_scale of each reading held from its stamp (tau1 = 0), vectorised
+            b = np.diff(np.concatenate([t, [int(t0_ns)]])).astype(np.float64)
+            dT = float(hold_dt_ns)
+            scale = np.where(b <= dT, 1.0, (b * b / dT) / np.maximum(b, 1.0))
             if np.any(scale != 1.0):
                 qcs = np.repeat(qcs.reshape(1, -1), n, axis=0)
                 qcs[:, 0:3] *= scale[:, None]

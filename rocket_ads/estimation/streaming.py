@@ -885,9 +885,9 @@ class StreamingFilter:
                                    prev_t)[:n]  # fmt: skip
             if bridge:
                 sel = (holes >= ht.size) & (holes < ht.size + n)
-                w = w.copy()  # (the readings stay in the raw history)
-                w[holes[sel] - ht.size] = rates[sel]
                 if sel.any():
+                    w = w.copy()  # (the readings stay in the raw history)
+                    w[holes[sel] - ht.size] = rates[sel]
                     b = self.bridged
                     hs = holes[sel]
                     b["count"] += int(hs.size)
