@@ -86,6 +86,35 @@ def lose(fl: object, share: float, burst: int, seed: int) -> object:
     )
 
 
+def lose_frames(fl: object, share: float, frame_s: float, seed: int, runlen: float = 3.0) -> object:
+    """The flight with about ``share`` of its PCM frames of ``frame_s`` lost in runs (mean
+    ``runlen`` frames): the gyro, TAM and sun readings in a lost frame all go."""
+    t0 = int(fl.gyro_t_ns[0])  # type: ignore[attr-defined]
+    nfr = int((int(fl.gyro_t_ns[-1]) - t0) / 1e9 / frame_s) + 2  # type: ignore[attr-defined]
+    rng = np.random.default_rng([seed, 0x9C3])
+    lost = np.zeros(nfr, bool)
+    i = 0
+    while i < nfr:
+        if rng.random() < share / runlen:
+            n = max(1, int(rng.exponential(runlen) + 0.5))
+            lost[i : i + n] = True
+            i += n
+        i += 1
+
+    def kept(t: np.ndarray) -> np.ndarray:
+        return ~lost[np.clip(((t - t0) / 1e9 / frame_s).astype(int), 0, nfr - 1)]
+
+    kg = kept(fl.gyro_t_ns)  # type: ignore[attr-defined]
+    kg[:8] = True
+    km, ks = kept(fl.mag_t_ns), kept(fl.sun_t_ns)  # type: ignore[attr-defined]
+    return replace(
+        fl,  # type: ignore[type-var]
+        gyro_t_ns=fl.gyro_t_ns[kg], gyro=fl.gyro[kg],  # type: ignore[attr-defined]
+        mag_t_ns=fl.mag_t_ns[km], mag=fl.mag[km],  # type: ignore[attr-defined]
+        sun_t_ns=fl.sun_t_ns[ks], sun=fl.sun[ks],  # type: ignore[attr-defined]
+    )  # fmt: skip
+
+
 def run(fl: object, truth: object, scenario: str, **changes: Any) -> tuple[float, float, float]:
     """``(filter mean, smoother mean [deg], smoother share in 3-sigma)`` from first sun + 5 s,
     with the shipped configuration and ``changes``."""
@@ -118,6 +147,9 @@ def main() -> int:
     ap.add_argument("--seeds", nargs="+", type=int, default=[1])
     ap.add_argument("--losses", nargs="+", type=float, default=[0.0, 0.02, 0.05, 0.10])
     ap.add_argument("--burst", type=int, default=10, help="samples per lost burst")
+    ap.add_argument("--frames", nargs="*", type=float, default=[0.1],
+                    help="PCM frames [s] lost in runs, all sensors")  # fmt: skip
+    ap.add_argument("--frame-loss", type=float, default=0.05)
     a = ap.parse_args()
     t0 = time.monotonic()
     print("scenario seed  loss  burst | " + " | ".join(
@@ -134,6 +166,14 @@ def main() -> int:
                         + " | ".join(f"{c[0]:6.3f} {c[1]:6.3f} {c[2]:6.3f}" for c in cols),
                         flush=True,
                     )
+            for frame in a.frames:
+                lossy = lose_frames(fl, a.frame_loss, frame, seed)
+                cols = [run(lossy, fl.truth, sc, **kw) for kw in SETTINGS.values()]
+                print(
+                    f"{sc:8s} {seed:4d} {a.frame_loss:5.2f} {frame:5.2f}s | "
+                    + " | ".join(f"{c[0]:6.3f} {c[1]:6.3f} {c[2]:6.3f}" for c in cols),
+                    flush=True,
+                )
     print(f"wall {time.monotonic() - t0:.0f} s")
     return 0
 

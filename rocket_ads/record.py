@@ -99,6 +99,7 @@ from rocket_ads.estimation.discretization import discretize_1
 from rocket_ads.estimation.mekf import FilterConfig, InitAttempt, StepArrays, hold_noise_scale
 from rocket_ads.estimation.state import N_CAL, N_STATE
 from rocket_ads.interrupts import deferred_interrupts
+from rocket_ads.sensors.gyro import hold_change_density
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -1187,9 +1188,11 @@ def _rebuild_kernel(
     q_diag: F64,
     held_t: I64,
     hold_dt_ns: float,
+    hole_var: F64,
 ) -> None:  # pragma: no cover - numba
     S = t_ns.shape[0]
     qcs = qc.copy()
+    holes = hole_var.shape[0] > 0
     for k in range(S):
         if k < S - 1:
             dt = (t_ns[k + 1] - t_ns[k]) * 1e-9
@@ -1197,6 +1200,10 @@ def _rebuild_kernel(
                 sc = hold_noise_scale(t_ns[k], t_ns[k + 1], held_t[k], hold_dt_ns)
                 for i in range(3):
                     qcs[i] = qc[i] * sc
+                    if holes:
+                        qcs[i] += hold_change_density(
+                            t_ns[k], t_ns[k + 1], held_t[k], hold_dt_ns, hole_var[k, i]
+                        )
             discretize_1(w_hat[k], reg[k], dt, qcs, phi_top[k], q_top[k], q_diag[k])
         else:
             for i in range(3):
@@ -1214,14 +1221,17 @@ def rebuild_transitions(
     qc: F64,
     held_t: I64 | None = None,
     hold_dt_ns: float = 0.0,
+    hole_var: F64 | None = None,
 ) -> tuple[F64, F64, F64]:
     """``phi_top (S,3,29)``, ``q_top (S,3,29)``, ``q_diag (S,26)`` of every step -> next.
 
     Uses the filter's kernel :func:`discretization.discretize_1` with
     ``dt = (t_{k+1} - t_k) 1e-9`` and, with ``held_t`` (the stamp of the gyro reading held
     at each step) and ``hold_dt_ns > 0``, the filter's held-reading noise scale
-    (:func:`rocket_ads.estimation.mekf.hold_noise_scale`); the last step gets ``[I 0]``, 0, 0
-    (as the filter).
+    (:func:`rocket_ads.estimation.mekf.hold_noise_scale`) and, with ``hole_var`` (the rate
+    change over the hole of the reading held at each step, ``(S, 3)``), the hole's noise
+    (:func:`rocket_ads.sensors.gyro.hold_change_density`); the last step gets ``[I 0]``, 0,
+    0 (as the filter).
     """
     S = int(t_ns.shape[0])
     if held_t is None or hold_dt_ns <= 0.0:
@@ -1239,8 +1249,23 @@ def rebuild_transitions(
         qd,
         np.ascontiguousarray(held_t, dtype=np.int64),
         float(hold_dt_ns),
+        np.zeros((0, 3)) if hole_var is None else np.ascontiguousarray(hole_var, np.float64),
     )
     return phi, qt, qd
+
+
+def step_hole_var(held_t: I64, holes: Any) -> F64 | None:
+    """The rate change over the hole of the reading held at each step, ``(S, 3)``, from the
+    record's ``hole_var`` meta (``[stamp, D_x, D_y, D_z]`` each; None: none)."""
+    if not holes:
+        return None
+    h = np.asarray(holes, dtype=np.float64).reshape(-1, 4)
+    ht = np.asarray([int(v[0]) for v in holes], dtype=np.int64)  # the stamps exactly
+    o = np.argsort(ht, kind="stable")
+    ht, D = ht[o], h[o, 1:]
+    t = np.asarray(held_t, dtype=np.int64)
+    j = np.clip(np.searchsorted(ht, t), 0, ht.size - 1)
+    return np.where((ht[j] == t)[:, None], D[j], 0.0)
 
 
 def held_stamps(t_ns: I64, is_gyro: B8, t_before: int | None) -> I64:
@@ -1465,9 +1490,10 @@ def read_record(
     t_pre = (end or started).get("held_t0_ns")
     if t_pre is None and pre is not None and np.any(pre[0] < steps["t_ns"][0]):
         t_pre = int(pre[0][pre[0] < steps["t_ns"][0]].max())
+    held_t = held_stamps(steps["t_ns"], steps["is_gyro"], t_pre)
     phi, qt, qd = rebuild_transitions(
-        steps["t_ns"], steps["w_hat"], reg, qc,
-        held_stamps(steps["t_ns"], steps["is_gyro"], t_pre), hold_ns,
+        steps["t_ns"], steps["w_hat"], reg, qc, held_t, hold_ns,
+        step_hole_var(held_t, (end or started).get("hole_var")) if hold_ns > 0.0 else None,
     )  # fmt: skip
     if pre is None:
         pre = (np.empty(0, np.int64), np.empty((0, 3)))

@@ -146,6 +146,8 @@ from rocket_ads.sensors.gyro import (
     bridge_rates,
     corrected_rate,
     corrected_rate_1,
+    hold_change_density,
+    hole_variances,
     interval_rates,
 )
 from rocket_ads.sensors.magnetometer import (
@@ -1018,6 +1020,7 @@ def _kernel(
     lin_cal: F64,
     step_held_t: I64,
     hold_dt_ns: float,
+    step_hole_var: F64,
 ) -> None:  # pragma: no cover - numba
     """Run steps ``k0 .. k1-1``; ``q, cal, P, w_meas, held`` carry the a-priori state in/out.
 
@@ -1038,6 +1041,7 @@ def _kernel(
     om = np.empty(3)
     qcs = qc.copy()  # qc with the held-reading noise scale on the gyro block
     scale_noise = hold_dt_ns > 0.0 and step_held_t.shape[0] > 0
+    hole_noise = scale_noise and step_hole_var.shape[0] > 0
     for k in range(k0, k1):
         for i in range(4):
             q_minus[k, i] = q[i]
@@ -1191,6 +1195,11 @@ def _kernel(
                 sc = hold_noise_scale(step_t[k], step_t[k + 1], step_held_t[k], hold_dt_ns)
                 for i in range(3):
                     qcs[i] = qc[i] * sc
+                    if hole_noise:
+                        qcs[i] += hold_change_density(
+                            step_t[k], step_t[k + 1], step_held_t[k], hold_dt_ns,
+                            step_hole_var[k, i],
+                        )  # fmt: skip
             discretize_1(wh, gyro_reg[held[0]], dt, qcs, pt, qt, q_diag[k])
             _quat_step(q, wh, dt)
             # T = Phi_top P  (3 x n); Phi_top non-zero in columns 0..11
@@ -1346,6 +1355,12 @@ def _reference_steps(
                     int(ev.step_t[k]), int(ev.step_t[k + 1]), int(ev.step_held_t[k]),
                     cfg_arrays["hold_dt_ns"],
                 )  # fmt: skip
+                if ev.step_hole_var.size:
+                    for i in range(3):
+                        qck[i] += hold_change_density(
+                            int(ev.step_t[k]), int(ev.step_t[k + 1]), int(ev.step_held_t[k]),
+                            cfg_arrays["hold_dt_ns"], float(ev.step_hole_var[k, i]),
+                        )  # fmt: skip
             pt, qt, qd = discretize(wh, w_reg, dt, qck)
             out["phi_top"][k], out["q_top"][k], out["q_diag"][k] = pt, qt, qd
             Phi, Q = assemble(pt, qt, qd)
@@ -1405,6 +1420,10 @@ class _Events:
     #: stamp of the gyro reading held at each step (:func:`hold_noise_scale`), ``(S,)``;
     #: ``(0,)`` = no scaling
     step_held_t: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    #: the mean square rate change over the held hole of the reading held at each step
+    #: per axis (:func:`rocket_ads.sensors.gyro.hole_variances`; 0 where none), ``(S, 3)``;
+    #: ``(0, 3)`` = none
+    step_hole_var: F64 = field(default_factory=lambda: np.zeros((0, 3)))
 
 
 def _sorted(t: I64) -> NDArray[np.intp]:
@@ -1454,20 +1473,54 @@ def held_rates(inputs: FilterInputs, config: FilterConfig) -> FilterInputs:
     bridged alike (the streaming filter computes the same, sample by sample, once each
     successor -- with the bridge, each of the next ``BRIDGE_NODES + 1`` -- is final).
     """
+    return _held_rates(inputs, config)[0]
+
+
+def _held_rates(inputs: FilterInputs, config: FilterConfig) -> tuple[FilterInputs, I64]:
+    """:func:`held_rates` and the bridged holes (indices of the readings in stamp order)."""
     bridge = config.gyro_bridge_s > 0.0
+    none = np.zeros(0, dtype=np.int64)
     if (config.gyro_sample == "hold" and not bridge) or inputs.gyro_t_ns.size < 2:
-        return inputs
+        return inputs, none
     og = _sorted(inputs.gyro_t_ns)
     t, raw = inputs.gyro_t_ns[og], inputs.gyro[og]
     w = interval_rates(t, raw, config.gyro_sample_max_dt_s, config.gyro_sample)
+    holes = none
     if bridge:
         holes, rates = bridge_rates(t, raw, config.gyro_bridge_s, config.gyro_sample)
         if holes.size == 0 and config.gyro_sample == "hold":
-            return inputs
+            return inputs, none
         w[holes] = rates
     out = np.empty_like(inputs.gyro)
     out[og] = w
-    return replace(inputs, gyro=out)
+    return replace(inputs, gyro=out), holes
+
+
+def held_hole_variances(
+    inputs: FilterInputs, config: FilterConfig, hold_dt_ns: float, bridged: ArrayLike
+) -> F64 | None:
+    """The rate change over each hole that the filter adds to its attitude noise, per reading
+    in the inputs' order and axis, ``(N, 3)`` (0 where none), or None where there is none or
+    ``config.held_noise`` is off (:func:`rocket_ads.sensors.gyro.hole_variances`).
+
+    Args:
+        inputs: the raw readings (not the held rates).
+        config: the filter configuration.
+        hold_dt_ns: the nominal gyro interval [ns].
+        bridged: the bridged holes (indices of readings in stamp order, ``_held_rates``).
+    """
+    if not config.held_noise or hold_dt_ns <= 0.0 or inputs.gyro_t_ns.size < 3:
+        return None
+    og = _sorted(inputs.gyro_t_ns)
+    holes, D = hole_variances(
+        inputs.gyro_t_ns[og], inputs.gyro[og], bridged, np.asarray(config.s_v) ** 2,
+        config.gyro_sample,
+    )  # fmt: skip
+    if not np.any(D > 0.0):
+        return None
+    out = np.zeros((og.size, 3))
+    out[og[holes]] = D
+    return out
 
 
 def _build_events(
@@ -1476,10 +1529,12 @@ def _build_events(
     reg_mode: str = "raw",
     linearisation: Linearisation | None = None,
     gyro_reg: F64 | None = None,
+    hole_var: F64 | None = None,
 ) -> _Events:
     """Merge the sensors' stamps from ``t_from`` on into sorted distinct steps.  The
     regressor: ``gyro_reg`` (in the inputs' gyro order), else the linearisation's table, else
-    ``reg_mode``'s."""
+    ``reg_mode``'s.  ``hole_var``: the held holes' rate change per reading (inputs' gyro
+    order, :func:`held_hole_variances`)."""
     og = _sorted(inp.gyro_t_ns)
     gt = inp.gyro_t_ns[og]
     gyro = inp.gyro[og]
@@ -1506,6 +1561,10 @@ def _build_events(
     # before the first reading, which the filter never propagates from)
     hi = np.searchsorted(gt, steps, side="right") - 1
     step_held_t = np.where(hi >= 0, gt[np.maximum(hi, 0)], steps).astype(np.int64)
+    step_hole_var = np.zeros((0, 3))
+    if hole_var is not None and np.any(hole_var > 0.0):
+        hv = np.asarray(hole_var, dtype=np.float64)[og]
+        step_hole_var = np.where((hi >= 0)[:, None], hv[np.maximum(hi, 0)], 0.0)
     mag_lo = np.searchsorted(mt, steps, side="left").astype(np.int64)
     mag_hi = np.searchsorted(mt, steps, side="right").astype(np.int64)
     sun_lo = np.searchsorted(st, steps, side="left").astype(np.int64)
@@ -1535,6 +1594,7 @@ def _build_events(
         sun_orig=os_.astype(np.int64),
         sun_step=np.searchsorted(steps, st).astype(np.int64),
         step_held_t=step_held_t,
+        step_hole_var=np.ascontiguousarray(step_hole_var, dtype=np.float64),
         lin_cal=np.zeros((0, N_CAL)) if linearisation is None else linearisation.at(steps),
     )
 
@@ -1647,7 +1707,7 @@ def _run_steps(
         out["gyro_index"], out["step_nis"], out["step_dof"],
         out["tam_nu"], out["tam_S"], out["tam_nis"], out["tam_used"],
         out["dss_nu"], out["dss_S"], out["dss_nis"], out["dss_used"], ev.lin_cal,
-        ev.step_held_t, ca.get("hold_dt_ns", 0.0),
+        ev.step_held_t, ca.get("hold_dt_ns", 0.0), ev.step_hole_var,
     )  # fmt: skip
 
 
@@ -1736,7 +1796,8 @@ def run_filter(
         raise FilterError("run_filter: need at least two gyro samples")
     if not np.all(np.isfinite(inputs.gyro)):
         raise FilterError("run_filter: non-finite gyro samples (reject them before the filter)")
-    inputs = held_rates(inputs, cfg)
+    raw_inputs = inputs
+    inputs, bridged = _held_rates(inputs, cfg)
     reg: F64 | None = None
     if gyro_reg is not None:
         reg = np.asarray(gyro_reg, dtype=np.float64)
@@ -1750,11 +1811,12 @@ def run_filter(
     hold_ns = float(np.median(dgt[dgt > 0])) if np.any(dgt > 0) else 0.0
     dt_gyro = hold_ns * 1e-9
     ca = kernel_constants(cfg, dt_gyro, hold_ns)
+    hole_var = held_hole_variances(raw_inputs, cfg, hold_ns, bridged)
     attempts: list[InitAttempt] = []
 
     if init is not None:
         t0 = int(init[0])
-        ev = _build_events(inputs, t0, cfg.gyro_regressor, linearisation, reg)
+        ev = _build_events(inputs, t0, cfg.gyro_regressor, linearisation, reg, hole_var)
         if ev.step_t.size == 0:
             raise FilterError("run_filter: no data after the given start")
         g = int(np.searchsorted(gt_sorted, ev.step_t[0], side="right")) - 1
@@ -1779,7 +1841,7 @@ def run_filter(
         raise FilterError("run_filter: no valid sun reading to start from")
     t_first = int(np.min(inputs.sun_t_ns[good]))
     inputs_ok = replace(inputs, sun_ok=good)
-    ev = _build_events(inputs_ok, t_first, cfg.gyro_regressor, linearisation, reg)
+    ev = _build_events(inputs_ok, t_first, cfg.gyro_regressor, linearisation, reg, hole_var)
     out = _alloc(ev.step_t.size, ev.mag_t.size, ev.sun_t.size)
     S_all = ev.step_t.size
     check_ns = int(cfg.reinit_check_s * 1e9)

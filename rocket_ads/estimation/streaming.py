@@ -92,7 +92,14 @@ from numpy.typing import ArrayLike, NDArray
 from rocket_ads.estimation import initializer as _init
 from rocket_ads.estimation import mekf
 from rocket_ads.estimation.mekf import FilterConfig, FilterResult, InitAttempt, StepArrays
-from rocket_ads.sensors.gyro import BRIDGE_NODES, bridge_rates, interval_rates
+from rocket_ads.sensors.gyro import (
+    BRIDGE_NODES,
+    HOLE_HISTORY,
+    HOLE_WINDOW_S,
+    bridge_rates,
+    hole_variances,
+    interval_rates,
+)
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -647,7 +654,7 @@ class StreamingFilter:
         self._finishing = False
         self.done = False
         # final buffers
-        self._g = _Buf({"w": (3,), "idx": ()}, {"idx": np.int64})
+        self._g = _Buf({"w": (3,), "idx": (), "hv": (3,)}, {"idx": np.int64})
         self._m = _Buf({"B": (3,), "Be": (3,)}, {})
         self._s = _Buf({"x": (), "S": (3,), "idx": ()}, {"idx": np.int64})
         self._g_total = 0  # final gyro samples ever (global sorted index of the next one)
@@ -659,8 +666,12 @@ class StreamingFilter:
         self._last_final_gyro_t = _NEVER
         #: the gyro holes bridged (FilterConfig.gyro_bridge_s): count, longest [s], first stamp
         self.bridged: dict[str, Any] = {"count": 0, "max_s": 0.0, "first_t_ns": None}
-        #: the last BRIDGE_NODES final gyro readings as received (bridge_rates' window)
+        #: the last final gyro readings as received (bridge_rates' and hole_variances'
+        #: window: BRIDGE_NODES, with the held noise HOLE_HISTORY and 2 HOLE_WINDOW_S)
         self._raw_hist: tuple[I64, F64] = (np.zeros(0, dtype=np.int64), np.zeros((0, 3)))
+        #: the holes' rate change the filter adds to its noise (mekf.held_hole_variances):
+        #: [stamp of the reading before the hole, D per axis] each (the record's meta)
+        self.hole_var: list[list[float]] = []
         # state machine
         self.phase = "wait"  # wait -> watch -> run (-> done)
         self._after = _NEVER  # next start candidate: first valid sun stamp > this
@@ -854,7 +865,9 @@ class StreamingFilter:
         n = _count_le(g, until)
         interval = self.cfg.gyro_sample != "hold"  # the held rate needs the next reading
         bridge = self.cfg.gyro_bridge_s > 0.0  # a hole's rate needs BRIDGE_NODES + 1 more
-        ahead = BRIDGE_NODES + 1 if bridge else 1 if interval else 0
+        holes_d = self.cfg.held_noise  # so does finding a hole (mekf.held_hole_variances)
+        window = bridge or holes_d
+        ahead = BRIDGE_NODES + 1 if window else 1 if interval else 0
         if not self._flush_gyro:
             n = min(n, len(g) - ahead)  # the last samples wait for their successors
         if n > 0:
@@ -862,18 +875,37 @@ class StreamingFilter:
             t = np.fromiter((it[0] for it in items), dtype=np.int64, count=n)
             w = np.array([it[1] for it in items], dtype=np.float64).reshape(n, 3)
             idx = np.fromiter((it[2] for it in items), dtype=np.int64, count=n)
-            if bridge:  # mekf.held_rates: the same window of readings around each interval
+            hv = np.zeros((n, 3))
+            if window:  # mekf.held_rates: the same window of readings around each interval
                 nxt = self._pend["gyro"][:ahead]
                 ht, hw = self._raw_hist
                 wt = np.concatenate([ht, t, np.array([it[0] for it in nxt], dtype=np.int64)])
                 ww = np.concatenate(
                     [hw, w, np.array([it[1] for it in nxt], np.float64).reshape(-1, 3)]
                 )
-                holes, rates = bridge_rates(wt, ww, self.cfg.gyro_bridge_s,
-                                            self.cfg.gyro_sample)  # fmt: skip
+                holes = np.zeros(0, dtype=np.int64)
+                if bridge:
+                    holes, rates = bridge_rates(wt, ww, self.cfg.gyro_bridge_s,
+                                                self.cfg.gyro_sample)  # fmt: skip
+                if holes_d and holes.size:
+                    s2 = np.asarray(self.cfg.s_v, dtype=np.float64) ** 2
+                    hh, D = hole_variances(
+                        wt, ww, holes, s2, self.cfg.gyro_sample, (ht.size, ht.size + n)
+                    )
+                    if D.size:
+                        hv[hh - ht.size] = D
+                        for j, dj in zip(hh, D, strict=True):
+                            if np.any(dj > 0.0):
+                                self.hole_var.append([int(wt[j]), *map(float, dj)])
+                n_keep = BRIDGE_NODES
+                if holes_d:  # hole_variances' history: HOLE_HISTORY and 2 HOLE_WINDOW_S
+                    tall = np.concatenate([ht, t])
+                    t_from = int(tall[-1]) - int(2e9 * HOLE_WINDOW_S) - 1
+                    by_t = tall.size - int(np.searchsorted(tall, t_from, side="left"))
+                    n_keep = max(HOLE_HISTORY + 1, by_t)
                 self._raw_hist = (
-                    np.concatenate([ht, t])[-BRIDGE_NODES:],
-                    np.concatenate([hw, w])[-BRIDGE_NODES:],
+                    np.concatenate([ht, t])[-n_keep:],
+                    np.concatenate([hw, w])[-n_keep:],
                 )
             if interval:  # FilterConfig.gyro_sample: mekf.held_rates, sample by sample
                 nxt = self._pend["gyro"][:1]
@@ -897,7 +929,7 @@ class StreamingFilter:
             prev = self._last_final_gyro_t
             d = np.diff(np.concatenate([[prev], t]) if prev != _NEVER else t)
             self._dt_hist.update(int(v) for v in d[d > 0])
-            self._g.extend(t, w=w, idx=idx)
+            self._g.extend(t, w=w, idx=idx, hv=hv)
             if self._pre_t is not None:
                 self._pre_t.append(t)
                 self._pre_w.append(w)
@@ -1105,6 +1137,9 @@ class StreamingFilter:
             "rejection_examples": self.rejections.examples_dict(),
             "gaps": None if self.screen is None else dict(self.screen.gaps),
             "bridged": dict(self.bridged),
+            # [stamp, D_x, D_y, D_z] of each hole's rate change in the noise (the record's
+            # transitions are rebuilt with it)
+            "hole_var": [list(h) for h in self.hole_var],
             "steps": self.steps_emitted,
             "final_until_t_ns": self.final_until if self.final_until != _NEVER else None,
             # the nominal gyro interval of the held-reading noise (mekf.hold_noise_scale); the
@@ -1507,6 +1542,12 @@ class StreamingFilter:
         gt_run = g.t[hb:g_hi]
         hi = np.searchsorted(gt_run, steps, side="right") - 1
         step_held_t = np.where(hi >= 0, gt_run[np.maximum(hi, 0)], steps).astype(np.int64)
+        hv_run = g.cols["hv"][hb:g_hi]
+        step_hole_var = np.zeros((0, 3))
+        if np.any(hv_run > 0.0):
+            step_hole_var = np.ascontiguousarray(
+                np.where((hi >= 0)[:, None], hv_run[np.maximum(hi, 0)], 0.0)
+            )
         mt = m.t[m_lo:m_hi]
         st_t = s.t[s_lo:s_hi]
         mag_lo = np.searchsorted(mt, steps, side="left").astype(np.int64)
@@ -1537,6 +1578,7 @@ class StreamingFilter:
                 else self.linearisation.at(steps)
             ),
             step_held_t=step_held_t,
+            step_hole_var=step_hole_var,
         )
         outd = mekf._alloc(steps.size, mt.size, st_t.size)
         kst = {

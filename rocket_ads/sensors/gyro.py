@@ -37,7 +37,14 @@ __all__ = [
     "noise_density",
     "interval_rates",
     "bridge_rates",
+    "hole_candidates",
+    "hole_rate_variances",
+    "bridge_error_variances",
+    "HOLE_HISTORY",
+    "hold_change_density",
     "BRIDGE_NODES",
+    "HOLE_WINDOW_S",
+    "HOLE_VAR_CAP",
     "GYRO_SAMPLES",
     "gamma_g_1",
     "corrected_rate_1",
@@ -227,6 +234,142 @@ _HOLE_FACTOR = 1.5
 _BRIDGE_NOISE_MAX = 6.0
 
 
+def hole_candidates(t_ns: ArrayLike, max_hole_s: float = np.inf) -> tuple[NDArray[np.int64], Array]:
+    """The holes in the gyro stamps: intervals ``i`` (reading ``i`` to ``i + 1``) longer than
+    1.5 times the local nominal interval (the median of the :data:`BRIDGE_NODES` intervals on
+    each side, the hole itself excluded) and at most ``max_hole_s`` [s].
+
+    Depends on the stamps ``i - K .. i + K + 1`` only (``K`` = :data:`BRIDGE_NODES`); holes
+    within ``K`` readings of the ends are not found.
+
+    Returns:
+        ``(index (H,), nominal interval [ns] (H,))``.
+    """
+    from scipy.ndimage import median_filter
+
+    t = np.asarray(t_ns, dtype=np.int64)
+    k = BRIDGE_NODES
+    none = (np.zeros(0, dtype=np.int64), np.zeros(0))
+    if t.size < 3 or max_hole_s <= 0.0:
+        return none
+    d = np.diff(t)
+    med = median_filter(d, size=2 * k + 1, mode="nearest")
+    cand = np.flatnonzero((d > _HOLE_FACTOR * med) & (d * 1e-9 <= float(max_hole_s)))
+    idx: list[int] = []
+    nom: list[float] = []
+    for i in cand:
+        nb = np.concatenate([d[max(0, i - k) : i], d[i + 1 : i + k + 1]])
+        nb = nb[nb > 0]
+        if nb.size == 0:
+            continue
+        dt_ns = float(np.median(nb))
+        if d[i] <= _HOLE_FACTOR * dt_ns:
+            continue
+        idx.append(int(i))
+        nom.append(dt_ns)
+    if not idx:
+        return none
+    return np.asarray(idx, dtype=np.int64), np.asarray(nom)
+
+
+#: the window of readings before a held hole whose rate changes :func:`hole_rate_variances`
+#: measures [s] (lags up to it; the readings it needs reach twice as far back)
+HOLE_WINDOW_S = 0.5
+#: the largest attitude variance per axis the rate's change over one held hole adds
+#: [rad^2]: that of an angle uniform over a turn, ``pi^2 / 3`` (the attitude about the axis
+#: is lost)
+HOLE_VAR_CAP = float(np.pi**2 / 3.0)
+_HOLE_LAGS = 4
+
+
+def hole_rate_variances(
+    t_ns: ArrayLike,
+    w_meas: ArrayLike,
+    holes: ArrayLike,
+    noise_var: ArrayLike,
+    window_s: float = HOLE_WINDOW_S,
+) -> Array:
+    """The mean square change of the rate over each held hole [rad^2/s^2].
+
+    Holding reading ``i`` over a hole of length ``H`` leaves the attitude error ``e(tau) =
+    int_0^tau (w(s) - w_i) ds``, whose square is at most ``tau int_0^tau |w(s) - w_i|^2 ds``
+    (Cauchy-Schwarz): ``tau^2 D`` with ``D`` the mean over the hole of the squared change of
+    the rate since reading ``i``, per axis.  ``D`` is measured from the readings themselves:
+    the larger of the structure function of the readings before the hole (``|w(t_j) - w(t_j -
+    s)|^2`` averaged over the readings ``t_j`` of the ``window_s`` before ``t_i`` and over the
+    lags ``s = L (l + 1/2) / 4``, ``l = 0..3``, ``L = min(H, window_s)``, each partner the
+    reading nearest ``t_j - s``) and a third of the change across the hole ``|w_{i+1} -
+    w_i|^2`` (a ramp), each less the two readings' noise ``2 noise_var`` (not negative).
+
+    Depends on the readings of ``[t_i - 2 window_s, t_i]`` and reading ``i + 1`` only: a
+    streaming caller that keeps that much history gets what one call over all readings
+    gives.
+
+    Args:
+        t_ns: stamps [int64 ns], ``(N,)``, non-decreasing.
+        w_meas: readings [rad/s], ``(N, 3)`` (as received).
+        holes: the intervals held over a hole, ``(H,)`` (indices ``< N - 1``).
+        noise_var: one reading's noise variance per axis [rad^2/s^2], ``(3,)``
+            (``sample_variance(s_v, dT)``).
+        window_s: the window before the hole [s].
+
+    Returns:
+        ``D`` per hole and axis [rad^2/s^2], ``(H, 3)``.
+    """
+    t = np.asarray(t_ns, dtype=np.int64)
+    w = _f(w_meas).reshape(-1, 3)
+    hs = np.asarray(holes, dtype=np.int64).reshape(-1)
+    nv = _f(noise_var).reshape(3)
+    out = np.zeros((hs.size, 3))
+    win = int(round(float(window_s) * 1e9))
+    for n, i_ in enumerate(hs):
+        i = int(i_)
+        ta = int(t[i])
+        dw = w[i + 1] - w[i]
+        D = np.maximum(dw * dw - 2.0 * nv, 0.0) / 3.0
+        L = min(int(t[i + 1]) - ta, win)
+        lo = int(np.searchsorted(t, ta - win - L, side="left"))
+        j0 = int(np.searchsorted(t, ta - win, side="left"))
+        tj = t[j0 : i + 1]
+        if tj.size >= 3 and L > 0:
+            th, wh = t[lo : i + 1], w[lo : i + 1]
+            acc = np.zeros(3)
+            for l in range(_HOLE_LAGS):
+                s = int(round(L * (l + 0.5) / _HOLE_LAGS))
+                target = tj - s
+                p = np.clip(np.searchsorted(th, target), 1, th.size - 1)
+                p -= (target - th[p - 1]) <= (th[p] - target)  # the nearest (ties: earlier)
+                diff = w[j0 : i + 1] - wh[p]
+                acc += np.maximum(np.mean(diff * diff, axis=0) - 2.0 * nv, 0.0)
+            D = np.maximum(D, acc / _HOLE_LAGS)
+        out[n] = D
+    return out
+
+
+@numba.njit(cache=True)
+def hold_change_density(
+    t_k: int, t_next: int, t_held: int, hold_dt_ns: float, D: float
+) -> float:  # pragma: no cover - numba
+    """The attitude noise density [rad^2/s] the rate's change adds over the step
+    ``t_k -> t_next`` of a reading held from ``t_held`` over a hole with the mean square
+    rate change ``D`` (:func:`hole_rate_variances`).
+
+    The variance after ``tau`` is ``g(tau) = min(D (tau - dT)_+^2, HOLE_VAR_CAP)`` (nothing
+    within the nominal interval ``dT`` = ``hold_dt_ns``, which the model covers); the step
+    gets ``(g(tau2) - g(tau1)) / (t_next - t_k)``.  ``D <= 0`` or ``hold_dt_ns <= 0``: 0.
+    """
+    if D <= 0.0 or hold_dt_ns <= 0.0 or t_next <= t_k:
+        return 0.0
+    a = (float(t_k - t_held) - hold_dt_ns) * 1e-9
+    b = (float(t_next - t_held) - hold_dt_ns) * 1e-9
+    if b <= 0.0:
+        return 0.0
+    a = max(a, 0.0)
+    ga = min(D * a * a, HOLE_VAR_CAP)
+    gb = min(D * b * b, HOLE_VAR_CAP)
+    return (gb - ga) / (float(t_next - t_k) * 1e-9)
+
+
 def bridge_rates(
     t_ns: ArrayLike,
     w_meas: ArrayLike,
@@ -294,74 +437,173 @@ def bridge_rates(
     """
     if sample not in GYRO_SAMPLES:
         raise ValueError(f"gyro sample must be one of {', '.join(GYRO_SAMPLES)}, got {sample!r}")
-    from scipy.ndimage import median_filter
+    t = np.asarray(t_ns, dtype=np.int64)
+    w = _f(w_meas).reshape(-1, 3)
+    none = (np.zeros(0, dtype=np.int64), np.zeros((0, 3)))
+    if t.size < 3 or max_hole_s <= 0.0:
+        return none
+    holes: list[int] = []
+    rates: list[Array] = []
+    for i, dt_ns in zip(*hole_candidates(t, max_hole_s), strict=True):
+        r = _bridge_one(t, w, int(i), float(dt_ns), sample, t_prev_ns)
+        if r is not None:
+            holes.append(int(i))
+            rates.append(r[0])
+    if not holes:
+        return none
+    return np.asarray(holes, dtype=np.int64), np.vstack(rates)
 
+
+def _bridge_one(
+    t: NDArray[np.int64], w: Array, i: int, dt_ns: float, sample: str, t_prev_ns: int | None
+) -> tuple[Array, float] | None:
+    """:func:`bridge_rates`' rate over the hole at interval ``i`` (nominal ``dt_ns``) and
+    the fit's noise ratio ``|c|^2 / H^2``, or None where the nodes cannot bridge it."""
+    from rocket_ads.attitude import error_vector, identity, propagate
+
+    k = BRIDGE_NODES
+    n_all = t.size
+    d_i = int(t[i + 1]) - int(t[i])
+    nodes = np.r_[max(0, i - k + 1) : i + 1, i + 1 : min(n_all, i + 1 + k)]
+    if nodes.size < 5:  # a cubic needs more than four readings to average noise
+        return None
+    m = int(round(d_i / dt_ns)) - 1
+    if m < 0:
+        return None
+    tn = (t[nodes] - t[i]) * 1e-9
+    scale = float(d_i) * 1e-9
+    tg = np.arange(1, m + 1) * (dt_ns * 1e-9)  # the missing grid, from t_i
+    pinv = np.linalg.pinv(np.vander(tn / scale, 4))  # the cubic's coefficients' weights
+    L = np.vander(tg / scale, 4) @ pinv  # the lost readings from the nodes, (m, n)
+    grid = np.vstack([w[i], L @ w[nodes], w[i + 1]])
+    h = np.full(m + 1, dt_ns * 1e-9)
+    h[-1] = scale - m * dt_ns * 1e-9
+    # the readings' noise in the bridged rotation against one held reading's, h0 w_i +
+    # sum h_j r_j against H w_i (the held-noise model): grows as the hole outgrows the
+    # nodes (0.5 for one lost reading, 0.94 for 10, 2.2 for 20, 6 for 39, 32 for 100)
+    c = h[1:] @ L
+    c[int(np.flatnonzero(nodes == i)[0])] += h[0]
+    ratio = float(c @ c) / scale**2
+    if ratio > _BRIDGE_NOISE_MAX:
+        return None  # a longer hole than the nodes can bridge: the reading is held
+    if sample == "hold":
+        r = grid[:-1]
+    else:
+        tgrid = np.concatenate([[0.0], tg, [scale]])
+        tgrid_ns = int(t[i]) + np.round(tgrid * 1e9).astype(np.int64)
+        tgrid_ns[-1] = int(t[i + 1])
+        prev = int(t[i - 1]) if i > 0 else t_prev_ns
+        r = interval_rates(tgrid_ns, grid, np.inf, sample, prev)[:-1]
+    q = identity()
+    for j in range(m + 1):
+        q = propagate(q, r[j], h[j])
+    th = error_vector(q, identity())
+    ang = float(np.linalg.norm(th))
+    ref = (r * h[:, None]).sum(axis=0)
+    if ang > 1e-12:  # the branch of the angle nearest the integrated rate
+        u = th / ang
+        turns = np.arange(-int(np.linalg.norm(ref) / (2 * np.pi)) - 2,
+                          int(np.linalg.norm(ref) / (2 * np.pi)) + 3)  # fmt: skip
+        cands = (ang + 2.0 * np.pi * turns)[:, None] * u
+        th = cands[np.argmin(np.linalg.norm(cands - ref, axis=1))]
+    return np.asarray(th / scale), ratio
+
+
+#: trial holes :func:`bridge_error_variances` bridges in the readings before a hole
+_TRIALS = 4
+#: the readings before a hole :func:`hole_variances` may look at (besides ``2 HOLE_WINDOW_S``)
+HOLE_HISTORY = 2 * BRIDGE_NODES + 1 + 40 + (_TRIALS - 1) * 20 + 2
+
+
+def bridge_error_variances(
+    t_ns: ArrayLike,
+    w_meas: ArrayLike,
+    holes: ArrayLike,
+    noise_var: ArrayLike,
+    sample: str = "hold",
+) -> Array:
+    """The variance per axis of the bridged rotation's error over each bridged hole beyond
+    a held reading's noise [rad^2], measured on trial holes in the readings before it (NaN:
+    no trial).
+
+    For a hole of ``m`` lost readings at interval ``i``, the trial holes hide ``m`` readings
+    ``p + 1 .. p + m`` with ``p = i - m - K - j max(1, (m + 1) // 2)``, ``j = 0 ..
+    _TRIALS - 1`` (``K`` = :data:`BRIDGE_NODES`; every trial and its nodes before the hole,
+    on a regular grid), bridge them as :func:`bridge_rates` does and compare the rotation
+    with the one the hidden readings make (``sample``'s sub-interval rates): the mean of the
+    squared error components (body axes) less the readings' noise in it (``noise_var (m
+    dT^2 + |c|^2)``, the hidden readings' and the fit's, ``|c|^2 / H^2`` the fit's noise
+    ratio), is the cubic's miss of the rate's change as it is on this rocket at this time.
+    The hole's own error is that plus its fit's noise ``noise_var |c|^2``; the filter's held
+    noise covers ``noise_var H^2`` of it, so the result is ``miss + noise_var (|c|^2 -
+    H^2)``, not negative.
+
+    Depends on the readings ``i - HOLE_HISTORY .. i + 1`` only.
+
+    Args:
+        t_ns: stamps [int64 ns], ``(N,)``, non-decreasing.
+        w_meas: readings [rad/s], ``(N, 3)`` (as received).
+        holes: bridged intervals, ``(H,)``.
+        noise_var: one reading's noise variance per axis [rad^2/s^2], ``(3,)``.
+        sample: what a reading stands for (:data:`GYRO_SAMPLES`).
+
+    Returns:
+        ``(H, 3)`` [rad^2].
+    """
     from rocket_ads.attitude import error_vector, identity, propagate
 
     t = np.asarray(t_ns, dtype=np.int64)
     w = _f(w_meas).reshape(-1, 3)
-    none = (np.zeros(0, dtype=np.int64), np.zeros((0, 3)))
-    n_all = t.size
+    hs = np.asarray(holes, dtype=np.int64).reshape(-1)
+    nv = _f(noise_var).reshape(3)
+    out = np.full((hs.size, 3), np.nan)
     k = BRIDGE_NODES
-    if n_all < 3 or max_hole_s <= 0.0:
-        return none
-    d = np.diff(t)
-    med = median_filter(d, size=2 * k + 1, mode="nearest")
-    cand = np.flatnonzero((d > _HOLE_FACTOR * med) & (d * 1e-9 <= float(max_hole_s)))
-    holes: list[int] = []
-    rates: list[Array] = []
-    for i in cand:
-        nb = np.concatenate([d[max(0, i - k) : i], d[i + 1 : i + k + 1]])
-        nb = nb[nb > 0]
-        if nb.size == 0:
+    for n, i_ in enumerate(hs):
+        i = int(i_)
+        lo = max(0, i - HOLE_HISTORY)
+        d = np.diff(t[lo : i + 1])
+        if d.size < 2 * k + 2:
             continue
-        dt_ns = float(np.median(nb))
-        if d[i] <= _HOLE_FACTOR * dt_ns:
+        dt_ns = float(np.median(d[d > 0])) if np.any(d > 0) else 0.0
+        if dt_ns <= 0.0:
             continue
-        nodes = np.r_[max(0, i - k + 1) : i + 1, i + 1 : min(n_all, i + 1 + k)]
-        if nodes.size < 5:  # a cubic needs more than four readings to average noise
-            continue
-        m = int(round(d[i] / dt_ns)) - 1
-        tn = (t[nodes] - t[i]) * 1e-9
-        scale = float(d[i]) * 1e-9
-        tg = np.arange(1, m + 1) * (dt_ns * 1e-9)  # the missing grid, from t_i
-        pinv = np.linalg.pinv(np.vander(tn / scale, 4))  # the cubic's coefficients' weights
-        L = np.vander(tg / scale, 4) @ pinv  # the lost readings from the nodes, (m, n)
-        grid = np.vstack([w[i], L @ w[nodes], w[i + 1]])
-        h = np.full(m + 1, dt_ns * 1e-9)
-        h[-1] = scale - m * dt_ns * 1e-9
-        # the readings' noise in the bridged rotation against one held reading's, h0 w_i +
-        # sum h_j r_j against H w_i (the held-noise model): grows as the hole outgrows the
-        # nodes (0.5 for one lost reading, 0.94 for 10, 2.2 for 20, 6 for 39, 32 for 100)
-        c = h[1:] @ L
-        c[int(np.flatnonzero(nodes == i)[0])] += h[0]
-        if float(c @ c) / scale**2 > _BRIDGE_NOISE_MAX:
-            continue  # a longer hole than the nodes can bridge: the reading is held
-        if sample == "hold":
-            r = grid[:-1]
-        else:
-            tgrid = np.concatenate([[0.0], tg, [scale]])
-            tgrid_ns = int(t[i]) + np.round(tgrid * 1e9).astype(np.int64)
-            tgrid_ns[-1] = int(t[i + 1])
-            prev = int(t[i - 1]) if i > 0 else t_prev_ns
-            r = interval_rates(tgrid_ns, grid, np.inf, sample, prev)[:-1]
-        q = identity()
-        for j in range(m + 1):
-            q = propagate(q, r[j], h[j])
-        th = error_vector(q, identity())
-        ang = float(np.linalg.norm(th))
-        ref = (r * h[:, None]).sum(axis=0)
-        if ang > 1e-12:  # the branch of the angle nearest the integrated rate
-            u = th / ang
-            turns = np.arange(-int(np.linalg.norm(ref) / (2 * np.pi)) - 2,
-                              int(np.linalg.norm(ref) / (2 * np.pi)) + 3)  # fmt: skip
-            cands = (ang + 2.0 * np.pi * turns)[:, None] * u
-            th = cands[np.argmin(np.linalg.norm(cands - ref, axis=1))]
-        holes.append(int(i))
-        rates.append(th / scale)
-    if not holes:
-        return none
-    return np.asarray(holes, dtype=np.int64), np.vstack(rates)
+        m = int(round((int(t[i + 1]) - int(t[i])) / dt_ns)) - 1
+        if m < 1:
+            continue  # not a hole on this window's grid (jittered stamps)
+        step = max(1, (m + 1) // 2)
+        errs: list[Array] = []
+        for j in range(_TRIALS):
+            p = i - m - k - j * step
+            if p - k < lo:
+                break
+            seg = t[p - k + 1 : p + m + k + 1]
+            if np.any(np.diff(seg) > _HOLE_FACTOR * dt_ns):
+                continue  # not a regular stretch (another hole)
+            keep = np.r_[p - k : p + 1, p + m + 1 : p + m + k + 1]
+            rb = _bridge_one(t[keep], w[keep], k, dt_ns, sample,
+                             int(t[p - k - 1]) if p - k - 1 >= 0 else None)  # fmt: skip
+            if rb is None:
+                continue
+            rb_rate, ratio_t = rb
+            tt = t[p : p + m + 2]
+            prev = int(t[p - 1]) if p >= 1 else None
+            rr = interval_rates(tt, w[p : p + m + 2], np.inf, sample, prev)[:-1]
+            hh = np.diff(tt) * 1e-9
+            q = identity()
+            for jj in range(m + 1):
+                q = propagate(q, rr[jj], hh[jj])
+            Ht = float(tt[-1] - tt[0]) * 1e-9
+            qb = propagate(identity(), rb_rate, Ht)
+            e = error_vector(q, qb)
+            noise = nv * (m * (dt_ns * 1e-9) ** 2 + ratio_t * Ht**2)
+            errs.append(e * e - noise)
+        if errs:
+            H = float(int(t[i + 1]) - int(t[i])) * 1e-9
+            own = _bridge_one(t[lo : i + k + 2], w[lo : i + k + 2], i - lo, dt_ns, sample, None)
+            ratio = own[1] if own is not None else 1.0
+            miss = np.maximum(np.mean(errs, axis=0), 0.0)
+            out[n] = np.maximum(miss + nv * (ratio - 1.0) * H**2, 0.0)
+    return out
 
 
 def raw_rate(
@@ -418,3 +660,64 @@ def corrected_rate_1(w: Array, m_g: Array, beta: Array) -> Array:  # pragma: no 
     out[1] = w[1] + m_g[4] * w[1] + m_g[0] * w[2] - beta[1]
     out[2] = w[2] + m_g[5] * w[2] - beta[2]
     return out
+
+
+def hole_variances(
+    t_ns: ArrayLike,
+    w_meas: ArrayLike,
+    bridged: ArrayLike,
+    s_v2: ArrayLike,
+    sample: str = "hold",
+    span: tuple[int, int] | None = None,
+) -> tuple[NDArray[np.int64], Array]:
+    """The rate change the filter adds to its attitude noise over each bridged hole
+    [rad^2/s^2].
+
+    Over a bridged hole (``bridged``, :func:`bridge_rates`) of length ``H`` the attitude
+    variance grows as ``D (tau - dT)^2`` (:func:`hold_change_density`), ``D = V / (H -
+    dT)^2`` with ``V`` the bridge's error measured on trial holes before it
+    (:func:`bridge_error_variances`), reached at ``tau = H``; where no trial is possible (other
+    holes before it), ``D`` of :func:`hole_rate_variances` (the rate's change a hold misses).
+    Holes that are not bridged get none: that term on held holes (the structure function of
+    the rate) measured worse -- IMEF with 10 % of 100 ms frames lost in runs, holes to 1.6 s:
+    smoother 1.08 -> 1.21 deg, in 3-sigma 0.90 -> 0.70 -- and did not save RICH's lost
+    flights (its roll oscillation over an unbridged hole needs a re-initialisation).
+
+    Depends on the readings ``i - HOLE_HISTORY .. i + K + 1`` and those of
+    ``[t_i - 2 HOLE_WINDOW_S, t_i]`` only.
+
+    Args:
+        t_ns: stamps [int64 ns], ``(N,)``, non-decreasing.
+        w_meas: readings [rad/s], ``(N, 3)`` (as received).
+        bridged: the intervals :func:`bridge_rates` bridged.
+        s_v2: the gyro noise density squared per axis [rad^2/s], ``(3,)``; one reading's
+            noise variance is ``s_v2 / dT`` with ``dT`` the hole's local nominal interval
+            (:func:`hole_candidates`: the same for any caller that has the readings).
+        sample: what a reading stands for (:data:`GYRO_SAMPLES`).
+        span: only the intervals ``lo <= i < hi`` (a streaming caller's new readings).
+
+    Returns:
+        ``(holes (H,), D (H, 3))``, the holes' intervals and their ``D`` per axis.
+    """
+    t = np.asarray(t_ns, dtype=np.int64)
+    cand, nom = hole_candidates(t)
+    if span is not None:
+        sel = (cand >= span[0]) & (cand < span[1])
+        cand, nom = cand[sel], nom[sel]
+    if cand.size == 0:
+        return cand, np.zeros((0, 3))
+    isb = np.isin(cand, np.asarray(bridged, dtype=np.int64))
+    cand, nom = cand[isb], nom[isb]
+    if cand.size == 0:
+        return cand, np.zeros((0, 3))
+    s2 = _f(s_v2).reshape(3)
+    D = np.zeros((cand.size, 3))
+    for n, (i, dt_ns) in enumerate(zip(cand, nom, strict=True)):
+        nv = s2 / (float(dt_ns) * 1e-9)
+        V = bridge_error_variances(t, w_meas, [i], nv, sample)[0]
+        width = (float(t[i + 1] - t[i]) - float(dt_ns)) * 1e-9
+        if np.all(np.isfinite(V)) and width > 0.0:
+            D[n] = V / width**2
+        else:
+            D[n] = hole_rate_variances(t, w_meas, [i], nv)[0]
+    return cand, D

@@ -21,7 +21,7 @@ from rocket_ads.estimation.streaming import (
     feed,
 )
 from rocket_ads.reference import ReferenceModel
-from rocket_ads.sensors.gyro import BRIDGE_NODES
+from rocket_ads.sensors.gyro import BRIDGE_NODES, HOLE_VAR_CAP
 from rocket_ads.simulation import load_scenario, simulate
 
 ARRAYS = [
@@ -177,11 +177,12 @@ def test_reinitialisation_identical_and_bad_start_never_emitted(
     assert emitted[0].k0 == 0 and int(emitted[0].t_ns[0]) == ref.init_t_ns
 
 
-@pytest.mark.parametrize("bridge_s", [0.0, 1.0])
-def test_hold_back_latency(inputs: mekf.FilterInputs, bridge_s: float) -> None:
+@pytest.mark.parametrize(("bridge_s", "held_noise"), [(0.0, False), (0.0, True), (1.0, False)])
+def test_hold_back_latency(inputs: mekf.FilterInputs, bridge_s: float, held_noise: bool) -> None:
     """Steps are held back until the start's NIS watch (reinit_check_s) has passed; then a
-    gyro reading waits for its successor, with gyro_bridge_s for BRIDGE_NODES + 1 of them."""
-    cfg = mekf.FilterConfig(reinit_check_s=10.0, gyro_bridge_s=bridge_s)
+    gyro reading waits for its successor, with gyro_bridge_s or the held noise (which finds
+    the holes) for BRIDGE_NODES + 1 of them."""
+    cfg = mekf.FilterConfig(reinit_check_s=10.0, gyro_bridge_s=bridge_s, held_noise=held_noise)
     sf = StreamingFilter(cfg)
     t_start = int(inputs.sun_t_ns[inputs.sun_ok][0])
     got = []
@@ -201,7 +202,7 @@ def test_hold_back_latency(inputs: mekf.FilterInputs, bridge_s: float) -> None:
     assert int(got[0].t_ns[0]) == t_start
     # once accepted, the newest step waits only for its successor(s)
     dt = int(np.median(np.diff(inputs.gyro_t_ns)))
-    ahead = BRIDGE_NODES + 1 if bridge_s > 0 else 1
+    ahead = BRIDGE_NODES + 1 if bridge_s > 0 or held_noise else 1
     lag = t - int(got[-1].t_ns[-1])
     assert ahead * dt <= lag <= (ahead + 1) * dt
 
@@ -586,6 +587,19 @@ def test_frame_losses_scale_the_held_noise_alike_on_every_path(inputs: mekf.Filt
     assert scale.max() > 5.0 and np.mean(scale == 1.0) > 0.9  # the bursts, and the rest
     qc = ref.qc * np.ones((scale.size, 1))
     qc[:, 0:3] *= scale[:, None]
+    # plus the rate's change over each hole (sensors.gyro.hole_variances), D (tau - dT)^2
+    og = np.argsort(lossy.gyro_t_ns, kind="stable")
+    hv = mekf.held_hole_variances(lossy, cfg, dT, mekf._held_rates(lossy, cfg)[1])
+    assert hv is not None and np.count_nonzero(np.any(hv > 0.0, axis=1)) >= 5
+    D = hv[og][np.searchsorted(gt, held[:-1])]
+    a = np.maximum(tau1 - dT, 0.0) * 1e-9
+    b = np.maximum(tau2 - dT, 0.0) * 1e-9
+    cap = HOLE_VAR_CAP
+    extra = (np.minimum(D * b[:, None] ** 2, cap) - np.minimum(D * a[:, None] ** 2, cap)) / (
+        (tau2 - tau1)[:, None] * 1e-9
+    )
+    assert np.count_nonzero(extra) >= 5
+    qc[:, 0:3] += extra
     reg = held_w[ref.gyro_index[:-1]]  # gyro_regressor "raw": the held (bridged) rate
     _, q_top, _ = discretize(ref.w_hat[:-1], reg, np.diff(ref.t_ns) * 1e-9, qc)
     np.testing.assert_allclose(q_top[:, :, 0:3], ref.q_top[:-1, :, 0:3], rtol=1e-10, atol=1e-18)

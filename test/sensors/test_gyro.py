@@ -9,11 +9,16 @@ from rocket_ads.attitude import error_vector, identity, propagate
 from rocket_ads.estimation.state import paper_truth_calibration, split_calibration
 from rocket_ads.sensors.gyro import (
     BRIDGE_NODES,
+    HOLE_VAR_CAP,
+    bridge_error_variances,
     bridge_rates,
     corrected_rate,
     corrected_rate_1,
     gamma_g,
     gamma_g_1,
+    hold_change_density,
+    hole_rate_variances,
+    hole_variances,
     interval_rates,
     mg_matrix,
     noise_density,
@@ -372,3 +377,141 @@ def test_bridge_rates_holds_a_hole_longer_than_its_nodes_can_bridge():
     err_bridge = np.linalg.norm(error_vector(propagate(identity(), rates[0], H), want))
     err_hold = np.linalg.norm(error_vector(propagate(identity(), (w + noise)[51], H), want))
     assert err_bridge < 0.5 * err_hold
+
+
+# ---------------------------------------------------------------- the holes' rate change
+
+
+def _sine_rates(t_s: np.ndarray, amp: float, f_hz: float) -> np.ndarray:
+    w = np.zeros((t_s.size, 3))
+    w[:, 0] = 6.0 + amp * np.sin(2 * np.pi * f_hz * t_s)
+    w[:, 1] = 0.2
+    return w
+
+
+def test_hole_rate_variances_measure_the_rates_change():
+    """A held hole's D is the structure function of the readings before it: for ``w_x = 6 +
+    A sin(2 pi f t)`` the mean over the four lags ``s_l`` of ``A^2 (1 - cos 2 pi f s_l)``
+    (the window of 0.5 s holds two periods of 4 Hz), the readings' noise taken off; nothing
+    on a steady axis; and the bound it stands for holds: the error of holding the reading over
+    the hole, squared and averaged over the holes, stays below ``H^2 D``."""
+    dt = 5_000_000
+    t = dt * np.arange(2000, dtype=np.int64)
+    A, f = 3.0, 4.0
+    w = _sine_rates(t * 1e-9, A, f)
+    nv = np.array([0.04, 0.01, 0.01])  # the readings' noise variance per axis
+    noisy = w + RNG.normal(0.0, np.sqrt(nv), w.shape)
+    L = 0.3
+    lags = L * (np.arange(4) + 0.5) / 4
+    want = np.mean(A**2 * (1.0 - np.cos(2 * np.pi * f * lags)))
+    D_clean = hole_rate_variances(t, w, [1000], np.zeros(3))  # H = 0.3 s: t[i+1] - t[i]
+    t_h = t.copy()
+    t_h[1001:] += int(L * 1e9) - dt  # a 0.3 s hole after reading 1000
+    D_clean = hole_rate_variances(t_h, _sine_rates(t_h * 1e-9, A, f), [1000], np.zeros(3))[0]
+    assert D_clean[0] == pytest.approx(want, rel=0.02)
+    assert D_clean[1] == pytest.approx(0.0, abs=1e-12) and D_clean[2] == 0.0
+    D = hole_rate_variances(t_h, _sine_rates(t_h * 1e-9, A, f) + noisy - w, [1000], nv)[0]
+    assert D[0] == pytest.approx(want, rel=0.1)  # the noise taken off
+    assert D[1] < 0.05 * nv[1] * 10 and D[2] < 0.05 * nv[2] * 10
+    # the bound: holding reading i over 0.3 s at many phases
+    errs, bounds = [], []
+    for i in range(300, 1900, 37):
+        ts = t[i : i + 61] * 1e-9  # the 0.3 s after reading i on the 5 ms grid
+        ex = np.sum((_sine_rates(ts, A, f)[:-1, 0] - w[i, 0]) * dt * 1e-9)
+        errs.append(ex**2)
+        tt = t.copy()
+        tt[i + 1 :] += int(L * 1e9) - dt
+        bounds.append(
+            L**2 * hole_rate_variances(tt, _sine_rates(tt * 1e-9, A, f), [i], 0 * nv)[0, 0]
+        )
+    assert np.mean(errs) <= np.mean(bounds)
+    assert np.mean(errs) > 0.2 * np.mean(bounds)  # a bound, not a wild one
+
+
+def test_hole_rate_variances_see_a_ramp_across_the_hole():
+    """A rate ramping across the hole with no change before it: the change across the hole,
+    a third of its square (the mean of ``(r s)^2`` over the hole against ``(r H)^2``)."""
+    dt = 5_000_000
+    t = dt * np.arange(400, dtype=np.int64)
+    w = np.zeros((t.size, 3))
+    w[201:, 2] = 2.0  # the rate jumps in the hole after reading 200
+    t[201:] += 200_000_000
+    D = hole_rate_variances(t, w, [200], np.zeros(3))[0]
+    assert D[2] == pytest.approx(4.0 / 3.0, rel=1e-12) and D[0] == 0.0 and D[1] == 0.0
+
+
+def test_bridge_error_variances_on_trials_before_the_hole():
+    """A bridged hole's error from trial holes before it: none where the rate is a cubic in
+    time and the readings noiseless (the bridge is exact there); on a rate the cubic cannot
+    follow, about the error the bridge makes over the hole itself."""
+    dt = 5_000_000
+    t = 1_000_000_000 + dt * np.arange(200, dtype=np.int64)
+    keep = np.ones(t.size, bool)
+    keep[151:161] = False  # 10 lost readings after reading 150
+    w = _cubic_rates((t - t[0]) * 1e-9)
+    holes, _ = bridge_rates(t[keep], w[keep], 1.0)
+    assert holes.tolist() == [150]
+    V = bridge_error_variances(t[keep], w[keep], holes, np.zeros(3))
+    np.testing.assert_allclose(V, 0.0, atol=1e-18)
+    # 9 Hz oscillation of 2 rad/s: the cubic through 4 readings a side misses its turn; over
+    # holes at many phases the trials' error is about the holes' own
+    ws = _sine_rates((t - t[0]) * 1e-9, 2.0, 9.0)
+    e2, Vs = [], []
+    for a in range(120, 180, 3):
+        kk = np.ones(t.size, bool)
+        kk[a + 1 : a + 11] = False
+        holes, rates = bridge_rates(t[kk], ws[kk], 1.0)
+        assert holes.tolist() == [a]
+        Vs.append(bridge_error_variances(t[kk], ws[kk], holes, np.zeros(3))[0, 0])
+        got = propagate(identity(), rates[0], (t[a + 11] - t[a]) * 1e-9)
+        want = _rotation(ws[a : a + 11], np.full(11, dt * 1e-9))
+        e2.append(error_vector(got, want)[0] ** 2)
+    assert 0.3 * np.mean(e2) < np.mean(Vs) < 3.0 * np.mean(e2)
+    # the trials must lie before the hole on a regular grid: none too near the start
+    assert np.isnan(bridge_error_variances(t[keep], ws[keep], [5], np.zeros(3))).all()
+
+
+def test_hold_change_density_adds_up_to_the_hole_variance():
+    """The steps of a held interval add ``min(D (H - dT)^2, HOLE_VAR_CAP)``; nothing within
+    the nominal interval."""
+    dT = 5e6
+    sub = np.array([0, 2_000_000, 5_000_000, 9_000_000, 40_000_000, 305_000_000], np.int64)
+    for D, want in ((3.0, 3.0 * 0.3**2), (1e4, HOLE_VAR_CAP)):
+        total = sum(
+            hold_change_density(int(a), int(b), 0, dT, D) * (b - a) * 1e-9
+            for a, b in zip(sub[:-1], sub[1:], strict=True)
+        )
+        assert total == pytest.approx(want, rel=1e-12)
+    assert hold_change_density(0, 5_000_000, 0, dT, 10.0) == 0.0
+    assert hold_change_density(0, 50_000_000, 0, dT, 0.0) == 0.0
+
+
+def test_hole_variances_bridged_and_held():
+    """hole_variances: a bridged hole gets its trials' error spread over the hole, ``V / (H -
+    dT)^2``; a held hole (beyond the bridge) none; one with no room for trials before it the
+    structure function; regular readings none."""
+    dt = 5_000_000
+    t = 1_000_000_000 + dt * np.arange(400, dtype=np.int64)
+    keep = np.ones(t.size, bool)
+    keep[151:161] = False  # bridged
+    keep[301:361] = False  # 60 lost: held
+    ws = _sine_rates((t - t[0]) * 1e-9, 2.0, 9.0)
+    tk, wk = t[keep], ws[keep]
+    bridged, _ = bridge_rates(tk, wk, 1.0)
+    assert bridged.tolist() == [150]
+    nv = np.zeros(3)
+    holes, D = hole_variances(tk, wk, bridged, nv)
+    assert holes.tolist() == [150]  # not the held one at 290 (reading 300 of all)
+    V = bridge_error_variances(tk, wk, [150], nv)[0]
+    assert np.all(V > 0.0)
+    np.testing.assert_allclose(D[0], V / ((tk[151] - tk[150] - dt) * 1e-9) ** 2, rtol=1e-12)
+    # a bridged hole 8 readings from the start: no trial fits before it
+    keep2 = np.ones(t.size, bool)
+    keep2[9:14] = False
+    b2, _ = bridge_rates(t[keep2], ws[keep2], 1.0)
+    assert b2.tolist() == [8]
+    h3, D3 = hole_variances(t[keep2], ws[keep2], b2, nv)
+    assert h3.tolist() == [8]
+    np.testing.assert_allclose(D3, hole_rate_variances(t[keep2], ws[keep2], [8], nv), rtol=1e-12)
+    h2, D2 = hole_variances(t, ws, np.zeros(0, np.int64), nv)
+    assert h2.size == 0 and D2.shape == (0, 3)
