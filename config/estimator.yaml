@@ -94,6 +94,16 @@ estimator:
     # The live path waits for 5 more readings before it takes one as final (25 ms at 200 Hz,
     # 250 ms at 20 Hz).  [s]; 0 = hold the reading.
     gyro_bridge_s: 2.0
+    # lost gyro holes (FilterConfig.reacquire_deg, rocket_ads/sensors/gyro.py lost_holes): a
+    # hole that is not bridged, over which the rate's change measured before it (its structure
+    # function) makes the attitude more uncertain than this on some axis -- RICH's 1000 deg/s
+    # roll oscillation over 0.2-0.8 s of lost 50 ms frames -- is lost: the filter re-acquires
+    # the attitude at the hole's end from the first sun reading after it (the initializer,
+    # turned back with the gyro), keeps its calibration, and the smoother does not carry the
+    # attitude across the hole.  RICH with 2 % / 5 % of its 50 ms frames lost in runs:
+    # smoother 133 / 131 deg (lost for the rest of the flight) -> 1.7 / 2.9 deg.  The steps
+    # after such a hole wait for that sun reading (at most 10 s).  [deg]; 0 = never.
+    reacquire_deg: 30.0
 
     # ---- initial 1-sigma (diagonal P0; the calibration starts at cal0) --------------------
     sig0_da_field: 0.17453292519943295   # attitude about the measured field [rad] (10 deg)

@@ -128,6 +128,13 @@ def format_report(summary: dict[str, Any], out_dir: Path, wall_s: float) -> str:
             f"Gyro holes (lost readings) bridged: {bridged['count']}, the longest "
             f"{float(bridged['max_s']):.3f} s (gyro_bridge_s)"
         )
+    reacq = end.get("reacquired") or []
+    if reacq:
+        lines.append(
+            f"Attitude lost over gyro holes and re-acquired from the sun sensor: {len(reacq)}, "
+            f"the first at {int(reacq[0]['t_ns'])} ns after a {float(reacq[0]['hole_s']):.3f} "
+            "s hole (reacquire_deg)"
+        )
     pre = (summary.get("run") or {}).get("pre_start") or {}
     if pre.get("rows"):
         line = (

@@ -96,7 +96,13 @@ from rocket_ads.bag_io import (
     typestore,
 )
 from rocket_ads.estimation.discretization import discretize_1
-from rocket_ads.estimation.mekf import FilterConfig, InitAttempt, StepArrays, hold_noise_scale
+from rocket_ads.estimation.mekf import (
+    RESET_VAR,
+    FilterConfig,
+    InitAttempt,
+    StepArrays,
+    hold_noise_scale,
+)
 from rocket_ads.estimation.state import N_CAL, N_STATE
 from rocket_ads.interrupts import deferred_interrupts
 from rocket_ads.sensors.gyro import hold_change_density
@@ -1189,10 +1195,12 @@ def _rebuild_kernel(
     held_t: I64,
     hold_dt_ns: float,
     hole_var: F64,
+    reset: B8,
 ) -> None:  # pragma: no cover - numba
     S = t_ns.shape[0]
     qcs = qc.copy()
     holes = hole_var.shape[0] > 0
+    resets = reset.shape[0] > 0
     for k in range(S):
         if k < S - 1:
             dt = (t_ns[k + 1] - t_ns[k]) * 1e-9
@@ -1204,6 +1212,12 @@ def _rebuild_kernel(
                         qcs[i] += hold_change_density(
                             t_ns[k], t_ns[k + 1], held_t[k], hold_dt_ns, hole_var[k, i]
                         )
+            if resets:
+                for i in range(3):
+                    if hold_dt_ns <= 0.0:
+                        qcs[i] = qc[i]
+                    if reset[k + 1] and dt > 0.0:
+                        qcs[i] += RESET_VAR / dt
             discretize_1(w_hat[k], reg[k], dt, qcs, phi_top[k], q_top[k], q_diag[k])
         else:
             for i in range(3):
@@ -1222,6 +1236,7 @@ def rebuild_transitions(
     held_t: I64 | None = None,
     hold_dt_ns: float = 0.0,
     hole_var: F64 | None = None,
+    reset: B8 | None = None,
 ) -> tuple[F64, F64, F64]:
     """``phi_top (S,3,29)``, ``q_top (S,3,29)``, ``q_diag (S,26)`` of every step -> next.
 
@@ -1230,7 +1245,9 @@ def rebuild_transitions(
     at each step) and ``hold_dt_ns > 0``, the filter's held-reading noise scale
     (:func:`rocket_ads.estimation.mekf.hold_noise_scale`) and, with ``hole_var`` (the rate
     change over the hole of the reading held at each step, ``(S, 3)``), the hole's noise
-    (:func:`rocket_ads.sensors.gyro.hold_change_density`); the last step gets ``[I 0]``, 0,
+    (:func:`rocket_ads.sensors.gyro.hold_change_density`), and with ``reset`` (the steps
+    where the attitude was re-acquired after a lost gyro hole, ``(S,)``) the transition into
+    each gets :data:`rocket_ads.estimation.mekf.RESET_VAR`; the last step gets ``[I 0]``, 0,
     0 (as the filter).
     """
     S = int(t_ns.shape[0])
@@ -1250,8 +1267,17 @@ def rebuild_transitions(
         np.ascontiguousarray(held_t, dtype=np.int64),
         float(hold_dt_ns),
         np.zeros((0, 3)) if hole_var is None else np.ascontiguousarray(hole_var, np.float64),
+        np.zeros(0, dtype=bool) if reset is None else np.ascontiguousarray(reset, dtype=bool),
     )
     return phi, qt, qd
+
+
+def reset_steps(t_ns: I64, reacquired: Any) -> B8 | None:
+    """The steps at which the filter re-acquired the attitude after a lost gyro hole, from
+    the record's ``reacquired`` meta (``{"t_ns": ...}`` each; None: none)."""
+    if not reacquired:
+        return None
+    return np.isin(np.asarray(t_ns, dtype=np.int64), [int(r["t_ns"]) for r in reacquired])
 
 
 def step_hole_var(held_t: I64, holes: Any) -> F64 | None:
@@ -1494,6 +1520,7 @@ def read_record(
     phi, qt, qd = rebuild_transitions(
         steps["t_ns"], steps["w_hat"], reg, qc, held_t, hold_ns,
         step_hole_var(held_t, (end or started).get("hole_var")) if hold_ns > 0.0 else None,
+        reset_steps(steps["t_ns"], (end or started).get("reacquired")),
     )  # fmt: skip
     if pre is None:
         pre = (np.empty(0, np.int64), np.empty((0, 3)))

@@ -438,3 +438,33 @@ def test_record_knows_the_reading_held_at_its_first_step(tmp_path: Path, run: tu
     rec = record.read_record(path)
     assert rec.metas[-1]["held_t0_ns"] == int(t[k - 1])
     assert np.array_equal(rec.q_top[:3], ref.q_top[:3]) and np.array_equal(rec.q_top, ref.q_top)
+
+
+def test_record_rebuilds_the_transition_across_a_lost_hole(tmp_path: Path, run: tuple) -> None:
+    """A re-acquisition after a lost gyro hole (reacquire_deg): the record's meta names it
+    and its rebuilt transitions are the filter's (RESET_VAR across the hole)."""
+    from dataclasses import replace
+
+    inp, _ = run
+    a = int(inp.gyro_t_ns[0]) + 12_000_000_000
+    b = a + 500_000_000
+
+    def keep(t: np.ndarray) -> np.ndarray:
+        return (t < a) | (t >= b)
+
+    kg, km, ks = keep(inp.gyro_t_ns), keep(inp.mag_t_ns), keep(inp.sun_t_ns)
+    lossy = replace(
+        inp, gyro_t_ns=inp.gyro_t_ns[kg], gyro=inp.gyro[kg], mag_t_ns=inp.mag_t_ns[km],
+        mag=inp.mag[km], B_eci=inp.B_eci[km], sun_t_ns=inp.sun_t_ns[ks], sun=inp.sun[ks],
+        S_eci=inp.S_eci[ks], sun_ok=None if inp.sun_ok is None else inp.sun_ok[ks],
+    )  # fmt: skip
+    cfg = CFG.with_changes(reacquire_deg=0.5)
+    ref = mekf.run_filter(lossy, cfg)
+    assert len(ref.reacquired) == 1
+    write_record(tmp_path / "rec", lossy, cfg=cfg)
+    rec = record.read_record(tmp_path / "rec")
+    (meta,) = rec.metas[-1]["reacquired"]
+    assert meta["t_ns"] == ref.reacquired[0].t_ns
+    assert np.array_equal(rec.phi_top, ref.phi_top) and np.array_equal(rec.q_top, ref.q_top)
+    kb = int(np.searchsorted(rec.t_ns, meta["t_ns"]))
+    assert rec.q_top[kb - 1, 0, 0] >= 0.99 * mekf.RESET_VAR

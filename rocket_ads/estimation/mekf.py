@@ -149,6 +149,7 @@ from rocket_ads.sensors.gyro import (
     hold_change_density,
     hole_variances,
     interval_rates,
+    lost_holes,
 )
 from rocket_ads.sensors.magnetometer import (
     tam_jacobian_output,
@@ -349,7 +350,18 @@ class FilterConfig:
             more than about 39 lost readings, where the fit's noise would be 6 times a held
             reading's, holds the reading.  The streaming
             filter then takes a gyro reading as final once the next
-            :data:`rocket_ads.sensors.gyro.BRIDGE_NODES` + 1 readings are in.
+            :data:`rocket_ads.sensors.gyro.BRIDGE_NODES` + 1 readings are in.  With
+            ``held_noise`` the attitude noise over a bridged hole also takes the bridge's
+            error measured on trial holes before it
+            (:func:`rocket_ads.sensors.gyro.hole_variances`).
+        reacquire_deg: a hole that is not bridged, over which the rate's change measured
+            before it makes the attitude more uncertain than this on some axis
+            (:func:`rocket_ads.sensors.gyro.lost_holes`; RICH's roll oscillation over
+            lost frames), is lost: at the first step after it the attitude is the
+            initializer's at the first sun reading after it, turned back with the gyro
+            (:func:`reacquire_at`, :func:`back_to`), the calibration kept, no correlation
+            between them, and the transition across the hole gets :data:`RESET_VAR` on the
+            attitude (:attr:`FilterResult.reacquired`) [deg]; ``0`` = never.
         dss_plane_window: the sun-plane pseudo-measurement
             (:func:`rocket_ads.sensors.sun_sensor.plane_predict`): after each used sun
             reading, a scalar update with ``0 = s_y + v``, ``v`` uniform over the sun's motion
@@ -401,6 +413,7 @@ class FilterConfig:
     dss_plane_floor_deg: float = 0.05
     held_noise: bool = True
     gyro_bridge_s: float = 2.0
+    reacquire_deg: float = 30.0
 
     _SIZES = {
         "s_v": 3, "s_u": 3, "s_g": 6, "s_m": 9, "s_b": 3, "s_s": 5,
@@ -453,7 +466,8 @@ class FilterConfig:
                     f"FilterConfig.{name} must be true or false, got {getattr(self, name)!r}"
                 )
             setattr(self, name, bool(getattr(self, name)))
-        for name in ("pilot_window_s", "dss_plane_window", "dss_plane_floor_deg", "gyro_bridge_s"):
+        for name in ("pilot_window_s", "dss_plane_window", "dss_plane_floor_deg", "gyro_bridge_s",
+                     "reacquire_deg"):  # fmt: skip
             val = float(getattr(self, name))
             if not (math.isfinite(val) and val >= 0.0):
                 raise ValueError(f"FilterConfig.{name} must be finite and >= 0")
@@ -804,6 +818,8 @@ class FilterResult(StepArrays):
         init_t_ns: stamp of the accepted start; init_residual_px: its initializer residual;
         n_reinit: number of re-initialisations; attempts: every start tried.
         qc: the process-noise spectral densities used ``(29,)``.
+        reacquired: the attitudes re-acquired after lost gyro holes
+            (``FilterConfig.reacquire_deg``).
     """
 
     active: B8
@@ -812,6 +828,7 @@ class FilterResult(StepArrays):
     n_reinit: int
     attempts: list[InitAttempt]
     qc: F64
+    reacquired: list[Reacquisition] = field(default_factory=list)
 
     @property
     def sigma_plus(self) -> F64:
@@ -1021,6 +1038,7 @@ def _kernel(
     step_held_t: I64,
     hold_dt_ns: float,
     step_hole_var: F64,
+    step_reset: B8,
 ) -> None:  # pragma: no cover - numba
     """Run steps ``k0 .. k1-1``; ``q, cal, P, w_meas, held`` carry the a-priori state in/out.
 
@@ -1042,6 +1060,7 @@ def _kernel(
     qcs = qc.copy()  # qc with the held-reading noise scale on the gyro block
     scale_noise = hold_dt_ns > 0.0 and step_held_t.shape[0] > 0
     hole_noise = scale_noise and step_hole_var.shape[0] > 0
+    resets = step_reset.shape[0] > 0
     for k in range(k0, k1):
         for i in range(4):
             q_minus[k, i] = q[i]
@@ -1200,6 +1219,12 @@ def _kernel(
                             step_t[k], step_t[k + 1], step_held_t[k], hold_dt_ns,
                             step_hole_var[k, i],
                         )  # fmt: skip
+            if resets:
+                for i in range(3):
+                    if not scale_noise:
+                        qcs[i] = qc[i]
+                    if step_reset[k + 1] and dt > 0.0:  # the hole of a re-acquisition
+                        qcs[i] += RESET_VAR / dt
             discretize_1(wh, gyro_reg[held[0]], dt, qcs, pt, qt, q_diag[k])
             _quat_step(q, wh, dt)
             # T = Phi_top P  (3 x n); Phi_top non-zero in columns 0..11
@@ -1361,6 +1386,9 @@ def _reference_steps(
                             int(ev.step_t[k]), int(ev.step_t[k + 1]), int(ev.step_held_t[k]),
                             cfg_arrays["hold_dt_ns"], float(ev.step_hole_var[k, i]),
                         )  # fmt: skip
+            if ev.step_reset.size and ev.step_reset[k + 1] and dt > 0.0:
+                qck = qck.copy()
+                qck[0:3] += RESET_VAR / dt
             pt, qt, qd = discretize(wh, w_reg, dt, qck)
             out["phi_top"][k], out["q_top"][k], out["q_diag"][k] = pt, qt, qd
             Phi, Q = assemble(pt, qt, qd)
@@ -1424,6 +1452,16 @@ class _Events:
     #: per axis (:func:`rocket_ads.sensors.gyro.hole_variances`; 0 where none), ``(S, 3)``;
     #: ``(0, 3)`` = none
     step_hole_var: F64 = field(default_factory=lambda: np.zeros((0, 3)))
+    #: the steps at which the attitude is re-acquired after a lost hole (the transition
+    #: into each gets ``RESET_VAR`` on the attitude), ``(S,)``; ``(0,)`` = none
+    step_reset: B8 = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    #: the stamps of ``gyro`` (sorted), ``(N,)``
+    gyro_t: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+
+#: the attitude variance per axis of the transition into a re-acquisition [rad^2]: what
+#: the smoother sees of it (the attitude before it tells nothing of the one after)
+RESET_VAR = 100.0
 
 
 def _sorted(t: I64) -> NDArray[np.intp]:
@@ -1595,6 +1633,7 @@ def _build_events(
         sun_step=np.searchsorted(steps, st).astype(np.int64),
         step_held_t=step_held_t,
         step_hole_var=np.ascontiguousarray(step_hole_var, dtype=np.float64),
+        gyro_t=gt.astype(np.int64),
         lin_cal=np.zeros((0, N_CAL)) if linearisation is None else linearisation.at(steps),
     )
 
@@ -1708,6 +1747,7 @@ def _run_steps(
         out["tam_nu"], out["tam_S"], out["tam_nis"], out["tam_used"],
         out["dss_nu"], out["dss_S"], out["dss_nis"], out["dss_used"], ev.lin_cal,
         ev.step_held_t, ca.get("hold_dt_ns", 0.0), ev.step_hole_var,
+        ev.step_reset,
     )  # fmt: skip
 
 
@@ -1756,6 +1796,198 @@ def _initial_state(
         "held": np.array([g], dtype=np.int64),
     }
     return st, float(res.residual_px)
+
+
+#: the oldest TAM reading a re-acquisition takes, before its sun reading [ns]
+_REACQUIRE_TAM_NS = 100_000_000
+
+
+@dataclass
+class Reacquisition:
+    """The attitude re-acquired after a lost gyro hole (``FilterConfig.reacquire_deg``).
+
+    Attributes:
+        t_ns: the step (the sun reading's stamp) at which the attitude was set.
+        hole_t_ns: the stamp of the last gyro reading before the hole.
+        hole_s: the hole's length [s].
+        residual_px: the initializer's pixel residual.
+    """
+
+    t_ns: int
+    hole_t_ns: int
+    hole_s: float
+    residual_px: float
+
+
+def reacquire_at(
+    t_s: int, x_px: float, S_eci: F64, mag_t: I64, mag: F64, B_eci: F64, w: F64,
+    cfg: FilterConfig, dt_gyro: float, t_min: int,
+) -> tuple[F64, F64, float]:  # fmt: skip
+    """The attitude and its covariance block (3, 3) at sun reading ``t_s`` from the last TAM
+    reading at or before it (at most ``_REACQUIRE_TAM_NS`` older and not before ``t_min``,
+    the hole's end; turned to ``t_s`` with the held rate ``w``) by the initializer (MODEL.md
+    8) -- what a re-acquisition sets; and the pixel residual.
+
+    Raises:
+        rocket_ads.estimation.initializer.InitializationError: no such TAM reading, or the
+            initializer finds no admissible attitude.
+    """
+    m = int(np.searchsorted(mag_t, t_s, side="right")) - 1
+    while m >= 0 and not (np.all(np.isfinite(mag[m])) and np.all(np.isfinite(B_eci[m]))):
+        m -= 1
+    if m < 0 or t_s - int(mag_t[m]) > _REACQUIRE_TAM_NS or int(mag_t[m]) < t_min:
+        raise _init.InitializationError("no TAM reading just before the sun reading")
+    b_body = _rot_body(mag[m], w, (t_s - int(mag_t[m])) * 1e-9)
+    res = _init.initialize(
+        b_body, B_eci[m], S_eci, float(x_px), w, dt_gyro, T0=cfg.T0, e0=cfg.e0,
+        grid_deg=cfg.init_grid_deg, margin_deg=cfg.init_margin_deg,
+    )  # fmt: skip
+    _, P0 = cfg.internal_prior(b_body)
+    return (
+        np.array(res.q, dtype=np.float64),
+        np.ascontiguousarray(P0[0:3, 0:3]),
+        float(res.residual_px),
+    )
+
+
+#: how long after a lost hole's end a re-acquisition may wait for its sun reading [ns]
+REACQUIRE_MAX_NS = 10_000_000_000
+
+
+def find_reacquisition(
+    hole_end: int,
+    limit_ns: int,
+    sun_t: I64, sun: F64, S_eci: F64,
+    mag_t: I64, mag: F64, B_eci: F64,
+    gyro_t: I64, gyro: F64,
+    cfg: FilterConfig,
+    dt_gyro: float,
+    start_ns: int | None = None,
+) -> tuple[int, F64, F64, float] | None:  # fmt: skip
+    """The re-acquisition after a lost hole ending at ``hole_end``: the first sun reading at
+    or after it and before ``limit_ns`` (the next lost hole's end, or ``REACQUIRE_MAX_NS``
+    after) where :func:`reacquire_at` succeeds, with the held rate ``gyro`` of the last gyro
+    reading at or before it (``gyro_t`` sorted).  ``start_ns``: try the sun readings from
+    this stamp on (those before it failed already; a streaming caller's).
+
+    Returns:
+        ``(t_sun, q_sun, P3, residual)`` or None.
+    """
+    j = int(np.searchsorted(sun_t, hole_end if start_ns is None else start_ns, side="left"))
+    while j < sun_t.size and int(sun_t[j]) < limit_ns:
+        t_s = int(sun_t[j])
+        g = int(np.searchsorted(gyro_t, t_s, side="right")) - 1
+        if g >= 0:
+            try:
+                q, P3, resid = reacquire_at(
+                    t_s,
+                    float(sun[j]),
+                    S_eci[j],
+                    mag_t,
+                    mag,
+                    B_eci,
+                    gyro[g],
+                    cfg,
+                    dt_gyro,
+                    hole_end,
+                )
+            except _init.InitializationError:
+                pass
+            else:
+                return t_s, q, P3, resid
+        j += 1
+    return None
+
+
+def back_to(gyro_t: I64, gyro: F64, t_b: int, t_s: int, q_s: F64, cal: F64) -> F64:
+    """The attitude at ``t_b`` (a gyro stamp) that the held gyro rates (calibrated with
+    ``cal``: ``w~ + Gamma_g(w~) m_g - beta``) turn into ``q_s`` at ``t_s >= t_b``: each
+    reading of ``[t_b, t_s]`` held to the next (the last to ``t_s``), undone from ``t_s``."""
+    lo = int(np.searchsorted(gyro_t, t_b, side="left"))
+    hi = int(np.searchsorted(gyro_t, t_s, side="right"))
+    q = np.array(q_s, dtype=np.float64)
+    t_end = int(t_s)
+    for g in range(hi - 1, lo - 1, -1):
+        w = corrected_rate(gyro[g], cal[CAL_MG], cal[CAL_BETA])
+        q = normalize(propagate(q, w, -(t_end - int(gyro_t[g])) * 1e-9))
+        t_end = int(gyro_t[g])
+    return q
+
+
+def reacquire_limit(lost: list[tuple[int, int]], n: int) -> int:
+    """The last stamp (exclusive) a re-acquisition after lost hole ``n`` may take its sun
+    reading at: the next lost hole's end, at most ``REACQUIRE_MAX_NS`` after its own."""
+    lim = lost[n][1] + REACQUIRE_MAX_NS
+    return min(lim, lost[n + 1][1]) if n + 1 < len(lost) else lim
+
+
+def reset_state(st: dict[str, Any], q: F64, P3: F64) -> None:
+    """Set the attitude and its covariance block (the cross terms with the calibration 0)."""
+    st["q"][:] = q
+    P = st["P"]
+    P[0:3, :] = 0.0
+    P[:, 0:3] = 0.0
+    P[0:3, 0:3] = P3
+
+
+def _run_reacquiring(
+    k: int,
+    k_end: int,
+    ev: _Events,
+    ca: dict[str, Any],
+    st: dict[str, Any],
+    out: dict[str, Any],
+    reference: bool,
+    cfg: FilterConfig,
+    lost: list[tuple[int, int]],
+    dt_gyro: float,
+) -> list[Reacquisition]:
+    """:func:`_run_steps` from ``k`` to ``k_end`` with the re-acquisitions after the lost
+    holes: at the first step after each hole, the attitude that the held rates turn into the
+    initializer's at the first sun reading after it (:func:`find_reacquisition`,
+    :func:`back_to`, with the calibration the filter has then), the attitude covariance
+    block the initializer's (the larger of its axes, all axes) and no correlation with the
+    calibration; the transition across the hole gets ``RESET_VAR`` (the smoother does not
+    carry the attitude across it)."""
+    info: list[Reacquisition] = []
+    if not lost:
+        _run_steps(k, k_end, ev, ca, st, out, reference)
+        return info
+    if ev.step_reset.size != ev.step_t.size:
+        ev.step_reset = np.zeros(ev.step_t.size, dtype=bool)
+    for n, hole in enumerate(lost):
+        kb = int(np.searchsorted(ev.step_t, hole[1], side="left"))
+        if kb <= k or kb >= k_end:
+            continue
+        found = find_reacquisition(
+            hole[1], reacquire_limit(lost, n), ev.sun_t, ev.sun, ev.S_eci, ev.mag_t, ev.mag,
+            ev.B_eci, ev.gyro_t, ev.gyro, cfg, dt_gyro,
+        )  # fmt: skip
+        if found is None:
+            continue
+        t_s, q_s, P3, resid = found
+        ev.step_reset[kb] = True
+        _run_steps(k, kb, ev, ca, st, out, reference)
+        k = kb
+        q_b = back_to(ev.gyro_t, ev.gyro, int(ev.step_t[kb]), t_s, q_s, st["cal"])
+        reset_state(st, q_b, float(np.max(np.diag(P3))) * np.eye(3))
+        info.append(Reacquisition(int(ev.step_t[kb]), hole[0], (hole[1] - hole[0]) * 1e-9, resid))
+    _run_steps(k, k_end, ev, ca, st, out, reference)
+    return info
+
+
+def lost_gyro_holes(
+    inputs: FilterInputs, config: FilterConfig, bridged: ArrayLike
+) -> list[tuple[int, int]]:
+    """The gyro holes across which the attitude is lost (not bridged, ``reacquire_deg``):
+    ``(stamp before, stamp after)`` each (:func:`rocket_ads.sensors.gyro.lost_holes`)."""
+    if config.reacquire_deg <= 0.0 or inputs.gyro_t_ns.size < 3:
+        return []
+    og = _sorted(inputs.gyro_t_ns)
+    t = inputs.gyro_t_ns[og]
+    idx = lost_holes(t, inputs.gyro[og], bridged, np.asarray(config.s_v) ** 2,
+                     math.radians(config.reacquire_deg))  # fmt: skip
+    return [(int(t[i]), int(t[i + 1])) for i in idx]
 
 
 def run_filter(
@@ -1812,6 +2044,7 @@ def run_filter(
     dt_gyro = hold_ns * 1e-9
     ca = kernel_constants(cfg, dt_gyro, hold_ns)
     hole_var = held_hole_variances(raw_inputs, cfg, hold_ns, bridged)
+    lost = lost_gyro_holes(raw_inputs, cfg, bridged)
     attempts: list[InitAttempt] = []
 
     if init is not None:
@@ -1831,9 +2064,12 @@ def run_filter(
             "held": np.array([g], dtype=np.int64),
         }
         out = _alloc(ev.step_t.size, ev.mag_t.size, ev.sun_t.size)
-        _run_steps(0, ev.step_t.size, ev, ca, st, out, reference)
+        reacq = _run_reacquiring(0, ev.step_t.size, ev, ca, st, out, reference, cfg, lost,
+                                 dt_gyro)  # fmt: skip
         attempts.append(InitAttempt(int(ev.step_t[0]), -1, float("nan"), "accepted"))
-        return _result(ev, out, 0, cfg, ca, attempts, float("nan"))
+        res0 = _result(ev, out, 0, cfg, ca, attempts, float("nan"))
+        res0.reacquired = reacq
+        return res0
 
     ok = np.ones(inputs.sun_t_ns.size, bool) if inputs.sun_ok is None else inputs.sun_ok
     good = ok & np.isfinite(inputs.sun) & np.all(np.isfinite(inputs.S_eci), axis=1)
@@ -1862,12 +2098,14 @@ def run_filter(
         t_start = int(ev.step_t[k_start])
         k = k_start
         bad_at = -1
+        reacq_w: list[Reacquisition] = []  # (this attempt's, in the watch)
         if check_ns > 0 and n_reinit < cfg.max_reinit:
             jj = j
             hist: list[float] = []
             while jj < ev.sun_t.size and int(ev.sun_t[jj]) - t_start <= check_ns:
                 ks = int(ev.sun_step[jj])
-                _run_steps(k, ks + 1, ev, ca, st, out, reference)
+                reacq_w += _run_reacquiring(k, ks + 1, ev, ca, st, out, reference, cfg, lost,
+                                            dt_gyro)  # fmt: skip
                 k = ks + 1
                 if out["step_dof"][ks] >= 4 and np.isfinite(out["step_nis"][ks]):
                     hist.append(float(out["step_nis"][ks]))
@@ -1891,7 +2129,8 @@ def run_filter(
                 nxt += 1
             j = nxt
             continue
-        _run_steps(k, S_all, ev, ca, st, out, reference)
+        reacq = reacq_w + _run_reacquiring(k, S_all, ev, ca, st, out, reference, cfg, lost,
+                                           dt_gyro)  # fmt: skip
         attempts.append(InitAttempt(t_start, int(ev.sun_orig[j]), resid, "accepted"))
         final_k = k_start
         final_res = resid
@@ -1904,6 +2143,7 @@ def run_filter(
         )
     res = _result(ev, out, final_k, cfg, ca, attempts, final_res)
     res.n_reinit = n_reinit
+    res.reacquired = reacq
     return res
 
 

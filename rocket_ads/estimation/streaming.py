@@ -99,6 +99,7 @@ from rocket_ads.sensors.gyro import (
     bridge_rates,
     hole_variances,
     interval_rates,
+    lost_holes,
 )
 
 F64 = NDArray[np.float64]
@@ -528,7 +529,7 @@ def concat_chunks(
         k += c.size
     cat = {f: np.concatenate([getattr(c, f) for c in chunks]) for f in mekf.step_field_names()}
     return FilterResult(
-        **cat,
+        **cat,  # type: ignore[arg-type]
         active=config.active.copy(),
         init_t_ns=int(cat["t_ns"][0]),
         init_residual_px=float(init_residual_px),
@@ -672,6 +673,14 @@ class StreamingFilter:
         #: the holes' rate change the filter adds to its noise (mekf.held_hole_variances):
         #: [stamp of the reading before the hole, D per axis] each (the record's meta)
         self.hole_var: list[list[float]] = []
+        #: the lost gyro holes found so far (mekf.lost_gyro_holes): (stamp before, after)
+        self._lost: list[tuple[int, int]] = []
+        #: the re-acquisitions made (mekf.Reacquisition), and the one decided for the next
+        #: hole's end: (t_b, t_sun, q_sun, P3, residual, t_before)
+        self.reacquired: list[mekf.Reacquisition] = []
+        self._reacq: tuple[int, int, F64, F64, float, int] | None = None
+        self._reacq_none: set[int] = set()  # hole ends decided without a re-acquisition
+        self._reacq_tried: dict[int, int] = {}  # hole end -> sun readings before it failed
         # state machine
         self.phase = "wait"  # wait -> watch -> run (-> done)
         self._after = _NEVER  # next start candidate: first valid sun stamp > this
@@ -866,7 +875,8 @@ class StreamingFilter:
         interval = self.cfg.gyro_sample != "hold"  # the held rate needs the next reading
         bridge = self.cfg.gyro_bridge_s > 0.0  # a hole's rate needs BRIDGE_NODES + 1 more
         holes_d = self.cfg.held_noise  # so does finding a hole (mekf.held_hole_variances)
-        window = bridge or holes_d
+        reacq = self.cfg.reacquire_deg > 0.0  # and a lost one (mekf.lost_gyro_holes)
+        window = bridge or holes_d or reacq
         ahead = BRIDGE_NODES + 1 if window else 1 if interval else 0
         if not self._flush_gyro:
             n = min(n, len(g) - ahead)  # the last samples wait for their successors
@@ -897,8 +907,14 @@ class StreamingFilter:
                         for j, dj in zip(hh, D, strict=True):
                             if np.any(dj > 0.0):
                                 self.hole_var.append([int(wt[j]), *map(float, dj)])
+                if reacq:
+                    for j in lost_holes(
+                        wt, ww, holes, np.asarray(self.cfg.s_v, dtype=np.float64) ** 2,
+                        math.radians(self.cfg.reacquire_deg), (ht.size, ht.size + n),
+                    ):  # fmt: skip
+                        self._lost.append((int(wt[j]), int(wt[j + 1])))
                 n_keep = BRIDGE_NODES
-                if holes_d:  # hole_variances' history: HOLE_HISTORY and 2 HOLE_WINDOW_S
+                if holes_d or reacq:  # the holes' history: HOLE_HISTORY and 2 HOLE_WINDOW_S
                     tall = np.concatenate([ht, t])
                     t_from = int(tall[-1]) - int(2e9 * HOLE_WINDOW_S) - 1
                     by_t = tall.size - int(np.searchsorted(tall, t_from, side="left"))
@@ -1140,6 +1156,17 @@ class StreamingFilter:
             # [stamp, D_x, D_y, D_z] of each hole's rate change in the noise (the record's
             # transitions are rebuilt with it)
             "hole_var": [list(h) for h in self.hole_var],
+            # the attitudes re-acquired after lost gyro holes (the record's transitions into
+            # them get mekf.RESET_VAR)
+            "reacquired": [
+                {
+                    "t_ns": r.t_ns,
+                    "hole_t_ns": r.hole_t_ns,
+                    "hole_s": r.hole_s,
+                    "residual_px": r.residual_px,
+                }
+                for r in self.reacquired
+            ],  # fmt: skip
             "steps": self.steps_emitted,
             "final_until_t_ns": self.final_until if self.final_until != _NEVER else None,
             # the nominal gyro interval of the held-reading noise (mekf.hold_noise_scale); the
@@ -1463,6 +1490,10 @@ class StreamingFilter:
         self.n_reinit += 1
         self._hold = []
         self._hist = []
+        self.reacquired = [r for r in self.reacquired if r.t_ns < self._att_t]
+        self._reacq = None
+        self._reacq_none = set()
+        self._reacq_tried = {}
         self._after = t_bad
         self._t_next = _FOREVER
         self.phase = "wait"
@@ -1498,6 +1529,51 @@ class StreamingFilter:
                     out[r - lo] = 0.5 * (w[r - 1] + w[r + 1])
         return out
 
+    def _reacquisition(self, t0: int) -> tuple[int, bool] | None:
+        """The re-acquisition after the next lost hole (mekf._run_reacquiring, step by step):
+        with the pending step at the hole's end and one decided, set the state now; before
+        it, ``(cap, reset)``: run no step beyond ``cap`` (the step before the hole's end
+        while undecided; the end, its transition flagged, once decided).  None: no cap."""
+        cfg = self.cfg
+        if self._reacq is not None and self._reacq[0] == t0:
+            t_b, t_s, q_s, P3, resid, t_a = self._reacq
+            g = self._g
+            q_b = mekf.back_to(g.t, g.cols["w"], t_b, t_s, q_s, self._st["cal"])
+            mekf.reset_state(self._st, q_b, float(np.max(np.diag(P3))) * np.eye(3))
+            r = mekf.Reacquisition(t_b, t_a, (t_b - t_a) * 1e-9, resid)
+            self.reacquired.append(r)
+            self._reacq = None
+            if self.log is not None:
+                self.log(
+                    f"imu/data_raw: the attitude is lost over the gyro hole of {r.hole_s:.3f} "
+                    f"s after stamp {t_a} ns (its rate's change); re-acquired from the sun "
+                    f"reading at {t_s} ns (residual {resid:.2f} px, reacquire_deg)"
+                )
+        for n, (t_a, t_b) in enumerate(self._lost):
+            if t_b <= t0 or t_b in self._reacq_none:
+                continue
+            if self._reacq is not None:
+                return (self._reacq[0], True)
+            lim = mekf.reacquire_limit(self._lost, n)
+            # final: the sun and TAM readings to final_until, the gyro's (held rates) to the
+            # last final reading
+            fu = min(self.final_until, self._last_final_gyro_t)
+            m, sb = self._m, self._s
+            upto = min(lim, fu + 1)
+            found = mekf.find_reacquisition(
+                t_b, upto, sb.t, sb.cols["x"], sb.cols["S"], m.t, m.cols["B"], m.cols["Be"],
+                self._g.t, self._g.cols["w"], cfg, self._dt_gyro(), self._reacq_tried.get(t_b),
+            )  # fmt: skip
+            self._reacq_tried[t_b] = upto
+            if found is not None:
+                self._reacq = (t_b, found[0], found[1], found[2], found[3], t_a)
+                return (t_b, True)
+            if fu >= lim - 1 or self._finishing:
+                self._reacq_none.add(t_b)  # no sun reading re-acquires it: run on
+                continue
+            return (t_b - 1, False)  # undecided: wait before the hole's end
+        return None
+
     def _run_available(self) -> bool:
         """Run the steps whose successor is final; True if any step ran."""
         if self._t_next == _FOREVER:
@@ -1507,6 +1583,13 @@ class StreamingFilter:
             return False
         limit = gl  # steps after the last final gyro sample wait (or are dropped at the end)
         t0 = self._t_next
+        reset_last = False
+        if self._lost:
+            cap = self._reacquisition(t0)
+            if cap is not None:
+                limit, reset_last = min(limit, cap[0]), cap[1]
+                if limit < t0:
+                    return False
         g, m, s = self._g, self._m, self._s
         g_lo = int(np.searchsorted(g.t, t0, side="left"))
         g_hi = int(np.searchsorted(g.t, limit, side="right"))
@@ -1580,6 +1663,9 @@ class StreamingFilter:
             step_held_t=step_held_t,
             step_hole_var=step_hole_var,
         )
+        if reset_last and int(steps[-1]) == limit and not last:
+            ev.step_reset = np.zeros(steps.size, dtype=bool)
+            ev.step_reset[-1] = True  # the transition across the lost hole (mekf.RESET_VAR)
         outd = mekf._alloc(steps.size, mt.size, st_t.size)
         kst = {
             "q": self._st["q"],

@@ -219,6 +219,12 @@ FILTER_PARAMS: dict[str, tuple[str, str]] = {
         "last reading; the live path then waits for 5 more readings; 0 = hold [s]",
         "double",
     ),
+    "reacquire_deg": (
+        "a gyro hole not bridged over which the rate's change (measured before it) makes the "
+        "attitude this uncertain on some axis is lost: the attitude is re-acquired from the "
+        "first sun reading after it, the steps after the hole wait for it; 0 = never [deg]",
+        "double",
+    ),
 }
 
 

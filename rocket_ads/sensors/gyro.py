@@ -40,6 +40,8 @@ __all__ = [
     "hole_candidates",
     "hole_rate_variances",
     "bridge_error_variances",
+    "hole_variances",
+    "lost_holes",
     "HOLE_HISTORY",
     "hold_change_density",
     "BRIDGE_NODES",
@@ -721,3 +723,53 @@ def hole_variances(
         else:
             D[n] = hole_rate_variances(t, w_meas, [i], nv)[0]
     return cand, D
+
+
+def lost_holes(
+    t_ns: ArrayLike,
+    w_meas: ArrayLike,
+    bridged: ArrayLike,
+    s_v2: ArrayLike,
+    limit_rad: float,
+    span: tuple[int, int] | None = None,
+) -> NDArray[np.int64]:
+    """The holes held over (not bridged) across which the attitude is lost: where the rate's
+    change over the hole (:func:`hole_rate_variances`, the readings' noise ``s_v2 / dT`` with
+    the hole's local nominal interval) makes ``min(D (H - dT)^2, HOLE_VAR_CAP)`` exceed
+    ``limit_rad^2`` on some axis -- a spinner's roll oscillation over a hole of several of
+    its cycles.  The filter re-acquires the attitude after such a hole
+    (``FilterConfig.reacquire_deg``).
+
+    Depends on the readings ``i - K .. i + K + 1`` and those of ``[t_i - 2 HOLE_WINDOW_S,
+    t_i]`` only.
+
+    Args:
+        t_ns: stamps [int64 ns], ``(N,)``, non-decreasing.
+        w_meas: readings [rad/s], ``(N, 3)`` (as received).
+        bridged: the intervals :func:`bridge_rates` bridged (never lost).
+        s_v2: the gyro noise density squared per axis [rad^2/s], ``(3,)``.
+        limit_rad: the attitude standard deviation beyond which it is lost [rad]; ``<= 0``:
+            none.
+        span: only the intervals ``lo <= i < hi``.
+
+    Returns:
+        The lost holes' intervals, ``(L,)``.
+    """
+    t = np.asarray(t_ns, dtype=np.int64)
+    none = np.zeros(0, dtype=np.int64)
+    if limit_rad <= 0.0:
+        return none
+    cand, nom = hole_candidates(t)
+    keep = ~np.isin(cand, np.asarray(bridged, dtype=np.int64))
+    if span is not None:
+        keep &= (cand >= span[0]) & (cand < span[1])
+    cand, nom = cand[keep], nom[keep]
+    s2 = _f(s_v2).reshape(3)
+    out: list[int] = []
+    for i, dt_ns in zip(cand, nom, strict=True):
+        D = hole_rate_variances(t, w_meas, [i], s2 / (float(dt_ns) * 1e-9))[0]
+        width = (float(t[i + 1] - t[i]) - float(dt_ns)) * 1e-9
+        var = np.minimum(D * width**2, HOLE_VAR_CAP)
+        if np.any(var > float(limit_rad) ** 2):
+            out.append(int(i))
+    return np.asarray(out, dtype=np.int64)

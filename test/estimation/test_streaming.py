@@ -27,7 +27,8 @@ from rocket_ads.simulation import load_scenario, simulate
 ARRAYS = [
     f.name
     for f in fields(mekf.FilterResult)
-    if f.name not in ("active", "init_t_ns", "init_residual_px", "n_reinit", "attempts", "qc")
+    if f.name
+    not in ("active", "init_t_ns", "init_residual_px", "n_reinit", "attempts", "qc", "reacquired")
 ]
 
 
@@ -182,7 +183,9 @@ def test_hold_back_latency(inputs: mekf.FilterInputs, bridge_s: float, held_nois
     """Steps are held back until the start's NIS watch (reinit_check_s) has passed; then a
     gyro reading waits for its successor, with gyro_bridge_s or the held noise (which finds
     the holes) for BRIDGE_NODES + 1 of them."""
-    cfg = mekf.FilterConfig(reinit_check_s=10.0, gyro_bridge_s=bridge_s, held_noise=held_noise)
+    cfg = mekf.FilterConfig(
+        reinit_check_s=10.0, gyro_bridge_s=bridge_s, held_noise=held_noise, reacquire_deg=0.0
+    )  # (reacquire_deg finds holes too: the same wait)
     sf = StreamingFilter(cfg)
     t_start = int(inputs.sun_t_ns[inputs.sun_ok][0])
     got = []
@@ -626,3 +629,66 @@ def test_held_noise_leaves_asynchronous_sensors_alone(inputs: mekf.FilterInputs)
     a = mekf.run_filter(shifted, mekf.FilterConfig(reinit_check_s=5.0))
     b = mekf.run_filter(shifted, mekf.FilterConfig(reinit_check_s=5.0, held_noise=False))
     assert np.array_equal(a.q_top, b.q_top) and np.array_equal(a.P_plus, b.P_plus)
+
+
+def _frames_lost(inp: mekf.FilterInputs, t0_s: float, dur_s: float) -> mekf.FilterInputs:
+    """Every sensor's readings of ``[t0, t0 + dur)`` after the first gyro stamp lost."""
+    from dataclasses import replace
+
+    a = int(inp.gyro_t_ns[0]) + int(t0_s * 1e9)
+    b = a + int(dur_s * 1e9)
+
+    def keep(t: np.ndarray) -> np.ndarray:
+        return (t < a) | (t >= b)
+
+    kg, km, ks = keep(inp.gyro_t_ns), keep(inp.mag_t_ns), keep(inp.sun_t_ns)
+    return replace(
+        inp, gyro_t_ns=inp.gyro_t_ns[kg], gyro=inp.gyro[kg], mag_t_ns=inp.mag_t_ns[km],
+        mag=inp.mag[km], B_eci=inp.B_eci[km], sun_t_ns=inp.sun_t_ns[ks], sun=inp.sun[ks],
+        S_eci=inp.S_eci[ks], sun_ok=None if inp.sun_ok is None else inp.sun_ok[ks],
+    )  # fmt: skip
+
+
+def test_lost_hole_reacquired_alike_on_every_path(
+    flight: object, inputs: mekf.FilterInputs
+) -> None:
+    """A 0.6 s hole in every sensor (120 gyro readings: not bridged) taken as lost
+    (reacquire_deg 0.5 here; IMEF's coning makes it a few degrees): at the first step after
+    it the attitude is the initializer's at the next sun reading turned back with the gyro,
+    within a few degrees of the truth; the transition across the hole carries RESET_VAR; the
+    numpy reference loop and the streaming filter (two advance patterns) give the same, and
+    with reacquire_deg 0 nothing is re-acquired."""
+    from rocket_ads.attitude import error_angle
+
+    lossy = _frames_lost(inputs, 20.0, 0.6)
+    cfg = mekf.FilterConfig(reinit_check_s=5.0, reacquire_deg=0.5)
+    ref = mekf.run_filter(lossy, cfg)
+    assert len(ref.reacquired) == 1
+    r = ref.reacquired[0]
+    gt = np.sort(lossy.gyro_t_ns)
+    i = int(np.flatnonzero(np.diff(gt) > 0.5e9)[0])
+    assert (r.hole_t_ns, r.t_ns) == (int(gt[i]), int(gt[i + 1]))
+    assert r.hole_s == pytest.approx((gt[i + 1] - gt[i]) * 1e-9)
+    kb = int(np.searchsorted(ref.t_ns, r.t_ns))
+    assert np.all(np.diagonal(ref.q_top[kb - 1, :, 0:3]) >= 0.99 * mekf.RESET_VAR)
+    assert np.all(np.diagonal(ref.q_top[kb, :, 0:3]) < 1e-3)
+    truth = flight.truth  # type: ignore[attr-defined]
+    j = np.searchsorted(truth.t_ns, ref.t_ns)
+    err = np.degrees(error_angle(truth.q[j], ref.q_minus))
+    assert err[kb] < 5.0  # the re-acquired attitude, before any update
+    assert err[-1000:].mean() < 2.0  # and the filter converged again (IMEF: about 1 deg)
+    slow = mekf.run_filter(lossy, cfg, reference=True)
+    for name in ("q_plus", "P_plus", "q_top"):
+        a, b = getattr(slow, name), getattr(ref, name)
+        assert np.nanmax(np.abs(a - b) / (np.abs(b).max(axis=0) + 1e-300)) < 1e-8, name
+    for every, window in ((37, 50_000_000), (400, 300_000_000)):
+        sf = StreamingFilter(cfg)
+        res = concat_chunks(feed(sf, lossy, advance_every=every, window_ns=window), cfg,
+                            sf.attempts)  # fmt: skip
+        assert_same(res, ref)
+        assert [(x.t_ns, x.hole_t_ns) for x in sf.reacquired] == [(r.t_ns, r.hole_t_ns)]
+        (meta,) = sf.summary()["reacquired"]
+        assert meta["t_ns"] == r.t_ns and meta["hole_s"] == pytest.approx(r.hole_s)
+    assert mekf.run_filter(lossy, cfg.with_changes(reacquire_deg=0.0)).reacquired == []
+    # the default limit (30 deg): IMEF's hole is not lost
+    assert mekf.run_filter(lossy, mekf.FilterConfig(reinit_check_s=5.0)).reacquired == []

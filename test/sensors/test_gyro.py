@@ -20,6 +20,7 @@ from rocket_ads.sensors.gyro import (
     hole_rate_variances,
     hole_variances,
     interval_rates,
+    lost_holes,
     mg_matrix,
     noise_density,
     raw_rate,
@@ -515,3 +516,20 @@ def test_hole_variances_bridged_and_held():
     np.testing.assert_allclose(D3, hole_rate_variances(t[keep2], ws[keep2], [8], nv), rtol=1e-12)
     h2, D2 = hole_variances(t, ws, np.zeros(0, np.int64), nv)
     assert h2.size == 0 and D2.shape == (0, 3)
+
+
+def test_lost_holes_where_the_rates_change_loses_the_attitude():
+    """lost_holes: a 0.3 s hole held over a 4 Hz roll oscillation of 3 rad/s is lost at
+    30 deg (the change measured before it); the same hole on a steady spin is not, nor a
+    bridged one, nor any with the limit 0."""
+    dt = 5_000_000
+    t = dt * np.arange(600, dtype=np.int64)
+    t[301:] += 300_000_000 - dt  # a 0.3 s hole after reading 300
+    s_v2 = np.full(3, np.radians(0.3) ** 2)
+    osc = _sine_rates(t * 1e-9, 3.0, 4.0)
+    assert lost_holes(t, osc, [], s_v2, np.radians(30.0)).tolist() == [300]
+    assert lost_holes(t, osc, [300], s_v2, np.radians(30.0)).size == 0
+    assert lost_holes(t, osc, [], s_v2, 0.0).size == 0
+    steady = _sine_rates(t * 1e-9, 0.0, 4.0) + RNG.normal(0.0, 0.01, (t.size, 3))
+    assert lost_holes(t, steady, [], s_v2, np.radians(30.0)).size == 0
+    assert lost_holes(t, osc, [], s_v2, np.radians(30.0), span=(0, 300)).size == 0
