@@ -135,6 +135,13 @@ def format_report(summary: dict[str, Any], out_dir: Path, wall_s: float) -> str:
             f"the first at {int(reacq[0]['t_ns'])} ns after a {float(reacq[0]['hole_s']):.3f} "
             "s hole (reacquire_deg)"
         )
+    lost = end.get("not_reacquired") or []
+    if lost:
+        lines.append(
+            f"WARNING (input): the attitude was lost over {len(lost)} gyro hole(s) that no sun "
+            f"reading re-acquired (the first after stamp {int(lost[0][0])} ns): the solution "
+            "after each is not to be trusted until the next re-acquisition"
+        )
     pre = (summary.get("run") or {}).get("pre_start") or {}
     if pre.get("rows"):
         line = (

@@ -1272,6 +1272,20 @@ def rebuild_transitions(
     return phi, qt, qd
 
 
+def gathered(metas: list[dict[str, Any]], key: str) -> list[Any]:
+    """The entries of ``key`` over the record's metas: the ``end`` meta's whole list where
+    there is one, else the ``holes`` metas' (written with the steps, so a record without its
+    end has them too) and the ``started`` one's."""
+    for m in metas:
+        if m.get("kind") == "end" and key in m:
+            return list(m[key])
+    out: list[Any] = []
+    for m in metas:
+        if m.get("kind") in ("holes", "started"):
+            out += list(m.get(key) or [])
+    return out
+
+
 def reset_steps(t_ns: I64, reacquired: Any) -> B8 | None:
     """The steps at which the filter re-acquired the attitude after a lost gyro hole, from
     the record's ``reacquired`` meta (``{"t_ns": ...}`` each; None: none)."""
@@ -1519,8 +1533,8 @@ def read_record(
     held_t = held_stamps(steps["t_ns"], steps["is_gyro"], t_pre)
     phi, qt, qd = rebuild_transitions(
         steps["t_ns"], steps["w_hat"], reg, qc, held_t, hold_ns,
-        step_hole_var(held_t, (end or started).get("hole_var")) if hold_ns > 0.0 else None,
-        reset_steps(steps["t_ns"], (end or started).get("reacquired")),
+        step_hole_var(held_t, gathered(metas, "hole_var")) if hold_ns > 0.0 else None,
+        reset_steps(steps["t_ns"], gathered(metas, "reacquired")),
     )  # fmt: skip
     if pre is None:
         pre = (np.empty(0, np.int64), np.empty((0, 3)))

@@ -468,3 +468,20 @@ def test_record_rebuilds_the_transition_across_a_lost_hole(tmp_path: Path, run: 
     assert np.array_equal(rec.phi_top, ref.phi_top) and np.array_equal(rec.q_top, ref.q_top)
     kb = int(np.searchsorted(rec.t_ns, meta["t_ns"]))
     assert rec.q_top[kb - 1, 0, 0] >= 0.99 * mekf.RESET_VAR
+
+
+def test_record_gathers_the_holes_of_a_record_without_its_end() -> None:
+    """record.gathered: the end meta's list where there is one, else the holes metas' (and
+    the started one's), which a record cut short still has."""
+    metas = [
+        {"kind": "open"},
+        {"kind": "started", "hole_var": [[1, 0.1, 0.2, 0.3]], "reacquired": []},
+        {"kind": "holes", "hole_var": [[5, 1.0, 1.0, 1.0]], "reacquired": [{"t_ns": 7}]},
+        {"kind": "holes", "hole_var": [], "reacquired": [{"t_ns": 9}]},
+    ]
+    assert record.gathered(metas, "hole_var") == [[1, 0.1, 0.2, 0.3], [5, 1.0, 1.0, 1.0]]
+    assert record.gathered(metas, "reacquired") == [{"t_ns": 7}, {"t_ns": 9}]
+    end = {"kind": "end", "hole_var": [[5, 1.0, 1.0, 1.0]], "reacquired": [{"t_ns": 9}]}
+    assert record.gathered([*metas, end], "reacquired") == [{"t_ns": 9}]
+    steps = record.reset_steps(np.array([5, 7, 8, 9]), [{"t_ns": 7}, {"t_ns": 9}])
+    assert steps is not None and steps.tolist() == [False, True, False, True]

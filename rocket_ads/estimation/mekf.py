@@ -1807,7 +1807,9 @@ class Reacquisition:
     """The attitude re-acquired after a lost gyro hole (``FilterConfig.reacquire_deg``).
 
     Attributes:
-        t_ns: the step (the sun reading's stamp) at which the attitude was set.
+        t_ns: the step at which the attitude was set: the hole's end (the first gyro
+            reading after it).
+        t_sun_ns: the sun reading the attitude was re-acquired from.
         hole_t_ns: the stamp of the last gyro reading before the hole.
         hole_s: the hole's length [s].
         residual_px: the initializer's pixel residual.
@@ -1817,6 +1819,7 @@ class Reacquisition:
     hole_t_ns: int
     hole_s: float
     residual_px: float
+    t_sun_ns: int = -1
 
 
 def reacquire_at(
@@ -1916,9 +1919,10 @@ def back_to(gyro_t: I64, gyro: F64, t_b: int, t_s: int, q_s: F64, cal: F64) -> F
 
 def reacquire_limit(lost: list[tuple[int, int]], n: int) -> int:
     """The last stamp (exclusive) a re-acquisition after lost hole ``n`` may take its sun
-    reading at: the next lost hole's end, at most ``REACQUIRE_MAX_NS`` after its own."""
+    reading at: up to the next lost hole's start (the gyro cannot turn it back across that
+    hole), at most ``REACQUIRE_MAX_NS`` after its own end."""
     lim = lost[n][1] + REACQUIRE_MAX_NS
-    return min(lim, lost[n + 1][1]) if n + 1 < len(lost) else lim
+    return min(lim, lost[n + 1][0] + 1) if n + 1 < len(lost) else lim
 
 
 def reset_state(st: dict[str, Any], q: F64, P3: F64) -> None:
@@ -1957,7 +1961,7 @@ def _run_reacquiring(
         ev.step_reset = np.zeros(ev.step_t.size, dtype=bool)
     for n, hole in enumerate(lost):
         kb = int(np.searchsorted(ev.step_t, hole[1], side="left"))
-        if kb <= k or kb >= k_end:
+        if kb <= k or kb > k_end:  # (kb == k_end: the state is reset at the segment's end)
             continue
         found = find_reacquisition(
             hole[1], reacquire_limit(lost, n), ev.sun_t, ev.sun, ev.S_eci, ev.mag_t, ev.mag,
@@ -1971,7 +1975,9 @@ def _run_reacquiring(
         k = kb
         q_b = back_to(ev.gyro_t, ev.gyro, int(ev.step_t[kb]), t_s, q_s, st["cal"])
         reset_state(st, q_b, float(np.max(np.diag(P3))) * np.eye(3))
-        info.append(Reacquisition(int(ev.step_t[kb]), hole[0], (hole[1] - hole[0]) * 1e-9, resid))
+        info.append(
+            Reacquisition(int(ev.step_t[kb]), hole[0], (hole[1] - hole[0]) * 1e-9, resid, t_s)
+        )
     _run_steps(k, k_end, ev, ca, st, out, reference)
     return info
 

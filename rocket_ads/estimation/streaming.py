@@ -60,8 +60,9 @@ samples before it are dropped.  The two-pass start of :mod:`rocket_ads.estimatio
 it.
 
 ``dt_gyro`` (the initializer's nominal gyro interval) is the median of the positive gyro
-intervals seen up to the start; the batch filter takes the median over the whole flight.
-Both are the same for a regularly sampled gyro.
+intervals seen up to the start (and, for a re-acquisition after a lost gyro hole,
+``FilterConfig.reacquire_deg``, up to it); the batch filter takes the median over the whole
+flight.  Both are the same for a regularly sampled gyro.
 
 Reference vectors
 -----------------
@@ -97,6 +98,7 @@ from rocket_ads.sensors.gyro import (
     HOLE_HISTORY,
     HOLE_WINDOW_S,
     bridge_rates,
+    hole_candidates,
     hole_variances,
     interval_rates,
     lost_holes,
@@ -680,6 +682,9 @@ class StreamingFilter:
         self.reacquired: list[mekf.Reacquisition] = []
         self._reacq: tuple[int, int, F64, F64, float, int] | None = None
         self._reacq_none: set[int] = set()  # hole ends decided without a re-acquisition
+        #: the lost holes no sun reading re-acquired (before, after): the attitude after
+        #: them is not known until the next re-acquisition
+        self.not_reacquired: list[tuple[int, int]] = []
         self._reacq_tried: dict[int, int] = {}  # hole end -> sun readings before it failed
         # state machine
         self.phase = "wait"  # wait -> watch -> run (-> done)
@@ -874,9 +879,11 @@ class StreamingFilter:
         n = _count_le(g, until)
         interval = self.cfg.gyro_sample != "hold"  # the held rate needs the next reading
         bridge = self.cfg.gyro_bridge_s > 0.0  # a hole's rate needs BRIDGE_NODES + 1 more
-        holes_d = self.cfg.held_noise  # so does finding a hole (mekf.held_hole_variances)
-        reacq = self.cfg.reacquire_deg > 0.0  # and a lost one (mekf.lost_gyro_holes)
-        window = bridge or holes_d or reacq
+        # a bridged hole's noise (mekf.held_hole_variances) and a lost hole (mekf.lost_gyro_
+        # holes) need the same and a longer history
+        holes_d = self.cfg.held_noise and bridge
+        reacq = self.cfg.reacquire_deg > 0.0
+        window = bridge or reacq
         ahead = BRIDGE_NODES + 1 if window else 1 if interval else 0
         if not self._flush_gyro:
             n = min(n, len(g) - ahead)  # the last samples wait for their successors
@@ -894,9 +901,15 @@ class StreamingFilter:
                     [hw, w, np.array([it[1] for it in nxt], np.float64).reshape(-1, 3)]
                 )
                 holes = np.zeros(0, dtype=np.int64)
+                # the holes of the new readings depend on BRIDGE_NODES before them only (the
+                # longer history is for hole_variances / lost_holes): bridge_rates and the
+                # first look at the short window
+                off = max(0, ht.size - BRIDGE_NODES)
                 if bridge:
-                    holes, rates = bridge_rates(wt, ww, self.cfg.gyro_bridge_s,
+                    holes, rates = bridge_rates(wt[off:], ww[off:], self.cfg.gyro_bridge_s,
                                                 self.cfg.gyro_sample)  # fmt: skip
+                    holes = holes + off
+                any_hole = hole_candidates(wt[off:])[0].size > 0
                 if holes_d and holes.size:
                     s2 = np.asarray(self.cfg.s_v, dtype=np.float64) ** 2
                     hh, D = hole_variances(
@@ -907,7 +920,7 @@ class StreamingFilter:
                         for j, dj in zip(hh, D, strict=True):
                             if np.any(dj > 0.0):
                                 self.hole_var.append([int(wt[j]), *map(float, dj)])
-                if reacq:
+                if reacq and any_hole:
                     for j in lost_holes(
                         wt, ww, holes, np.asarray(self.cfg.s_v, dtype=np.float64) ** 2,
                         math.radians(self.cfg.reacquire_deg), (ht.size, ht.size + n),
@@ -1164,9 +1177,11 @@ class StreamingFilter:
                     "hole_t_ns": r.hole_t_ns,
                     "hole_s": r.hole_s,
                     "residual_px": r.residual_px,
+                    "t_sun_ns": r.t_sun_ns,
                 }
                 for r in self.reacquired
-            ],  # fmt: skip
+            ],
+            "not_reacquired": [[a, b] for a, b in self.not_reacquired],  # fmt: skip
             "steps": self.steps_emitted,
             "final_until_t_ns": self.final_until if self.final_until != _NEVER else None,
             # the nominal gyro interval of the held-reading noise (mekf.hold_noise_scale); the
@@ -1494,6 +1509,7 @@ class StreamingFilter:
         self._reacq = None
         self._reacq_none = set()
         self._reacq_tried = {}
+        self.not_reacquired = [h for h in self.not_reacquired if h[1] < self._att_t]
         self._after = t_bad
         self._t_next = _FOREVER
         self.phase = "wait"
@@ -1540,7 +1556,7 @@ class StreamingFilter:
             g = self._g
             q_b = mekf.back_to(g.t, g.cols["w"], t_b, t_s, q_s, self._st["cal"])
             mekf.reset_state(self._st, q_b, float(np.max(np.diag(P3))) * np.eye(3))
-            r = mekf.Reacquisition(t_b, t_a, (t_b - t_a) * 1e-9, resid)
+            r = mekf.Reacquisition(t_b, t_a, (t_b - t_a) * 1e-9, resid, t_s)
             self.reacquired.append(r)
             self._reacq = None
             if self.log is not None:
@@ -1570,6 +1586,14 @@ class StreamingFilter:
                 return (t_b, True)
             if fu >= lim - 1 or self._finishing:
                 self._reacq_none.add(t_b)  # no sun reading re-acquires it: run on
+                self.not_reacquired.append((t_a, t_b))
+                if self.log is not None:
+                    self.log(
+                        f"imu/data_raw: the attitude is lost over the gyro hole of "
+                        f"{(t_b - t_a) * 1e-9:.3f} s after stamp {t_a} ns and no sun reading "
+                        "re-acquires it before the next lost hole or within 10 s: the "
+                        "attitude after it is not to be trusted until the next re-acquisition"
+                    )
                 continue
             return (t_b - 1, False)  # undecided: wait before the hole's end
         return None

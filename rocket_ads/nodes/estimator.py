@@ -520,6 +520,7 @@ class EstimatorNode(Node):
         self._gyro_noise: np.ndarray | None = None  # per-sample gyro noise variance (3,)
         self._next_cal = -(2**63)
         self._last_chunk: StepChunk | None = None
+        self._holes_written = (0, 0)  # hole_var, reacquired entries in a "holes" meta
         self._nis_hist: dict[str, list[tuple[float, int]]] = {"tam": [], "dss": []}
         self.published = {"odometry": 0, "calibration": 0, "diagnostics": 0}
         self._first_stamp: int | None = None
@@ -921,6 +922,7 @@ class EstimatorNode(Node):
             self._write_meta("started")
         if self.recorder is not None:
             self.recorder.write_chunk(c)
+            self._write_holes(int(c.t_ns[-1]))
         self._last_chunk = c
         for key, nis, used, dof in (
             ("tam", c.tam_nis, c.tam_used, 3),
@@ -1200,6 +1202,24 @@ class EstimatorNode(Node):
             return
         self._flush_open_meta(int(t))
         rec.write_meta(max(int(t), 0), clean_json(meta))
+
+    def _write_holes(self, t_ns: int) -> None:
+        """Write the gyro holes' noise and re-acquisitions found since the last chunk as a
+        ``holes`` meta, so that a record without its ``end`` meta (an interrupted run, read
+        with ``recover``) rebuilds the same transitions (record.read_record gathers them)."""
+        from rocket_ads.record import clean_json
+
+        rec, sf = self.recorder, self.filter
+        if rec is None or rec.closed:
+            return
+        n_h, n_r = self._holes_written
+        if len(sf.hole_var) == n_h and len(sf.reacquired) == n_r:
+            return
+        summ = sf.summary()
+        meta = {"kind": "holes", "hole_var": summ["hole_var"][n_h:],
+                "reacquired": summ["reacquired"][n_r:]}  # fmt: skip
+        self._holes_written = (len(sf.hole_var), len(sf.reacquired))
+        rec.write_meta(max(int(t_ns), 0), clean_json(meta))
 
     def _flush_open_meta(self, t_ns: int) -> None:
         """Write the deferred ``open`` meta at ``t_ns`` (once)."""

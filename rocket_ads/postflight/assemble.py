@@ -747,6 +747,8 @@ def record_inputs(rec: Any) -> dict[str, Any]:
     metas = list(getattr(rec, "metas", None) or [])
     est: dict[str, Any] = {}
     for m in metas:
+        if m.get("kind") == "holes":  # (gathered in the end meta; kept for a recovery)
+            continue
         est[str(m.get("kind", f"meta_{len(est)}"))] = m
     meta: dict[str, Any] = {
         "estimator": est,

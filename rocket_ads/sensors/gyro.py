@@ -241,8 +241,8 @@ def hole_candidates(t_ns: ArrayLike, max_hole_s: float = np.inf) -> tuple[NDArra
     1.5 times the local nominal interval (the median of the :data:`BRIDGE_NODES` intervals on
     each side, the hole itself excluded) and at most ``max_hole_s`` [s].
 
-    Depends on the stamps ``i - K .. i + K + 1`` only (``K`` = :data:`BRIDGE_NODES`); holes
-    within ``K`` readings of the ends are not found.
+    Depends on the stamps ``i - K .. i + K + 1`` only (``K`` = :data:`BRIDGE_NODES`); the
+    first interval is never a hole, and near the ends the median takes fewer intervals.
 
     Returns:
         ``(index (H,), nominal interval [ns] (H,))``.
@@ -255,6 +255,8 @@ def hole_candidates(t_ns: ArrayLike, max_hole_s: float = np.inf) -> tuple[NDArra
     if t.size < 3 or max_hole_s <= 0.0:
         return none
     d = np.diff(t)
+    if d.size and d.min() > 0 and d.max() <= _HOLE_FACTOR * d.min():
+        return none  # no interval is over 1.5 times any median of them (regular stamps)
     med = median_filter(d, size=2 * k + 1, mode="nearest")
     cand = np.flatnonzero((d > _HOLE_FACTOR * med) & (d * 1e-9 <= float(max_hole_s)))
     idx: list[int] = []
@@ -523,6 +525,7 @@ def bridge_error_variances(
     holes: ArrayLike,
     noise_var: ArrayLike,
     sample: str = "hold",
+    nominal: ArrayLike | None = None,
 ) -> Array:
     """The variance per axis of the bridged rotation's error over each bridged hole beyond
     a held reading's noise [rad^2], measured on trial holes in the readings before it (NaN:
@@ -540,7 +543,7 @@ def bridge_error_variances(
     noise covers ``noise_var H^2`` of it, so the result is ``miss + noise_var (|c|^2 -
     H^2)``, not negative.
 
-    Depends on the readings ``i - HOLE_HISTORY .. i + 1`` only.
+    Depends on the readings ``i - HOLE_HISTORY .. i + K + 1`` only.
 
     Args:
         t_ns: stamps [int64 ns], ``(N,)``, non-decreasing.
@@ -548,6 +551,8 @@ def bridge_error_variances(
         holes: bridged intervals, ``(H,)``.
         noise_var: one reading's noise variance per axis [rad^2/s^2], ``(3,)``.
         sample: what a reading stands for (:data:`GYRO_SAMPLES`).
+        nominal: the holes' local nominal intervals [ns] (:func:`hole_candidates`), for the
+            hole's own fit noise as :func:`bridge_rates` has it; None: the window's median.
 
     Returns:
         ``(H, 3)`` [rad^2].
@@ -601,7 +606,8 @@ def bridge_error_variances(
             errs.append(e * e - noise)
         if errs:
             H = float(int(t[i + 1]) - int(t[i])) * 1e-9
-            own = _bridge_one(t[lo : i + k + 2], w[lo : i + k + 2], i - lo, dt_ns, sample, None)
+            dt_own = dt_ns if nominal is None else float(np.asarray(nominal).reshape(-1)[n])
+            own = _bridge_one(t[lo : i + k + 2], w[lo : i + k + 2], i - lo, dt_own, sample, None)
             ratio = own[1] if own is not None else 1.0
             miss = np.maximum(np.mean(errs, axis=0), 0.0)
             out[n] = np.maximum(miss + nv * (ratio - 1.0) * H**2, 0.0)
@@ -716,7 +722,7 @@ def hole_variances(
     D = np.zeros((cand.size, 3))
     for n, (i, dt_ns) in enumerate(zip(cand, nom, strict=True)):
         nv = s2 / (float(dt_ns) * 1e-9)
-        V = bridge_error_variances(t, w_meas, [i], nv, sample)[0]
+        V = bridge_error_variances(t, w_meas, [i], nv, sample, [dt_ns])[0]
         width = (float(t[i + 1] - t[i]) - float(dt_ns)) * 1e-9
         if np.all(np.isfinite(V)) and width > 0.0:
             D[n] = V / width**2

@@ -181,8 +181,8 @@ def test_reinitialisation_identical_and_bad_start_never_emitted(
 @pytest.mark.parametrize(("bridge_s", "held_noise"), [(0.0, False), (0.0, True), (1.0, False)])
 def test_hold_back_latency(inputs: mekf.FilterInputs, bridge_s: float, held_noise: bool) -> None:
     """Steps are held back until the start's NIS watch (reinit_check_s) has passed; then a
-    gyro reading waits for its successor, with gyro_bridge_s or the held noise (which finds
-    the holes) for BRIDGE_NODES + 1 of them."""
+    gyro reading waits for its successor, with gyro_bridge_s (or reacquire_deg: both find
+    the holes) for BRIDGE_NODES + 1 of them; the held noise alone does not wait."""
     cfg = mekf.FilterConfig(
         reinit_check_s=10.0, gyro_bridge_s=bridge_s, held_noise=held_noise, reacquire_deg=0.0
     )  # (reacquire_deg finds holes too: the same wait)
@@ -205,7 +205,7 @@ def test_hold_back_latency(inputs: mekf.FilterInputs, bridge_s: float, held_nois
     assert int(got[0].t_ns[0]) == t_start
     # once accepted, the newest step waits only for its successor(s)
     dt = int(np.median(np.diff(inputs.gyro_t_ns)))
-    ahead = BRIDGE_NODES + 1 if bridge_s > 0 or held_noise else 1
+    ahead = BRIDGE_NODES + 1 if bridge_s > 0 else 1
     lag = t - int(got[-1].t_ns[-1])
     assert ahead * dt <= lag <= (ahead + 1) * dt
 
@@ -692,3 +692,37 @@ def test_lost_hole_reacquired_alike_on_every_path(
     assert mekf.run_filter(lossy, cfg.with_changes(reacquire_deg=0.0)).reacquired == []
     # the default limit (30 deg): IMEF's hole is not lost
     assert mekf.run_filter(lossy, mekf.FilterConfig(reinit_check_s=5.0)).reacquired == []
+
+
+def test_lost_hole_at_the_watchs_sun_step_and_one_not_reacquired(inputs: mekf.FilterInputs) -> None:
+    """A lost hole right after a sun reading inside the start's NIS watch (the step before
+    the hole's end is the sun step where the batch's watch pauses): re-acquired, the
+    streaming filter's numbers the batch's to the bit.  With the sun readings of the next 12 s
+    lost as well, nothing re-acquires it: no reset, and the streaming filter names the hole."""
+    from dataclasses import replace
+
+    st = np.sort(inputs.sun_t_ns)
+    g0 = int(inputs.gyro_t_ns[0])
+    s = int(st[np.searchsorted(st, g0 + 8_000_000_000)])
+    lossy = _frames_lost(inputs, (s + 5_000_000 - g0) * 1e-9, 0.6)
+    cfg = mekf.FilterConfig(reacquire_deg=0.5)  # (reinit_check_s 20: the hole in the watch)
+    ref = mekf.run_filter(lossy, cfg)
+    assert len(ref.reacquired) == 1 and ref.reacquired[0].t_sun_ns > s
+    sf = StreamingFilter(cfg)
+    res = concat_chunks(feed(sf, lossy, advance_every=37, window_ns=50_000_000), cfg,
+                        sf.attempts)  # fmt: skip
+    for name in ("q_plus", "P_plus", "q_top"):
+        assert np.array_equal(getattr(res, name), getattr(ref, name)), name
+    assert [x.t_ns for x in sf.reacquired] == [ref.reacquired[0].t_ns]
+    assert sf.not_reacquired == []
+    # no sun reading for 12 s after the hole: not re-acquired, named
+    a = s + 605_000_000
+    keep = (lossy.sun_t_ns < a) | (lossy.sun_t_ns >= a + 12_000_000_000)
+    dark = replace(lossy, sun_t_ns=lossy.sun_t_ns[keep], sun=lossy.sun[keep],
+                   S_eci=lossy.S_eci[keep],
+                   sun_ok=None if lossy.sun_ok is None else lossy.sun_ok[keep])  # fmt: skip
+    assert mekf.run_filter(dark, cfg).reacquired == []
+    sf = StreamingFilter(cfg)
+    feed(sf, dark, advance_every=37, window_ns=50_000_000)
+    assert sf.reacquired == [] and len(sf.not_reacquired) == 1
+    assert sf.summary()["not_reacquired"] == [list(sf.not_reacquired[0])]
