@@ -1448,8 +1448,8 @@ class _Events:
     #: stamp of the gyro reading held at each step (:func:`hold_noise_scale`), ``(S,)``;
     #: ``(0,)`` = no scaling
     step_held_t: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    #: the mean square rate change over the held hole of the reading held at each step
-    #: per axis (:func:`rocket_ads.sensors.gyro.hole_variances`; 0 where none), ``(S, 3)``;
+    #: the rate change ``D`` per axis over the (bridged) hole after the reading held at
+    #: each step (:func:`rocket_ads.sensors.gyro.hole_variances`; 0 where none), ``(S, 3)``;
     #: ``(0, 3)`` = none
     step_hole_var: F64 = field(default_factory=lambda: np.zeros((0, 3)))
     #: the steps at which the attitude is re-acquired after a lost hole (the transition
@@ -1571,7 +1571,7 @@ def _build_events(
 ) -> _Events:
     """Merge the sensors' stamps from ``t_from`` on into sorted distinct steps.  The
     regressor: ``gyro_reg`` (in the inputs' gyro order), else the linearisation's table, else
-    ``reg_mode``'s.  ``hole_var``: the held holes' rate change per reading (inputs' gyro
+    ``reg_mode``'s.  ``hole_var``: the bridged holes' rate change per reading (inputs' gyro
     order, :func:`held_hole_variances`)."""
     og = _sorted(inp.gyro_t_ns)
     gt = inp.gyro_t_ns[og]
