@@ -587,8 +587,8 @@ def bridge_error_variances(
             if np.any(np.diff(seg) > _HOLE_FACTOR * dt_ns):
                 continue  # not a regular stretch (another hole)
             keep = np.r_[p - k : p + 1, p + m + 1 : p + m + k + 1]
-            rb = _bridge_one(t[keep], w[keep], k, dt_ns, sample,
-                             int(t[p - k - 1]) if p - k - 1 >= 0 else None)  # fmt: skip
+            # (the trial's reading before p is keep[k - 1]: no t_prev needed)
+            rb = _bridge_one(t[keep], w[keep], k, dt_ns, sample, None)
             if rb is None:
                 continue
             rb_rate, ratio_t = rb
