@@ -135,6 +135,13 @@ def format_report(summary: dict[str, Any], out_dir: Path, wall_s: float) -> str:
             f"the first at {int(reacq[0]['t_ns'])} ns after a {float(reacq[0]['hole_s']):.3f} "
             "s hole (reacquire_deg)"
         )
+    stretches = end.get("lost") or []
+    if stretches:
+        lines.append(
+            f"Attitude unknown over {len(stretches)} stretch(es) after a lost gyro hole with no "
+            f"sun reading within 10 s (the first from stamp {int(stretches[0]['t_ns'])} ns): "
+            "no updates there, the attitude's sigma says so, until a sun reading re-acquires it"
+        )
     lost = end.get("not_reacquired") or []
     if lost:
         lines.append(

@@ -1287,8 +1287,9 @@ def gathered(metas: list[dict[str, Any]], key: str) -> list[Any]:
 
 
 def reset_steps(t_ns: I64, reacquired: Any) -> B8 | None:
-    """The steps at which the filter re-acquired the attitude after a lost gyro hole, from
-    the record's ``reacquired`` meta (``{"t_ns": ...}`` each; None: none)."""
+    """The steps whose transition gets ``RESET_VAR``: where the filter re-acquired the
+    attitude after a lost gyro hole or a lost stretch began, from the record's ``reacquired``
+    and ``lost`` metas (``{"t_ns": ...}`` each; None: none)."""
     if not reacquired:
         return None
     return np.isin(np.asarray(t_ns, dtype=np.int64), [int(r["t_ns"]) for r in reacquired])
@@ -1534,7 +1535,7 @@ def read_record(
     phi, qt, qd = rebuild_transitions(
         steps["t_ns"], steps["w_hat"], reg, qc, held_t, hold_ns,
         step_hole_var(held_t, gathered(metas, "hole_var")) if hold_ns > 0.0 else None,
-        reset_steps(steps["t_ns"], gathered(metas, "reacquired")),
+        reset_steps(steps["t_ns"], gathered(metas, "reacquired") + gathered(metas, "lost")),
     )  # fmt: skip
     if pre is None:
         pre = (np.empty(0, np.int64), np.empty((0, 3)))

@@ -440,13 +440,18 @@ def test_record_knows_the_reading_held_at_its_first_step(tmp_path: Path, run: tu
     assert np.array_equal(rec.q_top[:3], ref.q_top[:3]) and np.array_equal(rec.q_top, ref.q_top)
 
 
-def test_record_rebuilds_the_transition_across_a_lost_hole(tmp_path: Path, run: tuple) -> None:
+@pytest.mark.parametrize("dark", [False, True])
+def test_record_rebuilds_the_transition_across_a_lost_hole(
+    tmp_path: Path, run: tuple, dark: bool
+) -> None:
     """A re-acquisition after a lost gyro hole (reacquire_deg): the record's meta names it
-    and its rebuilt transitions are the filter's (RESET_VAR across the hole)."""
+    and its rebuilt transitions are the filter's (RESET_VAR across the hole).  ``dark``: no
+    sun reading for 11 s after the hole (at 5 s, in the start's NIS watch), so a lost stretch comes first and the re-acquisition
+    is late (RESET_VAR into both; the record's ``lost`` meta)."""
     from dataclasses import replace
 
     inp, _ = run
-    a = int(inp.gyro_t_ns[0]) + 12_000_000_000
+    a = int(inp.gyro_t_ns[0]) + (5_000_000_000 if dark else 12_000_000_000)
     b = a + 500_000_000
 
     def keep(t: np.ndarray) -> np.ndarray:
@@ -458,16 +463,23 @@ def test_record_rebuilds_the_transition_across_a_lost_hole(tmp_path: Path, run: 
         mag=inp.mag[km], B_eci=inp.B_eci[km], sun_t_ns=inp.sun_t_ns[ks], sun=inp.sun[ks],
         S_eci=inp.S_eci[ks], sun_ok=None if inp.sun_ok is None else inp.sun_ok[ks],
     )  # fmt: skip
+    if dark:
+        k = (lossy.sun_t_ns < b) | (lossy.sun_t_ns >= b + 11_000_000_000)
+        lossy = replace(lossy, sun_t_ns=lossy.sun_t_ns[k], sun=lossy.sun[k],
+                        S_eci=lossy.S_eci[k],
+                        sun_ok=None if lossy.sun_ok is None else lossy.sun_ok[k])  # fmt: skip
     cfg = CFG.with_changes(reacquire_deg=0.5)
     ref = mekf.run_filter(lossy, cfg)
-    assert len(ref.reacquired) == 1
+    assert len(ref.reacquired) == 1 and len(ref.lost_stretches) == int(dark)
     write_record(tmp_path / "rec", lossy, cfg=cfg)
     rec = record.read_record(tmp_path / "rec")
     (meta,) = rec.metas[-1]["reacquired"]
     assert meta["t_ns"] == ref.reacquired[0].t_ns
+    assert [x["t_ns"] for x in rec.metas[-1]["lost"]] == [x.t_ns for x in ref.lost_stretches]
     assert np.array_equal(rec.phi_top, ref.phi_top) and np.array_equal(rec.q_top, ref.q_top)
-    kb = int(np.searchsorted(rec.t_ns, meta["t_ns"]))
-    assert rec.q_top[kb - 1, 0, 0] >= 0.99 * mekf.RESET_VAR
+    for t in [meta["t_ns"]] + [x.t_ns for x in ref.lost_stretches]:
+        kb = int(np.searchsorted(rec.t_ns, t))
+        assert rec.q_top[kb - 1, 0, 0] >= 0.99 * mekf.RESET_VAR
 
 
 def test_record_gathers_the_holes_of_a_record_without_its_end() -> None:

@@ -131,6 +131,7 @@ from rocket_ads.estimation import initializer as _init
 from rocket_ads.estimation.coordinates import to_internal
 from rocket_ads.estimation.discretization import assemble, discretize, discretize_1
 from rocket_ads.estimation.state import (
+    CAL_B,
     CAL_BETA,
     CAL_MG,
     CAL_MM,
@@ -143,6 +144,7 @@ from rocket_ads.estimation.validation import VALIDATION_PARAMS
 from rocket_ads.flight import FlightData
 from rocket_ads.sensors.gyro import (
     GYRO_SAMPLES,
+    HOLE_VAR_CAP,
     bridge_rates,
     corrected_rate,
     corrected_rate_1,
@@ -152,6 +154,7 @@ from rocket_ads.sensors.gyro import (
     lost_holes,
 )
 from rocket_ads.sensors.magnetometer import (
+    sm_matrix,
     tam_jacobian_output,
     tam_predict_jac_1,
     tam_predict_output,
@@ -166,6 +169,7 @@ from rocket_ads.sensors.sun_sensor import (
     plane_predict_jac_1,
     plane_variance,
     sun_in_sensor,
+    t_sb,
 )
 
 F64 = NDArray[np.float64]
@@ -354,14 +358,18 @@ class FilterConfig:
             ``held_noise`` the attitude noise over a bridged hole also takes the bridge's
             error measured on trial holes before it
             (:func:`rocket_ads.sensors.gyro.hole_variances`).
-        reacquire_deg: a hole that is not bridged, over which the rate's change measured
-            before it makes the attitude more uncertain than this on some axis
+        reacquire_deg: a gyro hole over which the attitude becomes more uncertain than
+            this on some axis -- held over: by the rate's change measured before it;
+            bridged: by the bridge's own error on its trial holes
             (:func:`rocket_ads.sensors.gyro.lost_holes`; RICH's roll oscillation over
-            lost frames), is lost: at the first step after it the attitude is the
+            lost frames) -- is lost: at the first step after it the attitude is the
             initializer's at the first sun reading after it, turned back with the gyro
             (:func:`reacquire_at`, :func:`back_to`), the calibration kept, no correlation
             between them, and the transition across the hole gets :data:`RESET_VAR` on the
-            attitude (:attr:`FilterResult.reacquired`) [deg]; ``0`` = never.
+            attitude (:attr:`FilterResult.reacquired`).  No sun reading within
+            :func:`reacquire_limit`: a lost stretch from the hole's end, without updates
+            (:class:`LostStretch`), until a later sun reading re-acquires the attitude at
+            its own step [deg]; ``0`` = never.
         dss_plane_window: the sun-plane pseudo-measurement
             (:func:`rocket_ads.sensors.sun_sensor.plane_predict`): after each used sun
             reading, a scalar update with ``0 = s_y + v``, ``v`` uniform over the sun's motion
@@ -820,6 +828,10 @@ class FilterResult(StepArrays):
         qc: the process-noise spectral densities used ``(29,)``.
         reacquired: the attitudes re-acquired after lost gyro holes
             (``FilterConfig.reacquire_deg``).
+        lost_stretches: the lost stretches (:class:`LostStretch`): no sun reading re-acquired the
+            attitude within :func:`reacquire_limit` after their hole.
+        not_reacquired: the lost holes ``(stamp before, after)`` no sun reading re-acquired
+            before the next one (or the end).
     """
 
     active: B8
@@ -829,6 +841,8 @@ class FilterResult(StepArrays):
     attempts: list[InitAttempt]
     qc: F64
     reacquired: list[Reacquisition] = field(default_factory=list)
+    lost_stretches: list[LostStretch] = field(default_factory=list)
+    not_reacquired: list[tuple[int, int]] = field(default_factory=list)
 
     @property
     def sigma_plus(self) -> F64:
@@ -1457,6 +1471,9 @@ class _Events:
     step_reset: B8 = field(default_factory=lambda: np.zeros(0, dtype=bool))
     #: the stamps of ``gyro`` (sorted), ``(N,)``
     gyro_t: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    #: the rate change ``D`` over the (bridged) hole after each reading of ``gyro``, ``(N,
+    #: 3)``; ``(0, 3)`` = none
+    gyro_hole_var: F64 = field(default_factory=lambda: np.zeros((0, 3)))
 
 
 #: the attitude variance per axis of the transition into a re-acquisition [rad^2]: what
@@ -1600,8 +1617,9 @@ def _build_events(
     hi = np.searchsorted(gt, steps, side="right") - 1
     step_held_t = np.where(hi >= 0, gt[np.maximum(hi, 0)], steps).astype(np.int64)
     step_hole_var = np.zeros((0, 3))
+    hv = np.zeros((0, 3))
     if hole_var is not None and np.any(hole_var > 0.0):
-        hv = np.asarray(hole_var, dtype=np.float64)[og]
+        hv = np.ascontiguousarray(np.asarray(hole_var, dtype=np.float64)[og])
         step_hole_var = np.where((hi >= 0)[:, None], hv[np.maximum(hi, 0)], 0.0)
     mag_lo = np.searchsorted(mt, steps, side="left").astype(np.int64)
     mag_hi = np.searchsorted(mt, steps, side="right").astype(np.int64)
@@ -1634,6 +1652,7 @@ def _build_events(
         step_held_t=step_held_t,
         step_hole_var=np.ascontiguousarray(step_hole_var, dtype=np.float64),
         gyro_t=gt.astype(np.int64),
+        gyro_hole_var=hv,
         lin_cal=np.zeros((0, N_CAL)) if linearisation is None else linearisation.at(steps),
     )
 
@@ -1808,7 +1827,8 @@ class Reacquisition:
 
     Attributes:
         t_ns: the step at which the attitude was set: the hole's end (the first gyro
-            reading after it).
+            reading after it), or, for a late one (after a :class:`LostStretch`), its sun
+            reading's.
         t_sun_ns: the sun reading the attitude was re-acquired from.
         hole_t_ns: the stamp of the last gyro reading before the hole.
         hole_s: the hole's length [s].
@@ -1822,14 +1842,31 @@ class Reacquisition:
     t_sun_ns: int = -1
 
 
+@dataclass
+class SunFix:
+    """The readings a re-acquisition's attitude comes from (:func:`reacquire_at`): the sun
+    reading (stamp ``t_s``, centroid ``x_px``, ``S_eci``), the TAM reading before it (raw
+    ``b``, stamp ``t_mag``, ``B_eci``) and the held gyro reading ``w`` (raw)."""
+
+    t_s: int
+    x_px: float
+    S_eci: F64
+    b: F64
+    t_mag: int
+    B_eci: F64
+    w: F64
+
+
 def reacquire_at(
     t_s: int, x_px: float, S_eci: F64, mag_t: I64, mag: F64, B_eci: F64, w: F64,
     cfg: FilterConfig, dt_gyro: float, t_min: int,
-) -> tuple[F64, F64, float]:  # fmt: skip
+) -> tuple[F64, F64, float, SunFix]:  # fmt: skip
     """The attitude and its covariance block (3, 3) at sun reading ``t_s`` from the last TAM
     reading at or before it (at most ``_REACQUIRE_TAM_NS`` older and not before ``t_min``,
     the hole's end; turned to ``t_s`` with the held rate ``w``) by the initializer (MODEL.md
-    8) -- what a re-acquisition sets; and the pixel residual.
+    8, the calibration errors zero) -- what decides a re-acquisition; the pixel residual and
+    the readings used (:func:`fix_attitude` sets the attitude from them with the filter's
+    calibration).
 
     Raises:
         rocket_ads.estimation.initializer.InitializationError: no such TAM reading, or the
@@ -1840,9 +1877,37 @@ def reacquire_at(
         m -= 1
     if m < 0 or t_s - int(mag_t[m]) > _REACQUIRE_TAM_NS or int(mag_t[m]) < t_min:
         raise _init.InitializationError("no TAM reading just before the sun reading")
-    b_body = _rot_body(mag[m], w, (t_s - int(mag_t[m])) * 1e-9)
+    fix = SunFix(
+        int(t_s), float(x_px), np.array(S_eci, dtype=np.float64), np.array(mag[m], np.float64),
+        int(mag_t[m]), np.array(B_eci[m], dtype=np.float64), np.array(w, dtype=np.float64),
+    )  # fmt: skip
+    q, P3, resid = fix_attitude(fix, None, cfg, dt_gyro)
+    return q, P3, resid, fix
+
+
+def fix_attitude(
+    fix: SunFix, cal: F64 | None, cfg: FilterConfig, dt_gyro: float
+) -> tuple[F64, F64, float]:
+    """The initializer's attitude (MODEL.md 8), its covariance block (3, 3) and pixel
+    residual from a re-acquisition's readings, with the calibration ``cal`` (internal
+    coordinates, ``(26,)``) applied to them -- the TAM reading ``Sm^-1 (B~ - c)``, the rate
+    ``w~ + Gamma_g(w~) m_g - beta``, the centroid less ``bs`` with the pinhole height ``e0 +
+    de`` and the mounting ``(I - [alpha_s x]) T0`` -- or none (``None``).  With the filter's
+    calibration the re-acquired attitude is far closer (RICH with lost PCM frames: 0.2-1.6
+    deg against 1-11 deg on most of them).
+
+    Raises:
+        rocket_ads.estimation.initializer.InitializationError: no admissible attitude.
+    """
+    b, w, x, e0, T0 = fix.b, fix.w, fix.x_px, cfg.e0, cfg.T0
+    if cal is not None:
+        b = np.asarray(np.linalg.solve(sm_matrix(cal[CAL_MM]), b - cal[CAL_B]), np.float64)
+        w = corrected_rate(w, cal[CAL_MG], cal[CAL_BETA])
+        ms = cal[CAL_MS]
+        x, e0, T0 = x - float(ms[3]), e0 + float(ms[4]), t_sb(ms[0:3], T0)
+    b_body = _rot_body(b, w, (fix.t_s - fix.t_mag) * 1e-9)
     res = _init.initialize(
-        b_body, B_eci[m], S_eci, float(x_px), w, dt_gyro, T0=cfg.T0, e0=cfg.e0,
+        b_body, fix.B_eci, fix.S_eci, float(x), w, dt_gyro, T0=T0, e0=e0,
         grid_deg=cfg.init_grid_deg, margin_deg=cfg.init_margin_deg,
     )  # fmt: skip
     _, P0 = cfg.internal_prior(b_body)
@@ -1851,6 +1916,18 @@ def reacquire_at(
         np.ascontiguousarray(P0[0:3, 0:3]),
         float(res.residual_px),
     )
+
+
+def calibrated_fix(
+    found: tuple[int, F64, F64, float, SunFix], cal: F64, cfg: FilterConfig, dt_gyro: float
+) -> tuple[F64, F64, float]:
+    """A re-acquisition's attitude, covariance block and residual with the filter's
+    calibration ``cal`` at the step it is set (:func:`fix_attitude`); the uncalibrated
+    ``found`` one where that finds no admissible attitude."""
+    try:
+        return fix_attitude(found[4], cal, cfg, dt_gyro)
+    except _init.InitializationError:
+        return found[1], found[2], found[3]
 
 
 #: how long after a lost hole's end a re-acquisition may wait for its sun reading [ns]
@@ -1866,7 +1943,7 @@ def find_reacquisition(
     cfg: FilterConfig,
     dt_gyro: float,
     start_ns: int | None = None,
-) -> tuple[int, F64, F64, float] | None:  # fmt: skip
+) -> tuple[int, F64, F64, float, SunFix] | None:  # fmt: skip
     """The re-acquisition after a lost hole ending at ``hole_end``: the first sun reading at
     or after it and before ``limit_ns`` (the next lost hole's end, or ``REACQUIRE_MAX_NS``
     after) where :func:`reacquire_at` succeeds, with the held rate ``gyro`` of the last gyro
@@ -1874,7 +1951,7 @@ def find_reacquisition(
     this stamp on (those before it failed already; a streaming caller's).
 
     Returns:
-        ``(t_sun, q_sun, P3, residual)`` or None.
+        ``(t_sun, q_sun, P3, residual, readings)`` (:func:`reacquire_at`) or None.
     """
     j = int(np.searchsorted(sun_t, hole_end if start_ns is None else start_ns, side="left"))
     while j < sun_t.size and int(sun_t[j]) < limit_ns:
@@ -1882,7 +1959,7 @@ def find_reacquisition(
         g = int(np.searchsorted(gyro_t, t_s, side="right")) - 1
         if g >= 0:
             try:
-                q, P3, resid = reacquire_at(
+                q, P3, resid, fix = reacquire_at(
                     t_s,
                     float(sun[j]),
                     S_eci[j],
@@ -1897,7 +1974,7 @@ def find_reacquisition(
             except _init.InitializationError:
                 pass
             else:
-                return t_s, q, P3, resid
+                return t_s, q, P3, resid, fix
         j += 1
     return None
 
@@ -1917,6 +1994,28 @@ def back_to(gyro_t: I64, gyro: F64, t_b: int, t_s: int, q_s: F64, cal: F64) -> F
     return q
 
 
+def back_variance(
+    gyro_t: I64, hole_var: F64, t_b: int, t_s: int, qc3: F64, hold_dt_ns: float
+) -> float:
+    """The attitude variance [rad^2] (the largest axis') that turning an attitude back from
+    ``t_s`` to ``t_b`` with the held gyro rates (:func:`back_to`) adds: over each reading's
+    interval ``H`` of ``[t_b, t_s)`` the gyro's white noise ``qc3 H`` (``qc3 H^2 / dT`` over
+    a held interval longer than ``dT = hold_dt_ns``, as :func:`hold_noise_scale`) and over a
+    bridged hole its error ``min(D (H - dT)^2, HOLE_VAR_CAP)`` (``hole_var`` per reading,
+    ``(N, 3)``, or ``(0, 3)``) -- the filter's own noise over those intervals."""
+    lo = int(np.searchsorted(gyro_t, t_b, side="left"))
+    hi = int(np.searchsorted(gyro_t, t_s, side="left"))
+    var = np.zeros(3)
+    dT = float(hold_dt_ns) * 1e-9
+    for g in range(lo, hi):
+        t_next = int(gyro_t[g + 1]) if g + 1 < gyro_t.size else int(t_s)
+        H = (min(t_next, int(t_s)) - int(gyro_t[g])) * 1e-9
+        var += qc3 * H * (max(1.0, H / dT) if dT > 0.0 else 1.0)
+        if hole_var.shape[0] > g and np.any(hole_var[g] > 0.0):
+            var += np.minimum(hole_var[g] * max(H - dT, 0.0) ** 2, HOLE_VAR_CAP)
+    return float(np.max(var))
+
+
 def reacquire_limit(lost: list[tuple[int, int]], n: int) -> int:
     """The last stamp (exclusive) a re-acquisition after lost hole ``n`` may take its sun
     reading at: up to the next lost hole's start (the gyro cannot turn it back across that
@@ -1934,6 +2033,79 @@ def reset_state(st: dict[str, Any], q: F64, P3: F64) -> None:
     P[0:3, 0:3] = P3
 
 
+def late_limit(lost: list[tuple[int, int]], n: int) -> int:
+    """The last stamp (exclusive) a late re-acquisition after lost hole ``n`` may take its
+    sun reading at: the next lost hole's start (none: no limit)."""
+    return lost[n + 1][0] + 1 if n + 1 < len(lost) else _NO_LIMIT
+
+
+_NO_LIMIT = np.iinfo(np.int64).max
+
+
+@dataclass
+class LostStretch:
+    """Steps after a lost gyro hole that no sun reading re-acquired within
+    :func:`reacquire_limit`: the transition into the first gets ``RESET_VAR`` on the attitude
+    and the filter makes no update from it (the attitude is not known, its covariance says
+    so) until the next re-acquisition -- the late one at a sun reading after the limit
+    (:attr:`FilterResult.reacquired`, its ``t_ns`` that reading's) or the next lost hole's.
+
+    Attributes:
+        t_ns: the first step without an attitude (the hole's end).
+        hole_t_ns: the stamp of the last gyro reading before the hole.
+        hole_s: the hole's length [s].
+    """
+
+    t_ns: int
+    hole_t_ns: int
+    hole_s: float
+
+
+@dataclass
+class _HolePlan:
+    """What the filter does at lost hole ``hole``: ``kb`` the step of its end; ``found`` the
+    re-acquisition (:func:`find_reacquisition`) within :func:`reacquire_limit`, set at
+    ``kb``; else (a lost stretch from ``kb``) ``late`` the one after it, set at its sun
+    reading's step ``ks``, and ``k_stop`` where the stretch ends (``ks``, the next hole's
+    end step or the last step + 1)."""
+
+    hole: tuple[int, int]
+    kb: int
+    found: tuple[int, F64, F64, float, SunFix] | None
+    late: tuple[int, F64, F64, float, SunFix] | None = None
+    ks: int = -1
+    k_stop: int = -1
+
+
+def plan_reacquisitions(
+    lost: list[tuple[int, int]], ev: _Events, cfg: FilterConfig, dt_gyro: float
+) -> list[_HolePlan]:
+    """The re-acquisitions and lost stretches after each lost hole (:class:`_HolePlan`); they
+    depend on the readings alone, not on the filter's state."""
+    plans: list[_HolePlan] = []
+    S = int(ev.step_t.size)
+    args = (ev.sun_t, ev.sun, ev.S_eci, ev.mag_t, ev.mag, ev.B_eci, ev.gyro_t, ev.gyro, cfg,
+            dt_gyro)  # fmt: skip
+    for n, hole in enumerate(lost):
+        kb = int(np.searchsorted(ev.step_t, hole[1], side="left"))
+        lim = reacquire_limit(lost, n)
+        found = find_reacquisition(hole[1], lim, *args)
+        plan = _HolePlan(hole, kb, found)
+        if found is None:
+            nxt = late_limit(lost, n)
+            if lim < nxt:
+                plan.late = find_reacquisition(hole[1], nxt, *args, start_ns=lim)
+            if plan.late is not None:
+                plan.ks = int(np.searchsorted(ev.step_t, plan.late[0], side="left"))
+                plan.k_stop = plan.ks
+            elif n + 1 < len(lost):
+                plan.k_stop = int(np.searchsorted(ev.step_t, lost[n + 1][1], side="left"))
+            else:
+                plan.k_stop = S
+        plans.append(plan)
+    return plans
+
+
 def _run_reacquiring(
     k: int,
     k_end: int,
@@ -1942,57 +2114,90 @@ def _run_reacquiring(
     st: dict[str, Any],
     out: dict[str, Any],
     reference: bool,
+    plans: list[_HolePlan],
+    k_att: int,
+    done: dict[str, list[Any]],
     cfg: FilterConfig,
-    lost: list[tuple[int, int]],
     dt_gyro: float,
-) -> list[Reacquisition]:
-    """:func:`_run_steps` from ``k`` to ``k_end`` with the re-acquisitions after the lost
-    holes: at the first step after each hole, the attitude that the held rates turn into the
-    initializer's at the first sun reading after it (:func:`find_reacquisition`,
-    :func:`back_to`, with the calibration the filter has then), the attitude covariance
-    block the initializer's (the larger of its axes, all axes) and no correlation with the
-    calibration; the transition across the hole gets ``RESET_VAR`` (the smoother does not
-    carry the attitude across it)."""
-    info: list[Reacquisition] = []
-    if not lost:
+) -> None:
+    """:func:`_run_steps` from ``k`` to ``k_end`` with the re-acquisitions and lost stretches
+    (:func:`plan_reacquisitions`) of the lost holes ending after the attempt's start
+    ``k_att``.  A re-acquisition at the first step after its hole sets the attitude that the
+    held rates turn into the initializer's at its sun reading (:func:`back_to`; both with
+    the calibration the filter has then, :func:`calibrated_fix`), a late one the
+    initializer's at its step; both the
+    attitude covariance block the initializer's (the larger of its axes, all axes) and no
+    correlation with the calibration; the transition into it gets ``RESET_VAR`` (the smoother
+    does not carry the attitude across it).  A lost stretch: the transition into its first
+    step gets ``RESET_VAR`` and its steps make no update (``ev.mag_hi``, ``ev.sun_hi``
+    emptied).  ``done``: ``reacquired`` (:class:`Reacquisition`), ``lost``
+    (:class:`LostStretch`) and ``not_reacquired`` (holes) appended as they are passed."""
+    if not plans:
         _run_steps(k, k_end, ev, ca, st, out, reference)
-        return info
+        return
     if ev.step_reset.size != ev.step_t.size:
         ev.step_reset = np.zeros(ev.step_t.size, dtype=bool)
-    for n, hole in enumerate(lost):
-        kb = int(np.searchsorted(ev.step_t, hole[1], side="left"))
-        if kb <= k or kb > k_end:  # (kb == k_end: the state is reset at the segment's end)
+    # (step, order, plan): the stretches' starts and the attitudes set, in step order
+    marks: list[tuple[int, int, _HolePlan]] = []
+    for p in plans:
+        if p.kb <= k_att:
             continue
-        found = find_reacquisition(
-            hole[1], reacquire_limit(lost, n), ev.sun_t, ev.sun, ev.S_eci, ev.mag_t, ev.mag,
-            ev.B_eci, ev.gyro_t, ev.gyro, cfg, dt_gyro,
-        )  # fmt: skip
-        if found is None:
+        if p.found is not None:
+            marks.append((p.kb, 1, p))
+        else:
+            marks.append((p.kb, 0, p))
+            if p.late is not None:
+                marks.append((p.ks, 1, p))
+    marks.sort(key=lambda m: (m[0], m[1]))
+    for kr, kind, p in marks:
+        if kr <= k or kr > k_end:  # (kr == k_end: the state is set at the segment's end)
             continue
-        t_s, q_s, P3, resid = found
-        ev.step_reset[kb] = True
-        _run_steps(k, kb, ev, ca, st, out, reference)
-        k = kb
-        q_b = back_to(ev.gyro_t, ev.gyro, int(ev.step_t[kb]), t_s, q_s, st["cal"])
-        reset_state(st, q_b, float(np.max(np.diag(P3))) * np.eye(3))
-        info.append(
-            Reacquisition(int(ev.step_t[kb]), hole[0], (hole[1] - hole[0]) * 1e-9, resid, t_s)
+        t_a, t_b = p.hole
+        ev.step_reset[kr] = True
+        _run_steps(k, kr, ev, ca, st, out, reference)
+        k = kr
+        if kind == 0:  # a lost stretch from kr: no updates
+            ev.mag_hi[kr : p.k_stop] = ev.mag_lo[kr : p.k_stop]
+            ev.sun_hi[kr : p.k_stop] = ev.sun_lo[kr : p.k_stop]
+            done["lost"].append(LostStretch(int(ev.step_t[kr]), t_a, (t_b - t_a) * 1e-9))
+            if p.late is None:
+                done["not_reacquired"].append((t_a, t_b))
+            continue
+        found = p.found if p.found is not None else p.late
+        assert found is not None
+        t_s = found[0]
+        q_s, P3, resid = calibrated_fix(found, st["cal"], cfg, dt_gyro)
+        t_r = int(ev.step_t[kr])
+        q_b = back_to(ev.gyro_t, ev.gyro, t_r, t_s, q_s, st["cal"])
+        v_b = back_variance(ev.gyro_t, ev.gyro_hole_var, t_r, t_s, ca["qc"][0:3],
+                            ca.get("hold_dt_ns", 0.0))  # fmt: skip
+        reset_state(st, q_b, (float(np.max(np.diag(P3))) + v_b) * np.eye(3))
+        done["reacquired"].append(
+            Reacquisition(int(ev.step_t[kr]), t_a, (t_b - t_a) * 1e-9, resid, t_s)
         )
     _run_steps(k, k_end, ev, ca, st, out, reference)
-    return info
 
 
 def lost_gyro_holes(
-    inputs: FilterInputs, config: FilterConfig, bridged: ArrayLike
+    inputs: FilterInputs,
+    config: FilterConfig,
+    bridged: ArrayLike,
+    hole_var: F64 | None = None,
 ) -> list[tuple[int, int]]:
-    """The gyro holes across which the attitude is lost (not bridged, ``reacquire_deg``):
-    ``(stamp before, stamp after)`` each (:func:`rocket_ads.sensors.gyro.lost_holes`)."""
+    """The gyro holes across which the attitude is lost (``reacquire_deg``): held ones by
+    their rate's change, bridged ones by the bridge's error (``hole_var``,
+    :func:`held_hole_variances`; None: never); ``(stamp before, stamp after)`` each
+    (:func:`rocket_ads.sensors.gyro.lost_holes`)."""
     if config.reacquire_deg <= 0.0 or inputs.gyro_t_ns.size < 3:
         return []
     og = _sorted(inputs.gyro_t_ns)
     t = inputs.gyro_t_ns[og]
+    bv = None
+    if hole_var is not None:
+        b = np.asarray(bridged, dtype=np.int64)
+        bv = (b, hole_var[og][b])
     idx = lost_holes(t, inputs.gyro[og], bridged, np.asarray(config.s_v) ** 2,
-                     math.radians(config.reacquire_deg))  # fmt: skip
+                     math.radians(config.reacquire_deg), bridged_var=bv)  # fmt: skip
     return [(int(t[i]), int(t[i + 1])) for i in idx]
 
 
@@ -2050,7 +2255,7 @@ def run_filter(
     dt_gyro = hold_ns * 1e-9
     ca = kernel_constants(cfg, dt_gyro, hold_ns)
     hole_var = held_hole_variances(raw_inputs, cfg, hold_ns, bridged)
-    lost = lost_gyro_holes(raw_inputs, cfg, bridged)
+    lost = lost_gyro_holes(raw_inputs, cfg, bridged, hole_var)
     attempts: list[InitAttempt] = []
 
     if init is not None:
@@ -2070,11 +2275,14 @@ def run_filter(
             "held": np.array([g], dtype=np.int64),
         }
         out = _alloc(ev.step_t.size, ev.mag_t.size, ev.sun_t.size)
-        reacq = _run_reacquiring(0, ev.step_t.size, ev, ca, st, out, reference, cfg, lost,
-                                 dt_gyro)  # fmt: skip
+        done = _new_done()
+        plans = plan_reacquisitions(lost, ev, cfg, dt_gyro)
+        _run_reacquiring(
+            0, ev.step_t.size, ev, ca, st, out, reference, plans, 0, done, cfg, dt_gyro
+        )
         attempts.append(InitAttempt(int(ev.step_t[0]), -1, float("nan"), "accepted"))
         res0 = _result(ev, out, 0, cfg, ca, attempts, float("nan"))
-        res0.reacquired = reacq
+        _set_done(res0, done)
         return res0
 
     ok = np.ones(inputs.sun_t_ns.size, bool) if inputs.sun_ok is None else inputs.sun_ok
@@ -2091,6 +2299,9 @@ def run_filter(
     n_reinit = 0
     final_k = -1
     final_res = float("nan")
+    plans = plan_reacquisitions(lost, ev, cfg, dt_gyro)
+    mag_hi0, sun_hi0 = ev.mag_hi.copy(), ev.sun_hi.copy()
+    done = _new_done()
     while j < ev.sun_t.size:
         k_start = int(ev.sun_step[j])
         try:
@@ -2104,14 +2315,19 @@ def run_filter(
         t_start = int(ev.step_t[k_start])
         k = k_start
         bad_at = -1
-        reacq_w: list[Reacquisition] = []  # (this attempt's, in the watch)
+        # this attempt's lost stretches and resets only
+        done = _new_done()
+        ev.mag_hi[:], ev.sun_hi[:] = mag_hi0, sun_hi0
+        if ev.step_reset.size:
+            ev.step_reset[:] = False
         if check_ns > 0 and n_reinit < cfg.max_reinit:
             jj = j
             hist: list[float] = []
             while jj < ev.sun_t.size and int(ev.sun_t[jj]) - t_start <= check_ns:
                 ks = int(ev.sun_step[jj])
-                reacq_w += _run_reacquiring(k, ks + 1, ev, ca, st, out, reference, cfg, lost,
-                                            dt_gyro)  # fmt: skip
+                _run_reacquiring(
+                    k, ks + 1, ev, ca, st, out, reference, plans, k_start, done, cfg, dt_gyro
+                )
                 k = ks + 1
                 if out["step_dof"][ks] >= 4 and np.isfinite(out["step_nis"][ks]):
                     hist.append(float(out["step_nis"][ks]))
@@ -2135,8 +2351,7 @@ def run_filter(
                 nxt += 1
             j = nxt
             continue
-        reacq = reacq_w + _run_reacquiring(k, S_all, ev, ca, st, out, reference, cfg, lost,
-                                           dt_gyro)  # fmt: skip
+        _run_reacquiring(k, S_all, ev, ca, st, out, reference, plans, k_start, done, cfg, dt_gyro)
         attempts.append(InitAttempt(t_start, int(ev.sun_orig[j]), resid, "accepted"))
         final_k = k_start
         final_res = resid
@@ -2149,8 +2364,18 @@ def run_filter(
         )
     res = _result(ev, out, final_k, cfg, ca, attempts, final_res)
     res.n_reinit = n_reinit
-    res.reacquired = reacq
+    _set_done(res, done)
     return res
+
+
+def _new_done() -> dict[str, list[Any]]:
+    return {"reacquired": [], "lost": [], "not_reacquired": []}
+
+
+def _set_done(res: FilterResult, done: dict[str, list[Any]]) -> None:
+    res.reacquired = done["reacquired"]
+    res.lost_stretches = done["lost"]
+    res.not_reacquired = done["not_reacquired"]
 
 
 def _result(

@@ -677,15 +677,23 @@ class StreamingFilter:
         self.hole_var: list[list[float]] = []
         #: the lost gyro holes found so far (mekf.lost_gyro_holes): (stamp before, after)
         self._lost: list[tuple[int, int]] = []
-        #: the re-acquisitions made (mekf.Reacquisition), and the one decided for the next
-        #: hole's end: (t_b, t_sun, q_sun, P3, residual, t_before)
+        #: the re-acquisitions made (mekf.Reacquisition), and the one decided next:
+        #: (step set at, mekf.find_reacquisition's, t_before, t_after) of its hole
         self.reacquired: list[mekf.Reacquisition] = []
-        self._reacq: tuple[int, int, F64, F64, float, int] | None = None
+        self._reacq: tuple[int, tuple[int, F64, F64, float, mekf.SunFix], int, int] | None = None
         self._reacq_none: set[int] = set()  # hole ends decided without a re-acquisition
-        #: the lost holes no sun reading re-acquired (before, after): the attitude after
-        #: them is not known until the next re-acquisition
+        #: the lost holes no sun reading re-acquired (before, after), before the next lost
+        #: hole: the attitude after them is not known until the next re-acquisition
         self.not_reacquired: list[tuple[int, int]] = []
         self._reacq_tried: dict[int, int] = {}  # hole end -> sun readings before it failed
+        #: the lost stretches (mekf.LostStretch): no update from ``_lost_from`` until the
+        #: next re-acquisition; ``_stretch_at``: the hole end one starts at (its transition
+        #: gets RESET_VAR); ``_late``: the hole (before, after) whose late re-acquisition
+        #: is looked for
+        self.lost_stretches: list[mekf.LostStretch] = []
+        self._lost_from: int | None = None
+        self._stretch_at: tuple[int, int] | None = None
+        self._late: tuple[int, int] | None = None
         # state machine
         self.phase = "wait"  # wait -> watch -> run (-> done)
         self._after = _NEVER  # next start candidate: first valid sun stamp > this
@@ -901,6 +909,7 @@ class StreamingFilter:
                     [hw, w, np.array([it[1] for it in nxt], np.float64).reshape(-1, 3)]
                 )
                 holes = np.zeros(0, dtype=np.int64)
+                bv: tuple[Any, Any] | None = None  # the bridged holes' error (lost_holes)
                 # the holes of the new readings depend on BRIDGE_NODES before them only (the
                 # longer history is for hole_variances / lost_holes): bridge_rates and the
                 # first look at the short window
@@ -915,6 +924,7 @@ class StreamingFilter:
                     hh, D = hole_variances(
                         wt, ww, holes, s2, self.cfg.gyro_sample, (ht.size, ht.size + n)
                     )
+                    bv = (hh, D)
                     if D.size:
                         hv[hh - ht.size] = D
                         for j, dj in zip(hh, D, strict=True):
@@ -923,7 +933,7 @@ class StreamingFilter:
                 if reacq and any_hole:
                     for j in lost_holes(
                         wt, ww, holes, np.asarray(self.cfg.s_v, dtype=np.float64) ** 2,
-                        math.radians(self.cfg.reacquire_deg), (ht.size, ht.size + n),
+                        math.radians(self.cfg.reacquire_deg), (ht.size, ht.size + n), bv,
                     ):  # fmt: skip
                         self._lost.append((int(wt[j]), int(wt[j + 1])))
                 n_keep = BRIDGE_NODES
@@ -1182,6 +1192,12 @@ class StreamingFilter:
                 for r in self.reacquired
             ],
             "not_reacquired": [[a, b] for a, b in self.not_reacquired],  # fmt: skip
+            # the lost stretches (mekf.LostStretch; the record's transitions into them get
+            # mekf.RESET_VAR)
+            "lost": [
+                {"t_ns": x.t_ns, "hole_t_ns": x.hole_t_ns, "hole_s": x.hole_s}
+                for x in self.lost_stretches
+            ],
             "steps": self.steps_emitted,
             "final_until_t_ns": self.final_until if self.final_until != _NEVER else None,
             # the nominal gyro interval of the held-reading noise (mekf.hold_noise_scale); the
@@ -1510,6 +1526,10 @@ class StreamingFilter:
         self._reacq_none = set()
         self._reacq_tried = {}
         self.not_reacquired = [h for h in self.not_reacquired if h[1] < self._att_t]
+        self.lost_stretches = [x for x in self.lost_stretches if x.t_ns < self._att_t]
+        self._lost_from = None
+        self._stretch_at = None
+        self._late = None
         self._after = t_bad
         self._t_next = _FOREVER
         self.phase = "wait"
@@ -1546,57 +1566,101 @@ class StreamingFilter:
         return out
 
     def _reacquisition(self, t0: int) -> tuple[int, bool] | None:
-        """The re-acquisition after the next lost hole (mekf._run_reacquiring, step by step):
-        with the pending step at the hole's end and one decided, set the state now; before
-        it, ``(cap, reset)``: run no step beyond ``cap`` (the step before the hole's end
-        while undecided; the end, its transition flagged, once decided).  None: no cap."""
+        """The re-acquisitions and lost stretches after the lost holes
+        (mekf._run_reacquiring, step by step): with the pending step where one is decided,
+        set the state (or start the stretch) now; before it, ``(cap, reset)``: run no step
+        beyond ``cap`` (while undecided: the step before the hole's end, or in a stretch the
+        readings final; once decided: its step, the transition into it flagged).  None: no
+        cap."""
         cfg = self.cfg
         if self._reacq is not None and self._reacq[0] == t0:
-            t_b, t_s, q_s, P3, resid, t_a = self._reacq
+            t_r, decided, t_a, t_b = self._reacq
+            t_s = decided[0]
+            q_s, P3, resid = mekf.calibrated_fix(decided, self._st["cal"], cfg, self._dt_gyro())
             g = self._g
-            q_b = mekf.back_to(g.t, g.cols["w"], t_b, t_s, q_s, self._st["cal"])
-            mekf.reset_state(self._st, q_b, float(np.max(np.diag(P3))) * np.eye(3))
-            r = mekf.Reacquisition(t_b, t_a, (t_b - t_a) * 1e-9, resid, t_s)
+            q_b = mekf.back_to(g.t, g.cols["w"], t_r, t_s, q_s, self._st["cal"])
+            v_b = mekf.back_variance(g.t, g.cols["hv"], t_r, t_s, self._ca["qc"][0:3],
+                                     self._ca.get("hold_dt_ns", 0.0))  # fmt: skip
+            mekf.reset_state(self._st, q_b, (float(np.max(np.diag(P3))) + v_b) * np.eye(3))
+            r = mekf.Reacquisition(t_r, t_a, (t_b - t_a) * 1e-9, resid, t_s)
             self.reacquired.append(r)
             self._reacq = None
+            self._lost_from = None
             if self.log is not None:
+                late = "" if t_r == t_b else f" {(t_r - t_b) * 1e-9:.1f} s after it"
                 self.log(
                     f"imu/data_raw: the attitude is lost over the gyro hole of {r.hole_s:.3f} "
-                    f"s after stamp {t_a} ns (its rate's change); re-acquired from the sun "
-                    f"reading at {t_s} ns (residual {resid:.2f} px, reacquire_deg)"
+                    f"s after stamp {t_a} ns (its rate's change); re-acquired{late} from the "
+                    f"sun reading at {t_s} ns (residual {resid:.2f} px, reacquire_deg)"
                 )
+        if self._stretch_at is not None and self._stretch_at[1] == t0:
+            t_a, t_b = self._stretch_at
+            self._lost_from = t_b
+            self._stretch_at = None
+            self.lost_stretches.append(mekf.LostStretch(t_b, t_a, (t_b - t_a) * 1e-9))
+        if self._reacq is not None:
+            return (self._reacq[0], True)
+        if self._stretch_at is not None:
+            return (self._stretch_at[1], True)
+        # final: the sun and TAM readings to final_until, the gyro's (held rates) to the
+        # last final reading
+        fu = min(self.final_until, self._last_final_gyro_t)
+        m, sb = self._m, self._s
+        args = (sb.t, sb.cols["x"], sb.cols["S"], m.t, m.cols["B"], m.cols["Be"], self._g.t,
+                self._g.cols["w"], cfg, self._dt_gyro())  # fmt: skip
+        if self._late is not None:  # in a lost stretch: a sun reading after the limit
+            t_a, t_b = self._late
+            nxt = mekf.late_limit(self._lost, self._lost.index(self._late))
+            upto = min(nxt, fu + 1)
+            found = mekf.find_reacquisition(t_b, upto, *args, self._reacq_tried.get(t_b))
+            self._reacq_tried[t_b] = upto
+            if found is not None:
+                self._reacq = (found[0], found, t_a, t_b)
+                self._late = None
+                return (found[0], True)
+            if fu < nxt - 1 and not self._finishing:
+                return (fu, False)  # undecided: the readings to fu are passed
+            self._late = None
+            self._not_reacquired(t_a, t_b)
         for n, (t_a, t_b) in enumerate(self._lost):
             if t_b <= t0 or t_b in self._reacq_none:
                 continue
-            if self._reacq is not None:
-                return (self._reacq[0], True)
             lim = mekf.reacquire_limit(self._lost, n)
-            # final: the sun and TAM readings to final_until, the gyro's (held rates) to the
-            # last final reading
-            fu = min(self.final_until, self._last_final_gyro_t)
-            m, sb = self._m, self._s
             upto = min(lim, fu + 1)
-            found = mekf.find_reacquisition(
-                t_b, upto, sb.t, sb.cols["x"], sb.cols["S"], m.t, m.cols["B"], m.cols["Be"],
-                self._g.t, self._g.cols["w"], cfg, self._dt_gyro(), self._reacq_tried.get(t_b),
-            )  # fmt: skip
+            found = mekf.find_reacquisition(t_b, upto, *args, self._reacq_tried.get(t_b))
             self._reacq_tried[t_b] = upto
             if found is not None:
-                self._reacq = (t_b, found[0], found[1], found[2], found[3], t_a)
+                self._reacq = (t_b, found, t_a, t_b)
                 return (t_b, True)
             if fu >= lim - 1 or self._finishing:
-                self._reacq_none.add(t_b)  # no sun reading re-acquires it: run on
-                self.not_reacquired.append((t_a, t_b))
+                # no sun reading re-acquires it in time: a lost stretch from its end
+                self._reacq_none.add(t_b)
+                self._stretch_at = (t_a, t_b)
+                if lim < mekf.late_limit(self._lost, n):
+                    self._late = (t_a, t_b)
+                    self._reacq_tried[t_b] = lim
+                else:
+                    self._not_reacquired(t_a, t_b)
                 if self.log is not None:
                     self.log(
                         f"imu/data_raw: the attitude is lost over the gyro hole of "
                         f"{(t_b - t_a) * 1e-9:.3f} s after stamp {t_a} ns and no sun reading "
-                        "re-acquires it before the next lost hole or within 10 s: the "
-                        "attitude after it is not to be trusted until the next re-acquisition"
+                        "re-acquires it before the next lost hole or within 10 s: no updates "
+                        "(the attitude unknown) until a sun reading re-acquires it"
                     )
-                continue
+                return (t_b, True)
             return (t_b - 1, False)  # undecided: wait before the hole's end
         return None
+
+    def _not_reacquired(self, t_a: int, t_b: int) -> None:
+        """Name a lost hole no sun reading re-acquires before the next lost hole."""
+        self.not_reacquired.append((t_a, t_b))
+        if self.log is not None:
+            self.log(
+                f"imu/data_raw: no sun reading re-acquires the attitude lost over the gyro "
+                f"hole after stamp {t_a} ns before the next lost hole or the end: the "
+                "attitude after it is not known until the next re-acquisition"
+            )
 
     def _run_available(self) -> bool:
         """Run the steps whose successor is final; True if any step ran."""
@@ -1690,6 +1754,9 @@ class StreamingFilter:
         if reset_last and int(steps[-1]) == limit and not last:
             ev.step_reset = np.zeros(steps.size, dtype=bool)
             ev.step_reset[-1] = True  # the transition across the lost hole (mekf.RESET_VAR)
+        if self._lost_from is not None:  # a lost stretch: no updates (mekf._run_reacquiring)
+            ev.mag_hi = ev.mag_lo.copy()
+            ev.sun_hi = ev.sun_lo.copy()
         outd = mekf._alloc(steps.size, mt.size, st_t.size)
         kst = {
             "q": self._st["q"],

@@ -220,9 +220,11 @@ FILTER_PARAMS: dict[str, tuple[str, str]] = {
         "double",
     ),
     "reacquire_deg": (
-        "a gyro hole not bridged over which the rate's change (measured before it) makes the "
-        "attitude this uncertain on some axis is lost: the attitude is re-acquired from the "
-        "first sun reading after it, the steps after the hole wait for it; 0 = never [deg]",
+        "a gyro hole over which the attitude becomes this uncertain on some axis (held: the "
+        "rate's change measured before it; bridged: the bridge's error on trial holes) is "
+        "lost: the attitude is re-acquired from the first sun reading after it, the steps "
+        "after the hole wait for it (at most 10 s; then no updates until a sun reading "
+        "re-acquires it); 0 = never [deg]",
         "double",
     ),
 }
@@ -520,7 +522,7 @@ class EstimatorNode(Node):
         self._gyro_noise: np.ndarray | None = None  # per-sample gyro noise variance (3,)
         self._next_cal = -(2**63)
         self._last_chunk: StepChunk | None = None
-        self._holes_written = (0, 0)  # hole_var, reacquired entries in a "holes" meta
+        self._holes_written = (0, 0, 0)  # hole_var, reacquired, lost entries in "holes" metas
         self._nis_hist: dict[str, list[tuple[float, int]]] = {"tam": [], "dss": []}
         self.published = {"odometry": 0, "calibration": 0, "diagnostics": 0}
         self._first_stamp: int | None = None
@@ -1212,13 +1214,14 @@ class EstimatorNode(Node):
         rec, sf = self.recorder, self.filter
         if rec is None or rec.closed:
             return
-        n_h, n_r = self._holes_written
-        if len(sf.hole_var) == n_h and len(sf.reacquired) == n_r:
+        n_h, n_r, n_l = self._holes_written
+        now = (len(sf.hole_var), len(sf.reacquired), len(sf.lost_stretches))
+        if now == (n_h, n_r, n_l):
             return
         summ = sf.summary()
         meta = {"kind": "holes", "hole_var": summ["hole_var"][n_h:],
-                "reacquired": summ["reacquired"][n_r:]}  # fmt: skip
-        self._holes_written = (len(sf.hole_var), len(sf.reacquired))
+                "reacquired": summ["reacquired"][n_r:], "lost": summ["lost"][n_l:]}  # fmt: skip
+        self._holes_written = now
         rec.write_meta(max(int(t_ns), 0), clean_json(meta))
 
     def _flush_open_meta(self, t_ns: int) -> None:

@@ -738,12 +738,16 @@ def lost_holes(
     s_v2: ArrayLike,
     limit_rad: float,
     span: tuple[int, int] | None = None,
+    bridged_var: tuple[ArrayLike, ArrayLike] | None = None,
 ) -> NDArray[np.int64]:
-    """The holes held over (not bridged) across which the attitude is lost: where the rate's
+    """The holes across which the attitude is lost: held over (not bridged), where the rate's
     change over the hole (:func:`hole_rate_variances`, the readings' noise ``s_v2 / dT`` with
     the hole's local nominal interval) makes ``min(D (H - dT)^2, HOLE_VAR_CAP)`` exceed
     ``limit_rad^2`` on some axis -- a spinner's roll oscillation over a hole of several of
-    its cycles.  The filter re-acquires the attitude after such a hole
+    its cycles; bridged, where the bridge's own error (``bridged_var``, the ``D`` of
+    :func:`hole_variances`) does the same (the filter's linear updates do not bring back an
+    attitude that far off: RICH's bridged 0.15 s holes, 25-39 deg, left it 10-50 deg off
+    with a sigma of a few).  The filter re-acquires the attitude after such a hole
     (``FilterConfig.reacquire_deg``).
 
     Depends on the readings ``i - K .. i + K + 1`` and those of ``[t_i - 2 HOLE_WINDOW_S,
@@ -757,6 +761,9 @@ def lost_holes(
         limit_rad: the attitude standard deviation beyond which it is lost [rad]; ``<= 0``:
             none.
         span: only the intervals ``lo <= i < hi``.
+        bridged_var: ``(holes, D)``: bridged holes' intervals ``(H,)`` and their rate change
+            ``(H, 3)`` [rad^2/s^2] (:func:`hole_variances`); None: bridged holes are never
+            lost.
 
     Returns:
         The lost holes' intervals, ``(L,)``.
@@ -766,14 +773,23 @@ def lost_holes(
     if limit_rad <= 0.0:
         return none
     cand, nom = hole_candidates(t)
-    keep = ~np.isin(cand, np.asarray(bridged, dtype=np.int64))
     if span is not None:
-        keep &= (cand >= span[0]) & (cand < span[1])
-    cand, nom = cand[keep], nom[keep]
+        keep = (cand >= span[0]) & (cand < span[1])
+        cand, nom = cand[keep], nom[keep]
+    is_bridged = np.isin(cand, np.asarray(bridged, dtype=np.int64))
     s2 = _f(s_v2).reshape(3)
+    b_D: dict[int, Array] = {}
+    if bridged_var is not None:
+        bh = np.asarray(bridged_var[0], dtype=np.int64).reshape(-1)
+        b_D = dict(zip(bh.tolist(), _f(bridged_var[1]).reshape(-1, 3), strict=True))
     out: list[int] = []
-    for i, dt_ns in zip(cand, nom, strict=True):
-        D = hole_rate_variances(t, w_meas, [i], s2 / (float(dt_ns) * 1e-9))[0]
+    for i, dt_ns, br in zip(cand, nom, is_bridged, strict=True):
+        if br:
+            if int(i) not in b_D:
+                continue
+            D = b_D[int(i)]  # the bridge's own error
+        else:
+            D = hole_rate_variances(t, w_meas, [i], s2 / (float(dt_ns) * 1e-9))[0]
         width = (float(t[i + 1] - t[i]) - float(dt_ns)) * 1e-9
         var = np.minimum(D * width**2, HOLE_VAR_CAP)
         if np.any(var > float(limit_rad) ** 2):

@@ -461,3 +461,62 @@ def test_gyro_sample_must_match_what_the_readings_are(
         err[mode] = float(np.degrees(error_angle(q_true, res.q_plus[late])).mean())
     assert err[right] < 1.0, err
     assert all(e > 3.0 * err[right] for m, e in err.items() if m != right), err
+
+
+def test_reacquisition_fix_takes_the_filters_calibration(flight: tuple) -> None:
+    """mekf.fix_attitude: the initializer's attitude from a re-acquisition's readings with the
+    calibration applied (TAM ``Sm^-1 (B~ - c)``, the calibrated rate, the DSS bias, scale and
+    mounting) -- with the true one, an order of magnitude closer to the truth than with the
+    calibration errors zero (MODEL.md 8, what reacquire_at decides with); a zero calibration
+    gives reacquire_at's attitude to the bit."""
+    from rocket_ads.estimation.coordinates import to_internal
+
+    inp, t, q, cal = flight
+    cfg = _config()
+    cal_int, _ = to_internal(cal)
+    raw, fixed = [], []
+    for j in range(5, inp.sun_t_ns.size, 3):
+        ts = int(inp.sun_t_ns[j])
+        g = int(np.searchsorted(inp.gyro_t_ns, ts, side="right")) - 1
+        q_r, _, _, fix = mekf.reacquire_at(
+            ts, float(inp.sun[j]), inp.S_eci[j], inp.mag_t_ns, inp.mag, inp.B_eci,
+            inp.gyro[g], cfg, 0.01, ts - 50_000_000,
+        )  # fmt: skip
+        assert fix.t_s == ts and fix.t_mag <= ts
+        q_0, _, _ = mekf.fix_attitude(fix, np.zeros(mekf.N_CAL), cfg, 0.01)
+        assert np.array_equal(q_0, q_r)
+        q_c, _, _ = mekf.fix_attitude(fix, cal_int, cfg, 0.01)
+        k = int(np.searchsorted(t, ts))
+        raw.append(float(np.degrees(error_angle(q[k], q_r))))
+        fixed.append(float(np.degrees(error_angle(q[k], q_c))))
+    assert len(raw) >= 8
+    assert np.mean(raw) > 1.5  # several degrees (the calibration errors)
+    assert np.mean(fixed) < 0.2 * np.mean(raw) and max(fixed) < 1.0
+
+
+def test_back_variance_is_the_filters_noise_over_the_turn() -> None:
+    """mekf.back_variance: the gyro's white noise over each reading's interval (s_v^2 H, held
+    over a longer one s_v^2 H^2 / dT as hold_noise_scale), and over a bridged hole its error
+    min(D (H - dT)^2, HOLE_VAR_CAP); the largest axis."""
+    dT = 5_000_000
+    t = np.arange(0, 200, dtype=np.int64) * dT
+    t[101:] += 3 * dT  # a 4 dT interval after reading 100
+    qc3 = np.array([1e-4, 2e-4, 3e-4])
+    hv = np.zeros((t.size, 3))
+    none = np.zeros((0, 3))
+    t_b, t_s = int(t[10]), int(t[50]) + dT // 2  # (a part of the last interval)
+    v = mekf.back_variance(t, none, t_b, t_s, qc3, float(dT))
+    assert v == pytest.approx(3e-4 * (t_s - t_b) * 1e-9, rel=1e-12)
+    t_b, t_s = int(t[90]), int(t[110])
+    H = 4 * dT * 1e-9
+    white = 3e-4 * (19 * dT * 1e-9 + H * 4)
+    assert mekf.back_variance(t, none, t_b, t_s, qc3, float(dT)) == pytest.approx(white, rel=1e-12)
+    assert mekf.back_variance(t, none, t_b, t_s, qc3, 0.0) == pytest.approx(
+        3e-4 * (t_s - t_b) * 1e-9, rel=1e-12
+    )
+    hv[100] = [1e-3, 5e4, 1e-3]  # the bridged hole's D: its y axis capped
+    v = mekf.back_variance(t, hv, t_b, t_s, qc3, float(dT))
+    dv = np.minimum(hv[100] * (H - dT * 1e-9) ** 2, gyro_model.HOLE_VAR_CAP)
+    assert dv[1] == gyro_model.HOLE_VAR_CAP
+    assert v == pytest.approx(float(np.max(qc3 * (19 * dT * 1e-9 + H * 4) + dv)), rel=1e-12)
+    assert mekf.back_variance(t, hv, t_b, t_b, qc3, float(dT)) == 0.0

@@ -28,8 +28,11 @@ ARRAYS = [
     f.name
     for f in fields(mekf.FilterResult)
     if f.name
-    not in ("active", "init_t_ns", "init_residual_px", "n_reinit", "attempts", "qc", "reacquired")
-]
+    not in (
+        "active", "init_t_ns", "init_residual_px", "n_reinit", "attempts", "qc", "reacquired",
+        "lost_stretches", "not_reacquired",
+    )
+]  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -694,35 +697,128 @@ def test_lost_hole_reacquired_alike_on_every_path(
     assert mekf.run_filter(lossy, mekf.FilterConfig(reinit_check_s=5.0)).reacquired == []
 
 
-def test_lost_hole_at_the_watchs_sun_step_and_one_not_reacquired(inputs: mekf.FilterInputs) -> None:
+def test_bridged_hole_lost_by_its_bridges_error(inputs: mekf.FilterInputs) -> None:
+    """A 0.15 s hole in every sensor (30 readings: bridged) whose bridge's error (its trial
+    holes) is over reacquire_deg is lost too: re-acquired at its end, the streaming filter's
+    numbers the batch's; under the limit it is only bridged."""
+    lossy = _frames_lost(inputs, 20.0, 0.15)
+    cfg = mekf.FilterConfig(reinit_check_s=5.0)
+    raw = lossy
+    _, bridged = mekf._held_rates(raw, cfg)
+    gt = np.sort(lossy.gyro_t_ns)
+    i = int(np.flatnonzero(np.diff(gt) > 0.1e9)[0])
+    assert i in np.asarray(bridged).tolist()
+    hv = mekf.held_hole_variances(raw, cfg, 5e6, bridged)
+    assert hv is not None
+    D = hv[np.argsort(raw.gyro_t_ns, kind="stable")][i]
+    sig_deg = np.degrees(np.sqrt(D.max()) * (gt[i + 1] - gt[i] - 5e6) * 1e-9)
+    assert 0.0 < sig_deg < 30.0  # IMEF's coning: a fraction of a degree
+    assert mekf.run_filter(lossy, cfg).reacquired == []
+    cfg = cfg.with_changes(reacquire_deg=0.9 * sig_deg)
+    assert mekf.lost_gyro_holes(raw, cfg, bridged, hv) == [(int(gt[i]), int(gt[i + 1]))]
+    assert mekf.lost_gyro_holes(raw, cfg, bridged) == []
+    ref = mekf.run_filter(lossy, cfg)
+    assert [(r.hole_t_ns, r.t_ns) for r in ref.reacquired] == [(int(gt[i]), int(gt[i + 1]))]
+    for every, window in ((37, 50_000_000), (400, 300_000_000)):
+        sf = StreamingFilter(cfg)
+        res = concat_chunks(feed(sf, lossy, advance_every=every, window_ns=window), cfg,
+                            sf.attempts)  # fmt: skip
+        assert_same(res, ref)
+        assert sf.reacquired == ref.reacquired
+    assert mekf.run_filter(lossy, cfg.with_changes(reacquire_deg=1.1 * sig_deg)).reacquired == []
+
+
+def test_lost_hole_at_the_watchs_sun_step(inputs: mekf.FilterInputs) -> None:
     """A lost hole right after a sun reading inside the start's NIS watch (the step before
     the hole's end is the sun step where the batch's watch pauses): re-acquired, the
-    streaming filter's numbers the batch's to the bit.  With the sun readings of the next 12 s
-    lost as well, nothing re-acquires it: no reset, and the streaming filter names the hole."""
-    from dataclasses import replace
-
-    st = np.sort(inputs.sun_t_ns)
-    g0 = int(inputs.gyro_t_ns[0])
-    s = int(st[np.searchsorted(st, g0 + 8_000_000_000)])
-    lossy = _frames_lost(inputs, (s + 5_000_000 - g0) * 1e-9, 0.6)
+    streaming filter's numbers the batch's to the bit."""
+    s = _sun_after(inputs, 8.0)
+    lossy = _frames_lost(inputs, (s + 5_000_000 - int(inputs.gyro_t_ns[0])) * 1e-9, 0.6)
     cfg = mekf.FilterConfig(reacquire_deg=0.5)  # (reinit_check_s 20: the hole in the watch)
     ref = mekf.run_filter(lossy, cfg)
     assert len(ref.reacquired) == 1 and ref.reacquired[0].t_sun_ns > s
+    assert ref.lost_stretches == [] and ref.not_reacquired == []
     sf = StreamingFilter(cfg)
     res = concat_chunks(feed(sf, lossy, advance_every=37, window_ns=50_000_000), cfg,
                         sf.attempts)  # fmt: skip
     for name in ("q_plus", "P_plus", "q_top"):
         assert np.array_equal(getattr(res, name), getattr(ref, name)), name
     assert [x.t_ns for x in sf.reacquired] == [ref.reacquired[0].t_ns]
-    assert sf.not_reacquired == []
-    # no sun reading for 12 s after the hole: not re-acquired, named
-    a = s + 605_000_000
-    keep = (lossy.sun_t_ns < a) | (lossy.sun_t_ns >= a + 12_000_000_000)
-    dark = replace(lossy, sun_t_ns=lossy.sun_t_ns[keep], sun=lossy.sun[keep],
-                   S_eci=lossy.S_eci[keep],
-                   sun_ok=None if lossy.sun_ok is None else lossy.sun_ok[keep])  # fmt: skip
-    assert mekf.run_filter(dark, cfg).reacquired == []
-    sf = StreamingFilter(cfg)
-    feed(sf, dark, advance_every=37, window_ns=50_000_000)
-    assert sf.reacquired == [] and len(sf.not_reacquired) == 1
-    assert sf.summary()["not_reacquired"] == [list(sf.not_reacquired[0])]
+    assert sf.not_reacquired == [] and sf.lost_stretches == []
+
+
+def _sun_after(inputs: mekf.FilterInputs, t_s: float) -> int:
+    """The first sun stamp ``t_s`` after the first gyro stamp."""
+    st = np.sort(inputs.sun_t_ns)
+    return int(st[np.searchsorted(st, int(inputs.gyro_t_ns[0]) + int(t_s * 1e9))])
+
+
+def _sun_lost(inp: mekf.FilterInputs, a: int, b: int) -> mekf.FilterInputs:
+    from dataclasses import replace
+
+    keep = (inp.sun_t_ns < a) | (inp.sun_t_ns >= b)
+    return replace(inp, sun_t_ns=inp.sun_t_ns[keep], sun=inp.sun[keep], S_eci=inp.S_eci[keep],
+                   sun_ok=None if inp.sun_ok is None else inp.sun_ok[keep])  # fmt: skip
+
+
+@pytest.mark.parametrize("dark_s", [12.0, 40.0])
+def test_lost_stretch_without_sun(flight: object, inputs: mekf.FilterInputs, dark_s: float) -> None:
+    """A lost hole (0.6 s, reacquire_deg 0.5) after which no sun reading comes for
+    ``dark_s``: no re-acquisition within the 10 s limit, so the steps from the hole's end are
+    a lost stretch -- the transition into it carries RESET_VAR, no TAM or DSS reading is
+    used in it, the attitude's sigma says it is unknown (and covers the error) -- until the
+    first sun reading after the gap re-acquires the attitude at its own step (a late
+    re-acquisition, its transition RESET_VAR too; 12 s).  With no sun reading to the end
+    (40 s) the stretch runs to the end and the hole is named not re-acquired.  The numpy
+    reference loop and the streaming filter (its summary too) give the batch's numbers."""
+    from rocket_ads.attitude import error_angle
+
+    s = _sun_after(inputs, 12.0)
+    t_hole = s + 5_000_000
+    lossy = _frames_lost(inputs, (t_hole - int(inputs.gyro_t_ns[0])) * 1e-9, 0.6)
+    a = t_hole + 600_000_000
+    dark = _sun_lost(lossy, a, a + int(dark_s * 1e9))
+    cfg = mekf.FilterConfig(reinit_check_s=5.0, reacquire_deg=0.5)
+    ref = mekf.run_filter(dark, cfg)
+    (lost,) = ref.lost_stretches
+    kb = int(np.searchsorted(ref.t_ns, lost.t_ns))
+    assert lost.hole_t_ns == int(ref.t_ns[kb - 1]) and lost.hole_s > 0.55
+    assert np.all(np.diagonal(ref.q_top[kb - 1, :, 0:3]) >= 0.99 * mekf.RESET_VAR)
+    if dark_s < 20.0:
+        (r,) = ref.reacquired
+        assert r.t_ns == r.t_sun_ns >= a + int(dark_s * 1e9) and r.hole_t_ns == lost.hole_t_ns
+        assert r.hole_s == lost.hole_s and ref.not_reacquired == []
+        ks = int(np.searchsorted(ref.t_ns, r.t_ns))
+        assert np.all(np.diagonal(ref.q_top[ks - 1, :, 0:3]) >= 0.99 * mekf.RESET_VAR)
+    else:
+        assert ref.reacquired == []
+        assert ref.not_reacquired == [(lost.hole_t_ns, lost.t_ns)]
+        ks = ref.t_ns.size
+    in_stretch = (ref.tam_step >= kb) & (ref.tam_step < ks)
+    assert in_stretch.sum() > 100 and not ref.tam_used[in_stretch].any()
+    assert ref.tam_used[ref.tam_step < kb].any()
+    assert np.all(np.isnan(ref.step_nis[kb:ks]))
+    sig = np.sqrt(np.diagonal(ref.P_plus[kb:ks, 0:3, 0:3], axis1=1, axis2=2))
+    assert sig.min() > 9.9  # rad: unknown
+    # the calibration is left as it was (no update), its covariance grows by the noise only
+    assert np.array_equal(ref.cal_plus[kb], ref.cal_plus[ks - 1])
+    truth = flight.truth  # type: ignore[attr-defined]
+    j = np.searchsorted(truth.t_ns, ref.t_ns)
+    err = np.degrees(error_angle(truth.q[j], ref.q_plus))
+    if dark_s < 20.0:
+        assert err[ks] < 5.0  # re-acquired
+        assert err[-500:].mean() < 2.0
+    slow = mekf.run_filter(dark, cfg, reference=True)
+    for name in ("q_plus", "P_plus", "q_top"):
+        x, y = getattr(slow, name), getattr(ref, name)
+        assert np.nanmax(np.abs(x - y) / (np.abs(y).max(axis=0) + 1e-300)) < 1e-8, name
+    for every, window in ((37, 50_000_000), (400, 300_000_000)):
+        sf = StreamingFilter(cfg)
+        res = concat_chunks(feed(sf, dark, advance_every=every, window_ns=window), cfg,
+                            sf.attempts)  # fmt: skip
+        assert_same(res, ref)
+        assert sf.lost_stretches == ref.lost_stretches
+        assert sf.reacquired == ref.reacquired and sf.not_reacquired == ref.not_reacquired
+        summ = sf.summary()
+        assert [x["t_ns"] for x in summ["lost"]] == [lost.t_ns]
+        assert summ["not_reacquired"] == [list(h) for h in ref.not_reacquired]

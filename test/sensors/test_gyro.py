@@ -532,3 +532,28 @@ def test_lost_holes_where_the_rates_change_loses_the_attitude():
     steady = _sine_rates(t * 1e-9, 0.0, 4.0) + RNG.normal(0.0, 0.01, (t.size, 3))
     assert lost_holes(t, steady, [], s_v2, np.radians(30.0)).size == 0
     assert lost_holes(t, osc, [], s_v2, np.radians(30.0), span=(0, 300)).size == 0
+
+
+def test_lost_holes_where_a_bridges_error_loses_the_attitude():
+    """lost_holes with the bridged holes' error (bridged_var, D of hole_variances): a
+    bridged hole is lost where ``min(D (H - dT)^2, HOLE_VAR_CAP)`` exceeds the limit on some
+    axis (the threshold checked on either side of it), never without bridged_var or outside
+    the span; a held hole beside it is judged by the rate's change as before."""
+    dt = 5_000_000
+    t = dt * np.arange(900, dtype=np.int64)
+    t[301:] += 150_000_000 - dt  # a 0.15 s hole after reading 300 (bridged)
+    t[601:] += 300_000_000 - dt  # a 0.3 s hole after reading 600 (held)
+    s_v2 = np.full(3, np.radians(0.3) ** 2)
+    osc = _sine_rates(t * 1e-9, 3.0, 4.0)
+    lim = np.radians(30.0)
+    width = 0.15 - dt * 1e-9
+    D_at = lim**2 / width**2  # D whose variance over the hole is the limit's
+    for f, lost in ((1.01, [300, 600]), (0.99, [600])):
+        D = np.array([[0.0, f * D_at, 0.0]])
+        assert lost_holes(t, osc, [300], s_v2, lim, bridged_var=([300], D)).tolist() == lost
+    D = np.array([[0.0, 2.0 * D_at, 0.0]])
+    assert lost_holes(t, osc, [300], s_v2, lim).tolist() == [600]
+    assert lost_holes(
+        t, osc, [300], s_v2, lim, span=(400, 900), bridged_var=([300], D)
+    ).tolist() == [600]
+    assert lost_holes(t, osc, [300, 600], s_v2, lim, bridged_var=([300], D)).tolist() == [300]
