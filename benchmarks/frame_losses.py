@@ -24,34 +24,40 @@ inside the smoother's 3-sigma bounds.
 Also, with ``--frames``, PCM frames of that length lost in runs (mean 3 frames, ``--frame-loss``
 of them): the gyro, TAM and sun readings in a lost frame all go.
 
-Measured (2026-12-18, seed 1, 2 cores, 556 s wall with two other jobs; bursts of 10 samples
-= 50 ms on the 200 Hz gyros of IMEF and RICH, 0.5 s on CAPER's 20 Hz), smoother mean [deg],
-hold / held_noise / shipped (the re-acquisition after lost holes, ``reacquire_deg``, is on in
-all three), and the shipped run's share of steps in 3-sigma:
+Measured (2026-12-18, seed 1, 2 cores, 459 s wall; bursts of 10 samples = 50 ms on the 200 Hz
+gyros of IMEF and RICH, 0.5 s on CAPER's 20 Hz), smoother mean [deg], hold / held_noise /
+shipped (the re-acquisition after lost holes, ``reacquire_deg``, is on in all three), and the
+shipped run's share of steps in 3-sigma:
 
     loss              imef                     caper                    rich
     none              0.468, all three (0.98)  0.254, all three (0.99)  0.537, all three (0.96)
-    2 %, bursts       0.722 / 0.465 / 0.477    1.658 / 0.932 / 0.258    6.18 / 4.48 / 0.569
-    5 %, bursts       1.792 / 0.642 / 0.484    5.89 / 2.84 / 0.265      16.9 / 15.0 / 0.596
-    10 %, bursts      2.199 / 0.849 / 0.490    40.1 / 47.2 / 0.274      -- / -- / 0.663
-    5 %, at random    0.476 / 0.472 / 0.492    0.728 / 0.675 / 0.264    0.589 / 0.583 / 0.560
-    5 % of 50 ms PCM  0.580 / 0.526 / 0.491    3.13 / 1.69 / 0.281      6.42 / 6.12 / 2.92 (0.88)
-    5 % of 0.1 s PCM  0.845 / 0.531 / 0.491    12.7 / 7.77 / 0.268      3.76 / 3.81 / 3.44 (0.92)
-    shipped in 3-sigma otherwise: imef 0.98, caper 0.99, rich 0.96-0.99
+    5 %, bursts       1.792 / 0.642 / 0.484    5.89 / 2.84 / 0.265      16.4 / 14.0 / 0.596
+    10 %, bursts      2.199 / 0.849 / 0.490    40.1 / 47.2 / 0.274      19.8 / 16.3 / 0.684
+    5 %, at random    0.476 / 0.472 / 0.492    0.728 / 0.675 / 0.264    0.699 / 0.678 / 0.560
+    10 %, at random   0.683 / 0.646 / 0.495    1.465 / 1.327 / 0.269    0.887 / 0.828 / 0.568
+    5 % of 50 ms PCM  0.580 / 0.526 / 0.491    3.13 / 1.69 / 0.281      6.45 / 6.15 / 1.39 (0.93)
+    5 % of 0.1 s PCM  0.847 / 0.533 / 0.492    12.7 / 7.77 / 0.268      3.70 / 3.70 / 3.35 (0.94)
+    shipped in 3-sigma otherwise: imef 0.98, caper 0.99, rich 0.97-0.99
 
-Before this stop's two additions (the bridged hole's own error in ``Q``,
-``sensors/gyro.py hole_variances``; the re-acquisition after a lost hole, ``lost_holes``),
-shipped: CAPER 0.1 s PCM 2.05 deg (87 % in 3-sigma), CAPER 10 % bursts 0.294, RICH 50 ms PCM
-lost for the rest of the flight (131 deg; 2 % of frames: 133 deg, now 1.68).
+Side by side with the code before the lost stretches and the bridged holes lost by their
+bridge's error (same run conditions), shipped: RICH 50 ms PCM 2.92 deg (0.88 in 3-sigma) ->
+1.39 (0.93), 0.1 s PCM 3.44 (0.92) -> 3.35 (0.94), RICH 10 % bursts 0.663 -> 0.684 (a few
+bridged 50 ms holes now re-acquired); IMEF and CAPER unchanged.  Before the stop that added
+the bridged hole's own error in ``Q`` (``sensors/gyro.py hole_variances``) and the
+re-acquisition: CAPER 0.1 s PCM 2.05 deg (87 % in 3-sigma), CAPER 10 % bursts 0.294, RICH 50 ms
+PCM lost for the rest of the flight (131 deg).
 
 The bridge is what makes losses affordable on moving rates (CAPER's coning, RICH's 4 Hz
 roll oscillation of 1000 deg/s).  IMEF's single lost readings at 2-5 % show 0.47 -> 0.49:
 not the bridge's doing -- the lost readings themselves, composed over each hole (an oracle
 bridge), give 0.481 at 5 %, and the flight without losses 0.468; holding there is lucky by
 as much.  Not bridged: holes longer than ``gyro_bridge_s`` or than about 39 readings (the
-fit's noise); on RICH those lose the attitude (its roll oscillation), which the filter
-re-acquires from the next sun reading -- the steps between the hole and that reading stay
-lost when another lost hole comes first (RICH's sun readings are seconds apart at times).
+fit's noise) -- and bridged ones whose bridge's error is over ``reacquire_deg`` (RICH's
+0.15 s holes, 25-39 deg) -- lose the attitude on RICH (its roll oscillation), which the
+filter re-acquires from the next sun reading; where another lost hole comes first (RICH's sun
+readings are seconds apart at times), the steps between are a lost stretch without updates,
+its sigma that of an unknown attitude (RICH seed 2: most of its 9.5 deg at 50 ms PCM, 97 % in
+3-sigma).
 """
 
 from __future__ import annotations

@@ -95,14 +95,16 @@ estimator:
     # 250 ms at 20 Hz).  [s]; 0 = hold the reading.
     gyro_bridge_s: 2.0
     # lost gyro holes (FilterConfig.reacquire_deg, rocket_ads/sensors/gyro.py lost_holes): a
-    # hole that is not bridged, over which the rate's change measured before it (its structure
-    # function) makes the attitude more uncertain than this on some axis -- RICH's 1000 deg/s
-    # roll oscillation over 0.2-0.8 s of lost 50 ms frames -- is lost: the filter re-acquires
-    # the attitude at the hole's end from the first sun reading after it (the initializer,
-    # turned back with the gyro), keeps its calibration, and the smoother does not carry the
-    # attitude across the hole.  RICH with 2 % / 5 % of its 50 ms frames lost in runs:
-    # smoother 133 / 131 deg (lost for the rest of the flight) -> 1.7 / 2.9 deg.  The steps
-    # after such a hole wait for that sun reading (at most 10 s).  [deg]; 0 = never.
+    # hole over which the attitude becomes more uncertain than this on some axis -- held over:
+    # by the rate's change measured before it (its structure function; RICH's 1000 deg/s roll
+    # oscillation over 0.2-0.8 s of lost 50 ms frames); bridged: by the bridge's error on
+    # trial holes -- is lost: the filter re-acquires the attitude at the hole's end from the
+    # first sun reading after it (the initializer with the filter's calibration, turned back
+    # with the gyro), keeps its calibration, and the smoother does not carry the attitude
+    # across the hole.  RICH with 5 % of its 50 ms frames lost in runs: smoother 131 deg (lost
+    # for the rest of the flight) -> 1.4 deg.  The steps after such a hole wait for that sun
+    # reading (at most 10 s; none by then: no updates, the attitude unknown, until one comes).
+    # [deg]; 0 = never.
     reacquire_deg: 30.0
 
     # ---- initial 1-sigma (diagonal P0; the calibration starts at cal0) --------------------

@@ -139,7 +139,8 @@ def format_report(summary: dict[str, Any], out_dir: Path, wall_s: float) -> str:
     if stretches:
         lines.append(
             f"Attitude unknown over {len(stretches)} stretch(es) after a lost gyro hole with no "
-            f"sun reading within 10 s (the first from stamp {int(stretches[0]['t_ns'])} ns): "
+            "sun reading within 10 s or before the next lost hole (the first from stamp "
+            f"{int(stretches[0]['t_ns'])} ns): "
             "no updates there, the attitude's sigma says so, until a sun reading re-acquires it"
         )
     lost = end.get("not_reacquired") or []

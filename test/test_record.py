@@ -446,8 +446,9 @@ def test_record_rebuilds_the_transition_across_a_lost_hole(
 ) -> None:
     """A re-acquisition after a lost gyro hole (reacquire_deg): the record's meta names it
     and its rebuilt transitions are the filter's (RESET_VAR across the hole).  ``dark``: no
-    sun reading for 11 s after the hole (at 5 s, in the start's NIS watch), so a lost stretch comes first and the re-acquisition
-    is late (RESET_VAR into both; the record's ``lost`` meta)."""
+    sun reading for 11 s after the hole (at 5 s, in the start's NIS watch), so a lost
+    stretch comes first and the re-acquisition is late (RESET_VAR into both; the record's
+    ``lost`` meta)."""
     from dataclasses import replace
 
     inp, _ = run

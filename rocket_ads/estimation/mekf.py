@@ -169,7 +169,7 @@ from rocket_ads.sensors.sun_sensor import (
     plane_predict_jac_1,
     plane_variance,
     sun_in_sensor,
-    t_sb,
+    t_sb_exact,
 )
 
 F64 = NDArray[np.float64]
@@ -363,10 +363,12 @@ class FilterConfig:
             bridged: by the bridge's own error on its trial holes
             (:func:`rocket_ads.sensors.gyro.lost_holes`; RICH's roll oscillation over
             lost frames) -- is lost: at the first step after it the attitude is the
-            initializer's at the first sun reading after it, turned back with the gyro
-            (:func:`reacquire_at`, :func:`back_to`), the calibration kept, no correlation
-            between them, and the transition across the hole gets :data:`RESET_VAR` on the
-            attitude (:attr:`FilterResult.reacquired`).  No sun reading within
+            initializer's at the first sun reading after it (:func:`reacquire_at` decides,
+            :func:`fix_attitude` with the filter's calibration sets it), turned back with the
+            gyro (:func:`back_to`; its covariance also the gyro's noise over the turn,
+            :func:`back_variance`), the calibration kept, no correlation between them, and
+            the transition across the hole gets :data:`RESET_VAR` on the attitude
+            (:attr:`FilterResult.reacquired`).  No sun reading within
             :func:`reacquire_limit`: a lost stretch from the hole's end, without updates
             (:class:`LostStretch`), until a later sun reading re-acquires the attitude at
             its own step [deg]; ``0`` = never.
@@ -1846,7 +1848,8 @@ class Reacquisition:
 class SunFix:
     """The readings a re-acquisition's attitude comes from (:func:`reacquire_at`): the sun
     reading (stamp ``t_s``, centroid ``x_px``, ``S_eci``), the TAM reading before it (raw
-    ``b``, stamp ``t_mag``, ``B_eci``) and the held gyro reading ``w`` (raw)."""
+    ``b``, stamp ``t_mag``, ``B_eci``) and the gyro rate held at ``t_s`` (``w``, as the
+    filter holds it: the reading, or a bridged hole's or an interval's rate; uncalibrated)."""
 
     t_s: int
     x_px: float
@@ -1892,7 +1895,8 @@ def fix_attitude(
     residual from a re-acquisition's readings, with the calibration ``cal`` (internal
     coordinates, ``(26,)``) applied to them -- the TAM reading ``Sm^-1 (B~ - c)``, the rate
     ``w~ + Gamma_g(w~) m_g - beta``, the centroid less ``bs`` with the pinhole height ``e0 +
-    de`` and the mounting ``(I - [alpha_s x]) T0`` -- or none (``None``).  With the filter's
+    de`` and the mounting ``T_sb(alpha_s) T0`` (the filter's, ``t_sb_exact``) -- or none
+    (``None``).  With the filter's
     calibration the re-acquired attitude is far closer (RICH with lost PCM frames: 0.2-1.6
     deg against 1-11 deg on most of them).
 
@@ -1904,7 +1908,7 @@ def fix_attitude(
         b = np.asarray(np.linalg.solve(sm_matrix(cal[CAL_MM]), b - cal[CAL_B]), np.float64)
         w = corrected_rate(w, cal[CAL_MG], cal[CAL_BETA])
         ms = cal[CAL_MS]
-        x, e0, T0 = x - float(ms[3]), e0 + float(ms[4]), t_sb(ms[0:3], T0)
+        x, e0, T0 = x - float(ms[3]), e0 + float(ms[4]), t_sb_exact(ms[0:3], T0)
     b_body = _rot_body(b, w, (fix.t_s - fix.t_mag) * 1e-9)
     res = _init.initialize(
         b_body, fix.B_eci, fix.S_eci, float(x), w, dt_gyro, T0=T0, e0=e0,
@@ -1945,9 +1949,10 @@ def find_reacquisition(
     start_ns: int | None = None,
 ) -> tuple[int, F64, F64, float, SunFix] | None:  # fmt: skip
     """The re-acquisition after a lost hole ending at ``hole_end``: the first sun reading at
-    or after it and before ``limit_ns`` (the next lost hole's end, or ``REACQUIRE_MAX_NS``
-    after) where :func:`reacquire_at` succeeds, with the held rate ``gyro`` of the last gyro
-    reading at or before it (``gyro_t`` sorted).  ``start_ns``: try the sun readings from
+    or after it and before ``limit_ns`` (:func:`reacquire_limit`: the next lost hole's
+    start, or ``REACQUIRE_MAX_NS`` after; :func:`late_limit`) where :func:`reacquire_at`
+    succeeds, with the held rate ``gyro`` of the last gyro reading at or before it
+    (``gyro_t`` sorted).  ``start_ns``: try the sun readings from
     this stamp on (those before it failed already; a streaming caller's).
 
     Returns:
@@ -2002,7 +2007,8 @@ def back_variance(
     interval ``H`` of ``[t_b, t_s)`` the gyro's white noise ``qc3 H`` (``qc3 H^2 / dT`` over
     a held interval longer than ``dT = hold_dt_ns``, as :func:`hold_noise_scale`) and over a
     bridged hole its error ``min(D (H - dT)^2, HOLE_VAR_CAP)`` (``hole_var`` per reading,
-    ``(N, 3)``, or ``(0, 3)``) -- the filter's own noise over those intervals."""
+    ``(N, 3)``, or ``(0, 3)``) -- the filter's own noise over those intervals (not the
+    calibration's uncertainty over the turn, which it leaves out)."""
     lo = int(np.searchsorted(gyro_t, t_b, side="left"))
     hi = int(np.searchsorted(gyro_t, t_s, side="left"))
     var = np.zeros(3)
@@ -2126,8 +2132,9 @@ def _run_reacquiring(
     held rates turn into the initializer's at its sun reading (:func:`back_to`; both with
     the calibration the filter has then, :func:`calibrated_fix`), a late one the
     initializer's at its step; both the
-    attitude covariance block the initializer's (the larger of its axes, all axes) and no
-    correlation with the calibration; the transition into it gets ``RESET_VAR`` (the smoother
+    attitude covariance block the initializer's (the larger of its axes, all axes) plus the
+    gyro's noise over the turn (:func:`back_variance`) and no correlation with the
+    calibration; the transition into it gets ``RESET_VAR`` (the smoother
     does not carry the attitude across it).  A lost stretch: the transition into its first
     step gets ``RESET_VAR`` and its steps make no update (``ev.mag_hi``, ``ev.sun_hi``
     emptied).  ``done``: ``reacquired`` (:class:`Reacquisition`), ``lost``

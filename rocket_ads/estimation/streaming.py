@@ -1476,7 +1476,12 @@ class StreamingFilter:
         hb = self._held_g - g.base
         g.drop_front(max(0, hb - 1))
         for buf in (self._m, self._s):
-            buf.drop_front(int(np.searchsorted(buf.t, self._t_next, side="left")))
+            keep = self._t_next
+            if buf is self._m and self._late is not None:
+                # a late re-acquisition's sun reading (after _t_next) takes the last TAM
+                # reading before it, up to mekf._REACQUIRE_TAM_NS older
+                keep -= mekf._REACQUIRE_TAM_NS
+            buf.drop_front(int(np.searchsorted(buf.t, keep, side="left")))
 
     # -- watch
     def _watch(self) -> str:
@@ -1590,8 +1595,8 @@ class StreamingFilter:
                 late = "" if t_r == t_b else f" {(t_r - t_b) * 1e-9:.1f} s after it"
                 self.log(
                     f"imu/data_raw: the attitude is lost over the gyro hole of {r.hole_s:.3f} "
-                    f"s after stamp {t_a} ns (its rate's change); re-acquired{late} from the "
-                    f"sun reading at {t_s} ns (residual {resid:.2f} px, reacquire_deg)"
+                    f"s after stamp {t_a} ns (reacquire_deg); re-acquired{late} from the "
+                    f"sun reading at {t_s} ns (residual {resid:.2f} px)"
                 )
         if self._stretch_at is not None and self._stretch_at[1] == t0:
             t_a, t_b = self._stretch_at

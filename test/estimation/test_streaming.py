@@ -728,6 +728,30 @@ def test_bridged_hole_lost_by_its_bridges_error(inputs: mekf.FilterInputs) -> No
     assert mekf.run_filter(lossy, cfg.with_changes(reacquire_deg=1.1 * sig_deg)).reacquired == []
 
 
+def test_late_reacquisition_with_a_slower_tam() -> None:
+    """A TAM at 50 Hz beside the 200 Hz gyro: while the streaming filter runs a lost stretch
+    (steps to the final readings, advanced one sample at a time), it keeps the TAM readings a
+    late re-acquisition's sun reading takes (up to 100 ms before it), so it re-acquires at
+    the batch's sun reading with the batch's numbers (it once pruned them and took a later
+    one)."""
+    f = simulate(load_scenario("imef", {"duration_s": 40, "dss": {"sun_from_s": 5.0},
+                                        "rates": {"tam_hz": 50.0}}), seed=1)  # fmt: skip
+    inp = mekf.prepare_inputs(f)
+    s = _sun_after(inp, 12.0)
+    lossy = _frames_lost(inp, (s + 5_000_000 - int(inp.gyro_t_ns[0])) * 1e-9, 0.6)
+    a = s + 605_000_000
+    dark = _sun_lost(lossy, a, a + 12_000_000_000)
+    cfg = mekf.FilterConfig(reinit_check_s=5.0, reacquire_deg=0.5)
+    ref = mekf.run_filter(dark, cfg)
+    assert len(ref.lost_stretches) == 1 and len(ref.reacquired) == 1
+    for every, window in ((1, 20_000_000), (37, 50_000_000)):
+        sf = StreamingFilter(cfg)
+        res = concat_chunks(feed(sf, dark, advance_every=every, window_ns=window), cfg,
+                            sf.attempts)  # fmt: skip
+        assert sf.reacquired == ref.reacquired
+        assert_same(res, ref)
+
+
 def test_lost_hole_at_the_watchs_sun_step(inputs: mekf.FilterInputs) -> None:
     """A lost hole right after a sun reading inside the start's NIS watch (the step before
     the hole's end is the sun step where the batch's watch pauses): re-acquired, the
