@@ -2131,14 +2131,14 @@ def _run_reacquiring(
     ``k_att``.  A re-acquisition at the first step after its hole sets the attitude that the
     held rates turn into the initializer's at its sun reading (:func:`back_to`; both with
     the calibration the filter has then, :func:`calibrated_fix`), a late one the
-    initializer's at its step; both the
-    attitude covariance block the initializer's (the larger of its axes, all axes) plus the
-    gyro's noise over the turn (:func:`back_variance`) and no correlation with the
-    calibration; the transition into it gets ``RESET_VAR`` (the smoother
-    does not carry the attitude across it).  A lost stretch: the transition into its first
-    step gets ``RESET_VAR`` and its steps make no update (``ev.mag_hi``, ``ev.sun_hi``
-    emptied).  ``done``: ``reacquired`` (:class:`Reacquisition`), ``lost``
-    (:class:`LostStretch`) and ``not_reacquired`` (holes) appended as they are passed."""
+    initializer's at its step; both the attitude covariance block the initializer's (the
+    larger of its axes, all axes) plus the gyro's noise over the turn
+    (:func:`back_variance`) and no correlation with the calibration; the transition into it
+    gets ``RESET_VAR`` (the smoother does not carry the attitude across it).  A lost
+    stretch: the transition into its first step gets ``RESET_VAR`` and its steps make no
+    update (``ev.mag_hi``, ``ev.sun_hi`` emptied).  ``done``: ``reacquired``
+    (:class:`Reacquisition`), ``lost`` (:class:`LostStretch`) and ``not_reacquired``
+    (holes) appended as they are passed."""
     if not plans:
         _run_steps(k, k_end, ev, ca, st, out, reference)
         return

@@ -652,6 +652,25 @@ def _frames_lost(inp: mekf.FilterInputs, t0_s: float, dur_s: float) -> mekf.Filt
     )  # fmt: skip
 
 
+def _every_path(
+    inp: mekf.FilterInputs, cfg: mekf.FilterConfig, ref: mekf.FilterResult
+) -> list[StreamingFilter]:
+    """The numpy reference loop gives the batch's numbers (to 1e-8) and the streaming filter
+    (two advance patterns) gives them to the bit; returns the streaming filters."""
+    slow = mekf.run_filter(inp, cfg, reference=True)
+    for name in ("q_plus", "P_plus", "q_top"):
+        x, y = getattr(slow, name), getattr(ref, name)
+        assert np.nanmax(np.abs(x - y) / (np.abs(y).max(axis=0) + 1e-300)) < 1e-8, name
+    out = []
+    for every, window in ((37, 50_000_000), (400, 300_000_000)):
+        sf = StreamingFilter(cfg)
+        res = concat_chunks(feed(sf, inp, advance_every=every, window_ns=window), cfg,
+                            sf.attempts)  # fmt: skip
+        assert_same(res, ref)
+        out.append(sf)
+    return out
+
+
 def test_lost_hole_reacquired_alike_on_every_path(
     flight: object, inputs: mekf.FilterInputs
 ) -> None:
@@ -680,15 +699,7 @@ def test_lost_hole_reacquired_alike_on_every_path(
     err = np.degrees(error_angle(truth.q[j], ref.q_minus))
     assert err[kb] < 5.0  # the re-acquired attitude, before any update
     assert err[-1000:].mean() < 2.0  # and the filter converged again (IMEF: about 1 deg)
-    slow = mekf.run_filter(lossy, cfg, reference=True)
-    for name in ("q_plus", "P_plus", "q_top"):
-        a, b = getattr(slow, name), getattr(ref, name)
-        assert np.nanmax(np.abs(a - b) / (np.abs(b).max(axis=0) + 1e-300)) < 1e-8, name
-    for every, window in ((37, 50_000_000), (400, 300_000_000)):
-        sf = StreamingFilter(cfg)
-        res = concat_chunks(feed(sf, lossy, advance_every=every, window_ns=window), cfg,
-                            sf.attempts)  # fmt: skip
-        assert_same(res, ref)
+    for sf in _every_path(lossy, cfg, ref):
         assert [(x.t_ns, x.hole_t_ns) for x in sf.reacquired] == [(r.t_ns, r.hole_t_ns)]
         (meta,) = sf.summary()["reacquired"]
         assert meta["t_ns"] == r.t_ns and meta["hole_s"] == pytest.approx(r.hole_s)
@@ -832,15 +843,7 @@ def test_lost_stretch_without_sun(flight: object, inputs: mekf.FilterInputs, dar
     if dark_s < 20.0:
         assert err[ks] < 5.0  # re-acquired
         assert err[-500:].mean() < 2.0
-    slow = mekf.run_filter(dark, cfg, reference=True)
-    for name in ("q_plus", "P_plus", "q_top"):
-        x, y = getattr(slow, name), getattr(ref, name)
-        assert np.nanmax(np.abs(x - y) / (np.abs(y).max(axis=0) + 1e-300)) < 1e-8, name
-    for every, window in ((37, 50_000_000), (400, 300_000_000)):
-        sf = StreamingFilter(cfg)
-        res = concat_chunks(feed(sf, dark, advance_every=every, window_ns=window), cfg,
-                            sf.attempts)  # fmt: skip
-        assert_same(res, ref)
+    for sf in _every_path(dark, cfg, ref):
         assert sf.lost_stretches == ref.lost_stretches
         assert sf.reacquired == ref.reacquired and sf.not_reacquired == ref.not_reacquired
         summ = sf.summary()
