@@ -24,7 +24,7 @@ inside the smoother's 3-sigma bounds.
 Also, with ``--frames``, PCM frames of that length lost in runs (mean 3 frames, ``--frame-loss``
 of them): the gyro, TAM and sun readings in a lost frame all go.
 
-Measured (2026-12-18, seed 1, 2 cores, 459 s wall; bursts of 10 samples = 50 ms on the 200 Hz
+Measured (2026-12-18, seed 1, 2 cores, 492 s wall; bursts of 10 samples = 50 ms on the 200 Hz
 gyros of IMEF and RICH, 0.5 s on CAPER's 20 Hz), smoother mean [deg], hold / held_noise /
 shipped (the re-acquisition after lost holes, ``reacquire_deg``, is on in all three), and the
 shipped run's share of steps in 3-sigma:
@@ -32,17 +32,19 @@ shipped run's share of steps in 3-sigma:
     loss              imef                     caper                    rich
     none              0.468, all three (0.98)  0.254, all three (0.99)  0.537, all three (0.96)
     5 %, bursts       1.792 / 0.642 / 0.484    5.89 / 2.84 / 0.265      16.4 / 14.0 / 0.596
-    10 %, bursts      2.199 / 0.849 / 0.490    40.1 / 47.2 / 0.274      19.8 / 16.3 / 0.684
+    10 %, bursts      2.199 / 0.849 / 0.490    40.1 / 47.2 / 0.274      19.8 / 16.3 / 0.663
     5 %, at random    0.476 / 0.472 / 0.492    0.728 / 0.675 / 0.264    0.699 / 0.678 / 0.560
     10 %, at random   0.683 / 0.646 / 0.495    1.465 / 1.327 / 0.269    0.887 / 0.828 / 0.568
     5 % of 50 ms PCM  0.580 / 0.526 / 0.491    3.13 / 1.69 / 0.281      6.45 / 6.15 / 1.39 (0.93)
-    5 % of 0.1 s PCM  0.847 / 0.533 / 0.492    12.7 / 7.77 / 0.268      3.70 / 3.70 / 3.35 (0.94)
+    5 % of 0.1 s PCM  0.847 / 0.533 / 0.492    12.7 / 7.77 / 0.268      3.70 / 3.70 / 3.34 (0.95)
     shipped in 3-sigma otherwise: imef 0.98, caper 0.99, rich 0.97-0.99
 
 Side by side with the code before the lost stretches and the bridged holes lost by their
 bridge's error (same run conditions), shipped: RICH 50 ms PCM 2.92 deg (0.88 in 3-sigma) ->
-1.39 (0.93), 0.1 s PCM 3.44 (0.92) -> 3.35 (0.94), RICH 10 % bursts 0.663 -> 0.684 (a few
-bridged 50 ms holes now re-acquired); IMEF and CAPER unchanged.  Before the stop that added
+1.39 (0.93), 0.1 s PCM 3.44 (0.92) -> 3.34 (0.95), RICH 10 % bursts 0.663, unchanged (a
+bridged hole is judged lost only by the error its trial holes measured: the structure
+function's, where no trial fits, gave 26-34 deg for 50 ms holes whose bridge missed by 0-6
+deg, and 0.684); IMEF and CAPER unchanged.  Before the stop that added
 the bridged hole's own error in ``Q`` (``sensors/gyro.py hole_variances``) and the
 re-acquisition: CAPER 0.1 s PCM 2.05 deg (87 % in 3-sigma), CAPER 10 % bursts 0.294, RICH 50 ms
 PCM lost for the rest of the flight (131 deg).

@@ -149,9 +149,9 @@ from rocket_ads.sensors.gyro import (
     corrected_rate,
     corrected_rate_1,
     hold_change_density,
-    hole_variances,
     interval_rates,
     lost_holes,
+    measured_hole_variances,
 )
 from rocket_ads.sensors.magnetometer import (
     sm_matrix,
@@ -1566,18 +1566,29 @@ def held_hole_variances(
         hold_dt_ns: the nominal gyro interval [ns].
         bridged: the bridged holes (indices of readings in stamp order, ``_held_rates``).
     """
+    return _held_hole_variances(inputs, config, hold_dt_ns, bridged)[0]
+
+
+def _held_hole_variances(
+    inputs: FilterInputs, config: FilterConfig, hold_dt_ns: float, bridged: ArrayLike
+) -> tuple[F64 | None, F64 | None]:
+    """:func:`held_hole_variances`, and the same with only the ``D`` the trial holes measured
+    (:func:`rocket_ads.sensors.gyro.measured_hole_variances`; what judges a bridged hole
+    lost)."""
     if not config.held_noise or hold_dt_ns <= 0.0 or inputs.gyro_t_ns.size < 3:
-        return None
+        return None, None
     og = _sorted(inputs.gyro_t_ns)
-    holes, D = hole_variances(
+    holes, D, measured = measured_hole_variances(
         inputs.gyro_t_ns[og], inputs.gyro[og], bridged, np.asarray(config.s_v) ** 2,
         config.gyro_sample,
     )  # fmt: skip
     if not np.any(D > 0.0):
-        return None
+        return None, None
     out = np.zeros((og.size, 3))
     out[og[holes]] = D
-    return out
+    meas = np.zeros((og.size, 3))
+    meas[og[holes[measured]]] = D[measured]
+    return out, meas
 
 
 def _build_events(
@@ -2192,8 +2203,9 @@ def lost_gyro_holes(
     hole_var: F64 | None = None,
 ) -> list[tuple[int, int]]:
     """The gyro holes across which the attitude is lost (``reacquire_deg``): held ones by
-    their rate's change, bridged ones by the bridge's error (``hole_var``,
-    :func:`held_hole_variances`; None: never); ``(stamp before, stamp after)`` each
+    their rate's change, bridged ones by the bridge's error as their trial holes measured it
+    (``hole_var``, :func:`_held_hole_variances`' second; None: never); ``(stamp before,
+    stamp after)`` each
     (:func:`rocket_ads.sensors.gyro.lost_holes`)."""
     if config.reacquire_deg <= 0.0 or inputs.gyro_t_ns.size < 3:
         return []
@@ -2261,8 +2273,8 @@ def run_filter(
     hold_ns = float(np.median(dgt[dgt > 0])) if np.any(dgt > 0) else 0.0
     dt_gyro = hold_ns * 1e-9
     ca = kernel_constants(cfg, dt_gyro, hold_ns)
-    hole_var = held_hole_variances(raw_inputs, cfg, hold_ns, bridged)
-    lost = lost_gyro_holes(raw_inputs, cfg, bridged, hole_var)
+    hole_var, measured_var = _held_hole_variances(raw_inputs, cfg, hold_ns, bridged)
+    lost = lost_gyro_holes(raw_inputs, cfg, bridged, measured_var)
     attempts: list[InitAttempt] = []
 
     if init is not None:

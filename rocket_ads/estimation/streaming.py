@@ -99,9 +99,9 @@ from rocket_ads.sensors.gyro import (
     HOLE_WINDOW_S,
     bridge_rates,
     hole_candidates,
-    hole_variances,
     interval_rates,
     lost_holes,
+    measured_hole_variances,
 )
 
 F64 = NDArray[np.float64]
@@ -921,10 +921,10 @@ class StreamingFilter:
                 any_hole = hole_candidates(wt[off:])[0].size > 0
                 if holes_d and holes.size:
                     s2 = np.asarray(self.cfg.s_v, dtype=np.float64) ** 2
-                    hh, D = hole_variances(
+                    hh, D, measured = measured_hole_variances(
                         wt, ww, holes, s2, self.cfg.gyro_sample, (ht.size, ht.size + n)
                     )
-                    bv = (hh, D)
+                    bv = (hh[measured], D[measured])
                     if D.size:
                         hv[hh - ht.size] = D
                         for j, dj in zip(hh, D, strict=True):

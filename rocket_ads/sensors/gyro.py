@@ -707,17 +707,35 @@ def hole_variances(
     Returns:
         ``(holes (H,), D (H, 3))``, the holes' intervals and their ``D`` per axis.
     """
+    holes, D, _ = measured_hole_variances(t_ns, w_meas, bridged, s_v2, sample, span)
+    return holes, D
+
+
+def measured_hole_variances(
+    t_ns: ArrayLike,
+    w_meas: ArrayLike,
+    bridged: ArrayLike,
+    s_v2: ArrayLike,
+    sample: str = "hold",
+    span: tuple[int, int] | None = None,
+) -> tuple[NDArray[np.int64], Array, NDArray[np.bool_]]:
+    """:func:`hole_variances` and which of its ``D`` the trial holes measured, ``(H,)``
+    (False: the structure function's, no trial possible) -- only those judge a bridged hole
+    lost (:func:`lost_holes`): the structure function is what a hold misses, far more than a
+    bridge does (RICH with 10 % of its readings lost in 50 ms bursts: 26-34 deg for holes
+    whose bridge missed by 0-6 deg)."""
     t = np.asarray(t_ns, dtype=np.int64)
     cand, nom = hole_candidates(t)
     if span is not None:
         sel = (cand >= span[0]) & (cand < span[1])
         cand, nom = cand[sel], nom[sel]
     if cand.size == 0:
-        return cand, np.zeros((0, 3))
+        return cand, np.zeros((0, 3)), np.zeros(0, dtype=bool)
     isb = np.isin(cand, np.asarray(bridged, dtype=np.int64))
     cand, nom = cand[isb], nom[isb]
+    measured = np.zeros(cand.size, dtype=bool)
     if cand.size == 0:
-        return cand, np.zeros((0, 3))
+        return cand, np.zeros((0, 3)), measured
     s2 = _f(s_v2).reshape(3)
     D = np.zeros((cand.size, 3))
     for n, (i, dt_ns) in enumerate(zip(cand, nom, strict=True)):
@@ -726,9 +744,10 @@ def hole_variances(
         width = (float(t[i + 1] - t[i]) - float(dt_ns)) * 1e-9
         if np.all(np.isfinite(V)) and width > 0.0:
             D[n] = V / width**2
+            measured[n] = True
         else:
             D[n] = hole_rate_variances(t, w_meas, [i], nv)[0]
-    return cand, D
+    return cand, D, measured
 
 
 def lost_holes(
@@ -744,11 +763,11 @@ def lost_holes(
     change over the hole (:func:`hole_rate_variances`, the readings' noise ``s_v2 / dT`` with
     the hole's local nominal interval) makes ``min(D (H - dT)^2, HOLE_VAR_CAP)`` exceed
     ``limit_rad^2`` on some axis -- a spinner's roll oscillation over a hole of several of
-    its cycles; bridged, where the bridge's own error (``bridged_var``, the ``D`` of
-    :func:`hole_variances`) does the same (the filter's linear updates do not bring back an
-    attitude that far off: RICH's bridged 0.15 s holes, 25-39 deg, left it 10-50 deg off
-    with a sigma of a few).  The filter re-acquires the attitude after such a hole
-    (``FilterConfig.reacquire_deg``).
+    its cycles; bridged, where the bridge's own error (``bridged_var``: the ``D`` the trial
+    holes of :func:`measured_hole_variances` measured) does the same (the filter's linear
+    updates do not bring back an attitude that far off: RICH's bridged 0.15 s holes, 25-39
+    deg, left it 10-50 deg off with a sigma of a few).  The filter re-acquires the attitude
+    after such a hole (``FilterConfig.reacquire_deg``).
 
     Depends on the readings ``i - K .. i + K + 1`` and those of ``[t_i - 2 HOLE_WINDOW_S,
     t_i]`` only.
@@ -762,8 +781,8 @@ def lost_holes(
             none.
         span: only the intervals ``lo <= i < hi``.
         bridged_var: ``(holes, D)``: bridged holes' intervals ``(H,)`` and their rate change
-            ``(H, 3)`` [rad^2/s^2] (:func:`hole_variances`); None: bridged holes are never
-            lost.
+            ``(H, 3)`` [rad^2/s^2] as their trial holes measured it
+            (:func:`measured_hole_variances`); None: bridged holes are never lost.
 
     Returns:
         The lost holes' intervals, ``(L,)``.

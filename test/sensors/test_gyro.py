@@ -21,6 +21,7 @@ from rocket_ads.sensors.gyro import (
     hole_variances,
     interval_rates,
     lost_holes,
+    measured_hole_variances,
     mg_matrix,
     noise_density,
     raw_rate,
@@ -513,6 +514,11 @@ def test_hole_variances_bridged_and_held():
     h3, D3 = hole_variances(t[keep2], ws[keep2], b2, nv)
     assert h3.tolist() == [8]
     np.testing.assert_allclose(D3, hole_rate_variances(t[keep2], ws[keep2], [8], nv), rtol=1e-12)
+    # which D the trials measured: the first hole's, not the one without room for a trial
+    hm, Dm, measured = measured_hole_variances(tk, wk, bridged, nv)
+    assert np.array_equal(hm, holes) and np.array_equal(Dm, D) and measured.tolist() == [True]
+    _, D3m, measured3 = measured_hole_variances(t[keep2], ws[keep2], b2, nv)
+    assert np.array_equal(D3m, D3) and measured3.tolist() == [False]
     h2, D2 = hole_variances(t, ws, np.zeros(0, np.int64), nv)
     assert h2.size == 0 and D2.shape == (0, 3)
 
