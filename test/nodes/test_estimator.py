@@ -338,6 +338,46 @@ def test_pipeline_input_bag_is_the_batch_filter(
     assert_record_spans_the_flight(rec_path, bag)
 
 
+@pytest.mark.parametrize("dark", [False, True])
+def test_holes_metas_carry_the_lost_holes(tmp_path: Path, dark: bool) -> None:
+    """The node writes each gyro hole's noise, re-acquisition and lost stretch in a
+    ``holes`` meta as the steps go out (``_write_holes``), so that a record cut short (no
+    ``end`` meta; ``record.recover``) rebuilds the same transitions: without the ``end``
+    meta the metas gather to its lists.  A 0.5 s hole in every sensor at 12 s (re-acquired
+    from the next sun reading) or at 5 s with no sun reading for 11 s after it (``dark``: a
+    lost stretch, then a late re-acquisition)."""
+    from dataclasses import replace
+
+    f = simulate(load_scenario("imef", {"duration_s": 30, "dss": {"sun_from_s": 3.0}}), seed=2)
+    a = int(f.gyro_t_ns[0]) + (5_000_000_000 if dark else 12_000_000_000)
+    b = a + 500_000_000
+    ks = (f.sun_t_ns < a) | (f.sun_t_ns >= (b + 11_000_000_000 if dark else b))
+    kg = (f.gyro_t_ns < a) | (f.gyro_t_ns >= b)
+    km = (f.mag_t_ns < a) | (f.mag_t_ns >= b)
+    lossy = replace(f, gyro_t_ns=f.gyro_t_ns[kg], gyro=f.gyro[kg], mag_t_ns=f.mag_t_ns[km],
+                    mag=f.mag[km], sun_t_ns=f.sun_t_ns[ks], sun=f.sun[ks])  # fmt: skip
+    bag = tmp_path / "flight"
+    bag_io.write_flight(lossy, bag)
+    s = pipeline.estimate(
+        bag, tmp_path / "rec", use_topics=False, overrides={**OVR, "reacquire_deg": 0.5}
+    )
+    assert s["status"] == "ok"
+    rec = record.read_record(tmp_path / "rec")
+    end = rec.metas[-1]
+    assert end["kind"] == "end"
+    assert len(end["reacquired"]) == 1 and len(end["lost"]) == int(dark), end["lost"]
+    cut = rec.metas[:-1]  # a record without its end meta
+    assert sum(m.get("kind") == "holes" for m in cut) >= 1
+    for key in ("hole_var", "reacquired", "lost"):
+        assert record.gathered(cut, key) == end[key], key
+    steps = record.reset_steps(
+        rec.t_ns, record.gathered(cut, "reacquired") + record.gathered(cut, "lost")
+    )
+    assert steps is not None and steps.sum() == 1 + int(dark)
+    for k in np.flatnonzero(steps):
+        assert rec.q_top[k - 1, 0, 0] >= 0.99 * mekf.RESET_VAR
+
+
 def assert_record_spans_the_flight(rec_path: Path, bag: Path) -> None:
     """The record bag's log times lie within the flight's (its "open" meta is not at 0,
     which would make ros2 bag info/play see a bag starting in 1970)."""
