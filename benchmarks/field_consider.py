@@ -18,7 +18,9 @@ whole nonlinear pipeline, the two-pass start included); then the attitude covari
 ``P_att + sigma_c^2 D D^T`` for each ``--sigmas`` value.  Printed per flight: the share of
 steps from first sun + 5 s whose three attitude errors lie inside 3-sigma, the mean attitude
 NEES (3 expected), the mean attitude sigma [deg]; first with the smoother's own ``P``, then
-with each consider term.
+with each consider term; then the same for the smoothed calibration (its sensitivity from the
+same reruns): how many active states lie beyond 3 sigma of the truth, the farthest and its
+|z|.
 
     .venv/bin/python benchmarks/field_consider.py [--scenarios rich imef caper]
         [--seeds 5] [--sigmas 50 70 90] [--delta 50] [--matched] [--workers 2]
@@ -26,8 +28,8 @@ with each consider term.
 ``--matched`` runs the same flights with the field error off as well (does the term make the
 bounds much too wide where there is no error?).
 
-Measured (2026-12-18, 2 cores; the default run with ``--matched``, 96 s wall on one worker,
-and ``--seeds 1 6 7 8``, 88 s on two), in 3-sigma / NEES, shipped and with a consider term
+Measured (2026-12-18, 2 cores; the default run, 25 s wall, with ``--matched`` 96 s on one
+worker, and ``--seeds 1 6 7 8``, 88 s on two), in 3-sigma / NEES, shipped and with a consider term
 of 50 / 70 / 90 nT per ECI axis (15 flights):
 
     rich  1  0.961 /  5.0  -> 0.988 / 3.4   0.993 / 2.8   0.996 / 2.3
@@ -52,7 +54,10 @@ of 50 / 70 / 90 nT per ECI axis (15 flights):
 Shipped, 7 of the 15 flights are below 95 % in 3-sigma (the lowest 64 %); with 90 nT none
 (the lowest 96 %), for 11-28 % more sigma.  The bias alone (50 nT, the truth's) is not
 enough where the drift, ~75 nT by the end of a 300 s flight at 200 Hz, dominates (RICH seed
-5, IMEF seed 5).
+5, IMEF seed 5).  The calibration: RICH seed 5's TAM scale factor ``lm_x``, 25.5 sigma off
+the truth with the smoother's own ``P`` (5 states beyond 3 sigma), is inside with the term
+(2 beyond: the DSS mounting ``phi_s``, ``psi_s``, 4.6 sigma, which the term does not
+cover); IMEF and CAPER seed 5 have none beyond 3 sigma either way.
 
 What is left for the products: the sensitivity inside the filter (``S+ = (I - K H) S- - K
 H_c``, ``H_c = Sm A(q)`` on TAM rows, ``S- = Phi S+``; the smoother's ``S_s = S+ + C (S_s,next
@@ -78,6 +83,7 @@ from rocket_ads.attitude import error_vector  # noqa: E402
 from rocket_ads.estimation.mekf import prepare_inputs  # noqa: E402
 from rocket_ads.estimation.pilot import filter_flight  # noqa: E402
 from rocket_ads.estimation.smoother import rts_smooth  # noqa: E402
+from rocket_ads.estimation.state import CAL_NAMES  # noqa: E402
 from rocket_ads.simulation.scenario import load_scenario  # noqa: E402
 from rocket_ads.simulation.simulator import simulate  # noqa: E402
 
@@ -103,9 +109,19 @@ def consistency(e: F64, P: F64) -> tuple[float, float, float]:
     return float(np.mean(inside)), float(np.mean(nees)), float(np.degrees(sig).mean())
 
 
-def sensitivity(job: Job) -> tuple[F64, F64, F64]:
+def cal_cell(e: F64, P: F64, active: NDArray[np.bool_]) -> str:
+    """One calibration cell (22 wide): how many active states lie beyond 3 sigma of the
+    truth (errors ``e`` ``(26,)``, covariance ``P`` ``(26, 26)``), the farthest and its |z|."""
+    idx = np.flatnonzero(active)
+    z = np.abs(e[idx]) / np.sqrt(np.diag(P)[idx])
+    far = int(np.argmax(z))
+    return f"{int(np.sum(z > 3.0)):10d} {CAL_NAMES[idx[far]]:>7s} {z[far]:4.1f}"
+
+
+def sensitivity(job: Job) -> tuple[F64, F64, F64, F64, F64, F64, F64]:
     """``(e (n, 3) [rad], P_att (n, 3, 3), D (n, 3, 3) [rad/nT])`` from first sun + 5 s for
-    one flight (a worker job; module doc)."""
+    one flight, then the smoothed calibration's error, covariance and sensitivity ``(26,)``,
+    ``(26, 26)``, ``(26, 3)`` and its active mask (a worker job; module doc)."""
     ov = {} if job.field_error else {"field_error.enabled": False}
     sc = load_scenario(job.scenario, ov)
     fl = simulate(sc, seed=job.seed)
@@ -116,7 +132,7 @@ def sensitivity(job: Job) -> tuple[F64, F64, F64]:
     rows = np.flatnonzero(res.is_gyro)
     rows = rows[res.t_ns[rows] >= int(np.min(fl.sun_t_ns)) + SETTLE_NS]
     q_true, _, _ = truth_at_steps(fl, res.t_ns[rows])
-    cols = []
+    cols, cal_cols = [], []
     for axis in range(3):
         off = np.zeros(3)
         off[axis] = job.delta_nT
@@ -126,8 +142,11 @@ def sensitivity(job: Job) -> tuple[F64, F64, F64]:
         if np.any(j >= r2.t_ns.size) or not np.array_equal(r2.t_ns[j], res.t_ns[rows]):
             raise RuntimeError(f"{job}: the rerun's steps differ (another start)")
         cols.append(error_vector(sm.q[rows], s2.q[j]) / job.delta_nT)
+        cal_cols.append((s2.cal[-1] - sm.cal[-1]) / job.delta_nT)
     D = np.stack(cols, axis=2)
-    return error_vector(q_true, sm.q[rows]), sm.P[rows][:, :3, :3], D
+    e_cal = sm.cal[-1] - fl.truth.calibration
+    return (error_vector(q_true, sm.q[rows]), sm.P[rows][:, :3, :3], D, e_cal,
+            sm.P[-1, 3:, 3:], np.stack(cal_cols, axis=1), sm.active[3:])  # fmt: skip
 
 
 def main(argv: list[str]) -> int:
@@ -152,11 +171,21 @@ def main(argv: list[str]) -> int:
     print("in 3-sigma / mean attitude NEES (3 expected) / mean sigma [deg], from first sun + 5 s")
     heads = ["shipped"] + [f"+ {s:g} nT" for s in args.sigmas]
     print(f"{'flight':22s} " + "".join(f"{h:>22s}" for h in heads))
-    for label, (e, P, D) in zip(labels, out, strict=True):
+    cal_lines = []
+    for label, (e, P, D, e_cal, P_cal, D_cal, act) in zip(labels, out, strict=True):
         cells = [consistency(e, P)]
         DD = np.einsum("nij,nkj->nik", D, D)
         cells += [consistency(e, P + s**2 * DD) for s in args.sigmas]
         print(f"{label:22s} " + "".join(f"{c[0]:8.3f} {c[1]:6.2f} {c[2]:6.3f}" for c in cells))
+        cal_lines.append(
+            f"{label:22s} "
+            + "".join(
+                cal_cell(e_cal, P_cal + s**2 * D_cal @ D_cal.T, act) for s in [0, *args.sigmas]
+            )
+        )
+    print("\nsmoothed calibration: states beyond 3 sigma of the truth, the farthest and its |z|")
+    for line in cal_lines:
+        print(line)
     wall = time.perf_counter() - t0
     print(f"\n{len(jobs)} flights ({4 * len(jobs)} filter runs) in {wall:.0f} s wall")
     return 0
