@@ -7,7 +7,8 @@ random walks (MODEL.md 11).  That keeps the mean error near the bound
 spins with the rocket in body axes, so the filter averages it as white noise while the
 attitude error it causes does not average out.  On flights whose field error happens to
 project badly the share of steps inside 3-sigma falls well below 95 % (matched model,
-``field_error.enabled: false``: 99-100 % on the same seeds).
+``field_error.enabled: false``: 99-100 % on every seed tried, RICH 5, 7, 8, IMEF 5-7, CAPER
+5, 6, 8).
 
 This script measures the remedy a Schmidt "consider" analysis gives, without changing the
 29-state filter: the sensitivity ``D_k = d(smoothed attitude error)/d c`` (``(3, 3)`` per
@@ -18,8 +19,9 @@ whole nonlinear pipeline, the two-pass start included); then the attitude covari
 ``P_att + sigma_c^2 D D^T`` for each ``--sigmas`` value.  Printed per flight: the share of
 steps from first sun + 5 s whose three attitude errors lie inside 3-sigma, the mean attitude
 NEES (3 expected), the mean attitude sigma [deg]; first with the smoother's own ``P``, then
-with each consider term; then the same for the smoothed calibration (its sensitivity from the
-same reruns): how many active states lie beyond 3 sigma of the truth, the farthest and its
+with each consider term; then the same for the final calibration (the last step's, where the
+smoother's is the filter's; MODEL.md's coordinates, ``coordinates.to_model``; its sensitivity
+from the same reruns): how many active states lie beyond 3 sigma of the truth, the farthest and its
 |z|.
 
     .venv/bin/python benchmarks/field_consider.py [--scenarios rich imef caper]
@@ -80,6 +82,7 @@ from numpy.typing import NDArray  # noqa: E402
 from rocket_ads.analysis.montecarlo import Runner, shipped_config, truth_at_steps  # noqa: E402
 from rocket_ads.analysis.report import SETTLE_NS  # noqa: E402
 from rocket_ads.attitude import error_vector  # noqa: E402
+from rocket_ads.estimation.coordinates import to_model  # noqa: E402
 from rocket_ads.estimation.mekf import prepare_inputs  # noqa: E402
 from rocket_ads.estimation.pilot import filter_flight  # noqa: E402
 from rocket_ads.estimation.smoother import rts_smooth  # noqa: E402
@@ -110,7 +113,7 @@ def consistency(e: F64, P: F64) -> tuple[float, float, float]:
 
 
 def cal_cell(e: F64, P: F64, active: NDArray[np.bool_]) -> str:
-    """One calibration cell (22 wide): how many active states lie beyond 3 sigma of the
+    """One calibration cell (23 wide): how many active states lie beyond 3 sigma of the
     truth (errors ``e`` ``(26,)``, covariance ``P`` ``(26, 26)``), the farthest and its |z|."""
     idx = np.flatnonzero(active)
     z = np.abs(e[idx]) / np.sqrt(np.diag(P)[idx])
@@ -120,7 +123,7 @@ def cal_cell(e: F64, P: F64, active: NDArray[np.bool_]) -> str:
 
 def sensitivity(job: Job) -> tuple[F64, F64, F64, F64, F64, F64, F64]:
     """``(e (n, 3) [rad], P_att (n, 3, 3), D (n, 3, 3) [rad/nT])`` from first sun + 5 s for
-    one flight, then the smoothed calibration's error, covariance and sensitivity ``(26,)``,
+    one flight, then the final calibration's error, covariance and sensitivity ``(26,)``,
     ``(26, 26)``, ``(26, 3)`` and its active mask (a worker job; module doc)."""
     ov = {} if job.field_error else {"field_error.enabled": False}
     sc = load_scenario(job.scenario, ov)
@@ -132,6 +135,8 @@ def sensitivity(job: Job) -> tuple[F64, F64, F64, F64, F64, F64, F64]:
     rows = np.flatnonzero(res.is_gyro)
     rows = rows[res.t_ns[rows] >= int(np.min(fl.sun_t_ns)) + SETTLE_NS]
     q_true, _, _ = truth_at_steps(fl, res.t_ns[rows])
+    cal_m, P_m = to_model(sm.cal[-1], sm.P[-1])  # MODEL.md's coordinates, as the truth's
+    assert P_m is not None
     cols, cal_cols = [], []
     for axis in range(3):
         off = np.zeros(3)
@@ -142,11 +147,11 @@ def sensitivity(job: Job) -> tuple[F64, F64, F64, F64, F64, F64, F64]:
         if np.any(j >= r2.t_ns.size) or not np.array_equal(r2.t_ns[j], res.t_ns[rows]):
             raise RuntimeError(f"{job}: the rerun's steps differ (another start)")
         cols.append(error_vector(sm.q[rows], s2.q[j]) / job.delta_nT)
-        cal_cols.append((s2.cal[-1] - sm.cal[-1]) / job.delta_nT)
+        cal_cols.append((to_model(s2.cal[-1])[0] - cal_m) / job.delta_nT)
     D = np.stack(cols, axis=2)
-    e_cal = sm.cal[-1] - fl.truth.calibration
+    e_cal = cal_m - fl.truth.calibration
     return (error_vector(q_true, sm.q[rows]), sm.P[rows][:, :3, :3], D, e_cal,
-            sm.P[-1, 3:, 3:], np.stack(cal_cols, axis=1), sm.active[3:])  # fmt: skip
+            P_m[3:, 3:], np.stack(cal_cols, axis=1), sm.active[3:])  # fmt: skip
 
 
 def main(argv: list[str]) -> int:
@@ -183,7 +188,9 @@ def main(argv: list[str]) -> int:
                 cal_cell(e_cal, P_cal + s**2 * D_cal @ D_cal.T, act) for s in [0, *args.sigmas]
             )
         )
-    print("\nsmoothed calibration: states beyond 3 sigma of the truth, the farthest and its |z|")
+    print("\nfinal calibration (the smoother's = the filter's at the last step, MODEL.md's")
+    print("coordinates): states beyond 3 sigma of the truth, the farthest and its |z|")
+    print(f"{'flight':22s} " + "".join(f"{h:>23s}" for h in heads))
     for line in cal_lines:
         print(line)
     wall = time.perf_counter() - t0

@@ -739,6 +739,37 @@ def test_bridged_hole_lost_by_its_bridges_error(inputs: mekf.FilterInputs) -> No
     assert mekf.run_filter(lossy, cfg.with_changes(reacquire_deg=1.1 * sig_deg)).reacquired == []
 
 
+def test_bridged_hole_without_trial_room_is_never_lost(inputs: mekf.FilterInputs) -> None:
+    """Three 0.15 s holes in every sensor, 42 and 4 readings apart: the third is bridged but
+    no trial hole fits before it (each would cross one of the others), so its ``D`` is the
+    structure function's -- what a hold misses, not what the bridge does -- and it never
+    judges the hole lost (``gyro.measured_hole_variances``); the two with trials do.  The
+    batch, the numpy reference and the streaming filter alike."""
+    lossy = _frames_lost(_frames_lost(_frames_lost(inputs, 20.0, 0.15), 20.36, 0.15), 20.53, 0.15)
+    cfg = mekf.FilterConfig(reinit_check_s=5.0)
+    _, bridged = mekf._held_rates(lossy, cfg)
+    gt = np.sort(lossy.gyro_t_ns)
+    holes = np.flatnonzero(np.diff(gt) > 0.1e9)
+    assert holes.size == 3 and np.all(np.isin(holes, bridged))
+    hv, measured = mekf._held_hole_variances(lossy, cfg, 5e6, bridged)
+    assert hv is not None and measured is not None
+    og = np.argsort(lossy.gyro_t_ns, kind="stable")
+    D, M = hv[og][holes], measured[og][holes]
+    assert np.all(D > 0.0) and np.all(M[:2] == D[:2]) and np.all(M[2] == 0.0)
+    width = (gt[holes + 1] - gt[holes] - 5e6) * 1e-9
+    sig_deg = np.degrees(np.sqrt(D.max(axis=1)) * width)
+    cfg = cfg.with_changes(reacquire_deg=0.9 * float(sig_deg.min()))
+    pairs = [(int(gt[i]), int(gt[i + 1])) for i in holes]
+    assert mekf.lost_gyro_holes(lossy, cfg, bridged, hv) == pairs  # the fallback's D: lost
+    assert mekf.lost_gyro_holes(lossy, cfg, bridged, measured) == pairs[:2]
+    ref = mekf.run_filter(lossy, cfg)
+    seen = [r.hole_t_ns for r in ref.reacquired] + [x.hole_t_ns for x in ref.lost_stretches]
+    seen += [a for a, _ in ref.not_reacquired]
+    assert sorted(set(seen)) == [a for a, _ in pairs[:2]]
+    for sf in _every_path(lossy, cfg, ref):
+        assert sf.reacquired == ref.reacquired and sf.lost_stretches == ref.lost_stretches
+
+
 def test_late_reacquisition_with_a_slower_tam() -> None:
     """A TAM at 50 Hz beside the 200 Hz gyro: while the streaming filter runs a lost stretch
     (steps to the final readings, advanced one sample at a time), it keeps the TAM readings a

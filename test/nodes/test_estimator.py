@@ -345,15 +345,20 @@ def test_holes_metas_carry_the_lost_holes(tmp_path: Path, dark: bool) -> None:
     ``end`` meta; ``record.recover``) rebuilds the same transitions: without the ``end``
     meta the metas gather to its lists.  A 0.5 s hole in every sensor at 12 s (re-acquired
     from the next sun reading) or at 5 s with no sun reading for 11 s after it (``dark``: a
-    lost stretch, then a late re-acquisition)."""
+    lost stretch, then a late re-acquisition); and a 50 ms one at 25 s (bridged: its noise
+    in ``hole_var``)."""
     from dataclasses import replace
 
     f = simulate(load_scenario("imef", {"duration_s": 30, "dss": {"sun_from_s": 3.0}}), seed=2)
     a = int(f.gyro_t_ns[0]) + (5_000_000_000 if dark else 12_000_000_000)
     b = a + 500_000_000
+    c = int(f.gyro_t_ns[0]) + 25_000_000_000
     ks = (f.sun_t_ns < a) | (f.sun_t_ns >= (b + 11_000_000_000 if dark else b))
     kg = (f.gyro_t_ns < a) | (f.gyro_t_ns >= b)
     km = (f.mag_t_ns < a) | (f.mag_t_ns >= b)
+    ks &= (f.sun_t_ns < c) | (f.sun_t_ns >= c + 50_000_000)
+    kg &= (f.gyro_t_ns < c) | (f.gyro_t_ns >= c + 50_000_000)
+    km &= (f.mag_t_ns < c) | (f.mag_t_ns >= c + 50_000_000)
     lossy = replace(f, gyro_t_ns=f.gyro_t_ns[kg], gyro=f.gyro[kg], mag_t_ns=f.mag_t_ns[km],
                     mag=f.mag[km], sun_t_ns=f.sun_t_ns[ks], sun=f.sun[ks])  # fmt: skip
     bag = tmp_path / "flight"
@@ -366,6 +371,7 @@ def test_holes_metas_carry_the_lost_holes(tmp_path: Path, dark: bool) -> None:
     end = rec.metas[-1]
     assert end["kind"] == "end"
     assert len(end["reacquired"]) == 1 and len(end["lost"]) == int(dark), end["lost"]
+    assert [h[0] for h in end["hole_var"]] == [int(f.gyro_t_ns[f.gyro_t_ns < c][-1])]
     cut = rec.metas[:-1]  # a record without its end meta
     assert sum(m.get("kind") == "holes" for m in cut) >= 1
     for key in ("hole_var", "reacquired", "lost"):
