@@ -2050,6 +2050,36 @@ def reset_state(st: dict[str, Any], q: F64, P3: F64) -> None:
     P[0:3, 0:3] = P3
 
 
+def set_reacquired(
+    st: dict[str, Any],
+    found: tuple[int, F64, F64, float, SunFix],
+    t_r: int,
+    gyro_t: I64,
+    gyro: F64,
+    hole_var: F64,
+    cfg: FilterConfig,
+    ca: dict[str, Any],
+    dt_gyro: float,
+) -> float:
+    """Set the state at step ``t_r`` to the re-acquisition ``found``
+    (:func:`find_reacquisition`; batch and streaming alike): the attitude the held rates
+    ``gyro`` (at the sorted stamps ``gyro_t``) turn into the initializer's at its sun reading,
+    both with the filter's calibration ``st["cal"]`` (:func:`calibrated_fix`,
+    :func:`back_to`); the attitude covariance block the initializer's (the larger of its
+    axes, all axes) plus the gyro's noise over the turn (:func:`back_variance`, ``hole_var``
+    per reading), no correlation with the calibration (:func:`reset_state`).
+
+    Returns:
+        The initializer's pixel residual.
+    """
+    t_s = found[0]
+    q_s, P3, resid = calibrated_fix(found, st["cal"], cfg, dt_gyro)
+    q_b = back_to(gyro_t, gyro, t_r, t_s, q_s, st["cal"])
+    v_b = back_variance(gyro_t, hole_var, t_r, t_s, ca["qc"][0:3], ca.get("hold_dt_ns", 0.0))
+    reset_state(st, q_b, (float(np.max(np.diag(P3))) + v_b) * np.eye(3))
+    return resid
+
+
 def late_limit(lost: list[tuple[int, int]], n: int) -> int:
     """The last stamp (exclusive) a late re-acquisition after lost hole ``n`` may take its
     sun reading at: the next lost hole's start (none: no limit)."""
@@ -2139,12 +2169,8 @@ def _run_reacquiring(
 ) -> None:
     """:func:`_run_steps` from ``k`` to ``k_end`` with the re-acquisitions and lost stretches
     (:func:`plan_reacquisitions`) of the lost holes ending after the attempt's start
-    ``k_att``.  A re-acquisition at the first step after its hole sets the attitude that the
-    held rates turn into the initializer's at its sun reading (:func:`back_to`; both with
-    the calibration the filter has then, :func:`calibrated_fix`), a late one the
-    initializer's at its step; both the attitude covariance block the initializer's (the
-    larger of its axes, all axes) plus the gyro's noise over the turn
-    (:func:`back_variance`) and no correlation with the calibration; the transition into it
+    ``k_att``.  A re-acquisition at the first step after its hole, or a late one at its sun
+    reading's step, sets the state there (:func:`set_reacquired`); the transition into it
     gets ``RESET_VAR`` (the smoother does not carry the attitude across it).  A lost
     stretch: the transition into its first step gets ``RESET_VAR`` and its steps make no
     update (``ev.mag_hi``, ``ev.sun_hi`` emptied).  ``done``: ``reacquired``
@@ -2183,16 +2209,10 @@ def _run_reacquiring(
             continue
         found = p.found if p.found is not None else p.late
         assert found is not None
-        t_s = found[0]
-        q_s, P3, resid = calibrated_fix(found, st["cal"], cfg, dt_gyro)
         t_r = int(ev.step_t[kr])
-        q_b = back_to(ev.gyro_t, ev.gyro, t_r, t_s, q_s, st["cal"])
-        v_b = back_variance(ev.gyro_t, ev.gyro_hole_var, t_r, t_s, ca["qc"][0:3],
-                            ca.get("hold_dt_ns", 0.0))  # fmt: skip
-        reset_state(st, q_b, (float(np.max(np.diag(P3))) + v_b) * np.eye(3))
-        done["reacquired"].append(
-            Reacquisition(int(ev.step_t[kr]), t_a, (t_b - t_a) * 1e-9, resid, t_s)
-        )
+        resid = set_reacquired(st, found, t_r, ev.gyro_t, ev.gyro, ev.gyro_hole_var, cfg, ca,
+                               dt_gyro)  # fmt: skip
+        done["reacquired"].append(Reacquisition(t_r, t_a, (t_b - t_a) * 1e-9, resid, found[0]))
     _run_steps(k, k_end, ev, ca, st, out, reference)
 
 

@@ -1581,12 +1581,9 @@ class StreamingFilter:
         if self._reacq is not None and self._reacq[0] == t0:
             t_r, decided, t_a, t_b = self._reacq
             t_s = decided[0]
-            q_s, P3, resid = mekf.calibrated_fix(decided, self._st["cal"], cfg, self._dt_gyro())
             g = self._g
-            q_b = mekf.back_to(g.t, g.cols["w"], t_r, t_s, q_s, self._st["cal"])
-            v_b = mekf.back_variance(g.t, g.cols["hv"], t_r, t_s, self._ca["qc"][0:3],
-                                     self._ca.get("hold_dt_ns", 0.0))  # fmt: skip
-            mekf.reset_state(self._st, q_b, (float(np.max(np.diag(P3))) + v_b) * np.eye(3))
+            resid = mekf.set_reacquired(self._st, decided, t_r, g.t, g.cols["w"], g.cols["hv"],
+                                        cfg, self._ca, self._dt_gyro())  # fmt: skip
             r = mekf.Reacquisition(t_r, t_a, (t_b - t_a) * 1e-9, resid, t_s)
             self.reacquired.append(r)
             self._reacq = None
