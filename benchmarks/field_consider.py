@@ -61,9 +61,16 @@ the truth with the smoother's own ``P`` (5 states beyond 3 sigma), is inside wit
 (2 beyond: the DSS mounting ``phi_s``, ``psi_s``, 4.6 sigma, which the term does not
 cover); IMEF and CAPER seed 5 have none beyond 3 sigma either way.
 
-What is left for the products: the sensitivity inside the filter (``S+ = (I - K H) S- - K
-H_c``, ``H_c = Sm A(q)`` on TAM rows, ``S- = Phi S+``; the smoother's ``S_s = S+ + C (S_s,next
-- S-_next)``) in place of three reruns, recorded with the steps, and ``sigma_c`` a parameter.
+The products now carry this term with the sensitivity computed inside the filter
+(``mekf.FilterResult.sens_plus``: ``D+ = (I - K H) D- - K H_c``, ``H_c = Sm A(q)`` on TAM rows,
+``D- = Phi D+``) and the smoother (``SmootherResult.sens``: ``D_s = D+ + C (D_s,next -
+Phi D+)``), ``sigma_c`` the smoother's ``reference_field_sigma`` (default 90 nT); the script
+prints the same tables with it.  Measured side by side in one run (2026-12-18, ``--seeds 1 5
+6 7 8``, 126 s wall on two workers): the in-filter consider sigma is the reruns' to a median
+ratio of 0.976-1.001 per flight (5th-95th percentile 0.90-1.02; IMEF lowest, where the
+linearisation leaves out most), and the shares in 3-sigma with 90 nT are the reruns' within
+0.004 (IMEF seed 5: 0.957 against 0.961; every flight 0.957 or more); the final calibration
+counts are the same but for RICH seed 8 at 70 nT (2 beyond 3 sigma against 1).
 """
 
 from __future__ import annotations
@@ -121,10 +128,12 @@ def cal_cell(e: F64, P: F64, active: NDArray[np.bool_]) -> str:
     return f"{int(np.sum(z > 3.0)):10d} {CAL_NAMES[idx[far]]:>7s} {z[far]:4.1f}"
 
 
-def sensitivity(job: Job) -> tuple[F64, F64, F64, F64, F64, F64, F64]:
+def sensitivity(job: Job) -> tuple[F64, ...]:
     """``(e (n, 3) [rad], P_att (n, 3, 3), D (n, 3, 3) [rad/nT])`` from first sun + 5 s for
     one flight, then the final calibration's error, covariance and sensitivity ``(26,)``,
-    ``(26, 26)``, ``(26, 3)`` and its active mask (a worker job; module doc)."""
+    ``(26, 26)``, ``(26, 3)`` and its active mask, then the in-filter sensitivities of the
+    attitude and the final calibration (``SmootherResult.sens``, what the products use) (a
+    worker job; module doc)."""
     ov = {} if job.field_error else {"field_error.enabled": False}
     sc = load_scenario(job.scenario, ov)
     fl = simulate(sc, seed=job.seed)
@@ -150,8 +159,16 @@ def sensitivity(job: Job) -> tuple[F64, F64, F64, F64, F64, F64, F64]:
         cal_cols.append((to_model(s2.cal[-1])[0] - cal_m) / job.delta_nT)
     D = np.stack(cols, axis=2)
     e_cal = cal_m - fl.truth.calibration
+    assert sm.sens is not None
+    # the in-filter sensitivity of the final calibration in MODEL.md's coordinates (to_model is
+    # nonlinear in the TAM-bias slots: a small step along each column)
+    h = 1e-3
+    Df_cal = np.stack(
+        [(to_model(sm.cal[-1] + h * sm.sens[-1, 3:, a])[0] - cal_m) / h for a in range(3)], axis=1
+    )
     return (error_vector(q_true, sm.q[rows]), sm.P[rows][:, :3, :3], D, e_cal,
-            P_m[3:, 3:], np.stack(cal_cols, axis=1), sm.active[3:])  # fmt: skip
+            P_m[3:, 3:], np.stack(cal_cols, axis=1), sm.active[3:], sm.sens[rows, 0:3, :],
+            Df_cal)  # fmt: skip
 
 
 def main(argv: list[str]) -> int:
@@ -176,22 +193,43 @@ def main(argv: list[str]) -> int:
     print("in 3-sigma / mean attitude NEES (3 expected) / mean sigma [deg], from first sun + 5 s")
     heads = ["shipped"] + [f"+ {s:g} nT" for s in args.sigmas]
     print(f"{'flight':22s} " + "".join(f"{h:>22s}" for h in heads))
-    cal_lines = []
-    for label, (e, P, D, e_cal, P_cal, D_cal, act) in zip(labels, out, strict=True):
-        cells = [consistency(e, P)]
-        DD = np.einsum("nij,nkj->nik", D, D)
-        cells += [consistency(e, P + s**2 * DD) for s in args.sigmas]
-        print(f"{label:22s} " + "".join(f"{c[0]:8.3f} {c[1]:6.2f} {c[2]:6.3f}" for c in cells))
-        cal_lines.append(
-            f"{label:22s} "
-            + "".join(
-                cal_cell(e_cal, P_cal + s**2 * D_cal @ D_cal.T, act) for s in [0, *args.sigmas]
+    cal_lines, f_lines, fcal_lines, ratios = [], [], [], []
+    for label, (e, P, D, e_cal, P_cal, D_cal, act, Df, Df_cal) in zip(labels, out, strict=True):
+        for dd, dcal, lines, clines in ((D, D_cal, None, cal_lines), (Df, Df_cal, f_lines,
+                                                                     fcal_lines)):  # fmt: skip
+            cells = [consistency(e, P)]
+            DD = np.einsum("nij,nkj->nik", dd, dd)
+            cells += [consistency(e, P + s**2 * DD) for s in args.sigmas]
+            line = f"{label:22s} " + "".join(f"{c[0]:8.3f} {c[1]:6.2f} {c[2]:6.3f}" for c in cells)
+            if lines is None:
+                print(line)
+            else:
+                lines.append(line)
+            clines.append(
+                f"{label:22s} "
+                + "".join(
+                    cal_cell(e_cal, P_cal + s**2 * dcal @ dcal.T, act) for s in [0, *args.sigmas]
+                )
             )
-        )
+        # the in-filter sensitivity against the reruns': the consider sigma each gives
+        sr = np.sqrt(np.einsum("nij,nij->ni", D, D))
+        sf = np.sqrt(np.einsum("nij,nij->ni", Df, Df))
+        ratios.append(f"{label:22s} {np.median(sf / sr):8.3f} {np.percentile(sf / sr, 5):8.3f} "
+                      f"{np.percentile(sf / sr, 95):8.3f}")  # fmt: skip
+    print("\nthe same with the in-filter sensitivity (SmootherResult.sens: the products' term)")
+    print(f"{'flight':22s} " + "".join(f"{h:>22s}" for h in heads))
+    for line in f_lines:
+        print(line)
+    print("\nin-filter / rerun consider sigma per axis: median, 5th and 95th percentile")
+    for line in ratios:
+        print(line)
     print("\nfinal calibration (the smoother's = the filter's at the last step, MODEL.md's")
     print("coordinates): states beyond 3 sigma of the truth, the farthest and its |z|")
     print(f"{'flight':22s} " + "".join(f"{h:>23s}" for h in heads))
     for line in cal_lines:
+        print(line)
+    print("the same with the in-filter sensitivity")
+    for line in fcal_lines:
         print(line)
     wall = time.perf_counter() - t0
     print(f"\n{len(jobs)} flights ({4 * len(jobs)} filter runs) in {wall:.0f} s wall")

@@ -52,6 +52,7 @@ class SyntheticRecord:
     q_top: F64
     q_diag: F64
     active: NDArray[np.bool_]
+    sens_plus: F64 | None = None
 
 
 def _rot(w: F64, dt: float) -> F64:
@@ -65,8 +66,11 @@ def _rot(w: F64, dt: float) -> F64:
     return np.eye(3) + s * K + (1.0 - c) * (K @ K)
 
 
-def synthetic_record(steps: int, n_active: int = 29, seed: int = 1) -> SyntheticRecord:
-    """A synthetic ``steps``-step record (see the module docstring)."""
+def synthetic_record(
+    steps: int, n_active: int = 29, seed: int = 1, sens: bool = True
+) -> SyntheticRecord:
+    """A synthetic ``steps``-step record (see the module docstring); with ``sens`` a
+    field-offset sensitivity ``sens_plus`` too (the smoother then smooths it)."""
     rng = np.random.default_rng(seed)
     dt = 0.005
     scales = np.array(
@@ -110,6 +114,11 @@ def synthetic_record(steps: int, n_active: int = 29, seed: int = 1) -> Synthetic
         q_top=q_top,
         q_diag=q_diag,
         active=active,
+        sens_plus=(
+            rng.standard_normal((steps, 29, 3)) * (scales * active)[None, :, None] * 1e-3
+            if sens
+            else None
+        ),
     )
 
 
@@ -126,26 +135,30 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     rts_smooth(synthetic_record(50, args.active))  # JIT warm-up (or cache load)
-    t0 = time.perf_counter()
-    rec = synthetic_record(args.steps, args.active)
-    t_build = time.perf_counter() - t0
-    gyro = np.zeros((args.steps, 3))
-    r0 = resource.getrusage(resource.RUSAGE_SELF)
-    t0 = time.perf_counter()
-    sm = rts_smooth(rec, gyro, in_place=args.in_place)
-    t_run = time.perf_counter() - t0
-    r1 = resource.getrusage(resource.RUSAGE_SELF)
-    user, system = r1.ru_utime - r0.ru_utime, r1.ru_stime - r0.ru_stime
-    c_run = user + system
-    assert np.isfinite(sm.sigma).all()
     print(f"steps            {args.steps}")
     print(f"active states    {args.active}")
     print(f"in_place         {args.in_place}")
-    print(f"input build      {t_build:.2f} s")
-    print(f"rts_smooth       {t_run:.2f} s wall, {user:.2f} s user + {system:.2f} s system CPU")
-    print(
-        f"steps/s          {args.steps / t_run:,.0f} (wall), {args.steps / c_run:,.0f} (CPU time)"
-    )
+    # without and with the field-offset sensitivity, alternately (a noisy machine), twice
+    for sens in (False, True, False, True):
+        t0 = time.perf_counter()
+        rec = synthetic_record(args.steps, args.active, sens=sens)
+        t_build = time.perf_counter() - t0
+        gyro = np.zeros((args.steps, 3))
+        r0 = resource.getrusage(resource.RUSAGE_SELF)
+        t0 = time.perf_counter()
+        sm = rts_smooth(rec, gyro, in_place=args.in_place)
+        t_run = time.perf_counter() - t0
+        r1 = resource.getrusage(resource.RUSAGE_SELF)
+        user, system = r1.ru_utime - r0.ru_utime, r1.ru_stime - r0.ru_stime
+        c_run = user + system
+        assert np.isfinite(sm.sigma).all() and (sm.sens is not None) == sens
+        print(f"-- {'with' if sens else 'without'} the sensitivity (input build {t_build:.2f} s)")
+        print(f"rts_smooth       {t_run:.2f} s wall, {user:.2f} s user + {system:.2f} s system CPU")
+        print(
+            f"steps/s          {args.steps / t_run:,.0f} (wall), "
+            f"{args.steps / c_run:,.0f} (CPU time)"
+        )
+        del rec, sm
     print(f"peak RSS         {peak_rss_gb():.2f} GB (whole process, inputs included)")
     return 0
 

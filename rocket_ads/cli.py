@@ -118,6 +118,12 @@ def format_report(summary: dict[str, Any], out_dir: Path, wall_s: float) -> str:
             )
     else:
         lines.append("No truth in the bag: attitude error statistics not available.")
+    rfe = (summary.get("run") or {}).get("reference_field_error") or {}
+    if rfe.get("considered"):
+        lines.append(
+            f"Sigmas include a {float(rfe['sigma_nT']):g} nT reference-field error per ECI axis "
+            "(reference_field_sigma; 0: the filter's own)"
+        )
     lines += _innovation_lines(summary.get("nis") or {})
     end = ((summary.get("run") or {}).get("estimator") or {}).get("end") or {}
     for w in end.get("input_warnings") or []:

@@ -38,10 +38,11 @@ default) even inside the last, unfinished chunk -- so at most the steps of the M
 in-memory chunk are lost (those since the last flush).  For SQLite3 ``recover`` writes the
 ``metadata.yaml`` from the committed rows (SQLite's journal keeps the database consistent).
 
-Size: a FilterStep is 4,285 bytes (4,224 of them the 531 float64s; ``P+`` as its upper
-triangle); with the innovations (149 B per TAM, 69 B per DSS reading) and MCAP record/index
-overhead a 200 Hz flight with shared TAM stamps records ~4.5 kB per step (see
-:data:`STEP_BYTES`).
+Size: a FilterStep is 4,981 bytes (4,944 of them the 618 float64s; ``P+`` as its upper
+triangle, the field-offset sensitivity ``D+`` 87); with the innovations (149 B per TAM, 69 B
+per DSS reading) and MCAP record/index overhead a 200 Hz flight with shared TAM stamps records
+~5.2 kB per step (see :data:`STEP_BYTES`).  A record written before ``sens_plus`` existed
+(4,285-byte steps) is read through its own embedded definition, ``sens_plus`` NaN.
 
 Writing speed: steps and innovations are serialised in blocks (:func:`encode_steps`,
 :func:`encode_innovations`, byte-identical to ``rosbags``' serializer) and written with
@@ -157,11 +158,12 @@ _NS = 1_000_000_000
 _IU = np.triu_indices(N_STATE)
 # FilterStep little-endian CDR layout with frame_id "body" (offsets from the message start,
 # i.e. 4 + the CDR body offset): stamp @4, frame_id @12..21, step @24, is_gyro @28,
-# gyro_index @32, then 531 float64 from 36 (q_minus 4, cal_minus 26, q_plus 4, cal_plus 26,
-# dx_plus 29, p_plus 435, w_hat 3, gyro 3, nis 1) and dof (uint8) @4284; 4285 bytes.
+# gyro_index @32, then 618 float64 from 36 (q_minus 4, cal_minus 26, q_plus 4, cal_plus 26,
+# dx_plus 29, p_plus 435, w_hat 3, gyro 3, nis 1, sens_plus 87) and dof (uint8) @4980; 4981
+# bytes.
 _STEP_FRAME = "body"
 _STEP_F0 = 36
-_STEP_NF = 4 + 26 + 4 + 26 + 29 + 435 + 3 + 3 + 1
+_STEP_NF = 4 + 26 + 4 + 26 + 29 + 435 + 3 + 3 + 1 + 87
 #: size of one FilterStep message [bytes]
 STEP_BYTES = _STEP_F0 + 8 * _STEP_NF + 1
 _SLICES = {
@@ -174,6 +176,7 @@ _SLICES = {
     "w_hat": (524, 527),
     "gyro": (527, 530),
     "nis": (530, 531),
+    "sens_plus": (531, 618),
 }
 
 
@@ -227,6 +230,7 @@ def _step_template() -> NDArray[np.uint8]:
         w_hat=np.zeros(3),
         gyro=np.zeros(3),
         nis=0.0,
+        sens_plus=np.zeros(87),
         dof=0,
     )
     raw = np.frombuffer(bytes(ts.serialize_cdr(msg, STEP_MSGTYPE)), dtype=np.uint8)
@@ -255,7 +259,7 @@ def encode_steps(
         t_ns: stamps ``(S,)``; is_gyro ``(S,)``; gyro_index ``(S,)``; step_dof ``(S,)``.
         floats: ``q_minus (S,4)``, ``cal_minus (S,26)``, ``q_plus``, ``cal_plus``,
             ``dx_plus (S,29)``, ``P_plus (S,29,29)``, ``w_hat (S,3)``, ``gyro (S,3)``,
-            ``step_nis (S,)``.
+            ``step_nis (S,)``, ``sens_plus (S,29,3)`` (absent: NaN).
 
     Byte-identical to ``rosbags`` ``serialize_cdr`` (tested).
     """
@@ -285,6 +289,9 @@ def encode_steps(
     a, b = _SLICES["p_plus"]
     d[:, a:b] = np.asarray(floats["P_plus"])[:, _IU[0], _IU[1]]
     d[:, 530] = floats["step_nis"]
+    a, b = _SLICES["sens_plus"]
+    sens = floats.get("sens_plus")
+    d[:, a:b] = np.nan if sens is None else np.asarray(sens).reshape(n, 3 * N_STATE)
     out[:, _STEP_F0 : _STEP_F0 + 8 * _STEP_NF] = d.view(np.uint8).reshape(n, 8 * _STEP_NF)
     out[:, STEP_BYTES - 1] = np.asarray(step_dof, dtype=np.uint8)
     return out
@@ -301,6 +308,7 @@ _STEP_SHAPES: dict[str, tuple[tuple[int, ...], Any]] = {
     "cal_plus": ((N_CAL,), np.float64),
     "dx_plus": ((N_STATE,), np.float64),
     "P_plus": ((N_STATE, N_STATE), np.float64),
+    "sens_plus": ((N_STATE, 3), np.float64),
     "w_hat": ((3,), np.float64),
     "gyro": ((3,), np.float64),
     "step_nis": ((), np.float64),
@@ -325,7 +333,7 @@ def _decode_block_into(out: dict[str, NDArray[Any]], r0: int, buf: NDArray[np.ui
     """Decode standard-layout FilterStep rows ``buf (n, STEP_BYTES)`` into ``out[k][r0:r0+n]``.
 
     Writes straight into the (preallocated) destination arrays: the only temporary is the
-    block's float64 part (``n x 531``).
+    block's float64 part (``n x 618``).
     """
     n = buf.shape[0]
     r1 = r0 + n
@@ -341,6 +349,8 @@ def _decode_block_into(out: dict[str, NDArray[Any]], r0: int, buf: NDArray[np.ui
     for name in ("q_minus", "cal_minus", "q_plus", "cal_plus", "dx_plus", "w_hat", "gyro"):
         a, b = _SLICES[name]
         out[name][r0:r1] = d[:, a:b]
+    a, b = _SLICES["sens_plus"]
+    out["sens_plus"][r0:r1] = d[:, a:b].reshape(n, N_STATE, 3)
     a, b = _SLICES["p_plus"]
     _unpack_tri_into(d[:, a:b], out["P_plus"][r0:r1])
 
@@ -364,7 +374,8 @@ def decode_steps(raws: list[bytes], store: Any = None) -> dict[str, NDArray[Any]
 
     Returns:
         ``{"t_ns", "step", "is_gyro", "gyro_index", "q_minus", "cal_minus", "q_plus",
-        "cal_plus", "dx_plus", "P_plus" (S,29,29), "w_hat", "gyro", "step_nis", "step_dof"}``.
+        "cal_plus", "dx_plus", "P_plus" (S,29,29), "sens_plus" (S,29,3), "w_hat", "gyro",
+        "step_nis", "step_dof"}``.
     """
     n = len(raws)
     if n > 0 and all(len(r) == STEP_BYTES for r in raws):
@@ -470,6 +481,7 @@ def _decode_steps_slow(raws: list[bytes], store: Any) -> dict[str, NDArray[Any]]
             "gyro",
             "step_nis",
             "step_dof",
+            "sens_plus",
         )
     }
     for raw in raws:
@@ -491,6 +503,10 @@ def _decode_steps_slow(raws: list[bytes], store: Any) -> dict[str, NDArray[Any]]
             cols[k].append(np.asarray(getattr(m, k), dtype=np.float64))
         cols["step_nis"].append(m.nis)
         cols["step_dof"].append(m.dof)
+        sens = getattr(m, "sens_plus", None)  # absent in records written before it
+        cols["sens_plus"].append(
+            np.full(3 * N_STATE, np.nan) if sens is None else np.asarray(sens, dtype=np.float64)
+        )
     n = len(raws)
     out: dict[str, NDArray[Any]] = {
         "t_ns": np.asarray(cols["t_ns"], dtype=np.int64),
@@ -512,6 +528,7 @@ def _decode_steps_slow(raws: list[bytes], store: Any) -> dict[str, NDArray[Any]]
     for k, w in widths.items():
         out[k] = np.asarray(cols[k], dtype=np.float64).reshape(n, w)
     out["P_plus"] = _unpack_p(np.asarray(cols["p_plus"], dtype=np.float64).reshape(n, 435))
+    out["sens_plus"] = np.asarray(cols["sens_plus"], dtype=np.float64).reshape(n, N_STATE, 3)
     return out
 
 
@@ -881,6 +898,7 @@ class RecordWriter:
                     "cal_plus": chunk.cal_plus,
                     "dx_plus": chunk.dx_plus,
                     "P_plus": chunk.P_plus,
+                    "sens_plus": chunk.sens_plus,
                     "w_hat": chunk.w_hat,
                     "gyro": chunk.gyro,
                     "step_nis": chunk.step_nis,
@@ -1564,6 +1582,7 @@ def read_record(
         cal_plus=steps["cal_plus"],
         dx_plus=steps["dx_plus"],
         P_plus=steps["P_plus"],
+        sens_plus=steps["sens_plus"],
         phi_top=phi,
         q_top=qt,
         q_diag=qd,

@@ -116,6 +116,13 @@ def test_report_shows_the_mean_nis_and_warns_when_it_does_not_fit(tmp_path: Path
     bad = {"nis": {"tam": {"mean_nis": 4.42, "dof": 3}, "dss": {"mean_nis": 6.27, "dof": 1}}}
     text = format_report(bad, tmp_path, 1.0)
     assert "warning: the innovations are larger" in text and "TAM 4.42, DSS 6.27" in text
+    assert "reference-field error" not in text
+    rfe = {"sigma_nT": 90.0, "considered": True}
+    text = format_report({"run": {"reference_field_error": rfe}}, tmp_path, 1.0)
+    assert "Sigmas include a 90 nT reference-field error per ECI axis" in text
+    rfe["considered"] = False
+    assert "reference-field" not in format_report({"run": {"reference_field_error": rfe}},
+                                                  tmp_path, 1.0)  # fmt: skip
 
 
 def test_sigterm_mid_process_cleans_up(tmp_path: Path) -> None:

@@ -90,6 +90,7 @@ def test_step_codec_matches_rosbags() -> None:
         )
     }
     fl["P_plus"] = P
+    fl["sens_plus"] = rng.normal(size=(n, 29, 3))
     fl["step_nis"] = np.array([1.5, np.nan, 0.0, 2.0, 1e300])
     t = np.array([1_120_996_800_000_000_001 + 5_000_000 * k for k in range(n)], dtype=np.int64)
     isg = np.array([True, False, True, True, False])
@@ -105,14 +106,76 @@ def test_step_codec_matches_rosbags() -> None:
         iu = np.triu_indices(29)
         assert np.array_equal(msg.p_plus, P[k][iu])
         assert np.array_equal(msg.q_plus, fl["q_plus"][k])
+        assert np.array_equal(msg.sens_plus, fl["sens_plus"][k].ravel())  # row-major 29 x 3
         # byte-identical to the rosbags serializer
         assert bytes(ts.serialize_cdr(msg, record.STEP_MSGTYPE)) == raws[k].tobytes()
     dec = record.decode_steps([r.tobytes() for r in raws])
     assert np.array_equal(dec["P_plus"], P) and np.array_equal(dec["t_ns"], t)
+    assert np.array_equal(dec["sens_plus"], fl["sens_plus"])
     assert np.array_equal(dec["step_nis"], fl["step_nis"], equal_nan=True)
     slow = record._decode_steps_slow([r.tobytes() for r in raws], ts)
     for k, v in dec.items():
         assert np.array_equal(v, slow[k], equal_nan=True), k
+
+
+def test_steps_written_before_the_sensitivity_read_as_nan(tmp_path: Path) -> None:
+    """A record from before ``sens_plus`` (4,285-byte steps, its own embedded FilterStep
+    definition): read through that definition, every field as written and ``sens_plus``
+    NaN (the products then consider no field error), in the block reader as in the slow
+    decoder."""
+    pkg = Path(record.__file__).parent / "msg"
+    old = tmp_path / "msg"
+    shutil.copytree(pkg, old)
+    text = (old / "FilterStep.msg").read_text().splitlines()
+    keep, skip = [], False
+    for line in text:
+        if line.startswith("float64[87] sens_plus"):
+            skip = True
+            continue
+        if skip and line.startswith(" "):  # its comment lines
+            continue
+        skip = False
+        keep.append(line)
+    (old / "FilterStep.msg").write_text("\n".join(keep) + "\n")
+    store = bag_io.make_typestore(old)
+    T = store.types
+    rng = np.random.default_rng(3)
+    msgs = []
+    for k in range(3):
+        msgs.append(
+            T[record.STEP_MSGTYPE](
+                header=T["std_msgs/msg/Header"](
+                    stamp=T["builtin_interfaces/msg/Time"](
+                        sec=1_120_996_800, nanosec=5_000_000 * k
+                    ),
+                    frame_id="body",
+                ),
+                step=k,
+                is_gyro=True,
+                gyro_index=k,
+                q_minus=rng.normal(size=4),
+                cal_minus=rng.normal(size=26),
+                q_plus=rng.normal(size=4),
+                cal_plus=rng.normal(size=26),
+                dx_plus=rng.normal(size=29),
+                p_plus=rng.normal(size=435),
+                w_hat=rng.normal(size=3),
+                gyro=rng.normal(size=3),
+                nis=float(k),
+                dof=3,
+            )  # fmt: skip
+        )
+    raws = [bytes(store.serialize_cdr(m, record.STEP_MSGTYPE)) for m in msgs]
+    assert all(len(r) == 4285 for r in raws)
+    sink = record._StepSink(3, store, "test")
+    for r in raws:
+        sink.add(r)
+    for dec in (sink.result(), record.decode_steps(raws, store)):
+        assert np.isnan(dec["sens_plus"]).all() and dec["sens_plus"].shape == (3, 29, 3)
+        assert np.array_equal(dec["q_plus"], np.stack([m.q_plus for m in msgs]))
+        assert np.array_equal(dec["step_nis"], [0.0, 1.0, 2.0])
+        iu = np.triu_indices(29)
+        assert np.array_equal(dec["P_plus"][1][iu], msgs[1].p_plus)
 
 
 def test_round_trip_equals_filter_result(tmp_path: Path, run: tuple) -> None:
@@ -138,7 +201,7 @@ def test_round_trip_equals_filter_result(tmp_path: Path, run: tuple) -> None:
     size = sum(p.stat().st_size for p in path.iterdir())
     per_step = size / rec.size
     print(f"\nrecord: {rec.size} steps, {size} bytes, {per_step:.0f} B/step")
-    assert record.STEP_BYTES == 4285 and 4285 < per_step < 5200
+    assert record.STEP_BYTES == 4981 and 4981 < per_step < 5900
     assert w.counts["/ads/record/step"] == rec.size
 
 

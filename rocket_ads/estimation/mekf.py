@@ -81,9 +81,10 @@ kernels (``gyro.corrected_rate_1``, ``magnetometer.tam_predict_jac_1``,
 ``Phi``/``Q`` from :func:`discretization.discretize`, the literal Joseph form) used as the test
 oracle.
 
-Memory per step (float64): ``P_plus`` 6728 B, ``phi_top`` and ``q_top`` 696 B each,
-``q_diag`` 208 B, ``q/cal`` minus/plus 480 B, ``dx_plus`` 232 B, ``w_hat`` 24 B, stamps and
-indices 17 B: about 9.1 kB per step (0.43 GB for the 47,000 steps of IMEF from first sun).
+Memory per step (float64): ``P_plus`` 6728 B, ``sens_plus`` 696 B, ``phi_top`` and
+``q_top`` 696 B each, ``q_diag`` 208 B, ``q/cal`` minus/plus 480 B, ``dx_plus`` 232 B,
+``w_hat`` 24 B, stamps and indices 17 B: about 9.8 kB per step (0.46 GB for the 47,000 steps
+of IMEF from first sun).
 
 Units: rad, rad/s, nT, px throughout (with nT the covariance's condition number is ~1e13;
 float64 and the Joseph-type update handle it without scaling).
@@ -155,6 +156,8 @@ from rocket_ads.sensors.gyro import (
 )
 from rocket_ads.sensors.magnetometer import (
     sm_matrix,
+    tam_field_jac_1,
+    tam_field_jacobian,
     tam_jacobian_output,
     tam_predict_jac_1,
     tam_predict_output,
@@ -200,7 +203,7 @@ __all__ = [
 _DEG = math.pi / 180.0
 
 #: Approximate memory of one filter step in a :class:`FilterResult` [bytes].
-BYTES_PER_STEP = 8 * (29 * 29 + 3 * 29 * 2 + 26 + 2 * (4 + 26) + 29 + 3) + 8 + 8 + 1
+BYTES_PER_STEP = 8 * (29 * 29 + 29 * 3 + 3 * 29 * 2 + 26 + 2 * (4 + 26) + 29 + 3) + 8 + 8 + 1
 
 
 class FilterError(RuntimeError):
@@ -226,7 +229,7 @@ NODE_INPUT_PARAMS: tuple[str, ...] = (
     "imu_topic",
     "input_bag", "mag_topic", "odometry_rate_hz", "odometry_topic", "output_depth",
     "passthrough", "position_extrapolation_s", "position_lookahead", "pre_start_s", "qos",
-    "record", "record_storage",
+    "record", "record_storage", "reference_field_sigma",
     "reorder_window_s", "start_q", "start_t_ns", "sun_topic", "trajectory_file",
     "truth_attitude_topic", "truth_calibration_topic", "truth_rate_topic",
     "use_imu_covariance", "use_sim_time",
@@ -778,6 +781,7 @@ class StepArrays:
     cal_plus: F64
     dx_plus: F64
     P_plus: F64
+    sens_plus: F64
     phi_top: F64
     q_top: F64
     q_diag: F64
@@ -815,6 +819,13 @@ class FilterResult(StepArrays):
         q_plus, cal_plus: a-posteriori estimate at step k, ``(S, 4)``, ``(S, 26)``.
         dx_plus: the update ``K nu`` made at k (zero where none), ``(S, 29)``.
         P_plus: a-posteriori covariance, ``(S, 29, 29)``.
+        sens_plus: a-posteriori sensitivity ``D = d(error)/dc`` of the error state to a
+            constant offset ``c`` [nT] of the reference field in ECI (which the filter does
+            not estimate; MODEL.md 10), ``(S, 29, 3)`` [rad/nT, ...]: a consider covariance
+            ``P + sigma_c^2 D D^T`` bounds the error with a field error of ``sigma_c`` per
+            axis.  Propagated ``D- = Phi D+``, updated ``D+ = D- - K (H D- + H_c)``
+            (``H_c = Sm A(q)`` on TAM rows, 0 on sun rows); 0 at the start and, on the
+            attitude rows, at a re-acquisition.  NaN in a record without it.
         phi_top: rows 0-2 of ``Phi_k`` (step k -> k+1; last row: ``[I3 0]``), ``(S, 3, 29)``.
         q_top: rows 0-2 of ``Q_k`` (last row zero), ``(S, 3, 29)``.
         q_diag: diagonal of the calibration block of ``Q_k``, ``(S, 26)``.
@@ -907,13 +918,26 @@ def _att_matrix(q: F64, A: F64) -> None:  # pragma: no cover - numba
 
 @numba.njit(cache=True)
 def _update(
-    P: F64, H: F64, nu: F64, r: float, m: int, dx: F64, S_out: F64, act: F64, gate: float
+    P: F64,
+    H: F64,
+    nu: F64,
+    r: float,
+    m: int,
+    dx: F64,
+    S_out: F64,
+    act: F64,
+    gate: float,
+    sens: F64,
+    Hc: F64,
+    hc: bool,
 ) -> float:  # pragma: no cover - numba
     """Joint update with ``m`` (1 or 3) rows ``H[:m]``, innovation ``nu[:m]``, ``R = r I``.
 
     ``dx += K nu``; ``P <- P - K U^T - U K^T + K S K^T``; returns the NIS (``S_out`` gets S).
     With ``gate > 0`` a reading whose NIS exceeds ``gate`` is rejected: ``P`` and ``dx`` are
-    left untouched (the NIS and ``S`` are still returned).
+    left untouched (the NIS and ``S`` are still returned).  The consider sensitivity ``sens``
+    (29, 3) of the error to a reference-field offset: ``sens <- sens - K (H sens + Hc)``
+    (``Hc`` (m, 3) the rows' derivative in the field, used where ``hc``; else 0).
     """
     n = P.shape[0]
     U = np.zeros((n, 3))
@@ -983,6 +1007,19 @@ def _update(
         for a in range(m):
             acc += K[i, a] * nu[a]
         dx[i] += acc
+    G = np.zeros((3, 3))
+    for a in range(m):
+        for c in range(3):
+            acc = Hc[a, c] if hc else 0.0
+            for j in range(n):
+                acc += H[a, j] * sens[j, c]
+            G[a, c] = acc
+    for i in range(n):
+        for c in range(3):
+            acc = 0.0
+            for a in range(m):
+                acc += K[i, a] * G[a, c]
+            sens[i, c] -= acc
     for i in range(n):
         if act[i] == 0.0:
             continue
@@ -1055,8 +1092,12 @@ def _kernel(
     hold_dt_ns: float,
     step_hole_var: F64,
     step_reset: B8,
+    sens: F64,
+    sens_plus: F64,
 ) -> None:  # pragma: no cover - numba
-    """Run steps ``k0 .. k1-1``; ``q, cal, P, w_meas, held`` carry the a-priori state in/out.
+    """Run steps ``k0 .. k1-1``; ``q, cal, P, w_meas, held, sens`` carry the a-priori state
+    in/out (``sens`` (29, 3): the error's sensitivity to a constant reference-field offset,
+    :func:`_update`; ``sens_plus`` (S, 29, 3) gets it after each step's updates).
 
     ``lin_cal`` ``(S, 26)`` (or ``(0, 26)``: off) is the calibration at which the TAM, DSS and
     sun-plane rows are evaluated (:class:`Linearisation`); predictions use the estimate.
@@ -1071,6 +1112,8 @@ def _kernel(
     nu = np.zeros(3)
     dx = np.zeros(n)
     Sm = np.zeros((3, 3))
+    Hc = np.zeros((3, 3))
+    St = np.zeros((3, 3))
     ms = np.empty(5)
     om = np.empty(3)
     qcs = qc.copy()  # qc with the held-reading noise scale on the gyro block
@@ -1108,15 +1151,17 @@ def _kernel(
             if lin:
                 h = tam_predict_jac_1(A, B_eci[j], cal[9:18], cal[18:21], HD)
                 tam_predict_jac_1(A, B_eci[j], lin_cal[k, 9:18], lin_cal[k, 18:21], H)
+                tam_field_jac_1(A, lin_cal[k, 9:18], Hc)
             else:
                 h = tam_predict_jac_1(A, B_eci[j], cal[9:18], cal[18:21], H)
+                tam_field_jac_1(A, cal[9:18], Hc)
             for a in range(3):
                 acc = 0.0
                 for c in range(n):
                     acc += H[a, c] * dx[c]
                 nu[a] = mag[j, a] - h[a] - acc
                 tam_nu[j, a] = nu[a]
-            nis = _update(P, H, nu, r_tam, 3, dx, Sm, act, tam_gate)
+            nis = _update(P, H, nu, r_tam, 3, dx, Sm, act, tam_gate, sens, Hc, True)
             used = not (tam_gate > 0.0 and nis > tam_gate)
             for a in range(3):
                 for b in range(3):
@@ -1159,7 +1204,7 @@ def _kernel(
                 acc += Hrow[c] * dx[c]
             nu[0] = sun[j] - h1 - acc
             dss_nu[j] = nu[0]
-            nis = _update(P, H, nu, r_dss, 1, dx, Sm, act, dss_gate)
+            nis = _update(P, H, nu, r_dss, 1, dx, Sm, act, dss_gate, sens, Hc, False)
             used = not (dss_gate > 0.0 and nis > dss_gate)
             dss_S[j] = Sm[0, 0]
             dss_nis[j] = nis
@@ -1184,7 +1229,7 @@ def _kernel(
                 for c in range(n):
                     acc += Hrow[c] * dx[c]
                 nu[0] = -sy - acc
-                _update(P, H, nu, r_pl, 1, dx, Sm, act, 0.0)
+                _update(P, H, nu, r_pl, 1, dx, Sm, act, 0.0, sens, Hc, False)
         step_nis[k] = nis_tot if dof > 0 else np.nan
         step_dof[k] = dof
         # ---- fold in
@@ -1214,6 +1259,8 @@ def _kernel(
         for i in range(n):
             for j in range(n):
                 P_plus[k, i, j] = P[i, j]
+            for c in range(3):
+                sens_plus[k, i, c] = sens[i, c]
         # w_hat = w~ + Gamma_g(w_reg) m_g - beta  (w_reg = w~ for gyro_regressor="raw")
         w_reg = gyro_reg[held[0]]
         wh = corrected_rate_1(w_reg, cal[3:9], cal[0:3])
@@ -1267,6 +1314,16 @@ def _kernel(
                     P[j, i] += qt[i, j]
             for j in range(N_CAL):
                 P[3 + j, 3 + j] += q_diag[k, j]
+            # sens- = Phi sens+ (rows 0-2; the calibration rows unchanged)
+            for i in range(3):
+                for c in range(3):
+                    acc = 0.0
+                    for l in range(12):
+                        acc += pt[i, l] * sens[l, c]
+                    St[i, c] = acc
+            for i in range(3):
+                for c in range(3):
+                    sens[i, c] = St[i, c]
             # exact symmetry of the attitude block
             for i in range(3):
                 for j in range(i):
@@ -1300,7 +1357,7 @@ def _reference_steps(
     act = cfg_arrays["act"] > 0.0
     T0 = cfg_arrays["T0"]
     de_off = cfg_arrays["de_off"]
-    q, cal, P = st["q"], st["cal"], st["P"]
+    q, cal, P, sens = st["q"], st["cal"], st["P"], st["sens"].copy()
     S_last = ev.step_t.size - 1
     for k in range(k0, k1):
         out["q_minus"][k] = q
@@ -1327,13 +1384,14 @@ def _reference_steps(
             nu = ev.mag[j] - h - H @ dx
             out["tam_nu"][j] = nu
             Pa = P.copy()
-            dxa, nis, S, Pn = _ref_update(Pa, H, nu, cfg_arrays["r_tam"], act, dx)
+            Hc = tam_field_jacobian(q, lc[CAL_MM])
+            dxa, nis, S, Pn, sn = _ref_update(Pa, H, nu, cfg_arrays["r_tam"], act, dx, sens, Hc)
             out["tam_S"][j] = S
             out["tam_nis"][j] = nis
             used = not (cfg_arrays["tam_gate"] > 0.0 and nis > cfg_arrays["tam_gate"])
             out["tam_used"][j] = used
             if used:
-                P, dx = Pn, dxa
+                P, dx, sens = Pn, dxa, sn
                 nis_tot += nis
                 dof += 3
         for j in range(ev.sun_lo[k], ev.sun_hi[k]):
@@ -1350,13 +1408,13 @@ def _reference_steps(
                 continue
             nu = np.array([ev.sun[j] - h1]) - Hr @ dx
             out["dss_nu"][j] = nu[0]
-            dxa, nis, S, Pn = _ref_update(P.copy(), Hr, nu, cfg_arrays["r_dss"], act, dx)
+            dxa, nis, S, Pn, sn = _ref_update(P.copy(), Hr, nu, cfg_arrays["r_dss"], act, dx, sens)
             out["dss_S"][j] = S[0, 0]
             out["dss_nis"][j] = nis
             used = not (cfg_arrays["dss_gate"] > 0.0 and nis > cfg_arrays["dss_gate"])
             out["dss_used"][j] = used
             if used:
-                P, dx = Pn, dxa
+                P, dx, sens = Pn, dxa, sn
                 nis_tot += nis
                 dof += 1
             if used and cfg_arrays["plane_dt"] > 0.0:
@@ -1373,7 +1431,7 @@ def _reference_steps(
                 Hp = plane_jacobian(q, ev.S_eci[j], ms_l, T0)[None, :]
                 sy = float(plane_predict(q, ev.S_eci[j], ms_l, T0)) + float(Hp[0, MS] @ (ms - ms_l))
                 nu_p = np.array([-sy]) - Hp @ dx
-                dx, _, _, P = _ref_update(P.copy(), Hp, nu_p, r_pl, act, dx)
+                dx, _, _, P, sens = _ref_update(P.copy(), Hp, nu_p, r_pl, act, dx, sens)
         out["step_nis"][k] = nis_tot if dof else np.nan
         out["step_dof"][k] = dof
         dx = np.where(act, dx, 0.0)
@@ -1384,6 +1442,7 @@ def _reference_steps(
         out["q_plus"][k] = q
         out["cal_plus"][k] = cal
         out["P_plus"][k] = P
+        out["sens_plus"][k] = sens
         w_reg = ev.gyro_reg[int(st["held"][0])]
         wh = w_meas + (corrected_rate(w_reg, cal[CAL_MG], cal[CAL_BETA]) - w_reg)
         out["w_hat"][k] = wh
@@ -1411,6 +1470,7 @@ def _reference_steps(
             q = normalize(propagate(q, wh, dt))
             P = Phi @ P @ Phi.T + Q
             P = 0.5 * (P + P.T)
+            sens = Phi @ sens
         else:
             out["phi_top"][k] = np.eye(3, n)
             out["q_top"][k] = 0.0
@@ -1418,10 +1478,14 @@ def _reference_steps(
     st["q"][:] = q
     st["cal"][:] = cal
     st["P"][:] = P
+    st["sens"][:] = sens
 
 
-def _ref_update(P: F64, H: F64, nu: F64, r: float, act: B8, dx: F64) -> tuple[F64, float, F64, F64]:
-    """Dense update with the literal Joseph form; returns ``(dx_new, nis, S, P_new)``."""
+def _ref_update(
+    P: F64, H: F64, nu: F64, r: float, act: B8, dx: F64, sens: F64, Hc: F64 | None = None
+) -> tuple[F64, float, F64, F64, F64]:
+    """Dense update with the literal Joseph form; returns ``(dx_new, nis, S, P_new,
+    sens_new)``, ``sens_new = sens - K (H sens + Hc)`` (``Hc`` None: 0)."""
     n = P.shape[0]
     H = np.where(act[None, :], H, 0.0)
     R = r * np.eye(H.shape[0])
@@ -1433,7 +1497,8 @@ def _ref_update(P: F64, H: F64, nu: F64, r: float, act: B8, dx: F64) -> tuple[F6
     Pn = IKH @ P @ IKH.T + K @ R @ K.T
     Pn = 0.5 * (Pn + Pn.T)
     nis = float(nu @ np.linalg.solve(S, nu))
-    return dx + K @ nu, nis, S, Pn
+    G = H @ sens if Hc is None else H @ sens + Hc
+    return dx + K @ nu, nis, S, Pn, sens - K @ G
 
 
 # ============================================================================ driver
@@ -1679,6 +1744,7 @@ def _alloc(S: int, M: int, K: int) -> dict[str, Any]:
         "cal_plus": np.zeros((S, N_CAL)),
         "dx_plus": np.zeros((S, n)),
         "P_plus": np.empty((S, n, n)),
+        "sens_plus": np.zeros((S, n, 3)),
         "phi_top": np.zeros((S, 3, n)),
         "q_top": np.zeros((S, 3, n)),
         "q_diag": np.zeros((S, N_CAL)),
@@ -1779,7 +1845,7 @@ def _run_steps(
         out["tam_nu"], out["tam_S"], out["tam_nis"], out["tam_used"],
         out["dss_nu"], out["dss_S"], out["dss_nis"], out["dss_used"], ev.lin_cal,
         ev.step_held_t, ca.get("hold_dt_ns", 0.0), ev.step_hole_var,
-        ev.step_reset,
+        ev.step_reset, st["sens"], out["sens_plus"],
     )  # fmt: skip
 
 
@@ -1826,6 +1892,7 @@ def _initial_state(
         "P": P0,
         "w_meas": np.array(w, dtype=np.float64),
         "held": np.array([g], dtype=np.int64),
+        "sens": np.zeros((N_STATE, 3)),
     }
     return st, float(res.residual_px)
 
@@ -2042,12 +2109,15 @@ def reacquire_limit(lost: list[tuple[int, int]], n: int) -> int:
 
 
 def reset_state(st: dict[str, Any], q: F64, P3: F64) -> None:
-    """Set the attitude and its covariance block (the cross terms with the calibration 0)."""
+    """Set the attitude and its covariance block (the cross terms with the calibration 0);
+    the attitude rows of the field-offset sensitivity 0."""
     st["q"][:] = q
     P = st["P"]
     P[0:3, :] = 0.0
     P[:, 0:3] = 0.0
     P[0:3, 0:3] = P3
+    if "sens" in st:  # the fix's own dependence on the field is not modelled
+        st["sens"][0:3] = 0.0
 
 
 def set_reacquired(
@@ -2312,6 +2382,7 @@ def run_filter(
             "P": P0,
             "w_meas": ev.gyro[g].copy(),
             "held": np.array([g], dtype=np.int64),
+            "sens": np.zeros((N_STATE, 3)),
         }
         out = _alloc(ev.step_t.size, ev.mag_t.size, ev.sun_t.size)
         done = _new_done()
@@ -2440,6 +2511,7 @@ def _result(
         cal_plus=out["cal_plus"][sl],
         dx_plus=out["dx_plus"][sl],
         P_plus=out["P_plus"][sl],
+        sens_plus=out["sens_plus"][sl],
         phi_top=out["phi_top"][sl],
         q_top=out["q_top"][sl],
         q_diag=out["q_diag"][sl],

@@ -19,6 +19,15 @@ update.  The smoothed estimate folds ``e_{k|N}`` into the a-priori estimate (P-3
     q_{k|N}   = normalize(q-_k + 1/2 Xi(q-_k) e_{k|N}[0:3])
     cal_{k|N} = cal-_k + e_{k|N}[3:29]
 
+The reference field's error, which no state models, is carried as a consider parameter: the
+filter's sensitivity ``D+_k`` of its error to a constant ECI field offset
+(``mekf.FilterResult.sens_plus``) is smoothed by the same linear recursion as the estimate,
+
+    D_{k|N}  = D+_k + C_k (D_{k+1|N} - Phi_k D+_k),   D_{N|N} = D+_N
+
+(exact for a linear-Gaussian model, tested against batch least squares), and the products'
+covariance is ``P_{k|N} + sigma_c^2 D_{k|N} D_{k|N}^T`` (a Schmidt consider covariance).
+
 Structure and numerics
 ----------------------
 * ``Phi_k = [[phi_top_k], [0, I26]]``: only rows 0-2 differ from the identity, so
@@ -200,6 +209,11 @@ class SmootherResult:
         active: active-state mask, ``(29,)``.
         walk_sigma: standard deviation of the random walk each calibration state
             accumulates over the interval, ``sqrt(sum_{k<N} q_diag_k)``, ``(26,)``.
+        sens: smoothed sensitivity ``D_{k|N}`` of the error to a constant ECI offset of the
+            reference field [per nT] (``D_{k|N} = D+_k + C_k (D_{k+1|N} - Phi_k D+_k)``, the
+            recursion of the estimate, which is linear in the data), ``(S, 29, 3)``; None
+            when the filter result has none.  The products' consider covariance
+            ``P + sigma_c^2 D D^T``: :func:`rocket_ads.postflight.assemble.considered`.
     """
 
     t_ns: NDArray[np.int64]
@@ -213,6 +227,7 @@ class SmootherResult:
     gyro: F64 | None
     active: NDArray[np.bool_]
     walk_sigma: F64
+    sens: F64 | None = None
 
     def calibration_constancy(self, threshold: float = 0.01) -> CalibrationConstancy:
         """Deviation of the smoothed calibration from its final value, in sigmas.
@@ -299,8 +314,14 @@ def _backward_kernel(
     act: NDArray[np.int64],
     e_out: F64,
     sig_out: F64,
+    sens_plus: F64,
+    sens_out: F64,
 ) -> int:
     """Backward RTS recursion on the active sub-block; returns -1 or the failing step.
+
+    ``sens_plus`` (S, 29, 3) (or (0, 29, 3): none) is the filter's field-offset sensitivity
+    ``D+`` (``mekf.FilterResult.sens_plus``); ``sens_out`` gets the smoothed one,
+    ``D_{k|N} = D+_k + C (D_{k+1|N} - Phi D+_k)``.
 
     Per step, with ``n`` active states (all arrays C-ordered ``n x n`` work buffers):
 
@@ -332,6 +353,11 @@ def _backward_kernel(
     en = np.empty(n)
     ph = np.empty((3, n))
     qd = np.zeros(n)
+    has_sens = sens_plus.shape[0] == S
+    Ds = np.zeros((n, 3))
+    Dn = np.zeros((n, 3))
+    Dd = np.zeros((n, 3))
+    Dp = np.zeros((n, 3))
     ints = np.empty(3, dtype=np.int32)  # n, info
     ints[0] = n
     ints[1] = 0
@@ -346,6 +372,11 @@ def _backward_kernel(
         e[i] = dx_plus[N, act[i]]
         for j in range(n):
             Ps[i, j] = P_plus[N, act[i], act[j]]
+    if has_sens:
+        for i in range(n):
+            for c in range(3):
+                Ds[i, c] = sens_plus[N, act[i], c]
+        _write_sens(sens_out, N, act, Ds)
     _write_step(target, e_out, sig_out, N, act, Ps, e)
 
     for k in range(N - 1, -1, -1):
@@ -428,10 +459,41 @@ def _backward_kernel(
                 Pn[j, i] = v
             Pn[i, i] += P[i, i]
 
+        if has_sens:
+            # D_{k|N} = D+_k + C (D_{k+1|N} - Phi D+_k)   (Phi: rows 0-2 ph, then I)
+            for i in range(n):
+                for c in range(3):
+                    Dp[i, c] = sens_plus[k, act[i], c]
+            for r in range(3):
+                for c in range(3):
+                    v = 0.0
+                    for l in range(n):
+                        v += ph[r, l] * Dp[l, c]
+                    Dd[r, c] = Ds[r, c] - v
+            for i in range(3, n):
+                for c in range(3):
+                    Dd[i, c] = Ds[i, c] - Dp[i, c]
+            np.dot(C, Dd, Dn)
+            for i in range(n):
+                for c in range(3):
+                    Dn[i, c] += Dp[i, c]
+            _write_sens(sens_out, k, act, Dn)
+            Ds, Dn = Dn, Ds
         _write_step(target, e_out, sig_out, k, act, Pn, en)
         Ps, Pn = Pn, Ps
         e, en = en, e
     return -1
+
+
+@njit(cache=True)
+def _write_sens(sens_out: F64, k: int, act: NDArray[np.int64], Dk: F64) -> None:
+    """Scatter the active rows ``Dk`` of step ``k``'s sensitivity (inactive rows 0)."""
+    for i in range(sens_out.shape[1]):
+        for c in range(3):
+            sens_out[k, i, c] = 0.0
+    for i in range(act.shape[0]):
+        for c in range(3):
+            sens_out[k, act[i], c] = Dk[i, c]
 
 
 @njit(cache=True)
@@ -472,6 +534,8 @@ def _backward_reference(
     act: NDArray[np.int64],
     e_out: F64,
     sig_out: F64,
+    sens_plus: F64,
+    sens_out: F64,
 ) -> int:
     """Dense numpy/SciPy twin of :func:`_backward_kernel` (full ``Phi``, ``Q``, ``cho_solve``)."""
     S = P_plus.shape[0]
@@ -479,6 +543,8 @@ def _backward_reference(
     N = S - 1
     Ps = P_plus[N][ix].copy()
     e = dx_plus[N, act].copy()
+    has_sens = sens_plus.shape[0] == S
+    Ds = sens_plus[N][act].copy() if has_sens else np.zeros((act.size, 3))
 
     def write(k: int, Pk: F64, ek: F64) -> None:
         full = np.zeros((N_STATE, N_STATE))
@@ -486,6 +552,10 @@ def _backward_reference(
         P_out[k] = full
         e_out[k, act] = ek
         sig_out[k, act] = np.sqrt(np.clip(np.diag(Pk), 0.0, None))
+        if has_sens:
+            d = np.zeros((N_STATE, 3))
+            d[act] = Ds
+            sens_out[k] = d
 
     write(N, Ps, e)
     for k in range(N - 1, -1, -1):
@@ -513,6 +583,9 @@ def _backward_reference(
         e = dx_plus[k, act] + C @ e
         Ps = Pp + C @ (Ps - Pm) @ C.T
         Ps = 0.5 * (Ps + Ps.T)
+        if has_sens:
+            Dp = sens_plus[k][act]
+            Ds = Dp + C @ (Ds - Ph @ Dp)
         write(k, Ps, e)
     return -1
 
@@ -598,10 +671,24 @@ def rts_smooth(
 
     e_out = np.zeros((S, N_STATE))
     sig_out = np.zeros((S, N_STATE))
+    sens_in = getattr(result, "sens_plus", None)
+    if sens_in is not None:
+        sens_in = np.ascontiguousarray(sens_in, dtype=np.float64)
+        if sens_in.shape != (S, N_STATE, 3):
+            raise ValueError(
+                f"rts_smooth: sens_plus must have shape {(S, N_STATE, 3)}, got {sens_in.shape}"
+            )
+        if not np.isfinite(sens_in).all():  # a record without it (NaN): no consider term
+            sens_in = None
+    if sens_in is None:
+        sens_in = np.empty((0, N_STATE, 3))
+        sens_out = sens_in
+    else:
+        sens_out = np.empty((S, N_STATE, 3))  # (in_place is P's only: sens_plus is kept)
     if reference:
         P_out = P_plus if in_place else np.zeros((S, N_STATE, N_STATE))
         bad = _backward_reference(
-            P_plus, P_out, phi_top, q_top, q_diag, dx_plus, act, e_out, sig_out
+            P_plus, P_out, phi_top, q_top, q_diag, dx_plus, act, e_out, sig_out, sens_in, sens_out
         )
     else:
         P_out = P_plus if in_place else np.empty((S, N_STATE, N_STATE))
@@ -616,6 +703,8 @@ def rts_smooth(
             act,
             e_out,
             sig_out,
+            sens_in,
+            sens_out,
         )
     if bad >= 0:
         raise SmootherError(
@@ -645,6 +734,7 @@ def rts_smooth(
         gyro=g,
         active=active,
         walk_sigma=walk_sigma,
+        sens=sens_out if sens_out.shape[0] == S else None,
     )
 
 

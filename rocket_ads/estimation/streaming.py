@@ -1362,6 +1362,7 @@ class StreamingFilter:
             "cal": cal0,
             "P": P0,
             "w_meas": np.array(g.cols["w"][gi], dtype=np.float64),
+            "sens": np.zeros((mekf.N_STATE, 3)),
         }
         self._ca["plane_dt"] = float(cfg.dss_plane_window) * self._dt_gyro()
         self._ca["hold_dt_ns"] = self._dt_gyro_ns() if cfg.held_noise else 0.0
@@ -1426,6 +1427,7 @@ class StreamingFilter:
                 "cal": st["cal"],
                 "P": st["P"],
                 "w_meas": st["w_meas"],
+                "sens": st["sens"],
             }
             self._ca["plane_dt"] = float(self.cfg.dss_plane_window) * self._dt_gyro()
             self._ca["hold_dt_ns"] = self._dt_gyro_ns() if self.cfg.held_noise else 0.0
@@ -1766,6 +1768,7 @@ class StreamingFilter:
             "P": self._st["P"],
             "w_meas": self._st["w_meas"],
             "held": np.array([0], dtype=np.int64),
+            "sens": self._st["sens"],
         }
         mekf._run_steps(0, n_run, ev, self._ca, kst, outd, False)
         self._held_g = self._g.base + hb + int(kst["held"][0])
@@ -1795,6 +1798,7 @@ class StreamingFilter:
             cal_plus=outd["cal_plus"][sl],
             dx_plus=outd["dx_plus"][sl],
             P_plus=outd["P_plus"][sl],
+            sens_plus=outd["sens_plus"][sl],
             phi_top=outd["phi_top"][sl],
             q_top=outd["q_top"][sl],
             q_diag=outd["q_diag"][sl],

@@ -26,4 +26,8 @@ float64[435] p_plus         # a-posteriori covariance P+ (29x29), upper triangle
 float64[3] w_hat            # calibrated body rate after the update [rad/s]
 float64[3] gyro             # raw gyro rate held at this step [rad/s]
 float64 nis                 # total NIS of this step's updates (NaN where none)
+float64[87] sens_plus       # a-posteriori sensitivity D+ (29x3, row-major) of the error state to a
+                            # constant ECI offset of the reference field [per nT] (the consider
+                            # term P + sigma_c^2 D D^T; mekf.FilterResult.sens_plus). Records
+                            # written before it have no such field: read as NaN (no term).
 uint8 dof                   # rows in this step's updates (0 where none)

@@ -416,6 +416,22 @@ class EstimatorNode(Node):
             raise EstimatorError("estimator parameter odometry_rate_hz must be >= 0")
         if cal_rate < 1.0:
             raise EstimatorError("estimator parameter calibration_rate_hz must be >= 1")
+        from rocket_ads.postflight.assemble import FIELD_SIGMA_NT
+
+        self.field_sigma = float(
+            declare(
+                self,
+                "reference_field_sigma",
+                FIELD_SIGMA_NT,
+                "reference-field error considered in the published covariances [nT per ECI "
+                "axis] (the filter does not estimate it; 0: the filter's own covariance)",
+                dynamic_typing=True,
+            )
+        )
+        if not (self.field_sigma >= 0.0 and math.isfinite(self.field_sigma)):
+            raise EstimatorError(
+                f"estimator parameter reference_field_sigma must be >= 0 nT, got {self.field_sigma}"
+            )
         self.odo_period_ns = 0 if odo_rate == 0 else int(round(1e9 / odo_rate))
         self.cal_period_ns = int(round(1e9 / cal_rate))
         self.record_path = str(declare(self, "record", "", "state record bag folder; empty = none"))
@@ -950,7 +966,7 @@ class EstimatorNode(Node):
         return np.asarray(rows, dtype=np.int64)
 
     def _publish_odometry(self, c: StepChunk) -> None:
-        from rocket_ads.postflight.assemble import gyro_noise_variance, rate_sigma
+        from rocket_ads.postflight.assemble import considered, gyro_noise_variance, rate_sigma
         from rocket_ads.postflight.products import odometry_cdr_batch, odometry_covariances
 
         tg = c.t_ns[np.asarray(c.is_gyro, dtype=bool)]
@@ -961,8 +977,12 @@ class EstimatorNode(Node):
             return
         q = c.q_plus[rows]
         P = c.P_plus[rows]
-        sig_w = rate_sigma(np.asarray(P[:, 3:12, 3:12]), c.gyro[rows], self._gyro_noise)
-        pose, twist = odometry_covariances(q, P[:, 0:3, 0:3], sig_w, None)
+        D = c.sens_plus[rows]  # the field error considered, as the products do
+        sc = self.field_sigma
+        sig_w = rate_sigma(considered(P[:, 3:12, 3:12], D[:, 3:12], sc), c.gyro[rows],
+                           self._gyro_noise)  # fmt: skip
+        pose, twist = odometry_covariances(q, considered(P[:, 0:3, 0:3], D[:, 0:3], sc), sig_w,
+                                           None)  # fmt: skip
         pos = None
         if self.reference is not None and hasattr(self.reference, "position_eci"):
             try:
@@ -989,10 +1009,16 @@ class EstimatorNode(Node):
         if force and (not rows or rows[-1] != c.size - 1):
             rows.append(c.size - 1)
         for i in rows:
-            self._send_calibration(int(c.t_ns[i]), c.cal_plus[i], c.P_plus[i])
+            self._send_calibration(int(c.t_ns[i]), c.cal_plus[i], c.P_plus[i], c.sens_plus[i])
 
-    def _send_calibration(self, t_ns: int, cal: np.ndarray, P: np.ndarray) -> None:
+    def _send_calibration(
+        self, t_ns: int, cal: np.ndarray, P: np.ndarray, D: np.ndarray | None = None
+    ) -> None:
         from rocket_ads.estimation.coordinates import to_model
+        from rocket_ads.postflight.assemble import considered
+
+        if D is not None:  # the field error considered, as the products do
+            P = considered(P[None], D[None], self.field_sigma)[0]
 
         # MODEL.md's coordinates (the filter holds the TAM bias as c = Sm b)
         cal, Pm = to_model(cal, P)
@@ -1283,7 +1309,9 @@ class EstimatorNode(Node):
         c = self._last_chunk
         if c is not None and c.size:
             try:
-                self._send_calibration(int(c.t_ns[-1]), c.cal_plus[-1], c.P_plus[-1])
+                self._send_calibration(
+                    int(c.t_ns[-1]), c.cal_plus[-1], c.P_plus[-1], c.sens_plus[-1]
+                )
             except Exception:  # noqa: BLE001, S110 - publishing at shutdown may fail
                 pass
         sf = self.filter

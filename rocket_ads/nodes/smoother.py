@@ -15,6 +15,9 @@ Parameters (declared with descriptors):
                                  covariance over the record's ``P_plus``; the filter's
                                  sigmas are taken first (``assemble.extract_filter``)
 ``calibration_rate``   double    rate of the filter calibration history [Hz] (default 10)
+``reference_field_sigma`` double  reference-field error considered in every covariance of
+                                 the products [nT per ECI axis] (default 90; 0: the filter's
+                                 and smoother's own; ``assemble.considered``)
 ``publish_batch``      int       messages per topic per executor cycle when publishing (50)
 ``publish_window``     int       unacknowledged messages per topic at most (1000)
 ``ack_timeout``        double    seconds a reliable subscriber may lag before giving up
@@ -73,8 +76,8 @@ _ZERO = Duration(seconds=0)
 #: ``rocket-ads process`` passes its ``--ros-args -p`` to the estimator and the smoother, so
 #: a name is known if either declares it (test: the node declares exactly these)
 SMOOTHER_PARAMETERS = ("record", "out", "publish", "plots", "bag_storage", "in_place",
-                       "calibration_rate", "publish_batch", "publish_window",
-                       "ack_timeout")  # fmt: skip
+                       "calibration_rate", "reference_field_sigma", "publish_batch",
+                       "publish_window", "ack_timeout")  # fmt: skip
 
 #: Share of the whole run each stage takes (for the progress fraction; measured on imef).
 _WEIGHTS = {"read": 0.30, "smooth": 0.15, "assemble": 0.10, "write": 0.45}
@@ -126,6 +129,15 @@ class SmootherNode(Node):
         self.cal_rate = float(
             declare(self, "calibration_rate", 10.0, "filter calibration history rate [Hz]")
         )
+        from rocket_ads.postflight.assemble import FIELD_SIGMA_NT
+
+        self.field_sigma = float(
+            declare(
+                self, "reference_field_sigma", FIELD_SIGMA_NT,
+                "reference-field error considered in every covariance of the products [nT per "
+                "ECI axis] (the filter does not estimate it; 0: the filter's own covariances)",
+            )
+        )  # fmt: skip
         self.publish_batch = max(
             1, int(declare(self, "publish_batch", 50, "publish: messages/topic/cycle"))
         )
@@ -165,6 +177,8 @@ class SmootherNode(Node):
             problems.append("parameter 'record' (the state record bag) is not set")
         if not self.out_path:
             problems.append("parameter 'out' (the products folder) is not set")
+        if not (self.field_sigma >= 0.0 and np.isfinite(self.field_sigma)):
+            problems.append(f"reference_field_sigma must be >= 0 nT, got {self.field_sigma}")
         if self.bag_storage not in ("mcap", "sqlite3"):
             problems.append(f"bag_storage must be 'mcap' or 'sqlite3', got {self.bag_storage!r}")
         if self.out_path and self.record_path:
@@ -249,7 +263,9 @@ class SmootherNode(Node):
         inputs = record_inputs(rec)
         self._state["inputs"] = inputs
         gyro = inputs["gyro"]
-        self._state["extract"] = extract_filter(rec, gyro, cal_rate_hz=self.cal_rate)
+        self._state["extract"] = extract_filter(
+            rec, gyro, cal_rate_hz=self.cal_rate, field_sigma_nT=self.field_sigma
+        )
         self._state["smooth"] = rts_smooth(rec, gyro, in_place=self.in_place)
         self._stage_progress("smooth")(1.0)
         self._stage = "assemble"
@@ -280,6 +296,7 @@ class SmootherNode(Node):
             meta=meta,
             filter_extract=self._state.pop("extract"),
             cal_rate_hz=self.cal_rate,
+            field_sigma_nT=self.field_sigma,
         )
         self._stage_progress("assemble")(1.0)
         self._stage = "write"

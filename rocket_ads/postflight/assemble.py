@@ -82,6 +82,8 @@ __all__ = [
     "FilterExtract",
     "extract_filter",
     "build_solution",
+    "considered",
+    "FIELD_SIGMA_NT",
     "rate_sigma",
     "gyro_noise_variance",
     "decimation_indices",
@@ -91,6 +93,47 @@ __all__ = [
 ]
 
 _NS = 1_000_000_000
+
+#: Default reference-field error considered in the products' covariances [nT per ECI axis]:
+#: MODEL.md 10's truth-only error (50 nT bias + Gauss-Markov drift, ~75 nT of it after 300 s
+#: at 200 Hz); the IGRF's own error at sounding-rocket altitudes is of this order too.
+FIELD_SIGMA_NT = 90.0
+
+
+def considered(P: ArrayLike, D: ArrayLike | None, sigma_c: float) -> F64:
+    """A covariance with a constant reference-field offset considered (Schmidt consider
+    analysis, MODEL.md 10's field error, which the filter does not estimate).
+
+    ``P + sigma_c^2 D D^T``: the error is ``e0 + D c`` with ``c`` the ECI offset of the
+    reference field, ``cov(c) = sigma_c^2 I3``, independent of the noise ``e0`` is made of.
+
+    Args:
+        P: covariance blocks ``(K, m, m)``.
+        D: the matching rows of the sensitivity ``d(error)/dc`` [per nT] ``(K, m, 3)``
+            (``mekf.FilterResult.sens_plus``, ``SmootherResult.sens``), or None (no term).
+        sigma_c: 1-sigma of the field offset per ECI axis [nT].
+
+    Returns:
+        ``(K, m, m)`` float64 (a new array).
+    """
+    out = np.array(P, dtype=np.float64)
+    if D is None or sigma_c == 0.0:
+        return out
+    d = np.asarray(D, dtype=np.float64)
+    out += float(sigma_c) ** 2 * np.einsum("kic,kjc->kij", d, d)
+    return out
+
+
+def _sens(obj: Any, name: str) -> F64 | None:
+    """The field-offset sensitivity ``(S, 29, 3)`` of a filter run or smoothing, or None where
+    it has none (a record written before it: NaN)."""
+    d = getattr(obj, name, None)
+    if d is None:
+        return None
+    d = np.asarray(d)
+    if d.ndim != 3 or d.shape[1:] != (N_STATE, 3) or not np.isfinite(d[-1]).all():
+        return None
+    return d
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -333,6 +376,10 @@ class FilterExtract:
         cal_steps: step indices of the decimated calibration history, ``(M,)``.
         cal_sigma: ``sqrt(diag P+[3:, 3:])`` at those steps, ``(M, 26)``.
         sigma_end: 1-sigma of all 29 states at the last step, ``(29,)``.
+        field_sigma_nT: the reference-field error considered in all of these [nT per ECI
+            axis] (:func:`considered`; 0: none).
+        considered: whether the run had the sensitivity for it (a record written before
+            ``sens_plus`` has not: then nothing is added).
     """
 
     gyro_steps: I64
@@ -341,6 +388,8 @@ class FilterExtract:
     cal_steps: I64
     cal_sigma: F64
     sigma_end: F64
+    field_sigma_nT: float = 0.0
+    considered: bool = False
 
 
 def _pre_start(
@@ -350,16 +399,21 @@ def _pre_start(
     positions: Any,
     truth: Any,
     noise: ArrayLike | None,
+    sigma_c: float = 0.0,
 ) -> tuple[PreStart | None, dict[str, Any]]:
     """The :class:`PreStart` part of the solution from the record's pre-start gyro samples
     (``filt.pre_t_ns`` / ``filt.pre_gyro``; none on a batch ``FilterResult``) and its
     ``summary.json`` facts (with truth: the error statistics of that part); ``noise``: the
-    gyro's per-sample white-noise variance over the run's interval (:func:`rate_sigma`)."""
+    gyro's per-sample white-noise variance over the run's interval (:func:`rate_sigma`);
+    ``sigma_c``: the field error considered in the start's covariance (:func:`considered`;
+    carried back exactly, the offset being constant)."""
     pre_t = np.asarray(getattr(filt, "pre_t_ns", np.empty(0)), dtype=np.int64)
     if pre_t.size == 0:
         return None, {"rows": 0}
     pre_g = np.asarray(filt.pre_gyro, dtype=np.float64)
-    cb = carry_back(pre_t, pre_g, int(t_all[0]), smooth.q[0], smooth.cal[0], smooth.P[0], filt.qc,
+    D = _sens(smooth, "sens")
+    P0 = considered(smooth.P[0:1], None if D is None else D[0:1], sigma_c)[0]
+    cb = carry_back(pre_t, pre_g, int(t_all[0]), smooth.q[0], smooth.cal[0], P0, filt.qc,
                     float(getattr(filt, "hold_dt_ns", 0.0)))  # fmt: skip
     sigma_w = rate_sigma(cb.P_rate, pre_g, noise)
     pos = pos_sig = None
@@ -396,15 +450,24 @@ def _pre_start(
     return pre, meta
 
 
-def extract_filter(filt: Any, gyro: Any, *, cal_rate_hz: float = 10.0) -> FilterExtract:
+def extract_filter(
+    filt: Any, gyro: Any, *, cal_rate_hz: float = 10.0, field_sigma_nT: float = FIELD_SIGMA_NT
+) -> FilterExtract:
     """Take everything the products need from the filter's ``P_plus`` (see :class:`FilterExtract`).
 
     Args:
         filt: the filter run (``mekf.FilterResult`` or the state record): ``t_ns``,
-            ``is_gyro``, ``P_plus`` ``(S, 29, 29)``.
+            ``is_gyro``, ``P_plus`` ``(S, 29, 29)``, ``sens_plus`` ``(S, 29, 3)`` (optional).
         gyro: raw gyro ``w~`` at each filter step [rad/s], ``(S, 3)``.
         cal_rate_hz: rate of the calibration history [Hz] (``<= 0``: every step).
+        field_sigma_nT: reference-field error considered in every covariance [nT per ECI
+            axis] (:func:`considered`; 0: none).
+
+    Raises:
+        ValueError: inconsistent shapes, a negative ``field_sigma_nT``.
     """
+    if not (field_sigma_nT >= 0.0 and np.isfinite(field_sigma_nT)):
+        raise ValueError(f"field_sigma_nT must be finite and >= 0, got {field_sigma_nT}")
     t_ns = np.asarray(filt.t_ns, dtype=np.int64)
     S = t_ns.shape[0]
     if S == 0:
@@ -419,17 +482,26 @@ def extract_filter(filt: Any, gyro: Any, *, cal_rate_hz: float = 10.0) -> Filter
     if P.shape != (S, N_STATE, N_STATE):
         raise ValueError(f"P_plus must have shape {(S, N_STATE, N_STATE)}, got {P.shape}")
     w = _gyro(gyro, S)
-    P_att = np.array(P[g, 0:3, 0:3], dtype=np.float64)
+    D = _sens(filt, "sens_plus")
+    sc = float(field_sigma_nT)
+
+    def rows(idx: Any, a: int, b: int) -> F64 | None:
+        return None if D is None else D[idx, a:b]
+
+    P_att = considered(P[g, 0:3, 0:3], rows(g, 0, 3), sc)
     qc = getattr(filt, "qc", None)
     noise = None if qc is None else gyro_noise_variance(qc, t_ns[g], _gyro_sample(filt))
-    sigma_w = rate_sigma(np.asarray(P[g, 3:12, 3:12], dtype=np.float64), w[g], noise)
+    sigma_w = rate_sigma(considered(P[g, 3:12, 3:12], rows(g, 3, 12), sc), w[g], noise)
     ci = decimation_indices(t_ns, cal_rate_hz)
     # calibration sigmas in MODEL.md's coordinates (the TAM bias: b = Sm^-1 c)
     coords = bias_coordinates(filt)
     cal_plus = np.asarray(filt.cal_plus, dtype=np.float64)
-    cal_sigma = model_sigma(cal_plus, P, ci, coordinates=coords)[:, 3:]
-    sigma_end = model_sigma(cal_plus, P, [S - 1], coordinates=coords)[0]
-    return FilterExtract(g, P_att, sigma_w, ci, cal_sigma, sigma_end)
+    last = np.array([S - 1])
+    cal_sigma = model_sigma(cal_plus[ci], considered(P[ci], rows(ci, 0, N_STATE), sc),
+                            coordinates=coords)[:, 3:]  # fmt: skip
+    sigma_end = model_sigma(cal_plus[last], considered(P[last], rows(last, 0, N_STATE), sc),
+                            coordinates=coords)[0]  # fmt: skip
+    return FilterExtract(g, P_att, sigma_w, ci, cal_sigma, sigma_end, sc, D is not None)
 
 
 def _gyro(gyro: Any, S: int) -> F64:
@@ -450,6 +522,7 @@ def build_solution(
     meta: Mapping[str, Any] | None = None,
     filter_extract: FilterExtract | None = None,
     cal_rate_hz: float = 10.0,
+    field_sigma_nT: float = FIELD_SIGMA_NT,
 ) -> PostflightSolution:
     """The :class:`PostflightSolution` of one flight (see the module docstring for the choices).
 
@@ -466,12 +539,16 @@ def build_solution(
         filter_extract: :func:`extract_filter` taken before an in-place smoothing; required
             when ``smooth.P`` *is* ``filt.P_plus``.
         cal_rate_hz: rate of the filter calibration history [Hz].
+        field_sigma_nT: the reference-field error considered in every covariance, filter's
+            and smoother's [nT per ECI axis] (:func:`considered`; 0: the filter's own
+            covariances); ``filter_extract`` must have been taken with the same.
 
     Returns:
         The solution, ``N`` = number of gyro steps.
 
     Raises:
-        ValueError: inconsistent shapes, or an in-place smoothing without ``filter_extract``.
+        ValueError: inconsistent shapes, an in-place smoothing without ``filter_extract``, a
+            ``filter_extract`` taken with another ``field_sigma_nT``.
     """
     t_all = np.asarray(filt.t_ns, dtype=np.int64)
     S = t_all.shape[0]
@@ -483,14 +560,23 @@ def build_solution(
                 "build_solution: the smoother overwrote P_plus (in_place=True); pass "
                 "filter_extract=extract_filter(...) taken before smoothing"
             )
-        filter_extract = extract_filter(filt, gyro, cal_rate_hz=cal_rate_hz)
+        filter_extract = extract_filter(
+            filt, gyro, cal_rate_hz=cal_rate_hz, field_sigma_nT=field_sigma_nT
+        )
     ex = filter_extract
+    sc = float(field_sigma_nT)
+    if ex.field_sigma_nT != sc:
+        raise ValueError(
+            f"build_solution: filter_extract considers a field error of {ex.field_sigma_nT} nT, "
+            f"field_sigma_nT is {sc}"
+        )
+    D = _sens(smooth, "sens")
     w_raw = _gyro(gyro, S)
     g = ex.gyro_steps
     t_ns = t_all[g]
 
     # smoother: attitude, rate, calibration
-    P_att_s = np.array(smooth.P[g, 0:3, 0:3], dtype=np.float64)
+    P_att_s = considered(smooth.P[g, 0:3, 0:3], None if D is None else D[g, 0:3], sc)
     sig_s = np.sqrt(np.maximum(np.diagonal(P_att_s, axis1=1, axis2=2), 0.0))
     w_s = (
         smooth.w[g]
@@ -499,12 +585,14 @@ def build_solution(
     )
     qc = getattr(filt, "qc", None)
     noise = None if qc is None else gyro_noise_variance(qc, t_ns, _gyro_sample(filt))
-    sig_w_s = rate_sigma(np.asarray(smooth.P[g, 3:12, 3:12], dtype=np.float64), w_raw[g], noise)
+    sig_w_s = rate_sigma(considered(smooth.P[g, 3:12, 3:12], None if D is None else D[g, 3:12], sc),
+                         w_raw[g], noise)  # fmt: skip
     # the calibration in MODEL.md's coordinates (the TAM bias: b = Sm^-1 c)
     coords = bias_coordinates(filt)
     cal_sg, _ = to_model(smooth.cal[g], coordinates=coords)
     cal_s = np.array(cal_sg[0], dtype=np.float64)
-    cal_s_sig = model_sigma(smooth.cal, smooth.P, [0], coordinates=coords)[0, 3:]
+    P0 = considered(smooth.P[0:1], None if D is None else D[0:1], sc)
+    cal_s_sig = model_sigma(smooth.cal[0:1], P0, coordinates=coords)[0, 3:]
     safe = np.where(cal_s_sig > 0.0, cal_s_sig, np.inf)
     constancy = calibration_constancy(cal_sg, cal_s, safe)
     cc = smooth.calibration_constancy()
@@ -538,7 +626,7 @@ def build_solution(
                     "covariance": pos_sig is not None}  # fmt: skip
 
     # before the start: the smoothed start carried back with the gyro
-    pre, pre_meta = _pre_start(filt, smooth, t_all, positions, truth, noise)
+    pre, pre_meta = _pre_start(filt, smooth, t_all, positions, truth, noise, sc)
 
     # innovations
     tam_used = np.asarray(filt.tam_used, dtype=bool)
@@ -577,6 +665,18 @@ def build_solution(
         "positions": pos_meta,
         "calibration_rate_hz": float(cal_rate_hz),
         "pre_start": pre_meta,
+        "reference_field_error": {
+            "sigma_nT": sc,
+            "considered": bool(D is not None and ex.considered and sc > 0.0),
+            "what": (
+                "every covariance (attitude, rate, calibration; filter and smoother) is "
+                "P + sigma^2 D D^T, D the estimate's sensitivity to a constant ECI offset of "
+                "the reference field (the filter's model has no field error)"
+                if D is not None and ex.considered and sc > 0.0
+                else "not considered: the covariances are the filter's and smoother's own"
+                + ("" if sc == 0.0 else " (the record has no field sensitivity)")
+            ),
+        },
     }
     facts.update(dict(meta or {}))
 

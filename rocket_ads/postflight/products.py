@@ -25,6 +25,11 @@ the attitude-error covariance **in ECI axes**, ``A(q)^T P_att A(q)`` (``P_att`` 
 body rate [rad/s] (body axes, the child frame), ``twist.twist.linear`` = 0 with
 ``twist.covariance[0] = -1`` (not estimated); the twist rotational block is
 ``diag(sigma_w^2)``, or ``twist.covariance[21] = -1`` when the rate's sigma is unknown.
+
+Every sigma and covariance written (CSV, odometry, calibration, plots' bounds) is the
+solution's: by default with the reference field's error considered
+(:func:`rocket_ads.postflight.assemble.considered`; ``summary.json``
+``run.reference_field_error`` says with how much, or that it was not).
 """
 
 from __future__ import annotations

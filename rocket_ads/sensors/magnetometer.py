@@ -56,6 +56,8 @@ __all__ = [
     "tam_predict_jac_1",
     "tam_predict_output",
     "tam_jacobian_output",
+    "tam_field_jacobian",
+    "tam_field_jac_1",
     "output_bias",
     "model_bias",
 ]
@@ -238,6 +240,32 @@ def tam_jacobian_output(q: ArrayLike, B_eci: ArrayLike, m_m: ArrayLike, c: Array
     H[..., :, MM] = gamma_m(u)
     H[..., :, B] = np.eye(3)
     return H
+
+
+def tam_field_jacobian(q: ArrayLike, m_m: ArrayLike) -> Array:
+    """``dh/dB_eci = Sm A(q)`` of :func:`tam_predict_output`: how the modelled reading moves
+    with the reference field (the consider term of a field offset, MODEL.md 10's truth-only
+    error, which the filter does not estimate); shape ``(..., 3, 3)`` [nT/nT]."""
+    return np.asarray(sm_matrix(m_m) @ attitude_matrix(q))
+
+
+@numba.njit(cache=True)
+def tam_field_jac_1(A: Array, m_m: Array, out: Array) -> None:  # pragma: no cover - numba
+    """Per-sample :func:`tam_field_jacobian` from the attitude matrix ``A`` (3, 3) and
+    ``m_m`` (9,): ``out`` (3, 3) = ``Sm A``."""
+    sm = np.empty((3, 3))
+    sm[0, 0] = 1.0 + m_m[3]
+    sm[0, 1] = m_m[0]
+    sm[0, 2] = m_m[1]
+    sm[1, 0] = m_m[6]
+    sm[1, 1] = 1.0 + m_m[4]
+    sm[1, 2] = m_m[2]
+    sm[2, 0] = m_m[7]
+    sm[2, 1] = m_m[8]
+    sm[2, 2] = 1.0 + m_m[5]
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = sm[i, 0] * A[0, j] + sm[i, 1] * A[1, j] + sm[i, 2] * A[2, j]
 
 
 def output_bias(m_m: ArrayLike, b: ArrayLike) -> Array:

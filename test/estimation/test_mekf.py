@@ -218,8 +218,8 @@ def test_fast_kernel_equals_numpy_reference(flight: tuple) -> None:
             assert np.count_nonzero(~fast.dss_used & finite_dss) >= 2
         for name in ("q_minus", "q_plus", "w_hat"):
             np.testing.assert_allclose(getattr(fast, name), getattr(ref, name), rtol=0, atol=1e-10)
-        for name in ("cal_plus", "dx_plus", "phi_top", "q_top", "q_diag", "P_plus", "tam_nu",
-                     "tam_S", "dss_nu", "dss_S"):  # fmt: skip
+        for name in ("cal_plus", "dx_plus", "phi_top", "q_top", "q_diag", "P_plus", "sens_plus",
+                     "tam_nu", "tam_S", "dss_nu", "dss_S"):  # fmt: skip
             a, b = getattr(fast, name), getattr(ref, name)
             scale = np.abs(b).max(axis=0) + 1e-300
             assert np.nanmax(np.abs(a - b) / scale) < 1e-10, name
@@ -399,7 +399,7 @@ def test_memory_per_step(result: mekf.FilterResult) -> None:
     per_step = result.nbytes / result.t_ns.size
     assert result.P_plus[0].nbytes == 6728
     assert 8500 < per_step < 12000
-    assert mekf.BYTES_PER_STEP == pytest.approx(9113, abs=200)
+    assert mekf.BYTES_PER_STEP == pytest.approx(9809, abs=200)
 
 
 def test_explicit_gyro_regressor_is_the_configured_one(flight: tuple) -> None:
@@ -520,3 +520,43 @@ def test_back_variance_is_the_filters_noise_over_the_turn() -> None:
     assert dv[1] == gyro_model.HOLE_VAR_CAP
     assert v == pytest.approx(float(np.max(qc3 * (19 * dT * 1e-9 + H * 4) + dv)), rel=1e-12)
     assert mekf.back_variance(t, hv, t_b, t_b, qc3, float(dT)) == 0.0
+
+
+def test_field_sensitivity_against_reruns(flight: tuple) -> None:
+    """``sens_plus``, the error's sensitivity to a constant ECI offset of the reference field,
+    against central differences of whole reruns with ``B_eci`` moved +-15 nT on each axis:
+    the filter's and, through ``rts_smooth``, the smoother's (attitude and calibration).
+    Kernel and numpy reference agree on it in ``test_fast_kernel_equals_numpy_reference``."""
+    from rocket_ads.estimation.smoother import rts_smooth
+
+    inputs = flight[0]
+    cfg = _config()
+    res = mekf.run_filter(inputs, cfg)
+    sm = rts_smooth(res)
+    assert sm.sens is not None
+    k = res.t_ns >= res.t_ns[0] + 5_000_000_000  # after the start's transient
+    d = 15.0
+    for axis in range(3):
+        off = np.zeros(3)
+        off[axis] = d
+        runs = [
+            mekf.run_filter(replace(inputs, B_eci=inputs.B_eci + s * off), cfg) for s in (1, -1)
+        ]
+        assert all(np.array_equal(r.t_ns, res.t_ns) for r in runs)
+        sms = [rts_smooth(r) for r in runs]
+        # error = truth - estimate and the field's error c = truth's field - reference = -offset,
+        # so the error moves by -D offset and the estimate by +D offset
+        for q_p, q_m, cal_p, cal_m, D in (
+            (runs[0].q_plus, runs[1].q_plus, runs[0].cal_plus, runs[1].cal_plus, res.sens_plus),
+            (sms[0].q, sms[1].q, sms[0].cal, sms[1].cal, sm.sens),
+        ):
+            num = error_vector(q_p, q_m)[k] / (2 * d)
+            pred = D[k, 0:3, axis]
+            assert np.sqrt(np.mean(num**2)) > 1e-6  # rad per nT: a real effect
+            rel = np.sqrt(np.mean((num - pred) ** 2) / np.mean(num**2))
+            # linearised: the gain's own dependence on the offset (times the innovations) is
+            # left out; measured 3-14 % rms on the attitude, 1-3.5 % on the calibration
+            assert rel < 0.25, (axis, rel)
+            dcal = (cal_p - cal_m)[k] / (2 * d)
+            np.testing.assert_allclose(dcal, D[k, 3:, axis], rtol=0,
+                                       atol=0.08 * np.abs(dcal).max())  # fmt: skip

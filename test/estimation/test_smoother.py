@@ -9,7 +9,7 @@ produces the ``FilterResult`` fields in error-state form relative to the a-prior
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -65,6 +65,7 @@ class StandIn:
     w_hat: F64
     active: NDArray[np.bool_]
     x_minus: F64 = field(default_factory=lambda: np.zeros((0, NS)))
+    sens_plus: F64 | None = None
 
 
 def make_model(
@@ -138,17 +139,21 @@ def _sqrtm_psd(A: F64) -> F64:
     return d[:, None] * (V * np.sqrt(np.clip(lam, 0.0, None))[None, :])
 
 
-def run_kf(mod: LinearModel) -> StandIn:
+def run_kf(mod: LinearModel, G: list[F64] | None = None) -> StandIn:
     """Textbook Kalman filter (Joseph update) emitting the smoother's input fields.
 
     Runs in the scaled state ``y = x / SCALES`` (mathematically identical, numerically the
-    filter is then as accurate as the oracle) and reports in the model's units.
+    filter is then as accurate as the oracle) and reports in the model's units.  With ``G``
+    (per step ``(m_k, 3)``: how an unmodelled constant ``c`` would enter ``z_k``) it also
+    carries the error's sensitivity to ``c``, ``D+ = (I - K H) D- - K G``, ``D- = Phi D+``.
     """
     S = mod.Phi.shape[0]
     sc = SCALES
     xm = np.zeros((S, NS))
     dx = np.zeros((S, NS))
     Pp = np.zeros((S, NS, NS))
+    Dp = np.zeros((S, NS, 3))
+    D = np.zeros((NS, 3))
     y, P = mod.m0 / sc, mod.P0 / np.outer(sc, sc)
     for k in range(S):
         xm[k] = y * sc
@@ -160,13 +165,17 @@ def run_kf(mod: LinearModel) -> StandIn:
             dx[k] = dy * sc
             IKH = np.eye(NS) - K @ Hk
             P = IKH @ P @ IKH.T + K @ Rk @ K.T
+            if G is not None:
+                D = IKH @ D - K @ G[k]
         else:
             dy = np.zeros(NS)
         P = 0.5 * (P + P.T)
         Pp[k] = P * np.outer(sc, sc)
+        Dp[k] = D * sc[:, None]
         Phi = mod.Phi[k] * sc[None, :] / sc[:, None]
         y = Phi @ (y + dy)
         P = Phi @ P @ Phi.T + mod.Q[k] / np.outer(sc, sc)
+        D = Phi @ D
     return StandIn(
         t_ns=1_700_000_000_000_000_000 + 5_000_000 * np.arange(S, dtype=np.int64),
         is_gyro=np.ones(S, dtype=bool),
@@ -182,6 +191,7 @@ def run_kf(mod: LinearModel) -> StandIn:
         w_hat=np.zeros((S, 3)),
         active=mod.active.copy(),
         x_minus=xm,
+        sens_plus=None if G is None else Dp,
     )
 
 
@@ -299,6 +309,36 @@ def test_rts_equals_batch_least_squares(
     np.testing.assert_allclose(sm.sigma, np.sqrt(np.einsum("kii->ki", cov)), rtol=1e-9)
     # symmetric output
     assert np.array_equal(sm.P, np.transpose(sm.P, (0, 2, 1)))
+
+
+@pytest.mark.parametrize("reference", [False, True])
+def test_sensitivity_equals_batch_least_squares(reference: bool) -> None:
+    """The smoothed sensitivity to an unmodelled constant ``c`` in the measurements
+    (``z_k = H_k x_k + G_k c + v_k``; the reference-field offset of the MEKF) is exact on a
+    linear-Gaussian model: the batch LS estimate is linear in ``z``, so ``d(x_s)/dc_i`` is the
+    LS solution for ``z_k = G_k e_i`` with a zero prior mean, and the error's sensitivity
+    ``D_{k|N}`` its negative.  The filter's ``D+`` at the last step is the same, and the
+    six-state sub-block too."""
+    for active in (None, np.r_[np.ones(6, bool), np.zeros(NS - 6, bool)]):
+        rng = np.random.default_rng(20261218)
+        mod = make_model(rng, 25, active=active, meas_every=2)
+        G = [rng.normal(size=(h.shape[0], 3)) * 0.7 for h in mod.H]
+        run = run_kf(mod, G)
+        sm = rts_smooth(run, reference=reference)
+        assert sm.sens is not None
+        _, cov = batch_ls(mod)
+        act = mod.active
+        sig = np.sqrt(np.einsum("kii->ki", cov))[:, act]
+        for i in range(3):
+            oracle = replace(mod, z=[g[:, i] for g in G], m0=np.zeros(NS))
+            dmean, _ = batch_ls(oracle)
+            err = np.abs(sm.sens[:, act, i] + dmean[:, act]) / sig
+            assert err.max() < 1e-8, (i, err.max())
+            assert np.abs(dmean[:, act] / sig).max() > 0.1  # a real effect, in sigmas
+            np.testing.assert_array_equal(sm.sens[:, ~act, i], 0.0)
+        np.testing.assert_allclose(sm.sens[-1], run.sens_plus[-1], rtol=0, atol=1e-15)
+    # and no sensitivity in: none out
+    assert rts_smooth(run_kf(mod)).sens is None
 
 
 def test_posterior_reference_bug_is_detected(

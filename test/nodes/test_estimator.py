@@ -135,9 +135,20 @@ def test_player_to_estimator_equals_batch(
     for t in ("/truth/attitude", "/truth/rate", "/truth/calibration", "/gps/fix"):
         assert len(rec.extra[t][0]) == src[t], t
 
-    # odometry: ECI-axes attitude covariance, calibrated rate, 20 Hz in stamp time
+    # the field-offset sensitivity recorded as the batch filter has it
+    np.testing.assert_allclose(rec.sens_plus, ref.sens_plus, rtol=0,
+                               atol=1e-9 * np.abs(ref.sens_plus).max())  # fmt: skip
+    # odometry: ECI-axes attitude covariance (with the default 90 nT field error considered),
+    # calibrated rate, 20 Hz in stamp time
     assert col.odo and len(col.odo) == len(rec.extra["/ads/filtered/odometry"][0])
     k_of = {int(t): k for k, t in enumerate(rec.t_ns)}
+    assert est.field_sigma == 90.0
+    Pc = rec.P_plus + 90.0**2 * np.einsum("kic,kjc->kij", rec.sens_plus, rec.sens_plus)
+    grow = np.sqrt(
+        np.einsum("kii->ki", Pc[:, 0:3, 0:3]) / np.einsum("kii->ki", rec.P_plus[:, 0:3, 0:3])
+    )
+    # a real term (measured: the transverse sigmas x 1.056, the spin axis's x 1.001)
+    assert np.median(grow[rec.t_ns > rec.t_ns[0] + 5_000_000_000], axis=0).max() > 1.02
     for m in col.odo[:: max(1, len(col.odo) // 10)]:
         t = m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
         k = k_of[t]
@@ -147,9 +158,7 @@ def test_player_to_estimator_equals_batch(
         assert np.array_equal([o.x, o.y, o.z, o.w], q)
         A = attitude_matrix(q)
         cov = np.asarray(m.pose.covariance).reshape(6, 6)
-        np.testing.assert_allclose(
-            cov[3:, 3:], A.T @ rec.P_plus[k][0:3, 0:3] @ A, rtol=1e-12, atol=1e-20
-        )
+        np.testing.assert_allclose(cov[3:, 3:], A.T @ Pc[k][0:3, 0:3] @ A, rtol=1e-12, atol=1e-20)
         assert cov[0, 0] == -1.0  # position variance unknown
         w = m.twist.twist.angular
         assert np.array_equal([w.x, w.y, w.z], rec.w_hat[k])
@@ -161,7 +170,7 @@ def test_player_to_estimator_equals_batch(
     k = k_of[cal["stamp"]]
     # in MODEL.md's coordinates (the record holds the filter's: TAM bias c = Sm b)
     assert rec.bias_coordinates == "output"
-    cal_m, P_m = to_model(rec.cal_plus[k], rec.P_plus[k])
+    cal_m, P_m = to_model(rec.cal_plus[k], Pc[k])
     np.testing.assert_allclose(cal["values"], cal_m, rtol=1e-15, atol=0)
     np.testing.assert_allclose(cal["sigmas"], np.sqrt(np.diagonal(P_m)[3:]))
     assert np.abs(np.array(cal["values"])[18:21] - rec.cal_plus[k][18:21]).max() > 0

@@ -232,6 +232,28 @@ def test_run_smoother_function(case: dict[str, Any]) -> None:
     assert seen[-1] == 1.0
     assert not list(out.glob("*.png"))
     assert summary["run"]["record"] == str(Path(case["record"]).resolve())  # absolute
+    rfe = summary["run"]["reference_field_error"]
+    assert rfe["sigma_nT"] == 90.0 and rfe["considered"] is True
+
+
+def test_reference_field_sigma_parameter(case: dict[str, Any]) -> None:
+    """``reference_field_sigma:=0``: the products carry the filter's and smoother's own
+    covariances (what build_solution gives without the term); a negative value is refused."""
+    out = case["tmp"] / "own"
+    summary = run_smoother(case["record"], out, plots=False,
+                           ros_args=["--ros-args", "-p", "reference_field_sigma:=0.0"])  # fmt: skip
+    assert summary["run"]["reference_field_error"]["considered"] is False
+    filt, gyro = case["filt"], case["gyro"]
+    own = build_solution(filt, rts_smooth(filt, gyro), gyro=gyro, field_sigma_nT=0.0)
+    with open(out / "attitude.csv", newline="") as fh:
+        rows = list(csv.reader(fh))[1:]
+    sig = np.array([[float(x) for x in r[5:8]] for r in rows])
+    np.testing.assert_allclose(sig, own.sigma_smooth, rtol=1e-9)
+    assert np.all(case["direct"].sigma_smooth >= own.sigma_smooth)
+    assert np.median(case["direct"].sigma_smooth / own.sigma_smooth, axis=0).max() > 1.02
+    with pytest.raises(SmoothingError, match="reference_field_sigma"):
+        run_smoother(case["record"], case["tmp"] / "neg", plots=False,
+                     ros_args=["--ros-args", "-p", "reference_field_sigma:=-5.0"])  # fmt: skip
 
 
 def test_parameter_names_known_and_typos_refused(case: dict[str, Any], ros_context: Any) -> None:

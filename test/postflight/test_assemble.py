@@ -47,9 +47,11 @@ def _matched_run(scenario: str, duration_s: float, seed: int) -> tuple[Any, ...]
 @pytest.fixture(scope="module")
 def run() -> dict[str, Any]:
     fl, filt, gyro, smooth = _matched_run("caper", 150.0, 1)
+    # no field error in this flight: the filter's and smoother's own covariances
     sol = build_solution(
-        filt, smooth, gyro=gyro, truth=fl.truth, positions=fl, meta={"source": "test"}
-    )
+        filt, smooth, gyro=gyro, truth=fl.truth, positions=fl, meta={"source": "test"},
+        field_sigma_nT=0.0,
+    )  # fmt: skip
     return {"flight": fl, "filt": filt, "smooth": smooth, "gyro": gyro, "sol": sol}
 
 
@@ -201,15 +203,60 @@ def test_rate_sigma_is_the_rate_error(run: dict[str, Any]) -> None:
 def test_in_place_smoothing_needs_the_extract_and_matches(run: dict[str, Any]) -> None:
     filt, gyro, sol = run["filt"], run["gyro"], run["sol"]
     f2 = dataclasses.replace(filt, P_plus=filt.P_plus.copy())
-    ex = extract_filter(f2, gyro)
+    ex = extract_filter(f2, gyro, field_sigma_nT=0.0)
     s2 = rts_smooth(f2, gyro, in_place=True)
     assert s2.P is f2.P_plus
     with pytest.raises(ValueError, match="in_place"):
         build_solution(f2, s2, gyro=gyro)
-    sol2 = build_solution(f2, s2, gyro=gyro, filter_extract=ex, truth=run["flight"].truth)
+    with pytest.raises(ValueError, match="field error of 0.0 nT"):
+        build_solution(f2, s2, gyro=gyro, filter_extract=ex)  # the default considers 90 nT
+    sol2 = build_solution(f2, s2, gyro=gyro, filter_extract=ex, truth=run["flight"].truth,
+                          field_sigma_nT=0.0)  # fmt: skip
     for name in ("sigma_filt", "sigma_smooth", "sigma_w_filt", "sigma_w_smooth", "q_smooth",
                  "cal_filt_sigma", "cal_smooth", "cal_smooth_sigma", "P_att_filt"):  # fmt: skip
         np.testing.assert_allclose(getattr(sol2, name), getattr(sol, name), rtol=1e-12, atol=0)
+
+
+def test_reference_field_error_is_considered(run: dict[str, Any]) -> None:
+    """With ``field_sigma_nT`` every covariance of the products gains the consider term of the
+    smoother's (and, on the filter side, the filter's) field-offset sensitivity; the in-place
+    path gives the same; a run without the sensitivity (a record from before it: NaN) gets
+    nothing added and says so."""
+    filt, smooth, gyro, sol0 = run["filt"], run["smooth"], run["gyro"], run["sol"]
+    assert smooth.sens is not None and sol0.meta["reference_field_error"]["considered"] is False
+    sol = build_solution(filt, smooth, gyro=gyro, truth=run["flight"].truth, field_sigma_nT=90.0)
+    assert sol.meta["reference_field_error"] == {**sol.meta["reference_field_error"],
+                                                 "sigma_nT": 90.0, "considered": True}  # fmt: skip
+    k = np.searchsorted(filt.t_ns, sol.t_ns)
+    for D, P, got in ((smooth.sens, smooth.P, sol.P_att_smooth),
+                      (filt.sens_plus, filt.P_plus, sol.P_att_filt)):  # fmt: skip
+        d = D[k, 0:3, :]
+        want = P[k, 0:3, 0:3] + 90.0**2 * np.matmul(d, np.swapaxes(d, 1, 2))
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-18)
+    # a real term: the attitude sigma grows by a few to tens of per cent, never shrinks
+    ratio = sol.sigma_smooth / sol0.sigma_smooth
+    assert ratio.min() >= 1.0 and 1.02 < np.median(ratio) < 2.0
+    for name in ("cal_smooth_sigma", "cal_filt_sigma", "sigma_w_smooth", "sigma_w_filt"):
+        assert np.all(getattr(sol, name) >= getattr(sol0, name) * (1 - 1e-12)), name
+    assert np.any(sol.cal_smooth_sigma > 1.05 * sol0.cal_smooth_sigma)  # the TAM states
+    # the in-place path: the same products
+    f2 = dataclasses.replace(filt, P_plus=filt.P_plus.copy())
+    ex = extract_filter(f2, gyro, field_sigma_nT=90.0)
+    s2 = rts_smooth(f2, gyro, in_place=True)
+    np.testing.assert_array_equal(f2.sens_plus, filt.sens_plus)  # not overwritten
+    sol2 = build_solution(f2, s2, gyro=gyro, filter_extract=ex, field_sigma_nT=90.0)
+    for name in ("sigma_filt", "sigma_smooth", "cal_filt_sigma", "cal_smooth_sigma"):
+        np.testing.assert_allclose(getattr(sol2, name), getattr(sol, name), rtol=1e-12, atol=0)
+    # no sensitivity (NaN, as a record written before it reads): the own covariances
+    f3 = dataclasses.replace(filt, sens_plus=np.full_like(filt.sens_plus, np.nan))
+    s3 = rts_smooth(f3, gyro)
+    assert s3.sens is None
+    sol3 = build_solution(f3, s3, gyro=gyro, field_sigma_nT=90.0)
+    np.testing.assert_allclose(sol3.sigma_smooth, sol0.sigma_smooth, rtol=1e-12, atol=0)
+    rfe = sol3.meta["reference_field_error"]
+    assert rfe["considered"] is False and "no field sensitivity" in rfe["what"]
+    with pytest.raises(ValueError, match="field_sigma_nT"):
+        extract_filter(filt, gyro, field_sigma_nT=-1.0)
 
 
 def test_positions_eci_norm_matches_wgs84(run: dict[str, Any]) -> None:
@@ -382,3 +429,30 @@ def test_the_start_carried_back_is_honest() -> None:
         pre.w, corrected_rate(fl.gyro[before], smooth.cal[0, 3:9], smooth.cal[0, 0:3]), atol=1e-15
     )
     assert np.all(pre.sigma_w**2 >= noise)
+
+
+def test_consider_term_makes_the_bounds_hold_under_the_field_error() -> None:
+    """The standard RICH flight of seed 5 with the truth's reference-field error (MODEL.md 10)
+    and the shipped configuration: the smoother's own 3-sigma bounds hold on 64 % of the steps
+    (the field error's attitude effect does not average out); with the default 90 nT
+    considered, on more than 95 % (filter: 86 % -> 98 %)."""
+    from rocket_ads.analysis.montecarlo import shipped_config
+    from rocket_ads.estimation.pilot import filter_flight
+
+    sc = load_scenario("rich", {})
+    fl = simulate(sc, seed=5)
+    res, _ = filter_flight(mekf.prepare_inputs(fl), shipped_config(sc))
+    gyro = fl.gyro[res.gyro_index]
+    sm = rts_smooth(res, gyro)
+    t_from = int(np.min(fl.sun_t_ns)) + 5_000_000_000
+    own = build_solution(res, sm, gyro=gyro, truth=fl.truth, field_sigma_nT=0.0)
+    st_own = own.error_stats(t_from)
+    sol = build_solution(res, sm, gyro=gyro, truth=fl.truth)  # the default: 90 nT
+    st = sol.error_stats(t_from)
+    assert st_own is not None and st is not None
+    assert st_own["smoother"]["inside_3sigma_all"] < 0.8
+    assert st_own["filter"]["inside_3sigma_all"] < 0.9
+    for which in ("filter", "smoother"):
+        assert st[which]["inside_3sigma_all"] >= 0.95, (which, st[which])
+    # for a modest widening: the mean attitude sigma by less than a third
+    assert np.mean(sol.sigma_smooth) < 1.33 * np.mean(own.sigma_smooth)
