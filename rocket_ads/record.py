@@ -166,6 +166,9 @@ _STEP_F0 = 36
 _STEP_NF = 4 + 26 + 4 + 26 + 29 + 435 + 3 + 3 + 1 + 87
 #: size of one FilterStep message [bytes]
 STEP_BYTES = _STEP_F0 + 8 * _STEP_NF + 1
+#: the same before ``sens_plus`` (531 float64s, ``dof`` @4284): records of earlier versions
+_STEP_NF_V1 = _STEP_NF - 87
+STEP_BYTES_V1 = _STEP_F0 + 8 * _STEP_NF_V1 + 1
 _SLICES = {
     "q_minus": (0, 4),
     "cal_minus": (4, 30),
@@ -322,7 +325,8 @@ def _alloc_steps(n: int) -> dict[str, NDArray[Any]]:
 
 
 def _standard_layout(buf: NDArray[np.uint8]) -> bool:
-    """Whether every row of ``buf (n, STEP_BYTES)`` is little-endian CDR with frame ``body``."""
+    """Whether every row of ``buf (n, STEP_BYTES)`` (or ``STEP_BYTES_V1``) is little-endian
+    CDR with frame ``body``."""
     return bool(
         np.all(buf[:, 1] == 1)
         and np.all(buf[:, 12:16].copy().view("<u4")[:, 0] == len(_STEP_FRAME) + 1)
@@ -330,27 +334,34 @@ def _standard_layout(buf: NDArray[np.uint8]) -> bool:
 
 
 def _decode_block_into(out: dict[str, NDArray[Any]], r0: int, buf: NDArray[np.uint8]) -> None:
-    """Decode standard-layout FilterStep rows ``buf (n, STEP_BYTES)`` into ``out[k][r0:r0+n]``.
+    """Decode standard-layout FilterStep rows ``buf (n, STEP_BYTES)`` into ``out[k][r0:r0+n]``
+    (rows of ``STEP_BYTES_V1``, a record from before ``sens_plus``: that one NaN).
 
     Writes straight into the (preallocated) destination arrays: the only temporary is the
     block's float64 part (``n x 618``).
     """
     n = buf.shape[0]
     r1 = r0 + n
+    nbytes = buf.shape[1]
+    nf = _STEP_NF if nbytes == STEP_BYTES else _STEP_NF_V1
+    assert nbytes in (STEP_BYTES, STEP_BYTES_V1)
     sec = buf[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
     nsec = buf[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
     out["t_ns"][r0:r1] = sec * _NS + nsec
     out["step"][r0:r1] = buf[:, 24:28].copy().view("<u4")[:, 0]
     out["is_gyro"][r0:r1] = buf[:, 28] != 0
     out["gyro_index"][r0:r1] = buf[:, 32:36].copy().view("<u4")[:, 0]
-    out["step_dof"][r0:r1] = buf[:, STEP_BYTES - 1]
-    d = buf[:, _STEP_F0 : _STEP_F0 + 8 * _STEP_NF].copy().view("<f8")
+    out["step_dof"][r0:r1] = buf[:, nbytes - 1]
+    d = buf[:, _STEP_F0 : _STEP_F0 + 8 * nf].copy().view("<f8")
     out["step_nis"][r0:r1] = d[:, 530]
     for name in ("q_minus", "cal_minus", "q_plus", "cal_plus", "dx_plus", "w_hat", "gyro"):
         a, b = _SLICES[name]
         out[name][r0:r1] = d[:, a:b]
     a, b = _SLICES["sens_plus"]
-    out["sens_plus"][r0:r1] = d[:, a:b].reshape(n, N_STATE, 3)
+    if nf == _STEP_NF:
+        out["sens_plus"][r0:r1] = d[:, a:b].reshape(n, N_STATE, 3)
+    else:
+        out["sens_plus"][r0:r1] = np.nan
     a, b = _SLICES["p_plus"]
     _unpack_tri_into(d[:, a:b], out["P_plus"][r0:r1])
 
@@ -378,8 +389,9 @@ def decode_steps(raws: list[bytes], store: Any = None) -> dict[str, NDArray[Any]
         "step_nis", "step_dof"}``.
     """
     n = len(raws)
-    if n > 0 and all(len(r) == STEP_BYTES for r in raws):
-        buf = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(n, STEP_BYTES)
+    size = len(raws[0]) if n else 0
+    if n > 0 and size in (STEP_BYTES, STEP_BYTES_V1) and all(len(r) == size for r in raws):
+        buf = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(n, size)
         if _standard_layout(buf):
             out = _alloc_steps(n)
             _decode_block_into(out, 0, buf)
@@ -416,7 +428,7 @@ class _StepSink:
             self._slow([bytes(raw)])
 
     def add_rows(self, rows: NDArray[np.uint8]) -> None:
-        """Add ``(k, STEP_BYTES)`` payload rows at once."""
+        """Add ``(k, STEP_BYTES)`` (or ``STEP_BYTES_V1``) payload rows at once."""
         k = rows.shape[0]
         if self.n + self.nb + k > self.cap:
             raise BagError(f"{self.where}: more steps than the bag's index lists ({self.cap})")
@@ -1471,6 +1483,8 @@ def read_record(
             got[batch.topic] += len(batch)
             if batch.topic == info.name:
                 rows = batch.fixed_rows(STEP_BYTES)
+                if rows is None:  # a record from before sens_plus
+                    rows = batch.fixed_rows(STEP_BYTES_V1)
                 if rows is not None:
                     sink.add_rows(rows)
                 else:

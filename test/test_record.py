@@ -121,8 +121,8 @@ def test_step_codec_matches_rosbags() -> None:
 def test_steps_written_before_the_sensitivity_read_as_nan(tmp_path: Path) -> None:
     """A record from before ``sens_plus`` (4,285-byte steps, its own embedded FilterStep
     definition): read through that definition, every field as written and ``sens_plus``
-    NaN (the products then consider no field error), in the block reader as in the slow
-    decoder."""
+    NaN (the products then consider no field error), in the block decoder (fast path) as in
+    the message-by-message one."""
     pkg = Path(record.__file__).parent / "msg"
     old = tmp_path / "msg"
     shutil.copytree(pkg, old)
@@ -169,8 +169,11 @@ def test_steps_written_before_the_sensitivity_read_as_nan(tmp_path: Path) -> Non
     assert all(len(r) == 4285 for r in raws)
     sink = record._StepSink(3, store, "test")
     for r in raws:
-        sink.add(r)
-    for dec in (sink.result(), record.decode_steps(raws, store)):
+        sink.add(r)  # one by one: each through the bag's own definition
+    assert record.STEP_BYTES_V1 == 4285
+    block = record._StepSink(3, store, "test")  # a chunk's rows at once: the block decoder
+    block.add_rows(np.stack([np.frombuffer(r, dtype=np.uint8) for r in raws]))
+    for dec in (sink.result(), block.result(), record.decode_steps(raws, store)):
         assert np.isnan(dec["sens_plus"]).all() and dec["sens_plus"].shape == (3, 29, 3)
         assert np.array_equal(dec["q_plus"], np.stack([m.q_plus for m in msgs]))
         assert np.array_equal(dec["step_nis"], [0.0, 1.0, 2.0])

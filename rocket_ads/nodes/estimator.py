@@ -37,7 +37,11 @@ Outputs:
   with ``diag(J P J^T) + s_v^2 / dT``, ``J = [-I3, Gamma_g(w~)]`` on states 3..11 (the
   calibration's part and the reading's white noise, :func:`rocket_ads.postflight.assemble.
   rate_sigma`), linear velocity unknown (``twist.covariance[0] = -1``)
-  -- built with :func:`rocket_ads.postflight.products.odometry_covariances`.
+  -- built with :func:`rocket_ads.postflight.products.odometry_covariances`.  Both covariances
+  (and the calibration's sigmas below) are the filter's with the reference field's error
+  considered, ``P + sigma^2 D D^T`` (``reference_field_sigma``, default 90 nT per ECI axis,
+  0 = the filter's own ``P``; ``D`` = ``sens_plus``, :func:`rocket_ads.postflight.assemble.
+  considered`), as in the postflight products.
 * ``ads/calibration``: live as **std_msgs/String JSON** ``{"names", "values", "sigmas",
   "units", "stamp" (ns), "source": "filter"}`` (an ament_python package cannot provide rclpy
   type support for its custom ``rocket_ads/msg/Calibration``), at ``calibration_rate_hz``

@@ -14,6 +14,10 @@ What is taken from where (``S`` filter steps, ``N`` of them gyro samples, ``g`` 
   - filter attitude ``q_filt = q+_k[g]``, ``P_att_filt = P+_k[g][0:3, 0:3]`` (body axes),
     ``sigma_filt = sqrt(diag P_att_filt)``;
   - smoothed attitude ``q_smooth = q_{k|N}[g]``, ``P_att_smooth = P_{k|N}[g][0:3, 0:3]``;
+  - every covariance here (these, the rates', the calibration's, the pre-start part's) with
+    the reference field's error considered, ``P + sigma_c^2 D D^T`` (:func:`considered`,
+    ``field_sigma_nT``, default :data:`FIELD_SIGMA_NT`; ``D`` the filter's ``sens_plus`` or
+    the smoother's ``sens``), unless ``field_sigma_nT = 0`` or the run has no ``D``;
   - calibrated rates: filter ``w_hat_k`` (``w~ + Gamma_g(w~) m_g+ - beta+``), smoother
     ``w_{k|N} = w~ + Gamma_g(w~) m_g_{k|N} - beta_{k|N}``, each with the 1-sigma of
     ``cov(w) = J P[3:12, 3:12] J^T + s_v^2 / dT``, ``J = [-I3, Gamma_g(w~)]`` (MODEL.md
@@ -120,20 +124,35 @@ def considered(P: ArrayLike, D: ArrayLike | None, sigma_c: float) -> F64:
     if D is None or sigma_c == 0.0:
         return out
     d = np.asarray(D, dtype=np.float64)
-    out += float(sigma_c) ** 2 * np.einsum("kic,kjc->kij", d, d)
+    out += float(sigma_c) ** 2 * np.matmul(d, np.swapaxes(d, -1, -2))
     return out
 
 
 def _sens(obj: Any, name: str) -> F64 | None:
     """The field-offset sensitivity ``(S, 29, 3)`` of a filter run or smoothing, or None where
-    it has none (a record written before it: NaN)."""
+    it has none (a record written before it: NaN; any non-finite value drops it, as
+    ``rts_smooth`` does)."""
     d = getattr(obj, name, None)
     if d is None:
         return None
     d = np.asarray(d)
-    if d.ndim != 3 or d.shape[1:] != (N_STATE, 3) or not np.isfinite(d[-1]).all():
+    if d.ndim != 3 or d.shape[1:] != (N_STATE, 3) or not np.isfinite(d).all():
         return None
     return d
+
+
+def _model_sigma_considered(
+    cal: F64, P: Any, D: F64 | None, rows: Any, sigma_c: float, coords: str, chunk: int = 4096
+) -> F64:
+    """``model_sigma`` of the considered covariance at ``rows``, ``chunk`` rows at a time (a
+    long flight's covariances are never copied whole), ``(len(rows), 29)``."""
+    r = np.asarray(rows, dtype=np.intp)
+    out = np.empty((r.size, N_STATE))
+    for a in range(0, r.size, chunk):
+        k = r[a : a + chunk]
+        Pk = considered(P[k], None if D is None else D[k], sigma_c)
+        out[a : a + chunk] = model_sigma(cal[k], Pk, coordinates=coords)
+    return out
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -496,11 +515,8 @@ def extract_filter(
     # calibration sigmas in MODEL.md's coordinates (the TAM bias: b = Sm^-1 c)
     coords = bias_coordinates(filt)
     cal_plus = np.asarray(filt.cal_plus, dtype=np.float64)
-    last = np.array([S - 1])
-    cal_sigma = model_sigma(cal_plus[ci], considered(P[ci], rows(ci, 0, N_STATE), sc),
-                            coordinates=coords)[:, 3:]  # fmt: skip
-    sigma_end = model_sigma(cal_plus[last], considered(P[last], rows(last, 0, N_STATE), sc),
-                            coordinates=coords)[0]  # fmt: skip
+    cal_sigma = _model_sigma_considered(cal_plus, P, D, ci, sc, coords)[:, 3:]
+    sigma_end = _model_sigma_considered(cal_plus, P, D, [S - 1], sc, coords)[0]
     return FilterExtract(g, P_att, sigma_w, ci, cal_sigma, sigma_end, sc, D is not None)
 
 
@@ -591,8 +607,7 @@ def build_solution(
     coords = bias_coordinates(filt)
     cal_sg, _ = to_model(smooth.cal[g], coordinates=coords)
     cal_s = np.array(cal_sg[0], dtype=np.float64)
-    P0 = considered(smooth.P[0:1], None if D is None else D[0:1], sc)
-    cal_s_sig = model_sigma(smooth.cal[0:1], P0, coordinates=coords)[0, 3:]
+    cal_s_sig = _model_sigma_considered(smooth.cal, smooth.P, D, [0], sc, coords)[0, 3:]
     safe = np.where(cal_s_sig > 0.0, cal_s_sig, np.inf)
     constancy = calibration_constancy(cal_sg, cal_s, safe)
     cc = smooth.calibration_constancy()

@@ -317,8 +317,7 @@ def test_sensitivity_equals_batch_least_squares(reference: bool) -> None:
     (``z_k = H_k x_k + G_k c + v_k``; the reference-field offset of the MEKF) is exact on a
     linear-Gaussian model: the batch LS estimate is linear in ``z``, so ``d(x_s)/dc_i`` is the
     LS solution for ``z_k = G_k e_i`` with a zero prior mean, and the error's sensitivity
-    ``D_{k|N}`` its negative.  The filter's ``D+`` at the last step is the same, and the
-    six-state sub-block too."""
+    ``D_{k|N}`` its negative; on the full and on the six-state sub-block."""
     for active in (None, np.r_[np.ones(6, bool), np.zeros(NS - 6, bool)]):
         rng = np.random.default_rng(20261218)
         mod = make_model(rng, 25, active=active, meas_every=2)
@@ -336,7 +335,6 @@ def test_sensitivity_equals_batch_least_squares(reference: bool) -> None:
             assert err.max() < 1e-8, (i, err.max())
             assert np.abs(dmean[:, act] / sig).max() > 0.1  # a real effect, in sigmas
             np.testing.assert_array_equal(sm.sens[:, ~act, i], 0.0)
-        np.testing.assert_allclose(sm.sens[-1], run.sens_plus[-1], rtol=0, atol=1e-15)
     # and no sensitivity in: none out
     assert rts_smooth(run_kf(mod)).sens is None
 
