@@ -84,12 +84,13 @@ from rocket_ads.analysis.montecarlo import (
     truth_at_steps,
 )
 from rocket_ads.analysis.observability import LowerBound
-from rocket_ads.attitude import error_angle
+from rocket_ads.attitude import error_angle, error_vector
 from rocket_ads.estimation.coordinates import model_sigma, to_model
 from rocket_ads.estimation.mekf import held_rates, prepare_inputs
 from rocket_ads.estimation.pilot import filter_flight
 from rocket_ads.estimation.smoother import rts_smooth
 from rocket_ads.estimation.state import STATE_NAMES
+from rocket_ads.postflight.assemble import FIELD_SIGMA_NT, considered
 from rocket_ads.simulation.scenario import first_sample_ns, load_scenario
 from rocket_ads.simulation.simulator import simulate, truth_calibration
 
@@ -263,6 +264,23 @@ def _below_from(t_s: np.ndarray, err: np.ndarray, limit: float = 1.0) -> float:
     return float(t_s[k]) if k < t_s.size else float("nan")
 
 
+def _inside3(
+    q_true: np.ndarray, q_est: np.ndarray, P: np.ndarray, D: np.ndarray | None, m: np.ndarray
+) -> tuple[float, float]:
+    """Share of the steps ``m`` whose three attitude errors (body axes, as ``summary.json``'s
+    ``inside_3sigma_all``) lie inside 3-sigma: with the run's own attitude covariance ``P``
+    ``(n, 3, 3)``, and with the products' reference-field term (:data:`FIELD_SIGMA_NT`,
+    ``D`` the attitude rows of the sensitivity, ``(n, 3, 3)``; None: nan)."""
+    e = error_vector(q_true[m], q_est[m])
+
+    def share(Pa: np.ndarray) -> float:
+        sig = np.sqrt(np.maximum(np.einsum("kii->ki", Pa), 0.0))
+        return float(np.mean(np.all(np.abs(e) <= 3.0 * sig, axis=1))) if e.size else float("nan")
+
+    own = share(P[m])
+    return own, (share(considered(P[m], D[m], FIELD_SIGMA_NT)) if D is not None else float("nan"))
+
+
 def _sig3_total(P: np.ndarray, rows: np.ndarray) -> np.ndarray:
     tr = np.trace(P[:, 0:3, 0:3], axis1=1, axis2=2)[rows]
     return np.asarray(3.0 * np.degrees(np.sqrt(np.maximum(tr, 0.0))))
@@ -320,6 +338,9 @@ def evaluate_flight(spec: EvalSpec) -> dict[str, Any]:
     filt = _err_stats(err_f, settled)
     filt["below1_from_s"] = _below_from(ts, err_f)
     filt["sig3_median"] = float(np.median(sig3_f[settled])) if settled.any() else float("nan")
+    filt["inside_3sigma"], filt["inside_3sigma_field"] = _inside3(
+        q_true, res.q_plus[rows], res.P_plus[rows, 0:3, 0:3], res.sens_plus[rows, 0:3], settled
+    )
     z_end = cerr_f[-1] / np.where(sig_all_f[-1, 3:] > 0, sig_all_f[-1, 3:], np.nan)
 
     tam_u = res.tam_used & np.all(np.isfinite(res.tam_nu), axis=1)
@@ -387,6 +408,10 @@ def evaluate_flight(spec: EvalSpec) -> dict[str, Any]:
     smooth = _err_stats(err_s, settled)
     sig3_s = 3.0 * np.degrees(np.sqrt(np.maximum(np.sum(sm.sigma[rows, 0:3] ** 2, axis=1), 0.0)))
     smooth["sig3_median"] = float(np.median(sig3_s[settled])) if settled.any() else float("nan")
+    smooth["inside_3sigma"], smooth["inside_3sigma_field"] = _inside3(
+        q_true, sm.q[rows], sm.P[rows, 0:3, 0:3],
+        None if sm.sens is None else sm.sens[rows, 0:3], settled,
+    )  # fmt: skip
     cerr_s = cal_true[None, :] - to_model(sm.cal[rows])[0]
     sig_s = model_sigma(sm.cal, sm.P, rows)
     const = sm.calibration_constancy()
@@ -837,6 +862,20 @@ def paper_rows(data: dict[str, Any]) -> list[Row]:
     if parts:
         rows.append(Row("all", "attitude accuracy, smoother 3 x rms error", PAPER["accuracy"],
                         "; ".join(parts) + " deg", worse, "accuracy"))  # fmt: skip
+    parts = []
+    for name in SCENARIOS:
+        fl = _by(data, name)
+        if fl and all("inside_3sigma" in (f.get("smoother") or {}) for f in fl):
+            own = [100 * x for x in _vals(fl, "smoother", "inside_3sigma")]
+            fld = [100 * x for x in _vals(fl, "smoother", "inside_3sigma_field")]
+            fo = [100 * x for x in _vals(fl, "filter", "inside_3sigma_field")]
+            parts.append(f"{name} {_agg(own, '{:.0f}')} -> {_agg(fld, '{:.0f}')} % "
+                         f"(filter {_agg(fo, '{:.0f}')} %)")  # fmt: skip
+    if parts:
+        rows.append(Row("all", "smoother 3-sigma bounds: share of steps with the error inside, "
+                        "own covariance -> with the products' reference-field term "
+                        f"({FIELD_SIGMA_NT:g} nT; the truth has MODEL.md 10's field error)",
+                        "-", "; ".join(parts), None, "bounds"))  # fmt: skip
     for name in SCENARIOS:
         if name not in mc:
             continue

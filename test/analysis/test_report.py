@@ -174,8 +174,13 @@ def test_quick_report_end_to_end(tmp_path: Path, monkeypatch, capsys) -> None:
     keys = {r["key"] for r in data["table"]}
     for k in ("rich_filter_mean", "rich_below1", "gramian", "imef_smoother", "imef_29_vs_6",
               "sun", "imef_nis", "imef_whiteness", "six_nis", "caper_smoother", "accuracy",
-              "nees_rich", "nees_imef", "nees_caper", "bound", "time"):  # fmt: skip
+              "nees_rich", "nees_imef", "nees_caper", "bound", "time", "bounds"):  # fmt: skip
         assert k in keys, k
+    # the products' bounds: the reference-field term only widens them
+    for f in data["flights"]:
+        for which in ("filter", "smoother"):
+            own, fld = f[which]["inside_3sigma"], f[which]["inside_3sigma_field"]
+            assert 0.0 < own <= fld <= 1.0, (f["scenario"], which, own, fld)
     for r in data["table"]:
         assert f"| {r['case']} | {r['quantity']} | {r['paper']} | {r['ours']} |" in text
     assert "Where we are worse than the paper, and why" in text
