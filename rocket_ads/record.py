@@ -42,7 +42,8 @@ Size: a FilterStep is 4,981 bytes (4,944 of them the 618 float64s; ``P+`` as its
 triangle, the field-offset sensitivity ``D+`` 87); with the innovations (149 B per TAM, 69 B
 per DSS reading) and MCAP record/index overhead a 200 Hz flight with shared TAM stamps records
 ~5.2 kB per step (see :data:`STEP_BYTES`).  A record written before ``sens_plus`` existed
-(4,285-byte steps) is read through its own embedded definition, ``sens_plus`` NaN.
+(4,285-byte steps, ``STEP_BYTES_V1``) is read too, in blocks like the current one (or through
+its own embedded definition where a step is not in the standard layout), ``sens_plus`` NaN.
 
 Writing speed: steps and innovations are serialised in blocks (:func:`encode_steps`,
 :func:`encode_innovations`, byte-identical to ``rosbags``' serializer) and written with

@@ -162,6 +162,22 @@ def tam_jacobian(q: ArrayLike, B_eci: ArrayLike, m_m: ArrayLike, b: ArrayLike) -
 
 
 @numba.njit(cache=True)
+def _sm_1(m_m: Array) -> Array:  # pragma: no cover - numba
+    """Per-sample :func:`sm_matrix` (3, 3) from ``m_m`` (9,) (the kernels' one place for it)."""
+    sm = np.empty((3, 3))
+    sm[0, 0] = 1.0 + m_m[3]
+    sm[0, 1] = m_m[0]
+    sm[0, 2] = m_m[1]
+    sm[1, 0] = m_m[6]
+    sm[1, 1] = 1.0 + m_m[4]
+    sm[1, 2] = m_m[2]
+    sm[2, 0] = m_m[7]
+    sm[2, 1] = m_m[8]
+    sm[2, 2] = 1.0 + m_m[5]
+    return sm
+
+
+@numba.njit(cache=True)
 def tam_predict_jac_1(
     A: Array, B_eci: Array, m_m: Array, c: Array, H_out: Array
 ) -> Array:  # pragma: no cover - numba
@@ -184,16 +200,7 @@ def tam_predict_jac_1(
     vx = u[0]
     vy = u[1]
     vz = u[2]
-    sm = np.empty((3, 3))
-    sm[0, 0] = 1.0 + m_m[3]
-    sm[0, 1] = m_m[0]
-    sm[0, 2] = m_m[1]
-    sm[1, 0] = m_m[6]
-    sm[1, 1] = 1.0 + m_m[4]
-    sm[1, 2] = m_m[2]
-    sm[2, 0] = m_m[7]
-    sm[2, 1] = m_m[8]
-    sm[2, 2] = 1.0 + m_m[5]
+    sm = _sm_1(m_m)
     h = np.empty(3)
     for i in range(3):
         h[i] = sm[i, 0] * vx + sm[i, 1] * vy + sm[i, 2] * vz + c[i]
@@ -253,16 +260,7 @@ def tam_field_jacobian(q: ArrayLike, m_m: ArrayLike) -> Array:
 def tam_field_jac_1(A: Array, m_m: Array, out: Array) -> None:  # pragma: no cover - numba
     """Per-sample :func:`tam_field_jacobian` from the attitude matrix ``A`` (3, 3) and
     ``m_m`` (9,): ``out`` (3, 3) = ``Sm A``."""
-    sm = np.empty((3, 3))
-    sm[0, 0] = 1.0 + m_m[3]
-    sm[0, 1] = m_m[0]
-    sm[0, 2] = m_m[1]
-    sm[1, 0] = m_m[6]
-    sm[1, 1] = 1.0 + m_m[4]
-    sm[1, 2] = m_m[2]
-    sm[2, 0] = m_m[7]
-    sm[2, 1] = m_m[8]
-    sm[2, 2] = 1.0 + m_m[5]
+    sm = _sm_1(m_m)
     for i in range(3):
         for j in range(3):
             out[i, j] = sm[i, 0] * A[0, j] + sm[i, 1] * A[1, j] + sm[i, 2] * A[2, j]
