@@ -184,7 +184,17 @@ def _attitude_error_axes(fig: Figure, s: PostflightSolution) -> None:
     ax.legend(loc="upper right", fontsize=8)
     ax.grid(alpha=0.3)
     _mark_events(ax, s)
-    fig.suptitle("Attitude error against truth (body axes), filter and smoother with ±3σ")
+    fig.suptitle(
+        "Attitude error against truth (body axes), filter and smoother with ±3σ" + _field_note(s)
+    )
+
+
+def _field_note(s: PostflightSolution) -> str:
+    """The title's note on the bounds when they consider the reference field's error."""
+    rfe = (s.meta or {}).get("reference_field_error") or {}
+    if rfe.get("considered"):
+        return f"\n(σ include a {float(rfe['sigma_nT']):g} nT reference-field error per ECI axis)"
+    return ""
 
 
 def _break_wraps(ra: F64) -> F64:
@@ -273,7 +283,9 @@ def _attitude_axes(fig: Figure, s: PostflightSolution) -> None:
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=7, ncol=3)
         _mark_events(ax, s)
-    fig.suptitle("Attitude: spin axis in ECI (J2000) with ±3σ, 1σ errors, body rate")
+    fig.suptitle(
+        "Attitude: spin axis in ECI (J2000) with ±3σ, 1σ errors, body rate" + _field_note(s)
+    )
 
 
 def _has_truth(s: PostflightSolution) -> bool:
@@ -382,7 +394,9 @@ def plot_calibration(s: PostflightSolution, path: Path) -> Path:
                 ax.tick_params(labelbottom=False)
             _mark_events(ax, s)
     axes[0, 0].legend(loc="best", fontsize=7)
-    fig.suptitle("Calibration: filter history ±3σ, smoothed value ±3σ, truth (dashed)")
+    fig.suptitle(
+        "Calibration: filter history ±3σ, smoothed value ±3σ, truth (dashed)" + _field_note(s)
+    )
     return _save(fig, path)
 
 

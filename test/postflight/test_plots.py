@@ -82,3 +82,12 @@ def test_attitude_plot_with_the_part_before_the_start(
     lo = min(ax.get_xlim()[0] for ax in fig.axes)
     assert lo <= float(s.seconds(t[0]))
     check_png(plots.plot_attitude(s, tmp_path / "attitude.png"))
+
+
+def test_titles_say_when_the_bounds_include_the_field_error() -> None:
+    from types import SimpleNamespace
+
+    yes = SimpleNamespace(meta={"reference_field_error": {"sigma_nT": 90.0, "considered": True}})
+    no = SimpleNamespace(meta={"reference_field_error": {"sigma_nT": 90.0, "considered": False}})
+    assert "90 nT reference-field error" in plots._field_note(yes)  # type: ignore[arg-type]
+    assert plots._field_note(no) == "" and plots._field_note(SimpleNamespace(meta={})) == ""  # type: ignore[arg-type]
