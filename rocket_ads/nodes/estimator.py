@@ -422,16 +422,19 @@ class EstimatorNode(Node):
             raise EstimatorError("estimator parameter calibration_rate_hz must be >= 1")
         from rocket_ads.postflight.assemble import FIELD_SIGMA_NT
 
-        self.field_sigma = float(
-            declare(
-                self,
-                "reference_field_sigma",
-                FIELD_SIGMA_NT,
-                "reference-field error considered in the published covariances [nT per ECI "
-                "axis] (the filter does not estimate it; 0: the filter's own covariance)",
-                dynamic_typing=True,
-            )
+        fs = declare(
+            self,
+            "reference_field_sigma",
+            FIELD_SIGMA_NT,
+            "reference-field error considered in the published covariances [nT per ECI "
+            "axis] (the filter does not estimate it; 0: the filter's own covariance)",
+            dynamic_typing=True,
         )
+        if isinstance(fs, bool) or not isinstance(fs, (int, float)):
+            raise EstimatorError(
+                f"estimator parameter reference_field_sigma must be a number of nT, got {fs!r}"
+            )
+        self.field_sigma = float(fs)
         if not (self.field_sigma >= 0.0 and math.isfinite(self.field_sigma)):
             raise EstimatorError(
                 f"estimator parameter reference_field_sigma must be >= 0 nT, got {self.field_sigma}"

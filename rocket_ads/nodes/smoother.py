@@ -83,6 +83,19 @@ SMOOTHER_PARAMETERS = ("record", "out", "publish", "plots", "bag_storage", "in_p
 _WEIGHTS = {"read": 0.30, "smooth": 0.15, "assemble": 0.10, "write": 0.45}
 
 
+def _number(node: Node, name: str, default: float, description: str) -> float:
+    """A double parameter that also takes an integer (``-p name:=0``, which rclpy types as
+    INTEGER and would refuse for a DOUBLE parameter).
+
+    Raises:
+        ValueError: the value is not a number (names the parameter).
+    """
+    v = declare(node, name, default, description, dynamic_typing=True)
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ValueError(f"smoother: parameter {name} must be a number, got {v!r}")
+    return float(v)
+
+
 class SmoothingError(RuntimeError):
     """The smoother could not process the record (the message says which record and why)."""
 
@@ -126,17 +139,15 @@ class SmootherNode(Node):
                 "smooth over the record's P_plus (memory saving; filter sigmas taken first)",
             )
         )  # fmt: skip
-        self.cal_rate = float(
-            declare(self, "calibration_rate", 10.0, "filter calibration history rate [Hz]")
+        self.cal_rate = _number(
+            self, "calibration_rate", 10.0, "filter calibration history rate [Hz]"
         )
         from rocket_ads.postflight.assemble import FIELD_SIGMA_NT
 
-        self.field_sigma = float(
-            declare(
-                self, "reference_field_sigma", FIELD_SIGMA_NT,
-                "reference-field error considered in every covariance of the products [nT per "
-                "ECI axis] (the filter does not estimate it; 0: the filter's own covariances)",
-            )
+        self.field_sigma = _number(
+            self, "reference_field_sigma", FIELD_SIGMA_NT,
+            "reference-field error considered in every covariance of the products [nT per "
+            "ECI axis] (the filter does not estimate it; 0: the filter's own covariances)",
         )  # fmt: skip
         self.publish_batch = max(
             1, int(declare(self, "publish_batch", 50, "publish: messages/topic/cycle"))
@@ -153,8 +164,8 @@ class SmootherNode(Node):
                 )
             ),
         )
-        self.ack_timeout = float(
-            declare(self, "ack_timeout", 30.0, "seconds without acknowledgement before failing")
+        self.ack_timeout = _number(
+            self, "ack_timeout", 30.0, "seconds without acknowledgement before failing"
         )
         self.done = False
         self.done_future: Future = Future()

@@ -844,6 +844,11 @@ def test_pipeline_errors_name_the_problem(tmp_path: Path, flight_bag: tuple) -> 
             overrides={"calibration_rate_hz": 0.5},
             progress=lambda x: None,
         )
+    for bad, what in (("lots", "must be a number"), (-1.0, "must be >= 0")):
+        with pytest.raises(EstimatorError, match=f"reference_field_sigma {what}"):
+            pipeline.estimate(bag, tmp_path / "rec4", use_topics=False,
+                              overrides={"reference_field_sigma": bad},
+                              progress=lambda x: None)  # fmt: skip
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])

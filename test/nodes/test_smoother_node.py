@@ -254,6 +254,17 @@ def test_reference_field_sigma_parameter(case: dict[str, Any]) -> None:
     with pytest.raises(SmoothingError, match="reference_field_sigma"):
         run_smoother(case["record"], case["tmp"] / "neg", plots=False,
                      ros_args=["--ros-args", "-p", "reference_field_sigma:=-5.0"])  # fmt: skip
+    with pytest.raises(SmoothingError, match="reference_field_sigma must be a number"):
+        run_smoother(case["record"], case["tmp"] / "txt", plots=False,
+                     ros_args=["--ros-args", "-p", "reference_field_sigma:=lots"])  # fmt: skip
+    # an integer literal (rclpy types it INTEGER) is taken for the double it means
+    out_i = case["tmp"] / "own_int"
+    s_i = run_smoother(case["record"], out_i, plots=False,
+                       ros_args=["--ros-args", "-p", "reference_field_sigma:=0",
+                                 "-p", "calibration_rate:=5"])  # fmt: skip
+    assert s_i["run"]["reference_field_error"]["considered"] is False
+    assert s_i["run"]["calibration_rate_hz"] == 5.0
+    assert (out_i / "attitude.csv").read_bytes() == (out / "attitude.csv").read_bytes()
 
 
 def test_parameter_names_known_and_typos_refused(case: dict[str, Any], ros_context: Any) -> None:
