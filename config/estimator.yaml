@@ -148,6 +148,10 @@ estimator:
     gap_s: 0.1             # a gyro interval above this is a flagged gap (propagated) [s]
     max_gap_s: 1.0         # a gyro gap above this stops the run (exit 1); a forward stamp jump
                            # above it must be confirmed by the next sample ("stamp_jump") [s]
+    stamp_hold: 1.5        # so must a forward stamp step above this many nominal intervals of
+                           # the topic (median of its last 9): a wrong future stamp (a flipped
+                           # nanosec bit: up to 0.54 s) is rejected, not the readings after
+                           # it as out of order [1]; 0 = only steps above max_gap_s
     field_tolerance_nT: 6000.0  # scalar check: | |B~| - |B_igrf| | above this is rejected
                                 # ("field_magnitude") [nT]; 0 = off
     sun_max_px: 1024.0     # a centroid beyond +-this is "off_array" [px]; 0 = off

@@ -25,9 +25,12 @@ out_of_range    gps: ``|lat| > 90`` deg, ``|lon| > 360`` deg or altitude outside
                 ``[-12 km, 50,000 km]``
 duplicate       stamp equal to the previous accepted stamp of the topic
 out_of_order    stamp below the previous accepted stamp of the topic
-stamp_jump      stamp more than ``max_gap_s`` after the previous accepted one and not
-                confirmed: the next sample of the topic is not after it (or, for mag / sun /
-                gps, the gyro does not reach it first; at the end: nothing confirms it)
+stamp_jump      stamp ahead of the topic's time and not confirmed: more than
+                ``cfg.stamp_hold`` nominal intervals of the topic (the median of its last 9
+                accepted ones), or more than ``max_gap_s``, after the previous accepted
+                stamp, and the topic's next sample lies between the two (mag / sun / gps:
+                one that arrives within the streaming filter's reorder window); still held
+                at the end: a gyro sample, or another beyond the gyro's last stamp
 no_position     mag / sun: the stamp lies outside the position track (with its 1 s tolerance
                 and its ballistic continuation): no reference field or sun direction
                 (streaming ``_finalize`` / :func:`track_inputs`)
@@ -39,8 +42,12 @@ gap             gyro: an interval above ``gap_s`` is flagged (counted in ``gaps`
                 the run **stops** with :class:`InputError`
 ============== =============================================================================
 
-A confirmed forward jump (a real gap) is accepted.  Candidates are held back until confirmed,
-so a wrong stamp in the future never moves the filter's processing horizon.
+A confirmed forward jump (a real gap, lost readings) is accepted.  Candidates are held back
+until confirmed, so a wrong stamp in the future never moves the filter's processing horizon,
+and never makes the topic's next readings look out of order (a flipped bit in
+``header.stamp.nanosec`` moves a stamp by up to 0.54 s: below ``max_gap_s``, but 107 gyro
+readings at 200 Hz).  A next sample at or before the previous accepted stamp (itself out of
+order or repeated) says nothing about the candidate, which waits for the one after.
 """
 
 from __future__ import annotations
@@ -110,8 +117,11 @@ class ValidationConfig:
             [rad/s] (default 10 rad/s = 573 deg/s; the standard flights reach 4.1); ``0`` = off.
         spike_reset: consecutive spikes after which the new level is accepted [1].
         gap_s: a gyro interval above this is a flagged gap [s].
-        max_gap_s: a confirmed gyro gap above this stops the run; also the forward stamp jump
-            that needs confirmation (every topic) [s].
+        max_gap_s: a confirmed gyro gap above this stops the run; a forward stamp step
+            above it needs confirmation (every topic, also before its intervals are known) [s].
+        stamp_hold: a forward stamp step above this many nominal intervals of the topic (the
+            median of its last 9) needs confirmation [1] (default 1.5: a lost reading);
+            ``0`` = only steps above ``max_gap_s``.
         field_tolerance_nT: largest ``| |B~| - |B_igrf| |`` [nT] (default 6000 nT; the raw
             readings of the standard flights reach 3000 nT: scale, bias and field-model
             error); ``0`` = off.
@@ -124,6 +134,7 @@ class ValidationConfig:
     spike_reset: int = 3
     gap_s: float = 0.1
     max_gap_s: float = 1.0
+    stamp_hold: float = 1.5
     field_tolerance_nT: float = 6000.0
     sun_max_px: float = HALF_ARRAY_PX
 
@@ -155,6 +166,10 @@ VALIDATION_PARAMS: dict[str, str] = {
     "spike_reset": "consecutive gyro spikes after which the new level is accepted [1]",
     "gap_s": "a gyro interval above this is a (flagged) gap [s]",
     "max_gap_s": "a gyro gap above this stops the run; forward stamp jumps need confirmation [s]",
+    "stamp_hold": (
+        "a forward stamp step above this many of the topic's nominal intervals needs "
+        "confirmation by the next sample; 0 = only steps above max_gap_s [1]"
+    ),
     "field_tolerance_nT": "largest | |B~| - |B_igrf| | (scalar check); 0 = off [nT]",
     "sun_max_px": "largest |centroid| on the array; 0 = off [px]",
 }
@@ -420,7 +435,7 @@ class InputScreen:
         """Screen one sample; returns the samples released now, in order.
 
         A released sample is ``(topic, t_ns, value, payload)``; it may be an earlier held one
-        (of this topic, or of another topic when a gyro sample confirms it).
+        of this topic.
 
         Raises:
             InputError: a confirmed gyro gap above ``max_gap_s``.
@@ -437,11 +452,17 @@ class InputScreen:
         out: list[Released] = []
         if st.cand is not None:
             ct, cv, cp = st.cand
-            st.cand = None
             if t > ct:
+                st.cand = None
                 out += self._release(topic, ct, cv, cp)
-            else:
+            elif t == ct:
+                self.rej.add(topic, "duplicate", t, "stamp repeats the previous (held) one")
+                return out
+            elif st.last_t is None or t > st.last_t:
+                st.cand = None
                 self._reject_jump(topic, ct, f"the next sample is at stamp {stamp_text(t)}")
+            # else: this sample is itself repeated or out of order (rejected below): the
+            # candidate waits for the next one
         last = st.last_t
         if last is not None:
             if t == last:
@@ -450,10 +471,12 @@ class InputScreen:
             if t < last:
                 self.rej.add(topic, "out_of_order", t, f"previous stamp {stamp_text(last)}")
                 return out
-            if t - last > self._max_gap_ns and (topic == "gyro" or self._ahead_of_gyro(t)):
-                # held until confirmed; a non-gyro stamp the gyro has already reached is
-                # confirmed now (as the next gyro sample would; a reading that arrives late,
-                # e.g. logged seconds after its stamp, must not wait behind the horizon)
+            # the step from the topic's last sample that passed the stamp checks (a gyro
+            # spike's too: its stamp was fine)
+            ref = last if st.seen_t is None else max(last, st.seen_t)
+            if self._held_step(st, t - ref):
+                # held until the topic's next sample confirms it (or, mag / sun / gps, the
+                # streaming filter's horizon reaches it: release_until; the end: finish)
                 st.cand = (t, v, payload)
                 self.last_status = "held"
                 return out
@@ -462,9 +485,26 @@ class InputScreen:
             self.last_status = "accepted"
         return out + rel
 
-    def _ahead_of_gyro(self, t: int) -> bool:
-        g_last = self._st["gyro"].last_t
-        return g_last is None or t > g_last
+    def _held_step(self, st: _TopicState, d: int) -> bool:
+        """Whether a forward step ``d`` [ns] of a topic needs confirmation: above
+        ``max_gap_s``, or above ``stamp_hold`` nominal intervals (the median of the last 9)."""
+        if d > self._max_gap_ns:
+            return True
+        h = self.cfg.stamp_hold
+        return h > 0 and bool(st.recent_d) and d > h * median_low(st.recent_d)
+
+    def release_until(self, until: int) -> list[Released]:
+        """Confirm the held mag / sun / gps samples with stamps ``<= until`` (the streaming
+        filter's horizon: no sample of the topic between the previous stamp and the held one
+        arrived within the reorder window; a reading logged late waits no longer)."""
+        out: list[Released] = []
+        for topic in SCREEN_TOPICS[1:]:
+            st = self._st[topic]
+            if st.cand is not None and st.cand[0] <= until:
+                ct, cv, cp = st.cand
+                st.cand = None
+                out += self._release(topic, ct, cv, cp)
+        return out
 
     def _reject_jump(self, topic: str, t: int, why: str) -> None:
         last = self._st[topic].last_t
@@ -526,23 +566,15 @@ class InputScreen:
                             f"{self._name('gyro')}: gap of {d * 1e-9:.6g} s before "
                             f"{stamp_text(t)} (propagated through)"
                         )
-        if topic == "gyro" and st.last_t is not None and t > st.last_t:
+        if st.last_t is not None and t > st.last_t:
             st.recent_d.append(t - st.last_t)
         st.last_t = t
         st.last_v = v
-        out: list[Released] = [(topic, t, v, payload)]
-        if topic == "gyro":
-            # the gyro reaching a held stamp of another topic confirms it
-            for other in ("mag", "sun", "gps"):
-                o = self._st[other]
-                if o.cand is not None and o.cand[0] <= t:
-                    ct, cv, cp = o.cand
-                    o.cand = None
-                    out += self._release(other, ct, cv, cp)
-        return out
+        return [(topic, t, v, payload)]
 
     def finish(self) -> list[Released]:
-        """End of input: held samples are confirmed by the gyro or rejected (``stamp_jump``)."""
+        """End of input: a held gyro sample is rejected (``stamp_jump``), a held mag / sun /
+        gps one confirmed when the gyro reached its stamp (else rejected: no step takes it)."""
         out: list[Released] = []
         g_last = self._st["gyro"].last_t
         for topic in SCREEN_TOPICS:
@@ -582,19 +614,28 @@ def _clean_topics(screen: InputScreen, arrays: dict[str, tuple[I64, F64]]) -> bo
     """Whether the per-sample screen would accept every sample without a message.
 
     True when the screen is fresh (nothing pushed, nothing held), every value is plausible,
-    every topic's stamps increase strictly with no step above ``max_gap_s`` (nothing held),
-    and the gyro has no interval above ``gap_s`` and no change above ``gyro_spike``.  Then
-    the decisions do not depend on the arrival order across topics.
+    every topic's stamps increase strictly with no step above ``max_gap_s``, no topic's
+    last step is held at the end (above ``stamp_hold`` nominal intervals: the gyro's, or
+    another topic's beyond the gyro's last stamp; every earlier held step is confirmed by the
+    next sample), and the gyro has no interval above ``gap_s`` and no change above
+    ``gyro_spike``.  Then the decisions do not depend on the arrival order across topics.
     """
     cfg = screen.cfg
     if any(st.last_t is not None or st.cand is not None for st in screen._st.values()):
         return False
+    g = arrays.get("gyro")
+    g_last = int(g[0][-1]) if g is not None and g[0].size else None
     for k, (t, v) in arrays.items():
         if not _values_ok(cfg, k, v):
             return False
         d = np.diff(t)
         if d.size and (int(d.min()) <= 0 or int(d.max()) > screen._max_gap_ns):
             return False
+        if cfg.stamp_hold > 0 and d.size >= 2:
+            nominal = median_low(d[-10:-1].tolist())  # the screen's recent_d at the last push
+            ahead = k == "gyro" or g_last is None or int(t[-1]) > g_last
+            if int(d[-1]) > cfg.stamp_hold * nominal and ahead:
+                return False
         if k == "gyro" and d.size:
             if int(d.max()) > screen._gap_ns:
                 return False
@@ -646,6 +687,7 @@ def screen_arrays(
                     st = screen._st[k]
                     st.last_t = int(t[-1])
                     st.last_v = np.asarray(arrays[k][1][-1], dtype=np.float64)
+                    st.recent_d.extend(np.diff(t[-10:]).tolist())
                     screen.last_status = "accepted"
                 out[k] = np.arange(t.size, dtype=np.int64)
             return out

@@ -159,6 +159,28 @@ def test_backwards_and_repeated_stamps(base: Path, tmp_path: Path,
     assert f"{st[140]} ns" in err and "out_of_order" in err and "duplicate" in err
 
 
+@pytest.mark.parametrize("topics", [False, True], ids=["direct", "through_topics"])
+def test_stamp_moved_ahead_is_rejected_not_the_readings_after_it(
+    base: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str], topics: bool
+) -> None:
+    """A gyro and a TAM stamp 0.27 s ahead (bit 28 of nanosec; below max_gap_s): the two
+    readings are rejected, and the 5 gyro and 2 TAM readings after them are not (the screen
+    before stamp_hold took them for out of order)."""
+    g, m = stamps(base, IMU), stamps(base, MAG)
+    bag = tmp_path / "ahead"
+    cx.rewrite_bag(base, bag, lambda tp, mt, i, raw: (
+        [(cx.get_stamp(raw), cx.set_stamp(raw, g[150] + 2**28))] if tp == IMU and i == 150
+        else [(cx.get_stamp(raw), cx.set_stamp(raw, m[80] + 2**28))] if tp == MAG and i == 80
+        else None))  # fmt: skip
+    extra = ["--through-topics"] if topics else []
+    rc, err = process(bag, tmp_path / "out", capfd, *extra)
+    assert rc == 0
+    end = end_meta(json.loads((tmp_path / "out" / "summary.json").read_text()))
+    assert end["rejected"]["gyro"] == {"stamp_jump": 1}
+    assert end["rejected"]["mag"] == {"stamp_jump": 1}
+    assert f"{g[150] + 2**28} ns" in err and "not confirmed" in err
+
+
 def drop_range(topic: str, lo: int, hi: int) -> cx.Editor:
     def ed(tp: str, mt: str, i: int, raw: bytes) -> list[tuple[int, bytes]] | None:
         return [] if tp == topic and lo <= i < hi else None

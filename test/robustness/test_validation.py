@@ -64,9 +64,66 @@ def test_value_rules() -> None:
 def test_stamp_rules() -> None:
     s, rej, _ = make()
     w = np.zeros(3)
-    seq = [T0, T0 + DT, T0 + DT, T0 + 3 * DT, T0 + 2 * DT, T0 + 4 * DT]
-    assert accepted(s, "gyro", [(t, w) for t in seq]) == [T0, T0 + DT, T0 + 3 * DT, T0 + 4 * DT]
+    seq = [T0, T0 + DT, T0 + DT, T0 + 2 * DT, T0 + DT + DT // 2, T0 + 3 * DT, T0 + 4 * DT]
+    assert accepted(s, "gyro", [(t, w) for t in seq]) == [T0 + k * DT for k in range(5)]
     assert rej.counts["gyro"] == {"duplicate": 1, "out_of_order": 1}
+
+
+def gyro_stream(n: int) -> list[tuple[int, np.ndarray]]:
+    return [(T0 + k * DT, np.array([30.0, 0.1 * k, 0.0])) for k in range(n)]
+
+
+def test_small_forward_stamp_error_is_rejected_not_the_readings_after_it() -> None:
+    """A flipped bit 28 of header.stamp.nanosec puts one reading 0.27 s ahead, below
+    max_gap_s: the reading is rejected (the next one lies between it and the previous), not
+    the 53 good readings up to its stamp; with stamp_hold 0 (the screen before it) those were
+    rejected as out of order and the wrong stamp accepted."""
+    err = 2**28  # ns
+    seq = gyro_stream(100)
+    seq[40] = (seq[40][0] + err, seq[40][1])
+    s, rej, msgs = make()
+    assert accepted(s, "gyro", seq) == [t for k, (t, _) in enumerate(seq) if k != 40]
+    assert rej.counts["gyro"] == {"stamp_jump": 1}
+    assert any("stamp_jump" in m and str(seq[40][0]) in m and "0.273435 s after" in m for m in msgs)
+    s, rej, _ = make(stamp_hold=0.0)
+    got = accepted(s, "gyro", seq)
+    assert seq[40][0] in got and rej.counts["gyro"] == {"out_of_order": err // DT}
+    # the magnetometer (100 Hz, between the gyro's readings): the next TAM reading arrives
+    # before the gyro reaches the wrong stamp, and rejects it
+    s, rej, _ = make()
+    b = np.array([2e4, 0.0, 4e4])
+    mags = [T0 + 2 * k * DT + 7 for k in range(50)]
+    mags[20] += err
+    kept = []
+    for k, (t, w) in enumerate(seq):
+        rel = s.push("gyro", t, w) + (s.push("mag", mags[k // 2], b) if k % 2 == 0 else [])
+        kept += [r[1] for r in rel if r[0] == "mag"]  # (a held one is released by the gyro)
+    kept += [r[1] for r in s.finish() if r[0] == "mag"]
+    assert kept == [t for k, t in enumerate(mags) if k != 20]
+    assert rej.counts["mag"] == {"stamp_jump": 1}
+
+
+def test_held_steps_lost_readings_and_ambiguous_order() -> None:
+    s, rej, _ = make()
+    seq = gyro_stream(30)
+    del seq[12:22]  # ten lost readings: held, then confirmed by the next one
+    assert accepted(s, "gyro", seq) == [t for t, _ in seq] and rej.total() == 0
+    # a reading after the hole with a wrong earlier stamp below the previous accepted one, or
+    # repeating the held one, says nothing about the held one: it waits for the next reading
+    for bad, reason in ((T0 + 11 * DT - DT // 2, "out_of_order"), (T0 + 22 * DT, "duplicate")):
+        s, rej, _ = make()
+        seq2 = seq[:13] + [(bad, seq[13][1])] + seq[13:]
+        assert accepted(s, "gyro", seq2) == [t for t, _ in seq] and rej.counts["gyro"] == {
+            reason: 1
+        }
+    # which of two readings is wrong when the second lies between the previous one and the
+    # first: the first (ahead of the topic's cadence), and the readings go on from the second
+    s, rej, _ = make()
+    seq3 = [T0, T0 + DT, T0 + 3 * DT, T0 + 2 * DT, T0 + 4 * DT, T0 + 5 * DT]
+    assert accepted(s, "gyro", [(t, np.zeros(3)) for t in seq3]) == [
+        T0, T0 + DT, T0 + 2 * DT, T0 + 4 * DT, T0 + 5 * DT
+    ]  # fmt: skip
+    assert rej.counts["gyro"] == {"stamp_jump": 1}
 
 
 def test_isolated_forward_jump_is_rejected_not_fatal() -> None:
@@ -136,18 +193,53 @@ def test_a_change_across_lost_readings_is_no_spike() -> None:
     assert accepted(s, "gyro", seq2) == [] and rej.counts["gyro"] == {"spike": 2}
 
 
-def test_other_topics_confirmed_by_the_gyro() -> None:
+def test_other_topics_confirmed_by_their_next_reading_or_the_horizon() -> None:
+    """A held TAM / sun reading is decided by its own topic's next reading, never by the
+    gyro passing its stamp (on the topic path the gyro's messages run ahead of the others'
+    by tens of readings: a wrong future stamp behind the gyro was accepted, and the next 5
+    TAM readings rejected as out of order); the streaming filter's horizon confirms what no
+    reading of its topic contradicted (release_until), and the end what the gyro reached."""
     s, rej, _ = make(max_gap_s=1.0)
     w = np.zeros(3)
     b = np.array([2e4, 0.0, 4e4])
-    s.push("gyro", T0, w)
-    s.push("mag", T0, b)
-    t_m = T0 + 2_000_000_000  # a mag gap of 2 s (mag dropout), the gyro keeps going
-    assert s.push("mag", t_m, b) == []
-    rel = []
-    for k in range(1, 500):
-        rel += s.push("gyro", T0 + k * DT, w)
-    assert ("mag", t_m) in [(r[0], r[1]) for r in rel] and rej.total() == 0
+    for k in range(801):  # gyro to T0 + 4 s
+        s.push("gyro", T0 + k * DT, w)
+    assert [r[1] for r in s.push("sun", T0, [10.0])] == [T0]  # the first reading
+    assert s.push("sun", T0 + 2 * 10**9, [12.0]) == [] and s.last_status == "held"
+    assert [r[0] for r in s.push("gyro", T0 + 801 * DT, w)] == ["gyro"]  # not the sun's
+    assert s.release_until(T0 + 2 * 10**9 - 1) == []
+    assert [(r[0], r[1]) for r in s.release_until(T0 + 2 * 10**9)] == [("sun", T0 + 2 * 10**9)]
+    # a TAM reading 0.3 s ahead, behind the gyro's stamps: rejected by the next TAM reading
+    mags = [T0 + k * 2 * DT for k in range(20)]
+    mags[10] += 300_000_000
+    kept = [r[1] for t in mags for r in s.push("mag", t, b) if r[0] == "mag"]
+    kept += [r[1] for r in s.finish() if r[0] == "mag"]
+    assert kept == [t for k, t in enumerate(mags) if k != 10]
+    assert rej.counts == {"mag": {"stamp_jump": 1}}
+    # at the end: a held reading the gyro reached is confirmed, one beyond it rejected
+    for t_sun, ok in ((T0 + 3 * 10**9, True), (T0 + 9 * 10**9, False)):
+        s2, rej2, _ = make(max_gap_s=1.0)
+        for k in range(801):
+            s2.push("gyro", T0 + k * DT, w)
+        s2.push("sun", T0, [10.0])
+        assert s2.push("sun", t_sun, [12.0]) == []
+        assert [r[1] for r in s2.finish()] == ([t_sun] if ok else [])
+        assert rej2.total() == (0 if ok else 1)
+
+
+def test_streaming_filter_confirms_a_held_reading_before_it_would_be_late() -> None:
+    from rocket_ads.estimation import mekf
+
+    sf = StreamingFilter(mekf.FilterConfig(), validation=ValidationConfig())
+    for k in range(801):  # the gyro to T0 + 4 s
+        assert sf.add_gyro(T0 + k * DT, [1.0, 0.0, 0.0])
+    s_eci = np.array([1.0, 0.0, 0.0])
+    assert sf.add_sun(T0 + DT, 10.0, s_eci, True)
+    sf.advance(T0 + 10**9)
+    assert sf.add_sun(T0 + 2 * 10**9, 12.0, s_eci, True)  # 2 s on, logged late: held
+    assert sf.screen is not None and sf.screen.last_status == "held"
+    sf.advance(T0 + 3 * 10**9)  # the horizon passes it: confirmed, not "late"
+    assert sf.accepted["sun"] == 2 and sf.rejections.total() == 0
 
 
 def test_field_magnitude_oracle() -> None:
@@ -268,7 +360,7 @@ def test_array_prepass_equals_streaming_screen(samples: list) -> None:
 def _screen_state(s: InputScreen) -> dict[str, object]:
     return {
         k: (st.last_t, None if st.last_v is None else np.asarray(st.last_v).tolist(),
-            st.cand, st.n_spike)
+            st.cand, st.n_spike, list(st.recent_d))
         for k, st in s._st.items()
     }  # fmt: skip
 
@@ -329,6 +421,27 @@ def test_clean_bag_takes_the_bulk_path_with_the_loops_end_state(
     s, r, _ = make()
     got = screen_arrays(s, {**arrays, "gyro": (t2, v)}, {**log, "gyro": t2})
     assert s.gaps["count"] == 1 and got["gyro"].size == n
+    # a last step that stays held at the end (lost readings before the gyro's last one, a
+    # TAM reading after a TAM hole beyond the gyro's last stamp) is decided as by the loop;
+    # a TAM hole before the gyro's last stamp is confirmed by it, and the flight stays in bulk
+    tg_, vg = arrays["gyro"]
+    tm, vm = arrays["mag"]
+    cases = (
+        ("gyro", tg_[:-1].tolist() + [int(tg_[-1]) + 3 * DT], vg, False),
+        ("mag", tm[:-1].tolist() + [int(tg_[-1]) + 4 * DT], vm, False),
+        ("mag", tm[:-4].tolist() + [int(tm[-1])], vm[:-3], True),
+    )
+    for k, t2l, v2, bulk in cases:
+        t2 = np.asarray(t2l, dtype=np.int64)
+        res = []
+        for fast_path in (True, False):
+            s, r, _ = make()
+            if fast_path and bulk:
+                monkeypatch.setattr(s, "push", no_push)
+            got = screen_arrays(s, {**arrays, k: (t2, v2)}, {**log, k: t2}, fast=fast_path)
+            res.append(({q: g.tolist() for q, g in got.items()}, r.counts, _screen_state(s)))
+        assert res[0] == res[1], k
+        assert len(res[0][0][k]) == t2.size - (0 if bulk else 1), k
 
 
 def test_streaming_filter_with_validation_counts(capsys: pytest.CaptureFixture[str]) -> None:
@@ -352,26 +465,6 @@ def test_streaming_filter_with_validation_counts(capsys: pytest.CaptureFixture[s
     assert summ["rejected"]["mag"] == {"field_magnitude": 1}
     ex = summ["rejection_examples"]["gyro"]["saturated"][0]
     assert "imu/data_raw" in ex and str(T0 + 2 * DT) in ex
-
-
-def test_late_reading_behind_the_gyro_is_confirmed_at_once() -> None:
-    """A sun reading more than max_gap_s after the previous one is held until the gyro
-    confirms its stamp -- at once when the gyro is already past it (a reading logged late),
-    still held when its stamp is ahead of the gyro (it may be a wrong future stamp)."""
-    s, rej, _ = make(max_gap_s=1.0)
-    w = np.array([1.0, 0.0, 0.0])
-    for k in range(0, 801):  # gyro to T0 + 4 s
-        s.push("gyro", T0 + k * DT, w)
-    assert [r[1] for r in s.push("sun", T0, [10.0])] == [T0]  # the first reading
-    got = s.push("sun", T0 + 2 * 10**9, [12.0])  # 2 s later, behind the gyro: confirmed now
-    assert [r[1] for r in got] == [T0 + 2 * 10**9] and s.last_status == "accepted"
-    got = s.push("sun", T0 + 9 * 10**9, [13.0])  # 7 s later, ahead of the gyro: held
-    assert got == [] and s.last_status == "held"
-    rel = []
-    for k in range(801, 1801):  # the gyro on to T0 + 9 s: reaching the reading confirms it
-        rel += [(r[0], r[1]) for r in s.push("gyro", T0 + k * DT, w) if r[0] == "sun"]
-    assert rel == [("sun", T0 + 9 * 10**9)]
-    assert rej.total() == 0
 
 
 def test_rejection_warnings_name_a_topic_above_one_percent() -> None:
