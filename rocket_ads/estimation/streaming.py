@@ -1104,9 +1104,13 @@ class StreamingFilter:
             return []
         self.dirty = True  # cleared only on a normal return (see :attr:`dirty`)
         until = self._horizon(int(until_t_ns))
-        if self.screen is not None and until > self.final_until:
-            # held mag / sun / gps samples the horizon reaches: confirmed, not late
-            self._dispatch(self.screen.release_until(until))
+        if self.screen is not None:
+            held = self.screen.held("gyro")
+            if held is not None:  # a held gyro reading arrived: it must not become late
+                until = min(until, held - 1)
+            if until > self.final_until:
+                # held mag / sun / gps samples the horizon reaches: confirmed, not late
+                self._dispatch(self.screen.release_until(until))
         self._finalize(until)
         out = self._process()
         self.dirty = False

@@ -5,9 +5,10 @@ order (the bag's storage / log-time order) on both estimator paths: the streamin
 (topics, :class:`rocket_ads.estimation.streaming.StreamingFilter` with ``validation``) and the
 estimator's direct ``input_bag`` path (:func:`screen_arrays`, a pre-pass over the bag's
 arrays).  Each topic is screened on its own, in its own order, so the decisions are the same on
-both paths.  Every rejection is counted per topic and reason
-(:class:`rocket_ads.estimation.streaming.Rejections`) and logged with the topic name, the stamp
-(UTC ISO and ns) and the reason.
+both paths (but for a held reading whose contradicting successor arrives only after the
+streaming filter's horizon passed it: :meth:`InputScreen.release_until`).  Every rejection is
+counted per topic and reason (:class:`rocket_ads.estimation.streaming.Rejections`) and logged
+with the topic name, the stamp (UTC ISO and ns) and the reason.
 
 Checks and reasons (per sample ``t`` of topic ``X``; ``cfg`` = :class:`ValidationConfig`):
 
@@ -27,10 +28,12 @@ duplicate       stamp equal to the previous accepted stamp of the topic
 out_of_order    stamp below the previous accepted stamp of the topic
 stamp_jump      stamp ahead of the topic's time and not confirmed: more than
                 ``cfg.stamp_hold`` nominal intervals of the topic (the median of its last 9
-                accepted ones), or more than ``max_gap_s``, after the previous accepted
+                accepted ones; any step of its second sample), or more than ``max_gap_s``,
+                after the previous accepted
                 stamp, and the topic's next sample lies between the two (mag / sun / gps:
                 one that arrives within the streaming filter's reorder window); still held
-                at the end: a gyro sample, or another beyond the gyro's last stamp
+                at the end: a step above ``max_gap_s`` of the gyro, or of another topic
+                beyond the gyro's last stamp
 no_position     mag / sun: the stamp lies outside the position track (with its 1 s tolerance
                 and its ballistic continuation): no reference field or sun direction
                 (streaming ``_finalize`` / :func:`track_inputs`)
@@ -487,11 +490,20 @@ class InputScreen:
 
     def _held_step(self, st: _TopicState, d: int) -> bool:
         """Whether a forward step ``d`` [ns] of a topic needs confirmation: above
-        ``max_gap_s``, or above ``stamp_hold`` nominal intervals (the median of the last 9)."""
+        ``max_gap_s``, or above ``stamp_hold`` nominal intervals (the median of the last 9;
+        any step of the topic's second sample)."""
         if d > self._max_gap_ns:
             return True
         h = self.cfg.stamp_hold
-        return h > 0 and bool(st.recent_d) and d > h * median_low(st.recent_d)
+        if h <= 0:
+            return False
+        # the topic's second sample: no interval known yet, so it waits for the third
+        return not st.recent_d or d > h * median_low(st.recent_d)
+
+    def held(self, topic: str) -> int | None:
+        """The stamp of the topic's held sample, or ``None``."""
+        cand = self._st[topic].cand
+        return None if cand is None else int(cand[0])
 
     def release_until(self, until: int) -> list[Released]:
         """Confirm the held mag / sun / gps samples with stamps ``<= until`` (the streaming
@@ -573,17 +585,22 @@ class InputScreen:
         return [(topic, t, v, payload)]
 
     def finish(self) -> list[Released]:
-        """End of input: a held gyro sample is rejected (``stamp_jump``), a held mag / sun /
-        gps one confirmed when the gyro reached its stamp (else rejected: no step takes it)."""
+        """End of input: a held sample no later one contradicted is accepted when its step is
+        within ``max_gap_s`` (nothing tells a last reading after lost ones from a wrong one);
+        beyond it, a mag / sun / gps one is confirmed when the gyro reached its stamp, and the
+        rest are rejected (``stamp_jump``)."""
         out: list[Released] = []
-        g_last = self._st["gyro"].last_t
-        for topic in SCREEN_TOPICS:
+        for topic in SCREEN_TOPICS:  # the gyro first: its last stamp confirms the others
             st = self._st[topic]
             if st.cand is None:
                 continue
             ct, cv, cp = st.cand
             st.cand = None
-            if topic != "gyro" and g_last is not None and ct <= g_last:
+            g_last = self._st["gyro"].last_t
+            ref = st.last_t if st.seen_t is None or st.last_t is None else max(st.last_t, st.seen_t)
+            if ref is not None and ct - ref <= self._max_gap_ns:
+                out += self._release(topic, ct, cv, cp)
+            elif topic != "gyro" and g_last is not None and ct <= g_last:
                 out += self._release(topic, ct, cv, cp)
             else:
                 self._reject_jump(topic, ct, "no later sample")
@@ -614,28 +631,20 @@ def _clean_topics(screen: InputScreen, arrays: dict[str, tuple[I64, F64]]) -> bo
     """Whether the per-sample screen would accept every sample without a message.
 
     True when the screen is fresh (nothing pushed, nothing held), every value is plausible,
-    every topic's stamps increase strictly with no step above ``max_gap_s``, no topic's
-    last step is held at the end (above ``stamp_hold`` nominal intervals: the gyro's, or
-    another topic's beyond the gyro's last stamp; every earlier held step is confirmed by the
-    next sample), and the gyro has no interval above ``gap_s`` and no change above
-    ``gyro_spike``.  Then the decisions do not depend on the arrival order across topics.
+    every topic's stamps increase strictly with no step above ``max_gap_s`` (a step held for
+    ``stamp_hold`` is confirmed by the next sample, or at the end), and the gyro has no
+    interval above ``gap_s`` and no change above ``gyro_spike``.  Then the decisions do not
+    depend on the arrival order across topics.
     """
     cfg = screen.cfg
     if any(st.last_t is not None or st.cand is not None for st in screen._st.values()):
         return False
-    g = arrays.get("gyro")
-    g_last = int(g[0][-1]) if g is not None and g[0].size else None
     for k, (t, v) in arrays.items():
         if not _values_ok(cfg, k, v):
             return False
         d = np.diff(t)
         if d.size and (int(d.min()) <= 0 or int(d.max()) > screen._max_gap_ns):
             return False
-        if cfg.stamp_hold > 0 and d.size >= 2:
-            nominal = median_low(d[-10:-1].tolist())  # the screen's recent_d at the last push
-            ahead = k == "gyro" or g_last is None or int(t[-1]) > g_last
-            if int(d[-1]) > cfg.stamp_hold * nominal and ahead:
-                return False
         if k == "gyro" and d.size:
             if int(d.max()) > screen._gap_ns:
                 return False

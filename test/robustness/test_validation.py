@@ -103,6 +103,22 @@ def test_small_forward_stamp_error_is_rejected_not_the_readings_after_it() -> No
     assert rej.counts["mag"] == {"stamp_jump": 1}
 
 
+def test_the_second_and_the_last_reading() -> None:
+    """The topic's second reading waits for the third (no interval known yet); a last
+    reading after lost ones is accepted at the end (nothing contradicts it)."""
+    seq = gyro_stream(100)
+    seq[1] = (seq[1][0] + 2**28, seq[1][1])
+    s, rej, _ = make()
+    assert accepted(s, "gyro", seq) == [t for k, (t, _) in enumerate(seq) if k != 1]
+    assert rej.counts["gyro"] == {"stamp_jump": 1}
+    seq = gyro_stream(100)
+    del seq[98]
+    s, rej, _ = make()
+    assert accepted(s, "gyro", seq) == [t for t, _ in seq] and rej.total() == 0
+    s, rej, _ = make()
+    assert accepted(s, "gyro", seq[:2]) == [t for t, _ in seq[:2]] and rej.total() == 0
+
+
 def test_held_steps_lost_readings_and_ambiguous_order() -> None:
     s, rej, _ = make()
     seq = gyro_stream(30)
@@ -151,7 +167,9 @@ def test_gaps_flagged_and_fatal() -> None:
     t_after = T0 + DT + 3_000_000_000
     s.push("gyro", T0, w)
     s.push("gyro", T0 + DT, w)
-    assert s.push("gyro", t_after, w) == []  # held: not yet confirmed
+    # (the second reading, held too, is confirmed by this one)
+    assert [r[1] for r in s.push("gyro", t_after, w)] == [T0 + DT]
+    assert s.last_status == "held"  # held: not yet confirmed
     with pytest.raises(InputError) as exc:
         s.push("gyro", t_after + DT, w)  # confirmed: a real 3 s gap
     text = str(exc.value)
@@ -225,6 +243,24 @@ def test_other_topics_confirmed_by_their_next_reading_or_the_horizon() -> None:
         assert s2.push("sun", t_sun, [12.0]) == []
         assert [r[1] for r in s2.finish()] == ([t_sun] if ok else [])
         assert rej2.total() == (0 if ok else 1)
+
+
+def test_streaming_filter_keeps_a_held_gyro_reading_from_becoming_late() -> None:
+    """The reading after a lost one waits for its successor; a horizon the caller declares
+    final past it (it had arrived) must not make it late."""
+    from rocket_ads.estimation import mekf
+
+    sf = StreamingFilter(mekf.FilterConfig(), validation=ValidationConfig())
+    seq = gyro_stream(100)
+    del seq[50]
+    for t, w in seq:
+        assert sf.add_gyro(t, w)
+        if t == T0 + 51 * DT:  # held: its successor has not arrived
+            assert sf.screen is not None and sf.screen.held("gyro") == t
+            assert sf.add_mag(t + 1_000_000, [2e4, 0.0, 4e4], [2e4, 0.0, 4e4])
+            sf.advance(t + 500_000)
+    sf.finish()
+    assert sf.accepted["gyro"] == len(seq) and sf.rejections.total() == 0
 
 
 def test_streaming_filter_confirms_a_held_reading_before_it_would_be_late() -> None:
@@ -421,27 +457,27 @@ def test_clean_bag_takes_the_bulk_path_with_the_loops_end_state(
     s, r, _ = make()
     got = screen_arrays(s, {**arrays, "gyro": (t2, v)}, {**log, "gyro": t2})
     assert s.gaps["count"] == 1 and got["gyro"].size == n
-    # a last step that stays held at the end (lost readings before the gyro's last one, a
-    # TAM reading after a TAM hole beyond the gyro's last stamp) is decided as by the loop;
-    # a TAM hole before the gyro's last stamp is confirmed by it, and the flight stays in bulk
+    # a last step held at the end (lost readings before the gyro's last one, a TAM reading
+    # after a TAM hole, before or beyond the gyro's last stamp) is accepted, as by the loop,
+    # and the flight stays in bulk
     tg_, vg = arrays["gyro"]
     tm, vm = arrays["mag"]
     cases = (
-        ("gyro", tg_[:-1].tolist() + [int(tg_[-1]) + 3 * DT], vg, False),
-        ("mag", tm[:-1].tolist() + [int(tg_[-1]) + 4 * DT], vm, False),
-        ("mag", tm[:-4].tolist() + [int(tm[-1])], vm[:-3], True),
+        ("gyro", tg_[:-2].tolist() + [int(tg_[-1])], vg[:-1]),
+        ("mag", tm[:-1].tolist() + [int(tg_[-1]) + 4 * DT], vm),
+        ("mag", tm[:-4].tolist() + [int(tm[-1])], vm[:-3]),
     )
-    for k, t2l, v2, bulk in cases:
+    for k, t2l, v2 in cases:
         t2 = np.asarray(t2l, dtype=np.int64)
         res = []
         for fast_path in (True, False):
             s, r, _ = make()
-            if fast_path and bulk:
+            if fast_path:
                 monkeypatch.setattr(s, "push", no_push)
             got = screen_arrays(s, {**arrays, k: (t2, v2)}, {**log, k: t2}, fast=fast_path)
             res.append(({q: g.tolist() for q, g in got.items()}, r.counts, _screen_state(s)))
         assert res[0] == res[1], k
-        assert len(res[0][0][k]) == t2.size - (0 if bulk else 1), k
+        assert len(res[0][0][k]) == t2.size and res[0][1] == {}, k
 
 
 def test_streaming_filter_with_validation_counts(capsys: pytest.CaptureFixture[str]) -> None:
