@@ -27,8 +27,10 @@ estimator:
     # when the position track (gps/fix or the trajectory file) ends before the sensors:
     # continue it this long on the ballistic arc fitted to its last 20 s (only if those are
     # ballistic: fitted acceleration = gravity within 1 m/s^2), so the later TAM readings keep
-    # their reference field (logged as a warning; wrong under thrust or drag after the end)
-    # [s]; 0 = readings after the track are rejected (no_position)
+    # their reference field (logged as a warning; wrong under thrust or drag after the end);
+    # when it starts after them (a receiver that acquired late), likewise back in time on the
+    # arc of its first 20 s (wrong before burnout; live, the first outputs wait for those 20 s)
+    # [s]; 0 = readings outside the track are rejected (no_position)
     position_extrapolation_s: 600.0
     # topic path (ros2 run, live telemetry): end the run, complete, once no input arrived for
     # this long after the first message, e.g. when the player is done [s wall]; 0 = run

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from rocket_ads import bag_io, cli
@@ -198,6 +199,63 @@ def test_position_track_ending_early(tmp_path: Path, capfd: pytest.CaptureFixtur
     err = {k: s["error_statistics"]["smoother"]["mean_deg"] for k, s in summ.items()}
     assert err["short"] == pytest.approx(err["full"], rel=0.02), err
     assert err["off"] > 1.15 * err["full"], err  # (measured 1.20 vs 0.95 deg)
+
+
+def test_position_track_starting_late(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    """A gps/fix track that starts 25 s after the sensors (the receiver acquired late): the
+    earlier TAM and sun readings use the track's ballistic continuation back in time (a
+    warning; summary.json's position_track), on both paths alike, so nothing is rejected and
+    the first 25 s are as with the whole track; with position_extrapolation_s 0 they are
+    rejected (no_position) with a warning."""
+    import json
+    from dataclasses import replace
+
+    from rocket_ads.simulation import load_scenario, simulate
+
+    f = simulate(load_scenario("caper", {"duration_s": 60}), seed=2)
+    keep = f.pos_t_ns >= f.pos_t_ns[0] + 25_000_000_000
+    late = replace(f, pos_t_ns=f.pos_t_ns[keep], lat_deg=f.lat_deg[keep],
+                   lon_deg=f.lon_deg[keep], alt_m=f.alt_m[keep])  # fmt: skip
+    bag_io.write_flight(f, tmp_path / "full")
+    bag_io.write_flight(late, tmp_path / "late")
+    runs = {"full": ("full", []), "late": ("late", []), "topics": ("late", ["--through-topics"]),
+            "off": ("late", ["--ros-args", "-p", "position_extrapolation_s:=0"])}  # fmt: skip
+    summ = {}
+    for name, (bag, extra) in runs.items():
+        rc = cli.main(["process", str(tmp_path / bag), "--out", str(tmp_path / f"o_{name}"),
+                       "--no-plots", *extra])  # fmt: skip
+        err = capfd.readouterr().err
+        assert rc == 0, err
+        summ[name] = json.loads((tmp_path / f"o_{name}" / "summary.json").read_text())
+        track = summ[name]["run"]["estimator"]["end"]["position_track"]
+        if name == "full":
+            assert track["mag_before_start_s"] == 0.0 and "position track starts" not in err
+        else:
+            assert track["mag_before_start_s"] == pytest.approx(25.0, abs=0.1)
+            assert "the position track starts at" in err, err
+            assert ("extrapolated back" in err) == (name != "off"), err
+    assert (
+        summ["topics"]["run"]["estimator"]["end"]["position_track"]
+        == (summ["late"]["run"]["estimator"]["end"]["position_track"])
+    )
+    rej = {k: s["run"]["estimator"]["end"]["rejected"] for k, s in summ.items()}
+    assert rej["full"] == {} and rej["late"] == {} and rej["topics"] == {}
+    assert rej["off"]["mag"]["no_position"] == 24 * 20  # (the 1 s tolerance before the fix)
+    from rocket_ads.attitude import error_angle
+
+    a, e = {}, {}
+    for k in summ:
+        d = np.genfromtxt(tmp_path / f"o_{k}" / "attitude.csv", delimiter=",", names=True)
+        a[k] = np.column_stack([d["qx"], d["qy"], d["qz"], d["qw"]])
+        t = np.round((d["t"] - f.truth.t_ns[0] * 1e-9) * 20.0).astype(np.int64)  # 20 Hz rows
+        first = (t >= 5 * 20) & (t < 25 * 20)  # from 5 s to the first fix
+        e[k] = float(np.degrees(error_angle(f.truth.q[t[first]], a[k][first])).mean())
+    np.testing.assert_allclose(a["topics"], a["late"], atol=1e-12)
+    # the first 25 s: as with the whole track (on this 60 s flight the start carried back
+    # from 26 s is no worse there; on the 300 s CAPER seed 1 with 30 s cut, 1.07 deg against
+    # the whole track's 0.26 over the first 10 s)
+    assert e["late"] == pytest.approx(e["full"], rel=0.01), e
+    assert abs(e["off"] - e["full"]) > 0.05, e
 
 
 def test_no_start_says_which_readings_were_missing(

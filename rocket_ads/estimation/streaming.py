@@ -224,10 +224,12 @@ class Rejections:
 # ============================================================================ reference
 
 
-def _split_eval(t: I64, beyond: B8, base: Any, ext: Any, width: int) -> Any:
+def _split_eval(
+    t: I64, beyond: B8, base: Any, ext: Any, width: int, before: Any = None, pre: Any = None
+) -> Any:
     from rocket_ads.reference import split_eval
 
-    return split_eval(t, beyond, base, ext, width)
+    return split_eval(t, beyond, base, ext, width, before, pre)
 
 
 class StreamingReference:
@@ -241,6 +243,10 @@ class StreamingReference:
     ``lookahead`` samples of margin on each side (the true ends where the window reaches
     them), with the same time origin as the whole-track model; the rotation to ``eci``, the
     sun and the occultation use the same functions as ``ReferenceModel``.
+
+    With ``extend_s`` the track is continued on its ballistic arcs as ``ReferenceModel``
+    does: after its end by :meth:`finish`, before its start once the samples of the start's
+    fit are in (the first ``FIT_S`` = 20 s; until then nothing is final, :meth:`covered_until`).
 
     IGRF (``ppigrf``) costs ~30 ms per call whatever the number of points (it reads its
     coefficient file each time), so positions are taken into the model in blocks of
@@ -267,6 +273,10 @@ class StreamingReference:
         #: the track's ballistic continuation, built by :meth:`finish` (``extend_s > 0``;
         #: ``ReferenceModel(extend_s=...)``'s, from the same samples)
         self.extension: Any = None
+        #: the continuation before the track's start, built once the samples it is fitted
+        #: to are in (the first ``FIT_S`` seconds, at least 3) or by :meth:`finish`
+        self.start_extension: Any = None
+        self._start_done = extend_s <= 0
         self.block = max(1, int(block))
         self._epoch = epoch
         self.epoch: datetime | None = None
@@ -286,6 +296,11 @@ class StreamingReference:
         """The last measured position stamp (as ``ReferenceModel.track_end_ns``), if any."""
         return self._t[-1] if self._t else None
 
+    @property
+    def track_start_ns(self) -> int | None:
+        """The first measured position stamp (as ``ReferenceModel.track_start_ns``), if any."""
+        return self._t[0] if self._t else None
+
     def add_position(self, t_ns: int, lat_deg: float, lon_deg: float, alt_m: float) -> str | None:
         """Append a position sample; returns ``None`` or the rejection reason."""
         t = int(t_ns)
@@ -299,21 +314,37 @@ class StreamingReference:
                 return "out_of_order"
         self._t.append(t)
         self._llh.append(vals)
+        if not self._start_done and len(self._t) >= 3:
+            from rocket_ads.reference.extrapolation import FIT_S
+
+            if t > self._t[0] + int(FIT_S * 1e9):  # every sample of the start's fit is in
+                self._start_extension()
         return None
+
+    def _extension(self, before: bool) -> Any:
+        from rocket_ads.reference import extension_model
+        from rocket_ads.reference.field import resolve_epoch
+
+        t = np.asarray(self._t, dtype=np.int64)
+        llh = np.asarray(self._llh, dtype=np.float64)
+        epoch = self.epoch or resolve_epoch(t[:1], self._epoch)
+        return extension_model(
+            t, llh[:, 0], llh[:, 1], llh[:, 2], self.extend_s, epoch, before=before
+        )
+
+    def _start_extension(self) -> None:
+        self._start_done = True
+        if self.extend_s > 0 and len(self._t) >= 2:
+            self.start_extension = self._extension(before=True)
 
     def finish(self) -> None:
         """No more positions: the track's end is final (and continued on its ballistic arc
-        for ``extend_s``, as ``ReferenceModel(extend_s=...)`` does)."""
+        for ``extend_s``, as ``ReferenceModel(extend_s=...)`` does; so is its start, if not
+        yet)."""
         if not self.finished and self.extend_s > 0 and len(self._t) >= 2:
-            from rocket_ads.reference import extension_model
-            from rocket_ads.reference.field import resolve_epoch
-
-            t = np.asarray(self._t, dtype=np.int64)
-            llh = np.asarray(self._llh, dtype=np.float64)
-            epoch = self.epoch or resolve_epoch(t[:1], self._epoch)
-            self.extension = extension_model(
-                t, llh[:, 0], llh[:, 1], llh[:, 2], self.extend_s, epoch
-            )
+            self.extension = self._extension(before=False)
+        if not self._start_done:
+            self._start_extension()
         self.finished = True
 
     def _beyond(self, t: I64) -> B8 | None:
@@ -323,13 +354,31 @@ class StreamingReference:
             return None
         return np.asarray(t > self._t[-1] + EXTRAPOLATION_TOLERANCE_NS)
 
+    def _before(self, t: I64) -> B8 | None:
+        from rocket_ads.reference import EXTRAPOLATION_TOLERANCE_NS
+
+        if self.start_extension is None:
+            return None
+        return np.asarray(t < self._t[0] - EXTRAPOLATION_TOLERANCE_NS)
+
+    def _split(self, t: I64, name: str, width: int) -> Any:
+        """The values of method ``name`` where the extensions take the stamps, else None."""
+        beyond, before = self._beyond(t), self._before(t)
+        if not ((beyond is not None and beyond.any()) or (before is not None and before.any())):
+            return None
+        ext = None if self.extension is None else getattr(self.extension, name)
+        pre = None if self.start_extension is None else getattr(self.start_extension, name)
+        own = getattr(self, name)
+        b_own = beyond if beyond is not None else np.zeros(t.shape, bool)
+        return np.asarray(_split_eval(t, b_own, own, ext, width, before, pre))
+
     def covered_until(self) -> int:
         """Largest stamp whose reference values are final now (``-2**63`` if none)."""
         from rocket_ads.reference import EXTRAPOLATION_TOLERANCE_NS
 
         n = len(self._t)
-        if n < 2:
-            return _NEVER
+        if n < 2 or not (self._start_done or self.finished):
+            return _NEVER  # (stamps before the track's start wait for its continuation)
         if self.finished:
             end = self._t[-1] if self.extension is None else self.extension.t1_ns
             return int(end) + EXTRAPOLATION_TOLERANCE_NS
@@ -394,10 +443,9 @@ class StreamingReference:
         t = np.asarray(t_ns, dtype=np.int64)
         if t.size == 0:
             return np.zeros(t.shape + (3,))
-        beyond = self._beyond(t)
-        if beyond is not None and beyond.any():
-            ext = self.extension
-            return np.asarray(_split_eval(t, beyond, self.field_eci, ext.field_eci, 3))
+        split = self._split(t, "field_eci", 3)
+        if split is not None:
+            return split  # type: ignore[no-any-return]
         _, b_s, _ = self._splines(t)
         return np.asarray(
             np.einsum("...ij,...j->...i", ecef_to_eci_matrix(t), b_s(self._x(t))),
@@ -411,10 +459,9 @@ class StreamingReference:
         t = np.asarray(t_ns, dtype=np.int64)
         if t.size == 0:
             return np.zeros(t.shape + (3,))
-        beyond = self._beyond(t)
-        if beyond is not None and beyond.any():
-            ext = self.extension
-            return np.asarray(_split_eval(t, beyond, self.sun_eci, ext.sun_eci, 3))
+        split = self._split(t, "sun_eci", 3)
+        if split is not None:
+            return split  # type: ignore[no-any-return]
         self._splines(t)  # range check as ReferenceModel
         return np.asarray(sun_eci(t), dtype=np.float64)
 
@@ -426,10 +473,9 @@ class StreamingReference:
         t = np.asarray(t_ns, dtype=np.int64)
         if t.size == 0:
             return np.zeros(t.shape, dtype=bool)
-        beyond = self._beyond(t)
-        if beyond is not None and beyond.any():
-            ext = self.extension
-            return np.asarray(_split_eval(t, beyond, self.sun_visible, ext.sun_visible, 0))
+        split = self._split(t, "sun_visible", 0)
+        if split is not None:
+            return split  # type: ignore[no-any-return]
         r_s, _, _ = self._splines(t)
         m = ecef_to_eci_matrix(t)
         r = np.einsum("...ij,...j->...i", m, r_s(self._x(t)))
@@ -442,10 +488,9 @@ class StreamingReference:
         t = np.asarray(t_ns, dtype=np.int64)
         if t.size == 0:
             return np.zeros(t.shape + (3,))
-        beyond = self._beyond(t)
-        if beyond is not None and beyond.any():
-            ext = self.extension
-            return np.asarray(_split_eval(t, beyond, self.position_eci, ext.position_eci, 3))
+        split = self._split(t, "position_eci", 3)
+        if split is not None:
+            return split  # type: ignore[no-any-return]
         r_s, _, _ = self._splines(t)
         return np.asarray(
             np.einsum("...ij,...j->...i", ecef_to_eci_matrix(t), r_s(self._x(t))),
@@ -461,7 +506,8 @@ class StreamingReference:
             return np.zeros(t.shape, dtype=bool)
         tol = EXTRAPOLATION_TOLERANCE_NS
         end = self._t[-1] if self.extension is None else int(self.extension.t1_ns)
-        return (t >= self._t[0] - tol) & (t <= end + tol)
+        start = self._t[0] if self.start_extension is None else int(self.start_extension.t0_ns)
+        return (t >= start - tol) & (t <= end + tol)
 
 
 # ============================================================================ output
@@ -653,6 +699,8 @@ class StreamingFilter:
         self.dirty = False
         #: newest stamp of an accepted TAM reading (its position is needed)
         self.last_mag_t_ns: int = _NEVER
+        #: oldest stamp of an accepted TAM reading
+        self.first_mag_t_ns: int = -_NEVER
         self.final_until: int = _NEVER
         self._finishing = False
         self.done = False
@@ -817,6 +865,7 @@ class StreamingFilter:
             return False
         self._pend["mag"].append((int(t_ns), b, be))
         self.last_mag_t_ns = max(self.last_mag_t_ns, int(t_ns))
+        self.first_mag_t_ns = min(self.first_mag_t_ns, int(t_ns))
         return True
 
     def add_sun(

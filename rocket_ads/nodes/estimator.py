@@ -475,10 +475,11 @@ class EstimatorNode(Node):
                 self,
                 "position_extrapolation_s",
                 POSITION_EXTRAPOLATION_S,
-                "when the position track ends before the sensors, continue it this long on the "
-                "ballistic arc of its last 20 s (rocket_ads/reference/extrapolation.py; logged "
-                "as a warning) so the later magnetometer readings keep their reference field "
-                "[s]; 0 = readings after the track are rejected (no_position)",
+                "when the position track ends before the sensors (starts after them), "
+                "continue it this long on the ballistic arc of its last (first) 20 s "
+                "(rocket_ads/reference/extrapolation.py; logged as a warning) so those "
+                "magnetometer readings keep their reference field [s]; 0 = readings outside "
+                "the track are rejected (no_position)",
                 dynamic_typing=True,
             )
         )
@@ -1157,6 +1158,54 @@ class EstimatorNode(Node):
         self.published["diagnostics"] += 1
 
     # ------------------------------------------------------------------ record meta
+    def _note_track_start(
+        self, source: str, start_ns: int, extension: Any, first_mag_ns: int
+    ) -> None:
+        """Log (WARN) and keep for the metas where the magnetometer readings start before the
+        position track (a receiver that acquired late): how much of them the ballistic
+        continuation before its start covers."""
+        from rocket_ads.reference import EXTRAPOLATION_TOLERANCE_NS
+
+        before_s = (start_ns - first_mag_ns) * 1e-9
+        ext_start = int(extension.t0_ns) if extension is not None else start_ns
+        track = self.position_track if self.position_track is not None else {}
+        track.update({
+            "start_ns": start_ns,
+            "extended_from_ns": ext_start if extension is not None else None,
+            "mag_before_start_s": max(before_s, 0.0),
+        })  # fmt: skip
+        self.position_track = track
+        if first_mag_ns >= start_ns - EXTRAPOLATION_TOLERANCE_NS:
+            return
+        at = f"{start_ns} ns ({iso_stamp(start_ns)})"
+        if extension is None:
+            why = (
+                "position_extrapolation_s is 0"
+                if self.position_extrapolation_s <= 0
+                else "the track's first 20 s are not ballistic (their acceleration is not "
+                "gravity within 1 m/s^2: thrust, drag, a rocket on the pad), so it is not "
+                "continued back"
+            )
+            self.get_logger().warning(
+                f"{source}: the position track starts at {at}, {before_s:.1f} s after the "
+                f"first magnetometer reading, and {why}; the readings before it have no "
+                "reference field and are rejected (no_position): give positions for the whole "
+                "flight (a trajectory file)"
+            )
+            return
+        covered = min(before_s, (start_ns - ext_start) * 1e-9)
+        self.get_logger().warning(
+            f"{source}: the position track starts at {at}, {before_s:.1f} s after the first "
+            f"magnetometer reading; {covered:.1f} s of it use positions extrapolated back on "
+            "the ballistic arc of the track's first 20 s (position_extrapolation_s "
+            f"{self.position_extrapolation_s:g} s; wrong before burnout)"
+            + (
+                "; earlier readings are rejected (no_position)"
+                if covered < before_s - EXTRAPOLATION_TOLERANCE_NS * 1e-9
+                else ""
+            )
+        )
+
     def _note_track_end(self, source: str, end_ns: int, extension: Any, last_mag_ns: int) -> None:
         """Log (WARN) and keep for the metas where the magnetometer readings outlast the
         position track: how much of them the ballistic continuation covers."""
@@ -1294,14 +1343,16 @@ class EstimatorNode(Node):
                 # the topic path (process_bag notes the end of its whole-track model itself)
                 end = ref.track_end_ns if isinstance(ref, StreamingReference) else None
                 if end is not None and ref.count >= 2:
-                    self._note_track_end(
+                    src = (
                         f"trajectory file {self.trajectory_file}"
                         if self.trajectory is not None
-                        else f"topic {self.bag_topics['gps']!r}",
-                        end,
-                        ref.extension,
-                        int(self.filter.last_mag_t_ns),
+                        else f"topic {self.bag_topics['gps']!r}"
                     )
+                    self._note_track_end(src, end, ref.extension, int(self.filter.last_mag_t_ns))
+                    self._note_track_start(
+                        src, int(ref.track_start_ns), ref.start_extension,
+                        int(self.filter.first_mag_t_ns),
+                    )  # fmt: skip
             except KeyboardInterrupt:  # a second Ctrl-C: close the record as it is
                 status = "interrupted"
             except Exception as exc:  # noqa: BLE001 - still close the record below
@@ -1674,6 +1725,8 @@ class EstimatorNode(Node):
             raise BagError(f"bag {path}: {pos_name}: {exc}") from exc
         last = [int(flight.mag_t_ns[m_i][-1])] if m_i.size else []
         self._note_track_end(pos_name, int(p_t[-1]), reference.extension, max(last, default=0))
+        first = int(flight.mag_t_ns[m_i][0]) if m_i.size else int(p_t[0])
+        self._note_track_start(pos_name, int(p_t[0]), reference.start_extension, first)
         clean = FlightData(
             gyro_t_ns=flight.gyro_t_ns[g_i],
             gyro=flight.gyro[g_i],

@@ -41,30 +41,48 @@ def extension_model(
     alt_m: Array,
     extend_s: float,
     epoch: datetime | None,
+    before: bool = False,
 ) -> ReferenceModel | None:
     """The model of a track's continuation: its last samples and the ballistic arc after
     them (:func:`rocket_ads.reference.extrapolation.ballistic_extension`, ``extend_s``
-    seconds), or ``None`` (``extend_s <= 0``, too short a track, an arc below ground)."""
+    seconds; ``before``: the arc before its first samples, and those), or ``None``
+    (``extend_s <= 0``, too short a track, an arc below ground)."""
     from rocket_ads.reference.extrapolation import ballistic_extension
 
-    te, la, lo, h = ballistic_extension(t_ns, lat_deg, lon_deg, alt_m, extend_s)
+    te, la, lo, h = ballistic_extension(t_ns, lat_deg, lon_deg, alt_m, extend_s, before=before)
     if te.size == 0:
         return None
     k = min(_TAIL, t_ns.size)
+    own = slice(0, k) if before else slice(-k, None)
+
+    def join(arc: Any, track: Any) -> Any:
+        return np.concatenate([arc, track[own]] if before else [track[own], arc])
+
     return ReferenceModel(
-        np.concatenate([t_ns[-k:], te]),
-        np.concatenate([lat_deg[-k:], la]),
-        np.concatenate([lon_deg[-k:], lo]),
-        np.concatenate([alt_m[-k:], h]),
-        epoch=epoch,
+        join(te, t_ns), join(la, lat_deg), join(lo, lon_deg), join(h, alt_m), epoch=epoch
     )
 
 
 def split_eval(
-    t: NDArray[np.int64], beyond: NDArray[np.bool_] | None, base: Any, ext: Any, width: int
+    t: NDArray[np.int64],
+    beyond: NDArray[np.bool_] | None,
+    base: Any,
+    ext: Any,
+    width: int,
+    before: NDArray[np.bool_] | None = None,
+    ext_before: Any = None,
 ) -> Any:
-    """``base(t)``, with ``ext(t)`` where ``beyond``: per-stamp values of width ``width``
-    (0: scalars)."""
+    """``base(t)``, with ``ext(t)`` where ``beyond`` (and ``ext_before(t)`` where
+    ``before``): per-stamp values of width ``width`` (0: scalars)."""
+    if before is not None and before.any():
+        shape = t.shape + ((width,) if width else ())
+        out = np.empty(shape, dtype=bool if width == 0 else np.float64)
+        out[before] = ext_before(t[before])
+        rest = ~before
+        if rest.any():
+            sub = None if beyond is None else beyond[rest]
+            out[rest] = split_eval(t[rest], sub, base, ext, width)
+        return out
     if beyond is None or not beyond.any():
         return base(t)
     shape = t.shape + ((width,) if width else ())
@@ -96,11 +114,13 @@ class ReferenceModel:
         alt_m: ellipsoidal height [m], shape ``(N,)``.
         epoch: IGRF coefficient epoch (naive ``datetime`` = UTC); default the first stamp.
         extend_s: continue the track this long after its last sample on the ballistic arc
-            of its last seconds (:mod:`rocket_ads.reference.extrapolation`; for a position
-            track that ends before the sensors do); 0: no continuation.  Stamps up to the
-            tolerance after the last sample use the track's own splines, later ones the
-            arc's: within the measured span nothing changes.  ``track_end_ns`` is the last
-            measured stamp, ``t1_ns`` the end of the usable span.
+            of its last seconds, and this long before its first sample on that of its first
+            seconds (:mod:`rocket_ads.reference.extrapolation`; for a position track that
+            ends before the sensors do, or starts after them); 0: no continuation.  Stamps
+            up to the tolerance beyond the measured samples use the track's own splines,
+            further ones the arcs': within the measured span nothing changes.
+            ``track_start_ns`` / ``track_end_ns`` are the first / last measured stamps,
+            ``t0_ns`` / ``t1_ns`` the ends of the usable span.
 
     Raises:
         ValueError: fewer than two distinct stamps, mismatched shapes, non-finite positions,
@@ -135,6 +155,8 @@ class ReferenceModel:
             raise ValueError("ReferenceModel needs at least two position samples")
         self.epoch: datetime = resolve_epoch(t, epoch)
         self.t_ns: NDArray[np.int64] = t
+        #: time origin of the splines (the first measured stamp)
+        self._origin_ns: int = int(t[0])
         self.t0_ns: int = int(t[0])
         self.t1_ns: int = int(t[-1])
         self.lat_deg, self.lon_deg, self.alt_m = lat, lon, alt
@@ -144,11 +166,20 @@ class ReferenceModel:
         self._b_ecef: Array | None = None
         self._b_spline_cache: CubicSpline | None = None
         self.track_end_ns: int = self.t1_ns
+        self.track_start_ns: int = self.t0_ns
         self.extension: ReferenceModel | None = (
             extension_model(t, lat, lon, alt, extend_s, self.epoch) if extend_s > 0 else None
         )
         if self.extension is not None:
             self.t1_ns = max(self.t1_ns, self.extension.t1_ns)
+        #: the track's ballistic continuation before its first sample (``extend_s > 0``)
+        self.start_extension: ReferenceModel | None = (
+            extension_model(t, lat, lon, alt, extend_s, self.epoch, before=True)
+            if extend_s > 0
+            else None
+        )
+        if self.start_extension is not None:
+            self.t0_ns = min(self.t0_ns, self.start_extension.t0_ns)
 
     @property
     def b_ecef(self) -> Array:
@@ -164,7 +195,7 @@ class ReferenceModel:
         return self._b_spline_cache
 
     def _sec(self, t: NDArray[np.int64]) -> Array:
-        return np.asarray((t - self.t0_ns) * 1e-9, dtype=np.float64)
+        return np.asarray((t - self._origin_ns) * 1e-9, dtype=np.float64)
 
     def covers(self, t_ns: ArrayLike) -> NDArray[np.bool_]:
         """Which stamps the model can be evaluated at: within the usable span (the track and
@@ -189,19 +220,27 @@ class ReferenceModel:
             return None
         return np.asarray(t > self.track_end_ns + EXTRAPOLATION_TOLERANCE_NS)
 
+    def _before(self, t: NDArray[np.int64]) -> NDArray[np.bool_] | None:
+        """Stamps for the start's extension (before the track's start and its tolerance)."""
+        if self.start_extension is None:
+            return None
+        return np.asarray(t < self.track_start_ns - EXTRAPOLATION_TOLERANCE_NS)
+
     def position_ecef(self, t_ns: ArrayLike) -> Array:
         """Interpolated ECEF position [m], shape ``(..., 3)`` for stamps of shape ``(...)``."""
         t = self._check(t_ns)
         ext = self.extension.position_ecef if self.extension is not None else None
+        pre = self.start_extension.position_ecef if self.start_extension is not None else None
         own = lambda u: self._r_spline(self._sec(u))  # noqa: E731
-        return np.asarray(split_eval(t, self._beyond(t), own, ext, 3))
+        return np.asarray(split_eval(t, self._beyond(t), own, ext, 3, self._before(t), pre))
 
     def field_ecef(self, t_ns: ArrayLike) -> Array:
         """Interpolated IGRF field in ECEF components [nT], shape ``(..., 3)``."""
         t = self._check(t_ns)
         ext = self.extension.field_ecef if self.extension is not None else None
+        pre = self.start_extension.field_ecef if self.start_extension is not None else None
         own = lambda u: self._b_spline(self._sec(u))  # noqa: E731
-        return np.asarray(split_eval(t, self._beyond(t), own, ext, 3))
+        return np.asarray(split_eval(t, self._beyond(t), own, ext, 3, self._before(t), pre))
 
     def position_eci(self, t_ns: ArrayLike) -> Array:
         """Position in ``eci`` [m], ``r_eci = M(t) r_ecef(t)``, shape ``(..., 3)``.

@@ -1,4 +1,4 @@
-"""Positions after the end of a position track: the ballistic arc of its last seconds.
+"""Positions beyond a position track's ends: the ballistic arc of its last (first) seconds.
 
 GPS receivers on spinning rockets lose lock, and telemetry of the position often ends before
 that of the sensors.  Without positions the reference field (and the sun's occultation) is
@@ -22,6 +22,12 @@ ellipsoidal height 0.
 Thrust or drag *after* the track's end (a stage firing later, the descent into the dense
 atmosphere) still breaks the arc unseen: it is for the coasting part of a flight, and the
 estimator logs a warning whenever it uses it.
+
+A track that starts late (a receiver that acquires after the sensors start, or whose lock
+the boost broke) is continued *backwards* the same way (``before=True``): the arc fitted to
+its first ``fit_s`` seconds, propagated back in time.  Before burnout it is wrong unseen (the
+rocket was slower and lower than the arc): the estimator warns, and the scalar field check
+still applies.
 """
 
 from __future__ import annotations
@@ -55,31 +61,36 @@ def ballistic_fit(
     lon_deg: ArrayLike,
     alt_m: ArrayLike,
     fit_s: float = FIT_S,
+    before: bool = False,
 ) -> tuple[F64, F64, float]:
-    """The ballistic state at a track's last stamp, and how ballistic its end is.
+    """The ballistic state at a track's last (``before``: first) stamp, and how ballistic
+    that end is.
 
     Args:
         t_ns, lat_deg, lon_deg, alt_m: the track, ``(N,)`` each, ``N >= 3``, increasing.
-        fit_s: the span before the last stamp fitted [s] (at least the last 3 samples).
+        fit_s: the span before the last stamp (after the first) fitted [s] (at least the
+            last (first) 3 samples).
+        before: fit the track's start instead of its end.
 
     Returns:
-        ``(r_e, v_e, misfit)``: ECI position [m] and velocity [m/s] at the last stamp (fit with
-        gravity fixed at ``g(r_e)``), and ``|a - g(r_e)|`` [m/s^2] for ``a`` the acceleration
-        of a free quadratic fit over the same window.
+        ``(r_e, v_e, misfit)``: ECI position [m] and velocity [m/s] at the last (first) stamp
+        (fit with gravity fixed at ``g(r_e)``), and ``|a - g(r_e)|`` [m/s^2] for ``a`` the
+        acceleration of a free quadratic fit over the same window.
     """
     t = np.asarray(t_ns, dtype=np.int64).ravel()
     lat = np.asarray(lat_deg, dtype=np.float64).ravel()
     lon = np.asarray(lon_deg, dtype=np.float64).ravel()
     alt = np.asarray(alt_m, dtype=np.float64).ravel()
-    t_e = int(t[-1])
-    sel = t >= t_e - int(fit_s * 1e9)
+    t_e = int(t[0] if before else t[-1])
+    span = int(fit_s * 1e9)
+    sel = t <= t_e + span if before else t >= t_e - span
     if sel.sum() < 3:
         sel = np.zeros(t.size, bool)
-        sel[-3:] = True
+        sel[slice(0, 3) if before else slice(-3, None)] = True
     m = ecef_to_eci_matrix(t[sel])
     r = np.einsum("kij,kj->ki", m, geodetic_to_ecef(lat[sel], lon[sel], alt[sel]))
     tau = (t[sel] - t_e) * 1e-9
-    g_e = _gravity(r[-1])
+    g_e = _gravity(r[0] if before else r[-1])
     design = np.stack([np.ones_like(tau), tau], axis=1)
     coef, *_ = np.linalg.lstsq(design, r - 0.5 * tau[:, None] ** 2 * g_e, rcond=None)
     free = np.stack([np.ones_like(tau), tau, 0.5 * tau**2], axis=1)
@@ -96,8 +107,10 @@ def ballistic_extension(
     step_s: float = 1.0,
     fit_s: float = FIT_S,
     max_misfit: float = MAX_ACCEL_MISFIT,
+    before: bool = False,
 ) -> tuple[I64, F64, F64, F64]:
-    """Positions on the ballistic arc after a track's last sample.
+    """Positions on the ballistic arc after a track's last sample (``before``: before its
+    first sample).
 
     Args:
         t_ns: stamps of the track [ns UTC], ``(N,)``, increasing.
@@ -110,25 +123,27 @@ def ballistic_extension(
             three samples are used).
         max_misfit: the window's fitted acceleration must be gravity within this [m/s^2]
             (:func:`ballistic_fit`), else there is no continuation.
+        before: continue the track's start backwards in time instead of its end.
 
     Returns:
         ``(t_ns, lat_deg, lon_deg, alt_m)`` of the samples at ``t_e + step_s``, ``t_e + 2
-        step_s``, ... up to ``t_e + horizon_s`` (``t_e`` the last stamp), cut where the arc
-        reaches the ground; empty arrays when ``horizon_s <= 0``, the track has fewer than
-        three samples or its end is not ballistic.
+        step_s``, ... up to ``t_e + horizon_s`` (``t_e`` the last stamp; ``before``: at
+        ``t_e - horizon_s``, ... ``t_e - step_s``, ``t_e`` the first stamp, increasing), cut
+        where the arc reaches the ground; empty arrays when ``horizon_s <= 0``, the track has
+        fewer than three samples or its end (start) is not ballistic.
     """
     t = np.asarray(t_ns, dtype=np.int64).ravel()
     empty = (np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0))
     if horizon_s <= 0 or t.size < 3:
         return empty
-    t_e = int(t[-1])
-    r_e, v_e, misfit = ballistic_fit(t, lat_deg, lon_deg, alt_m, fit_s)
+    t_e = int(t[0] if before else t[-1])
+    r_e, v_e, misfit = ballistic_fit(t, lat_deg, lon_deg, alt_m, fit_s, before=before)
     if not misfit <= max_misfit:
         return empty
     n = int(np.floor(horizon_s / step_s + 1e-9))
     if n < 1:
         return empty
-    ts = step_s * np.arange(1, n + 1)
+    ts = step_s * np.arange(1, n + 1) * (-1.0 if before else 1.0)  # away from the track
 
     def rhs(_t: float, y: F64) -> F64:
         return np.concatenate([y[3:], _gravity(y[:3])])
@@ -138,6 +153,9 @@ def ballistic_extension(
     t_out = t_e + np.round(ts * 1e9).astype(np.int64)
     r_ecef = np.einsum("kji,kj->ki", ecef_to_eci_matrix(t_out), sol.y[:3].T)  # M^T r_eci
     la, lo, h = ecef_to_geodetic(r_ecef)
-    above = np.flatnonzero(h < 0.0)
-    k = int(above[0]) if above.size else t_out.size
-    return t_out[:k], np.asarray(la)[:k], np.asarray(lo)[:k], np.asarray(h)[:k]
+    below = np.flatnonzero(h < 0.0)
+    k = int(below[0]) if below.size else t_out.size
+    out = t_out[:k], np.asarray(la)[:k], np.asarray(lo)[:k], np.asarray(h)[:k]
+    if before:  # in increasing time
+        return out[0][::-1].copy(), out[1][::-1].copy(), out[2][::-1].copy(), out[3][::-1].copy()
+    return out

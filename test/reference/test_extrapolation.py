@@ -123,3 +123,70 @@ def test_no_continuation_when_the_end_is_not_ballistic(imef: Any) -> None:
     pad = np.arange(50, dtype=np.int64) * 100_000_000 + int(t[0])  # on the launcher
     still = [np.full(50, v) for v in (69.29, 16.02, 10.0)]
     assert ballistic_extension(pad, *still, 600.0)[0].size == 0
+
+
+def _late(f: Any, start_s: float) -> tuple[np.ndarray, ...]:
+    keep = f.pos_t_ns >= f.pos_t_ns[0] + int(start_s * 1e9)
+    return f.pos_t_ns[keep], f.lat_deg[keep], f.lon_deg[keep], f.alt_m[keep]
+
+
+def test_the_arc_before_a_late_start_follows_the_truth(imef: Any) -> None:
+    """``before``: fitted to the first 20 s of a track that starts 60 s into the flight, the
+    arc back in time stays within 50 m of the truth, in increasing time, every second up to
+    the first fix, and stops at the ground (IMEF's track starts there)."""
+    t, la, lo, h = _late(imef, 60.0)
+    te, la_e, lo_e, h_e = ballistic_extension(t, la, lo, h, 1e4, before=True)
+    assert np.all(np.diff(te) == 1_000_000_000) and te[-1] == t[0] - 1_000_000_000
+    assert h_e.min() >= 0 and te[0] >= imef.pos_t_ns[0]  # cut at the launch site's height
+    assert te.size >= 57
+    idx = np.searchsorted(imef.pos_t_ns, te)
+    assert np.array_equal(imef.pos_t_ns[idx], te)
+    r_true = geodetic_to_ecef(imef.lat_deg[idx], imef.lon_deg[idx], imef.alt_m[idx])
+    err = np.linalg.norm(geodetic_to_ecef(la_e, lo_e, h_e) - r_true, axis=1)
+    assert err.max() < 50.0, err.max()
+    np.testing.assert_array_equal(ballistic_extension(t, la, lo, h, 5.0, before=True)[0],
+                                  te[-5:])  # fmt: skip
+    # a track starting on the launcher is not continued back
+    pad = np.arange(300, dtype=np.int64) * 100_000_000 + int(t[0])
+    still = [np.full(300, v) for v in (69.29, 16.02, 10.0)]
+    assert ballistic_extension(pad, *still, 600.0, before=True)[0].size == 0
+    assert ReferenceModel(pad, *still, extend_s=600.0).start_extension is None
+
+
+def test_models_continue_a_late_start_alike(imef: Any) -> None:
+    """A track starting 60 s late: in its span the values are the plain model's to the bit;
+    before it the field is the whole track's within 2 nT; the streaming model has the same
+    continuation once the first 20 s of fixes are in (and covers nothing before that), to the
+    bit, before and after ``finish()``; ``track_start_ns`` is the first fix, ``t0_ns`` the
+    arc's start."""
+    t, la, lo, h = _late(imef, 60.0)
+    plain = ReferenceModel(t, la, lo, h)
+    ext = ReferenceModel(t, la, lo, h, extend_s=600.0)
+    full = ReferenceModel(imef.pos_t_ns, imef.lat_deg, imef.lon_deg, imef.alt_m)
+    assert ext.track_start_ns == plain.t0_ns == int(t[0]) and ext.t0_ns < t[0] - 50 * 10**9
+    inside = np.linspace(t[0] - EXTRAPOLATION_TOLERANCE_NS, t[-1], 777).astype(np.int64)
+    for name in ("field_eci", "position_eci", "sun_visible"):
+        np.testing.assert_array_equal(getattr(ext, name)(inside), getattr(plain, name)(inside))
+    before = np.linspace(ext.t0_ns, t[0] - 2 * 10**9, 333).astype(np.int64)
+    assert not plain.covers(before).any() and ext.covers(before).all()
+    d = np.linalg.norm(ext.field_eci(before) - full.field_eci(before), axis=1)
+    assert d.max() < 2.0, d.max()
+    mixed = np.concatenate([before[::50], inside[::50]])
+    np.testing.assert_array_equal(
+        ext.field_eci(mixed),
+        np.concatenate([ext.field_eci(before[::50]), plain.field_eci(inside[::50])]),
+    )
+    sr = StreamingReference(extend_s=600.0)
+    n20 = int(np.searchsorted(t, t[0] + 20 * 10**9, side="right"))
+    for k in range(t.size):
+        sr.add_position(int(t[k]), float(la[k]), float(lo[k]), float(h[k]))
+        if k < n20:  # the start's fit is not complete: nothing is final
+            assert sr.start_extension is None and sr.covered_until() < t[0]
+        if k == n20:
+            assert sr.start_extension is not None and sr.in_span(before).all()
+            for name in ("field_eci", "position_eci", "sun_eci", "sun_visible"):
+                np.testing.assert_array_equal(getattr(sr, name)(before),
+                                              getattr(ext, name)(before))  # fmt: skip
+    sr.finish()
+    assert sr.track_start_ns == ext.track_start_ns
+    np.testing.assert_array_equal(sr.field_eci(mixed), ext.field_eci(mixed))
