@@ -478,9 +478,13 @@ def test_pipeline_two_pass_start_through_topics(
         assert np.max(np.abs(raw.phi_top - ref.phi_top)) > 1e-6  # the regressor mattered
 
 
-def test_two_pass_start_screens_as_the_direct_path(tmp_path: Path, flight_bag: tuple) -> None:
+@pytest.mark.parametrize("extend", [False, True], ids=["not_continued", "continued_back"])
+def test_two_pass_start_screens_as_the_direct_path(
+    tmp_path: Path, flight_bag: tuple, extend: bool
+) -> None:
     """The topic path's pilot gets the direct path's screened samples: magnetometer readings
-    before the first fix are dropped (no reference there), not a reason to give up the
+    before the first fix are dropped (no reference there; with the track's ballistic
+    continuation back from its first fix they are kept), not a reason to give up the
     two-pass start, and a reading failing the scalar field check inside the pilot's window
     is dropped too.  Both paths then start from the same attitude and give the same record."""
     from dataclasses import replace
@@ -500,7 +504,8 @@ def test_two_pass_start_screens_as_the_direct_path(tmp_path: Path, flight_bag: t
     )
     bag = tmp_path / "late_fix"
     bag_io.write_flight(fl, bag)
-    ovr = {**OVR, "pilot_window_s": 8.0, "relinearise": True}
+    ovr = {**OVR, "pilot_window_s": 8.0, "relinearise": True,
+           "position_extrapolation_s": 600.0 if extend else 0.0}  # fmt: skip
     out = {}
     for use_topics in (False, True):
         rec = tmp_path / f"rec_{use_topics}"
@@ -510,7 +515,9 @@ def test_two_pass_start_screens_as_the_direct_path(tmp_path: Path, flight_bag: t
         assert s["status"] == "ok" and s["start"]["method"] == "pilot", s["start"]
         assert "error" not in s["start"]["relinearised"]
         rej = s["rejected"]["mag"]
-        assert rej["no_position"] > 0 and rej["field_magnitude"] == 1, rej
+        assert rej.get("no_position", 0) == (0 if extend else 300) and (  # 1.5 s at 200 Hz
+            rej["field_magnitude"] == 1
+        ), rej
     a, b = out[False], out[True]
     assert a["start"]["t_ns"] == b["start"]["t_ns"]
     np.testing.assert_allclose(a["start"]["q"], b["start"]["q"], rtol=0, atol=1e-12)
