@@ -29,7 +29,8 @@ estimator:
     # ballistic: fitted acceleration = gravity within 1 m/s^2), so the later TAM readings keep
     # their reference field (logged as a warning; wrong under thrust or drag after the end);
     # when it starts after them (a receiver that acquired late), likewise back in time on the
-    # arc of its first 20 s (wrong before burnout; live, the first outputs wait for those 20 s)
+    # arc of its first 20 s (wrong before burnout; live, the readings before the track wait
+    # for those 20 s of fixes)
     # [s]; 0 = readings outside the track are rejected (no_position)
     position_extrapolation_s: 600.0
     # topic path (ros2 run, live telemetry): end the run, complete, once no input arrived for

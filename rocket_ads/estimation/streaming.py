@@ -232,6 +232,11 @@ def _split_eval(
     return split_eval(t, beyond, base, ext, width, before, pre)
 
 
+#: fixes the start's continuation needs before it is built: its fit's 3 and the 4 of the
+#: track that anchor its splines (``reference._TAIL``), as the whole-track model has them
+_START_SAMPLES = 4
+
+
 class StreamingReference:
     """The :class:`rocket_ads.reference.ReferenceModel` of a growing position track.
 
@@ -246,7 +251,8 @@ class StreamingReference:
 
     With ``extend_s`` the track is continued on its ballistic arcs as ``ReferenceModel``
     does: after its end by :meth:`finish`, before its start once the samples of the start's
-    fit are in (the first ``FIT_S`` = 20 s; until then nothing is final, :meth:`covered_until`).
+    fit are in (the first ``FIT_S`` = 20 s, at least 4 fixes; until then readings before the
+    track wait, :meth:`start_wait_before`).
 
     IGRF (``ppigrf``) costs ~30 ms per call whatever the number of points (it reads its
     coefficient file each time), so positions are taken into the model in blocks of
@@ -314,7 +320,7 @@ class StreamingReference:
                 return "out_of_order"
         self._t.append(t)
         self._llh.append(vals)
-        if not self._start_done and len(self._t) >= 3:
+        if not self._start_done and len(self._t) >= _START_SAMPLES:
             from rocket_ads.reference.extrapolation import FIT_S
 
             if t > self._t[0] + int(FIT_S * 1e9):  # every sample of the start's fit is in
@@ -331,6 +337,16 @@ class StreamingReference:
         return extension_model(
             t, llh[:, 0], llh[:, 1], llh[:, 2], self.extend_s, epoch, before=before
         )
+
+    def start_wait_before(self) -> int | None:
+        """Stamps below this need the start's continuation, not built yet (the samples of its
+        fit are not all in): readings there must wait (``StreamingFilter._horizon``); None
+        when nothing waits."""
+        from rocket_ads.reference import EXTRAPOLATION_TOLERANCE_NS
+
+        if self._start_done or self.finished or len(self._t) < 2:
+            return None
+        return self._t[0] - EXTRAPOLATION_TOLERANCE_NS
 
     def _start_extension(self) -> None:
         self._start_done = True
@@ -377,8 +393,8 @@ class StreamingReference:
         from rocket_ads.reference import EXTRAPOLATION_TOLERANCE_NS
 
         n = len(self._t)
-        if n < 2 or not (self._start_done or self.finished):
-            return _NEVER  # (stamps before the track's start wait for its continuation)
+        if n < 2:
+            return _NEVER
         if self.finished:
             end = self._t[-1] if self.extension is None else self.extension.t1_ns
             return int(end) + EXTRAPOLATION_TOLERANCE_NS
@@ -921,8 +937,15 @@ class StreamingFilter:
 
     # ------------------------------------------------------------------ finality
     def _horizon(self, until: int) -> int:
-        if self.reference is not None and hasattr(self.reference, "covered_until"):
-            until = min(until, int(self.reference.covered_until()))
+        ref = self.reference
+        if ref is not None and hasattr(ref, "covered_until"):
+            until = min(until, int(ref.covered_until()))
+            lim = ref.start_wait_before() if hasattr(ref, "start_wait_before") else None
+            if lim is not None:  # readings before the track wait for its continuation back
+                for key in ("mag", "sun"):
+                    pend = self._pend[key]
+                    if pend and int(pend[0][0]) < lim:
+                        until = min(until, int(pend[0][0]) - 1)
         return until
 
     def _finalize(self, until: int) -> None:

@@ -1183,8 +1183,8 @@ class EstimatorNode(Node):
                 "position_extrapolation_s is 0"
                 if self.position_extrapolation_s <= 0
                 else "the track's first 20 s are not ballistic (their acceleration is not "
-                "gravity within 1 m/s^2: thrust, drag, a rocket on the pad), so it is not "
-                "continued back"
+                "gravity within 1 m/s^2: thrust, drag, a rocket on the pad) or their arc back "
+                "is at once below the ground, so it is not continued back"
             )
             self.get_logger().warning(
                 f"{source}: the position track starts at {at}, {before_s:.1f} s after the "

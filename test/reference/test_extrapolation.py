@@ -180,10 +180,12 @@ def test_models_continue_a_late_start_alike(imef: Any) -> None:
     n20 = int(np.searchsorted(t, t[0] + 20 * 10**9, side="right"))
     for k in range(t.size):
         sr.add_position(int(t[k]), float(la[k]), float(lo[k]), float(h[k]))
-        if k < n20:  # the start's fit is not complete: nothing is final
-            assert sr.start_extension is None and sr.covered_until() < t[0]
+        if 1 <= k < n20:  # the start's fit is not complete: readings before the track wait
+            assert sr.start_extension is None
+            assert sr.start_wait_before() == t[0] - EXTRAPOLATION_TOLERANCE_NS
         if k == n20:
             assert sr.start_extension is not None and sr.in_span(before).all()
+            assert sr.start_wait_before() is None
             for name in ("field_eci", "position_eci", "sun_eci", "sun_visible"):
                 np.testing.assert_array_equal(getattr(sr, name)(before),
                                               getattr(ext, name)(before))  # fmt: skip
