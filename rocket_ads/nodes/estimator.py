@@ -1164,85 +1164,65 @@ class EstimatorNode(Node):
         """Log (WARN) and keep for the metas where the magnetometer readings start before the
         position track (a receiver that acquired late): how much of them the ballistic
         continuation before its start covers."""
-        from rocket_ads.reference import EXTRAPOLATION_TOLERANCE_NS
-
-        before_s = (start_ns - first_mag_ns) * 1e-9
-        ext_start = int(extension.t0_ns) if extension is not None else start_ns
-        track = self.position_track if self.position_track is not None else {}
-        track.update({
-            "start_ns": start_ns,
-            "extended_from_ns": ext_start if extension is not None else None,
-            "mag_before_start_s": max(before_s, 0.0),
-        })  # fmt: skip
-        self.position_track = track
-        if first_mag_ns >= start_ns - EXTRAPOLATION_TOLERANCE_NS:
-            return
-        at = f"{start_ns} ns ({iso_stamp(start_ns)})"
-        if extension is None:
-            why = (
-                "position_extrapolation_s is 0"
-                if self.position_extrapolation_s <= 0
-                else "the track's first 20 s are not ballistic (their acceleration is not "
-                "gravity within 1 m/s^2: thrust, drag, a rocket on the pad) or their arc back "
-                "is at once below the ground, so it is not continued back"
-            )
-            self.get_logger().warning(
-                f"{source}: the position track starts at {at}, {before_s:.1f} s after the "
-                f"first magnetometer reading, and {why}; the readings before it have no "
-                "reference field and are rejected (no_position): give positions for the whole "
-                "flight (a trajectory file)"
-            )
-            return
-        covered = min(before_s, (start_ns - ext_start) * 1e-9)
-        self.get_logger().warning(
-            f"{source}: the position track starts at {at}, {before_s:.1f} s after the first "
-            f"magnetometer reading; {covered:.1f} s of it use positions extrapolated back on "
-            "the ballistic arc of the track's first 20 s (position_extrapolation_s "
-            f"{self.position_extrapolation_s:g} s; wrong before burnout)"
-            + (
-                "; earlier readings are rejected (no_position)"
-                if covered < before_s - EXTRAPOLATION_TOLERANCE_NS * 1e-9
-                else ""
-            )
-        )
+        self._note_track_side(source, False, start_ns, extension, first_mag_ns)
 
     def _note_track_end(self, source: str, end_ns: int, extension: Any, last_mag_ns: int) -> None:
         """Log (WARN) and keep for the metas where the magnetometer readings outlast the
         position track: how much of them the ballistic continuation covers."""
+        self._note_track_side(source, True, end_ns, extension, last_mag_ns)
+
+    def _note_track_side(
+        self, source: str, end: bool, edge_ns: int, extension: Any, mag_ns: int
+    ) -> None:
+        """:meth:`_note_track_end` (``end``) and :meth:`_note_track_start`: the magnetometer
+        readings beyond that end of the track, the continuation's reach, the warning."""
         from rocket_ads.reference import EXTRAPOLATION_TOLERANCE_NS
 
-        beyond_s = (last_mag_ns - end_ns) * 1e-9
-        ext_end = int(extension.t1_ns) if extension is not None else end_ns
-        self.position_track = {
-            "end_ns": end_ns,
-            "extended_until_ns": ext_end if extension is not None else None,
-            "mag_after_end_s": max(beyond_s, 0.0),
-        }
-        if last_mag_ns <= end_ns + EXTRAPOLATION_TOLERANCE_NS:
+        w = (
+            {"verb": "ends", "rel": "before the last", "side": "after it", "part": "last",
+             "back": "", "wrong": "under thrust or drag", "more": "later",
+             "not": "a parachute), so it is not continued"}
+            if end else
+            {"verb": "starts", "rel": "after the first", "side": "before it", "part": "first",
+             "back": " back", "wrong": "before burnout", "more": "earlier",
+             "not": "a rocket on the pad) or their arc back is at once below the ground, so "
+                    "it is not continued back"}
+        )  # fmt: skip
+        beyond_ns = (mag_ns - edge_ns) if end else (edge_ns - mag_ns)
+        beyond_s = beyond_ns * 1e-9
+        reach = (extension.t1_ns if end else extension.t0_ns) if extension is not None else None
+        keys = ("end_ns", "extended_until_ns", "mag_after_end_s") if end else (
+            "start_ns", "extended_from_ns", "mag_before_start_s")  # fmt: skip
+        track = {} if end or self.position_track is None else self.position_track
+        track.update(zip(keys, (edge_ns, None if reach is None else int(reach),
+                                max(beyond_s, 0.0)), strict=True))  # fmt: skip
+        self.position_track = track
+        if beyond_ns <= EXTRAPOLATION_TOLERANCE_NS:
             return
-        at = f"{end_ns} ns ({iso_stamp(end_ns)})"
-        if extension is None:
+        at = f"{edge_ns} ns ({iso_stamp(edge_ns)})"
+        head = (
+            f"{source}: the position track {w['verb']} at {at}, {beyond_s:.1f} s {w['rel']} "
+            "magnetometer reading"
+        )
+        if reach is None:
             why = (
                 "position_extrapolation_s is 0"
                 if self.position_extrapolation_s <= 0
-                else "the track's last 20 s are not ballistic (their acceleration is not "
-                "gravity within 1 m/s^2: thrust, drag, a parachute), so it is not continued"
+                else f"the track's {w['part']} 20 s are not ballistic (their acceleration is "
+                f"not gravity within 1 m/s^2: thrust, drag, {w['not']}"
             )
             self.get_logger().warning(
-                f"{source}: the position track ends at {at}, {beyond_s:.1f} s before the last "
-                f"magnetometer reading, and {why}; the readings after it have no reference "
-                "field and are rejected (no_position): give positions for the whole flight "
-                "(a trajectory file)"
+                f"{head}, and {why}; the readings {w['side']} have no reference field and are "
+                "rejected (no_position): give positions for the whole flight (a trajectory file)"
             )
             return
-        covered = min(beyond_s, (ext_end - end_ns) * 1e-9)
+        covered = min(beyond_s, abs(int(reach) - edge_ns) * 1e-9)
         self.get_logger().warning(
-            f"{source}: the position track ends at {at}, {beyond_s:.1f} s before the last "
-            f"magnetometer reading; {covered:.1f} s of it use positions extrapolated on the "
-            "ballistic arc of the track's last 20 s (position_extrapolation_s "
-            f"{self.position_extrapolation_s:g} s; wrong under thrust or drag)"
+            f"{head}; {covered:.1f} s of it use positions extrapolated{w['back']} on the "
+            f"ballistic arc of the track's {w['part']} 20 s (position_extrapolation_s "
+            f"{self.position_extrapolation_s:g} s; wrong {w['wrong']})"
             + (
-                "; later readings are rejected (no_position)"
+                f"; {w['more']} readings are rejected (no_position)"
                 if covered < beyond_s - EXTRAPOLATION_TOLERANCE_NS * 1e-9
                 else ""
             )
