@@ -1183,6 +1183,7 @@ class StreamingFilter:
             if until > self.final_until:
                 # held mag / sun / gps samples the horizon reaches: confirmed, not late
                 self._dispatch(self.screen.release_until(until))
+                until = self._horizon(until)  # (one before the track waits for its start)
         self._finalize(until)
         out = self._process()
         self.dirty = False

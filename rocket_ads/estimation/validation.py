@@ -29,11 +29,10 @@ out_of_order    stamp below the previous accepted stamp of the topic
 stamp_jump      stamp ahead of the topic's time and not confirmed: more than
                 ``cfg.stamp_hold`` nominal intervals of the topic (the median of its last 9
                 accepted ones; any step of its second sample), or more than ``max_gap_s``,
-                after the previous accepted
-                stamp, and the topic's next sample lies between the two (mag / sun / gps:
-                one that arrives within the streaming filter's reorder window); still held
-                at the end: a step above ``max_gap_s`` of the gyro, or of another topic
-                beyond the gyro's last stamp
+                after the previous accepted stamp, and the topic's next sample lies between
+                the two (mag / sun / gps: one that arrives within the streaming filter's
+                reorder window); still held at the end: a step above ``max_gap_s`` of the
+                gyro, or of another topic beyond the gyro's last stamp
 no_position     mag / sun: the stamp lies outside the position track (with its 1 s tolerance
                 and its ballistic continuation): no reference field or sun direction
                 (streaming ``_finalize`` / :func:`track_inputs`)
