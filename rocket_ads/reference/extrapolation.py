@@ -23,8 +23,8 @@ Thrust or drag *after* the track's end (a stage firing later, the descent into t
 atmosphere) still breaks the arc unseen: it is for the coasting part of a flight, and the
 estimator logs a warning whenever it uses it.
 
-A track that starts late (a receiver that acquires after the sensors start, or whose lock
-the boost broke) is continued *backwards* the same way (``before=True``): the arc fitted to
+A track that starts late (a receiver that acquires after the sensors start) is continued
+*backwards* the same way (``before=True``): the arc fitted to
 its first ``fit_s`` seconds, propagated back in time.  Before burnout it is wrong unseen (the
 rocket was slower and lower than the arc): the estimator warns, and the scalar field check
 still applies.
