@@ -32,7 +32,13 @@ stamp_jump      stamp ahead of the topic's time and not confirmed: more than
                 after the previous accepted stamp, and the topic's next sample lies between
                 the two (mag / sun / gps: one that arrives within the streaming filter's
                 reorder window); still held at the end: a step above ``max_gap_s`` of the
-                gyro, or of another topic beyond the gyro's last stamp
+                gyro, or of another topic beyond the gyro's last stamp.  A topic's first
+                sample is held for its next one alike (rejected when that lies before it)
+false_start     gyro: the topic's first samples, spanning less than ``max_gap_s``, before a
+                gap beyond ``max_gap_s`` (a recorder's clock set after they were stamped, a
+                first stamp of 0): dropped, the topic starts again after the gap (said in
+                the end's input warnings whatever the share).  Until the start spans
+                ``max_gap_s`` it is kept back (:meth:`InputScreen.held` is its first stamp)
 no_position     mag / sun: the stamp lies outside the position track (with its 1 s tolerance
                 and its ballistic continuation): no reference field or sun direction
                 (streaming ``_finalize`` / :func:`track_inputs`)
@@ -40,8 +46,9 @@ field_magnitude mag: ``| |B~| - |B_igrf| | > cfg.field_tolerance_nT`` (scalar ch
                 section V; applied where the reference field is known: streaming
                 ``_finalize`` / :func:`track_inputs`)
 gap             gyro: an interval above ``gap_s`` is flagged (counted in ``gaps``, the filter
-                propagates through it); above ``max_gap_s`` (confirmed by the next sample)
-                the run **stops** with :class:`InputError`
+                propagates through it); above ``max_gap_s`` (confirmed by the next sample,
+                after at least ``max_gap_s`` of samples) the run **stops** with
+                :class:`InputError`
 ============== =============================================================================
 
 A confirmed forward jump (a real gap, lost readings) is accepted.  Candidates are held back
@@ -238,6 +245,10 @@ _REJECTION_HINTS = {
         "and the position track is the flight's"
     ),
     "saturated": "check gyro_range against the gyro's range",
+    "false_start": (
+        "the gyro's first readings lie before a gap beyond max_gap_s: the flight starts after "
+        "it; check the recorder's clock (set after the first readings were stamped?)"
+    ),
 }
 
 
@@ -248,7 +259,8 @@ def rejection_warnings(
     first: dict[tuple[str, str], tuple[int, str]] | None = None,
     share: float = REJECTED_WARN_SHARE,
 ) -> list[str]:
-    """One line per topic with more than ``share`` of its samples rejected.
+    """One line per topic with more than ``share`` of its samples rejected (or a false start:
+    the flight's start cut, said whatever its share).
 
     A few rejected samples are routine (each is logged as it happens); a topic losing a
     noticeable share of its data degrades the solution without stopping the run, so the run
@@ -271,9 +283,9 @@ def rejection_warnings(
         reasons = {r: n for r, n in all_reasons.items() if r != "no_fix"}
         n_rej = int(sum(reasons.values()))
         n_recv = int(received.get(key, 0))
-        if n_recv <= 0 or n_rej <= share * n_recv:
+        if n_recv <= 0 or (n_rej <= share * n_recv and "false_start" not in reasons):
             continue
-        top = sorted(reasons.items(), key=lambda kv: -kv[1])
+        top = sorted(reasons.items(), key=lambda kv: (kv[0] != "false_start", -kv[1]))
         line = (
             f"{(names or {}).get(key, key)}: {n_rej} of {n_recv} samples rejected "
             f"({100.0 * n_rej / n_recv:.1f} %): " + ", ".join(f"{r} {n}" for r, n in top)
@@ -358,6 +370,10 @@ class _TopicState:
     recent_d: deque[int] = field(default_factory=lambda: deque(maxlen=9))
     #: the stamp of the last sample that reached the spike check, accepted or not [ns]
     seen_t: int | None = None
+    #: gyro: the accepted readings of the topic's start, kept back until they span
+    #: ``max_gap_s`` (a gap beyond it before then is a false start, not a fatal gap)
+    start: list[tuple[str, int, Any, Any]] = field(default_factory=list)
+    started: bool = False
 
 
 Released = tuple[str, int, Any, Any]
@@ -482,9 +498,17 @@ class InputScreen:
                 st.cand = (t, v, payload)
                 self.last_status = "held"
                 return out
+        elif self.cfg.stamp_hold > 0:
+            # the topic's first sample: held until its next one (a wrong future stamp there
+            # would make every reading up to it out of order; see the cand rules above)
+            st.cand = (t, v, payload)
+            self.last_status = "held"
+            return out
         rel = self._release(topic, t, v, payload)
-        if rel and rel[0][0] == topic and rel[0][1] == t:
+        if rel and rel[-1][0] == topic and rel[-1][1] == t:
             self.last_status = "accepted"
+        elif self._st[topic].start and self._st[topic].start[-1][1] == t:
+            self.last_status = "held"  # the gyro's start, kept back
         return out + rel
 
     def _held_step(self, st: _TopicState, d: int) -> bool:
@@ -500,9 +524,12 @@ class InputScreen:
         return not st.recent_d or d > h * median_low(st.recent_d)
 
     def held(self, topic: str) -> int | None:
-        """The stamp of the topic's held sample, or ``None``."""
-        cand = self._st[topic].cand
-        return None if cand is None else int(cand[0])
+        """The stamp of the topic's held sample (the gyro: of the first of its start, while
+        kept back), or ``None``."""
+        st = self._st[topic]
+        if st.start:  # the gyro's start, kept back
+            return int(st.start[0][1])
+        return None if st.cand is None else int(st.cand[0])
 
     def release_until(self, until: int) -> list[Released]:
         """Confirm the held mag / sun / gps samples with stamps ``<= until`` (the streaming
@@ -559,6 +586,8 @@ class InputScreen:
                                 f"{stamp_text(t)}: accepting the new rate level"
                             )
                 st.n_spike = 0
+                if d > self._max_gap_ns and not st.started and cfg.stamp_hold > 0:
+                    return self._false_start(t, v, payload, d)
                 if d > self._gap_ns:
                     g = self.gaps
                     g["count"] += 1
@@ -581,7 +610,32 @@ class InputScreen:
             st.recent_d.append(t - st.last_t)
         st.last_t = t
         st.last_v = v
+        if topic == "gyro" and not st.started and cfg.stamp_hold > 0:
+            st.start.append((topic, t, v, payload))
+            if t - st.start[0][1] < self._max_gap_ns:
+                return []
+            st.started = True
+            out, st.start = st.start, []
+            return out
         return [(topic, t, v, payload)]
+
+    def _false_start(self, t: int, v: F64, payload: Any, d: int) -> list[Released]:
+        """A gyro gap ``d`` beyond ``max_gap_s`` before ``t`` while the readings before it
+        span less than ``max_gap_s``: those are dropped (``false_start``) and the topic starts
+        again at ``t``."""
+        st = self._st["gyro"]
+        first, n = int(st.start[0][1]), len(st.start)
+        span = (int(st.start[-1][1]) - first) * 1e-9
+        why = (
+            f"{n} reading(s) over {span:.6g} s, then a gap of {d * 1e-9:.6g} s beyond "
+            f"max_gap_s before {stamp_text(t)}: a clock set after they were stamped, or a "
+            f"wrong first stamp; the gyro starts again after the gap"
+        )
+        self.rej.add("gyro", "false_start", first, why, n)  # (and an input warning at the end)
+        fresh = _TopicState()  # the topic starts again (in place: push holds ``st``)
+        for f in fields(_TopicState):
+            setattr(st, f.name, getattr(fresh, f.name))
+        return self._release("gyro", t, v, payload)
 
     def finish(self) -> list[Released]:
         """End of input: a held sample no later one contradicted is accepted when its step is
@@ -592,17 +646,25 @@ class InputScreen:
         for topic in SCREEN_TOPICS:  # the gyro first: its last stamp confirms the others
             st = self._st[topic]
             if st.cand is None:
+                out += self._flush_start() if topic == "gyro" else []
                 continue
             ct, cv, cp = st.cand
             st.cand = None
             g_last = self._st["gyro"].last_t
             ref = st.last_t if st.seen_t is None or st.last_t is None else max(st.last_t, st.seen_t)
-            if ref is not None and ct - ref <= self._max_gap_ns:
+            if ref is None or ct - ref <= self._max_gap_ns:  # (None: the topic's only one)
                 out += self._release(topic, ct, cv, cp)
             elif topic != "gyro" and g_last is not None and ct <= g_last:
                 out += self._release(topic, ct, cv, cp)
             else:
                 self._reject_jump(topic, ct, "no later sample")
+            out += self._flush_start() if topic == "gyro" else []
+        return out
+
+    def _flush_start(self) -> list[Released]:
+        st = self._st["gyro"]
+        st.started = True
+        out, st.start = st.start, []
         return out
 
 
@@ -698,6 +760,7 @@ def screen_arrays(
                     st.recent_d.extend(np.diff(t[-10:]).tolist())
                     screen.last_status = "accepted"
                 out[k] = np.arange(t.size, dtype=np.int64)
+            screen._st["gyro"].started = True  # (as the loop's finish leaves it)
             return out
     order_t, which, index = [], [], []
     for j, k in enumerate(keys):

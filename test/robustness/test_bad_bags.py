@@ -113,6 +113,8 @@ RECOVERABLE = [
      ("gyro", "undecodable"), 1),
     ("stamp_jump", IMU, {222: lambda raw, mt: cx.set_stamp(raw, cx.get_stamp(raw) + 4096 * 10**9)},
      ("gyro", "stamp_jump"), 1),
+    # the first reading stamped 0 (a clock not yet set): a gap beyond max_gap_s stopped the run
+    ("first_stamp", IMU, {0: lambda raw, mt: cx.set_stamp(raw, 0)}, ("gyro", "false_start"), 1),
 ]  # fmt: skip
 
 
@@ -132,8 +134,10 @@ def test_recoverable_case(base: Path, tmp_path: Path, capfd: pytest.CaptureFixtu
     # the message names the topic, the stamp (ns and UTC) and the reason
     first = min(which)
     t = stamps(bag, topic)[first] if name != "undecodable" else stamps(base, topic)[first]
-    if name == "stamp_jump":
+    if name in ("stamp_jump", "first_stamp"):
         t = stamps(bag, topic)[first]
+    if name == "first_stamp":  # the flight's start was cut: said at the end, whatever the share
+        assert any("false_start 1" in w for w in end["input_warnings"]), end["input_warnings"]
     msg = end["rejection_examples"][key][reason][0]
     assert topic.lstrip("/") in msg and reason in msg
     if name != "glint":  # gated readings are counted in stamp order as well

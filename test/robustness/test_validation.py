@@ -152,8 +152,40 @@ def test_isolated_forward_jump_is_rejected_not_fatal() -> None:
     assert any("stamp_jump" in m and str(jump) in m for m in msgs)
     # a jump on the last sample is never confirmed
     s, rej, _ = make()
-    assert accepted(s, "gyro", [(T0, w), (T0 + 5 * 10**9, w)]) == [T0]
+    assert accepted(s, "gyro", [(T0, w), (T0 + DT, w), (T0 + DT + 5 * 10**9, w)]) == [T0, T0 + DT]
     assert rej.counts["gyro"] == {"stamp_jump": 1}
+
+
+def test_the_first_reading_is_checked_by_the_next() -> None:
+    """A topic's first reading is held for its next one: a wrong stamp ahead there (every
+    reading up to it would be out of order) costs that reading alone; so does a gyro's first
+    reading far behind (a gap beyond max_gap_s that stopped the run: a false start)."""
+    seq = gyro_stream(100)
+    good = [t for t, _ in seq[1:]]
+    nxt = f"stamp_jump (not confirmed: the next sample is at stamp {seq[1][0]} ns"
+    far = "false_start (1 reading(s) over 0 s, then a gap of"
+    for wrong, why in ((T0 + 2**28, nxt), (T0 + 10**12, nxt), (0, f"{far} 1.121e+09 s"),
+                       (T0 - 2 * 10**9, f"{far} 2.005 s")):  # fmt: skip
+        s, rej, msgs = make()
+        assert accepted(s, "gyro", [(wrong, seq[0][1])] + seq[1:]) == good, wrong
+        assert rej.total() == 1
+        (m,) = [m for m in msgs if "rejected" in m]
+        assert f"stamp {wrong} ns" in m and why in m, m
+    # the screen without stamp_hold: the 53 readings up to a stamp 0.27 s ahead are lost
+    s, rej, _ = make(stamp_hold=0.0)
+    assert len(accepted(s, "gyro", [(T0 + 2**28, seq[0][1])] + seq[1:])) == 100 - 53
+    # the gyro's own second reading within max_gap_s confirms the first; a TAM reading's is
+    # not limited by max_gap_s (a slow topic), only contradicted by a next one before it
+    s, rej, _ = make()
+    assert accepted(s, "gyro", [(T0 - 9 * 10**8, seq[0][1])] + seq[1:]) == [T0 - 9 * 10**8] + good
+    b = np.array([2e4, 0.0, 4e4])
+    mags = [T0 + k * 10**8 for k in range(20)]
+    s, rej, _ = make()
+    early = [T0 - 5 * 10**9] + mags[1:]
+    assert accepted(s, "mag", [(t, b) for t in early]) == early and rej.total() == 0
+    s, rej, _ = make()
+    assert accepted(s, "mag", [(t, b) for t in [T0 + 2**28] + mags[1:]]) == mags[1:]
+    assert rej.counts["mag"] == {"stamp_jump": 1}
 
 
 def test_gaps_flagged_and_fatal() -> None:
@@ -163,18 +195,44 @@ def test_gaps_flagged_and_fatal() -> None:
     assert len(accepted(s, "gyro", [(t, w) for t in seq])) == 4
     assert s.gaps["count"] == 1 and s.gaps["max_s"] == pytest.approx(0.5)
     assert rej.total() == 0 and any("gap of 0.5 s" in m for m in msgs)
+    # a gap beyond max_gap_s after at least max_gap_s of readings stops the run
     s, _, _ = make(max_gap_s=1.0)
-    t_after = T0 + DT + 3_000_000_000
-    s.push("gyro", T0, w)
-    s.push("gyro", T0 + DT, w)
-    # (the second reading, held too, is confirmed by this one)
-    assert [r[1] for r in s.push("gyro", t_after, w)] == [T0 + DT]
+    for k in range(201):
+        s.push("gyro", T0 + k * DT, w)
+    t_after = T0 + 200 * DT + 3_000_000_000
+    assert [r[1] for r in s.push("gyro", t_after, w)] == []
     assert s.last_status == "held"  # held: not yet confirmed
     with pytest.raises(InputError) as exc:
         s.push("gyro", t_after + DT, w)  # confirmed: a real 3 s gap
     text = str(exc.value)
     assert "imu/data_raw" in text and "gap of 3 s" in text and str(t_after) in text
     assert iso_stamp(t_after) in text and "max_gap_s" in text
+
+
+def test_a_false_start_is_dropped_not_fatal() -> None:
+    """The gyro's first readings, spanning less than max_gap_s, then a gap beyond it: the
+    clock of a recorder set after they were stamped (or wrong first stamps).  Those readings
+    are dropped with a warning and the flight starts after the gap; until the start spans
+    max_gap_s its readings are kept back (the streaming filter's horizon stays below them)."""
+    s, rej, msgs = make(max_gap_s=1.0)
+    w = np.zeros(3)
+    boot = [10**9 + k * DT for k in range(5)]  # 1 s after the epoch
+    seq = gyro_stream(400)
+    got = []
+    for t, v in [(t, w) for t in boot] + seq[:200]:
+        got += [r[1] for r in s.push("gyro", t, v)]
+        # kept back: the first of the start (the one after the gap once a reading confirms it)
+        assert s.held("gyro") == (boot[0] if t in boot or t == seq[0][0] else seq[0][0])
+    assert got == [] and s.held("gyro") == seq[0][0]
+    got += [r[1] for r in s.push("gyro", *seq[200])]  # the start spans max_gap_s: released
+    assert got == [t for t, _ in seq[:201]] and s.held("gyro") is None
+    assert accepted(s, "gyro", seq[201:]) == [t for t, _ in seq[201:]]
+    assert rej.counts["gyro"] == {"false_start": 5} and s.gaps["count"] == 0
+    (m,) = [m for m in msgs if "false_start" in m and m.startswith("rejected")]
+    assert f"stamp {boot[0]} ns" in m and "5 reading(s) over 0.02 s, then a gap of 1.121e+09 s" in m
+    # a flight shorter than max_gap_s: its readings are released at the end
+    s, rej, _ = make(max_gap_s=1.0)
+    assert accepted(s, "gyro", seq[:50]) == [t for t, _ in seq[:50]] and rej.total() == 0
 
 
 def test_spike_and_reset() -> None:
@@ -222,8 +280,10 @@ def test_other_topics_confirmed_by_their_next_reading_or_the_horizon() -> None:
     b = np.array([2e4, 0.0, 4e4])
     for k in range(801):  # gyro to T0 + 4 s
         s.push("gyro", T0 + k * DT, w)
-    assert [r[1] for r in s.push("sun", T0, [10.0])] == [T0]  # the first reading
-    assert s.push("sun", T0 + 2 * 10**9, [12.0]) == [] and s.last_status == "held"
+    assert s.push("sun", T0, [10.0]) == [] and s.last_status == "held"  # the first reading
+    # its next one confirms it, and is held itself (no interval of the topic known yet)
+    assert [r[1] for r in s.push("sun", T0 + 2 * 10**9, [12.0])] == [T0]
+    assert s.last_status == "held"
     assert [r[0] for r in s.push("gyro", T0 + 801 * DT, w)] == ["gyro"]  # not the sun's
     assert s.release_until(T0 + 2 * 10**9 - 1) == []
     assert [(r[0], r[1]) for r in s.release_until(T0 + 2 * 10**9)] == [("sun", T0 + 2 * 10**9)]
@@ -240,7 +300,7 @@ def test_other_topics_confirmed_by_their_next_reading_or_the_horizon() -> None:
         for k in range(801):
             s2.push("gyro", T0 + k * DT, w)
         s2.push("sun", T0, [10.0])
-        assert s2.push("sun", t_sun, [12.0]) == []
+        assert [r[1] for r in s2.push("sun", t_sun, [12.0])] == [T0]
         assert [r[1] for r in s2.finish()] == ([t_sun] if ok else [])
         assert rej2.total() == (0 if ok else 1)
 
@@ -251,11 +311,11 @@ def test_streaming_filter_keeps_a_held_gyro_reading_from_becoming_late() -> None
     from rocket_ads.estimation import mekf
 
     sf = StreamingFilter(mekf.FilterConfig(), validation=ValidationConfig())
-    seq = gyro_stream(100)
-    del seq[50]
+    seq = gyro_stream(400)  # (past the start's max_gap_s, kept back as a whole)
+    del seq[250]
     for t, w in seq:
         assert sf.add_gyro(t, w)
-        if t == T0 + 51 * DT:  # held: its successor has not arrived
+        if t == T0 + 251 * DT:  # held: its successor has not arrived
             assert sf.screen is not None and sf.screen.held("gyro") == t
             assert sf.add_mag(t + 1_000_000, [2e4, 0.0, 4e4], [2e4, 0.0, 4e4])
             sf.advance(t + 500_000)
@@ -396,7 +456,7 @@ def test_array_prepass_equals_streaming_screen(samples: list) -> None:
 def _screen_state(s: InputScreen) -> dict[str, object]:
     return {
         k: (st.last_t, None if st.last_v is None else np.asarray(st.last_v).tolist(),
-            st.cand, st.n_spike, list(st.recent_d))
+            st.cand, st.n_spike, list(st.recent_d), st.started, len(st.start))
         for k, st in s._st.items()
     }  # fmt: skip
 
@@ -517,3 +577,7 @@ def test_rejection_warnings_name_a_topic_above_one_percent() -> None:
     assert rejection_warnings({"gps": 100}, {"gps": {"no_fix": 60}}, names) == []
     (g,) = rejection_warnings({"gps": 100}, {"gps": {"no_fix": 60, "out_of_range": 2}}, names)
     assert g.startswith("gps/fix: 2 of 100 samples rejected (2.0 %): out_of_range 2")
+    # a false start is said whatever its share (the flight's start was cut), first
+    (f,) = rejection_warnings({"gyro": 1000}, {"gyro": {"spike": 3, "false_start": 1}}, names)
+    assert f.startswith("imu/data_raw: 4 of 1000 samples rejected (0.4 %): false_start 1, spike 3")
+    assert "recorder's clock" in f
