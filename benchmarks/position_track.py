@@ -9,11 +9,14 @@ track and its continuation are rejected as ``no_position``; the products carry t
 back with the gyro), and prints the smoother's mean total attitude error (``attitude.csv``
 against the truth) over the 10 s from the first sun reading, the 20 s after, and the whole
 flight, and the TAM readings rejected.  The late start and the early end are cut at 30 s
-after the first sun reading and 60 s before the end.
+after the first sun reading and 60 s before the end; "pad + gap" is the late start with a
+minute of fixes on the launcher before launch (a receiver losing lock in the boost), the
+gap spanned by the spline (``position_extrapolation_s`` 0) or filled from the ballistic arc
+of the fixes after it (``gap_fill``).
 
     .venv/bin/python benchmarks/position_track.py [--scenarios caper imef rich] [--seeds 1]
 
-Measured (2026-12-18, seed 1, 2 cores, 296 s wall), smoother mean [deg] over first sun +
+Measured (2026-12-18, seed 1, 2 cores, 416 s wall), smoother mean [deg] over first sun +
 0-10 s / + 10-30 s / every row of attitude.csv (the part before the first sun reading is the
 start carried back with the gyro), TAM readings rejected:
 
@@ -24,8 +27,10 @@ start carried back with the gyro), TAM readings rejected:
     gap 60-200 s (spline)       .251/.283/.254      0  .486/.421/1.31      0  .443/.659/1.47      0
     early end, not continued    .276/.301/.331   1180  .930/.936/3.35  11800  .451/.665/2.35  11800
     early end, continued        .251/.283/.254      0  .486/.420/1.31      0  .443/.659/1.47      0
+    pad + gap, spline           .306/.290/.257      0  .594/.440/1.35      0  .453/.667/1.48      0
+    pad + gap, filled           .251/.283/.254      0  .486/.420/1.31      0  .443/.659/1.47      0
 
-The continued tracks give the whole track's figures to the third decimal: the arcs are 7-13 m
+The continued and filled tracks give the whole track's figures to the third decimal: the arcs are 7-13 m
 off the truth over 30 s (``test/reference/test_extrapolation.py``), the field 0.2 nT.
 """
 
@@ -95,6 +100,12 @@ def main() -> int:
             late = tp >= t_sun + 30 * _NS
             gap = (tp < tp[0] + 60 * _NS) | (tp >= tp[0] + 200 * _NS)
             early = tp <= tp[-1] - 60 * _NS
+            # fixes on the launcher for the minute before launch, none until the late start
+            pad = int(fl.meta["launch_ns"]) - np.arange(60, 0, -1, dtype=np.int64) * _NS
+            site = fl.meta["scenario_dict"]["launch"]
+            on_pad = replace(fl, pos_t_ns=np.concatenate([pad, tp[late]]),
+                             **{k: np.concatenate([np.full(60, site[k]), getattr(fl, k)[late]])
+                                for k in ("lat_deg", "lon_deg", "alt_m")})  # fmt: skip
             cases = {
                 "whole track": (fl, 600.0),
                 "late start, not continued": (cut(fl, late), 0.0),
@@ -102,6 +113,8 @@ def main() -> int:
                 "gap 60-200 s (spline)": (cut(fl, gap), 600.0),
                 "early end, not continued": (cut(fl, early), 0.0),
                 "early end, continued": (cut(fl, early), 600.0),
+                "pad + gap, spline": (on_pad, 0.0),
+                "pad + gap, filled": (on_pad, 600.0),
             }
             with tempfile.TemporaryDirectory() as tmp:
                 for k, (name, (f, ext)) in enumerate(cases.items()):

@@ -275,3 +275,55 @@ def test_no_start_says_which_readings_were_missing(
     n = f.mag_t_ns.size
     assert f"imu/mag: {n} received, 0 accepted (rejected: " in err, err
     assert "sun_sensor/centroid: " in err and "Traceback" not in err
+
+
+def test_position_track_gap_over_the_boost(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """Fixes on the launcher, then none until 25 s into the sensors' data (a receiver losing
+    lock in the boost): the spline joined a rocket at rest to one at km/s; the gap is filled
+    from the ballistic arc of the fixes after it (a warning; summary.json's
+    position_track.gaps), on both paths alike, so the first 25 s are as with the whole track;
+    with position_extrapolation_s 0 the spline stays and they are not."""
+    import json
+    from dataclasses import replace
+
+    from rocket_ads.attitude import error_angle
+    from rocket_ads.simulation import load_scenario, simulate
+
+    f = simulate(load_scenario("caper", {"duration_s": 60}), seed=2)
+    keep = f.pos_t_ns >= f.pos_t_ns[0] + 25_000_000_000
+    pad = int(f.meta["launch_ns"]) - np.arange(30, 0, -1, dtype=np.int64) * 1_000_000_000
+    site = [np.full(30, v) for v in (69.2943, 16.02, 0.0)]
+    cols = zip(("lat_deg", "lon_deg", "alt_m"), site, strict=True)
+    gap = replace(f, pos_t_ns=np.concatenate([pad, f.pos_t_ns[keep]]),
+                  **{k: np.concatenate([s, getattr(f, k)[keep]]) for k, s in cols})  # fmt: skip
+    bag_io.write_flight(f, tmp_path / "full")
+    bag_io.write_flight(gap, tmp_path / "gap")
+    runs = {"full": ("full", []), "gap": ("gap", []), "topics": ("gap", ["--through-topics"]),
+            "off": ("gap", ["--ros-args", "-p", "position_extrapolation_s:=0"])}  # fmt: skip
+    summ, e, a = {}, {}, {}
+    for name, (bag, extra) in runs.items():
+        rc = cli.main(["process", str(tmp_path / bag), "--out", str(tmp_path / f"o_{name}"),
+                       "--no-plots", *extra])  # fmt: skip
+        err = capfd.readouterr().err
+        assert rc == 0, err
+        summ[name] = json.loads((tmp_path / f"o_{name}" / "summary.json").read_text())
+        gaps = summ[name]["run"]["estimator"]["end"]["position_track"].get("gaps", [])
+        filled = name in ("gap", "topics")
+        assert ("ballistic arc of the fixes after it" in err) == filled, err
+        assert [g["filled_from"] for g in gaps] == (["after"] if filled else []), gaps
+        d = np.genfromtxt(tmp_path / f"o_{name}" / "attitude.csv", delimiter=",", names=True)
+        a[name] = np.column_stack([d["qx"], d["qy"], d["qz"], d["qw"]])
+        t = np.round((d["t"] - f.truth.t_ns[0] * 1e-9) * 20.0).astype(np.int64)  # 20 Hz rows
+        first = (t >= 5 * 20) & (t < 25 * 20)  # from 5 s to the first fix after the gap
+        e[name] = float(np.degrees(error_angle(f.truth.q[t[first]], a[name][first])).mean())
+    track = {k: s["run"]["estimator"]["end"]["position_track"] for k, s in summ.items()}
+    assert track["topics"] == track["gap"]
+    np.testing.assert_allclose(a["topics"], a["gap"], atol=1e-12)
+    assert e["gap"] == pytest.approx(e["full"], rel=0.01), e
+    # the spline's field (up to hundreds of nT off) changes the first 25 s (measured 0.849
+    # against 0.867 deg: on this 60 s flight the early calibration makes it no worse; on the
+    # 300 s CAPER seed 1 with the track from first sun + 30 s, 0.31 against 0.25 over the
+    # first 10 s, benchmarks/position_track.py)
+    assert abs(e["off"] - e["full"]) > 0.01, e

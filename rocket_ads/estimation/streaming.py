@@ -252,7 +252,9 @@ class StreamingReference:
     With ``extend_s`` the track is continued on its ballistic arcs as ``ReferenceModel``
     does: after its end by :meth:`finish`, before its start once the samples of the start's
     fit are in (the first ``FIT_S`` = 20 s, at least 4 fixes; until then readings before the
-    track wait, :meth:`start_wait_before`).
+    track wait, :meth:`start_wait_before`); a gap over ``GAP_S`` is filled as
+    ``ReferenceModel`` fills it once the fixes of its far side's fit are in (``FIT_S`` after
+    the gap; until then nothing from ``lookahead`` samples before the gap on is final).
 
     IGRF (``ppigrf``) costs ~30 ms per call whatever the number of points (it reads its
     coefficient file each time), so positions are taken into the model in blocks of
@@ -286,26 +288,34 @@ class StreamingReference:
         self.block = max(1, int(block))
         self._epoch = epoch
         self.epoch: datetime | None = None
+        #: the spline's knots: the measured samples and the gaps' fills
         self._t: list[int] = []
         self._llh: list[tuple[float, float, float]] = []
+        #: the measured samples
+        self._mt: list[int] = []
+        self._mllh: list[tuple[float, float, float]] = []
+        #: measured index of the first fix of each gap not yet filled
+        self._pending: list[int] = []
+        #: the gaps over ``GAP_S`` and their fills, as ``ReferenceModel.gaps``
+        self.gaps: list[dict[str, Any]] = []
         self._r: F64 = np.zeros((0, 3))
         self._b: F64 = np.zeros((0, 3))
         self.finished = False
 
     @property
     def count(self) -> int:
-        """Position samples held."""
-        return len(self._t)
+        """Position samples held (measured)."""
+        return len(self._mt)
 
     @property
     def track_end_ns(self) -> int | None:
         """The last measured position stamp (as ``ReferenceModel.track_end_ns``), if any."""
-        return self._t[-1] if self._t else None
+        return self._mt[-1] if self._mt else None
 
     @property
     def track_start_ns(self) -> int | None:
         """The first measured position stamp (as ``ReferenceModel.track_start_ns``), if any."""
-        return self._t[0] if self._t else None
+        return self._mt[0] if self._mt else None
 
     def add_position(self, t_ns: int, lat_deg: float, lon_deg: float, alt_m: float) -> str | None:
         """Append a position sample; returns ``None`` or the rejection reason."""
@@ -313,26 +323,60 @@ class StreamingReference:
         vals = (float(lat_deg), float(lon_deg), float(alt_m))
         if not all(math.isfinite(v) for v in vals):
             return "non_finite"
-        if self._t:
-            if t == self._t[-1]:
+        from rocket_ads.reference.extrapolation import FIT_S, GAP_S
+
+        if self._mt:
+            if t == self._mt[-1]:
                 return "duplicate"
-            if t < self._t[-1]:
+            if t < self._mt[-1]:
                 return "out_of_order"
+            if self.extend_s > 0 and t - self._mt[-1] > int(GAP_S * 1e9):
+                self._pending.append(len(self._mt) - 1)
+        self._mt.append(t)
+        self._mllh.append(vals)
         self._t.append(t)
         self._llh.append(vals)
-        if not self._start_done and len(self._t) >= _START_SAMPLES:
-            from rocket_ads.reference.extrapolation import FIT_S
-
-            if t > self._t[0] + int(FIT_S * 1e9):  # every sample of the start's fit is in
+        if not self._start_done and len(self._mt) >= _START_SAMPLES:
+            if t > self._mt[0] + int(FIT_S * 1e9):  # every sample of the start's fit is in
                 self._start_extension()
+        self._fill_gaps(final=False)
         return None
+
+    def _fill_gaps(self, final: bool) -> None:
+        """Fill the pending gaps whose far side's fit is complete (``final``: all)."""
+        from bisect import bisect_right
+
+        from rocket_ads.reference.extrapolation import FIT_S, gap_fill
+        from rocket_ads.reference.field import igrf_ecef
+        from rocket_ads.reference.frames import geodetic_to_ecef
+
+        while self._pending:
+            i = self._pending[0]
+            if not final and self._mt[-1] <= self._mt[i + 1] + int(FIT_S * 1e9):
+                return
+            self._pending.pop(0)
+            t = np.asarray(self._mt, dtype=np.int64)
+            llh = np.asarray(self._mllh, dtype=np.float64)
+            (tf, la, lo, h), info = gap_fill(t, llh[:, 0], llh[:, 1], llh[:, 2], i, self.extend_s)
+            if info is not None:
+                self.gaps.append(info)
+            if tf.size == 0:
+                continue
+            j = bisect_right(self._t, int(t[i]))
+            self._t[j:j] = [int(x) for x in tf]
+            self._llh[j:j] = list(zip(la.tolist(), lo.tolist(), h.tolist(), strict=True))
+            if self._b.shape[0] > j:  # knots after the gap already evaluated: insert the fill's
+                r = geodetic_to_ecef(la, lo, h)
+                b = igrf_ecef(tf, la, lo, h, self.epoch)
+                self._r = np.concatenate([self._r[:j], r, self._r[j:]])
+                self._b = np.concatenate([self._b[:j], b, self._b[j:]])
 
     def _extension(self, before: bool) -> Any:
         from rocket_ads.reference import extension_model
         from rocket_ads.reference.field import resolve_epoch
 
-        t = np.asarray(self._t, dtype=np.int64)
-        llh = np.asarray(self._llh, dtype=np.float64)
+        t = np.asarray(self._mt, dtype=np.int64)
+        llh = np.asarray(self._mllh, dtype=np.float64)
         epoch = self.epoch or resolve_epoch(t[:1], self._epoch)
         return extension_model(
             t, llh[:, 0], llh[:, 1], llh[:, 2], self.extend_s, epoch, before=before
@@ -344,20 +388,22 @@ class StreamingReference:
         when nothing waits."""
         from rocket_ads.reference import EXTRAPOLATION_TOLERANCE_NS
 
-        if self._start_done or self.finished or len(self._t) < 2:
+        if self._start_done or self.finished or len(self._mt) < 2:
             return None
-        return self._t[0] - EXTRAPOLATION_TOLERANCE_NS
+        return self._mt[0] - EXTRAPOLATION_TOLERANCE_NS
 
     def _start_extension(self) -> None:
         self._start_done = True
-        if self.extend_s > 0 and len(self._t) >= 2:
+        if self.extend_s > 0 and len(self._mt) >= 2:
             self.start_extension = self._extension(before=True)
 
     def finish(self) -> None:
         """No more positions: the track's end is final (and continued on its ballistic arc
         for ``extend_s``, as ``ReferenceModel(extend_s=...)`` does; so is its start, if not
         yet)."""
-        if not self.finished and self.extend_s > 0 and len(self._t) >= 2:
+        if not self.finished:
+            self._fill_gaps(final=True)
+        if not self.finished and self.extend_s > 0 and len(self._mt) >= 2:
             self.extension = self._extension(before=False)
         if not self._start_done:
             self._start_extension()
@@ -399,6 +445,10 @@ class StreamingReference:
             end = self._t[-1] if self.extension is None else self.extension.t1_ns
             return int(end) + EXTRAPOLATION_TOLERANCE_NS
         n = (n // self.block) * self.block
+        if self._pending:  # a gap not filled yet: the knots after its first fix will change
+            from bisect import bisect_left
+
+            n = min(n, bisect_left(self._t, self._mt[self._pending[0]]) + 1)
         if n - 1 - self.lookahead < 0:
             return _NEVER
         return self._t[n - 1 - self.lookahead] - 1

@@ -1228,6 +1228,36 @@ class EstimatorNode(Node):
             )
         )
 
+    def _note_track_gaps(self, source: str, gaps: list[dict[str, Any]]) -> None:
+        """Log (WARN) and keep for the metas the position track's gaps over ``GAP_S`` that a
+        ballistic arc fills, or that the spline spans with a side not ballistic."""
+        track = self.position_track if self.position_track is not None else {}
+        track["gaps"] = [dict(g) for g in gaps]
+        self.position_track = track
+        for g in gaps:
+            a, b = int(g["start_ns"]), int(g["end_ns"])
+            head = (
+                f"{source}: a gap of {(b - a) * 1e-9:.1f} s in the position track, from "
+                f"{a} ns ({iso_stamp(a)}) to {b} ns"
+            )
+            frm = g["filled_from"]
+            if frm is not None:
+                f0, f1 = (int(x) for x in g["fill_ns"])
+                self.get_logger().warning(
+                    f"{head}; the fixes {frm} it are ballistic, those on its other side are not "
+                    f"(the rocket on the pad, a boost, a parachute): positions from "
+                    f"{iso_stamp(f0)} to {iso_stamp(f1)} ({(f1 - f0) * 1e-9:.0f} s) are the "
+                    f"ballistic arc of the fixes {frm} it, the rest of the gap the spline's "
+                    f"(position_extrapolation_s {self.position_extrapolation_s:g} s)"
+                )
+            elif not all(g["ballistic"]):
+                self.get_logger().warning(
+                    f"{head}; no side of it is ballistic (or has 4 fixes within 20 s of it): "
+                    "positions inside are the spline's across it, km off if the rocket was "
+                    "under thrust there: give positions for the whole flight (a trajectory "
+                    "file)"
+                )
+
     def _write_meta(self, kind: str, **extra: Any) -> None:
         from rocket_ads.record import clean_json, config_to_dict
 
@@ -1333,6 +1363,7 @@ class EstimatorNode(Node):
                         src, int(ref.track_start_ns), ref.start_extension,
                         int(self.filter.first_mag_t_ns),
                     )  # fmt: skip
+                    self._note_track_gaps(src, ref.gaps)
             except KeyboardInterrupt:  # a second Ctrl-C: close the record as it is
                 status = "interrupted"
             except Exception as exc:  # noqa: BLE001 - still close the record below
@@ -1707,6 +1738,7 @@ class EstimatorNode(Node):
         self._note_track_end(pos_name, int(p_t[-1]), reference.extension, max(last, default=0))
         first = int(flight.mag_t_ns[m_i][0]) if m_i.size else int(p_t[0])
         self._note_track_start(pos_name, int(p_t[0]), reference.start_extension, first)
+        self._note_track_gaps(pos_name, reference.gaps)
         clean = FlightData(
             gyro_t_ns=flight.gyro_t_ns[g_i],
             gyro=flight.gyro[g_i],

@@ -120,7 +120,9 @@ class ReferenceModel:
             up to the tolerance beyond the measured samples use the track's own splines,
             further ones the arcs': within the measured span nothing changes.
             ``track_start_ns`` / ``track_end_ns`` are the first / last measured stamps,
-            ``t0_ns`` / ``t1_ns`` the ends of the usable span.
+            ``t0_ns`` / ``t1_ns`` the ends of the usable span.  A gap over ``GAP_S`` (10 s)
+            with exactly one ballistic side is filled from that side's arc
+            (:func:`rocket_ads.reference.extrapolation.gap_fill`; :attr:`gaps`).
 
     Raises:
         ValueError: fewer than two distinct stamps, mismatched shapes, non-finite positions,
@@ -154,14 +156,23 @@ class ReferenceModel:
         if t.size < 2:
             raise ValueError("ReferenceModel needs at least two position samples")
         self.epoch: datetime = resolve_epoch(t, epoch)
-        self.t_ns: NDArray[np.int64] = t
+        #: the gaps over ``GAP_S`` in the track and how each is filled
+        #: (:func:`rocket_ads.reference.extrapolation.gap_fill`; ``extend_s > 0``)
+        self.gaps: list[dict[str, Any]] = []
+        t_k, lat_k, lon_k, alt_k = t, lat, lon, alt
+        if extend_s > 0:
+            from rocket_ads.reference.extrapolation import fill_gaps
+
+            (t_k, lat_k, lon_k, alt_k), self.gaps = fill_gaps(t, lat, lon, alt, extend_s)
+        #: the spline's knots: the measured samples and the gaps' fills
+        self.t_ns: NDArray[np.int64] = t_k
         #: time origin of the splines (the first measured stamp)
         self._origin_ns: int = int(t[0])
         self.t0_ns: int = int(t[0])
         self.t1_ns: int = int(t[-1])
-        self.lat_deg, self.lon_deg, self.alt_m = lat, lon, alt
-        self.r_ecef: Array = geodetic_to_ecef(lat, lon, alt)
-        self._r_spline = CubicSpline(self._sec(t), self.r_ecef, axis=0)
+        self.lat_deg, self.lon_deg, self.alt_m = lat_k, lon_k, alt_k
+        self.r_ecef: Array = geodetic_to_ecef(lat_k, lon_k, alt_k)
+        self._r_spline = CubicSpline(self._sec(t_k), self.r_ecef, axis=0)
         # IGRF is evaluated on first use of the field (positions alone do not need it)
         self._b_ecef: Array | None = None
         self._b_spline_cache: CubicSpline | None = None
@@ -183,7 +194,7 @@ class ReferenceModel:
 
     @property
     def b_ecef(self) -> Array:
-        """IGRF field at the position samples, ECEF components [nT], ``(L, 3)``."""
+        """IGRF field at the knots (the samples and the gaps' fills), ECEF [nT], ``(L, 3)``."""
         if self._b_ecef is None:
             self._b_ecef = igrf_ecef(self.t_ns, self.lat_deg, self.lon_deg, self.alt_m, self.epoch)
         return self._b_ecef

@@ -28,6 +28,10 @@ A track that starts late (a receiver that acquires after the sensors start) is c
 its first ``fit_s`` seconds, propagated back in time.  Before burnout it is wrong unseen (the
 rocket was slower and lower than the arc): the estimator warns, and the scalar field check
 still applies.
+
+A gap inside the track with one ballistic side and one not (fixes on the launcher, then
+none until the coast) is filled from the ballistic side's arc (:func:`gap_fill`); the
+track's spline would join a rocket at rest to one at km/s across it.
 """
 
 from __future__ import annotations
@@ -38,7 +42,16 @@ from scipy.integrate import solve_ivp
 
 from rocket_ads.reference.frames import ecef_to_eci_matrix, ecef_to_geodetic, geodetic_to_ecef
 
-__all__ = ["MU", "FIT_S", "MAX_ACCEL_MISFIT", "ballistic_fit", "ballistic_extension"]
+__all__ = [
+    "MU",
+    "FIT_S",
+    "GAP_S",
+    "MAX_ACCEL_MISFIT",
+    "ballistic_fit",
+    "ballistic_extension",
+    "fill_gaps",
+    "gap_fill",
+]
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -49,6 +62,10 @@ MU = 3.986004418e14
 FIT_S = 20.0
 #: Largest difference between the window's fitted acceleration and gravity [m/s^2].
 MAX_ACCEL_MISFIT = 1.0
+#: A gap in a track: an interval between fixes over this [s] (INTERFACES.md: fixes at >= 0.1 Hz).
+GAP_S = 10.0
+#: Fixes within ``FIT_S`` of a gap's side that its fit needs.
+GAP_FIT_SAMPLES = 4
 
 
 def _gravity(r: F64) -> F64:
@@ -159,3 +176,105 @@ def ballistic_extension(
     if before:  # in increasing time
         return out[0][::-1].copy(), out[1][::-1].copy(), out[2][::-1].copy(), out[3][::-1].copy()
     return out
+
+
+def gap_fill(
+    t_ns: ArrayLike,
+    lat_deg: ArrayLike,
+    lon_deg: ArrayLike,
+    alt_m: ArrayLike,
+    i: int,
+    horizon_s: float,
+    step_s: float = 1.0,
+) -> tuple[tuple[I64, F64, F64, F64], dict[str, object] | None]:
+    """Positions inside the gap between fixes ``i`` and ``i + 1`` of a measured track.
+
+    A gap over the boost (fixes on the pad, a receiver that re-acquires in the coast) is
+    spanned badly by the track's spline: it joins a rocket at rest to one at km/s (CAPER
+    seed 1, pad fixes and the track from first sun + 30 s: smoother error over the first
+    10 s 0.25 -> 0.31 deg).  Where exactly one side of the gap is ballistic (the fixes within
+    ``FIT_S`` of it, at least ``GAP_FIT_SAMPLES``, pass :func:`ballistic_fit`'s test), the
+    gap is filled from that side's arc (:func:`ballistic_extension`, cut at the ground; the
+    spline joins it to the other side).  Both sides ballistic: a coasting arc, which the
+    spline spans well (140 s gaps: 18-38 m); neither: nothing is known, the spline stays.  A
+    sparse track (fewer than ``GAP_FIT_SAMPLES`` fixes within ``FIT_S`` on both sides: a
+    0.1 Hz track) has no gap there.
+
+    Args:
+        t_ns, lat_deg, lon_deg, alt_m: the measured track, ``(N,)`` each, increasing.
+        i: the gap's first fix (``t[i + 1] - t[i]`` is the gap).
+        horizon_s: the longest fill [s] (``position_extrapolation_s``).
+        step_s: spacing of the fill [s].
+
+    Returns:
+        ``((t_ns, lat_deg, lon_deg, alt_m), info)``: the fill's samples strictly inside the
+        gap (empty arrays for none) and ``info`` = ``{"start_ns", "end_ns", "ballistic":
+        [before, after], "filled_from": "before" | "after" | None, "fill_ns": [first, last] |
+        None}`` (``None``: a sparse track, no gap).
+    """
+    t = np.asarray(t_ns, dtype=np.int64).ravel()
+    lat, lon, alt = (np.asarray(a, dtype=np.float64).ravel() for a in (lat_deg, lon_deg, alt_m))
+    t_a, t_b = int(t[i]), int(t[i + 1])
+    span = int(FIT_S * 1e9)
+    sides = ((t >= t_a - span) & (t <= t_a), (t >= t_b) & (t <= t_b + span))
+
+    def ballistic(sel: NDArray[np.bool_], before: bool) -> bool:
+        if int(sel.sum()) < GAP_FIT_SAMPLES:
+            return False
+        misfit = ballistic_fit(t[sel], lat[sel], lon[sel], alt[sel], before=before)[2]
+        return bool(misfit <= MAX_ACCEL_MISFIT)
+
+    empty = (np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0))
+    if max(int(sides[0].sum()), int(sides[1].sum())) < GAP_FIT_SAMPLES:
+        return empty, None
+    bal = [ballistic(sides[0], False), ballistic(sides[1], True)]
+    info: dict[str, object] = {"start_ns": t_a, "end_ns": t_b, "ballistic": bal,
+                               "filled_from": None, "fill_ns": None}  # fmt: skip
+    if bal[0] == bal[1]:
+        return empty, info
+    after = bal[1]
+    sel = sides[1] if after else sides[0]
+    h = min((t_b - t_a) * 1e-9, float(horizon_s))
+    arc = ballistic_extension(t[sel], lat[sel], lon[sel], alt[sel], h, step_s, before=after)
+    half = int(step_s * 0.5e9)
+    inside = (arc[0] > t_a + half) & (arc[0] < t_b - half)
+    out = (arc[0][inside], arc[1][inside], arc[2][inside], arc[3][inside])
+    if out[0].size:
+        info["filled_from"] = "after" if after else "before"
+        info["fill_ns"] = [int(out[0][0]), int(out[0][-1])]
+    return out, info
+
+
+def fill_gaps(
+    t_ns: ArrayLike,
+    lat_deg: ArrayLike,
+    lon_deg: ArrayLike,
+    alt_m: ArrayLike,
+    horizon_s: float,
+) -> tuple[tuple[I64, F64, F64, F64], list[dict[str, object]]]:
+    """The track with every gap over ``GAP_S`` filled as :func:`gap_fill` says.
+
+    Returns:
+        ``((t_ns, lat_deg, lon_deg, alt_m), gaps)``: the measured fixes and the fills, in
+        time order, and the :func:`gap_fill` ``info`` of each gap.
+    """
+    t = np.asarray(t_ns, dtype=np.int64).ravel()
+    lat, lon, alt = (np.asarray(a, dtype=np.float64).ravel() for a in (lat_deg, lon_deg, alt_m))
+    gaps: list[dict[str, object]] = []
+    if horizon_s <= 0 or t.size < 2:
+        return (t, lat, lon, alt), gaps
+    fills = []
+    for i in np.flatnonzero(np.diff(t) > int(GAP_S * 1e9)).tolist():
+        fill, info = gap_fill(t, lat, lon, alt, int(i), horizon_s)
+        if info is not None:
+            gaps.append(info)
+        if fill[0].size:
+            fills.append(fill)
+    if not fills:
+        return (t, lat, lon, alt), gaps
+    tt = np.concatenate([t] + [f[0] for f in fills])
+    order = np.argsort(tt, kind="stable")
+    out_t: I64 = tt[order]
+    la, lo, h = (np.concatenate([a] + [f[k] for f in fills])[order]
+                 for k, a in ((1, lat), (2, lon), (3, alt)))  # fmt: skip
+    return (out_t, la, lo, h), gaps

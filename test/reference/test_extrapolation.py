@@ -192,3 +192,85 @@ def test_models_continue_a_late_start_alike(imef: Any) -> None:
     sr.finish()
     assert sr.track_start_ns == ext.track_start_ns
     np.testing.assert_array_equal(sr.field_eci(mixed), ext.field_eci(mixed))
+
+
+def _pad_gap(f: Any, resume_s: float, pad_s: float = 30.0) -> tuple[np.ndarray, ...]:
+    """Fixes at rest on the launcher (1 Hz for ``pad_s`` up to 1 s before the flight's first
+    fix), then none until ``resume_s`` into the flight (a receiver losing lock in the boost)."""
+    keep = f.pos_t_ns >= f.pos_t_ns[0] + int(resume_s * 1e9)
+    n = int(pad_s)
+    pad = int(f.pos_t_ns[0]) - np.arange(n, 0, -1, dtype=np.int64) * 1_000_000_000
+    lla = [np.full(n, f.lat_deg[0]), np.full(n, f.lon_deg[0]), np.full(n, f.alt_m[0])]
+    return (np.concatenate([pad, f.pos_t_ns[keep]]),
+            *(np.concatenate([a, b[keep]]) for a, b in zip(lla, (f.lat_deg, f.lon_deg, f.alt_m),
+                                                            strict=True)))  # fmt: skip
+
+
+def test_a_gap_over_the_boost_is_filled_from_its_ballistic_side(imef: Any) -> None:
+    """Pad fixes, then the track from 90 s on: the spline joined a rocket at rest to one at
+    1.2 km/s (the field up to hundreds of nT off inside the gap); the gap is filled from the
+    arc of the fixes after it (within 50 m and 1 nT of the truth there), the values outside
+    the gap are the plain model's but for the spline's reach around its ends; ``gaps`` says
+    so.  A gap with both sides ballistic (a coasting arc) or neither keeps the spline."""
+    from rocket_ads.reference.extrapolation import GAP_S, fill_gaps, gap_fill
+
+    t, la, lo, h = _pad_gap(imef, 90.0)
+    plain = ReferenceModel(t, la, lo, h)
+    ext = ReferenceModel(t, la, lo, h, extend_s=600.0)
+    full = ReferenceModel(imef.pos_t_ns, imef.lat_deg, imef.lon_deg, imef.alt_m)
+    t_a, t_b = int(imef.pos_t_ns[0]) - 10**9, int(imef.pos_t_ns[900])
+    (g,) = ext.gaps
+    assert g["start_ns"] == t_a and g["end_ns"] == t_b and g["ballistic"] == [False, True]
+    assert g["filled_from"] == "after" and g["fill_ns"][1] == t_b - 10**9
+    assert g["fill_ns"][0] <= int(imef.pos_t_ns[0]) + 2 * 10**9  # back to the ground
+    inside = np.linspace(imef.pos_t_ns[0] + 10**9, t_b, 500).astype(np.int64)
+    err_plain = np.linalg.norm(plain.field_eci(inside) - full.field_eci(inside), axis=1)
+    err = np.linalg.norm(ext.field_eci(inside) - full.field_eci(inside), axis=1)
+    d_pos = np.linalg.norm(ext.position_eci(inside) - full.position_eci(inside), axis=1)
+    assert err_plain.max() > 100.0 and err.max() < 1.0 and d_pos.max() < 50.0, (
+        err_plain.max(), err.max(), d_pos.max())  # fmt: skip
+    later = np.linspace(t_b + 60 * 10**9, t[-1], 300).astype(np.int64)
+    np.testing.assert_allclose(ext.field_eci(later), plain.field_eci(later), atol=1e-6)
+    assert ext.track_start_ns == t[0] and ext.track_end_ns == t[-1]
+    # no fill: no gap, a coasting gap (both sides ballistic), extend_s 0
+    assert ReferenceModel(imef.pos_t_ns, imef.lat_deg, imef.lon_deg, imef.alt_m,
+                          extend_s=600.0).gaps == []  # fmt: skip
+    coast = (imef.pos_t_ns < imef.pos_t_ns[600]) | (imef.pos_t_ns > imef.pos_t_ns[2000])
+    tc, lac, loc, hc = (a[coast] for a in (imef.pos_t_ns, imef.lat_deg, imef.lon_deg,
+                                            imef.alt_m))  # fmt: skip
+    (_, _, _, _), (gc,) = fill_gaps(tc, lac, loc, hc, 600.0)
+    assert gc["ballistic"] == [True, True] and gc["filled_from"] is None
+    assert ReferenceModel(t, la, lo, h).gaps == []
+    # a sparse track (fixes every 10.1 s: fewer than 4 within 20 s of any interval) has none
+    sp = slice(None, None, 101)
+    assert fill_gaps(imef.pos_t_ns[sp], imef.lat_deg[sp], imef.lon_deg[sp], imef.alt_m[sp],
+                     600.0)[1] == []  # fmt: skip
+    # the mirror: the coasting track, then fixes at rest (a landed payload): filled forwards
+    k = 1200
+    tm = np.concatenate([imef.pos_t_ns[:k], imef.pos_t_ns[k] + np.arange(60, 120) * 10**9])
+    lm, om, hm = (np.concatenate([a[:k], np.full(60, a[k])])
+                  for a in (imef.lat_deg, imef.lon_deg, imef.alt_m))  # fmt: skip
+    fill, info = gap_fill(tm, lm, om, hm, k - 1, 600.0)
+    assert info["ballistic"] == [True, False] and info["filled_from"] == "before"
+    assert fill[0][0] == tm[k - 1] + 10**9 and fill[0].size == 59  # (60 s gap, 1 s steps)
+    assert (tm[k] - tm[k - 1]) * 1e-9 > GAP_S
+
+
+def test_streaming_reference_fills_a_gap_alike(imef: Any) -> None:
+    """The topic path's model fills the gap as the whole-track model once the 20 s of fixes
+    after it are in; until then nothing from ``lookahead`` fixes before the gap on is final
+    (its coverage stops there), and its values equal the whole-track model's to 1e-9 nT."""
+    t, la, lo, h = _pad_gap(imef, 90.0)
+    ext = ReferenceModel(t, la, lo, h, extend_s=600.0)
+    sr = StreamingReference(extend_s=600.0)
+    t_b = int(imef.pos_t_ns[900])
+    for k in range(t.size):
+        sr.add_position(int(t[k]), float(la[k]), float(lo[k]), float(h[k]))
+        if t[k] <= t_b + 20 * 10**9:
+            assert sr.covered_until() < int(t[29 - sr.lookahead + 1]), k  # (pad fix 29: the gap's)
+            assert sr.gaps == []
+    assert sr.gaps == ext.gaps and sr.covered_until() > t_b + 10 * 10**9
+    q = np.linspace(t[0], t[-1] - 5 * 10**9, 2000).astype(np.int64)
+    q = q[q <= sr.covered_until()]
+    np.testing.assert_allclose(sr.field_eci(q), ext.field_eci(q), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(sr.position_eci(q), ext.position_eci(q), rtol=0, atol=1e-6)
