@@ -33,12 +33,17 @@ stamp_jump      stamp ahead of the topic's time and not confirmed: more than
                 the two (mag / sun / gps: one that arrives within the streaming filter's
                 reorder window); still held at the end: a step above ``max_gap_s`` of the
                 gyro, or of another topic beyond the gyro's last stamp.  A topic's first
-                sample is held for its next one alike (rejected when that lies before it)
+                sample is held for its next one alike (rejected when that lies before it;
+                mag / sun / gps: or over a day after it, ``FIRST_STEP_MAX_NS``).  Both need
+                ``stamp_hold > 0`` (as the ``false_start`` rule)
 false_start     gyro: the topic's first samples, spanning less than ``max_gap_s``, before a
                 gap beyond ``max_gap_s`` (a recorder's clock set after they were stamped, a
-                first stamp of 0): dropped, the topic starts again after the gap (said in
-                the end's input warnings whatever the share).  Until the start spans
-                ``max_gap_s`` it is kept back (:meth:`InputScreen.held` is its first stamp)
+                first stamp of 0): dropped once the start after the gap spans ``max_gap_s``,
+                the topic starting again there (said in the end's input warnings whatever
+                the share); a sample between the two segments before that shows the wrong
+                stamps were after the gap: those are rejected (``stamp_jump``) and the first
+                segment goes on; at the end the longer segment is kept.  Until then both are
+                kept back (:meth:`InputScreen.held` is the first stamp)
 no_position     mag / sun: the stamp lies outside the position track (with its 1 s tolerance
                 and its ballistic continuation): no reference field or sun direction
                 (streaming ``_finalize`` / :func:`track_inputs`)
@@ -94,6 +99,9 @@ __all__ = [
 
 _DEG = math.pi / 180.0
 _NS = 1_000_000_000
+#: a TAM / sun / GPS topic's first reading more than this before its next is not of the
+#: flight (a clock not yet set: a first fix stamped 0 made the IGRF epoch 1970) [ns]
+FIRST_STEP_MAX_NS = 86_400 * _NS
 #: topics of the screen (the keys of the streaming filter)
 SCREEN_TOPICS = ("gyro", "mag", "sun", "gps")
 
@@ -374,6 +382,12 @@ class _TopicState:
     #: ``max_gap_s`` (a gap beyond it before then is a false start, not a fatal gap)
     start: list[tuple[str, int, Any, Any]] = field(default_factory=list)
     started: bool = False
+    #: the screen's ``gaps`` when the start began (a false start's gaps are not the flight's)
+    gaps0: dict[str, Any] | None = None
+    #: gyro, after a false start until the start after the gap spans ``max_gap_s``: the
+    #: segment before the gap (its state, the screen's gaps then, the gap), restored if a
+    #: reading between the two contradicts the new one (the wrong stamps were after the gap)
+    prior: tuple[dict[str, Any], dict[str, Any], int, int] | None = None
 
 
 Released = tuple[str, int, Any, Any]
@@ -468,11 +482,17 @@ class InputScreen:
             return []
         st = self._st[topic]
         out: list[Released] = []
+        if st.prior is not None and st.prior[0]["last_t"] < t < int(st.start[0][1]):
+            self._restore_prior(f"the next sample is at stamp {stamp_text(t)}, before them")
         if st.cand is not None:
             ct, cv, cp = st.cand
             if t > ct:
                 st.cand = None
-                out += self._release(topic, ct, cv, cp)
+                if st.last_t is None and topic != "gyro" and t - ct > FIRST_STEP_MAX_NS:
+                    later = f"{(t - ct) * 1e-9:.6g} s later (over a day)"
+                    self._reject_jump(topic, ct, f"the topic's next sample is {later}")
+                else:
+                    out += self._release(topic, ct, cv, cp)
             elif t == ct:
                 self.rej.add(topic, "duplicate", t, "stamp repeats the previous (held) one")
                 return out
@@ -527,6 +547,8 @@ class InputScreen:
         """The stamp of the topic's held sample (the gyro: of the first of its start, while
         kept back), or ``None``."""
         st = self._st[topic]
+        if st.prior is not None and st.prior[0]["start"]:  # kept back until decided
+            return min(int(st.prior[0]["start"][0][1]), int(st.start[0][1]))
         if st.start:  # the gyro's start, kept back
             return int(st.start[0][1])
         return None if st.cand is None else int(st.cand[0])
@@ -611,31 +633,72 @@ class InputScreen:
         st.last_t = t
         st.last_v = v
         if topic == "gyro" and not st.started and cfg.stamp_hold > 0:
+            if not st.start:
+                st.gaps0 = dict(self.gaps)
             st.start.append((topic, t, v, payload))
             if t - st.start[0][1] < self._max_gap_ns:
                 return []
-            st.started = True
-            out, st.start = st.start, []
-            return out
+            return self._flush_start()
         return [(topic, t, v, payload)]
 
     def _false_start(self, t: int, v: F64, payload: Any, d: int) -> list[Released]:
         """A gyro gap ``d`` beyond ``max_gap_s`` before ``t`` while the readings before it
-        span less than ``max_gap_s``: those are dropped (``false_start``) and the topic starts
-        again at ``t``."""
+        span less than ``max_gap_s``: the topic starts again at ``t``; the readings before
+        the gap are dropped (``false_start``) once the new start spans ``max_gap_s``, or
+        taken back if a reading between the two contradicts the new start."""
         st = self._st["gyro"]
-        first, n = int(st.start[0][1]), len(st.start)
-        span = (int(st.start[-1][1]) - first) * 1e-9
+        if st.prior is not None:  # a second false start: the oldest segment goes for good
+            self._drop_prior()
+        snap = {f.name: getattr(st, f.name) for f in fields(_TopicState) if f.name != "prior"}
+        saved = dict(self.gaps)
+        if st.gaps0 is not None:
+            self.gaps = dict(st.gaps0)  # the gaps within the segment are not the flight's
+        fresh = _TopicState()  # the topic starts again (in place: push holds ``st``)
+        for f in fields(_TopicState):
+            setattr(st, f.name, getattr(fresh, f.name))
+        st.prior = (snap, saved, t, d)
+        return self._release("gyro", t, v, payload)
+
+    def _drop_prior(self) -> None:
+        """The segment before a false start's gap is dropped (counted ``false_start``)."""
+        st = self._st["gyro"]
+        assert st.prior is not None
+        snap, _, t, d = st.prior
+        st.prior = None
+        seg = snap["start"]
+        first, n = int(seg[0][1]), len(seg)
+        span = (int(seg[-1][1]) - first) * 1e-9
         why = (
             f"{n} reading(s) over {span:.6g} s, then a gap of {d * 1e-9:.6g} s beyond "
             f"max_gap_s before {stamp_text(t)}: a clock set after they were stamped, or a "
             f"wrong first stamp; the gyro starts again after the gap"
         )
         self.rej.add("gyro", "false_start", first, why, n)  # (and an input warning at the end)
-        fresh = _TopicState()  # the topic starts again (in place: push holds ``st``)
-        for f in fields(_TopicState):
-            setattr(st, f.name, getattr(fresh, f.name))
-        return self._release("gyro", t, v, payload)
+
+    def _restore_prior(self, why: str) -> None:
+        """The start after a false start's gap is wrong (a reading between the two, or a
+        shorter flight after it): its readings are rejected (``stamp_jump``) and the segment
+        before the gap goes on."""
+        st = self._st["gyro"]
+        assert st.prior is not None
+        snap, saved, t, d = st.prior
+        seg = [r[1] for r in st.start] + ([st.cand[0]] if st.cand is not None else [])
+        self.rej.add("gyro", "stamp_jump", int(seg[0]),
+                     f"{len(seg)} reading(s) {d * 1e-9:.6g} s after the previous sample, not "
+                     f"confirmed: {why}", len(seg))  # fmt: skip
+        for k, val in snap.items():
+            setattr(st, k, val)
+        st.prior = None
+        self.gaps = saved
+
+    def _flush_start(self) -> list[Released]:
+        """The gyro's start is released (it spans ``max_gap_s``, or the input ended)."""
+        st = self._st["gyro"]
+        if st.prior is not None:
+            self._drop_prior()
+        st.started = True
+        out, st.start = st.start, []
+        return out
 
     def finish(self) -> list[Released]:
         """End of input: a held sample no later one contradicted is accepted when its step is
@@ -643,6 +706,11 @@ class InputScreen:
         beyond it, a mag / sun / gps one is confirmed when the gyro reached its stamp, and the
         rest are rejected (``stamp_jump``)."""
         out: list[Released] = []
+        g = self._st["gyro"]
+        if g.prior is not None:  # a false start and a start after it shorter than max_gap_s:
+            n_new = len(g.start) + (g.cand is not None)  # the longer one is the flight
+            if len(g.prior[0]["start"]) > n_new:
+                self._restore_prior("the flight ends first, the readings before the gap are more")
         for topic in SCREEN_TOPICS:  # the gyro first: its last stamp confirms the others
             st = self._st[topic]
             if st.cand is None:
@@ -659,12 +727,6 @@ class InputScreen:
             else:
                 self._reject_jump(topic, ct, "no later sample")
             out += self._flush_start() if topic == "gyro" else []
-        return out
-
-    def _flush_start(self) -> list[Released]:
-        st = self._st["gyro"]
-        st.started = True
-        out, st.start = st.start, []
         return out
 
 

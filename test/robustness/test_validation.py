@@ -186,6 +186,12 @@ def test_the_first_reading_is_checked_by_the_next() -> None:
     s, rej, _ = make()
     assert accepted(s, "mag", [(t, b) for t in [T0 + 2**28] + mags[1:]]) == mags[1:]
     assert rej.counts["mag"] == {"stamp_jump": 1}
+    # a first fix stamped 0 (more than a day before the next: the IGRF epoch became 1970)
+    s, rej, msgs = make()
+    fix = np.array([69.3, 16.0, 1e3])
+    assert accepted(s, "gps", [(t, fix) for t in [0] + mags[1:]]) == mags[1:]
+    assert rej.counts["gps"] == {"stamp_jump": 1}
+    assert any("next sample is 1.121e+09 s later (over a day)" in m for m in msgs)
 
 
 def test_gaps_flagged_and_fatal() -> None:
@@ -221,15 +227,26 @@ def test_a_false_start_is_dropped_not_fatal() -> None:
     got = []
     for t, v in [(t, w) for t in boot] + seq[:200]:
         got += [r[1] for r in s.push("gyro", t, v)]
-        # kept back: the first of the start (the one after the gap once a reading confirms it)
-        assert s.held("gyro") == (boot[0] if t in boot or t == seq[0][0] else seq[0][0])
-    assert got == [] and s.held("gyro") == seq[0][0]
+        # kept back, both segments (the one before the gap until the one after it is sure)
+        assert s.held("gyro") == boot[0]
+    assert got == [] and rej.total() == 0
     got += [r[1] for r in s.push("gyro", *seq[200])]  # the start spans max_gap_s: released
     assert got == [t for t, _ in seq[:201]] and s.held("gyro") is None
     assert accepted(s, "gyro", seq[201:]) == [t for t, _ in seq[201:]]
     assert rej.counts["gyro"] == {"false_start": 5} and s.gaps["count"] == 0
     (m,) = [m for m in msgs if "false_start" in m and m.startswith("rejected")]
     assert f"stamp {boot[0]} ns" in m and "5 reading(s) over 0.02 s, then a gap of 1.121e+09 s" in m
+    # the wrong stamps after the gap (two readings 1000 s ahead within the first second):
+    # the next reading lies between the two segments, so the start goes on; a gap within a
+    # dropped segment is not the flight's
+    s, rej, _ = make(max_gap_s=1.0, gap_s=0.1)
+    bad = [(t + 10**12, v) if k in (3, 4) else (t, v) for k, (t, v) in enumerate(seq)]
+    assert accepted(s, "gyro", bad) == [t for k, (t, _) in enumerate(seq) if k not in (3, 4)]
+    assert rej.counts["gyro"] == {"stamp_jump": 2} and s.gaps["count"] == 0
+    s, rej, _ = make(max_gap_s=1.0, gap_s=0.1)
+    early = [10**9, 10**9 + DT, 10**9 + 40 * DT]  # (a 0.19 s gap among them)
+    assert accepted(s, "gyro", [(t, w) for t in early] + seq) == [t for t, _ in seq]
+    assert rej.counts["gyro"] == {"false_start": 3} and s.gaps["count"] == 0
     # a flight shorter than max_gap_s: its readings are released at the end
     s, rej, _ = make(max_gap_s=1.0)
     assert accepted(s, "gyro", seq[:50]) == [t for t, _ in seq[:50]] and rej.total() == 0
