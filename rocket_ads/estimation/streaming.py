@@ -254,7 +254,8 @@ class StreamingReference:
     fit are in (the first ``FIT_S`` = 20 s, at least 4 fixes; until then readings before the
     track wait, :meth:`start_wait_before`); a gap over ``GAP_S`` is filled as
     ``ReferenceModel`` fills it once the fixes of its far side's fit are in (``FIT_S`` after
-    the gap; until then nothing from ``lookahead`` samples before the gap on is final).
+    the gap; until then nothing from ``lookahead`` samples before the gap on is final) --
+    decided at once where the fixes before it are ballistic (no fill).
 
     IGRF (``ppigrf``) costs ~30 ms per call whatever the number of points (it reads its
     coefficient file each time), so positions are taken into the model in blocks of
@@ -346,17 +347,21 @@ class StreamingReference:
         """Fill the pending gaps whose far side's fit is complete (``final``: all)."""
         from bisect import bisect_right
 
-        from rocket_ads.reference.extrapolation import FIT_S, gap_fill
+        from rocket_ads.reference.extrapolation import FIT_S, gap_decided_early, gap_fill
         from rocket_ads.reference.field import igrf_ecef
         from rocket_ads.reference.frames import geodetic_to_ecef
 
         while self._pending:
             i = self._pending[0]
-            if not final and self._mt[-1] <= self._mt[i + 1] + int(FIT_S * 1e9):
-                return
-            self._pending.pop(0)
             t = np.asarray(self._mt, dtype=np.int64)
             llh = np.asarray(self._mllh, dtype=np.float64)
+            if (
+                not final
+                and self._mt[-1] <= self._mt[i + 1] + int(FIT_S * 1e9)
+                and not gap_decided_early(t, llh[:, 0], llh[:, 1], llh[:, 2], i)
+            ):
+                return
+            self._pending.pop(0)
             (tf, la, lo, h), info = gap_fill(t, llh[:, 0], llh[:, 1], llh[:, 2], i, self.extend_s)
             if info is not None:
                 self.gaps.append(info)

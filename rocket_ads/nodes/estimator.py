@@ -1229,34 +1229,25 @@ class EstimatorNode(Node):
         )
 
     def _note_track_gaps(self, source: str, gaps: list[dict[str, Any]]) -> None:
-        """Log (WARN) and keep for the metas the position track's gaps over ``GAP_S`` that a
-        ballistic arc fills, or that the spline spans with a side not ballistic."""
+        """Log (WARN) and keep for the metas the position track's gaps over ``GAP_S`` (all
+        of them in the metas; a warning where a ballistic arc fills one)."""
         track = self.position_track if self.position_track is not None else {}
         track["gaps"] = [dict(g) for g in gaps]
         self.position_track = track
         for g in gaps:
+            if g["filled_from"] is None:
+                continue
             a, b = int(g["start_ns"]), int(g["end_ns"])
-            head = (
-                f"{source}: a gap of {(b - a) * 1e-9:.1f} s in the position track, from "
-                f"{a} ns ({iso_stamp(a)}) to {b} ns"
+            f0, f1 = (int(x) for x in g["fill_ns"])
+            self.get_logger().warning(
+                f"{source}: a gap of {(b - a) * 1e-9:.1f} s in the position track, from {a} ns "
+                f"({iso_stamp(a)}) to {b} ns; the fixes after it are ballistic, those before "
+                f"it are not (the rocket on the launcher, a boost): positions from "
+                f"{iso_stamp(f0)} to {iso_stamp(f1)} ({(f1 - f0) * 1e-9:.0f} s) are the "
+                f"ballistic arc of the fixes after it, back in time (wrong before burnout), "
+                f"the rest of the gap the spline's (position_extrapolation_s "
+                f"{self.position_extrapolation_s:g} s)"
             )
-            frm = g["filled_from"]
-            if frm is not None:
-                f0, f1 = (int(x) for x in g["fill_ns"])
-                self.get_logger().warning(
-                    f"{head}; the fixes {frm} it are ballistic, those on its other side are not "
-                    f"(the rocket on the pad, a boost, a parachute): positions from "
-                    f"{iso_stamp(f0)} to {iso_stamp(f1)} ({(f1 - f0) * 1e-9:.0f} s) are the "
-                    f"ballistic arc of the fixes {frm} it, the rest of the gap the spline's "
-                    f"(position_extrapolation_s {self.position_extrapolation_s:g} s)"
-                )
-            elif not all(g["ballistic"]):
-                self.get_logger().warning(
-                    f"{head}; no side of it is ballistic (or has 4 fixes within 20 s of it): "
-                    "positions inside are the spline's across it, km off if the rocket was "
-                    "under thrust there: give positions for the whole flight (a trajectory "
-                    "file)"
-                )
 
     def _write_meta(self, kind: str, **extra: Any) -> None:
         from rocket_ads.record import clean_json, config_to_dict

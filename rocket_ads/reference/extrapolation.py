@@ -29,12 +29,14 @@ its first ``fit_s`` seconds, propagated back in time.  Before burnout it is wron
 rocket was slower and lower than the arc): the estimator warns, and the scalar field check
 still applies.
 
-A gap inside the track with one ballistic side and one not (fixes on the launcher, then
-none until the coast) is filled from the ballistic side's arc (:func:`gap_fill`); the
-track's spline would join a rocket at rest to one at km/s across it.
+A gap inside the track whose fixes before it are not ballistic and after it are (fixes on
+the launcher, then none until the coast) is filled from the arc of those after it, back in
+time (:func:`gap_fill`); the track's spline would join a rocket at rest to one at km/s.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -50,6 +52,7 @@ __all__ = [
     "ballistic_fit",
     "ballistic_extension",
     "fill_gaps",
+    "gap_decided_early",
     "gap_fill",
 ]
 
@@ -178,6 +181,36 @@ def ballistic_extension(
     return out
 
 
+def _gap_sides(
+    t: I64, lat: F64, lon: F64, alt: F64, i: int
+) -> tuple[tuple[NDArray[np.bool_], NDArray[np.bool_]], Callable[[int], bool]]:
+    """The fixes within ``FIT_S`` before and after the gap after fix ``i``, and the
+    ballistic test of a side (0: before, 1: after)."""
+    t_a, t_b = int(t[i]), int(t[i + 1])
+    span = int(FIT_S * 1e9)
+    sides = ((t >= t_a - span) & (t <= t_a), (t >= t_b) & (t <= t_b + span))
+
+    def ballistic(k: int) -> bool:
+        sel = sides[k]
+        if int(sel.sum()) < GAP_FIT_SAMPLES:
+            return False
+        misfit = ballistic_fit(t[sel], lat[sel], lon[sel], alt[sel], before=k == 1)[2]
+        return bool(misfit <= MAX_ACCEL_MISFIT)
+
+    return sides, ballistic
+
+
+def gap_decided_early(t_ns: ArrayLike, lat_deg: ArrayLike, lon_deg: ArrayLike,
+                      alt_m: ArrayLike, i: int) -> bool:  # fmt: skip
+    """Whether :func:`gap_fill` decides the gap after fix ``i`` from the fixes before it
+    alone (at least ``GAP_FIT_SAMPLES`` of them within ``FIT_S``, ballistic: no fill), so a
+    live track need not wait for the fixes after it."""
+    t = np.asarray(t_ns, dtype=np.int64).ravel()
+    lat, lon, alt = (np.asarray(a, dtype=np.float64).ravel() for a in (lat_deg, lon_deg, alt_m))
+    sides, ballistic = _gap_sides(t, lat, lon, alt, i)
+    return int(sides[0].sum()) >= GAP_FIT_SAMPLES and ballistic(0)
+
+
 def gap_fill(
     t_ns: ArrayLike,
     lat_deg: ArrayLike,
@@ -189,16 +222,21 @@ def gap_fill(
 ) -> tuple[tuple[I64, F64, F64, F64], dict[str, object] | None]:
     """Positions inside the gap between fixes ``i`` and ``i + 1`` of a measured track.
 
-    A gap over the boost (fixes on the pad, a receiver that re-acquires in the coast) is
-    spanned badly by the track's spline: it joins a rocket at rest to one at km/s (CAPER
+    A gap over the boost (fixes on the launcher, a receiver that re-acquires in the coast)
+    is spanned badly by the track's spline: it joins a rocket at rest to one at km/s (CAPER
     seed 1, pad fixes and the track from first sun + 30 s: smoother error over the first
-    10 s 0.25 -> 0.31 deg).  Where exactly one side of the gap is ballistic (the fixes within
-    ``FIT_S`` of it, at least ``GAP_FIT_SAMPLES``, pass :func:`ballistic_fit`'s test), the
-    gap is filled from that side's arc (:func:`ballistic_extension`, cut at the ground; the
-    spline joins it to the other side).  Both sides ballistic: a coasting arc, which the
-    spline spans well (140 s gaps: 18-38 m); neither: nothing is known, the spline stays.  A
-    sparse track (fewer than ``GAP_FIT_SAMPLES`` fixes within ``FIT_S`` on both sides: a
-    0.1 Hz track) has no gap there.
+    10 s 0.25 -> 0.31 deg).  Where the fixes before the gap are not ballistic (or fewer than
+    ``GAP_FIT_SAMPLES`` within ``FIT_S``) and those after it are (:func:`ballistic_fit`'s
+    test), the gap is filled from the arc of those after it, back in time, cut at the ground
+    (:func:`ballistic_extension`; the spline joins it to the fixes before): right in the
+    coast, wrong before burnout, as the continuation back of a late start (the sun sensor,
+    whose first reading starts the filter, reads from the nose cone's ejection on).  Nothing
+    else is filled: fixes before the gap ballistic -- a coasting arc, which the spline spans
+    well (140 s gaps: 18-38 m), or a descent into the atmosphere after it, where an arc
+    forward from them would fall through the ground (a review: 904 against 561 nT across a
+    parachute descent) --; neither side ballistic: nothing is known.  A sparse track (fewer
+    than ``GAP_FIT_SAMPLES`` fixes within ``FIT_S`` on both sides: a 0.1 Hz track) has no
+    gap there.
 
     Args:
         t_ns, lat_deg, lon_deg, alt_m: the measured track, ``(N,)`` each, increasing.
@@ -209,38 +247,32 @@ def gap_fill(
     Returns:
         ``((t_ns, lat_deg, lon_deg, alt_m), info)``: the fill's samples strictly inside the
         gap (empty arrays for none) and ``info`` = ``{"start_ns", "end_ns", "ballistic":
-        [before, after], "filled_from": "before" | "after" | None, "fill_ns": [first, last] |
-        None}`` (``None``: a sparse track, no gap).
+        [before, after] (after: ``None`` when not needed), "filled_from": "after" | None,
+        "fill_ns": [first, last] | None}`` (``None``: a sparse track, no gap).
     """
     t = np.asarray(t_ns, dtype=np.int64).ravel()
     lat, lon, alt = (np.asarray(a, dtype=np.float64).ravel() for a in (lat_deg, lon_deg, alt_m))
     t_a, t_b = int(t[i]), int(t[i + 1])
-    span = int(FIT_S * 1e9)
-    sides = ((t >= t_a - span) & (t <= t_a), (t >= t_b) & (t <= t_b + span))
-
-    def ballistic(sel: NDArray[np.bool_], before: bool) -> bool:
-        if int(sel.sum()) < GAP_FIT_SAMPLES:
-            return False
-        misfit = ballistic_fit(t[sel], lat[sel], lon[sel], alt[sel], before=before)[2]
-        return bool(misfit <= MAX_ACCEL_MISFIT)
-
+    sides, ballistic = _gap_sides(t, lat, lon, alt, i)
     empty = (np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0))
     if max(int(sides[0].sum()), int(sides[1].sum())) < GAP_FIT_SAMPLES:
         return empty, None
-    bal = [ballistic(sides[0], False), ballistic(sides[1], True)]
+    bal: list[bool | None] = [ballistic(0), None]
     info: dict[str, object] = {"start_ns": t_a, "end_ns": t_b, "ballistic": bal,
                                "filled_from": None, "fill_ns": None}  # fmt: skip
-    if bal[0] == bal[1]:
+    if bal[0]:
         return empty, info
-    after = bal[1]
-    sel = sides[1] if after else sides[0]
+    bal[1] = ballistic(1)
+    if not bal[1]:
+        return empty, info
+    sel = sides[1]
     h = min((t_b - t_a) * 1e-9, float(horizon_s))
-    arc = ballistic_extension(t[sel], lat[sel], lon[sel], alt[sel], h, step_s, before=after)
+    arc = ballistic_extension(t[sel], lat[sel], lon[sel], alt[sel], h, step_s, before=True)
     half = int(step_s * 0.5e9)
     inside = (arc[0] > t_a + half) & (arc[0] < t_b - half)
     out = (arc[0][inside], arc[1][inside], arc[2][inside], arc[3][inside])
     if out[0].size:
-        info["filled_from"] = "after" if after else "before"
+        info["filled_from"] = "after"
         info["fill_ns"] = [int(out[0][0]), int(out[0][-1])]
     return out, info
 

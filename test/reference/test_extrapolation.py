@@ -239,20 +239,22 @@ def test_a_gap_over_the_boost_is_filled_from_its_ballistic_side(imef: Any) -> No
     tc, lac, loc, hc = (a[coast] for a in (imef.pos_t_ns, imef.lat_deg, imef.lon_deg,
                                             imef.alt_m))  # fmt: skip
     (_, _, _, _), (gc,) = fill_gaps(tc, lac, loc, hc, 600.0)
-    assert gc["ballistic"] == [True, True] and gc["filled_from"] is None
+    assert gc["ballistic"] == [True, None] and gc["filled_from"] is None
     assert ReferenceModel(t, la, lo, h).gaps == []
     # a sparse track (fixes every 10.1 s: fewer than 4 within 20 s of any interval) has none
     sp = slice(None, None, 101)
     assert fill_gaps(imef.pos_t_ns[sp], imef.lat_deg[sp], imef.lon_deg[sp], imef.alt_m[sp],
                      600.0)[1] == []  # fmt: skip
-    # the mirror: the coasting track, then fixes at rest (a landed payload): filled forwards
+    # the mirror: the coasting track, then fixes at rest (a landed payload): not filled (an
+    # arc forward from the coast would fall through the ground where drag and a parachute
+    # slowed the rocket)
     k = 1200
     tm = np.concatenate([imef.pos_t_ns[:k], imef.pos_t_ns[k] + np.arange(60, 120) * 10**9])
     lm, om, hm = (np.concatenate([a[:k], np.full(60, a[k])])
                   for a in (imef.lat_deg, imef.lon_deg, imef.alt_m))  # fmt: skip
     fill, info = gap_fill(tm, lm, om, hm, k - 1, 600.0)
-    assert info["ballistic"] == [True, False] and info["filled_from"] == "before"
-    assert fill[0][0] == tm[k - 1] + 10**9 and fill[0].size == 59  # (60 s gap, 1 s steps)
+    assert info is not None and info["ballistic"] == [True, None]
+    assert info["filled_from"] is None and fill[0].size == 0
     assert (tm[k] - tm[k - 1]) * 1e-9 > GAP_S
 
 
@@ -270,6 +272,14 @@ def test_streaming_reference_fills_a_gap_alike(imef: Any) -> None:
             assert sr.covered_until() < int(t[29 - sr.lookahead + 1]), k  # (pad fix 29: the gap's)
             assert sr.gaps == []
     assert sr.gaps == ext.gaps and sr.covered_until() > t_b + 10 * 10**9
+    # a coasting gap is decided by the fixes before it, at once: no wait for those after it
+    coast = (imef.pos_t_ns < imef.pos_t_ns[600]) | (imef.pos_t_ns > imef.pos_t_ns[1200])
+    tc, lac, loc, hc = (a[coast] for a in (imef.pos_t_ns, imef.lat_deg, imef.lon_deg,
+                                            imef.alt_m))  # fmt: skip
+    sc = StreamingReference(extend_s=600.0)
+    for k in range(601):
+        sc.add_position(int(tc[k]), float(lac[k]), float(loc[k]), float(hc[k]))
+    assert [g["ballistic"] for g in sc.gaps] == [[True, None]] and not sc._pending
     q = np.linspace(t[0], t[-1] - 5 * 10**9, 2000).astype(np.int64)
     q = q[q <= sr.covered_until()]
     np.testing.assert_allclose(sr.field_eci(q), ext.field_eci(q), rtol=0, atol=1e-9)
