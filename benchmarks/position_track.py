@@ -30,8 +30,9 @@ start carried back with the gyro), TAM readings rejected:
     pad + gap, spline           .306/.290/.257      0  .594/.440/1.35      0  .453/.667/1.48      0
     pad + gap, filled           .251/.283/.254      0  .486/.420/1.31      0  .443/.659/1.47      0
 
-The continued and filled tracks give the whole track's figures to the third decimal: the arcs are 7-13 m
-off the truth over 30 s (``test/reference/test_extrapolation.py``), the field 0.2 nT.
+The continued and filled tracks give the whole track's figures to the third decimal: the
+arcs are 7-13 m off the truth over 30 s (``test/reference/test_extrapolation.py``), the field
+0.2 nT.
 """
 
 from __future__ import annotations

@@ -55,7 +55,8 @@ initial covariance is diagonal per state group, except the attitude block, which
 ``s_perp^2 I + (s_field^2 - s_perp^2) bb bb^T``: the start is known well across the measured
 field direction ``bb`` and poorly about it (MODEL.md section 8).
 
-During the first ``reinit_check_s`` seconds after a start, after every ``reinit_window`` sun
+During the first ``reinit_check_s`` seconds after a start (longer until the first window is
+complete, up to ``WATCH_MAX`` times it: :func:`watching`), after every ``reinit_window`` sun
 readings (non-overlapping windows, so the false-alarm rate per start stays near
 ``alpha x windows``) the combined NIS of the steps with a sun reading (TAM + DSS, 4 degrees of
 freedom) is handed to :func:`initializer.bad_start` (windowed mean above the chi-square bound
@@ -2310,6 +2311,47 @@ def lost_gyro_holes(
     return [(int(t[i]), int(t[i + 1])) for i in idx]
 
 
+#: the watch after a start waits for its first window of sun NIS values up to this many
+#: ``reinit_check_s`` (:func:`watching`)
+WATCH_MAX = 3
+
+
+def watching(dt_ns: int, n_hist: int, check_ns: int, window: int) -> bool:
+    """Whether a sun reading ``dt_ns`` after a start is watched (the bad-start test): within
+    ``reinit_check_s`` (``check_ns``), or, until the first window of ``window`` NIS values
+    is complete, within ``WATCH_MAX`` times it.  A slow spinner has fewer than
+    ``reinit_window`` sun readings in ``reinit_check_s`` (CAPER: about 14 in 20 s), so the
+    watch never tested: a first sun reading stamped 0.3 s late started CAPER 108 deg off in
+    roll for the whole flight.
+
+    Args:
+        dt_ns: the reading's stamp after the start [ns].
+        n_hist: NIS values collected so far.
+        check_ns: ``reinit_check_s`` [ns].
+        window: ``reinit_window``.
+    """
+    return dt_ns <= check_ns or (n_hist < window and dt_ns <= WATCH_MAX * check_ns)
+
+
+#: the NIS the bad-start watch counts for a sun reading the state puts behind the sensor
+#: (no prediction, not used): that of a reading at the nodes' NIS gate (10 sigma)
+UNSEEN_NIS = 100.0
+
+
+def watch_nis(step_nis: float, step_dof: int, dss_nis: float, dss_used: bool) -> float | None:
+    """The NIS a sun step adds to the bad-start watch: the step's combined NIS (TAM + DSS,
+    4 dof), or ``None`` when it has fewer degrees of freedom -- but for a DSS reading not
+    used after a TAM update: the NIS gate's rejections add their NIS back, readings the
+    state puts behind the sensor ``UNSEEN_NIS``.  A start 108 deg off in roll (CAPER, the
+    first sun reading stamped 0.3 s late) had every later sun reading behind the sensor:
+    they are the evidence against it, not missing data."""
+    if step_dof >= 4 and np.isfinite(step_nis):
+        return float(step_nis)
+    if step_dof != 3 or dss_used or not np.isfinite(step_nis):
+        return None
+    return float(step_nis + (dss_nis if np.isfinite(dss_nis) else UNSEEN_NIS))
+
+
 def run_filter(
     inputs: FilterInputs,
     config: FilterConfig | None = None,
@@ -2433,14 +2475,18 @@ def run_filter(
         if check_ns > 0 and n_reinit < cfg.max_reinit:
             jj = j
             hist: list[float] = []
-            while jj < ev.sun_t.size and int(ev.sun_t[jj]) - t_start <= check_ns:
+            while jj < ev.sun_t.size and watching(
+                int(ev.sun_t[jj]) - t_start, len(hist), check_ns, cfg.reinit_window
+            ):
                 ks = int(ev.sun_step[jj])
                 _run_reacquiring(
                     k, ks + 1, ev, ca, st, out, reference, plans, k_start, done, cfg, dt_gyro
                 )
                 k = ks + 1
-                if out["step_dof"][ks] >= 4 and np.isfinite(out["step_nis"][ks]):
-                    hist.append(float(out["step_nis"][ks]))
+                v = watch_nis(out["step_nis"][ks], out["step_dof"][ks], out["dss_nis"][jj],
+                              out["dss_used"][jj])  # fmt: skip
+                if v is not None:
+                    hist.append(v)
                 if hist and len(hist) % cfg.reinit_window == 0:
                     thr = cfg.reinit_threshold if cfg.reinit_threshold > 0.0 else None
                     if _init.bad_start(

@@ -1100,8 +1100,9 @@ class StreamingFilter:
                 self._pre_t.append(t)
                 self._pre_w.append(w)
                 # blocks older than any first step can still want: the start is at most the
-                # watch span (reinit_check_s) and a margin behind the newest final sample
-                cut = int(t[-1]) - self._pre_ns - self._check_ns - _PRE_MARGIN_NS
+                # watch span (up to WATCH_MAX x reinit_check_s) and a margin behind the newest
+                # final sample
+                cut = int(t[-1]) - self._pre_ns - mekf.WATCH_MAX * self._check_ns - _PRE_MARGIN_NS
                 while len(self._pre_t) > 1 and int(self._pre_t[0][-1]) < cut:
                     del self._pre_t[0], self._pre_w[0]
             self._g_total += n
@@ -1628,15 +1629,20 @@ class StreamingFilter:
         cfg = self.cfg
         t_end = self._att_t + self._check_ns
         # sun readings run since the last check, up to the end of the watch period
+        # (mekf.watching: longer until the first window of NIS values is complete)
         run_to = self._t_next if self._t_next != _FOREVER else _FOREVER
         for c in self._hold:
             if c.dss_t_ns.size == 0:
                 continue
-            sel = (c.dss_t_ns > self._watch_sun_t) & (c.dss_t_ns <= t_end)
-            for t_sun, ks in zip(c.dss_t_ns[sel].tolist(), c.dss_step[sel].tolist()):
+            for r in np.flatnonzero(c.dss_t_ns > self._watch_sun_t).tolist():
+                t_sun, ks = int(c.dss_t_ns[r]), int(c.dss_step[r])
+                if not mekf.watching(t_sun - self._att_t, len(self._hist), self._check_ns,
+                                     cfg.reinit_window):  # fmt: skip
+                    return "accepted"
                 i = ks - c.k0
-                if c.step_dof[i] >= 4 and np.isfinite(c.step_nis[i]):
-                    self._hist.append(float(c.step_nis[i]))
+                v = mekf.watch_nis(c.step_nis[i], c.step_dof[i], c.dss_nis[r], c.dss_used[r])
+                if v is not None:
+                    self._hist.append(v)
                 self._watch_sun_t = t_sun
                 if self._hist and len(self._hist) % cfg.reinit_window == 0:
                     thr = cfg.reinit_threshold if cfg.reinit_threshold > 0.0 else None
@@ -1649,6 +1655,8 @@ class StreamingFilter:
                     ):
                         self._bad_start(t_sun)
                         return "bad"
+        if len(self._hist) < cfg.reinit_window:
+            t_end = self._att_t + mekf.WATCH_MAX * self._check_ns
         if run_to > t_end or (self._finishing and self._t_next == _FOREVER):
             return "accepted"
         return "watching"

@@ -181,6 +181,40 @@ def test_reinitialisation_identical_and_bad_start_never_emitted(
     assert emitted[0].k0 == 0 and int(emitted[0].t_ns[0]) == ref.init_t_ns
 
 
+@pytest.mark.parametrize("gate", [0.0, 100.0])
+def test_a_start_off_in_roll_is_caught_on_a_slow_spinner(gate: float) -> None:
+    """CAPER (1 rev/s, about one sun reading a second) with its first sun reading stamped
+    0.3 s late: the start is 108 deg off in roll and the state puts every later sun reading
+    behind the sensor (not used), so the watch saw no NIS and fewer than one window of sun
+    readings in reinit_check_s: the whole flight was 107 deg off.  The unused readings count
+    (mekf.watch_nis) and the watch waits for its first window (mekf.watching): the start is
+    re-initialised on both paths alike, and the error is the clean flight's."""
+    from dataclasses import replace
+
+    from rocket_ads.attitude import error_angle
+
+    f = simulate(load_scenario("caper", {"duration_s": 90}), seed=1)
+    bad = replace(
+        f, sun_t_ns=f.sun_t_ns + np.where(np.arange(f.sun_t_ns.size) == 0, 300_000_000, 0)
+    )
+    ref = ReferenceModel(f.pos_t_ns, f.lat_deg, f.lon_deg, f.alt_m)
+    cfg = mekf.FilterConfig(tam_gate=gate, dss_gate=gate)
+    err = {}
+    for name, fl in (("clean", f), ("bad", bad)):
+        inp = mekf.prepare_inputs(fl, ref)
+        assert int(np.sum(inp.sun_t_ns - inp.sun_t_ns[0] <= 20 * 10**9)) < 25
+        res = mekf.run_filter(inp, cfg)
+        sf = StreamingFilter(cfg)
+        assert_same(concat_chunks(feed(sf, inp, advance_every=37, window_ns=20_000_000), cfg,
+                                  sf.attempts), res)  # fmt: skip
+        assert sf.n_reinit == res.n_reinit == (name == "bad")
+        j = np.searchsorted(f.truth.t_ns, res.t_ns)
+        late = res.t_ns >= res.t_ns[0] + 10 * 10**9
+        e = error_angle(f.truth.q[j[late]], res.q_plus[late])
+        err[name] = float(np.degrees(e).mean())
+    assert err["bad"] < 1.2 * err["clean"] + 0.05, err
+
+
 @pytest.mark.parametrize(("bridge_s", "held_noise"), [(0.0, False), (0.0, True), (1.0, False)])
 def test_hold_back_latency(inputs: mekf.FilterInputs, bridge_s: float, held_noise: bool) -> None:
     """Steps are held back until the start's NIS watch (reinit_check_s) has passed; then a
@@ -365,12 +399,14 @@ def test_first_chunk_carries_the_gyro_before_the_start(
 
 
 def test_gyro_before_the_start_is_bounded() -> None:
-    """IMEF, sun from 65 s: with ``pre_start_s = 2`` the buffer never holds much more than
-    that span plus the watch and the margin (not the whole wait), and the first chunk still
-    carries exactly the 2 s before its first step."""
+    """IMEF, sun from 110 s: with ``pre_start_s = 2`` the buffer never holds much more than
+    that span plus the longest watch (``WATCH_MAX`` x ``reinit_check_s``) and the margin (not
+    the whole wait), and the first chunk still carries exactly the 2 s before its first
+    step."""
     from rocket_ads.estimation.streaming import _PRE_MARGIN_NS
 
-    inp = mekf.prepare_inputs(simulate(load_scenario("imef", {"duration_s": 95}), seed=2))
+    sc = load_scenario("imef", {"duration_s": 140, "dss": {"sun_from_s": 110.0}})
+    inp = mekf.prepare_inputs(simulate(sc, seed=2))
     cfg = mekf.FilterConfig()
     sf = StreamingFilter(cfg, pre_start_s=2.0)
     held: list[int] = []
@@ -385,7 +421,7 @@ def test_gyro_before_the_start_is_bounded() -> None:
     want = (g_t < t0) & (g_t >= t0 - 2_000_000_000)
     assert chunks[0].pre_t_ns is not None
     np.testing.assert_array_equal(chunks[0].pre_t_ns, g_t[want])
-    bound_s = 2.0 + cfg.reinit_check_s + _PRE_MARGIN_NS * 1e-9 + 1.0
+    bound_s = 2.0 + mekf.WATCH_MAX * cfg.reinit_check_s + _PRE_MARGIN_NS * 1e-9 + 1.0
     assert t0 * 1e-9 - g_t[0] * 1e-9 > bound_s  # the wait is longer than what is kept
     assert max(held) <= bound_s * 200 + 64
 
