@@ -2316,40 +2316,40 @@ def lost_gyro_holes(
 WATCH_MAX = 3
 
 
-def watching(dt_ns: int, n_hist: int, check_ns: int, window: int) -> bool:
+def watching(dt_ns: int, n_seen: int, check_ns: int, window: int) -> bool:
     """Whether a sun reading ``dt_ns`` after a start is watched (the bad-start test): within
-    ``reinit_check_s`` (``check_ns``), or, until the first window of ``window`` NIS values
-    is complete, within ``WATCH_MAX`` times it.  A slow spinner has fewer than
-    ``reinit_window`` sun readings in ``reinit_check_s`` (CAPER: about 14 in 20 s), so the
-    watch never tested: a first sun reading stamped 0.3 s late started CAPER 108 deg off in
-    roll for the whole flight.
+    ``reinit_check_s`` (``check_ns``), or, until ``window`` sun steps were seen (their NIS
+    collected, or their reading unused: :func:`watch_nis`), within ``WATCH_MAX`` times it.
+    A slow spinner has fewer than ``reinit_window`` sun readings in ``reinit_check_s``
+    (CAPER: about 14 in 20 s), so the watch never tested: a first sun reading stamped 0.3 s
+    late started CAPER 108 deg off in roll for the whole flight.
 
     Args:
         dt_ns: the reading's stamp after the start [ns].
-        n_hist: NIS values collected so far.
+        n_seen: sun steps counted so far.
         check_ns: ``reinit_check_s`` [ns].
         window: ``reinit_window``.
     """
-    return dt_ns <= check_ns or (n_hist < window and dt_ns <= WATCH_MAX * check_ns)
+    return dt_ns <= check_ns or (n_seen < window and dt_ns <= WATCH_MAX * check_ns)
 
 
-#: the NIS the bad-start watch counts for a sun reading the state puts behind the sensor
-#: (no prediction, not used): that of a reading at the nodes' NIS gate (10 sigma)
-UNSEEN_NIS = 100.0
-
-
-def watch_nis(step_nis: float, step_dof: int, dss_nis: float, dss_used: bool) -> float | None:
-    """The NIS a sun step adds to the bad-start watch: the step's combined NIS (TAM + DSS,
-    4 dof), or ``None`` when it has fewer degrees of freedom -- but for a DSS reading not
-    used after a TAM update: the NIS gate's rejections add their NIS back, readings the
-    state puts behind the sensor ``UNSEEN_NIS``.  A start 108 deg off in roll (CAPER, the
-    first sun reading stamped 0.3 s late) had every later sun reading behind the sensor:
-    they are the evidence against it, not missing data."""
+def watch_nis(step_nis: float, step_dof: int, dss_used: bool) -> tuple[float | None, bool]:
+    """What a sun step adds to the bad-start watch: ``(nis, unused)`` -- the step's combined
+    NIS (TAM + DSS, 4 dof) or ``None`` (fewer degrees of freedom), and whether its DSS
+    reading went unused after a TAM update (rejected by the NIS gate, or put behind the
+    sensor by the state).  A start 108 deg off in roll (CAPER, the first sun reading stamped
+    0.3 s late) had every later sun reading behind the sensor: the NIS test saw none of
+    them; :func:`unused_bad` does."""
     if step_dof >= 4 and np.isfinite(step_nis):
-        return float(step_nis)
-    if step_dof != 3 or dss_used or not np.isfinite(step_nis):
-        return None
-    return float(step_nis + (dss_nis if np.isfinite(dss_nis) else UNSEEN_NIS))
+        return float(step_nis), False
+    return None, bool(step_dof == 3 and not dss_used and np.isfinite(step_nis))
+
+
+def unused_bad(n_unused: int, n_nis: int, window: int) -> bool:
+    """A bad start by its unused sun readings: at least half a window of them, and more
+    than the used ones (a glint or a reading grazing the field of view on a good start is
+    one among many used; a review's clean seeds 1-50: at most 2 in a window)."""
+    return n_unused >= max(1, window // 2) and n_unused > n_nis
 
 
 def run_filter(
@@ -2475,18 +2475,23 @@ def run_filter(
         if check_ns > 0 and n_reinit < cfg.max_reinit:
             jj = j
             hist: list[float] = []
+            n_unused = 0
             while jj < ev.sun_t.size and watching(
-                int(ev.sun_t[jj]) - t_start, len(hist), check_ns, cfg.reinit_window
+                int(ev.sun_t[jj]) - t_start, len(hist) + n_unused, check_ns, cfg.reinit_window
             ):
                 ks = int(ev.sun_step[jj])
                 _run_reacquiring(
                     k, ks + 1, ev, ca, st, out, reference, plans, k_start, done, cfg, dt_gyro
                 )
                 k = ks + 1
-                v = watch_nis(out["step_nis"][ks], out["step_dof"][ks], out["dss_nis"][jj],
-                              out["dss_used"][jj])  # fmt: skip
+                v, unused = watch_nis(out["step_nis"][ks], out["step_dof"][ks],
+                                      out["dss_used"][jj])  # fmt: skip
                 if v is not None:
                     hist.append(v)
+                n_unused += unused
+                if unused and unused_bad(n_unused, len(hist), cfg.reinit_window):
+                    bad_at = jj
+                    break
                 if hist and len(hist) % cfg.reinit_window == 0:
                     thr = cfg.reinit_threshold if cfg.reinit_threshold > 0.0 else None
                     if _init.bad_start(

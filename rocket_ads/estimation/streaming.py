@@ -833,6 +833,8 @@ class StreamingFilter:
         self._k = 0  # steps run in this attempt
         self._hold: list[StepChunk] = []
         self._hist: list[float] = []
+        #: sun steps of the watch whose reading went unused (mekf.watch_nis)
+        self._n_unused = 0
         self._watch_sun_t = _NEVER  # sun readings up to this stamp were checked
         #: gyro regressor of the sample held at step 0 (for rebuilding Phi from a record)
         self.gyro_reg0: F64 | None = None
@@ -1511,6 +1513,7 @@ class StreamingFilter:
         self._k = 0
         self._hold = []
         self._hist = []
+        self._n_unused = 0
         self.phase = "watch"  # accepted right after the first run, see _watch
         self._watch_sun_t = _FOREVER
         if self.log is not None:
@@ -1576,6 +1579,7 @@ class StreamingFilter:
             self._k = 0
             self._hold = []
             self._hist = []
+            self._n_unused = 0
             self._watch_sun_t = t_s - 1
             watch = self._check_ns > 0 and self.n_reinit < self.cfg.max_reinit
             if watch:
@@ -1636,14 +1640,19 @@ class StreamingFilter:
                 continue
             for r in np.flatnonzero(c.dss_t_ns > self._watch_sun_t).tolist():
                 t_sun, ks = int(c.dss_t_ns[r]), int(c.dss_step[r])
-                if not mekf.watching(t_sun - self._att_t, len(self._hist), self._check_ns,
-                                     cfg.reinit_window):  # fmt: skip
+                if not mekf.watching(t_sun - self._att_t, len(self._hist) + self._n_unused,
+                                     self._check_ns, cfg.reinit_window):  # fmt: skip
                     return "accepted"
                 i = ks - c.k0
-                v = mekf.watch_nis(c.step_nis[i], c.step_dof[i], c.dss_nis[r], c.dss_used[r])
+                v, unused = mekf.watch_nis(c.step_nis[i], c.step_dof[i], c.dss_used[r])
                 if v is not None:
                     self._hist.append(v)
+                self._n_unused += unused
                 self._watch_sun_t = t_sun
+                if unused and mekf.unused_bad(self._n_unused, len(self._hist),
+                                              cfg.reinit_window):  # fmt: skip
+                    self._bad_start(t_sun)
+                    return "bad"
                 if self._hist and len(self._hist) % cfg.reinit_window == 0:
                     thr = cfg.reinit_threshold if cfg.reinit_threshold > 0.0 else None
                     if _init.bad_start(
@@ -1655,7 +1664,7 @@ class StreamingFilter:
                     ):
                         self._bad_start(t_sun)
                         return "bad"
-        if len(self._hist) < cfg.reinit_window:
+        if len(self._hist) + self._n_unused < cfg.reinit_window:
             t_end = self._att_t + mekf.WATCH_MAX * self._check_ns
         if run_to > t_end or (self._finishing and self._t_next == _FOREVER):
             return "accepted"
@@ -1671,6 +1680,7 @@ class StreamingFilter:
         self.n_reinit += 1
         self._hold = []
         self._hist = []
+        self._n_unused = 0
         self.reacquired = [r for r in self.reacquired if r.t_ns < self._att_t]
         self._reacq = None
         self._reacq_none = set()

@@ -187,8 +187,9 @@ def test_a_start_off_in_roll_is_caught_on_a_slow_spinner(gate: float) -> None:
     0.3 s late: the start is 108 deg off in roll and the state puts every later sun reading
     behind the sensor (not used), so the watch saw no NIS and fewer than one window of sun
     readings in reinit_check_s: the whole flight was 107 deg off.  The unused readings count
-    (mekf.watch_nis) and the watch waits for its first window (mekf.watching): the start is
-    re-initialised on both paths alike, and the error is the clean flight's."""
+    (mekf.watch_nis, mekf.unused_bad) and the watch waits for its first window
+    (mekf.watching): the start is re-initialised on both paths alike, and the error is the
+    clean flight's; one glint (a reading 300 px off, gated at 100) is no bad start."""
     from dataclasses import replace
 
     from rocket_ads.attitude import error_angle
@@ -200,19 +201,21 @@ def test_a_start_off_in_roll_is_caught_on_a_slow_spinner(gate: float) -> None:
     ref = ReferenceModel(f.pos_t_ns, f.lat_deg, f.lon_deg, f.alt_m)
     cfg = mekf.FilterConfig(tam_gate=gate, dss_gate=gate)
     err = {}
-    for name, fl in (("clean", f), ("bad", bad)):
+    glint = replace(f, sun=f.sun + np.where(np.arange(f.sun.size) == 5, 300.0, 0.0))
+    for name, fl in (("clean", f), ("bad", bad), ("glint", glint)):
         inp = mekf.prepare_inputs(fl, ref)
         assert int(np.sum(inp.sun_t_ns - inp.sun_t_ns[0] <= 20 * 10**9)) < 25
         res = mekf.run_filter(inp, cfg)
         sf = StreamingFilter(cfg)
         assert_same(concat_chunks(feed(sf, inp, advance_every=37, window_ns=20_000_000), cfg,
                                   sf.attempts), res)  # fmt: skip
-        assert sf.n_reinit == res.n_reinit == (name == "bad")
+        # (ungated, a glint's NIS fails the window by itself: the node gates at 100)
+        assert sf.n_reinit == res.n_reinit == {"clean": 0, "bad": 1, "glint": int(not gate)}[name]
         j = np.searchsorted(f.truth.t_ns, res.t_ns)
         late = res.t_ns >= res.t_ns[0] + 10 * 10**9
         e = error_angle(f.truth.q[j[late]], res.q_plus[late])
         err[name] = float(np.degrees(e).mean())
-    assert err["bad"] < 1.2 * err["clean"] + 0.05, err
+    assert err["bad"] < 1.2 * err["clean"] + 0.05 and err["glint"] < 1.2 * err["clean"], err
 
 
 @pytest.mark.parametrize(("bridge_s", "held_noise"), [(0.0, False), (0.0, True), (1.0, False)])

@@ -530,8 +530,9 @@ def test_two_pass_start_screens_as_the_direct_path(
 def test_one_bogus_zero_stamp_moves_neither_the_record_nor_the_clock_check(
     tmp_path: Path, flight_bag: tuple
 ) -> None:
-    """A first magnetometer reading stamped 0 (outside the track, rejected): the record still
-    starts with the flight, and no 'before 1990' warning (the other stamps are UTC)."""
+    """A first magnetometer reading stamped 0 (over a day before the next: rejected as a wrong
+    stamp): the record still starts with the flight, and no 'before 1990' warning (the other
+    stamps are UTC)."""
     from dataclasses import replace
 
     fl = bag_io.read_flight(flight_bag[0])
@@ -542,7 +543,7 @@ def test_one_bogus_zero_stamp_moves_neither_the_record_nor_the_clock_check(
     s = pipeline.estimate(
         bag, tmp_path / "rec", use_topics=False, overrides=OVR, progress=lambda f: None
     )
-    assert s["status"] == "ok" and s["rejected"]["mag"].get("no_position") == 1, s["rejected"]
+    assert s["status"] == "ok" and s["rejected"]["mag"] == {"stamp_jump": 1}, s["rejected"]
     assert not any("before 1990" in w for w in s["input_warnings"])
     with bag_io.open_reader(tmp_path / "rec") as r:
         assert r.start_ns >= int(fl.gyro_t_ns[0])  # not 1970
