@@ -295,8 +295,9 @@ class StreamingReference:
         #: the measured samples
         self._mt: list[int] = []
         self._mllh: list[tuple[float, float, float]] = []
-        #: measured index of the first fix of each gap not yet filled
-        self._pending: list[int] = []
+        #: the gaps not yet filled: (measured index of the gap's first fix, decided by the
+        #: fixes before it alone: ``gap_decided_early``, known once the gap is seen)
+        self._pending: list[tuple[int, bool]] = []
         #: the gaps over ``GAP_S`` and their fills, as ``ReferenceModel.gaps``
         self.gaps: list[dict[str, Any]] = []
         self._r: F64 = np.zeros((0, 3))
@@ -324,17 +325,23 @@ class StreamingReference:
         vals = (float(lat_deg), float(lon_deg), float(alt_m))
         if not all(math.isfinite(v) for v in vals):
             return "non_finite"
-        from rocket_ads.reference.extrapolation import FIT_S, GAP_S
+        from rocket_ads.reference.extrapolation import FIT_S, GAP_S, gap_decided_early
 
+        gap = False
         if self._mt:
             if t == self._mt[-1]:
                 return "duplicate"
             if t < self._mt[-1]:
                 return "out_of_order"
-            if self.extend_s > 0 and t - self._mt[-1] > int(GAP_S * 1e9):
-                self._pending.append(len(self._mt) - 1)
+            gap = self.extend_s > 0 and t - self._mt[-1] > int(GAP_S * 1e9)
         self._mt.append(t)
         self._mllh.append(vals)
+        if gap:  # (the fixes before it are all in: the early decision is final now)
+            llh = np.asarray(self._mllh, dtype=np.float64)
+            i = len(self._mt) - 2
+            early = gap_decided_early(np.asarray(self._mt, dtype=np.int64), llh[:, 0],
+                                      llh[:, 1], llh[:, 2], i)  # fmt: skip
+            self._pending.append((i, early))
         self._t.append(t)
         self._llh.append(vals)
         if not self._start_done and len(self._mt) >= _START_SAMPLES:
@@ -347,21 +354,17 @@ class StreamingReference:
         """Fill the pending gaps whose far side's fit is complete (``final``: all)."""
         from bisect import bisect_right
 
-        from rocket_ads.reference.extrapolation import FIT_S, gap_decided_early, gap_fill
+        from rocket_ads.reference.extrapolation import FIT_S, gap_fill
         from rocket_ads.reference.field import igrf_ecef
         from rocket_ads.reference.frames import geodetic_to_ecef
 
         while self._pending:
-            i = self._pending[0]
-            t = np.asarray(self._mt, dtype=np.int64)
-            llh = np.asarray(self._mllh, dtype=np.float64)
-            if (
-                not final
-                and self._mt[-1] <= self._mt[i + 1] + int(FIT_S * 1e9)
-                and not gap_decided_early(t, llh[:, 0], llh[:, 1], llh[:, 2], i)
-            ):
+            i, early = self._pending[0]
+            if not (final or early or self._mt[-1] > self._mt[i + 1] + int(FIT_S * 1e9)):
                 return
             self._pending.pop(0)
+            t = np.asarray(self._mt, dtype=np.int64)
+            llh = np.asarray(self._mllh, dtype=np.float64)
             (tf, la, lo, h), info = gap_fill(t, llh[:, 0], llh[:, 1], llh[:, 2], i, self.extend_s)
             if info is not None:
                 self.gaps.append(info)
@@ -453,7 +456,7 @@ class StreamingReference:
         if self._pending:  # a gap not filled yet: the knots after its first fix will change
             from bisect import bisect_left
 
-            n = min(n, bisect_left(self._t, self._mt[self._pending[0]]) + 1)
+            n = min(n, bisect_left(self._t, self._mt[self._pending[0][0]]) + 1)
         if n - 1 - self.lookahead < 0:
             return _NEVER
         return self._t[n - 1 - self.lookahead] - 1

@@ -121,7 +121,8 @@ class ReferenceModel:
             further ones the arcs': within the measured span nothing changes.
             ``track_start_ns`` / ``track_end_ns`` are the first / last measured stamps,
             ``t0_ns`` / ``t1_ns`` the ends of the usable span.  A gap over ``GAP_S`` (10 s)
-            with exactly one ballistic side is filled from that side's arc
+            whose fixes before it are not ballistic and after it are is filled from the arc
+            of those after it, back in time
             (:func:`rocket_ads.reference.extrapolation.gap_fill`; :attr:`gaps`).
 
     Raises:
